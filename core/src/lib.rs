@@ -1,0 +1,22 @@
+//! aidnav-core: the navigation mathematics of aidnav, after FFI's NavLab.
+//!
+//! - [`frames`]: frame-tagged vectors and rotation matrices (`Rot<A, B>` is `c_ab`).
+//! - [`rotation`]: rotation-vector exponential/logarithm, quaternions, orthonormalisation,
+//!   roll/pitch/yaw for input and output.
+//! - [`earth`]: WGS-84 ellipsoid, normal gravity, radii, latitude-free curvature, Earth rate.
+//! - [`nvector`]: n-vector position (Gade 2010), exact ECEF conversions in both directions.
+//! - [`strapdown`]: the navigation equations in the wander-azimuth frame.
+//! - [`analytic`]: closed-form reference motions with exact IMU increments.
+//!
+//! Units are SI inside (m, s, rad); frames follow `DESIGN.md`: `c_ab` maps components in B
+//! to components in A, and names read `<quantity>_<from><to>_<decomposed-in>`.
+#![deny(missing_docs)]
+
+pub mod analytic;
+pub mod earth;
+pub mod frames;
+pub mod nvector;
+pub mod rotation;
+pub mod strapdown;
+
+pub use frames::{B, E, Frame, I, L, N, Rot, Vec3};

@@ -1,0 +1,7 @@
+//! `aidnav`: aided inertial navigation laboratory (see `aidnav --help`).
+
+mod cli;
+
+fn main() -> std::process::ExitCode {
+    cli::main()
+}
