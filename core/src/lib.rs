@@ -7,16 +7,20 @@
 //! - [`nvector`]: n-vector position (Gade 2010), exact ECEF conversions in both directions.
 //! - [`strapdown`]: the navigation equations in the wander-azimuth frame.
 //! - [`analytic`]: closed-form reference motions with exact IMU increments.
+//! - [`sim`]: trajectory and sensor simulator, scenario files.
+//! - [`dataset`]: the MCAP dataset format (CDR + ros2msg), CSV output.
 //!
 //! Units are SI inside (m, s, rad); frames follow `DESIGN.md`: `c_ab` maps components in B
 //! to components in A, and names read `<quantity>_<from><to>_<decomposed-in>`.
 #![deny(missing_docs)]
 
 pub mod analytic;
+pub mod dataset;
 pub mod earth;
 pub mod frames;
 pub mod nvector;
 pub mod rotation;
+pub mod sim;
 pub mod strapdown;
 
 pub use frames::{B, E, Frame, I, L, N, Rot, Vec3};

@@ -6,6 +6,7 @@ use std::process::ExitCode;
 use clap::{Parser, Subcommand};
 
 mod position;
+mod simulate;
 mod strapdown_check;
 
 /// aidnav: aided inertial navigation laboratory after FFI's NavLab.
@@ -26,6 +27,11 @@ enum Command {
     ///
     /// Give either --lat-deg/--lon-deg/--h-m, or --ecef-m X Y Z, or --n-vector X Y Z with --h-m.
     Position(position::Args),
+    /// Simulate a scenario: integrate the true trajectory and generate the IMU and aiding
+    /// measurements with their error models. Writes DIR/dataset.mcap (MCAP, CDR + ros2msg:
+    /// opens in Foxglove) and DIR/truth.csv. `--list` shows the ready-made scenarios and
+    /// sensor specifications.
+    Simulate(simulate::Args),
     /// Run the strapdown navigation equations on exact analytic IMU increments (stationary at the
     /// equator, at 45 N and exactly at the North Pole; moving east along the equator across the
     /// date line) and print the position and attitude errors against the closed-form truth.
@@ -38,6 +44,7 @@ pub fn main() -> ExitCode {
     let result = match cli.command {
         Command::Position(args) => position::run(&args),
         Command::StrapdownCheck(args) => strapdown_check::run(&args),
+        Command::Simulate(args) => simulate::run(&args),
     };
     match result {
         Ok(code) => code,

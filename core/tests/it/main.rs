@@ -1,6 +1,8 @@
 //! Integration tests of aidnav-core: one binary, one module per topic.
 
+mod dataset;
 mod gade_examples;
 mod geodesy;
 mod gravity;
+mod simulator;
 mod strapdown_analytic;

@@ -1,0 +1,471 @@
+//! The dataset format: MCAP, one channel per stream (`/imu`, `/truth`, `/sensor/<name>`), CDR
+//! messages with `ros2msg` schemas, and a first message on `/dataset` (a TOML header naming the
+//! sensors, their kinds, lever arms and transponders, the IMU rate, and optionally the scenario
+//! text). Written chunked and zstd-compressed; read as a stream (the file is never loaded
+//! whole); a file cut off by a crash reads up to its last complete chunk, and the cut is
+//! reported as [`DatasetError::Truncated`] after the last good record.
+
+pub mod cdr;
+pub mod csv;
+pub mod records;
+
+use std::borrow::Cow;
+use std::collections::{BTreeMap, HashMap};
+use std::io::{Read, Seek, Write};
+
+use mcap::records::MessageHeader;
+use mcap::sans_io::{MessageReadEvent, MessageReader};
+use nalgebra::Vector3;
+use serde::{Deserialize, Serialize};
+
+use records::{Measurement, Record, SensorInfo, SensorKind};
+
+/// Version of the dataset layout written by this crate.
+pub const DATASET_VERSION: u32 = 1;
+/// Topic of the header message.
+pub const HEADER_TOPIC: &str = "/dataset";
+/// Topic of the IMU stream.
+pub const IMU_TOPIC: &str = "/imu";
+/// Topic of the truth stream.
+pub const TRUTH_TOPIC: &str = "/truth";
+/// Prefix of the sensor topics.
+pub const SENSOR_TOPIC_PREFIX: &str = "/sensor/";
+
+/// Dataset-level information, stored as the first message.
+#[derive(Clone, Debug, PartialEq)]
+pub struct DatasetHeader {
+    /// Nominal IMU rate [Hz].
+    pub imu_rate_hz: f64,
+    /// The aiding sensors, in index order.
+    pub sensors: Vec<SensorInfo>,
+    /// The scenario file the data was simulated from, if any.
+    pub scenario_toml: Option<String>,
+}
+
+#[derive(Debug, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+struct HeaderFile {
+    version: u32,
+    imu_rate_hz: f64,
+    #[serde(default)]
+    sensor: Vec<HeaderSensor>,
+    scenario: Option<String>,
+}
+
+#[derive(Debug, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+struct HeaderSensor {
+    name: String,
+    kind: String,
+    lever_arm_b_m: [f64; 3],
+    transponder_e_m: Option<[f64; 3]>,
+}
+
+impl DatasetHeader {
+    fn to_toml(&self) -> String {
+        let file = HeaderFile {
+            version: DATASET_VERSION,
+            imu_rate_hz: self.imu_rate_hz,
+            sensor: self
+                .sensors
+                .iter()
+                .map(|s| HeaderSensor {
+                    name: s.name.clone(),
+                    kind: s.kind.name().to_owned(),
+                    lever_arm_b_m: s.lever_arm_b.into(),
+                    transponder_e_m: s.transponder_e.map(Into::into),
+                })
+                .collect(),
+            scenario: self.scenario_toml.clone(),
+        };
+        toml::to_string(&file).expect("header serialises")
+    }
+
+    fn from_toml(text: &str) -> Result<Self, DatasetError> {
+        let file: HeaderFile =
+            toml::from_str(text).map_err(|e| DatasetError::Header(e.message().to_owned()))?;
+        if file.version != DATASET_VERSION {
+            return Err(DatasetError::Header(format!(
+                "dataset version {} is not supported (this build reads {DATASET_VERSION})",
+                file.version
+            )));
+        }
+        let sensors = file
+            .sensor
+            .into_iter()
+            .map(|s| {
+                Ok(SensorInfo {
+                    kind: SensorKind::from_name(&s.kind).ok_or_else(|| {
+                        DatasetError::Header(format!(
+                            "sensor `{}` has unknown kind `{}`",
+                            s.name, s.kind
+                        ))
+                    })?,
+                    name: s.name,
+                    lever_arm_b: Vector3::from(s.lever_arm_b_m),
+                    transponder_e: s.transponder_e_m.map(Vector3::from),
+                })
+            })
+            .collect::<Result<_, DatasetError>>()?;
+        Ok(Self {
+            imu_rate_hz: file.imu_rate_hz,
+            sensors,
+            scenario_toml: file.scenario,
+        })
+    }
+}
+
+/// Errors reading or writing a dataset.
+#[derive(Debug, thiserror::Error)]
+pub enum DatasetError {
+    /// I/O.
+    #[error("I/O: {0}")]
+    Io(#[from] std::io::Error),
+    /// The MCAP layer.
+    #[error("MCAP: {0}")]
+    Mcap(#[from] mcap::McapError),
+    /// A message did not decode.
+    #[error("message {sequence} on {topic}: {source}")]
+    Cdr {
+        /// Topic.
+        topic: String,
+        /// Sequence number in the channel.
+        sequence: u32,
+        /// Cause.
+        #[source]
+        source: cdr::CdrError,
+    },
+    /// The header is missing or invalid.
+    #[error("dataset header: {0}")]
+    Header(String),
+    /// The file ends before its end: everything before was read.
+    #[error(
+        "the file is cut off after {records} complete records (last t = {last_t_s} s): {cause}"
+    )]
+    Truncated {
+        /// Records read before the cut.
+        records: u64,
+        /// Time of the last good record [s].
+        last_t_s: f64,
+        /// What the MCAP reader reported.
+        cause: String,
+    },
+    /// A message on a topic this reader does not know.
+    #[error("unknown topic {0}")]
+    UnknownTopic(String),
+}
+
+fn t_ns(t: f64) -> u64 {
+    (t.max(0.0) * 1e9).round() as u64
+}
+
+/// Writes a dataset.
+pub struct DatasetWriter<W: Write + Seek> {
+    mcap: mcap::Writer<W>,
+    imu: u16,
+    truth: u16,
+    sensors: Vec<u16>,
+    seq: HashMap<u16, u32>,
+}
+
+impl<W: Write + Seek> std::fmt::Debug for DatasetWriter<W> {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.debug_struct("DatasetWriter")
+            .field("sensors", &self.sensors.len())
+            .finish()
+    }
+}
+
+impl<W: Write + Seek> DatasetWriter<W> {
+    /// Start a dataset: schemas, channels, and the header message.
+    pub fn new(w: W, header: &DatasetHeader) -> Result<Self, DatasetError> {
+        let mut mcap = mcap::WriteOptions::new()
+            .compression(Some(mcap::Compression::Zstd))
+            .chunk_size(Some(256 * 1024))
+            .profile("ros2")
+            .library(concat!("aidnav-core ", env!("CARGO_PKG_VERSION")))
+            .create(w)?;
+        let none = BTreeMap::new();
+        let channel = |mcap: &mut mcap::Writer<W>,
+                       (name, text): (&str, &str),
+                       topic: &str,
+                       meta: &BTreeMap<String, String>|
+         -> Result<u16, DatasetError> {
+            let schema = mcap.add_schema(name, "ros2msg", text.as_bytes())?;
+            Ok(mcap.add_channel(schema, topic, "cdr", meta)?)
+        };
+        let head = channel(&mut mcap, cdr::schema::HEADER, HEADER_TOPIC, &none)?;
+        let imu = channel(&mut mcap, cdr::schema::IMU, IMU_TOPIC, &none)?;
+        let truth = channel(&mut mcap, cdr::schema::TRUTH, TRUTH_TOPIC, &none)?;
+        let mut sensors = Vec::new();
+        for (i, s) in header.sensors.iter().enumerate() {
+            let meta = BTreeMap::from([
+                ("kind".to_owned(), s.kind.name().to_owned()),
+                ("sensor_index".to_owned(), i.to_string()),
+            ]);
+            sensors.push(channel(
+                &mut mcap,
+                cdr::schema::of(s.kind),
+                &format!("{SENSOR_TOPIC_PREFIX}{}", s.name),
+                &meta,
+            )?);
+        }
+        mcap.write_to_known_channel(
+            &MessageHeader {
+                channel_id: head,
+                sequence: 0,
+                log_time: 0,
+                publish_time: 0,
+            },
+            &cdr::encode_header(&header.to_toml()),
+        )?;
+        Ok(Self {
+            mcap,
+            imu,
+            truth,
+            sensors,
+            seq: HashMap::new(),
+        })
+    }
+
+    /// Append a record.
+    pub fn write(&mut self, r: &Record) -> Result<(), DatasetError> {
+        let (channel, data) = match r {
+            Record::Imu(s) => (self.imu, cdr::encode_imu(s)),
+            Record::Truth(t) => (self.truth, cdr::encode_truth(t)),
+            Record::Measurement(m) => {
+                let ch = *self.sensors.get(m.sensor as usize).ok_or_else(|| {
+                    DatasetError::Header(format!(
+                        "measurement of sensor {} that the header does not list",
+                        m.sensor
+                    ))
+                })?;
+                (ch, cdr::encode_measurement(m.t, &m.value))
+            }
+        };
+        let seq = self.seq.entry(channel).or_insert(0);
+        let sequence = *seq;
+        *seq += 1;
+        let time = t_ns(r.t());
+        self.mcap.write_to_known_channel(
+            &MessageHeader {
+                channel_id: channel,
+                sequence,
+                log_time: time,
+                publish_time: time,
+            },
+            &data,
+        )?;
+        Ok(())
+    }
+
+    /// Write the summary and close the file.
+    pub fn finish(mut self) -> Result<W, DatasetError> {
+        self.mcap.finish()?;
+        Ok(self.mcap.into_inner())
+    }
+}
+
+#[derive(Debug, Clone)]
+enum Topic {
+    Imu,
+    Truth,
+    Sensor(u16, SensorKind),
+    Header,
+}
+
+/// One MCAP message with its channel.
+struct RawMessage {
+    channel: std::sync::Arc<mcap::Channel<'static>>,
+    data: Cow<'static, [u8]>,
+    sequence: u32,
+}
+
+/// Reads a dataset as a stream.
+pub struct DatasetReader<R: Read> {
+    source: R,
+    reader: MessageReader,
+    header: DatasetHeader,
+    topics: HashMap<u16, Topic>,
+    records: u64,
+    last_t: f64,
+    done: bool,
+}
+
+impl<R: Read> std::fmt::Debug for DatasetReader<R> {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.debug_struct("DatasetReader")
+            .field("records", &self.records)
+            .finish()
+    }
+}
+
+impl<R: Read> DatasetReader<R> {
+    /// Open a stream: reads up to and including the header message.
+    pub fn new(source: R) -> Result<Self, DatasetError> {
+        let mut me = Self {
+            source,
+            reader: MessageReader::new(),
+            header: DatasetHeader {
+                imu_rate_hz: 0.0,
+                sensors: Vec::new(),
+                scenario_toml: None,
+            },
+            topics: HashMap::new(),
+            records: 0,
+            last_t: 0.0,
+            done: false,
+        };
+        let first = me
+            .next_message()?
+            .ok_or_else(|| DatasetError::Header("the file has no messages".into()))?;
+        if first.channel.topic != HEADER_TOPIC {
+            return Err(DatasetError::Header(format!(
+                "the first message is on {}, not {HEADER_TOPIC}",
+                first.channel.topic
+            )));
+        }
+        let text = cdr::decode_header(&first.data).map_err(|source| DatasetError::Cdr {
+            topic: HEADER_TOPIC.into(),
+            sequence: 0,
+            source,
+        })?;
+        me.header = DatasetHeader::from_toml(&text)?;
+        Ok(me)
+    }
+
+    /// The dataset's header.
+    pub fn header(&self) -> &DatasetHeader {
+        &self.header
+    }
+
+    fn next_message(&mut self) -> Result<Option<RawMessage>, DatasetError> {
+        loop {
+            match self.reader.next_event() {
+                None => return Ok(None),
+                Some(Ok(MessageReadEvent::ReadRequest(n))) => {
+                    let buf = self.reader.insert(n);
+                    let got = read_some(&mut self.source, buf)?;
+                    self.reader.notify_read(got);
+                }
+                Some(Ok(MessageReadEvent::Message(m))) => {
+                    return Ok(Some(RawMessage {
+                        channel: m.channel,
+                        data: m.data,
+                        sequence: m.sequence,
+                    }));
+                }
+                Some(Err(e)) => {
+                    return Err(match e {
+                        mcap::McapError::UnexpectedEof | mcap::McapError::UnexpectedEoc => {
+                            DatasetError::Truncated {
+                                records: self.records,
+                                last_t_s: self.last_t,
+                                cause: e.to_string(),
+                            }
+                        }
+                        other => DatasetError::Mcap(other),
+                    });
+                }
+            }
+        }
+    }
+
+    fn topic(&mut self, channel: &mcap::Channel<'_>) -> Result<Topic, DatasetError> {
+        if let Some(t) = self.topics.get(&channel.id) {
+            return Ok(t.clone());
+        }
+        let t = match channel.topic.as_str() {
+            IMU_TOPIC => Topic::Imu,
+            TRUTH_TOPIC => Topic::Truth,
+            HEADER_TOPIC => Topic::Header,
+            other => match other.strip_prefix(SENSOR_TOPIC_PREFIX) {
+                Some(name) => {
+                    let i = self
+                        .header
+                        .sensors
+                        .iter()
+                        .position(|s| s.name == name)
+                        .ok_or_else(|| {
+                            DatasetError::Header(format!(
+                                "topic {other} names a sensor the header does not list"
+                            ))
+                        })?;
+                    Topic::Sensor(i as u16, self.header.sensors[i].kind)
+                }
+                None => return Err(DatasetError::UnknownTopic(other.to_owned())),
+            },
+        };
+        self.topics.insert(channel.id, t.clone());
+        Ok(t)
+    }
+
+    /// The next record, `None` at the end. After an error (including [`DatasetError::Truncated`])
+    /// the stream ends.
+    pub fn next_record(&mut self) -> Option<Result<Record, DatasetError>> {
+        if self.done {
+            return None;
+        }
+        let r = self.next_inner();
+        match &r {
+            Ok(Some(rec)) => {
+                self.records += 1;
+                self.last_t = rec.t();
+            }
+            _ => self.done = true,
+        }
+        r.transpose()
+    }
+
+    fn next_inner(&mut self) -> Result<Option<Record>, DatasetError> {
+        loop {
+            let Some(RawMessage {
+                channel,
+                data,
+                sequence,
+            }) = self.next_message()?
+            else {
+                return Ok(None);
+            };
+            let topic = self.topic(&channel)?;
+            let cdr_err = |source| DatasetError::Cdr {
+                topic: channel.topic.clone(),
+                sequence,
+                source,
+            };
+            return Ok(Some(match topic {
+                Topic::Header => continue,
+                Topic::Imu => Record::Imu(cdr::decode_imu(&data).map_err(cdr_err)?),
+                Topic::Truth => Record::Truth(cdr::decode_truth(&data).map_err(cdr_err)?),
+                Topic::Sensor(i, kind) => {
+                    let (t, value) = cdr::decode_measurement(kind, &data).map_err(cdr_err)?;
+                    Record::Measurement(Measurement {
+                        sensor: i,
+                        t,
+                        value,
+                    })
+                }
+            }));
+        }
+    }
+}
+
+impl<R: Read> Iterator for DatasetReader<R> {
+    type Item = Result<Record, DatasetError>;
+    fn next(&mut self) -> Option<Self::Item> {
+        self.next_record()
+    }
+}
+
+fn read_some<R: Read>(r: &mut R, buf: &mut [u8]) -> std::io::Result<usize> {
+    let mut total = 0;
+    while total < buf.len() {
+        match r.read(&mut buf[total..]) {
+            Ok(0) => break,
+            Ok(n) => total += n,
+            Err(e) if e.kind() == std::io::ErrorKind::Interrupted => {}
+            Err(e) => return Err(e),
+        }
+    }
+    Ok(total)
+}

@@ -1,0 +1,131 @@
+//! Running a scenario: the trajectory is integrated through every IMU time and every
+//! measurement time; the records come out in time order (at equal times the IMU sample first,
+//! then the measurements, in sensor order), each measurement made from the truth at its own
+//! time.
+
+use crate::dataset::records::{ImuSample, Measurement, Record, TruthRecord};
+use crate::earth::{MAX_HEIGHT, MIN_HEIGHT};
+use crate::sim::scenario::Scenario;
+use crate::sim::sensors::{AidingSimulator, ImuSimulator, rng};
+use crate::sim::timing::TimeIter;
+use crate::sim::trajectory::TrajectorySimulator;
+
+/// Why a simulation stopped.
+#[derive(Debug, thiserror::Error)]
+pub enum SimError<E: std::error::Error + 'static> {
+    /// The trajectory left the supported height range.
+    #[error("at t = {t_s} s the trajectory's height {height_m} m left the supported range")]
+    HeightOutOfRange {
+        /// Time [s].
+        t_s: f64,
+        /// Height [m].
+        height_m: f64,
+    },
+    /// The record sink failed.
+    #[error("writing the dataset: {0}")]
+    Sink(#[source] E),
+}
+
+/// What a run produced.
+#[derive(Clone, Debug, Default, PartialEq)]
+pub struct SimSummary {
+    /// IMU samples.
+    pub imu_samples: u64,
+    /// Measurements per sensor (scenario order).
+    pub measurements: Vec<u64>,
+    /// Truth records.
+    pub truth_records: u64,
+}
+
+/// Random stream numbers: 0 for the IMU, 1 + i for sensor i.
+const IMU_STREAM: u64 = 0;
+
+/// Run `scenario`, passing every record to `emit` (in time order) and the fraction done to
+/// `progress` about a thousand times.
+pub fn simulate<E: std::error::Error + 'static>(
+    scenario: &Scenario,
+    mut emit: impl FnMut(Record) -> Result<(), E>,
+    mut progress: impl FnMut(f64),
+) -> Result<SimSummary, SimError<E>> {
+    let mut traj = TrajectorySimulator::new(scenario.trajectory.clone(), scenario.max_substep_s);
+    let mut imu = ImuSimulator::new(scenario.imu.clone(), rng(scenario.seed, IMU_STREAM));
+    let duration = scenario.trajectory.duration;
+    let mut sensors: Vec<AidingSimulator> = scenario
+        .sensors
+        .iter()
+        .enumerate()
+        .map(|(i, s)| AidingSimulator::new(s.clone(), rng(scenario.seed, 1 + i as u64)))
+        .collect();
+    let mut times: Vec<std::iter::Peekable<TimeIter<'_>>> = scenario
+        .sensors
+        .iter()
+        .map(|s| s.timing.iter(duration).peekable())
+        .collect();
+    let mut summary = SimSummary {
+        measurements: vec![0; sensors.len()],
+        ..SimSummary::default()
+    };
+    let n_imu = (duration * scenario.imu_rate_hz + 1e-9).floor() as u64;
+    let progress_every = (n_imu / 1000).max(1);
+
+    // Measurements up to and including `t_end` (strictly before it when `before`), in time order.
+    let mut measure_until = |traj: &mut TrajectorySimulator,
+                             t_end: f64,
+                             inclusive: bool,
+                             summary: &mut SimSummary,
+                             emit: &mut dyn FnMut(Record) -> Result<(), E>|
+     -> Result<(), SimError<E>> {
+        loop {
+            let next = times
+                .iter_mut()
+                .enumerate()
+                .filter_map(|(i, it)| it.peek().map(|&t| (i, t)))
+                .filter(|&(_, t)| if inclusive { t <= t_end } else { t < t_end })
+                .min_by(|a, b| a.1.total_cmp(&b.1).then(a.0.cmp(&b.0)));
+            let Some((i, t)) = next else { return Ok(()) };
+            times[i].next();
+            if t > traj.t() {
+                traj.advance_to(t);
+            }
+            let truth = traj.truth();
+            if let Some(value) = sensors[i].measure(&truth) {
+                emit(Record::Measurement(Measurement {
+                    sensor: i as u16,
+                    t,
+                    value,
+                }))
+                .map_err(SimError::Sink)?;
+                summary.measurements[i] += 1;
+            }
+        }
+    };
+
+    emit(Record::Truth(TruthRecord::from(&traj.truth()))).map_err(SimError::Sink)?;
+    summary.truth_records += 1;
+    measure_until(&mut traj, 0.0, true, &mut summary, &mut emit)?;
+    for k in 1..=n_imu {
+        let t_k = k as f64 / scenario.imu_rate_hz;
+        measure_until(&mut traj, t_k, false, &mut summary, &mut emit)?;
+        let exact = traj.imu_interval(t_k);
+        let truth = traj.truth();
+        if !(MIN_HEIGHT..=MAX_HEIGHT).contains(&truth.h) || !truth.h.is_finite() {
+            return Err(SimError::HeightOutOfRange {
+                t_s: t_k,
+                height_m: truth.h,
+            });
+        }
+        let inc = imu.corrupt(&exact);
+        emit(Record::Imu(ImuSample { t: t_k, inc })).map_err(SimError::Sink)?;
+        summary.imu_samples += 1;
+        emit(Record::Truth(TruthRecord::from(&truth))).map_err(SimError::Sink)?;
+        summary.truth_records += 1;
+        measure_until(&mut traj, t_k, true, &mut summary, &mut emit)?;
+        if k % progress_every == 0 {
+            progress(k as f64 / n_imu as f64);
+        }
+    }
+    // Measurements after the last IMU time, up to the mission end.
+    measure_until(&mut traj, duration, true, &mut summary, &mut emit)?;
+    progress(1.0);
+    Ok(summary)
+}

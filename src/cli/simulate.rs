@@ -1,0 +1,227 @@
+//! `aidnav simulate`: scenario -> `dataset.mcap` + `truth.csv`.
+
+use std::fs::{self, File};
+use std::io::{BufWriter, Write};
+use std::path::{Path, PathBuf};
+use std::process::ExitCode;
+
+use anyhow::{Context, Result, bail};
+use indicatif::{ProgressBar, ProgressStyle};
+
+use aidnav_core::dataset::csv::{TRUTH_HEADER, write_truth_row};
+use aidnav_core::dataset::records::Record;
+use aidnav_core::dataset::{DatasetError, DatasetHeader, DatasetWriter};
+use aidnav_core::frames::Rot;
+use aidnav_core::sim::builtin;
+use aidnav_core::sim::run::simulate;
+use aidnav_core::sim::scenario::{Scenario, Source};
+use aidnav_core::strapdown::NavState;
+
+#[derive(Debug, clap::Args)]
+pub struct Args {
+    /// Scenario file, or the name of a ready-made scenario (see --list).
+    #[arg(required_unless_present = "list")]
+    scenario: Option<String>,
+    /// Output directory (created if needed): dataset.mcap and truth.csv.
+    #[arg(short, long, required_unless_present = "list")]
+    output: Option<PathBuf>,
+    /// List the ready-made scenarios and sensor specifications.
+    #[arg(long)]
+    list: bool,
+    /// Override the scenario's mission length [s].
+    #[arg(long)]
+    duration_s: Option<f64>,
+    /// Override the scenario's seed.
+    #[arg(long)]
+    seed: Option<u64>,
+}
+
+/// A scenario loaded from a file or a ready-made name, with its text.
+pub struct Loaded {
+    pub scenario: Scenario,
+    pub text: String,
+}
+
+/// Load a scenario: a path to a TOML file, or a ready-made name. Sensor specifications are
+/// looked up beside the file (`../sensors/NAME.toml`, then `NAME.toml` in the same folder),
+/// then among the ready-made ones.
+pub fn load(arg: &str) -> Result<Loaded> {
+    let path = Path::new(arg);
+    if path.exists() {
+        let text =
+            fs::read_to_string(path).with_context(|| format!("reading {}", path.display()))?;
+        let dir = path.parent().map(Path::to_path_buf).unwrap_or_default();
+        let resolve = |name: &str| -> Option<(String, String)> {
+            for candidate in [
+                dir.join("../sensors").join(format!("{name}.toml")),
+                dir.join(format!("{name}.toml")),
+            ] {
+                if let Ok(t) = fs::read_to_string(&candidate) {
+                    return Some((candidate.display().to_string(), t));
+                }
+            }
+            builtin::sensor_spec(name)
+        };
+        let file = path.display().to_string();
+        let scenario = Scenario::parse(
+            Source {
+                file: &file,
+                text: &text,
+            },
+            &resolve,
+        )?;
+        return Ok(Loaded { scenario, text });
+    }
+    match builtin::scenario(arg) {
+        Some((file, text)) => {
+            let scenario = Scenario::parse(Source { file: &file, text }, &builtin::sensor_spec)?;
+            Ok(Loaded {
+                scenario,
+                text: text.to_owned(),
+            })
+        }
+        None => bail!(
+            "no scenario file `{arg}`, and no ready-made scenario of that name (see `aidnav simulate --list`)"
+        ),
+    }
+}
+
+/// The `description = "..."` line of a TOML text.
+fn description(text: &str) -> &str {
+    text.lines()
+        .find_map(|l| l.strip_prefix("description = "))
+        .unwrap_or("")
+        .trim_matches('"')
+}
+
+fn list() {
+    println!("ready-made scenarios (aidnav simulate NAME -o DIR):");
+    for (name, text) in builtin::SCENARIOS {
+        println!("  {name:<26} {}", description(text));
+    }
+    println!("sensor specifications (spec = \"NAME\" in [imu] or [[sensor]]):");
+    for (name, text) in builtin::SENSORS {
+        println!("  {name:<26} {}", description(text));
+    }
+}
+
+pub fn run(args: &Args) -> Result<ExitCode> {
+    if args.list {
+        list();
+        return Ok(ExitCode::SUCCESS);
+    }
+    let (Some(arg), Some(out)) = (&args.scenario, &args.output) else {
+        bail!("a scenario and --output are required");
+    };
+    let mut loaded = load(arg)?;
+    if let Some(d) = args.duration_s {
+        if !(d.is_finite() && d > 0.0) {
+            bail!("--duration-s must be a positive number of seconds, got {d}");
+        }
+        let epochs = d * loaded.scenario.imu_rate_hz
+            + loaded
+                .scenario
+                .sensors
+                .iter()
+                .map(|s| s.timing.count(d))
+                .sum::<f64>();
+        if epochs > aidnav_core::sim::scenario::MAX_EPOCHS {
+            bail!(
+                "--duration-s {d} asks for {epochs:.3e} epochs, more than {:e}",
+                aidnav_core::sim::scenario::MAX_EPOCHS
+            );
+        }
+        // Segments beyond the new end are not reached; after the last one the inputs are zero.
+        loaded.scenario.trajectory.duration = d;
+    }
+    if let Some(seed) = args.seed {
+        loaded.scenario.seed = seed;
+    }
+    let summary = write_dataset(&loaded, out, true)?;
+    println!(
+        "{}: {:.1} s simulated: {} IMU samples, {} truth records",
+        loaded.scenario.name,
+        loaded.scenario.trajectory.duration,
+        summary.imu_samples,
+        summary.truth_records
+    );
+    for (s, n) in loaded.scenario.sensors.iter().zip(&summary.measurements) {
+        println!(
+            "  {:<16} {:<9} {n} measurements",
+            s.info.name,
+            s.info.kind.name()
+        );
+    }
+    println!(
+        "wrote {} and {}",
+        out.join("dataset.mcap").display(),
+        out.join("truth.csv").display()
+    );
+    Ok(ExitCode::SUCCESS)
+}
+
+/// Simulate `loaded` into `dir/dataset.mcap` and `dir/truth.csv`. The files are written as
+/// `*.partial` and renamed at the end, so an earlier result is not lost if this run fails.
+pub fn write_dataset(
+    loaded: &Loaded,
+    dir: &Path,
+    progress_bar: bool,
+) -> Result<aidnav_core::sim::run::SimSummary> {
+    let s = &loaded.scenario;
+    fs::create_dir_all(dir).with_context(|| format!("creating {}", dir.display()))?;
+    let mcap_tmp = dir.join("dataset.mcap.partial");
+    let csv_tmp = dir.join("truth.csv.partial");
+    let header = DatasetHeader {
+        imu_rate_hz: s.imu_rate_hz,
+        sensors: s.sensors.iter().map(|x| x.info.clone()).collect(),
+        scenario_toml: Some(loaded.text.clone()),
+    };
+    let file =
+        File::create(&mcap_tmp).with_context(|| format!("creating {}", mcap_tmp.display()))?;
+    let mut writer = DatasetWriter::new(BufWriter::new(file), &header)?;
+    let mut csv = BufWriter::new(
+        File::create(&csv_tmp).with_context(|| format!("creating {}", csv_tmp.display()))?,
+    );
+    writeln!(csv, "{TRUTH_HEADER}")?;
+    let csv_dt = 1.0 / s.truth_csv_rate_hz;
+    let mut next_csv = 0.0;
+    let bar = if progress_bar && s.trajectory.duration * s.imu_rate_hz > 1e5 {
+        let b = ProgressBar::new(1000);
+        b.set_style(
+            ProgressStyle::with_template("simulating {bar:40} {percent:>3}% eta {eta}")
+                .expect("template"),
+        );
+        b
+    } else {
+        ProgressBar::hidden()
+    };
+    let summary = simulate::<DatasetError>(
+        s,
+        |r| {
+            if let Record::Truth(t) = &r
+                && t.t >= next_csv - 1e-9
+            {
+                let state = NavState {
+                    t: t.t,
+                    c_el: t.c_el,
+                    h: t.h,
+                    v_eb_l: t.v_eb_l,
+                    c_lb: Rot::from_matrix_unchecked(*t.c_lb.matrix()),
+                };
+                write_truth_row(&mut csv, &state)?;
+                next_csv += csv_dt;
+            }
+            writer.write(&r)?;
+            Ok(())
+        },
+        |f| bar.set_position((f * 1000.0) as u64),
+    )
+    .with_context(|| format!("simulating {}", s.name))?;
+    bar.finish_and_clear();
+    writer.finish()?.flush()?;
+    csv.flush()?;
+    drop(csv);
+    fs::rename(&mcap_tmp, dir.join("dataset.mcap"))?;
+    fs::rename(&csv_tmp, dir.join("truth.csv"))?;
+    Ok(summary)
+}
