@@ -17,10 +17,12 @@
 pub mod analytic;
 pub mod dataset;
 pub mod earth;
+pub mod filter;
 pub mod frames;
 pub mod nvector;
 pub mod rotation;
 pub mod sim;
+pub mod stats;
 pub mod strapdown;
 
 pub use frames::{B, E, Frame, I, L, N, Rot, Vec3};

@@ -17,7 +17,7 @@ pub mod schema {
     /// Truth.
     pub const TRUTH: (&str, &str) = (
         "aidnav_msgs/msg/Truth",
-        "float64 t\n# c_el, row-major (k_e = c_el k_l)\nfloat64[9] c_el\n# Height above WGS-84 [m]\nfloat64 h\n# c_lb, row-major\nfloat64[9] c_lb\n# Velocity relative to E, in L [m/s]\nfloat64[3] v_eb_l\n# Angular rate relative to I, in B [rad/s]\nfloat64[3] omega_ib_b\n# Specific force, in B [m/s^2]\nfloat64[3] f_ib_b\n",
+        "float64 t\n# c_el, row-major (k_e = c_el k_l)\nfloat64[9] c_el\n# Height above WGS-84 [m]\nfloat64 h\n# c_lb, row-major\nfloat64[9] c_lb\n# Velocity relative to E, in L [m/s]\nfloat64[3] v_eb_l\n# Angular rate relative to I, in B [rad/s]\nfloat64[3] omega_ib_b\n# Specific force, in B [m/s^2]\nfloat64[3] f_ib_b\n# True IMU biases: gyro [rad/s], accelerometer [m/s^2]\nfloat64[3] gyro_bias_b\nfloat64[3] accel_bias_b\n",
     );
     /// Dataset header: a TOML document describing the sensors.
     pub const HEADER: (&str, &str) = (
@@ -275,7 +275,9 @@ pub fn encode_truth(s: &TruthRecord) -> Vec<u8> {
         .f64s(&row_major(s.c_lb.matrix()))
         .f64s(s.v_eb_l.vector().as_slice())
         .f64s(s.omega_ib_b.vector().as_slice())
-        .f64s(s.f_ib_b.vector().as_slice());
+        .f64s(s.f_ib_b.vector().as_slice())
+        .f64s(s.gyro_bias_b.as_slice())
+        .f64s(s.accel_bias_b.as_slice());
     w.finish()
 }
 
@@ -290,6 +292,8 @@ pub fn decode_truth(data: &[u8]) -> Result<TruthRecord, CdrError> {
         v_eb_l: Vec3::from_vector(Vector3::from(r.f64s::<3>()?)),
         omega_ib_b: Vec3::from_vector(Vector3::from(r.f64s::<3>()?)),
         f_ib_b: Vec3::from_vector(Vector3::from(r.f64s::<3>()?)),
+        gyro_bias_b: Vector3::from(r.f64s::<3>()?),
+        accel_bias_b: Vector3::from(r.f64s::<3>()?),
     })
 }
 

@@ -186,6 +186,23 @@ pub struct TruthRecord {
     pub omega_ib_b: Vec3<B>,
     /// Specific force decomposed in B [m/s^2].
     pub f_ib_b: Vec3<B>,
+    /// The IMU's true gyro bias (constant plus Gauss-Markov) [rad/s], zero where unknown.
+    pub gyro_bias_b: Vector3<f64>,
+    /// The IMU's true accelerometer bias [m/s^2], zero where unknown.
+    pub accel_bias_b: Vector3<f64>,
+}
+
+impl TruthRecord {
+    /// The navigation state of this truth.
+    pub fn nav_state(&self) -> crate::strapdown::NavState {
+        crate::strapdown::NavState {
+            t: self.t,
+            c_el: self.c_el,
+            h: self.h,
+            v_eb_l: self.v_eb_l,
+            c_lb: self.c_lb,
+        }
+    }
 }
 
 impl From<&Truth> for TruthRecord {
@@ -198,11 +215,16 @@ impl From<&Truth> for TruthRecord {
             v_eb_l: t.v_eb_l,
             omega_ib_b: t.omega_ib_b,
             f_ib_b: t.f_ib_b,
+            gyro_bias_b: Vector3::zeros(),
+            accel_bias_b: Vector3::zeros(),
         }
     }
 }
 
 /// One record of a dataset.
+// Records stream by value at IMU rate; boxing the larger truth variant would allocate per
+// sample for nothing.
+#[allow(clippy::large_enum_variant)]
 #[derive(Clone, Debug, PartialEq)]
 pub enum Record {
     /// IMU output.

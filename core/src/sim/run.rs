@@ -114,10 +114,15 @@ pub fn simulate<E: std::error::Error + 'static>(
                 height_m: truth.h,
             });
         }
+        // The bias the IMU applies over this interval (its Gauss-Markov part steps after it).
+        let (gyro_bias_b, accel_bias_b) = imu.total_biases();
         let inc = imu.corrupt(&exact);
         emit(Record::Imu(ImuSample { t: t_k, inc })).map_err(SimError::Sink)?;
         summary.imu_samples += 1;
-        emit(Record::Truth(TruthRecord::from(&truth))).map_err(SimError::Sink)?;
+        let mut truth_rec = TruthRecord::from(&truth);
+        truth_rec.gyro_bias_b = gyro_bias_b;
+        truth_rec.accel_bias_b = accel_bias_b;
+        emit(Record::Truth(truth_rec)).map_err(SimError::Sink)?;
         summary.truth_records += 1;
         measure_until(&mut traj, t_k, true, &mut summary, &mut emit)?;
         if k % progress_every == 0 {

@@ -298,6 +298,7 @@ mergeable!(
         gyro_gm_tau_s: f64,
         gyro_arw_deg_per_sqrt_h: f64,
         gyro_scale_factor_ppm: [f64; 3],
+        gyro_scale_factor_sigma_ppm: f64,
         gyro_misalignment_mrad: [f64; 3],
         accel_bias_mg: [f64; 3],
         accel_bias_sigma_mg: f64,
@@ -305,6 +306,7 @@ mergeable!(
         accel_gm_tau_s: f64,
         accel_vrw_mps_per_sqrt_h: f64,
         accel_scale_factor_ppm: [f64; 3],
+        accel_scale_factor_sigma_ppm: f64,
         accel_misalignment_mrad: [f64; 3],
         description: String,
     }
@@ -789,6 +791,17 @@ fn initial_position(
 
 fn triad(imu: &Imu, gyro: bool, duration: f64) -> Result<TriadErrors, ScenarioError> {
     let _ = duration;
+    let scale_sigma = if gyro {
+        (
+            &imu.gyro_scale_factor_sigma_ppm,
+            "imu.gyro_scale_factor_sigma_ppm",
+        )
+    } else {
+        (
+            &imu.accel_scale_factor_sigma_ppm,
+            "imu.accel_scale_factor_sigma_ppm",
+        )
+    };
     let (bias, bias_sigma, gm_sigma, gm_tau, white, scale, mis, unit, white_unit, names) = if gyro {
         (
             &imu.gyro_bias_deg_per_h,
@@ -866,6 +879,9 @@ fn triad(imu: &Imu, gyro: bool, duration: f64) -> Result<TriadErrors, ScenarioEr
     }
     if let Some(m) = mis {
         e.misalignment = finite3(m, names[6])? * 1e-3;
+    }
+    if let Some(v) = scale_sigma.0 {
+        e.scale_sigma = non_negative(v, scale_sigma.1)? * 1e-6;
     }
     Ok(e)
 }

@@ -84,8 +84,10 @@ pub struct TriadErrors {
     pub gm_tau: f64,
     /// White noise density [rad/s/sqrt(Hz) = rad/sqrt(s), or m/s/sqrt(s)].
     pub white: f64,
-    /// Scale factor errors [-] (fractions, not ppm).
+    /// Scale factor errors [-] (fractions, not ppm): fixed part.
     pub scale: Vector3<f64>,
+    /// Sigma of a random constant scale factor error drawn once per run [-].
+    pub scale_sigma: f64,
     /// Misalignment: small rotation of the triad relative to B [rad].
     pub misalignment: Vector3<f64>,
 }
@@ -100,6 +102,7 @@ impl TriadErrors {
             gm_tau: 1.0,
             white: 0.0,
             scale: Vector3::zeros(),
+            scale_sigma: 0.0,
             misalignment: Vector3::zeros(),
         }
     }
@@ -137,8 +140,9 @@ impl ImuSimulator {
         let init = |e: &TriadErrors, rng: &mut ChaCha8Rng| TriadState {
             bias_const: e.bias + normal3(rng) * e.bias_sigma,
             gm: normal3(rng) * e.gm_sigma,
-            gain: Matrix3::from_diagonal(&(Vector3::repeat(1.0) + e.scale))
-                * exp_so3(&e.misalignment),
+            gain: Matrix3::from_diagonal(
+                &(Vector3::repeat(1.0) + e.scale + normal3(rng) * e.scale_sigma),
+            ) * exp_so3(&e.misalignment),
         };
         let gyro = init(&model.gyro, &mut rng);
         let accel = init(&model.accel, &mut rng);
@@ -158,6 +162,20 @@ impl ImuSimulator {
     /// The current Gauss-Markov biases (gyro, accelerometer).
     pub fn gm_biases(&self) -> (Vector3<f64>, Vector3<f64>) {
         (self.gyro.gm, self.accel.gm)
+    }
+
+    /// The total current biases, constant plus Gauss-Markov (gyro [rad/s], accel [m/s^2]).
+    pub fn total_biases(&self) -> (Vector3<f64>, Vector3<f64>) {
+        (
+            self.gyro.bias_const + self.gyro.gm,
+            self.accel.bias_const + self.accel.gm,
+        )
+    }
+
+    /// The scale factor errors this run drew (gyro, accel) [-].
+    pub fn scale_factors(&self) -> (Vector3<f64>, Vector3<f64>) {
+        let d = |g: &Matrix3<f64>| Vector3::new(g[(0, 0)], g[(1, 1)], g[(2, 2)]).add_scalar(-1.0);
+        (d(&self.gyro.gain), d(&self.accel.gain))
     }
 
     /// Measured increments from exact ones.

@@ -1,0 +1,148 @@
+//! Monte Carlo consistency (NavLab paper section 5): many seeded runs of a scenario, the
+//! run-averaged NEES of each state group at every scored epoch against the two-sided 95 %
+//! chi-square bounds, and the NIS per sensor.
+
+use super::FilterConfig;
+use super::harness::{GROUPS, HarnessError, RunResult, run};
+use crate::sim::scenario::Scenario;
+use crate::stats::averaged_chi2_bounds;
+
+/// Consistency of one state group.
+#[derive(Clone, Debug, PartialEq)]
+pub struct GroupConsistency {
+    /// Group name.
+    pub name: &'static str,
+    /// Run-averaged NEES at each epoch.
+    pub mean_nees: Vec<f64>,
+    /// Two-sided 95 % bounds of the run-averaged NEES.
+    pub bounds: (f64, f64),
+    /// Fraction of epochs inside the bounds.
+    pub inside: f64,
+    /// Fraction below the lower bound (a pessimistic filter) and above the upper (optimistic).
+    pub below: f64,
+    /// Fraction above the upper bound.
+    pub above: f64,
+}
+
+/// The Monte Carlo result.
+#[derive(Clone, Debug)]
+pub struct MonteCarlo {
+    /// Runs.
+    pub runs: usize,
+    /// Epoch times [s].
+    pub times: Vec<f64>,
+    /// Per group (only the estimated ones).
+    pub groups: Vec<GroupConsistency>,
+    /// Per sensor.
+    pub nis: Vec<SensorNis>,
+}
+
+/// NIS of one sensor over all runs.
+#[derive(Clone, Debug, PartialEq)]
+pub struct SensorNis {
+    /// Sensor name.
+    pub name: String,
+    /// Mean NIS divided by the measurement dimension (1 when consistent).
+    pub normalized: f64,
+    /// Two-sided 95 % bounds of that number.
+    pub bounds: (f64, f64),
+    /// Measurements used.
+    pub used: u64,
+    /// Measurements the gate rejected.
+    pub gated: u64,
+}
+
+/// Run `runs` seeds (`seed0`, `seed0 + 1`, ...) on `threads` threads and score them.
+pub fn monte_carlo(
+    scenario: &Scenario,
+    cfg: &FilterConfig,
+    runs: usize,
+    seed0: u64,
+    threads: usize,
+    every_s: f64,
+    progress: &(dyn Fn(usize) + Sync),
+) -> Result<MonteCarlo, HarnessError> {
+    let next = std::sync::atomic::AtomicUsize::new(0);
+    let done = std::sync::atomic::AtomicUsize::new(0);
+    let results: Vec<Result<(usize, RunResult), HarnessError>> = std::thread::scope(|sc| {
+        let handles: Vec<_> = (0..threads.max(1))
+            .map(|_| {
+                sc.spawn(|| {
+                    let mut out = Vec::new();
+                    loop {
+                        let i = next.fetch_add(1, std::sync::atomic::Ordering::SeqCst);
+                        if i >= runs {
+                            break;
+                        }
+                        out.push(
+                            run(scenario, cfg, seed0 + i as u64, true, every_s, false)
+                                .map(|r| (i, r)),
+                        );
+                        progress(done.fetch_add(1, std::sync::atomic::Ordering::SeqCst) + 1);
+                    }
+                    out
+                })
+            })
+            .collect();
+        handles
+            .into_iter()
+            .flat_map(|h| h.join().expect("worker"))
+            .collect()
+    });
+    let mut all: Vec<(usize, RunResult)> = results.into_iter().collect::<Result<_, _>>()?;
+    all.sort_by_key(|(i, _)| *i);
+    let n_epochs = all.iter().map(|(_, r)| r.epochs.len()).min().unwrap_or(0);
+    let times: Vec<f64> = all[0].1.epochs[..n_epochs].iter().map(|e| e.t).collect();
+    let mut groups = Vec::new();
+    for (g, name) in GROUPS.iter().enumerate() {
+        if all[0].1.epochs.first().is_none_or(|e| e.nees[g].is_nan()) {
+            continue;
+        }
+        let mean: Vec<f64> = (0..n_epochs)
+            .map(|k| all.iter().map(|(_, r)| r.epochs[k].nees[g]).sum::<f64>() / runs as f64)
+            .collect();
+        let bounds = averaged_chi2_bounds(3, runs, 0.05);
+        let frac = |f: &dyn Fn(f64) -> bool| {
+            mean.iter().filter(|&&m| f(m)).count() as f64 / n_epochs.max(1) as f64
+        };
+        groups.push(GroupConsistency {
+            name,
+            inside: frac(&|m| m >= bounds.0 && m <= bounds.1),
+            below: frac(&|m| m < bounds.0),
+            above: frac(&|m| m > bounds.1),
+            mean_nees: mean,
+            bounds,
+        });
+    }
+    let n_sensors = all[0].1.stats.len();
+    let nis = (0..n_sensors)
+        .map(|j| {
+            let nis_sum: f64 = all.iter().map(|(_, r)| r.stats[j].nis_sum).sum();
+            let dim: u64 = all.iter().map(|(_, r)| r.stats[j].dim_sum).sum();
+            let used: u64 = all.iter().map(|(_, r)| r.stats[j].used).sum();
+            let gated: u64 = all
+                .iter()
+                .map(|(_, r)| r.stats[j].gated_times.len() as u64)
+                .sum();
+            // The NIS sum over all used measurements is chi-square(dim): bounds of sum/dim.
+            let b = if dim > 0 {
+                averaged_chi2_bounds(1, dim as usize, 0.05)
+            } else {
+                (f64::NAN, f64::NAN)
+            };
+            SensorNis {
+                name: cfg.sensors[j].info.name.clone(),
+                normalized: nis_sum / dim.max(1) as f64,
+                bounds: b,
+                used,
+                gated,
+            }
+        })
+        .collect();
+    Ok(MonteCarlo {
+        runs,
+        times,
+        groups,
+        nis,
+    })
+}
