@@ -27,7 +27,9 @@ mod tests {
         assert!((chi2_quantile(0.95, 1) - 3.841_459).abs() < 1e-5);
         assert!((chi2_quantile(0.99, 3) - 11.344_867).abs() < 1e-5);
         assert!((chi2_quantile(0.9999, 2) - 18.420_681).abs() < 1e-5);
+        // 30 runs of a 3-dof NEES: chi2(90) quantiles 65.647 and 118.136, divided by 30.
         let (lo, hi) = averaged_chi2_bounds(3, 30, 0.05);
-        assert!(lo < 3.0 && hi > 3.0 && (hi - lo) < 1.5);
+        assert!((lo - 65.6466 / 30.0).abs() < 1e-3, "{lo}");
+        assert!((hi - 118.1359 / 30.0).abs() < 1e-3, "{hi}");
     }
 }
