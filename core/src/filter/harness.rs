@@ -96,6 +96,20 @@ pub fn run(
     every_s: f64,
     keep_events: bool,
 ) -> Result<RunResult, HarnessError> {
+    run_with(scenario, cfg, seed, None, gate, every_s, keep_events)
+}
+
+/// As [`run`], with an explicit initial error `[dp, dv, psi]` (true minus estimate, in L)
+/// instead of a drawn one.
+pub fn run_with(
+    scenario: &Scenario,
+    cfg: &FilterConfig,
+    seed: u64,
+    initial_error: Option<[Vector3<f64>; 3]>,
+    gate: bool,
+    every_s: f64,
+    keep_events: bool,
+) -> Result<RunResult, HarnessError> {
     let mut s = scenario.clone();
     s.seed = seed;
     let truth0 = TrajectorySimulator::new(s.trajectory.clone(), s.max_substep_s)
@@ -108,9 +122,13 @@ pub fn run(
         })
     };
     let i = &cfg.initial;
-    let dp = draw([i.horizontal_m, i.horizontal_m, i.vertical_m]);
-    let dv = draw([i.velocity_mps; 3]);
-    let psi = draw([i.level_rad, i.level_rad, i.heading_rad]);
+    let [dp, dv, psi] = initial_error.unwrap_or_else(|| {
+        [
+            draw([i.horizontal_m, i.horizontal_m, i.vertical_m]),
+            draw([i.velocity_mps; 3]),
+            draw([i.level_rad, i.level_rad, i.heading_rad]),
+        ]
+    });
     // Estimate = truth - error (the error state is truth minus estimate).
     let initial = perturb(&truth0, &-dp, &-dv, &-psi);
     let mut est = Estimator::new(Filter::new(initial, cfg.clone()), gate);

@@ -692,8 +692,13 @@ impl Filter {
 /// `x_true - x_est` as error-state components (`dp`, `dv`, `psi`) in the estimate's L.
 pub fn nav_error(est: &NavState, truth: &NavState) -> [Vector3<f64>; 3] {
     let c_le = est.c_el.transpose();
+    // Horizontal: the ECEF difference in the estimate's L (equal to the curvilinear error to
+    // second order); vertical: the height difference, as the filter's vertical state is a
+    // height error (a Cartesian projection would add the Earth's curvature, d^2 / 2R, at large
+    // horizontal errors).
     let dp_e: Vec3<E> = truth.position().ecef() - est.position().ecef();
-    let dp = (c_le * dp_e).into_vector();
+    let mut dp = (c_le * dp_e).into_vector();
+    dp.z = -(truth.h - est.h);
     let v_true_e: Vec3<E> = truth.c_el * truth.v_eb_l;
     let dv = (c_le * v_true_e).into_vector() - est.v_eb_l.vector();
     let c_eb_t: Rot<E, B> = truth.c_el * truth.c_lb;

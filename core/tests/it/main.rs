@@ -1,6 +1,7 @@
 //! Integration tests of aidnav-core: one binary, one module per topic.
 
 mod dataset;
+mod estimator;
 mod gade_examples;
 mod geodesy;
 mod gravity;

@@ -1,0 +1,592 @@
+//! The estimator: Monte Carlo consistency, each sensor alone, gyrocompassing, wild points,
+//! iterated updates, numerical health, bad input.
+
+use aidnav_core::filter::harness::{RunResult, run, run_with};
+use aidnav_core::filter::montecarlo::monte_carlo;
+use aidnav_core::filter::{FilterConfig, InitialSigmas};
+use aidnav_core::sim::builtin;
+use aidnav_core::sim::scenario::{Scenario, Source};
+use nalgebra::Vector3;
+
+fn parse(text: &str) -> Scenario {
+    Scenario::parse(
+        Source {
+            file: "test.toml",
+            text,
+        },
+        &builtin::sensor_spec,
+    )
+    .unwrap_or_else(|e| panic!("{e}"))
+}
+
+fn sigmas() -> InitialSigmas {
+    InitialSigmas {
+        horizontal_m: 2.0,
+        vertical_m: 0.5,
+        velocity_mps: 0.05,
+        level_rad: 0.5f64.to_radians(),
+        heading_rad: 2f64.to_radians(),
+    }
+}
+
+mod consistency {
+    use super::*;
+
+    fn check(name: &str) {
+        let s = builtin::load(name).unwrap().unwrap();
+        let cfg = FilterConfig::matching(&s, sigmas());
+        let mc = monte_carlo(&s, &cfg, 30, 1, 2, 5.0, &|_| {}).unwrap();
+        println!("{name}: {} runs, {} epochs", mc.runs, mc.times.len());
+        for g in &mc.groups {
+            println!(
+                "  {:<11} NEES bounds [{:.2}, {:.2}]: inside {:.1} %, below {:.1} %, above {:.1} %",
+                g.name,
+                g.bounds.0,
+                g.bounds.1,
+                g.inside * 100.0,
+                g.below * 100.0,
+                g.above * 100.0
+            );
+        }
+        for n in &mc.nis {
+            println!(
+                "  NIS {:<8} {:.4} (bounds {:.4}..{:.4}), {} used, {} gated",
+                n.name, n.normalized, n.bounds.0, n.bounds.1, n.used, n.gated
+            );
+            assert!(
+                (n.normalized - 1.0).abs() < 0.05,
+                "{name}: NIS of {} is {}",
+                n.name,
+                n.normalized
+            );
+        }
+        for group in ["position", "velocity", "attitude"] {
+            let g = mc.groups.iter().find(|g| g.name == group).unwrap();
+            assert!(
+                g.inside >= 0.9,
+                "{name}: {group} NEES inside the bounds for only {:.1} % of epochs",
+                g.inside * 100.0
+            );
+        }
+    }
+
+    #[test]
+    fn auv_survey_monte_carlo_is_consistent() {
+        check("auv-survey");
+    }
+
+    #[test]
+    fn north_pole_monte_carlo_is_consistent() {
+        check("north-pole");
+    }
+}
+
+/// A 300 s mission at 63 N: 1.5 m/s north, a 90-degree turn, tactical MEMS IMU, with `sensor`
+/// (a `[[sensor]]` table) as the only aiding.
+fn alone(sensor: &str, moving: bool) -> Scenario {
+    let (v, segments) = if moving {
+        (
+            "[1.5, 0.0, 0.0]",
+            "[[segment]]\nduration_s = 100.0\n[[segment]]\nduration_s = 30.0\nomega_lb_b_deg_s = [0.0, 0.0, 3.0]\n[[segment]]\nduration_s = 170.0\n",
+        )
+    } else {
+        ("[0.0, 0.0, 0.0]", "")
+    };
+    parse(&format!(
+        "seed = 21\nduration_s = 300.0\n[initial]\nlat_deg = 63.0\nlon_deg = 10.0\nh_m = -30.0\nroll_deg = 0.0\npitch_deg = 0.0\nheading_deg = 0.0\nv_n_mps = {v}\n{segments}[imu]\nspec = \"tactical-mems-imu\"\n{sensor}"
+    ))
+}
+
+/// Fraction of component errors (position, velocity, attitude) within 3 sigma over the run.
+fn within_3_sigma(r: &RunResult) -> f64 {
+    let mut n = 0;
+    let mut inside = 0;
+    for e in &r.epochs {
+        for g in 0..3 {
+            for k in 0..3 {
+                n += 1;
+                if e.error[g][k].abs() <= 3.0 * e.sigma[g][k] {
+                    inside += 1;
+                }
+            }
+        }
+    }
+    inside as f64 / n as f64
+}
+
+/// Three transponders 150-250 m around the start, ranged in turn at 1 Hz.
+const LBL: &str = "[[sensor]]\nname = \"t1\"\nkind = \"range\"\nsigma_m = 0.3\ntransponder = { lat_deg = 63.002, lon_deg = 10.004, h_m = -80.0 }\ntiming = { rate_hz = 1.0 }\n[[sensor]]\nname = \"t2\"\nkind = \"range\"\nsigma_m = 0.3\ntransponder = { lat_deg = 62.999, lon_deg = 10.003, h_m = -70.0 }\ntiming = { rate_hz = 1.0, start_s = 0.33 }\n[[sensor]]\nname = \"t3\"\nkind = \"range\"\nsigma_m = 0.3\ntransponder = { lat_deg = 63.001, lon_deg = 9.996, h_m = -90.0 }\ntiming = { rate_hz = 1.0, start_s = 0.66 }\n";
+
+mod each_sensor_alone {
+    use super::*;
+
+    fn go(sensor: &str, moving: bool) -> RunResult {
+        let s = alone(sensor, moving);
+        let cfg = FilterConfig::matching(&s, sigmas());
+        let r = run(&s, &cfg, 5, true, 1.0, false).unwrap();
+        let f = within_3_sigma(&r);
+        let last = r.epochs.last().unwrap();
+        println!(
+            "{}: {:.2} % of errors within 3 sigma; final sigma pos {:.3?} vel {:.4?} att(deg) {:.4?}",
+            sensor.lines().nth(2).unwrap_or(""),
+            f * 100.0,
+            last.sigma[0].as_slice(),
+            last.sigma[1].as_slice(),
+            last.sigma[2].map(f64::to_degrees).as_slice()
+        );
+        assert!(f >= 0.98, "only {:.2} % within 3 sigma", f * 100.0);
+        r
+    }
+
+    #[test]
+    fn position_fix_brings_horizontal_sigma_to_about_the_fix_sigma() {
+        let r = go(
+            "[[sensor]]\nname = \"gnss\"\nkind = \"position\"\nsigma_m = 1.5\nheight_sigma_m = 3.0\ntiming = { rate_hz = 1.0 }\n",
+            true,
+        );
+        let s = r.epochs.last().unwrap().sigma[0];
+        // Hundreds of fixes averaged through the IMU: below one fix sigma, not far below.
+        assert!(s.x < 1.5 && s.y < 1.5 && s.x > 0.15 && s.y > 0.15, "{s:?}");
+        assert!(s.z < 3.0);
+        // After the very first fix: horizontal sigma = (1/2^2 + 1/1.5^2)^-1/2 = 1.2 m.
+        let first = &r.epochs[1];
+        assert!(
+            (first.sigma[0].x - 1.2).abs() < 0.05,
+            "{}",
+            first.sigma[0].x
+        );
+    }
+
+    #[test]
+    fn depth_sensor_fixes_the_vertical_only() {
+        let r = go(
+            "[[sensor]]\nname = \"depth\"\nkind = \"depth\"\nsigma_m = 0.05\ntiming = { rate_hz = 1.0 }\n",
+            true,
+        );
+        let s = r.epochs.last().unwrap().sigma[0];
+        assert!(s.z < 0.05, "vertical {}", s.z);
+        assert!(
+            s.x > 2.0 && s.y > 2.0,
+            "horizontal is not observable: {s:?}"
+        );
+    }
+
+    #[test]
+    fn height_sensor_fixes_the_vertical_only() {
+        let r = go(
+            "[[sensor]]\nname = \"baro\"\nkind = \"height\"\nsigma_m = 0.3\ntiming = { rate_hz = 1.0 }\n",
+            true,
+        );
+        let s = r.epochs.last().unwrap().sigma[0];
+        assert!(s.z < 0.3, "vertical {}", s.z);
+    }
+
+    #[test]
+    fn dvl_brings_along_track_velocity_sigma_below_its_own() {
+        let r = go(
+            "[[sensor]]\nname = \"dvl\"\nkind = \"dvl\"\nsigma_mps = 0.01\nlever_arm_b_m = [0.5, 0.0, 0.3]\ntiming = { rate_hz = 5.0 }\n",
+            true,
+        );
+        let last = r.epochs.last().unwrap();
+        // After the turn the vehicle heads east (L's y, wander 0): the DVL gives the body-frame
+        // velocity, so the along-track sigma falls below the DVL's, while the cross-track sigma
+        // is the heading sigma times the speed (1.5 m/s), as the DVL cannot see heading.
+        let (along, cross) = (last.sigma[1].y, last.sigma[1].x);
+        let expected_cross = last.heading_sigma * 1.5;
+        println!(
+            "along-track {along:.4} m/s, cross-track {cross:.4} m/s, heading sigma x speed {expected_cross:.4} m/s"
+        );
+        assert!(along < 0.01, "along-track sigma {along}");
+        assert!(
+            (cross / expected_cross - 1.0).abs() < 0.2,
+            "cross-track {cross} vs {expected_cross}"
+        );
+    }
+
+    #[test]
+    fn compass_brings_heading_sigma_to_its_own() {
+        let r = go(
+            "[[sensor]]\nname = \"compass\"\nkind = \"heading\"\nsigma_deg = 1.0\ntiming = { rate_hz = 1.0 }\n",
+            true,
+        );
+        let h = r.epochs.last().unwrap().heading_sigma.to_degrees();
+        assert!(h < 1.0 && h > 0.02, "heading sigma {h} deg");
+    }
+
+    #[test]
+    fn zupt_stops_velocity_error_and_levels() {
+        let r = go(
+            "[[sensor]]\nname = \"zupt\"\nkind = \"zupt\"\nsigma_mps = 0.001\ntiming = { rate_hz = 1.0 }\n",
+            false,
+        );
+        let last = r.epochs.last().unwrap();
+        assert!(
+            last.sigma[1].x < 0.002 && last.sigma[1].z < 0.002,
+            "{:?}",
+            last.sigma[1]
+        );
+        // Levelling: roll/pitch sigma far below the initial 0.5 deg.
+        assert!(
+            last.sigma[2].x.to_degrees() < 0.05 && last.sigma[2].y.to_degrees() < 0.05,
+            "{:?}",
+            last.sigma[2]
+        );
+    }
+
+    /// Range aiding from an LBL array of three transponders, interrogated in turn. (With a
+    /// single transponder the EKF is not consistent: the tangential error is unobservable, and
+    /// linearising at the drifting estimate gives it false information; see the README.)
+    #[test]
+    fn ranges_to_an_lbl_array_bring_position_sigma_below_the_range_sigma() {
+        let r = go(LBL, true);
+        let last = r.epochs.last().unwrap().sigma[0];
+        assert!(last.x < 0.3 && last.y < 0.3 && last.z < 0.6, "{last:?}");
+    }
+}
+
+#[test]
+fn gyrocompassing_finds_north_within_ten_minutes() {
+    // At rest at 45 N with ZUPTs, navigation-grade IMU, initial heading sigma 30 deg and a true
+    // initial heading error of 25 deg.
+    let s = parse(
+        "seed = 45\nduration_s = 900.0\n[initial]\nlat_deg = 45.0\nlon_deg = 7.0\nh_m = 200.0\nroll_deg = 1.0\npitch_deg = 2.0\nheading_deg = 123.0\nv_n_mps = [0.0, 0.0, 0.0]\n[imu]\nspec = \"nav-grade-imu\"\n[[sensor]]\nname = \"zupt\"\nspec = \"zupt\"\n",
+    );
+    let init = InitialSigmas {
+        heading_rad: 30f64.to_radians(),
+        ..sigmas()
+    };
+    let cfg = FilterConfig::matching(&s, init);
+    let err = [
+        Vector3::zeros(),
+        Vector3::zeros(),
+        Vector3::new(0.002, -0.003, 25f64.to_radians()),
+    ];
+    let r = run_with(&s, &cfg, 45, Some(err), true, 10.0, false).unwrap();
+    let at = |t: f64| r.epochs.iter().find(|e| e.t >= t - 1e-6).unwrap();
+    for t in [0.0, 60.0, 120.0, 300.0, 600.0, 900.0] {
+        let e = at(t);
+        println!(
+            "t {t:>5}: heading error {:>9.4} deg, sigma {:>8.4} deg",
+            e.error[2].z.to_degrees(),
+            e.heading_sigma.to_degrees()
+        );
+    }
+    let ten = at(600.0);
+    assert!(
+        ten.heading_sigma.to_degrees() < 0.1,
+        "heading sigma {} deg at 10 min",
+        ten.heading_sigma.to_degrees()
+    );
+    for e in r.epochs.iter().filter(|e| e.t >= 600.0) {
+        assert!(
+            e.error[2].z.abs() < 3.0 * e.heading_sigma,
+            "t {}: heading error {} deg, sigma {} deg",
+            e.t,
+            e.error[2].z.to_degrees(),
+            e.heading_sigma.to_degrees()
+        );
+    }
+}
+
+mod wild_points {
+    use super::*;
+
+    /// USBL-like fixes (2.4 m, every 2 s) as the only aiding of a tactical IMU, and a 41 m
+    /// outlier at t = 200 s (the paper's Figure 6 numbers).
+    fn scenario() -> Scenario {
+        alone(
+            "[[sensor]]\nname = \"usbl\"\nkind = \"position\"\nsigma_m = 2.4\nwild_points = [{ t_s = 200.0, north_m = 29.0, east_m = 29.0 }]\ntiming = { rate_hz = 0.5 }\n",
+            true,
+        )
+    }
+
+    fn horizontal_error(r: &RunResult, t: f64) -> f64 {
+        let e = r.epochs.iter().find(|e| e.t >= t - 1e-6).unwrap();
+        e.error[0].x.hypot(e.error[0].y)
+    }
+
+    #[test]
+    fn a_41_m_outlier_is_rejected_by_default_and_moves_the_filter_without_gating() {
+        let s = scenario();
+        let cfg = FilterConfig::matching(&s, sigmas());
+        let gated = run(&s, &cfg, 8, true, 1.0, false).unwrap();
+        let open = run(&s, &cfg, 8, false, 1.0, false).unwrap();
+        assert_eq!(
+            gated.stats[0].gated_times,
+            vec![200.0],
+            "the outlier, and only it, is rejected"
+        );
+        assert!(open.stats[0].gated_times.is_empty());
+        let (before, after_g, after_o) = (
+            horizontal_error(&gated, 199.0),
+            horizontal_error(&gated, 201.0),
+            horizontal_error(&open, 201.0),
+        );
+        let sigma = gated
+            .epochs
+            .iter()
+            .find(|e| e.t >= 201.0 - 1e-6)
+            .unwrap()
+            .sigma[0]
+            .x;
+        println!(
+            "horizontal error before {before:.2} m; after the outlier: gated {after_g:.2} m (sigma {sigma:.2} m), without gating {after_o:.2} m"
+        );
+        assert!(
+            after_g < 3.0 * sigma * std::f64::consts::SQRT_2,
+            "gated filter stays put: {after_g} m"
+        );
+        assert!(
+            after_o > 3.0 * after_g.max(1.0),
+            "without gating the filter jumps: {after_o} m"
+        );
+    }
+}
+
+#[test]
+fn iterated_updates_beat_a_single_update_for_range_from_a_large_error() {
+    // At rest, three transponders 150-250 m away, initial horizontal error (120, -90) m with a
+    // 150 m sigma: the range equations are far from linear at the prior.
+    let s = alone(
+        "[[sensor]]\nname = \"t1\"\nkind = \"range\"\nsigma_m = 0.5\ntransponder = { lat_deg = 63.0015, lon_deg = 10.0, h_m = -80.0 }\ntiming = { times_s = [1.0, 2.0, 3.0] }\n[[sensor]]\nname = \"t2\"\nkind = \"range\"\nsigma_m = 0.5\ntransponder = { lat_deg = 62.999, lon_deg = 10.004, h_m = -80.0 }\ntiming = { times_s = [1.0, 2.0, 3.0] }\n[[sensor]]\nname = \"t3\"\nkind = \"range\"\nsigma_m = 0.5\ntransponder = { lat_deg = 62.9992, lon_deg = 9.9965, h_m = -60.0 }\ntiming = { times_s = [1.0, 2.0, 3.0] }\n",
+        false,
+    );
+    let init = InitialSigmas {
+        horizontal_m: 150.0,
+        vertical_m: 1.0,
+        ..sigmas()
+    };
+    let err = [
+        Vector3::new(120.0, -90.0, 0.0),
+        Vector3::zeros(),
+        Vector3::zeros(),
+    ];
+    let mut results = Vec::new();
+    for iterations in [1, 2, 5, 10] {
+        let mut cfg = FilterConfig::matching(&s, init);
+        cfg.iterations = iterations;
+        cfg.gate_probability = None;
+        let r = run_with(&s, &cfg, 3, Some(err), false, 1.0, false).unwrap();
+        let at = |t: f64| {
+            let e = r.epochs.iter().find(|e| e.t >= t - 1e-6).unwrap();
+            e.error[0].x.hypot(e.error[0].y)
+        };
+        // Epoch t is scored before the ranges of time t: 2 s is after the first three ranges.
+        println!(
+            "iterations {iterations:>2}: horizontal error after the first ranges {:8.3} m, after all nine {:8.3} m",
+            at(2.0),
+            at(4.0)
+        );
+        results.push((at(2.0), at(4.0)));
+    }
+    // Measured: 5.78 m -> 5.54 m after the first three ranges, 0.249 m -> 0.204 m after nine
+    // (each range is its own scalar update, so relinearising helps less than in a joint
+    // update). Iterations must reduce both.
+    let (single, iterated) = (results[0], results[3]);
+    assert!(
+        iterated.0 < 0.97 * single.0,
+        "first ranges: {single:?} vs {iterated:?}"
+    );
+    assert!(
+        iterated.1 < 0.9 * single.1,
+        "all nine: {single:?} vs {iterated:?}"
+    );
+}
+
+#[test]
+fn a_24_hour_mission_keeps_the_covariance_and_attitude_healthy() {
+    let s = parse(
+        "seed = 24\nduration_s = 86400.0\nmax_substep_s = 0.05\n[initial]\nlat_deg = 70.0\nlon_deg = 179.0\nh_m = -100.0\nroll_deg = 0.0\npitch_deg = 0.0\nheading_deg = 80.0\nv_n_mps = [0.3, 1.8, 0.0]\n[[segment]]\nduration_s = 43200.0\n[[segment]]\nduration_s = 120.0\nomega_lb_b_deg_s = [0.0, 0.0, 1.5]\n[imu]\nspec = \"nav-grade-imu\"\nrate_hz = 10.0\n[[sensor]]\nname = \"dvl\"\nspec = \"dvl-600khz\"\n[[sensor]]\nname = \"depth\"\nspec = \"pressure-depth\"\ntiming = { rate_hz = 0.2 }\n[[sensor]]\nname = \"usbl\"\nspec = \"usbl\"\ntiming = { rate_hz = 0.01 }\n",
+    );
+    let cfg = FilterConfig::matching(&s, sigmas());
+    let r = run(&s, &cfg, 24, true, 600.0, false).unwrap();
+    let (asym, min_eig) = r.covariance_health;
+    println!(
+        "24 h: |P - P^T| max {asym:e}, smallest eigenvalue {min_eig:e}, orthonormality {:e}, {:.2} % within 3 sigma",
+        r.orthonormality,
+        within_3_sigma(&r) * 100.0
+    );
+    assert!(asym < 1e-15, "asymmetry {asym}");
+    assert!(min_eig > 0.0, "smallest eigenvalue {min_eig}");
+    assert!(
+        r.orthonormality < 1e-12,
+        "orthonormality {}",
+        r.orthonormality
+    );
+    assert!(within_3_sigma(&r) >= 0.98);
+}
+
+/// Every measurement model's Jacobian against finite differences of its prediction through
+/// the filter's own correction (`Filter::corrected`), at a tilted, turning, moving state.
+#[test]
+fn measurement_jacobians_match_finite_differences() {
+    use aidnav_core::dataset::records::MeasValue;
+    use aidnav_core::filter::Filter;
+    use aidnav_core::filter::models::prepare;
+    use aidnav_core::frames::Vec3;
+    use aidnav_core::rotation::Euler;
+    use aidnav_core::strapdown::{ImuIncrement, NavState};
+    use nalgebra::DVector;
+    let s = alone(
+        "[[sensor]]\nname = \"fix\"\nkind = \"position\"\nsigma_m = 1.0\nheight_sigma_m = 1.0\nlever_arm_b_m = [1.0, -0.5, 2.0]\ntiming = { rate_hz = 1.0 }\n\
+         [[sensor]]\nname = \"depth\"\nkind = \"depth\"\nsigma_m = 0.1\nbias_m = 0.3\nlever_arm_b_m = [1.0, 0.5, -2.0]\ntiming = { rate_hz = 1.0 }\n\
+         [[sensor]]\nname = \"baro\"\nkind = \"height\"\nsigma_m = 0.1\nbias_m = 0.3\nlever_arm_b_m = [-1.0, 0.5, 2.0]\ntiming = { rate_hz = 1.0 }\n\
+         [[sensor]]\nname = \"dvl\"\nkind = \"dvl\"\nsigma_mps = 0.01\nscale_factor_ppm = 3000.0\nbias_mps = [0.01, 0.0, 0.0]\nlever_arm_b_m = [0.5, 0.2, 0.3]\ntiming = { rate_hz = 1.0 }\n\
+         [[sensor]]\nname = \"compass\"\nkind = \"heading\"\nsigma_deg = 1.0\nbias_deg = 2.0\ntiming = { rate_hz = 1.0 }\n\
+         [[sensor]]\nname = \"zupt\"\nkind = \"zupt\"\nsigma_mps = 0.01\ntiming = { rate_hz = 1.0 }\n\
+         [[sensor]]\nname = \"lbl\"\nkind = \"range\"\nsigma_m = 0.3\nbias_m = 0.2\nlever_arm_b_m = [0.3, 0.4, 1.5]\ntransponder = { lat_deg = 63.002, lon_deg = 10.004, h_m = -80.0 }\ntiming = { rate_hz = 1.0 }\n",
+        true,
+    );
+    let cfg = FilterConfig::matching(&s, sigmas());
+    let nav = NavState::new(
+        0.0,
+        s.trajectory.position,
+        Vec3::new(1.2, -0.7, 0.1),
+        Euler::from_deg(5.0, -8.0, 130.0),
+        0.4,
+    );
+    let mut f = Filter::new(nav, cfg);
+    // One step so that the filter has a turn rate (DVL lever arm term).
+    f.propagate(&ImuIncrement {
+        dtheta_ib_b: Vec3::new(0.0, 0.0, 0.001),
+        dv_ib_b: Vec3::new(0.0, 0.0, -0.0981),
+        dt: 0.01,
+    })
+    .unwrap();
+    let n = f.layout().n;
+    let values = [
+        MeasValue::Position {
+            n_e: f.nav().position().n_eb_e.into_vector(),
+            h: 0.0,
+            sigma_horizontal_m: 1.0,
+            sigma_height_m: Some(1.0),
+        },
+        MeasValue::Depth {
+            depth_m: 30.0,
+            sigma_m: 0.1,
+        },
+        MeasValue::Height {
+            h_m: -30.0,
+            sigma_m: 0.1,
+        },
+        MeasValue::Dvl {
+            v_b: Vector3::new(1.0, 0.0, 0.0),
+            sigma_mps: 0.01,
+        },
+        MeasValue::Heading {
+            heading_rad: 2.0,
+            sigma_rad: 0.01,
+        },
+        MeasValue::Zupt { sigma_mps: 0.01 },
+        MeasValue::Range {
+            range_m: 300.0,
+            sigma_m: 0.3,
+        },
+    ];
+    for (i, v) in values.iter().enumerate() {
+        let p = prepare(&f, i, v).unwrap();
+        let nav = *f.nav();
+        let est = f.estimates().clone();
+        let (_, h) = (p.model)(&nav, &est);
+        for j in 0..n {
+            let eps = if j < 3 { 1e-2 } else { 1e-4 };
+            let mut dx = DVector::zeros(n);
+            dx[j] = eps;
+            let (np, ep) = f.corrected(&nav, &est, &dx);
+            let (zp, _) = (p.model)(&np, &ep);
+            dx[j] = -eps;
+            let (nm, em) = f.corrected(&nav, &est, &dx);
+            let (zm, _) = (p.model)(&nm, &em);
+            for r in 0..zp.len() {
+                let numeric = (zp[r] - zm[r]) / (2.0 * eps);
+                // ECEF rounding (~1e-9 m) over 2 eps sets the floor of the numeric derivative;
+                // the DVL model leaves out the attitude dependence of the Earth-rate part of
+                // its lever-arm velocity, omega_ie |l| ~ 4e-5 m/s per rad.
+                let tol = 5e-5 + 1e-4 * numeric.abs().max(h[(r, j)].abs());
+                assert!(
+                    (numeric - h[(r, j)]).abs() < tol,
+                    "sensor {i} ({:?}) row {r} state {j}: analytic {} numeric {numeric}",
+                    v.kind(),
+                    h[(r, j)]
+                );
+            }
+        }
+    }
+}
+
+/// Bad measurements are refused with a counted reason, never reach the filter, never stop
+/// the run.
+#[test]
+fn bad_measurements_are_refused_and_counted() {
+    use aidnav_core::dataset::records::{ImuSample, MeasValue, Measurement, Record};
+    use aidnav_core::filter::Filter;
+    use aidnav_core::filter::estimator::Estimator;
+    use aidnav_core::filter::models::Refusal;
+    use aidnav_core::frames::Vec3;
+    use aidnav_core::sim::trajectory::TrajectorySimulator;
+    let mut s = alone(
+        "[[sensor]]\nname = \"depth\"\nkind = \"depth\"\nsigma_m = 0.05\ntiming = { rate_hz = 1.0 }\n\
+         [[sensor]]\nname = \"lbl\"\nkind = \"range\"\nsigma_m = 0.3\ntransponder = { lat_deg = 63.002, lon_deg = 10.004, h_m = -80.0 }\ntiming = { rate_hz = 1.0 }\n",
+        false,
+    );
+    // The filter knows the range sensor but not its transponder ("unknown transponder").
+    let mut cfg = FilterConfig::matching(&s, sigmas());
+    cfg.sensors[1].info.transponder_e = None;
+    s.sensors.truncate(2);
+    let mut sim = TrajectorySimulator::new(s.trajectory.clone(), 1e-3);
+    let start = sim.truth().nav_state();
+    let mut est = Estimator::new(Filter::new(start, cfg), true);
+    let depth = |t: f64, d: f64, sigma: f64| Record::Measurement(Measurement { sensor: 0, t, value: MeasValue::Depth { depth_m: d, sigma_m: sigma } });
+    let good_depth = 30.0;
+    // Before the first IMU sample: t < start.
+    est.feed(&Record::Measurement(Measurement { sensor: 0, t: -1.0, value: MeasValue::Depth { depth_m: good_depth, sigma_m: 0.05 } })).unwrap();
+    for k in 1..=200 {
+        let t = k as f64 * 0.01;
+        let inc = sim.imu_interval(t);
+        est.feed(&Record::Imu(ImuSample { t, inc })).unwrap();
+        if k == 50 {
+            est.feed(&depth(t, good_depth, 0.05)).unwrap();
+            est.feed(&depth(t, good_depth, 0.05)).unwrap(); // duplicate time
+            est.feed(&depth(t - 0.1, good_depth, 0.05)).unwrap(); // goes back in time
+        }
+        if k == 60 {
+            est.feed(&depth(t, f64::NAN, 0.05)).unwrap();
+        }
+        if k == 70 {
+            est.feed(&depth(t, good_depth, 0.0)).unwrap();
+        }
+        if k == 80 {
+            est.feed(&depth(t, good_depth, -1.0)).unwrap();
+        }
+        if k == 90 {
+            est.feed(&depth(t, 1e12, 0.05)).unwrap();
+        }
+        if k == 100 {
+            est.feed(&Record::Measurement(Measurement { sensor: 1, t, value: MeasValue::Range { range_m: 300.0, sigma_m: 0.3 } })).unwrap();
+        }
+        if k == 110 {
+            est.feed(&depth(t, f64::INFINITY, 0.05)).unwrap();
+            // A second IMU sample at the same time is refused too.
+            est.feed(&Record::Imu(ImuSample { t, inc: aidnav_core::strapdown::ImuIncrement { dtheta_ib_b: Vec3::zeros(), dv_ib_b: Vec3::zeros(), dt: 0.01 } })).unwrap();
+        }
+        if k == 150 {
+            est.feed(&depth(t, good_depth, 0.05)).unwrap();
+        }
+    }
+    let d = &est.stats[0];
+    let count = |r: Refusal| *d.refused.get(&r).unwrap_or(&0);
+    println!("depth: used {}, refused {:?}; range refused {:?}; IMU refused {}", d.used, d.refused, est.stats[1].refused, est.imu_refused);
+    assert_eq!(d.used, 2, "the two good depths are used");
+    assert_eq!(count(Refusal::BeforeImu), 1);
+    assert_eq!(count(Refusal::NotMonotonic), 2);
+    assert_eq!(count(Refusal::NotFinite), 2);
+    assert_eq!(count(Refusal::BadSigma), 2);
+    assert_eq!(count(Refusal::Absurd), 1);
+    assert_eq!(*est.stats[1].refused.get(&Refusal::UnknownTransponder).unwrap(), 1);
+    assert_eq!(est.imu_refused, 1);
+    assert_eq!(est.imu_samples, 200);
+    // The filter is still healthy.
+    let (asym, eig) = est.filter().covariance_health();
+    assert!(asym == 0.0 && eig > 0.0);
+    assert!(est.filter().nav().position().h.is_finite());
+}
