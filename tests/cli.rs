@@ -204,3 +204,214 @@ mod simulate {
         assert_eq!(std::fs::read(out_dir.join("dataset.mcap")).unwrap(), before);
     }
 }
+
+mod estimate {
+    use super::aidnav;
+
+    fn simulated(dir: &std::path::Path, name: &str, seconds: &str) -> std::path::PathBuf {
+        let out = aidnav(&[
+            "simulate",
+            name,
+            "-o",
+            dir.to_str().unwrap(),
+            "--duration-s",
+            seconds,
+        ]);
+        assert!(
+            out.status.success(),
+            "{}",
+            String::from_utf8_lossy(&out.stderr)
+        );
+        dir.join("dataset.mcap")
+    }
+
+    #[test]
+    fn writes_filter_csv_and_summary() {
+        let dir = tempfile::tempdir().unwrap();
+        let data = simulated(dir.path(), "auv-survey", "60");
+        let out = aidnav(&[
+            "estimate",
+            data.to_str().unwrap(),
+            "-o",
+            dir.path().to_str().unwrap(),
+        ]);
+        let stdout = String::from_utf8(out.stdout).unwrap();
+        assert!(
+            out.status.success(),
+            "{}",
+            String::from_utf8_lossy(&out.stderr)
+        );
+        let csv = std::fs::read_to_string(dir.path().join("filter.csv")).unwrap();
+        let header = csv.lines().next().unwrap();
+        assert!(header.starts_with(
+            "t,lat_deg,lon_deg,h,v_n,v_e,v_d,roll_deg,pitch_deg,heading_deg,sigma_n,sigma_e,sigma_d,sigma_v_n,sigma_v_e,sigma_v_d,sigma_roll_deg,sigma_pitch_deg,sigma_heading_deg,gyro_bias_x_deg_per_h"
+        ), "{header}");
+        assert!(header.contains("sigma_accel_scale_factor_z_ppm"));
+        // 10 Hz for 60 s, plus t = 0.
+        assert_eq!(csv.lines().count(), 1 + 601);
+        let cols = header.split(',').count();
+        assert!(csv.lines().skip(1).all(|l| l.split(',').count() == cols));
+        let summary = std::fs::read_to_string(dir.path().join("summary.txt")).unwrap();
+        assert_eq!(
+            summary,
+            stdout
+                .lines()
+                .take_while(|l| !l.starts_with("wrote"))
+                .map(|l| format!("{l}\n"))
+                .collect::<String>()
+        );
+        for s in ["usbl", "dvl", "depth", "compass", "NIS/dim"] {
+            assert!(summary.contains(s), "{summary}");
+        }
+    }
+
+    #[test]
+    fn a_cut_off_dataset_is_estimated_up_to_the_cut_with_a_warning() {
+        let dir = tempfile::tempdir().unwrap();
+        let data = simulated(dir.path(), "auv-survey", "120");
+        let bytes = std::fs::read(&data).unwrap();
+        std::fs::write(&data, &bytes[..bytes.len() / 2]).unwrap();
+        let out = aidnav(&[
+            "estimate",
+            data.to_str().unwrap(),
+            "-o",
+            dir.path().to_str().unwrap(),
+        ]);
+        assert!(
+            out.status.success(),
+            "{}",
+            String::from_utf8_lossy(&out.stderr)
+        );
+        let err = String::from_utf8(out.stderr).unwrap();
+        assert!(
+            err.contains("warning") && err.contains("cut off after"),
+            "{err}"
+        );
+        let rows = std::fs::read_to_string(dir.path().join("filter.csv"))
+            .unwrap()
+            .lines()
+            .count();
+        assert!(rows > 100 && rows < 1202, "{rows}");
+    }
+
+    #[test]
+    fn a_dataset_without_imu_data_is_an_error() {
+        use aidnav_core::dataset::records::{MeasValue, Measurement, Record};
+        use aidnav_core::dataset::{DatasetHeader, DatasetWriter};
+        let dir = tempfile::tempdir().unwrap();
+        let s = aidnav_core::sim::builtin::load("auv-survey")
+            .unwrap()
+            .unwrap();
+        let header = DatasetHeader {
+            imu_rate_hz: 100.0,
+            sensors: s.sensors.iter().map(|x| x.info.clone()).collect(),
+            scenario_toml: Some(
+                aidnav_core::sim::builtin::scenario("auv-survey")
+                    .unwrap()
+                    .1
+                    .to_owned(),
+            ),
+        };
+        let path = dir.path().join("noimu.mcap");
+        let mut w = DatasetWriter::new(
+            std::io::BufWriter::new(std::fs::File::create(&path).unwrap()),
+            &header,
+        )
+        .unwrap();
+        w.write(&Record::Measurement(Measurement {
+            sensor: 2,
+            t: 1.0,
+            value: MeasValue::Depth {
+                depth_m: 50.0,
+                sigma_m: 0.1,
+            },
+        }))
+        .unwrap();
+        w.finish().unwrap();
+        let out = aidnav(&[
+            "estimate",
+            path.to_str().unwrap(),
+            "-o",
+            dir.path().to_str().unwrap(),
+        ]);
+        assert_eq!(out.status.code(), Some(2));
+        let err = String::from_utf8(out.stderr).unwrap();
+        assert!(err.contains("has no IMU data"), "{err}");
+        assert!(!dir.path().join("filter.csv").exists());
+    }
+
+    #[test]
+    fn bad_estimator_settings_name_file_line_and_key() {
+        let dir = tempfile::tempdir().unwrap();
+        let data = simulated(dir.path(), "auv-survey", "5");
+        let cfg = dir.path().join("est.toml");
+        std::fs::write(
+            &cfg,
+            "[estimator]\ninitial_horizontal_sigma_m = 1.0\niterations = 0\n",
+        )
+        .unwrap();
+        let out = aidnav(&[
+            "estimate",
+            data.to_str().unwrap(),
+            "-c",
+            cfg.to_str().unwrap(),
+            "-o",
+            dir.path().to_str().unwrap(),
+        ]);
+        assert_eq!(out.status.code(), Some(2));
+        let err = String::from_utf8(out.stderr).unwrap();
+        assert!(
+            err.contains("est.toml:3: `estimator.iterations`: must be in 1..=50"),
+            "{err}"
+        );
+        std::fs::write(&cfg, "[estimator.sensors.sonar]\nsigma = 1.0\n").unwrap();
+        let out = aidnav(&[
+            "estimate",
+            data.to_str().unwrap(),
+            "-c",
+            cfg.to_str().unwrap(),
+            "-o",
+            dir.path().to_str().unwrap(),
+        ]);
+        let err = String::from_utf8(out.stderr).unwrap();
+        assert!(err.contains("no sensor named `sonar`"), "{err}");
+    }
+}
+
+mod montecarlo {
+    use super::aidnav;
+
+    #[test]
+    fn reports_nees_bounds_and_nis() {
+        let dir = tempfile::tempdir().unwrap();
+        let out = aidnav(&[
+            "montecarlo",
+            "stationary-alignment",
+            "--runs",
+            "4",
+            "--every-s",
+            "30",
+            "-o",
+            dir.path().to_str().unwrap(),
+        ]);
+        let text = String::from_utf8(out.stdout).unwrap();
+        assert!(
+            out.status.success(),
+            "{}",
+            String::from_utf8_lossy(&out.stderr)
+        );
+        for s in [
+            "position",
+            "velocity",
+            "attitude",
+            "NIS per sensor",
+            "zupt",
+            "verdict",
+        ] {
+            assert!(text.contains(s), "{s} missing from\n{text}");
+        }
+        let csv = std::fs::read_to_string(dir.path().join("montecarlo.csv")).unwrap();
+        assert!(csv.starts_with("t,nees_position,nees_velocity,nees_attitude"));
+        assert_eq!(csv.lines().count(), 1 + 31);
+    }
+}

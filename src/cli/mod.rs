@@ -5,6 +5,9 @@ use std::process::ExitCode;
 
 use clap::{Parser, Subcommand};
 
+mod estimate;
+mod montecarlo;
+mod pipeline;
 mod position;
 mod simulate;
 mod strapdown_check;
@@ -32,6 +35,18 @@ enum Command {
     /// opens in Foxglove) and DIR/truth.csv. `--list` shows the ready-made scenarios and
     /// sensor specifications.
     Simulate(simulate::Args),
+    /// Estimate position, velocity, attitude and sensor errors from a dataset with the aided
+    /// INS error-state Kalman filter (wild-point gating, iterated updates). Writes
+    /// DIR/filter.csv and DIR/summary.txt. The sensor and error models come from the scenario
+    /// stored in the dataset, or from -c (a scenario or an [estimator] file).
+    Estimate(estimate::Args),
+    /// The whole offline chain on a scenario (default: the ready-made AUV survey): simulate
+    /// into DIR/dataset.mcap and DIR/truth.csv, then estimate into DIR/filter.csv and
+    /// DIR/summary.txt.
+    Pipeline(pipeline::Args),
+    /// Monte Carlo consistency of the filter on a scenario: run-averaged NEES per state group
+    /// against 95 % chi-square bounds, and NIS per sensor, over seeded runs in parallel.
+    Montecarlo(montecarlo::Args),
     /// Run the strapdown navigation equations on exact analytic IMU increments (stationary at the
     /// equator, at 45 N and exactly at the North Pole; moving east along the equator across the
     /// date line) and print the position and attitude errors against the closed-form truth.
@@ -45,6 +60,9 @@ pub fn main() -> ExitCode {
         Command::Position(args) => position::run(&args),
         Command::StrapdownCheck(args) => strapdown_check::run(&args),
         Command::Simulate(args) => simulate::run(&args),
+        Command::Estimate(args) => estimate::run(&args),
+        Command::Montecarlo(args) => montecarlo::run(&args),
+        Command::Pipeline(args) => pipeline::run(&args),
     };
     match result {
         Ok(code) => code,

@@ -37,6 +37,8 @@ pub mod estimator;
 pub mod harness;
 pub mod models;
 pub mod montecarlo;
+pub mod output;
+pub mod settings;
 
 use nalgebra::{DMatrix, DVector, Matrix3, Vector2, Vector3};
 

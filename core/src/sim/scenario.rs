@@ -87,7 +87,7 @@ pub struct Source<'a> {
 }
 
 impl Source<'_> {
-    fn line(&self, span: core::ops::Range<usize>) -> usize {
+    pub(crate) fn line(&self, span: core::ops::Range<usize>) -> usize {
         self.text[..span.start.min(self.text.len())]
             .bytes()
             .filter(|&b| b == b'\n')

@@ -536,10 +536,27 @@ fn bad_measurements_are_refused_and_counted() {
     let mut sim = TrajectorySimulator::new(s.trajectory.clone(), 1e-3);
     let start = sim.truth().nav_state();
     let mut est = Estimator::new(Filter::new(start, cfg), true);
-    let depth = |t: f64, d: f64, sigma: f64| Record::Measurement(Measurement { sensor: 0, t, value: MeasValue::Depth { depth_m: d, sigma_m: sigma } });
+    let depth = |t: f64, d: f64, sigma: f64| {
+        Record::Measurement(Measurement {
+            sensor: 0,
+            t,
+            value: MeasValue::Depth {
+                depth_m: d,
+                sigma_m: sigma,
+            },
+        })
+    };
     let good_depth = 30.0;
     // Before the first IMU sample: t < start.
-    est.feed(&Record::Measurement(Measurement { sensor: 0, t: -1.0, value: MeasValue::Depth { depth_m: good_depth, sigma_m: 0.05 } })).unwrap();
+    est.feed(&Record::Measurement(Measurement {
+        sensor: 0,
+        t: -1.0,
+        value: MeasValue::Depth {
+            depth_m: good_depth,
+            sigma_m: 0.05,
+        },
+    }))
+    .unwrap();
     for k in 1..=200 {
         let t = k as f64 * 0.01;
         let inc = sim.imu_interval(t);
@@ -562,12 +579,28 @@ fn bad_measurements_are_refused_and_counted() {
             est.feed(&depth(t, 1e12, 0.05)).unwrap();
         }
         if k == 100 {
-            est.feed(&Record::Measurement(Measurement { sensor: 1, t, value: MeasValue::Range { range_m: 300.0, sigma_m: 0.3 } })).unwrap();
+            est.feed(&Record::Measurement(Measurement {
+                sensor: 1,
+                t,
+                value: MeasValue::Range {
+                    range_m: 300.0,
+                    sigma_m: 0.3,
+                },
+            }))
+            .unwrap();
         }
         if k == 110 {
             est.feed(&depth(t, f64::INFINITY, 0.05)).unwrap();
             // A second IMU sample at the same time is refused too.
-            est.feed(&Record::Imu(ImuSample { t, inc: aidnav_core::strapdown::ImuIncrement { dtheta_ib_b: Vec3::zeros(), dv_ib_b: Vec3::zeros(), dt: 0.01 } })).unwrap();
+            est.feed(&Record::Imu(ImuSample {
+                t,
+                inc: aidnav_core::strapdown::ImuIncrement {
+                    dtheta_ib_b: Vec3::zeros(),
+                    dv_ib_b: Vec3::zeros(),
+                    dt: 0.01,
+                },
+            }))
+            .unwrap();
         }
         if k == 150 {
             est.feed(&depth(t, good_depth, 0.05)).unwrap();
@@ -575,14 +608,23 @@ fn bad_measurements_are_refused_and_counted() {
     }
     let d = &est.stats[0];
     let count = |r: Refusal| *d.refused.get(&r).unwrap_or(&0);
-    println!("depth: used {}, refused {:?}; range refused {:?}; IMU refused {}", d.used, d.refused, est.stats[1].refused, est.imu_refused);
+    println!(
+        "depth: used {}, refused {:?}; range refused {:?}; IMU refused {}",
+        d.used, d.refused, est.stats[1].refused, est.imu_refused
+    );
     assert_eq!(d.used, 2, "the two good depths are used");
     assert_eq!(count(Refusal::BeforeImu), 1);
     assert_eq!(count(Refusal::NotMonotonic), 2);
     assert_eq!(count(Refusal::NotFinite), 2);
     assert_eq!(count(Refusal::BadSigma), 2);
     assert_eq!(count(Refusal::Absurd), 1);
-    assert_eq!(*est.stats[1].refused.get(&Refusal::UnknownTransponder).unwrap(), 1);
+    assert_eq!(
+        *est.stats[1]
+            .refused
+            .get(&Refusal::UnknownTransponder)
+            .unwrap(),
+        1
+    );
     assert_eq!(est.imu_refused, 1);
     assert_eq!(est.imu_samples, 200);
     // The filter is still healthy.

@@ -1,0 +1,33 @@
+//! `aidnav pipeline`: simulate, then estimate.
+
+use std::path::PathBuf;
+use std::process::ExitCode;
+
+use anyhow::Result;
+
+#[derive(Debug, clap::Args)]
+pub struct Args {
+    /// Scenario file or ready-made scenario name.
+    #[arg(default_value = "auv-survey")]
+    scenario: String,
+    /// Output directory.
+    #[arg(short, long)]
+    output: PathBuf,
+}
+
+pub fn run(args: &Args) -> Result<ExitCode> {
+    let loaded = super::simulate::load(&args.scenario)?;
+    let summary = super::simulate::write_dataset(&loaded, &args.output, true)?;
+    println!(
+        "simulated {}: {:.1} s, {} IMU samples, {} measurements",
+        loaded.scenario.name,
+        loaded.scenario.trajectory.duration,
+        summary.imu_samples,
+        summary.measurements.iter().sum::<u64>()
+    );
+    // The estimator reads the dataset just written, with the scenario's own [estimator] table.
+    let config = std::path::Path::new(&args.scenario);
+    let config = config.exists().then_some(config);
+    super::estimate::estimate(&args.output.join("dataset.mcap"), config, &args.output)?;
+    Ok(ExitCode::SUCCESS)
+}
