@@ -22,6 +22,7 @@ pub mod frames;
 pub mod nvector;
 pub mod rotation;
 pub mod sim;
+pub mod smoother;
 pub mod stats;
 pub mod strapdown;
 

@@ -35,6 +35,9 @@ pub struct Args {
     /// Write montecarlo.csv (run-averaged NEES per group at every epoch) here.
     #[arg(short, long)]
     output: Option<PathBuf>,
+    /// Score the filter only (no smoother).
+    #[arg(long)]
+    no_smooth: bool,
 }
 
 pub fn run(args: &Args) -> Result<ExitCode> {
@@ -78,6 +81,7 @@ pub fn run(args: &Args) -> Result<ExitCode> {
         seed,
         threads,
         args.every_s,
+        !args.no_smooth,
         &|n| bar.set_position(n as u64),
     )?;
     bar.finish_and_clear();
@@ -94,10 +98,15 @@ pub fn run(args: &Args) -> Result<ExitCode> {
         "group", "lower", "upper", "inside", "below", "above", "mean"
     );
     let mut ok = true;
-    for g in &mc.groups {
+    let tagged = mc
+        .groups
+        .iter()
+        .map(|g| ("filter", g))
+        .chain(mc.smoother_groups.iter().map(|g| ("smoother", g)));
+    for (which, g) in tagged {
         let mean = g.mean_nees.iter().sum::<f64>() / g.mean_nees.len().max(1) as f64;
         println!(
-            "  {:<11} {:>7.3} {:>7.3} {:>7.1}% {:>6.1}% {:>6.1}% {:>6.3}",
+            "  {which:<8} {:<11} {:>7.3} {:>7.3} {:>7.1}% {:>6.1}% {:>6.1}% {:>6.3}",
             g.name,
             g.bounds.0,
             g.bounds.1,
@@ -109,6 +118,17 @@ pub fn run(args: &Args) -> Result<ExitCode> {
         if ["position", "velocity", "attitude"].contains(&g.name) {
             ok &= g.inside >= 0.9;
         }
+    }
+    if !mc.smoother_groups.is_empty() {
+        println!(
+            "smoothed sigma <= filter sigma at every epoch: {}; at the last epoch they differ by {:.1e} (relative)",
+            if mc.smoother_not_above_filter {
+                "yes"
+            } else {
+                "NO"
+            },
+            mc.last_epoch_difference
+        );
     }
     println!("NIS per sensor (mean NIS / dimension, 1 when consistent):");
     for n in &mc.nis {
@@ -132,10 +152,13 @@ pub fn run(args: &Args) -> Result<ExitCode> {
         for g in &mc.groups {
             write!(w, ",nees_{}", g.name.replace(' ', "_"))?;
         }
+        for g in &mc.smoother_groups {
+            write!(w, ",smoothed_nees_{}", g.name.replace(' ', "_"))?;
+        }
         writeln!(w)?;
         for (k, t) in mc.times.iter().enumerate() {
             write!(w, "{t}")?;
-            for g in &mc.groups {
+            for g in mc.groups.iter().chain(&mc.smoother_groups) {
                 write!(w, ",{:.5}", g.mean_nees[k])?;
             }
             writeln!(w)?;

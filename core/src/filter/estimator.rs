@@ -102,6 +102,10 @@ impl Estimator {
     pub fn filter(&self) -> &Filter {
         &self.filter
     }
+    /// The filter, mutable (to drain its smoother log).
+    pub fn filter_mut(&mut self) -> &mut Filter {
+        &mut self.filter
+    }
 
     /// Feed one record; returns what happened to measurements.
     pub fn feed(&mut self, rec: &Record) -> Result<Vec<Event>, FilterError> {

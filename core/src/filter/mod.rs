@@ -293,6 +293,32 @@ pub struct Filter {
     t_cov: f64,
     /// Last compensated rates (for the DVL lever arm) [rad/s].
     omega_ib_b: Vector3<f64>,
+    /// What the smoother needs, when recording (drained by the owner).
+    log: Option<Vec<LogEntry>>,
+}
+
+/// What the forward pass records for the smoother, in time order.
+#[derive(Clone, Debug, PartialEq)]
+pub enum LogEntry {
+    /// The covariance was propagated to `t`: transition matrix from the previous epoch and the
+    /// a priori covariance at `t`.
+    Propagated {
+        /// Time [s].
+        t: f64,
+        /// Transition matrix.
+        phi: DMatrix<f64>,
+        /// A priori covariance.
+        p_minus: DMatrix<f64>,
+    },
+    /// A correction `dx` was fed back at `t`, leaving the covariance `p_plus`.
+    Corrected {
+        /// Time [s].
+        t: f64,
+        /// The applied correction (error-state estimate).
+        dx: DVector<f64>,
+        /// A posteriori covariance.
+        p_plus: DMatrix<f64>,
+    },
 }
 
 /// The result of one measurement update.
@@ -360,7 +386,21 @@ impl Filter {
             layout,
             cfg,
             omega_ib_b: Vector3::zeros(),
+            log: None,
         }
+    }
+
+    /// Start recording what the smoother needs.
+    pub fn enable_log(&mut self) {
+        self.log = Some(Vec::new());
+    }
+    /// Take the recorded entries (empty when not recording).
+    pub fn take_log(&mut self) -> Vec<LogEntry> {
+        self.log.as_mut().map(std::mem::take).unwrap_or_default()
+    }
+    /// Stop recording (e.g. on a copy used only to read a flushed covariance).
+    pub fn disable_log(&mut self) {
+        self.log = None;
     }
 
     /// The configuration.
@@ -527,6 +567,13 @@ impl Filter {
             + &fq * f.transpose() * (dt.powi(3) / 3.0);
         self.p = &phi * &self.p * phi.transpose() + qd;
         symmetrize(&mut self.p);
+        if let Some(log) = &mut self.log {
+            log.push(LogEntry::Propagated {
+                t: t_now,
+                phi,
+                p_minus: self.p.clone(),
+            });
+        }
         self.f_sum.fill(0.0);
         self.f_count = 0;
         self.t_cov = t_now;
@@ -632,6 +679,13 @@ impl Filter {
         let (nav, est) = self.corrected(&nav0, &est0, &dx);
         self.strapdown.set_state(nav);
         self.est = est;
+        if let Some(log) = &mut self.log {
+            log.push(LogEntry::Corrected {
+                t,
+                dx,
+                p_plus: self.p.clone(),
+            });
+        }
         Ok(UpdateOutcome {
             nis: first_nis,
             dim: m,
@@ -642,38 +696,7 @@ impl Filter {
     /// 1-sigma of position (north, east, down) [m], velocity (NED) [m/s] and roll, pitch,
     /// heading [rad].
     pub fn nav_sigmas(&self) -> [f64; 9] {
-        let s = self.nav();
-        let c_nl = *c_nl_from_c_el(&s.c_el).matrix();
-        let block = |o: usize| -> Matrix3<f64> { self.p.fixed_view::<3, 3>(o, o).into_owned() };
-        let pn = c_nl * block(POS) * c_nl.transpose();
-        let vn = c_nl * block(VEL) * c_nl.transpose();
-        // Euler angle sensitivity to psi, by central differences.
-        let e0 = s.euler_nb();
-        let mut j = Matrix3::zeros();
-        let eps = 1e-6;
-        for k in 0..3 {
-            let mut d = Vector3::zeros();
-            d[k] = eps;
-            let plus = Euler::from_dcm(&(c_nl * exp_so3(&d) * s.c_lb.matrix()));
-            let minus = Euler::from_dcm(&(c_nl * exp_so3(&-d) * s.c_lb.matrix()));
-            let diff = |a: f64, b: f64| crate::sim::sensors::wrap_pi(a - b) / (2.0 * eps);
-            j[(0, k)] = diff(plus.roll, minus.roll);
-            j[(1, k)] = diff(plus.pitch, minus.pitch);
-            j[(2, k)] = diff(plus.yaw, minus.yaw);
-        }
-        let _ = e0;
-        let pe = j * block(ATT) * j.transpose();
-        [
-            pn[(0, 0)].sqrt(),
-            pn[(1, 1)].sqrt(),
-            pn[(2, 2)].sqrt(),
-            vn[(0, 0)].sqrt(),
-            vn[(1, 1)].sqrt(),
-            vn[(2, 2)].sqrt(),
-            pe[(0, 0)].sqrt(),
-            pe[(1, 1)].sqrt(),
-            pe[(2, 2)].sqrt(),
-        ]
+        nav_sigmas(self.nav(), &self.p)
     }
 
     /// Errors of the estimate against a true navigation state, as error-state components
@@ -689,6 +712,42 @@ impl Filter {
         let eig = self.p.clone().symmetric_eigen().eigenvalues.min();
         (asym, eig)
     }
+}
+
+/// 1-sigma of position (north, east, down) [m], velocity (NED) [m/s] and roll, pitch, heading
+/// [rad] of a state with error covariance `p`.
+pub fn nav_sigmas(s: &NavState, p: &DMatrix<f64>) -> [f64; 9] {
+    let c_nl = *c_nl_from_c_el(&s.c_el).matrix();
+    let block = |o: usize| -> Matrix3<f64> { p.fixed_view::<3, 3>(o, o).into_owned() };
+    let pn = c_nl * block(POS) * c_nl.transpose();
+    let vn = c_nl * block(VEL) * c_nl.transpose();
+    // Euler angle sensitivity to psi, by central differences.
+    let e0 = s.euler_nb();
+    let mut j = Matrix3::zeros();
+    let eps = 1e-6;
+    for k in 0..3 {
+        let mut d = Vector3::zeros();
+        d[k] = eps;
+        let plus = Euler::from_dcm(&(c_nl * exp_so3(&d) * s.c_lb.matrix()));
+        let minus = Euler::from_dcm(&(c_nl * exp_so3(&-d) * s.c_lb.matrix()));
+        let diff = |a: f64, b: f64| crate::sim::sensors::wrap_pi(a - b) / (2.0 * eps);
+        j[(0, k)] = diff(plus.roll, minus.roll);
+        j[(1, k)] = diff(plus.pitch, minus.pitch);
+        j[(2, k)] = diff(plus.yaw, minus.yaw);
+    }
+    let _ = e0;
+    let pe = j * block(ATT) * j.transpose();
+    [
+        pn[(0, 0)].sqrt(),
+        pn[(1, 1)].sqrt(),
+        pn[(2, 2)].sqrt(),
+        vn[(0, 0)].sqrt(),
+        vn[(1, 1)].sqrt(),
+        vn[(2, 2)].sqrt(),
+        pe[(0, 0)].sqrt(),
+        pe[(1, 1)].sqrt(),
+        pe[(2, 2)].sqrt(),
+    ]
 }
 
 /// `x_true - x_est` as error-state components (`dp`, `dv`, `psi`) in the estimate's L.

@@ -3,7 +3,7 @@
 //! chi-square bounds, and the NIS per sensor.
 
 use super::FilterConfig;
-use super::harness::{GROUPS, HarnessError, RunResult, run};
+use super::harness::{Epoch, GROUPS, HarnessError, RunOptions, RunResult, run_opts};
 use crate::sim::scenario::Scenario;
 use crate::stats::averaged_chi2_bounds;
 
@@ -31,8 +31,14 @@ pub struct MonteCarlo {
     pub runs: usize,
     /// Epoch times [s].
     pub times: Vec<f64>,
-    /// Per group (only the estimated ones).
+    /// Per group (only the estimated ones), filter.
     pub groups: Vec<GroupConsistency>,
+    /// The same for the smoother (empty if it was not run).
+    pub smoother_groups: Vec<GroupConsistency>,
+    /// Whether, in every run, every smoothed sigma was at most the filter's.
+    pub smoother_not_above_filter: bool,
+    /// Largest relative difference of smoothed and filter sigma at the last epoch.
+    pub last_epoch_difference: f64,
     /// Per sensor.
     pub nis: Vec<SensorNis>,
 }
@@ -60,6 +66,7 @@ pub fn monte_carlo(
     seed0: u64,
     threads: usize,
     every_s: f64,
+    smooth: bool,
     progress: &(dyn Fn(usize) + Sync),
 ) -> Result<MonteCarlo, HarnessError> {
     let next = std::sync::atomic::AtomicUsize::new(0);
@@ -74,10 +81,13 @@ pub fn monte_carlo(
                         if i >= runs {
                             break;
                         }
-                        out.push(
-                            run(scenario, cfg, seed0 + i as u64, true, every_s, false)
-                                .map(|r| (i, r)),
-                        );
+                        let o = RunOptions {
+                            gate: true,
+                            every_s,
+                            smooth,
+                            ..RunOptions::default()
+                        };
+                        out.push(run_opts(scenario, cfg, seed0 + i as u64, o).map(|r| (i, r)));
                         progress(done.fetch_add(1, std::sync::atomic::Ordering::SeqCst) + 1);
                     }
                     out
@@ -93,27 +103,12 @@ pub fn monte_carlo(
     all.sort_by_key(|(i, _)| *i);
     let n_epochs = all.iter().map(|(_, r)| r.epochs.len()).min().unwrap_or(0);
     let times: Vec<f64> = all[0].1.epochs[..n_epochs].iter().map(|e| e.t).collect();
-    let mut groups = Vec::new();
-    for (g, name) in GROUPS.iter().enumerate() {
-        if all[0].1.epochs.first().is_none_or(|e| e.nees[g].is_nan()) {
-            continue;
-        }
-        let mean: Vec<f64> = (0..n_epochs)
-            .map(|k| all.iter().map(|(_, r)| r.epochs[k].nees[g]).sum::<f64>() / runs as f64)
-            .collect();
-        let bounds = averaged_chi2_bounds(3, runs, 0.05);
-        let frac = |f: &dyn Fn(f64) -> bool| {
-            mean.iter().filter(|&&m| f(m)).count() as f64 / n_epochs.max(1) as f64
-        };
-        groups.push(GroupConsistency {
-            name,
-            inside: frac(&|m| m >= bounds.0 && m <= bounds.1),
-            below: frac(&|m| m < bounds.0),
-            above: frac(&|m| m > bounds.1),
-            mean_nees: mean,
-            bounds,
-        });
-    }
+    let groups = score(&all, runs, n_epochs, |r| &r.epochs);
+    let smoother_groups = if smooth {
+        score(&all, runs, n_epochs, |r| &r.smoothed)
+    } else {
+        Vec::new()
+    };
     let n_sensors = all[0].1.stats.len();
     let nis = (0..n_sensors)
         .map(|j| {
@@ -143,6 +138,42 @@ pub fn monte_carlo(
         runs,
         times,
         groups,
+        smoother_groups,
+        smoother_not_above_filter: all.iter().all(|(_, r)| r.smoothed_not_above_filter.0),
+        last_epoch_difference: all
+            .iter()
+            .map(|(_, r)| r.last_epoch_difference)
+            .fold(0.0, f64::max),
         nis,
     })
+}
+
+fn score(
+    all: &[(usize, RunResult)],
+    runs: usize,
+    n_epochs: usize,
+    epochs: impl Fn(&RunResult) -> &Vec<Epoch>,
+) -> Vec<GroupConsistency> {
+    let mut groups = Vec::new();
+    for (g, name) in GROUPS.iter().enumerate() {
+        if epochs(&all[0].1).first().is_none_or(|e| e.nees[g].is_nan()) {
+            continue;
+        }
+        let mean: Vec<f64> = (0..n_epochs)
+            .map(|k| all.iter().map(|(_, r)| epochs(r)[k].nees[g]).sum::<f64>() / runs as f64)
+            .collect();
+        let bounds = averaged_chi2_bounds(3, runs, 0.05);
+        let frac = |f: &dyn Fn(f64) -> bool| {
+            mean.iter().filter(|&&m| f(m)).count() as f64 / n_epochs.max(1) as f64
+        };
+        groups.push(GroupConsistency {
+            name,
+            inside: frac(&|m| m >= bounds.0 && m <= bounds.1),
+            below: frac(&|m| m < bounds.0),
+            above: frac(&|m| m > bounds.1),
+            mean_nees: mean,
+            bounds,
+        });
+    }
+    groups
 }

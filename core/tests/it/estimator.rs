@@ -32,14 +32,19 @@ fn sigmas() -> InitialSigmas {
 mod consistency {
     use super::*;
 
-    fn check(name: &str) {
+    fn check(name: &str, smooth: bool) {
         let s = builtin::load(name).unwrap().unwrap();
         let cfg = FilterConfig::matching(&s, sigmas());
-        let mc = monte_carlo(&s, &cfg, 30, 1, 2, 5.0, &|_| {}).unwrap();
+        let mc = monte_carlo(&s, &cfg, 30, 1, 2, 5.0, smooth, &|_| {}).unwrap();
         println!("{name}: {} runs, {} epochs", mc.runs, mc.times.len());
-        for g in &mc.groups {
+        let tagged = mc
+            .groups
+            .iter()
+            .map(|g| ("filter", g))
+            .chain(mc.smoother_groups.iter().map(|g| ("smoother", g)));
+        for (which, g) in tagged {
             println!(
-                "  {:<11} NEES bounds [{:.2}, {:.2}]: inside {:.1} %, below {:.1} %, above {:.1} %",
+                "  {which:<8} {:<11} NEES bounds [{:.2}, {:.2}]: inside {:.1} %, below {:.1} %, above {:.1} %",
                 g.name,
                 g.bounds.0,
                 g.bounds.1,
@@ -60,24 +65,38 @@ mod consistency {
                 n.normalized
             );
         }
-        for group in ["position", "velocity", "attitude"] {
-            let g = mc.groups.iter().find(|g| g.name == group).unwrap();
-            assert!(
-                g.inside >= 0.9,
-                "{name}: {group} NEES inside the bounds for only {:.1} % of epochs",
-                g.inside * 100.0
+        for (which, groups) in [("filter", &mc.groups), ("smoother", &mc.smoother_groups)] {
+            if groups.is_empty() {
+                continue;
+            }
+            for group in ["position", "velocity", "attitude"] {
+                let g = groups.iter().find(|g| g.name == group).unwrap();
+                assert!(
+                    g.inside >= 0.9,
+                    "{name}: {which} {group} NEES inside the bounds for only {:.1} % of epochs",
+                    g.inside * 100.0
+                );
+            }
+        }
+        if smooth {
+            println!(
+                "  smoothed sigma <= filter sigma everywhere: {}; largest relative difference at the last epoch {:e}",
+                mc.smoother_not_above_filter, mc.last_epoch_difference
             );
+            assert!(mc.smoother_not_above_filter);
+            assert!(mc.last_epoch_difference < 1e-9);
         }
     }
 
+    /// Filter and smoother (issue 5's smoother consistency shares these runs).
     #[test]
     fn auv_survey_monte_carlo_is_consistent() {
-        check("auv-survey");
+        check("auv-survey", true);
     }
 
     #[test]
     fn north_pole_monte_carlo_is_consistent() {
-        check("north-pole");
+        check("north-pole", false);
     }
 }
 

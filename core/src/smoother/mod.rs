@@ -1,0 +1,514 @@
+//! Optimal fixed-interval smoothing (Rauch-Tung-Striebel) of the feedback error-state filter
+//! (NavLab paper section 3.2).
+//!
+//! The filter feeds every estimate back, so its error state is zero after each epoch and the
+//! smoother works on corrections relative to the filtered trajectory. With `c_{k+1}` the
+//! correction fed back at epoch k+1 (the error-state estimate of its updates), the smoothed
+//! correction `ds_k = x_s(k) - x_f+(k)` follows from the standard RTS form
+//! `x_s(k) = x_f+(k) + A_k (x_s(k+1) - x_f-(k+1))`, because
+//! `x_s(k+1) - x_f-(k+1) = ds_{k+1} + c_{k+1}`:
+//!
+//! `A_k = P+_k Phi_k^T (P-_{k+1})^-1`, `ds_k = A_k (ds_{k+1} + c_{k+1})`,
+//! `Ps_k = P+_k + A_k (Ps_{k+1} - P-_{k+1}) A_k^T`, starting from `ds_N = 0`, `Ps_N = P+_N`.
+//!
+//! Storage: the forward pass appends its [`LogEntry`]s and the output points to a temporary
+//! file (never the whole mission in RAM), each entry followed by its length so that the
+//! backward pass reads the file from the end in chunks. The file is deleted when the
+//! [`Smoother`] is dropped, also after an error. Outputs between epochs get the smoothed
+//! correction interpolated between the epochs around them (epochs are at most one
+//! propagation interval apart).
+
+use std::fs::File;
+use std::io::{self, BufWriter, Read, Seek, SeekFrom, Write};
+use std::path::Path;
+
+use nalgebra::{DMatrix, DVector};
+
+use crate::filter::{Filter, LogEntry};
+use crate::frames::{Rot, Vec3};
+use crate::strapdown::NavState;
+
+const TAG_START: u8 = 1;
+const TAG_PROPAGATED: u8 = 2;
+const TAG_CORRECTED: u8 = 3;
+const TAG_OUTPUT: u8 = 4;
+
+/// One smoothed output point.
+#[derive(Clone, Debug, PartialEq)]
+pub struct SmoothedPoint {
+    /// Time [s].
+    pub t: f64,
+    /// Smoothed navigation state.
+    pub nav: NavState,
+    /// Smoothed IMU and sensor error states (navigation entries zero).
+    pub est: DVector<f64>,
+    /// Smoothed error covariance.
+    pub p: DMatrix<f64>,
+    /// Diagonal of the filter's covariance at the same point.
+    pub p_filter_diag: DVector<f64>,
+    /// The filtered navigation state at the point.
+    pub filtered: NavState,
+}
+
+/// Statistics of a smoothing run.
+#[derive(Clone, Copy, Debug, Default, PartialEq)]
+pub struct SmootherStats {
+    /// Filter epochs (covariance propagations and corrections).
+    pub epochs: u64,
+    /// Output points.
+    pub outputs: u64,
+    /// Bytes of the temporary store.
+    pub store_bytes: u64,
+}
+
+/// Errors of the smoother.
+#[derive(Debug, thiserror::Error)]
+pub enum SmootherError {
+    /// I/O on the temporary store.
+    #[error("smoother store: {0}")]
+    Io(#[from] io::Error),
+    /// A priori covariance not positive definite.
+    #[error("at t = {t_s} s the a priori covariance is not positive definite")]
+    NotPositiveDefinite {
+        /// Time [s].
+        t_s: f64,
+    },
+    /// The store is inconsistent.
+    #[error("smoother store is corrupt: {0}")]
+    Corrupt(&'static str),
+}
+
+/// Appends entries to the temporary store during the forward pass, then runs the backward
+/// pass.
+#[derive(Debug)]
+pub struct Smoother {
+    n: usize,
+    file: BufWriter<File>,
+    _tmp: tempfile::TempPath,
+    bytes: u64,
+    epochs: u64,
+    outputs: u64,
+}
+
+fn put_f64s(buf: &mut Vec<u8>, xs: &[f64]) {
+    for x in xs {
+        buf.extend_from_slice(&x.to_le_bytes());
+    }
+}
+
+fn put_upper(buf: &mut Vec<u8>, p: &DMatrix<f64>) {
+    for i in 0..p.nrows() {
+        for j in i..p.ncols() {
+            buf.extend_from_slice(&p[(i, j)].to_le_bytes());
+        }
+    }
+}
+
+fn nav_f64s(s: &NavState) -> Vec<f64> {
+    let mut v = Vec::with_capacity(23);
+    v.extend_from_slice(s.c_el.matrix().as_slice());
+    v.push(s.h);
+    v.extend_from_slice(s.v_eb_l.vector().as_slice());
+    v.extend_from_slice(s.c_lb.matrix().as_slice());
+    v
+}
+
+impl Smoother {
+    /// A smoother for `n` states with initial covariance `p0` at `t0`; the store is created in
+    /// `dir` (the system's temporary directory if `None`).
+    pub fn new(
+        n: usize,
+        t0: f64,
+        p0: &DMatrix<f64>,
+        dir: Option<&Path>,
+    ) -> Result<Self, SmootherError> {
+        let tmp = match dir {
+            Some(d) => tempfile::Builder::new()
+                .prefix("aidnav-smoother-")
+                .tempfile_in(d)?,
+            None => tempfile::Builder::new()
+                .prefix("aidnav-smoother-")
+                .tempfile()?,
+        };
+        let (file, path) = tmp.into_parts();
+        let mut me = Self {
+            n,
+            file: BufWriter::with_capacity(1 << 20, file),
+            _tmp: path,
+            bytes: 0,
+            epochs: 0,
+            outputs: 0,
+        };
+        let mut buf = Vec::new();
+        put_upper(&mut buf, p0);
+        me.append(TAG_START, t0, &buf)?;
+        Ok(me)
+    }
+
+    fn append(&mut self, tag: u8, t: f64, payload: &[u8]) -> Result<(), SmootherError> {
+        let len = (1 + 8 + payload.len()) as u32;
+        self.file.write_all(&[tag])?;
+        self.file.write_all(&t.to_le_bytes())?;
+        self.file.write_all(payload)?;
+        self.file.write_all(&len.to_le_bytes())?;
+        self.file.write_all(&[tag])?;
+        self.bytes += len as u64 + 5;
+        Ok(())
+    }
+
+    /// Record the filter's log entries (in order).
+    pub fn record(&mut self, entries: Vec<LogEntry>) -> Result<(), SmootherError> {
+        for e in entries {
+            let mut buf = Vec::new();
+            match e {
+                LogEntry::Propagated { t, phi, p_minus } => {
+                    put_f64s(&mut buf, phi.as_slice());
+                    put_upper(&mut buf, &p_minus);
+                    self.append(TAG_PROPAGATED, t, &buf)?;
+                }
+                LogEntry::Corrected { t, dx, p_plus } => {
+                    put_f64s(&mut buf, dx.as_slice());
+                    put_upper(&mut buf, &p_plus);
+                    self.append(TAG_CORRECTED, t, &buf)?;
+                }
+            }
+            self.epochs += 1;
+        }
+        Ok(())
+    }
+
+    /// Record an output point: the filter's current state (its covariance is propagated on a
+    /// copy for the filter-sigma comparison).
+    pub fn output(&mut self, filter: &Filter) -> Result<(), SmootherError> {
+        let mut f = filter.clone();
+        f.disable_log();
+        f.flush_covariance()
+            .map_err(|_| SmootherError::Corrupt("covariance propagation for an output"))?;
+        let mut buf = Vec::new();
+        put_f64s(&mut buf, &nav_f64s(filter.nav()));
+        put_f64s(&mut buf, filter.estimates().as_slice());
+        put_f64s(&mut buf, f.covariance().diagonal().as_slice());
+        self.append(TAG_OUTPUT, filter.nav().t, &buf)?;
+        self.outputs += 1;
+        Ok(())
+    }
+
+    /// Run the backward pass. `filter` is the filter at the end of the forward pass (its
+    /// corrections give the output states). Smoothed points go to `sink` in **reverse** time
+    /// order.
+    pub fn finish(
+        mut self,
+        filter: &Filter,
+        mut sink: impl FnMut(SmoothedPoint) -> Result<(), SmootherError>,
+    ) -> Result<SmootherStats, SmootherError> {
+        self.file.flush()?;
+        let stats = SmootherStats {
+            epochs: self.epochs,
+            outputs: self.outputs,
+            store_bytes: self.bytes,
+        };
+        let n = self.n;
+        let file = self.file.get_ref().try_clone()?;
+        let mut rd = BackwardReader::new(file)?;
+        // The epoch after the one being assembled (going backward).
+        let mut ds_next = DVector::<f64>::zeros(n);
+        let mut ps_next = filter.covariance().clone();
+        // The state of the epoch being read: corrections seen so far (later in forward time).
+        let mut c_epoch = DVector::<f64>::zeros(n);
+        // A transition whose earlier epoch is not yet resolved: (phi, p_minus_next, t_next).
+        let mut pending: Option<(DMatrix<f64>, DMatrix<f64>, f64)> = None;
+        // Outputs between the earlier epoch and `pending`'s, waiting for that epoch.
+        let mut waiting: Vec<(f64, NavState, DVector<f64>, DVector<f64>)> = Vec::new();
+        // The filtered covariance at the end has no correction after it: ps_next = P+_N.
+        let resolve = |p_plus: &DMatrix<f64>,
+                       t_k: f64,
+                       pending: &mut Option<(DMatrix<f64>, DMatrix<f64>, f64)>,
+                       ds_next: &mut DVector<f64>,
+                       ps_next: &mut DMatrix<f64>,
+                       c_epoch: &mut DVector<f64>,
+                       waiting: &mut Vec<(f64, NavState, DVector<f64>, DVector<f64>)>,
+                       sink: &mut dyn FnMut(SmoothedPoint) -> Result<(), SmootherError>|
+         -> Result<(), SmootherError> {
+            let Some((phi, p_minus, t_next)) = pending.take() else {
+                return Ok(());
+            };
+            let (ds_k, ps_k) = rts_step(p_plus, &phi, &p_minus, &(&*ds_next + &*c_epoch), ps_next)
+                .ok_or(SmootherError::NotPositiveDefinite { t_s: t_next })?;
+            // Outputs in [t_k, t_next): interpolate between ds_k and ds_{k+1} + c_{k+1}.
+            let end = &*ds_next + &*c_epoch;
+            for (t, nav, est, pf) in waiting.drain(..) {
+                let w = if t_next > t_k {
+                    ((t - t_k) / (t_next - t_k)).clamp(0.0, 1.0)
+                } else {
+                    1.0
+                };
+                let ds = &ds_k * (1.0 - w) + &end * w;
+                let ps = &ps_k * (1.0 - w) + &*ps_next * w;
+                sink(point(filter, t, &nav, &est, &ds, ps, pf))?;
+            }
+            *ds_next = ds_k;
+            *ps_next = ps_k;
+            *c_epoch = DVector::zeros(n);
+            Ok(())
+        };
+        while let Some((tag, t, payload)) = rd.prev()? {
+            let mut f = F64s { b: &payload, i: 0 };
+            match tag {
+                TAG_OUTPUT => {
+                    let nav = f.nav(t)?;
+                    let est = DVector::from_vec(f.take(n)?);
+                    let pf = DVector::from_vec(f.take(n)?);
+                    if pending.is_some() {
+                        waiting.push((t, nav, est, pf));
+                    } else {
+                        // At an epoch, before some of its corrections: those are still to come.
+                        let ds = &ds_next + &c_epoch;
+                        sink(point(filter, t, &nav, &est, &ds, ps_next.clone(), pf))?;
+                    }
+                }
+                TAG_CORRECTED => {
+                    let dx = DVector::from_vec(f.take(n)?);
+                    let p_plus = f.upper(n)?;
+                    if pending.is_some() {
+                        resolve(
+                            &p_plus,
+                            t,
+                            &mut pending,
+                            &mut ds_next,
+                            &mut ps_next,
+                            &mut c_epoch,
+                            &mut waiting,
+                            &mut sink,
+                        )?;
+                    }
+                    c_epoch += dx;
+                }
+                TAG_PROPAGATED => {
+                    let phi = DMatrix::from_vec(n, n, f.take(n * n)?);
+                    let p_minus = f.upper(n)?;
+                    if pending.is_some() {
+                        // The epoch at t had no correction: P+ = P-.
+                        resolve(
+                            &p_minus,
+                            t,
+                            &mut pending,
+                            &mut ds_next,
+                            &mut ps_next,
+                            &mut c_epoch,
+                            &mut waiting,
+                            &mut sink,
+                        )?;
+                    }
+                    pending = Some((phi, p_minus, t));
+                }
+                TAG_START => {
+                    let p0 = f.upper(n)?;
+                    resolve(
+                        &p0,
+                        t,
+                        &mut pending,
+                        &mut ds_next,
+                        &mut ps_next,
+                        &mut c_epoch,
+                        &mut waiting,
+                        &mut sink,
+                    )?;
+                    if !waiting.is_empty() {
+                        return Err(SmootherError::Corrupt("outputs before the start"));
+                    }
+                }
+                _ => return Err(SmootherError::Corrupt("unknown entry")),
+            }
+        }
+        Ok(stats)
+    }
+}
+
+/// One RTS step for the feedback filter: from the smoothed correction of the next epoch plus
+/// its fed-back correction (`ahead = ds_{k+1} + c_{k+1}`), the smoothed correction and
+/// covariance at epoch k. `None` if `p_minus` is not positive definite.
+pub fn rts_step(
+    p_plus: &DMatrix<f64>,
+    phi: &DMatrix<f64>,
+    p_minus: &DMatrix<f64>,
+    ahead: &DVector<f64>,
+    ps_next: &DMatrix<f64>,
+) -> Option<(DVector<f64>, DMatrix<f64>)> {
+    let chol = p_minus.clone().cholesky()?;
+    // A = P+ Phi^T P-^-1, computed as (P-^-1 Phi P+)^T (P's symmetric).
+    let a = chol.solve(&(phi * p_plus)).transpose();
+    let ds = &a * ahead;
+    let mut ps = p_plus + &a * (ps_next - p_minus) * a.transpose();
+    let t = ps.transpose();
+    ps = (&ps + t) * 0.5;
+    Some((ds, ps))
+}
+
+fn point(
+    filter: &Filter,
+    t: f64,
+    nav: &NavState,
+    est: &DVector<f64>,
+    ds: &DVector<f64>,
+    p: DMatrix<f64>,
+    p_filter_diag: DVector<f64>,
+) -> SmoothedPoint {
+    let (s_nav, s_est) = filter.corrected(nav, est, ds);
+    SmoothedPoint {
+        t,
+        nav: s_nav,
+        est: s_est,
+        p,
+        p_filter_diag,
+        filtered: *nav,
+    }
+}
+
+struct F64s<'a> {
+    b: &'a [u8],
+    i: usize,
+}
+
+impl F64s<'_> {
+    fn take(&mut self, k: usize) -> Result<Vec<f64>, SmootherError> {
+        let end = self.i + 8 * k;
+        if end > self.b.len() {
+            return Err(SmootherError::Corrupt("short entry"));
+        }
+        let v = self.b[self.i..end]
+            .chunks_exact(8)
+            .map(|c| f64::from_le_bytes(c.try_into().expect("8")))
+            .collect();
+        self.i = end;
+        Ok(v)
+    }
+    fn upper(&mut self, n: usize) -> Result<DMatrix<f64>, SmootherError> {
+        let v = self.take(n * (n + 1) / 2)?;
+        let mut p = DMatrix::zeros(n, n);
+        let mut k = 0;
+        for i in 0..n {
+            for j in i..n {
+                p[(i, j)] = v[k];
+                p[(j, i)] = v[k];
+                k += 1;
+            }
+        }
+        Ok(p)
+    }
+    fn nav(&mut self, t: f64) -> Result<NavState, SmootherError> {
+        let v = self.take(22)?;
+        Ok(NavState {
+            t,
+            c_el: Rot::from_matrix_unchecked(nalgebra::Matrix3::from_column_slice(&v[0..9])),
+            h: v[9],
+            v_eb_l: Vec3::new(v[10], v[11], v[12]),
+            c_lb: Rot::from_matrix_unchecked(nalgebra::Matrix3::from_column_slice(&v[13..22])),
+        })
+    }
+}
+
+/// Reads a store of `[tag][t][payload][len u32][tag]` entries from the end, in chunks.
+struct BackwardReader {
+    file: File,
+    /// File offset of `buf[0]`.
+    start: u64,
+    buf: Vec<u8>,
+}
+
+const CHUNK: u64 = 4 << 20;
+
+impl BackwardReader {
+    fn new(mut file: File) -> io::Result<Self> {
+        let len = file.seek(SeekFrom::End(0))?;
+        Ok(Self {
+            file,
+            start: len,
+            buf: Vec::new(),
+        })
+    }
+
+    /// Make sure the last `need` bytes before the current end are in the buffer.
+    fn fill(&mut self, need: usize) -> io::Result<bool> {
+        while self.buf.len() < need {
+            if self.start == 0 {
+                return Ok(false);
+            }
+            let take = CHUNK.min(self.start);
+            let new_start = self.start - take;
+            let mut chunk = vec![0u8; take as usize];
+            self.file.seek(SeekFrom::Start(new_start))?;
+            self.file.read_exact(&mut chunk)?;
+            chunk.extend_from_slice(&self.buf);
+            self.buf = chunk;
+            self.start = new_start;
+        }
+        Ok(true)
+    }
+
+    fn prev(&mut self) -> Result<Option<(u8, f64, Vec<u8>)>, SmootherError> {
+        if self.buf.is_empty() && self.start == 0 {
+            return Ok(None);
+        }
+        if !self.fill(5)? {
+            return Err(SmootherError::Corrupt("truncated trailer"));
+        }
+        let l = self.buf.len();
+        let tag = self.buf[l - 1];
+        let len = u32::from_le_bytes(self.buf[l - 5..l - 1].try_into().expect("4")) as usize;
+        if !self.fill(len + 5)? {
+            return Err(SmootherError::Corrupt("truncated entry"));
+        }
+        let l = self.buf.len();
+        let entry = &self.buf[l - 5 - len..l - 5];
+        if entry[0] != tag {
+            return Err(SmootherError::Corrupt("tag mismatch"));
+        }
+        let t = f64::from_le_bytes(entry[1..9].try_into().expect("8"));
+        let payload = entry[9..].to_vec();
+        self.buf.truncate(l - 5 - len);
+        Ok(Some((tag, t, payload)))
+    }
+}
+
+/// Lines collected in reverse order on disk, written out forward.
+#[derive(Debug)]
+pub struct ReverseLines {
+    file: BufWriter<File>,
+    _tmp: tempfile::TempPath,
+}
+
+impl ReverseLines {
+    /// A new store in `dir` (or the temporary directory).
+    pub fn new(dir: Option<&Path>) -> io::Result<Self> {
+        let tmp = match dir {
+            Some(d) => tempfile::Builder::new()
+                .prefix("aidnav-rows-")
+                .tempfile_in(d)?,
+            None => tempfile::Builder::new().prefix("aidnav-rows-").tempfile()?,
+        };
+        let (file, path) = tmp.into_parts();
+        Ok(Self {
+            file: BufWriter::with_capacity(1 << 20, file),
+            _tmp: path,
+        })
+    }
+    /// Add the line that comes before all lines added so far.
+    pub fn push(&mut self, line: &[u8]) -> io::Result<()> {
+        self.file.write_all(&[TAG_OUTPUT])?;
+        self.file.write_all(&0f64.to_le_bytes())?;
+        self.file.write_all(line)?;
+        self.file
+            .write_all(&((1 + 8 + line.len()) as u32).to_le_bytes())?;
+        self.file.write_all(&[TAG_OUTPUT])?;
+        Ok(())
+    }
+    /// Write all lines in forward order.
+    pub fn write_forward<W: Write>(mut self, out: &mut W) -> Result<(), SmootherError> {
+        self.file.flush()?;
+        let mut rd = BackwardReader::new(self.file.get_ref().try_clone()?)?;
+        while let Some((_, _, line)) = rd.prev()? {
+            out.write_all(&line)?;
+        }
+        Ok(())
+    }
+}
