@@ -13,13 +13,14 @@ use rand_distr::{Distribution, StandardNormal};
 use aidnav_core::dataset::records::Record;
 use aidnav_core::dataset::{DatasetError, DatasetReader};
 use aidnav_core::filter::estimator::Estimator;
-use aidnav_core::filter::output::{header, state_columns, write_row};
+use aidnav_core::filter::output::{header, state_columns, write_row, write_state_row};
 use aidnav_core::filter::settings::EstimatorSettings;
 use aidnav_core::filter::{Filter, FilterConfig, perturb};
 use aidnav_core::sim::builtin;
 use aidnav_core::sim::scenario::{Scenario, Source};
 use aidnav_core::sim::sensors::rng;
 use aidnav_core::sim::trajectory::TrajectorySimulator;
+use aidnav_core::smoother::{ReverseLines, Smoother};
 
 #[derive(Debug, clap::Args)]
 pub struct Args {
@@ -29,9 +30,12 @@ pub struct Args {
     /// or a file with only an [estimator] table. Default: the scenario stored in the dataset.
     #[arg(short, long)]
     config: Option<PathBuf>,
-    /// Output directory: filter.csv and summary.txt.
+    /// Output directory: filter.csv, smoothed.csv and summary.txt.
     #[arg(short, long)]
     output: PathBuf,
+    /// Run the filter only (no smoothed.csv).
+    #[arg(long)]
+    no_smooth: bool,
 }
 
 /// Everything an estimation run needs.
@@ -113,13 +117,19 @@ pub fn initial_state(s: &Setup) -> aidnav_core::strapdown::NavState {
 }
 
 pub fn run(args: &Args) -> Result<ExitCode> {
-    estimate(&args.dataset, args.config.as_deref(), &args.output)?;
+    estimate(
+        &args.dataset,
+        args.config.as_deref(),
+        &args.output,
+        !args.no_smooth,
+    )?;
     Ok(ExitCode::SUCCESS)
 }
 
 /// Estimate `dataset` into `output` (see [`Args`]).
-pub fn estimate(dataset: &Path, config: Option<&Path>, output: &Path) -> Result<()> {
+pub fn estimate(dataset: &Path, config: Option<&Path>, output: &Path, smooth: bool) -> Result<()> {
     let args = Args {
+        no_smooth: !smooth,
         dataset: dataset.to_path_buf(),
         config: config.map(Path::to_path_buf),
         output: output.to_path_buf(),
@@ -157,10 +167,19 @@ pub fn estimate(dataset: &Path, config: Option<&Path>, output: &Path) -> Result<
     let mut csv = BufWriter::new(
         File::create(&csv_tmp).with_context(|| format!("creating {}", csv_tmp.display()))?,
     );
-    let mut est = Estimator::new(
-        Filter::new(initial_state(&s), s.settings.filter.clone()),
-        s.settings.filter.gate_probability.is_some(),
-    );
+    let mut filter = Filter::new(initial_state(&s), s.settings.filter.clone());
+    let mut smoother = if smooth {
+        filter.enable_log();
+        Some(Smoother::new(
+            filter.layout().n,
+            filter.nav().t,
+            filter.covariance(),
+            Some(&args.output),
+        )?)
+    } else {
+        None
+    };
+    let mut est = Estimator::new(filter, s.settings.filter.gate_probability.is_some());
     let columns = state_columns(est.filter());
     writeln!(csv, "{}", header(&columns))?;
     let duration = s.scenario.trajectory.duration;
@@ -178,14 +197,21 @@ pub fn estimate(dataset: &Path, config: Option<&Path>, output: &Path) -> Result<
     let mut next_out = 0.0;
     let mut truncated = None;
     let mut rows = 0u64;
-    let write_out = |est: &Estimator, csv: &mut BufWriter<File>| -> Result<()> {
+    let write_out = |est: &Estimator,
+                     csv: &mut BufWriter<File>,
+                     smoother: &mut Option<Smoother>|
+     -> Result<()> {
         let mut f = est.filter().clone();
+        f.disable_log();
         f.flush_covariance()?;
         write_row(csv, &f, &columns)?;
+        if let Some(sm) = smoother {
+            sm.output(est.filter())?;
+        }
         Ok(())
     };
     if est.filter().nav().t >= next_out - 1e-9 {
-        write_out(&est, &mut csv)?;
+        write_out(&est, &mut csv, &mut smoother)?;
         rows += 1;
         next_out += out_dt;
     }
@@ -212,8 +238,11 @@ pub fn estimate(dataset: &Path, config: Option<&Path>, output: &Path) -> Result<
         }
         est.feed(&rec)
             .with_context(|| format!("estimating at t = {} s", rec.t()))?;
+        if let Some(sm) = &mut smoother {
+            sm.record(est.filter_mut().take_log())?;
+        }
         if matches!(rec, Record::Imu(_)) && est.filter().nav().t >= next_out - 1e-9 {
-            write_out(&est, &mut csv)?;
+            write_out(&est, &mut csv, &mut smoother)?;
             rows += 1;
             next_out += out_dt;
             bar.set_position((est.filter().nav().t / duration * 1000.0) as u64);
@@ -234,14 +263,60 @@ pub fn estimate(dataset: &Path, config: Option<&Path>, output: &Path) -> Result<
     csv.flush()?;
     drop(csv);
     fs::rename(&csv_tmp, args.output.join("filter.csv"))?;
+    let mut smoothed_rows = 0u64;
+    if let Some(mut sm) = smoother {
+        est.filter_mut().flush_covariance()?;
+        sm.record(est.filter_mut().take_log())?;
+        let filter = est.filter().clone();
+        let bar = if duration > 600.0 {
+            let b = ProgressBar::new(rows);
+            b.set_style(
+                ProgressStyle::with_template("smoothing  {bar:40} {percent:>3}% eta {eta}")
+                    .expect("template"),
+            );
+            b
+        } else {
+            ProgressBar::hidden()
+        };
+        let mut lines = ReverseLines::new(Some(&args.output))?;
+        let mut line = Vec::new();
+        sm.finish(&filter, |p| {
+            line.clear();
+            write_state_row(&mut line, &p.nav, &p.est, &p.p, &columns)?;
+            lines.push(&line)?;
+            smoothed_rows += 1;
+            bar.inc(1);
+            Ok(())
+        })?;
+        bar.finish_and_clear();
+        let tmp = args.output.join("smoothed.csv.partial");
+        let mut out = BufWriter::new(
+            File::create(&tmp).with_context(|| format!("creating {}", tmp.display()))?,
+        );
+        writeln!(out, "{}", header(&columns))?;
+        lines.write_forward(&mut out)?;
+        out.flush()?;
+        drop(out);
+        fs::rename(&tmp, args.output.join("smoothed.csv"))?;
+    }
     let summary = summary_text(&args.dataset, &s, &est, rows, truncated.as_deref());
     fs::write(args.output.join("summary.txt"), &summary)?;
     print!("{summary}");
-    println!(
-        "wrote {} and {}",
-        args.output.join("filter.csv").display(),
-        args.output.join("summary.txt").display()
-    );
+    if smoothed_rows > 0 {
+        println!("smoothed           {smoothed_rows} rows");
+        println!(
+            "wrote {}, {} and {}",
+            args.output.join("filter.csv").display(),
+            args.output.join("smoothed.csv").display(),
+            args.output.join("summary.txt").display()
+        );
+    } else {
+        println!(
+            "wrote {} and {}",
+            args.output.join("filter.csv").display(),
+            args.output.join("summary.txt").display()
+        );
+    }
     Ok(())
 }
 

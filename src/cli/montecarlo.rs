@@ -9,7 +9,7 @@ use anyhow::{Context, Result, bail};
 use indicatif::{ProgressBar, ProgressStyle};
 
 use aidnav_core::filter::FilterConfig;
-use aidnav_core::filter::montecarlo::monte_carlo;
+use aidnav_core::filter::montecarlo::{McOptions, monte_carlo};
 use aidnav_core::filter::settings::EstimatorSettings;
 use aidnav_core::sim::scenario::Source;
 
@@ -74,16 +74,16 @@ pub fn run(args: &Args) -> Result<ExitCode> {
     bar.set_style(
         ProgressStyle::with_template("runs {bar:40} {pos}/{len} eta {eta}").expect("template"),
     );
-    let mc = monte_carlo(
-        &loaded.scenario,
-        &settings.filter,
-        args.runs,
-        seed,
+    let o = McOptions {
+        runs: args.runs,
+        seed0: seed,
         threads,
-        args.every_s,
-        !args.no_smooth,
-        &|n| bar.set_position(n as u64),
-    )?;
+        every_s: args.every_s,
+        smooth: !args.no_smooth,
+    };
+    let mc = monte_carlo(&loaded.scenario, &settings.filter, o, &|n| {
+        bar.set_position(n as u64)
+    })?;
     bar.finish_and_clear();
     println!(
         "{}: {} runs, {} epochs every {} s",

@@ -28,6 +28,11 @@ pub fn run(args: &Args) -> Result<ExitCode> {
     // The estimator reads the dataset just written, with the scenario's own [estimator] table.
     let config = std::path::Path::new(&args.scenario);
     let config = config.exists().then_some(config);
-    super::estimate::estimate(&args.output.join("dataset.mcap"), config, &args.output)?;
+    super::estimate::estimate(
+        &args.output.join("dataset.mcap"),
+        config,
+        &args.output,
+        true,
+    )?;
     Ok(ExitCode::SUCCESS)
 }

@@ -206,10 +206,10 @@ pub fn run_opts(
             if keep_events {
                 events.extend(ev);
             }
-            if let Some(sm) = &mut smoother {
-                if let Err(e) = sm.record(est.filter_mut().take_log()) {
-                    smoother_failure.get_or_insert(e.to_string());
-                }
+            if let Some(sm) = &mut smoother
+                && let Err(e) = sm.record(est.filter_mut().take_log())
+            {
+                smoother_failure.get_or_insert(e.to_string());
             }
             if let Record::Truth(t) = &rec
                 && t.t >= next - 1e-9

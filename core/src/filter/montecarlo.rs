@@ -58,17 +58,35 @@ pub struct SensorNis {
     pub gated: u64,
 }
 
-/// Run `runs` seeds (`seed0`, `seed0 + 1`, ...) on `threads` threads and score them.
+/// Monte Carlo options.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct McOptions {
+    /// Number of runs.
+    pub runs: usize,
+    /// First seed; run i uses `seed0 + i`.
+    pub seed0: u64,
+    /// Worker threads.
+    pub threads: usize,
+    /// Scoring interval [s].
+    pub every_s: f64,
+    /// Also score the smoother.
+    pub smooth: bool,
+}
+
+/// Run the seeds of `o` on its threads and score them.
 pub fn monte_carlo(
     scenario: &Scenario,
     cfg: &FilterConfig,
-    runs: usize,
-    seed0: u64,
-    threads: usize,
-    every_s: f64,
-    smooth: bool,
+    o: McOptions,
     progress: &(dyn Fn(usize) + Sync),
 ) -> Result<MonteCarlo, HarnessError> {
+    let McOptions {
+        runs,
+        seed0,
+        threads,
+        every_s,
+        smooth,
+    } = o;
     let next = std::sync::atomic::AtomicUsize::new(0);
     let done = std::sync::atomic::AtomicUsize::new(0);
     let results: Vec<Result<(usize, RunResult), HarnessError>> = std::thread::scope(|sc| {

@@ -95,8 +95,19 @@ pub fn header(columns: &[Column]) -> String {
 
 /// One row for the filter's current state (the covariance should be flushed first).
 pub fn write_row<W: Write>(w: &mut W, f: &Filter, columns: &[Column]) -> std::io::Result<()> {
-    write_nav_columns(w, f.nav())?;
-    let s = f.nav_sigmas();
+    write_state_row(w, f.nav(), f.estimates(), f.covariance(), columns)
+}
+
+/// One row for a state, its error-state estimates and covariance.
+pub fn write_state_row<W: Write>(
+    w: &mut W,
+    nav: &crate::strapdown::NavState,
+    est: &nalgebra::DVector<f64>,
+    p: &nalgebra::DMatrix<f64>,
+    columns: &[Column],
+) -> std::io::Result<()> {
+    write_nav_columns(w, nav)?;
+    let s = super::nav_sigmas(nav, p);
     let d = 180.0 / core::f64::consts::PI;
     write!(
         w,
@@ -111,8 +122,6 @@ pub fn write_row<W: Write>(w: &mut W, f: &Filter, columns: &[Column]) -> std::io
         s[7] * d,
         s[8] * d
     )?;
-    let est = f.estimates();
-    let p = f.covariance();
     for c in columns {
         write!(w, ",{:.6e}", est[c.index] * c.scale)?;
     }

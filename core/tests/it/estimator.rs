@@ -2,7 +2,7 @@
 //! iterated updates, numerical health, bad input.
 
 use aidnav_core::filter::harness::{RunResult, run, run_with};
-use aidnav_core::filter::montecarlo::monte_carlo;
+use aidnav_core::filter::montecarlo::{McOptions, monte_carlo};
 use aidnav_core::filter::{FilterConfig, InitialSigmas};
 use aidnav_core::sim::builtin;
 use aidnav_core::sim::scenario::{Scenario, Source};
@@ -35,7 +35,14 @@ mod consistency {
     fn check(name: &str, smooth: bool) {
         let s = builtin::load(name).unwrap().unwrap();
         let cfg = FilterConfig::matching(&s, sigmas());
-        let mc = monte_carlo(&s, &cfg, 30, 1, 2, 5.0, smooth, &|_| {}).unwrap();
+        let o = McOptions {
+            runs: 30,
+            seed0: 1,
+            threads: 2,
+            every_s: 5.0,
+            smooth,
+        };
+        let mc = monte_carlo(&s, &cfg, o, &|_| {}).unwrap();
         println!("{name}: {} runs, {} epochs", mc.runs, mc.times.len());
         let tagged = mc
             .groups

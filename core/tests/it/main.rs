@@ -6,4 +6,5 @@ mod gade_examples;
 mod geodesy;
 mod gravity;
 mod simulator;
+mod smoother;
 mod strapdown_analytic;
