@@ -31,7 +31,7 @@ fn feedback_rts_matches_batch_least_squares() {
     let mut p_plus = Vec::new();
     let mut p_minus = vec![Matrix2::zeros()];
     let mut c = Vec::new();
-    for k in 0..n_ep {
+    for (k, zk) in z.iter().enumerate() {
         if k > 0 {
             x = phi * x;
             p = phi * p * phi.transpose() + qd;
@@ -39,7 +39,7 @@ fn feedback_rts_matches_batch_least_squares() {
         }
         let s = (h * p * h.transpose())[(0, 0)] + r;
         let kg = p * h.transpose() / s;
-        let dx = kg * (z[k] - (h * x)[(0, 0)]);
+        let dx = kg * (zk - (h * x)[(0, 0)]);
         x += dx;
         let ikh = Matrix2::identity() - kg * h;
         p = ikh * p * ikh.transpose() + kg * r * kg.transpose();
