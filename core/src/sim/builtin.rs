@@ -12,6 +12,14 @@ pub const SCENARIOS: &[(&str, &str)] = &[
         include_str!("../../../config/scenarios/paper-fig5.toml"),
     ),
     (
+        "paper-fig6",
+        include_str!("../../../config/scenarios/paper-fig6.toml"),
+    ),
+    (
+        "paper-sec321",
+        include_str!("../../../config/scenarios/paper-sec321.toml"),
+    ),
+    (
         "auv-survey",
         include_str!("../../../config/scenarios/auv-survey.toml"),
     ),

@@ -116,3 +116,124 @@ fn feedback_rts_matches_batch_least_squares() {
     // And the filter is not the smoother: at the first epoch they differ.
     assert!((x_plus[0] - smoothed[0].0).norm() > 1e-3);
 }
+
+mod paper {
+    //! The NavLab paper's smoothing results (section 3.2), on the ready-made scenarios
+    //! `paper-fig5`, `paper-fig6` and `paper-sec321` with their own [estimator] settings.
+    use aidnav_core::filter::FilterConfig;
+    use aidnav_core::filter::harness::{Epoch, RunOptions, RunResult, run_opts};
+    use aidnav_core::filter::settings::{DEFAULT_INITIAL, EstimatorSettings};
+    use aidnav_core::sim::builtin;
+    use aidnav_core::sim::scenario::Source;
+
+    fn run(name: &str, every_s: f64) -> RunResult {
+        let s = builtin::load(name).unwrap().unwrap();
+        let (file, text) = builtin::scenario(name).unwrap();
+        let base = FilterConfig::matching(&s, DEFAULT_INITIAL);
+        let st = EstimatorSettings::parse(Source { file: &file, text }, &base).unwrap();
+        let gate = st.filter.gate_probability.is_some();
+        run_opts(
+            &s,
+            &st.filter,
+            s.seed,
+            RunOptions {
+                gate,
+                every_s,
+                smooth: true,
+                ..RunOptions::default()
+            },
+        )
+        .unwrap()
+    }
+
+    fn horizontal(e: &Epoch) -> f64 {
+        e.error[0].x.hypot(e.error[0].y)
+    }
+
+    /// Figure 5: 2 h without fixes between 500 s and 7700 s; L's x axis is north (wander 0).
+    #[test]
+    fn figure_5_smoother_sigma_peaks_mid_gap_and_stays_below_5_m() {
+        let r = run("paper-fig5", 10.0);
+        let (gap0, gap1) = (500.0, 7700.0);
+        let in_gap = |e: &&Epoch| e.t > gap0 && e.t < gap1;
+        let (peak, t_peak) = r
+            .smoothed
+            .iter()
+            .filter(in_gap)
+            .map(|e| (e.sigma[0].x, e.t))
+            .fold((0.0, 0.0), |a, b| if b.0 > a.0 { b } else { a });
+        let filter_crosses = r
+            .epochs
+            .iter()
+            .filter(in_gap)
+            .find(|e| e.sigma[0].x > 5.0)
+            .map(|e| e.t - gap0);
+        let filter_at_end_of_gap = r.epochs.iter().filter(in_gap).last().unwrap().sigma[0].x;
+        let after = r.epochs.iter().find(|e| e.t > gap1 + 60.0).unwrap().sigma[0].x;
+        let mid = 0.5 * (gap0 + gap1);
+        println!(
+            "Figure 5: filter north sigma passes 5 m {filter_crosses:?} s into the gap, reaches {filter_at_end_of_gap:.2} m, then {after:.2} m after the fixes return; smoother peak {peak:.3} m at {t_peak} s (gap midpoint {mid} s); last-epoch difference {:e}",
+            r.last_epoch_difference
+        );
+        assert!(
+            (t_peak - mid).abs() <= 0.15 * (gap1 - gap0),
+            "smoother peak at {t_peak} s"
+        );
+        assert!(
+            r.smoothed.iter().filter(in_gap).all(|e| e.sigma[0].x < 5.0),
+            "smoother above 5 m in the gap"
+        );
+        let c = filter_crosses.expect("the filter's north sigma passes 5 m in the gap");
+        assert!(
+            (1500.0..=4000.0).contains(&c),
+            "the filter passes 5 m {c} s into the gap"
+        );
+        assert!(
+            after < 1.0 && filter_at_end_of_gap > 5.0,
+            "the filter's sigma drops when the fixes return"
+        );
+        assert!(r.last_epoch_difference < 1e-9);
+        assert!(r.smoothed_not_above_filter.0);
+    }
+
+    /// Figure 6: a 41 m wild point against 2.4 m fixes, then a 60 s dropout, gating off.
+    #[test]
+    fn figure_6_filter_jumps_smoother_stays_close() {
+        let r = run("paper-fig6", 1.0);
+        let (fmax, t_fmax) = r
+            .epochs
+            .iter()
+            .map(|e| (horizontal(e), e.t))
+            .fold((0.0, 0.0), |a, b| if b.0 > a.0 { b } else { a });
+        let smax = r.smoothed.iter().map(horizontal).fold(0.0, f64::max);
+        let worst_ratio = r
+            .smoothed
+            .iter()
+            .map(|e| horizontal(e) / (e.sigma[0].x.hypot(e.sigma[0].y) / std::f64::consts::SQRT_2))
+            .fold(0.0, f64::max);
+        println!(
+            "Figure 6: filter error peaks at {fmax:.2} m (t = {t_fmax} s); smoother error at most {smax:.2} m, at most {worst_ratio:.2} smoother sigma"
+        );
+        assert!(
+            fmax > 10.0 && (1500.0..1600.0).contains(&t_fmax),
+            "filter jump {fmax} m at {t_fmax} s"
+        );
+        assert!(smax < 3.0, "smoother error {smax} m");
+        assert!(worst_ratio < 3.0, "smoother error {worst_ratio} sigma");
+    }
+
+    /// Section 3.2.1: an unmodelled DVL velocity error of 8 sigma.
+    #[test]
+    fn section_3_2_1_smoother_rms_is_at_most_a_third_of_the_filters() {
+        let r = run("paper-sec321", 1.0);
+        let rms = |v: &[Epoch]| {
+            (v.iter().map(|e| horizontal(e).powi(2)).sum::<f64>() / v.len() as f64).sqrt()
+        };
+        let (f, s) = (rms(&r.epochs), rms(&r.smoothed));
+        println!(
+            "Section 3.2.1: horizontal RMS error filter {f:.3} m, smoother {s:.3} m, ratio {:.3}",
+            s / f
+        );
+        assert!(s <= f / 3.0, "{s} vs {f}");
+    }
+}
