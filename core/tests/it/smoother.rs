@@ -168,7 +168,7 @@ mod paper {
             .filter(in_gap)
             .find(|e| e.sigma[0].x > 5.0)
             .map(|e| e.t - gap0);
-        let filter_at_end_of_gap = r.epochs.iter().filter(in_gap).last().unwrap().sigma[0].x;
+        let filter_at_end_of_gap = r.epochs.iter().rfind(|e| in_gap(e)).unwrap().sigma[0].x;
         let after = r.epochs.iter().find(|e| e.t > gap1 + 60.0).unwrap().sigma[0].x;
         let mid = 0.5 * (gap0 + gap1);
         println!(
