@@ -86,3 +86,52 @@ fn auv_mission_1380s(bencher: Bencher) {
         black_box(est.imu_samples)
     });
 }
+
+/// The same mission through filter and smoother: the forward pass logs to the disk store
+/// (in the system's temporary directory), outputs at 10 Hz, then the backward pass.
+#[divan::bench(sample_count = 10)]
+fn auv_mission_1380s_filter_and_smoother(bencher: Bencher) {
+    use aidnav_core::smoother::Smoother;
+    let s = builtin::load("auv-survey").unwrap().unwrap();
+    let cfg = FilterConfig::matching(&s, init());
+    let mut records: Vec<Record> = Vec::new();
+    simulate::<std::io::Error>(
+        &s,
+        |r| {
+            if !matches!(r, Record::Truth(_)) {
+                records.push(r);
+            }
+            Ok(())
+        },
+        |_| {},
+    )
+    .unwrap();
+    let start = TrajectorySimulator::new(s.trajectory.clone(), 1e-3)
+        .truth()
+        .nav_state();
+    bencher.bench_local(|| {
+        let mut f = Filter::new(start, cfg.clone());
+        f.enable_log();
+        let mut sm = Smoother::new(f.layout().n, 0.0, f.covariance(), None).unwrap();
+        let mut est = Estimator::new(f, true);
+        let mut next = 0.0;
+        for r in &records {
+            est.feed(r).unwrap();
+            sm.record(est.filter_mut().take_log()).unwrap();
+            if matches!(r, Record::Imu(_)) && est.filter().nav().t >= next - 1e-9 {
+                sm.output(est.filter()).unwrap();
+                next += 0.1;
+            }
+        }
+        est.filter_mut().flush_covariance().unwrap();
+        sm.record(est.filter_mut().take_log()).unwrap();
+        let filter = est.filter().clone();
+        let mut n = 0u64;
+        sm.finish(&filter, |_| {
+            n += 1;
+            Ok(())
+        })
+        .unwrap();
+        black_box(n)
+    });
+}

@@ -260,9 +260,26 @@ mod estimate {
                 .map(|l| format!("{l}\n"))
                 .collect::<String>()
         );
-        for s in ["usbl", "dvl", "depth", "compass", "NIS/dim"] {
+        for s in [
+            "usbl",
+            "dvl",
+            "depth",
+            "compass",
+            "NIS/dim",
+            "smoothed           601 rows",
+        ] {
             assert!(summary.contains(s), "{summary}");
         }
+        let smoothed = std::fs::read_to_string(dir.path().join("smoothed.csv")).unwrap();
+        assert_eq!(smoothed.lines().next().unwrap(), header);
+        assert_eq!(smoothed.lines().count(), 1 + 601);
+        // No temporary store is left behind.
+        let left: Vec<_> = std::fs::read_dir(dir.path())
+            .unwrap()
+            .map(|e| e.unwrap().file_name().into_string().unwrap())
+            .filter(|n| n.starts_with("aidnav-") || n.ends_with(".partial"))
+            .collect();
+        assert!(left.is_empty(), "{left:?}");
     }
 
     #[test]

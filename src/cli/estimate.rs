@@ -299,11 +299,13 @@ pub fn estimate(dataset: &Path, config: Option<&Path>, output: &Path, smooth: bo
         drop(out);
         fs::rename(&tmp, args.output.join("smoothed.csv"))?;
     }
-    let summary = summary_text(&args.dataset, &s, &est, rows, truncated.as_deref());
+    let mut summary = summary_text(&args.dataset, &s, &est, rows, truncated.as_deref());
+    if smoothed_rows > 0 {
+        summary.push_str(&format!("smoothed           {smoothed_rows} rows\n"));
+    }
     fs::write(args.output.join("summary.txt"), &summary)?;
     print!("{summary}");
     if smoothed_rows > 0 {
-        println!("smoothed           {smoothed_rows} rows");
         println!(
             "wrote {}, {} and {}",
             args.output.join("filter.csv").display(),

@@ -32,6 +32,10 @@ pub const SCENARIOS: &[(&str, &str)] = &[
         include_str!("../../../config/scenarios/equator-circumnavigation.toml"),
     ),
     (
+        "auv-24h",
+        include_str!("../../../config/scenarios/auv-24h.toml"),
+    ),
+    (
         "stationary-alignment",
         include_str!("../../../config/scenarios/stationary-alignment.toml"),
     ),

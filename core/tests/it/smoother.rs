@@ -237,3 +237,52 @@ mod paper {
         assert!(s <= f / 3.0, "{s} vs {f}");
     }
 }
+
+/// The temporary store is removed after the backward pass, and also when the smoother is
+/// dropped without finishing (an error in the forward pass).
+#[test]
+fn the_temporary_store_is_removed_also_after_an_error() {
+    use aidnav_core::filter::{Filter, FilterConfig};
+    use aidnav_core::sim::builtin;
+    use aidnav_core::sim::trajectory::TrajectorySimulator;
+    use aidnav_core::smoother::Smoother;
+    let s = builtin::load("auv-survey").unwrap().unwrap();
+    let cfg = FilterConfig::matching(&s, aidnav_core::filter::settings::DEFAULT_INITIAL);
+    let start = TrajectorySimulator::new(s.trajectory.clone(), 1e-3)
+        .truth()
+        .nav_state();
+    let dir = tempfile::tempdir().unwrap();
+    let count = || std::fs::read_dir(dir.path()).unwrap().count();
+    let mut sim = TrajectorySimulator::new(s.trajectory.clone(), 1e-3);
+    let mut f = Filter::new(start, cfg);
+    f.enable_log();
+    {
+        let mut sm = Smoother::new(f.layout().n, 0.0, f.covariance(), Some(dir.path())).unwrap();
+        for k in 1..=50 {
+            f.propagate(&sim.imu_interval(k as f64 * 0.01)).unwrap();
+            sm.record(f.take_log()).unwrap();
+            sm.output(&f).unwrap();
+        }
+        assert_eq!(count(), 1, "the store exists during the forward pass");
+        // Dropped here without finish: the run failed.
+    }
+    assert_eq!(count(), 0, "the store is removed after an error");
+    let mut sm = Smoother::new(f.layout().n, f.nav().t, f.covariance(), Some(dir.path())).unwrap();
+    for k in 51..=100 {
+        f.propagate(&sim.imu_interval(k as f64 * 0.01)).unwrap();
+        sm.record(f.take_log()).unwrap();
+        sm.output(&f).unwrap();
+    }
+    f.flush_covariance().unwrap();
+    sm.record(f.take_log()).unwrap();
+    let mut n = 0;
+    let stats = sm
+        .finish(&f, |_| {
+            n += 1;
+            Ok(())
+        })
+        .unwrap();
+    assert_eq!(n, 50);
+    assert!(stats.store_bytes > 0);
+    assert_eq!(count(), 0, "the store is removed after the backward pass");
+}
