@@ -15,6 +15,23 @@ fn main() {
     divan::main();
 }
 
+/// The IMU and aiding records of a scenario, in memory (truth left out).
+fn records(s: &aidnav_core::sim::scenario::Scenario) -> Vec<Record> {
+    let mut out = Vec::new();
+    simulate::<std::io::Error>(
+        s,
+        |r| {
+            if !matches!(r, Record::Truth(_)) {
+                out.push(r);
+            }
+            Ok(())
+        },
+        |_| {},
+    )
+    .unwrap();
+    out
+}
+
 fn init() -> InitialSigmas {
     InitialSigmas {
         horizontal_m: 2.0,
@@ -63,18 +80,7 @@ fn filter_epoch_27_states(bencher: Bencher) {
 fn auv_mission_1380s(bencher: Bencher) {
     let s = builtin::load("auv-survey").unwrap().unwrap();
     let cfg = FilterConfig::matching(&s, init());
-    let mut records: Vec<Record> = Vec::new();
-    simulate::<std::io::Error>(
-        &s,
-        |r| {
-            if !matches!(r, Record::Truth(_)) {
-                records.push(r);
-            }
-            Ok(())
-        },
-        |_| {},
-    )
-    .unwrap();
+    let records = records(&s);
     let start = TrajectorySimulator::new(s.trajectory.clone(), 1e-3)
         .truth()
         .nav_state();
@@ -94,18 +100,7 @@ fn auv_mission_1380s_filter_and_smoother(bencher: Bencher) {
     use aidnav_core::smoother::Smoother;
     let s = builtin::load("auv-survey").unwrap().unwrap();
     let cfg = FilterConfig::matching(&s, init());
-    let mut records: Vec<Record> = Vec::new();
-    simulate::<std::io::Error>(
-        &s,
-        |r| {
-            if !matches!(r, Record::Truth(_)) {
-                records.push(r);
-            }
-            Ok(())
-        },
-        |_| {},
-    )
-    .unwrap();
+    let records = records(&s);
     let start = TrajectorySimulator::new(s.trajectory.clone(), 1e-3)
         .truth()
         .nav_state();

@@ -7,18 +7,15 @@ use std::process::ExitCode;
 
 use anyhow::{Context, Result, bail};
 use indicatif::{ProgressBar, ProgressStyle};
-use nalgebra::Vector3;
-use rand_distr::{Distribution, StandardNormal};
 
 use aidnav_core::dataset::records::Record;
 use aidnav_core::dataset::{DatasetError, DatasetReader};
 use aidnav_core::filter::estimator::Estimator;
 use aidnav_core::filter::output::{header, state_columns, write_row, write_state_row};
 use aidnav_core::filter::settings::EstimatorSettings;
-use aidnav_core::filter::{Filter, FilterConfig, perturb};
+use aidnav_core::filter::{Filter, FilterConfig, draw_initial_error, perturb};
 use aidnav_core::sim::builtin;
 use aidnav_core::sim::scenario::{Scenario, Source};
-use aidnav_core::sim::sensors::rng;
 use aidnav_core::sim::trajectory::TrajectorySimulator;
 use aidnav_core::smoother::{ReverseLines, Smoother};
 
@@ -103,16 +100,7 @@ pub fn initial_state(s: &Setup) -> aidnav_core::strapdown::NavState {
     if !s.settings.perturb_initial {
         return truth0;
     }
-    let mut r = rng(s.scenario.seed, 1000);
-    let mut draw = |sigma: [f64; 3]| {
-        Vector3::from_fn(|i, _| {
-            sigma[i] * <StandardNormal as Distribution<f64>>::sample(&StandardNormal, &mut r)
-        })
-    };
-    let i = &s.settings.filter.initial;
-    let dp = draw([i.horizontal_m, i.horizontal_m, i.vertical_m]);
-    let dv = draw([i.velocity_mps; 3]);
-    let psi = draw([i.level_rad, i.level_rad, i.heading_rad]);
+    let [dp, dv, psi] = draw_initial_error(s.scenario.seed, &s.settings.filter.initial);
     perturb(&truth0, &-dp, &-dv, &-psi)
 }
 

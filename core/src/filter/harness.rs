@@ -2,14 +2,12 @@
 //! Carlo command and of the consistency tests.
 
 use nalgebra::{Matrix3, Vector3};
-use rand_distr::{Distribution, StandardNormal};
 
 use super::estimator::{Estimator, Event};
 use super::{ATT, Filter, FilterConfig, FilterError, POS, VEL, nav_error, perturb};
 use crate::dataset::records::Record;
 use crate::sim::run::{SimError, simulate};
 use crate::sim::scenario::Scenario;
-use crate::sim::sensors::rng;
 use crate::sim::trajectory::TrajectorySimulator;
 use crate::smoother::Smoother;
 
@@ -166,20 +164,8 @@ pub fn run_opts(
     let truth0 = TrajectorySimulator::new(s.trajectory.clone(), s.max_substep_s)
         .truth()
         .nav_state();
-    let mut r = rng(seed, 1000);
-    let mut draw = |sigma: [f64; 3]| {
-        Vector3::from_fn(|i, _| {
-            sigma[i] * <StandardNormal as Distribution<f64>>::sample(&StandardNormal, &mut r)
-        })
-    };
-    let i = &cfg.initial;
-    let [dp, dv, psi] = initial_error.unwrap_or_else(|| {
-        [
-            draw([i.horizontal_m, i.horizontal_m, i.vertical_m]),
-            draw([i.velocity_mps; 3]),
-            draw([i.level_rad, i.level_rad, i.heading_rad]),
-        ]
-    });
+    let [dp, dv, psi] =
+        initial_error.unwrap_or_else(|| super::draw_initial_error(seed, &cfg.initial));
     // Estimate = truth - error (the error state is truth minus estimate).
     let initial = perturb(&truth0, &-dp, &-dv, &-psi);
     let mut filter = Filter::new(initial, cfg.clone());

@@ -794,6 +794,24 @@ pub fn perturb(
     s
 }
 
+/// An initial error `[dp, dv, psi]` (true minus estimate, in L) drawn from `sigmas` with random
+/// stream 1000 of `seed`: the same draw for `aidnav estimate` and the Monte Carlo run of that
+/// seed.
+pub fn draw_initial_error(seed: u64, sigmas: &InitialSigmas) -> [Vector3<f64>; 3] {
+    use rand_distr::{Distribution, StandardNormal};
+    let mut r = crate::sim::sensors::rng(seed, 1000);
+    let mut draw = |sigma: [f64; 3]| {
+        Vector3::from_fn(|i, _| {
+            sigma[i] * <StandardNormal as Distribution<f64>>::sample(&StandardNormal, &mut r)
+        })
+    };
+    [
+        draw([sigmas.horizontal_m, sigmas.horizontal_m, sigmas.vertical_m]),
+        draw([sigmas.velocity_mps; 3]),
+        draw([sigmas.level_rad, sigmas.level_rad, sigmas.heading_rad]),
+    ]
+}
+
 /// Position used by measurement models: the sensor's ECEF position for a lever arm.
 pub fn sensor_ecef(nav: &NavState, lever_b: &Vector3<f64>) -> Vec3<E> {
     let pos: Position = nav.position();
