@@ -17,6 +17,7 @@
 pub mod analytic;
 pub mod dataset;
 pub mod earth;
+pub mod export;
 pub mod filter;
 pub mod frames;
 pub mod nvector;

@@ -6,6 +6,7 @@ use std::process::ExitCode;
 use clap::{Parser, Subcommand};
 
 mod estimate;
+mod export;
 mod montecarlo;
 mod pipeline;
 mod position;
@@ -40,6 +41,10 @@ enum Command {
     /// DIR/filter.csv and DIR/summary.txt. The sensor and error models come from the scenario
     /// stored in the dataset, or from -c (a scenario or an [estimator] file).
     Estimate(estimate::Args),
+    /// Export a trajectory (an estimate directory's smoothed.csv, or any trajectory CSV) as
+    /// Applanix SBET + SMRMSG, KML, GeoJSON or CSV; the record layouts and units are in the
+    /// `aidnav_core::export` documentation.
+    Export(export::Args),
     /// The whole offline chain on a scenario (default: the ready-made AUV survey): simulate
     /// into DIR/dataset.mcap and DIR/truth.csv, then estimate into DIR/filter.csv and
     /// DIR/summary.txt.
@@ -63,6 +68,7 @@ pub fn main() -> ExitCode {
         Command::Estimate(args) => estimate::run(&args),
         Command::Montecarlo(args) => montecarlo::run(&args),
         Command::Pipeline(args) => pipeline::run(&args),
+        Command::Export(args) => export::run(&args),
     };
     match result {
         Ok(code) => code,

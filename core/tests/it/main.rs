@@ -8,3 +8,4 @@ mod gravity;
 mod simulator;
 mod smoother;
 mod strapdown_analytic;
+mod export;

@@ -1,0 +1,122 @@
+//! `aidnav export`: a trajectory CSV (or an estimate directory) to SBET + SMRMSG, KML,
+//! GeoJSON or CSV.
+
+use std::fs::File;
+use std::io::{BufReader, BufWriter, Write};
+use std::path::{Path, PathBuf};
+use std::process::ExitCode;
+
+use anyhow::{Context, Result, bail};
+
+use aidnav_core::export::{read_trajectory_csv, write_geojson, write_kml, write_sbet, write_smrmsg};
+
+#[derive(Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum)]
+enum Format {
+    /// Applanix SBET (sbet_NAME.out) and its accuracy file (smrmsg_NAME.out).
+    Sbet,
+    /// Google Earth track (NAME.kml).
+    Kml,
+    /// GeoJSON track (NAME.geojson).
+    Geojson,
+    /// The DESIGN.md CSV columns (NAME.csv).
+    Csv,
+    /// All of the above.
+    All,
+}
+
+#[derive(Debug, clap::Args)]
+pub struct Args {
+    /// A trajectory CSV (filter.csv, smoothed.csv, truth.csv) or an estimate output directory
+    /// (its smoothed.csv, else its filter.csv).
+    input: PathBuf,
+    /// What to write.
+    #[arg(long, value_enum, default_value_t = Format::All)]
+    format: Format,
+    /// Output directory (default: beside the input).
+    #[arg(short, long)]
+    output: Option<PathBuf>,
+    /// Added to the mission time to give SBET's GPS seconds of week [s].
+    #[arg(long, default_value_t = 0.0, allow_hyphen_values = true)]
+    gps_time_offset_s: f64,
+}
+
+fn pick_input(p: &Path) -> Result<PathBuf> {
+    if p.is_dir() {
+        for name in ["smoothed.csv", "filter.csv"] {
+            let c = p.join(name);
+            if c.exists() {
+                return Ok(c);
+            }
+        }
+        bail!("{} has neither smoothed.csv nor filter.csv", p.display());
+    }
+    Ok(p.to_path_buf())
+}
+
+pub fn run(args: &Args) -> Result<ExitCode> {
+    if !args.gps_time_offset_s.is_finite() {
+        bail!("--gps-time-offset-s must be finite");
+    }
+    let input = pick_input(&args.input)?;
+    let file = input.display().to_string();
+    let rows = read_trajectory_csv(BufReader::new(File::open(&input).with_context(|| format!("opening {file}"))?), &file)?;
+    if rows.is_empty() {
+        bail!("{file} has no rows");
+    }
+    let dir = match &args.output {
+        Some(d) => d.clone(),
+        None => input.parent().map(Path::to_path_buf).unwrap_or_default(),
+    };
+    std::fs::create_dir_all(&dir).with_context(|| format!("creating {}", dir.display()))?;
+    let stem = input.file_stem().and_then(|s| s.to_str()).unwrap_or("trajectory").to_owned();
+    let create = |name: String| -> Result<(PathBuf, BufWriter<File>)> {
+        let p = dir.join(name);
+        let f = File::create(&p).with_context(|| format!("creating {}", p.display()))?;
+        Ok((p, BufWriter::new(f)))
+    };
+    let all = args.format == Format::All;
+    let mut written = Vec::new();
+    if all || args.format == Format::Sbet {
+        let (p, mut w) = create(format!("sbet_{stem}.out"))?;
+        write_sbet(&mut w, &rows, args.gps_time_offset_s)?;
+        w.flush()?;
+        written.push(p);
+        let (p, mut w) = create(format!("smrmsg_{stem}.out"))?;
+        write_smrmsg(&mut w, &rows, args.gps_time_offset_s)?;
+        w.flush()?;
+        written.push(p);
+    }
+    if all || args.format == Format::Kml {
+        let (p, mut w) = create(format!("{stem}.kml"))?;
+        write_kml(&mut w, &rows, &stem)?;
+        w.flush()?;
+        written.push(p);
+    }
+    if all || args.format == Format::Geojson {
+        let (p, mut w) = create(format!("{stem}.geojson"))?;
+        write_geojson(&mut w, &rows, &stem)?;
+        w.flush()?;
+        written.push(p);
+    }
+    if all || args.format == Format::Csv {
+        let (p, mut w) = create(format!("{stem}_export.csv"))?;
+        writeln!(w, "t,lat_deg,lon_deg,h,v_n,v_e,v_d,roll_deg,pitch_deg,heading_deg,sigma_n,sigma_e,sigma_d,sigma_v_n,sigma_v_e,sigma_v_d,sigma_roll_deg,sigma_pitch_deg,sigma_heading_deg")?;
+        for r in &rows {
+            let d = f64::to_degrees;
+            writeln!(
+                w,
+                "{:.6},{:.12},{:.12},{:.6},{:.6},{:.6},{:.6},{:.9},{:.9},{:.9},{:.4},{:.4},{:.4},{:.5},{:.5},{:.5},{:.6},{:.6},{:.6}",
+                r.t, d(r.lat), d(r.lon), r.h, r.v_ned[0], r.v_ned[1], r.v_ned[2], d(r.rph[0]), d(r.rph[1]), d(r.rph[2]),
+                r.sigma_ned[0], r.sigma_ned[1], r.sigma_ned[2], r.sigma_v_ned[0], r.sigma_v_ned[1], r.sigma_v_ned[2],
+                d(r.sigma_rph[0]), d(r.sigma_rph[1]), d(r.sigma_rph[2])
+            )?;
+        }
+        w.flush()?;
+        written.push(p);
+    }
+    println!("{}: {} epochs", file, rows.len());
+    for p in written {
+        println!("wrote {}", p.display());
+    }
+    Ok(ExitCode::SUCCESS)
+}
