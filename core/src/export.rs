@@ -71,7 +71,18 @@ pub enum CsvError {
     },
 }
 
-const NAV_COLUMNS: [&str; 10] = ["t", "lat_deg", "lon_deg", "h", "v_n", "v_e", "v_d", "roll_deg", "pitch_deg", "heading_deg"];
+const NAV_COLUMNS: [&str; 10] = [
+    "t",
+    "lat_deg",
+    "lon_deg",
+    "h",
+    "v_n",
+    "v_e",
+    "v_d",
+    "roll_deg",
+    "pitch_deg",
+    "heading_deg",
+];
 const SIGMA_COLUMNS: [&str; 9] = [
     "sigma_n",
     "sigma_e",
@@ -88,13 +99,29 @@ const SIGMA_COLUMNS: [&str; 9] = [
 /// `truth.csv` without sigmas). Times must increase.
 pub fn read_trajectory_csv<R: BufRead>(r: R, file: &str) -> Result<Vec<TrajectoryRow>, CsvError> {
     let mut lines = r.lines();
-    let io_err = |source| CsvError::Io { file: file.to_owned(), source };
-    let header = lines.next().ok_or_else(|| CsvError::Line { file: file.into(), line: 1, message: "empty file".into() })?.map_err(io_err)?;
+    let io_err = |source| CsvError::Io {
+        file: file.to_owned(),
+        source,
+    };
+    let header = lines
+        .next()
+        .ok_or_else(|| CsvError::Line {
+            file: file.into(),
+            line: 1,
+            message: "empty file".into(),
+        })?
+        .map_err(io_err)?;
     let cols: Vec<&str> = header.split(',').collect();
     let find = |name: &str| cols.iter().position(|c| c.trim() == name);
     let nav: Vec<usize> = NAV_COLUMNS
         .iter()
-        .map(|c| find(c).ok_or_else(|| CsvError::Line { file: file.into(), line: 1, message: format!("no column `{c}`") }))
+        .map(|c| {
+            find(c).ok_or_else(|| CsvError::Line {
+                file: file.into(),
+                line: 1,
+                message: format!("no column `{c}`"),
+            })
+        })
         .collect::<Result<_, _>>()?;
     let sig: Vec<Option<usize>> = SIGMA_COLUMNS.iter().map(|c| find(c)).collect();
     let mut out: Vec<TrajectoryRow> = Vec::new();
@@ -109,7 +136,11 @@ pub fn read_trajectory_csv<R: BufRead>(r: R, file: &str) -> Result<Vec<Trajector
             return Err(CsvError::Line {
                 file: file.into(),
                 line: line_no,
-                message: format!("{} fields, the header has {} (a truncated line?)", f.len(), cols.len()),
+                message: format!(
+                    "{} fields, the header has {} (a truncated line?)",
+                    f.len(),
+                    cols.len()
+                ),
             });
         }
         let num = |k: usize| -> Result<f64, CsvError> {
@@ -120,11 +151,18 @@ pub fn read_trajectory_csv<R: BufRead>(r: R, file: &str) -> Result<Vec<Trajector
             })
         };
         let v: Vec<f64> = nav.iter().map(|&k| num(k)).collect::<Result<_, _>>()?;
-        let s: Vec<f64> = sig.iter().map(|k| k.map_or(Ok(f64::NAN), num)).collect::<Result<_, _>>()?;
+        let s: Vec<f64> = sig
+            .iter()
+            .map(|k| k.map_or(Ok(f64::NAN), num))
+            .collect::<Result<_, _>>()?;
         if let Some(prev) = out.last()
             && v[0] <= prev.t
         {
-            return Err(CsvError::Line { file: file.into(), line: line_no, message: format!("time {} s does not increase (previous {} s)", v[0], prev.t) });
+            return Err(CsvError::Line {
+                file: file.into(),
+                line: line_no,
+                message: format!("time {} s does not increase (previous {} s)", v[0], prev.t),
+            });
         }
         let d = |x: f64| x.to_radians();
         out.push(TrajectoryRow {
@@ -144,11 +182,25 @@ pub fn read_trajectory_csv<R: BufRead>(r: R, file: &str) -> Result<Vec<Trajector
 
 fn nav_state(r: &TrajectoryRow) -> Option<NavState> {
     let pos = Position::from_lat_lon(r.lat, r.lon, r.h).ok()?;
-    Some(NavState::new(r.t, pos, Vec3::new(r.v_ned[0], r.v_ned[1], r.v_ned[2]), Euler { roll: r.rph[0], pitch: r.rph[1], yaw: r.rph[2] }, 0.0))
+    Some(NavState::new(
+        r.t,
+        pos,
+        Vec3::new(r.v_ned[0], r.v_ned[1], r.v_ned[2]),
+        Euler {
+            roll: r.rph[0],
+            pitch: r.rph[1],
+            yaw: r.rph[2],
+        },
+        0.0,
+    ))
 }
 
 /// Write SBET records for `rows`; `time_offset_s` turns mission time into GPS seconds of week.
-pub fn write_sbet<W: Write>(w: &mut W, rows: &[TrajectoryRow], time_offset_s: f64) -> io::Result<()> {
+pub fn write_sbet<W: Write>(
+    w: &mut W,
+    rows: &[TrajectoryRow],
+    time_offset_s: f64,
+) -> io::Result<()> {
     let states: Vec<Option<NavState>> = rows.iter().map(nav_state).collect();
     for (k, r) in rows.iter().enumerate() {
         // Body acceleration and rate by central differences of the trajectory (one-sided at
@@ -160,7 +212,11 @@ pub fn write_sbet<W: Write>(w: &mut W, rows: &[TrajectoryRow], time_offset_s: f6
         {
             let dt = rows[b].t - rows[a].t;
             let c_bn = sk.c_nb().transpose();
-            let dv = Vec3::<crate::frames::N>::new(rows[b].v_ned[0] - rows[a].v_ned[0], rows[b].v_ned[1] - rows[a].v_ned[1], rows[b].v_ned[2] - rows[a].v_ned[2]);
+            let dv = Vec3::<crate::frames::N>::new(
+                rows[b].v_ned[0] - rows[a].v_ned[0],
+                rows[b].v_ned[1] - rows[a].v_ned[1],
+                rows[b].v_ned[2] - rows[a].v_ned[2],
+            );
             let a_b = c_bn * (dv * (1.0 / dt));
             acc = [a_b.get(0), a_b.get(1), a_b.get(2)];
             let rel = log_so3(&(sa.c_eb().matrix().transpose() * sb.c_eb().matrix())) / dt;
@@ -194,7 +250,11 @@ pub fn write_sbet<W: Write>(w: &mut W, rows: &[TrajectoryRow], time_offset_s: f6
 }
 
 /// Write SMRMSG records for `rows` (sigmas; NaN sigmas are written as NaN).
-pub fn write_smrmsg<W: Write>(w: &mut W, rows: &[TrajectoryRow], time_offset_s: f64) -> io::Result<()> {
+pub fn write_smrmsg<W: Write>(
+    w: &mut W,
+    rows: &[TrajectoryRow],
+    time_offset_s: f64,
+) -> io::Result<()> {
     let arcmin = |x: f64| x.to_degrees() * 60.0;
     for r in rows {
         let rec = [
@@ -220,29 +280,59 @@ pub fn write_smrmsg<W: Write>(w: &mut W, rows: &[TrajectoryRow], time_offset_s: 
 pub fn read_f64_records(bytes: &[u8], n: usize) -> Result<Vec<Vec<f64>>, String> {
     let size = 8 * n;
     if !bytes.len().is_multiple_of(size) {
-        return Err(format!("{} bytes is not a whole number of {size}-byte records", bytes.len()));
+        return Err(format!(
+            "{} bytes is not a whole number of {size}-byte records",
+            bytes.len()
+        ));
     }
     Ok(bytes
         .chunks_exact(size)
-        .map(|c| c.chunks_exact(8).map(|b| f64::from_le_bytes(b.try_into().expect("8"))).collect())
+        .map(|c| {
+            c.chunks_exact(8)
+                .map(|b| f64::from_le_bytes(b.try_into().expect("8")))
+                .collect()
+        })
         .collect())
 }
 
 fn xml_escape(s: &str) -> String {
-    s.replace('&', "&amp;").replace('<', "&lt;").replace('>', "&gt;").replace('"', "&quot;")
+    s.replace('&', "&amp;")
+        .replace('<', "&lt;")
+        .replace('>', "&gt;")
+        .replace('"', "&quot;")
 }
 
 /// A KML document with the track as a LineString (longitude, latitude, height) and the
 /// heights "absolute" (above the ellipsoid, as exported).
 pub fn write_kml<W: Write>(w: &mut W, rows: &[TrajectoryRow], name: &str) -> io::Result<()> {
     writeln!(w, r#"<?xml version="1.0" encoding="UTF-8"?>"#)?;
-    writeln!(w, r#"<kml xmlns="http://www.opengis.net/kml/2.2"><Document><name>{}</name>"#, xml_escape(name))?;
-    writeln!(w, r#"<Style id="track"><LineStyle><color>ff0000ff</color><width>2</width></LineStyle></Style>"#)?;
-    writeln!(w, r##"<Placemark><name>{}</name><styleUrl>#track</styleUrl><LineString><altitudeMode>absolute</altitudeMode><coordinates>"##, xml_escape(name))?;
+    writeln!(
+        w,
+        r#"<kml xmlns="http://www.opengis.net/kml/2.2"><Document><name>{}</name>"#,
+        xml_escape(name)
+    )?;
+    writeln!(
+        w,
+        r#"<Style id="track"><LineStyle><color>ff0000ff</color><width>2</width></LineStyle></Style>"#
+    )?;
+    writeln!(
+        w,
+        r##"<Placemark><name>{}</name><styleUrl>#track</styleUrl><LineString><altitudeMode>absolute</altitudeMode><coordinates>"##,
+        xml_escape(name)
+    )?;
     for r in rows {
-        writeln!(w, "{:.10},{:.10},{:.4}", r.lon.to_degrees(), r.lat.to_degrees(), r.h)?;
+        writeln!(
+            w,
+            "{:.10},{:.10},{:.4}",
+            r.lon.to_degrees(),
+            r.lat.to_degrees(),
+            r.h
+        )?;
     }
-    writeln!(w, "</coordinates></LineString></Placemark></Document></kml>")
+    writeln!(
+        w,
+        "</coordinates></LineString></Placemark></Document></kml>"
+    )
 }
 
 /// A GeoJSON FeatureCollection with the track as a LineString ([lon, lat, h], RFC 7946) and
@@ -257,12 +347,32 @@ pub fn write_geojson<W: Write>(w: &mut W, rows: &[TrajectoryRow], name: &str) ->
         parts.last_mut().expect("part").push(r);
     }
     let coords = |p: &[&TrajectoryRow]| -> String {
-        p.iter().map(|r| format!("[{:.10},{:.10},{:.4}]", r.lon.to_degrees(), r.lat.to_degrees(), r.h)).collect::<Vec<_>>().join(",")
+        p.iter()
+            .map(|r| {
+                format!(
+                    "[{:.10},{:.10},{:.4}]",
+                    r.lon.to_degrees(),
+                    r.lat.to_degrees(),
+                    r.h
+                )
+            })
+            .collect::<Vec<_>>()
+            .join(",")
     };
     let geometry = if parts.len() == 1 {
-        format!(r#"{{"type":"LineString","coordinates":[{}]}}"#, coords(&parts[0]))
+        format!(
+            r#"{{"type":"LineString","coordinates":[{}]}}"#,
+            coords(&parts[0])
+        )
     } else {
-        format!(r#"{{"type":"MultiLineString","coordinates":[{}]}}"#, parts.iter().map(|p| format!("[{}]", coords(p))).collect::<Vec<_>>().join(","))
+        format!(
+            r#"{{"type":"MultiLineString","coordinates":[{}]}}"#,
+            parts
+                .iter()
+                .map(|p| format!("[{}]", coords(p)))
+                .collect::<Vec<_>>()
+                .join(",")
+        )
     };
     let times: Vec<String> = rows.iter().map(|r| format!("{:.6}", r.t)).collect();
     writeln!(
@@ -276,5 +386,6 @@ pub fn write_geojson<W: Write>(w: &mut W, rows: &[TrajectoryRow], name: &str) ->
 
 /// Great-circle distance between two rows' positions at height 0 [m] (for comparisons).
 pub fn horizontal_distance(a: &TrajectoryRow, b: &TrajectoryRow) -> f64 {
-    crate::nvector::great_circle_angle(&n_from_lat_lon(a.lat, a.lon), &n_from_lat_lon(b.lat, b.lon)) * 6.371e6
+    crate::nvector::great_circle_angle(&n_from_lat_lon(a.lat, a.lon), &n_from_lat_lon(b.lat, b.lon))
+        * 6.371e6
 }

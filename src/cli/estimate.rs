@@ -10,7 +10,7 @@ use indicatif::{ProgressBar, ProgressStyle};
 
 use aidnav_core::dataset::records::Record;
 use aidnav_core::dataset::{DatasetError, DatasetReader};
-use aidnav_core::filter::estimator::Estimator;
+use aidnav_core::filter::estimator::{Estimator, Event};
 use aidnav_core::filter::output::{header, state_columns, write_row, write_state_row};
 use aidnav_core::filter::settings::EstimatorSettings;
 use aidnav_core::filter::{Filter, FilterConfig, draw_initial_error, perturb};
@@ -170,6 +170,25 @@ pub fn estimate(dataset: &Path, config: Option<&Path>, output: &Path, smooth: bo
     let mut est = Estimator::new(filter, s.settings.filter.gate_probability.is_some());
     let columns = state_columns(est.filter());
     writeln!(csv, "{}", header(&columns))?;
+    // innovations.csv: every measurement's NIS against its gate, and the refused ones.
+    let innov_tmp = args.output.join("innovations.csv.partial");
+    let mut innov = BufWriter::new(
+        File::create(&innov_tmp).with_context(|| format!("creating {}", innov_tmp.display()))?,
+    );
+    writeln!(innov, "t,sensor,nis,dim,gate,rejected,refused")?;
+    let names: Vec<String> = s
+        .settings
+        .filter
+        .sensors
+        .iter()
+        .map(|m| m.info.name.clone())
+        .collect();
+    let gate_p = s.settings.filter.gate_probability;
+    let gate_of = |dim: usize| {
+        gate_p.map_or(f64::NAN, |p| {
+            aidnav_core::stats::chi2_quantile(p, dim.max(1))
+        })
+    };
     let duration = s.scenario.trajectory.duration;
     let bar = if duration > 600.0 {
         let b = ProgressBar::new(1000);
@@ -224,8 +243,28 @@ pub fn estimate(dataset: &Path, config: Option<&Path>, output: &Path, smooth: bo
         {
             continue;
         }
-        est.feed(&rec)
+        let events = est
+            .feed(&rec)
             .with_context(|| format!("estimating at t = {} s", rec.t()))?;
+        for e in events {
+            match e {
+                Event::Update { sensor, t, outcome } => writeln!(
+                    innov,
+                    "{t:.6},{},{:.6},{},{:.6},{},",
+                    names[sensor as usize],
+                    outcome.nis,
+                    outcome.dim,
+                    gate_of(outcome.dim),
+                    u8::from(outcome.rejected)
+                )?,
+                Event::Refused { sensor, t, reason } => writeln!(
+                    innov,
+                    "{t:.6},{},nan,0,nan,0,{}",
+                    names[sensor as usize],
+                    reason.name()
+                )?,
+            }
+        }
         if let Some(sm) = &mut smoother {
             sm.record(est.filter_mut().take_log())?;
         }
@@ -245,12 +284,17 @@ pub fn estimate(dataset: &Path, config: Option<&Path>, output: &Path, smooth: bo
     }
     if est.imu_samples == 0 {
         drop(csv);
+        drop(innov);
         let _ = fs::remove_file(&csv_tmp);
+        let _ = fs::remove_file(&innov_tmp);
         bail!("{} has no IMU data", args.dataset.display());
     }
     csv.flush()?;
     drop(csv);
     fs::rename(&csv_tmp, args.output.join("filter.csv"))?;
+    innov.flush()?;
+    drop(innov);
+    fs::rename(&innov_tmp, args.output.join("innovations.csv"))?;
     let mut smoothed_rows = 0u64;
     if let Some(mut sm) = smoother {
         est.filter_mut().flush_covariance()?;

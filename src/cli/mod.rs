@@ -10,6 +10,7 @@ mod export;
 mod montecarlo;
 mod pipeline;
 mod position;
+mod report;
 mod simulate;
 mod strapdown_check;
 
@@ -45,9 +46,13 @@ enum Command {
     /// Applanix SBET + SMRMSG, KML, GeoJSON or CSV; the record layouts and units are in the
     /// `aidnav_core::export` documentation.
     Export(export::Args),
+    /// Write DIR/report.html from an estimate directory: track, errors against +-sigma
+    /// (when truth.csv is there), filter versus smoother sigma, innovations with gates and
+    /// wild points, sensor-error estimates, and a green/red verdict naming its reasons.
+    Report(report::Args),
     /// The whole offline chain on a scenario (default: the ready-made AUV survey): simulate
-    /// into DIR/dataset.mcap and DIR/truth.csv, then estimate into DIR/filter.csv and
-    /// DIR/summary.txt.
+    /// into DIR/dataset.mcap and DIR/truth.csv, estimate into DIR/filter.csv,
+    /// DIR/smoothed.csv, DIR/innovations.csv and DIR/summary.txt, then DIR/report.html.
     Pipeline(pipeline::Args),
     /// Monte Carlo consistency of the filter on a scenario: run-averaged NEES per state group
     /// against 95 % chi-square bounds, and NIS per sensor, over seeded runs in parallel.
@@ -69,6 +74,7 @@ pub fn main() -> ExitCode {
         Command::Montecarlo(args) => montecarlo::run(&args),
         Command::Pipeline(args) => pipeline::run(&args),
         Command::Export(args) => export::run(&args),
+        Command::Report(args) => report::run(&args),
     };
     match result {
         Ok(code) => code,

@@ -7,7 +7,8 @@ use anyhow::Result;
 
 #[derive(Debug, clap::Args)]
 pub struct Args {
-    /// Scenario file or ready-made scenario name.
+    /// Scenario file or ready-made scenario name (the chain: simulate, estimate with the
+    /// smoother, report).
     #[arg(default_value = "auv-survey")]
     scenario: String,
     /// Output directory.

@@ -2,10 +2,10 @@
 
 mod dataset;
 mod estimator;
+mod export;
 mod gade_examples;
 mod geodesy;
 mod gravity;
 mod simulator;
 mod smoother;
 mod strapdown_analytic;
-mod export;

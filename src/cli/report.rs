@@ -1,0 +1,52 @@
+//! `aidnav report`.
+
+use std::path::PathBuf;
+use std::process::ExitCode;
+
+use anyhow::{Result, bail};
+
+use crate::report::{Options, write_report};
+
+#[derive(Debug, clap::Args)]
+pub struct Args {
+    /// An estimate output directory (filter.csv, and smoothed.csv, truth.csv,
+    /// innovations.csv, dataset.mcap where present).
+    dir: PathBuf,
+    /// Red when the horizontal sigma (smoothed, else filtered) exceeds this anywhere [m].
+    #[arg(long)]
+    max_horizontal_sigma_m: Option<f64>,
+    /// Red when the gate rejects more than this percentage of a sensor's measurements.
+    #[arg(long, default_value_t = 5.0)]
+    max_rejection_percent: f64,
+}
+
+pub fn run(args: &Args) -> Result<ExitCode> {
+    if args
+        .max_horizontal_sigma_m
+        .is_some_and(|m| m.is_nan() || m <= 0.0)
+    {
+        bail!("--max-horizontal-sigma-m must be positive");
+    }
+    if !(0.0..=100.0).contains(&args.max_rejection_percent) {
+        bail!("--max-rejection-percent must be within 0..=100");
+    }
+    let o = Options {
+        max_horizontal_sigma_m: args.max_horizontal_sigma_m,
+        max_rejection_rate: args.max_rejection_percent / 100.0,
+    };
+    let v = write_report(&args.dir, &o)?;
+    println!(
+        "wrote {} ({} plots)",
+        args.dir.join("report.html").display(),
+        v.plots
+    );
+    if v.ok {
+        println!("verdict: GREEN");
+    } else {
+        println!("verdict: RED");
+        for r in &v.reasons {
+            println!("  {r}");
+        }
+    }
+    Ok(ExitCode::SUCCESS)
+}

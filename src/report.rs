@@ -1,0 +1,628 @@
+//! `aidnav report`: a self-contained HTML page with SVG plots (plotters) of an estimate
+//! directory, and a green/red verdict (the paper's one-click mode).
+//!
+//! Colours follow the NavLab paper: truth black, measurements blue, filter green, smoother red.
+
+use std::fmt::Write as _;
+use std::fs;
+use std::path::Path;
+
+use anyhow::{Context, Result, bail};
+use plotters::prelude::*;
+
+use aidnav_core::export::{TrajectoryRow, read_trajectory_csv};
+use aidnav_core::frames::{E, Vec3};
+use aidnav_core::nvector::{Position, c_en_from_n};
+
+const GREEN: RGBColor = RGBColor(0, 150, 0);
+const GREEN_LIGHT: RGBColor = RGBColor(140, 210, 140);
+const RED_LIGHT: RGBColor = RGBColor(240, 150, 150);
+const W: u32 = 900;
+const MAX_POINTS: usize = 2500;
+const H: u32 = 300;
+
+/// What the report found.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Verdict {
+    /// Green (true) or red.
+    pub ok: bool,
+    /// Why it is red (empty when green).
+    pub reasons: Vec<String>,
+    /// Number of plots in the page.
+    pub plots: usize,
+}
+
+/// Options of the report.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Options {
+    /// Red when the smoothed (or filtered) horizontal sigma exceeds this anywhere [m].
+    pub max_horizontal_sigma_m: Option<f64>,
+    /// Red when a sensor's gate rejects more than this fraction of its measurements.
+    pub max_rejection_rate: f64,
+}
+
+struct Table {
+    names: Vec<String>,
+    cols: Vec<Vec<f64>>,
+}
+
+fn read_table(path: &Path) -> Result<Table> {
+    let text = fs::read_to_string(path).with_context(|| format!("reading {}", path.display()))?;
+    let mut lines = text.lines();
+    let names: Vec<String> = lines
+        .next()
+        .context("empty file")?
+        .split(',')
+        .map(str::to_owned)
+        .collect();
+    let mut cols = vec![Vec::new(); names.len()];
+    for line in lines {
+        for (i, f) in line.split(',').enumerate().take(names.len()) {
+            cols[i].push(f.trim().parse::<f64>().unwrap_or(f64::NAN));
+        }
+    }
+    Ok(Table { names, cols })
+}
+
+impl Table {
+    fn col(&self, name: &str) -> Option<&Vec<f64>> {
+        self.names
+            .iter()
+            .position(|n| n == name)
+            .map(|i| &self.cols[i])
+    }
+}
+
+struct Innovation {
+    t: f64,
+    sensor: String,
+    nis: f64,
+    dim: f64,
+    gate: f64,
+    rejected: bool,
+    refused: Option<String>,
+}
+
+fn read_innovations(path: &Path) -> Result<Vec<Innovation>> {
+    let text = fs::read_to_string(path).with_context(|| format!("reading {}", path.display()))?;
+    let mut out = Vec::new();
+    for (i, line) in text.lines().enumerate().skip(1) {
+        let f: Vec<&str> = line.split(',').collect();
+        if f.len() < 7 {
+            bail!(
+                "{}:{}: {} fields, expected 7",
+                path.display(),
+                i + 1,
+                f.len()
+            );
+        }
+        out.push(Innovation {
+            t: f[0].parse().unwrap_or(f64::NAN),
+            sensor: f[1].to_owned(),
+            nis: f[2].parse().unwrap_or(f64::NAN),
+            dim: f[3].parse().unwrap_or(f64::NAN),
+            gate: f[4].parse().unwrap_or(f64::NAN),
+            rejected: f[5] == "1",
+            refused: (!f[6].is_empty()).then(|| f[6].to_owned()),
+        });
+    }
+    Ok(out)
+}
+
+/// Local north/east/down [m] of each row relative to `origin`, by the ECEF difference rotated
+/// to NED at the origin (nonsingular, also over a pole).
+fn local_ned(rows: &[TrajectoryRow], origin: &Position) -> Vec<[f64; 3]> {
+    let c_ne = c_en_from_n(&origin.n_eb_e).transpose();
+    let r0 = origin.ecef();
+    rows.iter()
+        .map(|r| {
+            let p = Position::from_lat_lon(r.lat, r.lon, r.h)
+                .map(|p| p.ecef())
+                .unwrap_or(r0);
+            let d = c_ne * (p - r0);
+            [d.get(0), d.get(1), d.get(2)]
+        })
+        .collect()
+}
+
+/// Errors (estimate minus truth) at the estimate's times, in NED at the truth point [m, m/s,
+/// rad]: position N, E, D, velocity N, E, D, roll, pitch, heading.
+fn errors(est: &[TrajectoryRow], truth: &[TrajectoryRow]) -> Vec<(f64, [f64; 9])> {
+    let mut out = Vec::new();
+    for e in est {
+        let i = truth.partition_point(|t| t.t < e.t - 1e-6);
+        let Some(t) = truth.get(i).filter(|t| (t.t - e.t).abs() < 1e-3) else {
+            continue;
+        };
+        let (Ok(pe), Ok(pt)) = (
+            Position::from_lat_lon(e.lat, e.lon, e.h),
+            Position::from_lat_lon(t.lat, t.lon, t.h),
+        ) else {
+            continue;
+        };
+        let d: Vec3<E> = pe.ecef() - pt.ecef();
+        let dn = c_en_from_n(&pt.n_eb_e).transpose() * d;
+        let wrap = aidnav_core::sim::sensors::wrap_pi;
+        out.push((
+            e.t,
+            [
+                dn.get(0),
+                dn.get(1),
+                dn.get(2),
+                e.v_ned[0] - t.v_ned[0],
+                e.v_ned[1] - t.v_ned[1],
+                e.v_ned[2] - t.v_ned[2],
+                wrap(e.rph[0] - t.rph[0]),
+                wrap(e.rph[1] - t.rph[1]),
+                wrap(e.rph[2] - t.rph[2]),
+            ],
+        ));
+    }
+    out
+}
+
+type Series<'a> = (&'a str, RGBColor, Vec<(f64, f64)>, bool);
+
+fn bounds(series: &[Series<'_>]) -> ((f64, f64), (f64, f64)) {
+    let (mut x0, mut x1, mut y0, mut y1) = (
+        f64::INFINITY,
+        f64::NEG_INFINITY,
+        f64::INFINITY,
+        f64::NEG_INFINITY,
+    );
+    for (_, _, pts, _) in series {
+        for &(x, y) in pts {
+            if x.is_finite() && y.is_finite() {
+                x0 = x0.min(x);
+                x1 = x1.max(x);
+                y0 = y0.min(y);
+                y1 = y1.max(y);
+            }
+        }
+    }
+    if !x0.is_finite() {
+        return ((0.0, 1.0), (0.0, 1.0));
+    }
+    let pad = |a: f64, b: f64| {
+        let d = (b - a).abs().max(1e-9) * 0.05;
+        (a - d, b + d)
+    };
+    (pad(x0, x1), pad(y0, y1))
+}
+
+/// One chart as an SVG string: lines (or points where the flag is set) with a legend.
+fn chart(
+    title: &str,
+    x_desc: &str,
+    y_desc: &str,
+    series: &[Series<'_>],
+    equal_axes: bool,
+) -> Result<String> {
+    let mut svg = String::new();
+    {
+        let (w, h) = if equal_axes { (W, 600) } else { (W, H) };
+        let root = SVGBackend::with_string(&mut svg, (w, h)).into_drawing_area();
+        root.fill(&WHITE)?;
+        let ((mut x0, mut x1), (mut y0, mut y1)) = bounds(series);
+        if equal_axes {
+            // Same metres per pixel on both axes.
+            let (cx, cy) = ((x0 + x1) / 2.0, (y0 + y1) / 2.0);
+            let half = ((x1 - x0) / (w as f64 - 60.0)).max((y1 - y0) / (h as f64 - 60.0)) / 2.0;
+            x0 = cx - half * (w as f64 - 60.0);
+            x1 = cx + half * (w as f64 - 60.0);
+            y0 = cy - half * (h as f64 - 60.0);
+            y1 = cy + half * (h as f64 - 60.0);
+        }
+        let mut c = ChartBuilder::on(&root)
+            .caption(title, ("sans-serif", 16))
+            .margin(8)
+            .x_label_area_size(32)
+            .y_label_area_size(60)
+            .build_cartesian_2d(x0..x1, y0..y1)?;
+        c.configure_mesh()
+            .x_desc(x_desc)
+            .y_desc(y_desc)
+            .light_line_style(RGBColor(235, 235, 235))
+            .draw()?;
+        for (name, color, pts, as_points) in series {
+            let color = *color;
+            // At most MAX_POINTS per series: a plot has fewer pixels than that.
+            let stride = pts.len().div_ceil(MAX_POINTS).max(1);
+            let pts: Vec<(f64, f64)> = pts.iter().step_by(stride).copied().collect();
+            if *as_points {
+                c.draw_series(pts.iter().map(|&p| Circle::new(p, 2, color.filled())))?
+                    .label(*name)
+                    .legend(move |(x, y)| Circle::new((x + 10, y), 3, color.filled()));
+            } else {
+                c.draw_series(LineSeries::new(pts.iter().copied(), color.stroke_width(1)))?
+                    .label(*name)
+                    .legend(move |(x, y)| {
+                        PathElement::new(vec![(x, y), (x + 20, y)], color.stroke_width(2))
+                    });
+            }
+        }
+        c.configure_series_labels()
+            .background_style(WHITE.mix(0.8))
+            .border_style(BLACK)
+            .draw()?;
+        root.present()?;
+    }
+    Ok(svg)
+}
+
+/// Write `dir/report.html` from the files an estimate left there.
+pub fn write_report(dir: &Path, o: &Options) -> Result<Verdict> {
+    let load = |name: &str| -> Result<Option<Vec<TrajectoryRow>>> {
+        let p = dir.join(name);
+        if !p.exists() {
+            return Ok(None);
+        }
+        let f = fs::File::open(&p).with_context(|| format!("opening {}", p.display()))?;
+        Ok(Some(read_trajectory_csv(
+            std::io::BufReader::new(f),
+            &p.display().to_string(),
+        )?))
+    };
+    let filter = load("filter.csv")?.with_context(|| {
+        format!(
+            "{} has no filter.csv (run aidnav estimate first)",
+            dir.display()
+        )
+    })?;
+    let smoothed = load("smoothed.csv")?;
+    let truth = load("truth.csv")?;
+    if filter.is_empty() {
+        bail!("{}: filter.csv has no rows", dir.display());
+    }
+    let origin = Position::from_lat_lon(filter[0].lat, filter[0].lon, filter[0].h)?;
+    let mut plots: Vec<(String, String)> = Vec::new();
+    let mut reasons = Vec::new();
+
+    // 1. Track.
+    let en = |rows: &[TrajectoryRow]| {
+        local_ned(rows, &origin)
+            .into_iter()
+            .map(|d| (d[1], d[0]))
+            .collect::<Vec<_>>()
+    };
+    let mut series: Vec<Series<'_>> = Vec::new();
+    if let Some(t) = &truth {
+        series.push(("truth", BLACK, en(t), false));
+    }
+    let fixes = read_fixes(dir, &origin);
+    if !fixes.is_empty() {
+        series.push(("position fixes", BLUE, fixes, true));
+    }
+    series.push(("filter", GREEN, en(&filter), false));
+    if let Some(s) = &smoothed {
+        series.push(("smoother", RED, en(s), false));
+    }
+    plots.push((
+        "Track".into(),
+        chart(
+            "Track (east, north from the start)",
+            "east [m]",
+            "north [m]",
+            &series,
+            true,
+        )?,
+    ));
+
+    // 2. Errors against +-sigma, when the truth is known.
+    if let Some(t) = &truth {
+        let fe = errors(&filter, t);
+        let se = smoothed.as_ref().map(|s| errors(s, t));
+        let labels = [
+            ("north position", "m", 1.0),
+            ("east position", "m", 1.0),
+            ("down position", "m", 1.0),
+            ("north velocity", "m/s", 1.0),
+            ("east velocity", "m/s", 1.0),
+            ("down velocity", "m/s", 1.0),
+            ("roll", "deg", 180.0 / std::f64::consts::PI),
+            ("pitch", "deg", 180.0 / std::f64::consts::PI),
+            ("heading", "deg", 180.0 / std::f64::consts::PI),
+        ];
+        let sig = |r: &TrajectoryRow, k: usize| match k {
+            0..=2 => r.sigma_ned[k],
+            3..=5 => r.sigma_v_ned[k - 3],
+            _ => r.sigma_rph[k - 6],
+        };
+        for (k, (name, unit, scale)) in labels.iter().enumerate() {
+            let mut s: Vec<Series<'_>> = Vec::new();
+            let env = |rows: &[TrajectoryRow], sign: f64| {
+                rows.iter()
+                    .map(|r| (r.t, sign * sig(r, k) * scale))
+                    .collect::<Vec<_>>()
+            };
+            s.push(("filter +sigma", GREEN_LIGHT, env(&filter, 1.0), false));
+            s.push(("filter -sigma", GREEN_LIGHT, env(&filter, -1.0), false));
+            s.push((
+                "filter error",
+                GREEN,
+                fe.iter().map(|(t, e)| (*t, e[k] * scale)).collect(),
+                false,
+            ));
+            if let (Some(sm), Some(se)) = (&smoothed, &se) {
+                s.push(("smoother +sigma", RED_LIGHT, env(sm, 1.0), false));
+                s.push(("smoother -sigma", RED_LIGHT, env(sm, -1.0), false));
+                s.push((
+                    "smoother error",
+                    RED,
+                    se.iter().map(|(t, e)| (*t, e[k] * scale)).collect(),
+                    false,
+                ));
+            }
+            plots.push((
+                format!("{name} error"),
+                chart(
+                    &format!("{name} error and 1-sigma"),
+                    "t [s]",
+                    unit,
+                    &s,
+                    false,
+                )?,
+            ));
+        }
+    }
+
+    // 3. Filter versus smoother sigma (the paper's Figure 5).
+    let mut s: Vec<Series<'_>> = vec![(
+        "filter north sigma",
+        GREEN,
+        filter.iter().map(|r| (r.t, r.sigma_ned[0])).collect(),
+        false,
+    )];
+    if let Some(sm) = &smoothed {
+        s.push((
+            "smoother north sigma",
+            RED,
+            sm.iter().map(|r| (r.t, r.sigma_ned[0])).collect(),
+            false,
+        ));
+    }
+    plots.push((
+        "Sigma".into(),
+        chart(
+            "North position sigma: filter and smoother",
+            "t [s]",
+            "m",
+            &s,
+            false,
+        )?,
+    ));
+
+    // 4. Innovations with gates and rejections; per-sensor statistics.
+    let innov_path = dir.join("innovations.csv");
+    let mut table = String::new();
+    if innov_path.exists() {
+        let inn = read_innovations(&innov_path)?;
+        let mut sensors: Vec<String> = Vec::new();
+        for i in &inn {
+            if !sensors.contains(&i.sensor) {
+                sensors.push(i.sensor.clone());
+            }
+        }
+        for name in &sensors {
+            let mine: Vec<&Innovation> = inn.iter().filter(|i| &i.sensor == name).collect();
+            let used: Vec<&&Innovation> = mine
+                .iter()
+                .filter(|i| i.refused.is_none() && !i.rejected)
+                .collect();
+            let rejected: Vec<&&Innovation> = mine.iter().filter(|i| i.rejected).collect();
+            let refused = mine.iter().filter(|i| i.refused.is_some()).count();
+            let nis_sum: f64 = used.iter().map(|i| i.nis).sum();
+            let dim_sum: f64 = used.iter().map(|i| i.dim).sum();
+            let norm = nis_sum / dim_sum.max(1.0);
+            let (lo, hi) = if dim_sum > 0.0 {
+                aidnav_core::stats::averaged_chi2_bounds(1, dim_sum as usize, 0.01)
+            } else {
+                (f64::NAN, f64::NAN)
+            };
+            let rate = rejected.len() as f64 / (used.len() + rejected.len()).max(1) as f64;
+            let mut flags = Vec::new();
+            if dim_sum > 0.0 && !(lo..=hi).contains(&norm) {
+                flags.push(format!(
+                    "NIS/dim {norm:.3} outside its 99 % bounds [{lo:.3}, {hi:.3}]"
+                ));
+            }
+            if rate > o.max_rejection_rate {
+                flags.push(format!(
+                    "the gate rejected {:.1} % of its measurements (limit {:.1} %)",
+                    rate * 100.0,
+                    o.max_rejection_rate * 100.0
+                ));
+            }
+            for f in &flags {
+                reasons.push(format!("{name}: {f}"));
+            }
+            let _ = writeln!(
+                table,
+                "<tr class=\"{}\"><td>{name}</td><td>{}</td><td>{}</td><td>{refused}</td><td>{norm:.3}</td><td>{lo:.3} .. {hi:.3}</td></tr>",
+                if flags.is_empty() { "ok" } else { "bad" },
+                used.len(),
+                rejected.len()
+            );
+            let gate = mine
+                .iter()
+                .find(|i| i.gate.is_finite())
+                .map(|i| i.gate / i.dim.max(1.0));
+            let mut s: Vec<Series<'_>> = vec![(
+                "NIS / dim (used)",
+                BLUE,
+                used.iter().map(|i| (i.t, i.nis / i.dim.max(1.0))).collect(),
+                true,
+            )];
+            if !rejected.is_empty() {
+                s.push((
+                    "rejected (wild points)",
+                    BLACK,
+                    rejected
+                        .iter()
+                        .map(|i| (i.t, i.nis / i.dim.max(1.0)))
+                        .collect(),
+                    true,
+                ));
+            }
+            if let Some(g) = gate {
+                let (t0, t1) = (
+                    mine.first().map_or(0.0, |i| i.t),
+                    mine.last().map_or(1.0, |i| i.t),
+                );
+                s.push(("gate", RED, vec![(t0, g), (t1, g)], false));
+            }
+            plots.push((
+                format!("{name} innovations"),
+                chart(
+                    &format!("{name}: normalised innovation squared"),
+                    "t [s]",
+                    "NIS / dim",
+                    &s,
+                    false,
+                )?,
+            ));
+        }
+    }
+
+    // 5. Sensor-error estimates with their sigma (smoother if present).
+    let est_path = if dir.join("smoothed.csv").exists() {
+        dir.join("smoothed.csv")
+    } else {
+        dir.join("filter.csv")
+    };
+    let tab = read_table(&est_path)?;
+    let t = tab.col("t").cloned().unwrap_or_default();
+    let extra: Vec<String> = tab
+        .names
+        .iter()
+        .skip(19)
+        .filter(|n| !n.starts_with("sigma_"))
+        .cloned()
+        .collect();
+    for name in &extra {
+        let (Some(v), Some(sg)) = (tab.col(name), tab.col(&format!("sigma_{name}"))) else {
+            continue;
+        };
+        let s: Vec<Series<'_>> = vec![
+            (
+                "+sigma",
+                RED_LIGHT,
+                t.iter()
+                    .zip(v.iter().zip(sg))
+                    .map(|(t, (v, s))| (*t, v + s))
+                    .collect(),
+                false,
+            ),
+            (
+                "-sigma",
+                RED_LIGHT,
+                t.iter()
+                    .zip(v.iter().zip(sg))
+                    .map(|(t, (v, s))| (*t, v - s))
+                    .collect(),
+                false,
+            ),
+            (
+                "estimate",
+                RED,
+                t.iter().zip(v).map(|(t, v)| (*t, *v)).collect(),
+                false,
+            ),
+        ];
+        plots.push((
+            name.clone(),
+            chart(
+                name,
+                "t [s]",
+                name.rsplit('_').next().unwrap_or(""),
+                &s,
+                false,
+            )?,
+        ));
+    }
+
+    // Requirement on the horizontal sigma.
+    if let Some(req) = o.max_horizontal_sigma_m {
+        let rows = smoothed.as_ref().unwrap_or(&filter);
+        let worst = rows
+            .iter()
+            .map(|r| r.sigma_ned[0].hypot(r.sigma_ned[1]))
+            .fold(0.0, f64::max);
+        if worst > req {
+            reasons.push(format!(
+                "the horizontal sigma reaches {worst:.2} m, above the {req} m requirement"
+            ));
+        }
+    }
+
+    let ok = reasons.is_empty();
+    let mut html = String::new();
+    let _ = write!(
+        html,
+        "<!DOCTYPE html><html><head><meta charset=\"utf-8\"><title>aidnav report</title><style>\
+body{{font-family:sans-serif;margin:20px;max-width:960px}} .verdict{{padding:12px;font-size:20px;color:white}}\
+.green{{background:#2a2}} .red{{background:#c22}} table{{border-collapse:collapse}} td,th{{border:1px solid #aaa;padding:4px 8px}}\
+tr.bad{{background:#fdd}} figure{{margin:16px 0}} figcaption{{font-weight:bold}}</style></head><body>\
+<h1>aidnav report</h1><p>{}</p><div id=\"verdict\" class=\"verdict {}\">{}</div>",
+        dir.display(),
+        if ok { "green" } else { "red" },
+        if ok {
+            "GREEN: consistent".to_owned()
+        } else {
+            format!("RED: {}", reasons.join("; "))
+        }
+    );
+    if let Ok(summary) = fs::read_to_string(dir.join("summary.txt")) {
+        let _ = write!(
+            html,
+            "<h2>Summary</h2><pre>{}</pre>",
+            summary.replace('&', "&amp;").replace('<', "&lt;")
+        );
+    }
+    if !table.is_empty() {
+        let _ = write!(
+            html,
+            "<h2>Sensors</h2><table><tr><th>sensor</th><th>used</th><th>rejected</th><th>refused</th><th>NIS/dim</th><th>99 % bounds</th></tr>{table}</table>"
+        );
+    }
+    for (name, svg) in &plots {
+        let _ = write!(
+            html,
+            "<figure class=\"plot\"><figcaption>{name}</figcaption>{svg}</figure>"
+        );
+    }
+    html.push_str("</body></html>\n");
+    let out = dir.join("report.html");
+    fs::write(&out, html).with_context(|| format!("writing {}", out.display()))?;
+    Ok(Verdict {
+        ok,
+        reasons,
+        plots: plots.len(),
+    })
+}
+
+/// Position fixes from `dir/dataset.mcap`, as (east, north) from the origin (empty if none).
+fn read_fixes(dir: &Path, origin: &Position) -> Vec<(f64, f64)> {
+    use aidnav_core::dataset::DatasetReader;
+    use aidnav_core::dataset::records::{MeasValue, Record};
+    let Ok(f) = fs::File::open(dir.join("dataset.mcap")) else {
+        return Vec::new();
+    };
+    let Ok(reader) = DatasetReader::new(std::io::BufReader::new(f)) else {
+        return Vec::new();
+    };
+    let c_ne = c_en_from_n(&origin.n_eb_e).transpose();
+    let r0 = origin.ecef();
+    reader
+        .filter_map(|r| match r {
+            Ok(Record::Measurement(m)) => match m.value {
+                MeasValue::Position { n_e, h, .. } => Position::from_n(n_e, h).ok().map(|p| {
+                    let d = c_ne * (p.ecef() - r0);
+                    (d.get(1), d.get(0))
+                }),
+                _ => None,
+            },
+            _ => None,
+        })
+        .collect()
+}
