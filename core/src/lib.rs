@@ -20,6 +20,7 @@ pub mod earth;
 pub mod export;
 pub mod filter;
 pub mod frames;
+pub mod import;
 pub mod nvector;
 pub mod rotation;
 pub mod sim;

@@ -386,11 +386,18 @@ pub fn summary_text(
     }
     o.push_str("sensor             kind      used  refused  NIS/dim  refusals\n");
     for (st, m) in est.stats.iter().zip(&f.config().sensors) {
-        let reasons: Vec<String> = st
+        let mut reasons: Vec<String> = st
             .refused
             .iter()
             .map(|(r, n)| format!("{}: {n}", r.name()))
             .collect();
+        if !st.gate_resets.is_empty() {
+            reasons.push(format!(
+                "gate reset after {} rejections: {}",
+                aidnav_core::filter::estimator::GATE_RESET_AFTER,
+                st.gate_resets.len()
+            ));
+        }
         o.push_str(&format!(
             "{:<18} {:<8} {:>5} {:>8} {:>8.3}  {}\n",
             m.info.name,

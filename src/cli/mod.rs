@@ -7,6 +7,7 @@ use clap::{Parser, Subcommand};
 
 mod estimate;
 mod export;
+mod import;
 mod montecarlo;
 mod pipeline;
 mod position;
@@ -46,6 +47,10 @@ enum Command {
     /// Applanix SBET + SMRMSG, KML, GeoJSON or CSV; the record layouts and units are in the
     /// `aidnav_core::export` documentation.
     Export(export::Args),
+    /// Import recorded data into DIR/dataset.mcap, with the reference track as DIR/truth.csv
+    /// and the estimator's settings (alignment found in the data, IMU model) as
+    /// DIR/estimator.toml, also stored in the dataset.
+    Import(import::Args),
     /// Write DIR/report.html from an estimate directory: track, errors against +-sigma
     /// (when truth.csv is there), filter versus smoother sigma, innovations with gates and
     /// wild points, sensor-error estimates, and a green/red verdict naming its reasons.
@@ -75,6 +80,7 @@ pub fn main() -> ExitCode {
         Command::Pipeline(args) => pipeline::run(&args),
         Command::Export(args) => export::run(&args),
         Command::Report(args) => report::run(&args),
+        Command::Import(args) => import::run(&args),
     };
     match result {
         Ok(code) => code,

@@ -28,7 +28,17 @@ pub struct SensorStats {
     pub dim_sum: u64,
     /// Times of the measurements the gate rejected [s].
     pub gated_times: Vec<f64>,
+    /// Times at which a measurement was taken without the gate after
+    /// [`GATE_RESET_AFTER`] consecutive rejections [s].
+    pub gate_resets: Vec<f64>,
+    consecutive_rejections: usize,
 }
+
+/// After this many consecutive gate rejections of one sensor, its next measurement is taken
+/// without the gate (and the reset is recorded): a filter that has lost the truth must not
+/// lock its aiding out for good. With a correct model ten consecutive rejections at the
+/// default gate probability have a chance of 1e-40.
+pub const GATE_RESET_AFTER: usize = 10;
 
 impl SensorStats {
     /// Mean NIS divided by the mean dimension (1 for a consistent filter).
@@ -207,14 +217,23 @@ impl Estimator {
             let (z, h) = model(nav, est);
             (z - &shift, h)
         };
+        let reset = self.gate && self.stats[i].consecutive_rejections >= GATE_RESET_AFTER;
         let outcome = self.filter.update(
             &prepared.z,
             &prepared.r,
             &prepared.wrap,
             &shifted,
-            self.gate,
+            self.gate && !reset,
         )?;
         let st = &mut self.stats[i];
+        if reset {
+            st.gate_resets.push(m.t);
+        }
+        if outcome.rejected {
+            st.consecutive_rejections += 1;
+        } else {
+            st.consecutive_rejections = 0;
+        }
         if outcome.rejected {
             *st.refused.entry(Refusal::Gated).or_insert(0) += 1;
             st.gated_times.push(m.t);
