@@ -722,7 +722,6 @@ pub fn nav_sigmas(s: &NavState, p: &DMatrix<f64>) -> [f64; 9] {
     let pn = c_nl * block(POS) * c_nl.transpose();
     let vn = c_nl * block(VEL) * c_nl.transpose();
     // Euler angle sensitivity to psi, by central differences.
-    let e0 = s.euler_nb();
     let mut j = Matrix3::zeros();
     let eps = 1e-6;
     for k in 0..3 {
@@ -735,7 +734,6 @@ pub fn nav_sigmas(s: &NavState, p: &DMatrix<f64>) -> [f64; 9] {
         j[(1, k)] = diff(plus.pitch, minus.pitch);
         j[(2, k)] = diff(plus.yaw, minus.yaw);
     }
-    let _ = e0;
     let pe = j * block(ATT) * j.transpose();
     [
         pn[(0, 0)].sqrt(),

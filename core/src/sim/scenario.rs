@@ -642,7 +642,7 @@ impl Scenario {
             }
             None => Imu::merge(imu_raw, &src, None),
         };
-        let (imu_rate_hz, imu_model) = validate_imu(&imu, &imu_at, duration)?;
+        let (imu_rate_hz, imu_model) = validate_imu(&imu, &imu_at)?;
         let mut epochs = duration * imu_rate_hz;
 
         // Sensors.
@@ -789,8 +789,7 @@ fn initial_position(
     }
 }
 
-fn triad(imu: &Imu, gyro: bool, duration: f64) -> Result<TriadErrors, ScenarioError> {
-    let _ = duration;
+fn triad(imu: &Imu, gyro: bool) -> Result<TriadErrors, ScenarioError> {
     let scale_sigma = if gyro {
         (
             &imu.gyro_scale_factor_sigma_ppm,
@@ -886,7 +885,7 @@ fn triad(imu: &Imu, gyro: bool, duration: f64) -> Result<TriadErrors, ScenarioEr
     Ok(e)
 }
 
-fn validate_imu(imu: &Imu, at: &Loc, duration: f64) -> Result<(f64, ImuModel), ScenarioError> {
+fn validate_imu(imu: &Imu, at: &Loc) -> Result<(f64, ImuModel), ScenarioError> {
     if let Some(k) = &imu.kind
         && k.v != "imu"
     {
@@ -908,8 +907,8 @@ fn validate_imu(imu: &Imu, at: &Loc, duration: f64) -> Result<(f64, ImuModel), S
     Ok((
         r,
         ImuModel {
-            gyro: triad(imu, true, duration)?,
-            accel: triad(imu, false, duration)?,
+            gyro: triad(imu, true)?,
+            accel: triad(imu, false)?,
         },
     ))
 }
