@@ -780,3 +780,173 @@ mod rover {
         assert!(s < 30.5, "smoother outage RMS {s} m");
     }
 }
+
+mod kf_gins {
+    //! The KF-GINS / i2Nav text formats: the rover set written in them (from the MAT files,
+    //! read here), imported, and estimated like the NaveGo import; bad lines are located.
+    use super::aidnav;
+    use aidnav_core::import::mat::read_mat;
+    use aidnav_core::import::navego::{read_gnss, read_imu};
+    use std::fmt::Write as _;
+
+    const DATA: &str = concat!(env!("CARGO_MANIFEST_DIR"), "/tests/data/navego-canada");
+
+    fn write_fixture(dir: &std::path::Path) -> (usize, usize) {
+        let ip = format!("{DATA}/imu_planetary.mat");
+        let imu = read_imu(&read_mat(std::fs::File::open(&ip).unwrap()).unwrap(), &ip).unwrap();
+        let gp = format!("{DATA}/gnss_planetary_r.mat");
+        let g = read_gnss(&read_mat(std::fs::File::open(&gp).unwrap()).unwrap(), &gp).unwrap();
+        let mut s = String::from("# time dtheta_x dtheta_y dtheta_z dv_x dv_y dv_z\n");
+        for k in 1..imu.t.len() {
+            let dt = imu.t[k] - imu.t[k - 1];
+            let (w, f) = (imu.wb[k] * dt, imu.fb[k] * dt);
+            writeln!(
+                s,
+                "{:.9} {:.12e} {:.12e} {:.12e} {:.12e} {:.12e} {:.12e}",
+                imu.t[k], w.x, w.y, w.z, f.x, f.y, f.z
+            )
+            .unwrap();
+        }
+        std::fs::write(dir.join("imu.txt"), s).unwrap();
+        let mut s = String::new();
+        let mut n = 0;
+        for (i, &t) in g.t.iter().enumerate().step_by(20) {
+            let [lat, lon, h] = g.llh[i];
+            writeln!(
+                s,
+                "{t:.6} {:.10} {:.10} {h:.4} 1.0 1.0 1.0",
+                lat.to_degrees(),
+                lon.to_degrees()
+            )
+            .unwrap();
+            n += 1;
+        }
+        std::fs::write(dir.join("gnss.txt"), s).unwrap();
+        (imu.t.len() - 1, n)
+    }
+
+    fn import(dir: &std::path::Path, gnss: &str) -> std::process::Output {
+        let d = dir.to_str().unwrap();
+        aidnav(&[
+            "import",
+            "kf-gins",
+            "--imu",
+            &format!("{d}/imu.txt"),
+            "--gnss",
+            &format!("{d}/{gnss}"),
+            "-o",
+            d,
+            "--lever-arm-b-m",
+            "-0.156",
+            "0.511",
+            "0.004",
+            "--arw-deg-per-sqrt-h",
+            "0.8",
+            "--vrw-mps-per-sqrt-h",
+            "0.05",
+            "--gyro-bias-sigma-deg-per-h",
+            "1000",
+            "--accel-bias-sigma-mg",
+            "2",
+            "--bias-corr-time-s",
+            "1000",
+        ])
+    }
+
+    #[test]
+    fn the_rover_in_kf_gins_format_imports_and_estimates() {
+        let dir = tempfile::tempdir().unwrap();
+        let (n_imu, n_fix) = write_fixture(dir.path());
+        let out = import(dir.path(), "gnss.txt");
+        let text = String::from_utf8(out.stdout).unwrap();
+        assert!(
+            out.status.success(),
+            "{}",
+            String::from_utf8_lossy(&out.stderr)
+        );
+        assert!(
+            text.contains(&format!("imported {} IMU samples", n_imu - 1)),
+            "{text}"
+        );
+        // The first fix (t = 0) comes before the first IMU line (t = 0.005 s) and is left out.
+        assert!(text.contains(&format!("and {} fixes", n_fix - 1)), "{text}");
+        // Spot check against the source: the first increment and fix as written above.
+        let mut reader = aidnav_core::dataset::DatasetReader::new(
+            std::fs::File::open(dir.path().join("dataset.mcap")).unwrap(),
+        )
+        .unwrap();
+        assert_eq!(
+            reader.header().sensors[0].lever_arm_b,
+            nalgebra::Vector3::new(-0.156, 0.511, 0.004)
+        );
+        let first_imu = reader
+            .by_ref()
+            .filter_map(|r| match r.unwrap() {
+                aidnav_core::dataset::records::Record::Imu(s) => Some(s),
+                _ => None,
+            })
+            .next()
+            .unwrap();
+        let line2: Vec<f64> = std::fs::read_to_string(dir.path().join("imu.txt"))
+            .unwrap()
+            .lines()
+            .nth(2)
+            .unwrap()
+            .split_whitespace()
+            .map(|x| x.parse().unwrap())
+            .collect();
+        assert_eq!(first_imu.inc.dtheta_ib_b.get(0), line2[1]);
+        assert_eq!(first_imu.inc.dv_ib_b.get(2), line2[6]);
+        let out = aidnav(&[
+            "estimate",
+            dir.path().join("dataset.mcap").to_str().unwrap(),
+            "-o",
+            dir.path().to_str().unwrap(),
+            "--no-smooth",
+        ]);
+        let text = String::from_utf8(out.stdout).unwrap();
+        assert!(
+            out.status.success(),
+            "{}",
+            String::from_utf8_lossy(&out.stderr)
+        );
+        assert!(text.contains("gnss               position   3"), "{text}");
+    }
+
+    #[test]
+    fn bad_lines_name_the_file_and_line() {
+        let dir = tempfile::tempdir().unwrap();
+        write_fixture(dir.path());
+        let gnss = std::fs::read_to_string(dir.path().join("gnss.txt")).unwrap();
+        let lines: Vec<&str> = gnss.lines().collect();
+        // A truncated last line.
+        std::fs::write(
+            dir.path().join("cut.txt"),
+            format!("{}\n{}\n{}", lines[0], lines[1], &lines[2][..12]),
+        )
+        .unwrap();
+        let err = String::from_utf8(import(dir.path(), "cut.txt").stderr).unwrap();
+        assert!(
+            err.contains("cut.txt:3: ") && err.contains("truncated"),
+            "{err}"
+        );
+        // Time going back.
+        std::fs::write(
+            dir.path().join("back.txt"),
+            format!("{}\n{}\n{}\n", lines[0], lines[2], lines[1]),
+        )
+        .unwrap();
+        let err = String::from_utf8(import(dir.path(), "back.txt").stderr).unwrap();
+        assert!(
+            err.contains("back.txt:3: ") && err.contains("does not increase"),
+            "{err}"
+        );
+        // Rates given where increments are expected (the mixed-units mistake).
+        let imu = std::fs::read_to_string(dir.path().join("imu.txt")).unwrap();
+        let mut bad: Vec<String> = imu.lines().take(50).map(str::to_owned).collect();
+        bad[10] = "0.05 5.0 0.0 0.0 0.0 0.0 -0.05".into();
+        std::fs::write(dir.path().join("imu.txt"), bad.join("\n")).unwrap();
+        let err = String::from_utf8(import(dir.path(), "gnss.txt").stderr).unwrap();
+        assert!(err.contains("angle increment above pi"), "{err}");
+    }
+}

@@ -18,6 +18,44 @@ pub enum Format {
     /// NaveGo MAT v5 files (an IMU struct with t, fb, wb and noise fields; a GNSS struct with
     /// t, lat, lon, h, vel, larm, stdm), e.g. the Canadian planetary rover set.
     Navego(NavegoArgs),
+    /// KF-GINS / i2Nav text files: an IMU increments file (time, dtheta xyz [rad], dv xyz
+    /// [m/s], forward-right-down), a GNSS file (time, lat, lon [deg], h [m], sigmas n e u [m])
+    /// and optionally a `.nav` reference (week, time, lat, lon, h, v ned, roll pitch yaw [deg]).
+    KfGins(KfGinsArgs),
+}
+
+#[derive(Debug, clap::Args)]
+pub struct KfGinsArgs {
+    /// The IMU increments file.
+    #[arg(long)]
+    imu: PathBuf,
+    /// The GNSS position file.
+    #[arg(long)]
+    gnss: PathBuf,
+    /// A `.nav` reference trajectory to write as truth.csv.
+    #[arg(long)]
+    truth: Option<PathBuf>,
+    /// Output directory.
+    #[arg(short, long)]
+    output: PathBuf,
+    /// Antenna lever arm in the body frame, forward right down [m].
+    #[arg(long, num_args = 3, value_names = ["X", "Y", "Z"], allow_hyphen_values = true, required = true)]
+    lever_arm_b_m: Vec<f64>,
+    /// Gyro angle random walk [deg/sqrt(h)].
+    #[arg(long)]
+    arw_deg_per_sqrt_h: f64,
+    /// Accelerometer velocity random walk [m/s/sqrt(h)].
+    #[arg(long)]
+    vrw_mps_per_sqrt_h: f64,
+    /// Gyro bias sigma (Gauss-Markov) [deg/h].
+    #[arg(long)]
+    gyro_bias_sigma_deg_per_h: f64,
+    /// Accelerometer bias sigma (Gauss-Markov) [mg].
+    #[arg(long)]
+    accel_bias_sigma_mg: f64,
+    /// Correlation time of both biases [s].
+    #[arg(long)]
+    bias_corr_time_s: f64,
 }
 
 #[derive(Debug, clap::Args)]
@@ -69,6 +107,7 @@ fn load(p: &Path) -> Result<Vec<(String, aidnav_core::import::mat::MatValue)>> {
 pub fn run(args: &Args) -> Result<ExitCode> {
     match &args.format {
         Format::Navego(a) => navego(a),
+        Format::KfGins(a) => kfgins(a),
     }
 }
 
@@ -111,67 +150,29 @@ fn navego(a: &NavegoArgs) -> Result<ExitCode> {
     let duration = imu.t[imu.t.len() - 1] - imu.t[0];
     let rate = (imu.t.len() - 1) as f64 / duration;
     let d = f64::to_degrees;
-    let dph = 180.0 / std::f64::consts::PI * 3600.0;
-    let mg = 1.0 / 9.806_65e-3;
-    // The scenario the estimator reads: the alignment as the initial state, NaveGo's noise
-    // figures as the IMU model, the fixes as the one position sensor.
-    let scenario = format!(
-        "# Estimator settings for data imported from {imu} and {gnss} by `aidnav import navego`.\n\
-# The initial state is the alignment found in the data (level from the accelerometers,\n\
-# heading from the GNSS velocity); the IMU model is NaveGo's noise figures.\n\
-name = \"navego-import\"\nseed = 1\nduration_s = {duration}\n\n[initial]\nlat_deg = {lat}\nlon_deg = {lon}\nh_m = {h}\nroll_deg = {roll}\npitch_deg = {pitch}\nheading_deg = {heading}\nv_n_mps = [{vn}, {ve}, {vd}]\n\n\
-[imu]\nrate_hz = {rate}\ngyro_arw_deg_per_sqrt_h = {arw}\naccel_vrw_mps_per_sqrt_h = {vrw}\ngyro_bias_sigma_deg_per_h = {gb}\ngyro_gm_sigma_deg_per_h = {gd}\ngyro_gm_tau_s = {gt}\naccel_bias_sigma_mg = {ab}\naccel_gm_sigma_mg = {ad}\naccel_gm_tau_s = {at}\n\n\
-[[sensor]]\nname = \"gnss\"\nkind = \"position\"\nsigma_m = {sigma}\nheight_sigma_m = {sigma}\nlever_arm_b_m = [{lx}, {ly}, {lz}]\ntiming = {{ rate_hz = {fr} }}\n\n\
-[estimator]\ninitial_horizontal_sigma_m = {isig}\ninitial_vertical_sigma_m = {isig}\ninitial_velocity_sigma_mps = 0.1\ninitial_level_sigma_deg = 2.0\ninitial_heading_sigma_deg = 30.0\nperturb_initial = false\noutput_rate_hz = 10.0\n",
-        imu = a.imu.display(),
-        gnss = a.gnss.display(),
-        lat = d(al.llh[0]),
-        lon = d(al.llh[1]),
-        h = al.llh[2],
-        roll = d(al.roll),
-        pitch = d(al.pitch),
-        heading = d(al.heading),
-        vn = al.vel[0],
-        ve = al.vel[1],
-        vd = al.vel[2],
-        arw = a
-            .arw_deg_per_sqrt_h
-            .unwrap_or(imu.arw * 180.0 / std::f64::consts::PI * 60.0),
-        vrw = a.vrw_mps_per_sqrt_h.unwrap_or(imu.vrw * 60.0),
-        gb = imu.gb_sta * dph,
-        gd = imu.gb_dyn.0 * dph,
-        gt = imu.gb_dyn.1,
-        ab = imu.ab_sta * mg,
-        ad = imu.ab_dyn.0 * mg,
-        at = imu.ab_dyn.1,
-        lx = gnss.larm.x,
-        ly = gnss.larm.y,
-        lz = gnss.larm.z,
-        fr = a.fix_rate_hz,
-        isig = sigma.max(1.0),
+    let dph = DEG_PER_H_PER_RAD_S;
+    let mg = MG_PER_MPS2;
+    let scenario = estimator_toml(
+        &format!("{} and {}", a.imu.display(), a.gnss.display()),
+        &al,
+        duration,
+        rate,
+        &ImuModelFigures {
+            arw_deg_per_sqrt_h: a
+                .arw_deg_per_sqrt_h
+                .unwrap_or(imu.arw * 180.0 / std::f64::consts::PI * 60.0),
+            vrw_mps_per_sqrt_h: a.vrw_mps_per_sqrt_h.unwrap_or(imu.vrw * 60.0),
+            gyro_bias_sigma_deg_per_h: imu.gb_sta * dph,
+            gyro_gm: (imu.gb_dyn.0 * dph, imu.gb_dyn.1),
+            accel_bias_sigma_mg: imu.ab_sta * mg,
+            accel_gm: (imu.ab_dyn.0 * mg, imu.ab_dyn.1),
+        },
+        sigma,
+        gnss.larm,
+        a.fix_rate_hz,
     );
-    fs::create_dir_all(&a.output).with_context(|| format!("creating {}", a.output.display()))?;
-    fs::write(a.output.join("estimator.toml"), &scenario)?;
-    let header = DatasetHeader {
-        imu_rate_hz: rate,
-        sensors,
-        scenario_toml: Some(scenario),
-    };
+    let fixes = write_import(&a.output, &scenario, rate, sensors, &recs)?;
     let path = a.output.join("dataset.mcap");
-    let mut w = DatasetWriter::new(
-        BufWriter::new(
-            File::create(&path).with_context(|| format!("creating {}", path.display()))?,
-        ),
-        &header,
-    )?;
-    let mut fixes = 0;
-    for r in &recs {
-        if matches!(r, aidnav_core::dataset::records::Record::Measurement(_)) {
-            fixes += 1;
-        }
-        w.write(r)?;
-    }
-    w.finish()?.flush()?;
     // The reference track as truth.csv (attitude unknown: NaN).
     let mut t = BufWriter::new(File::create(a.output.join("truth.csv"))?);
     writeln!(t, "{TRUTH_HEADER}")?;
@@ -212,5 +213,193 @@ name = \"navego-import\"\nseed = 1\nduration_s = {duration}\n\n[initial]\nlat_de
         a.output.join("truth.csv").display(),
         a.output.join("estimator.toml").display()
     );
+    Ok(ExitCode::SUCCESS)
+}
+
+const DEG_PER_H_PER_RAD_S: f64 = 180.0 / std::f64::consts::PI * 3600.0;
+const MG_PER_MPS2: f64 = 1.0 / 9.806_65e-3;
+
+/// The IMU model the estimator is told, in the scenario file's units.
+struct ImuModelFigures {
+    arw_deg_per_sqrt_h: f64,
+    vrw_mps_per_sqrt_h: f64,
+    gyro_bias_sigma_deg_per_h: f64,
+    gyro_gm: (f64, f64),
+    accel_bias_sigma_mg: f64,
+    accel_gm: (f64, f64),
+}
+
+/// The estimator scenario for imported data: the alignment as the initial state, the IMU model,
+/// the fixes as the one position sensor.
+#[allow(clippy::too_many_arguments)]
+fn estimator_toml(
+    source: &str,
+    al: &aidnav_core::import::navego::Alignment,
+    duration: f64,
+    rate: f64,
+    m: &ImuModelFigures,
+    sigma: f64,
+    larm: nalgebra::Vector3<f64>,
+    fix_rate_hz: f64,
+) -> String {
+    let d = f64::to_degrees;
+    let gm = |key: &str, unit: &str, (s, tau): (f64, f64)| {
+        if s > 0.0 && tau > 0.0 {
+            format!("{key}_gm_sigma_{unit} = {s}\n{key}_gm_tau_s = {tau}\n")
+        } else {
+            String::new()
+        }
+    };
+    let constant = |key: &str, unit: &str, s: f64| {
+        if s > 0.0 {
+            format!("{key}_bias_sigma_{unit} = {s}\n")
+        } else {
+            String::new()
+        }
+    };
+    format!(
+        "# Estimator settings for data imported from {source} by `aidnav import`.\n\
+# The initial state is the alignment found in the data (level from the accelerometers,\n\
+# heading from the GNSS track); edit [estimator] or [imu] to change the assumed models.\n\
+name = \"import\"\nseed = 1\nduration_s = {duration}\n\n[initial]\nlat_deg = {lat}\nlon_deg = {lon}\nh_m = {h}\nroll_deg = {roll}\npitch_deg = {pitch}\nheading_deg = {heading}\nv_n_mps = [{vn}, {ve}, {vd}]\n\n\
+[imu]\nrate_hz = {rate}\ngyro_arw_deg_per_sqrt_h = {arw}\naccel_vrw_mps_per_sqrt_h = {vrw}\n{gb}{gg}{ab}{ag}\n\
+[[sensor]]\nname = \"gnss\"\nkind = \"position\"\nsigma_m = {sigma}\nheight_sigma_m = {sigma}\nlever_arm_b_m = [{lx}, {ly}, {lz}]\ntiming = {{ rate_hz = {fix_rate_hz} }}\n\n\
+[estimator]\ninitial_horizontal_sigma_m = {isig}\ninitial_vertical_sigma_m = {isig}\ninitial_velocity_sigma_mps = 0.1\ninitial_level_sigma_deg = 2.0\ninitial_heading_sigma_deg = 30.0\nperturb_initial = false\noutput_rate_hz = 10.0\n",
+        lat = d(al.llh[0]),
+        lon = d(al.llh[1]),
+        h = al.llh[2],
+        roll = d(al.roll),
+        pitch = d(al.pitch),
+        heading = d(al.heading),
+        vn = al.vel[0],
+        ve = al.vel[1],
+        vd = al.vel[2],
+        arw = m.arw_deg_per_sqrt_h,
+        vrw = m.vrw_mps_per_sqrt_h,
+        gb = constant("gyro", "deg_per_h", m.gyro_bias_sigma_deg_per_h),
+        gg = gm("gyro", "deg_per_h", m.gyro_gm),
+        ab = constant("accel", "mg", m.accel_bias_sigma_mg),
+        ag = gm("accel", "mg", m.accel_gm),
+        lx = larm.x,
+        ly = larm.y,
+        lz = larm.z,
+        isig = sigma.max(1.0),
+    )
+}
+
+/// Write dataset.mcap (with the scenario in its header) and estimator.toml; returns the fix count.
+fn write_import(
+    out: &Path,
+    scenario: &str,
+    rate: f64,
+    sensors: Vec<aidnav_core::dataset::records::SensorInfo>,
+    recs: &[aidnav_core::dataset::records::Record],
+) -> Result<usize> {
+    fs::create_dir_all(out).with_context(|| format!("creating {}", out.display()))?;
+    fs::write(out.join("estimator.toml"), scenario)?;
+    let header = DatasetHeader {
+        imu_rate_hz: rate,
+        sensors,
+        scenario_toml: Some(scenario.to_owned()),
+    };
+    let path = out.join("dataset.mcap");
+    let mut w = DatasetWriter::new(
+        BufWriter::new(
+            File::create(&path).with_context(|| format!("creating {}", path.display()))?,
+        ),
+        &header,
+    )?;
+    let mut fixes = 0;
+    for r in recs {
+        if matches!(r, aidnav_core::dataset::records::Record::Measurement(_)) {
+            fixes += 1;
+        }
+        w.write(r)?;
+    }
+    w.finish()?.flush()?;
+    Ok(fixes)
+}
+
+fn kfgins(a: &KfGinsArgs) -> Result<ExitCode> {
+    use aidnav_core::import::kfgins;
+    let read = |p: &Path| fs::read_to_string(p).with_context(|| format!("reading {}", p.display()));
+    let imu = kfgins::read_imu(&read(&a.imu)?, &a.imu.display().to_string())?;
+    let gnss = kfgins::read_gnss(&read(&a.gnss)?, &a.gnss.display().to_string())?;
+    let truth = match &a.truth {
+        Some(p) => Some(kfgins::read_nav(&read(p)?, &p.display().to_string())?),
+        None => None,
+    };
+    for (name, v) in [
+        ("--arw-deg-per-sqrt-h", a.arw_deg_per_sqrt_h),
+        ("--vrw-mps-per-sqrt-h", a.vrw_mps_per_sqrt_h),
+        ("--gyro-bias-sigma-deg-per-h", a.gyro_bias_sigma_deg_per_h),
+        ("--accel-bias-sigma-mg", a.accel_bias_sigma_mg),
+        ("--bias-corr-time-s", a.bias_corr_time_s),
+    ] {
+        if !(v.is_finite() && v >= 0.0) {
+            bail!("{name} must be a non-negative number, got {v}");
+        }
+    }
+    if imu.len() < 2 {
+        bail!("{}: fewer than two IMU samples", a.imu.display());
+    }
+    let al = kfgins::align(&imu, &gnss)?;
+    let lever = nalgebra::Vector3::new(a.lever_arm_b_m[0], a.lever_arm_b_m[1], a.lever_arm_b_m[2]);
+    let (sensors, recs) = kfgins::records(&imu, &gnss, lever);
+    let duration = imu[imu.len() - 1][0] - imu[0][0];
+    let rate = (imu.len() - 1) as f64 / duration;
+    let sigma = gnss.iter().map(|r| r[4].max(r[5])).fold(0.0, f64::max);
+    let scenario = estimator_toml(
+        &format!("{} and {}", a.imu.display(), a.gnss.display()),
+        &al,
+        duration,
+        rate,
+        &ImuModelFigures {
+            arw_deg_per_sqrt_h: a.arw_deg_per_sqrt_h,
+            vrw_mps_per_sqrt_h: a.vrw_mps_per_sqrt_h,
+            gyro_bias_sigma_deg_per_h: 0.0,
+            gyro_gm: (a.gyro_bias_sigma_deg_per_h, a.bias_corr_time_s),
+            accel_bias_sigma_mg: 0.0,
+            accel_gm: (a.accel_bias_sigma_mg, a.bias_corr_time_s),
+        },
+        sigma,
+        lever,
+        1.0,
+    );
+    let fixes = write_import(&a.output, &scenario, rate, sensors, &recs)?;
+    if let Some(rows) = truth {
+        let t0 = imu[0][0];
+        let mut t = BufWriter::new(File::create(a.output.join("truth.csv"))?);
+        writeln!(t, "{TRUTH_HEADER}")?;
+        for r in rows.iter().filter(|r| r[1] >= t0) {
+            let p = Position::from_lat_lon(r[2].to_radians(), r[3].to_radians(), r[4])?.ecef();
+            writeln!(
+                t,
+                "{:.6},{:.12},{:.12},{:.6},{:.6},{:.6},{:.6},{:.9},{:.9},{:.9},{:.4},{:.4},{:.4}",
+                r[1] - t0,
+                r[2],
+                r[3],
+                r[4],
+                r[5],
+                r[6],
+                r[7],
+                r[8],
+                r[9],
+                r[10],
+                p.get(0),
+                p.get(1),
+                p.get(2)
+            )?;
+        }
+        t.flush()?;
+    }
+    println!(
+        "imported {} IMU samples ({rate:.1} Hz, {duration:.1} s) and {fixes} fixes; alignment: roll {:.2} deg, pitch {:.2} deg, heading {:.2} deg from the GNSS track",
+        imu.len() - 1,
+        al.roll.to_degrees(),
+        al.pitch.to_degrees(),
+        al.heading.to_degrees()
+    );
+    println!("wrote {}", a.output.join("dataset.mcap").display());
     Ok(ExitCode::SUCCESS)
 }

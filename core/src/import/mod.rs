@@ -1,4 +1,5 @@
 //! Importing recorded data into the dataset format.
 
+pub mod kfgins;
 pub mod mat;
 pub mod navego;

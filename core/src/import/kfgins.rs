@@ -1,0 +1,208 @@
+//! Import of the KF-GINS / i2Nav text formats:
+//! - IMU file: 7 whitespace-separated columns per line: time [s], gyro increments x, y, z
+//!   [rad], accelerometer increments x, y, z [m/s], body axes forward-right-down;
+//! - GNSS file: time [s], latitude [deg], longitude [deg], height [m], sigma north, east, up
+//!   (or down) [m];
+//! - `.nav` truth file: week, time [s], latitude, longitude [deg], height [m], velocity north,
+//!   east, down [m/s], roll, pitch, yaw [deg].
+//!
+//! Every line is checked: the field count, numbers, finite values and increasing time; an
+//! error names the file and the line.
+
+use nalgebra::Vector3;
+
+use crate::dataset::records::{ImuSample, MeasValue, Measurement, Record, SensorInfo, SensorKind};
+use crate::frames::Vec3;
+use crate::nvector::n_from_lat_lon;
+use crate::strapdown::ImuIncrement;
+
+use super::navego::{Alignment, ImportError};
+
+/// Parse the numeric table of a text file: `cols` fields per line (extra columns ignored,
+/// `#` comments and blank lines skipped), time (column `time_col`) increasing.
+pub fn parse_table(
+    text: &str,
+    file: &str,
+    cols: usize,
+    time_col: usize,
+) -> Result<Vec<Vec<f64>>, ImportError> {
+    let mut out: Vec<Vec<f64>> = Vec::new();
+    let err = |line: usize, what: String| ImportError {
+        file: format!("{file}:{line}"),
+        what,
+    };
+    for (i, line) in text.lines().enumerate() {
+        let l = line.trim();
+        if l.is_empty() || l.starts_with('#') {
+            continue;
+        }
+        let f: Vec<&str> = l
+            .split(|c: char| c.is_whitespace() || c == ',')
+            .filter(|s| !s.is_empty())
+            .collect();
+        if f.len() < cols {
+            return Err(err(
+                i + 1,
+                format!("{} fields, expected {cols} (a truncated line?)", f.len()),
+            ));
+        }
+        let v: Vec<f64> = f[..cols]
+            .iter()
+            .enumerate()
+            .map(|(k, s)| {
+                s.parse::<f64>()
+                    .map_err(|_| err(i + 1, format!("field {} `{s}` is not a number", k + 1)))
+            })
+            .collect::<Result<_, _>>()?;
+        if let Some(k) = v.iter().position(|x| !x.is_finite()) {
+            return Err(err(i + 1, format!("field {} is not finite", k + 1)));
+        }
+        if let Some(prev) = out.last()
+            && v[time_col] <= prev[time_col]
+        {
+            return Err(err(
+                i + 1,
+                format!(
+                    "time {} does not increase (previous {})",
+                    v[time_col], prev[time_col]
+                ),
+            ));
+        }
+        out.push(v);
+    }
+    if out.is_empty() {
+        return Err(ImportError {
+            file: file.into(),
+            what: "no data lines".into(),
+        });
+    }
+    Ok(out)
+}
+
+/// IMU rows: time, dtheta (3), dv (3).
+pub fn read_imu(text: &str, file: &str) -> Result<Vec<Vec<f64>>, ImportError> {
+    let rows = parse_table(text, file, 7, 0)?;
+    if let Some((i, r)) = rows
+        .iter()
+        .enumerate()
+        .skip(1)
+        .find(|(_, r)| r[1..4].iter().any(|x| x.abs() > std::f64::consts::PI))
+    {
+        return Err(ImportError {
+            file: file.into(),
+            what: format!(
+                "data line {}: an angle increment above pi rad (rates instead of increments?) at t = {}",
+                i + 1,
+                r[0]
+            ),
+        });
+    }
+    Ok(rows)
+}
+
+/// GNSS rows: time, lat [deg], lon [deg], h, sigma n, e, vertical.
+pub fn read_gnss(text: &str, file: &str) -> Result<Vec<Vec<f64>>, ImportError> {
+    let rows = parse_table(text, file, 7, 0)?;
+    if let Some(r) = rows
+        .iter()
+        .find(|r| r[1].abs() > 90.0 || r[2].abs() > 360.0 || r[4..7].iter().any(|&s| s <= 0.0))
+    {
+        return Err(ImportError {
+            file: file.into(),
+            what: format!(
+                "at t = {}: latitude beyond +-90 deg, longitude beyond 360 deg, or a sigma <= 0",
+                r[0]
+            ),
+        });
+    }
+    Ok(rows)
+}
+
+/// Truth rows (`.nav`): week, time, lat, lon [deg], h, v n, e, d, roll, pitch, yaw [deg].
+pub fn read_nav(text: &str, file: &str) -> Result<Vec<Vec<f64>>, ImportError> {
+    parse_table(text, file, 11, 1)
+}
+
+/// Levelling from the mean velocity increments of the first second, heading from the GNSS
+/// track's displacement over its first 2 m.
+pub fn align(imu: &[Vec<f64>], gnss: &[Vec<f64>]) -> Result<Alignment, ImportError> {
+    let t0 = imu[0][0];
+    let first: Vec<&Vec<f64>> = imu.iter().skip(1).take_while(|r| r[0] < t0 + 1.0).collect();
+    let span = first.last().map_or(1.0, |r| r[0] - t0).max(1e-6);
+    let f = first
+        .iter()
+        .fold(Vector3::zeros(), |a, r| a + Vector3::new(r[4], r[5], r[6]))
+        / span;
+    let roll = (-f.y).atan2(-f.z);
+    let pitch = f.x.atan2(f.y.hypot(f.z));
+    let (la0, lo0) = (gnss[0][1].to_radians(), gnss[0][2].to_radians());
+    let r_e = 6.371e6;
+    let moved = gnss.iter().find(|r| {
+        let dn = (r[1].to_radians() - la0) * r_e;
+        let de = (r[2].to_radians() - lo0) * r_e * la0.cos();
+        dn.hypot(de) > 2.0
+    });
+    let Some(m) = moved else {
+        return Err(ImportError {
+            file: "gnss".into(),
+            what: "the track never moves 2 m: no in-motion heading".into(),
+        });
+    };
+    let dn = (m[1].to_radians() - la0) * r_e;
+    let de = (m[2].to_radians() - lo0) * r_e * la0.cos();
+    let dt = (m[0] - gnss[0][0]).max(1e-6);
+    Ok(Alignment {
+        roll,
+        pitch,
+        heading: de.atan2(dn),
+        llh: [la0, lo0, gnss[0][3]],
+        vel: [dn / dt, de / dt, 0.0],
+    })
+}
+
+/// The dataset records: increments as given, fixes with their own sigmas (horizontal: the
+/// larger of north and east), the antenna lever arm given.
+pub fn records(
+    imu: &[Vec<f64>],
+    gnss: &[Vec<f64>],
+    lever_arm_b: Vector3<f64>,
+) -> (Vec<SensorInfo>, Vec<Record>) {
+    let sensors = vec![SensorInfo {
+        name: "gnss".into(),
+        kind: SensorKind::Position,
+        lever_arm_b,
+        transponder_e: None,
+    }];
+    let t0 = imu[0][0];
+    let mut fixes = gnss.iter().filter(|r| r[0] >= t0).map(|r| Measurement {
+        sensor: 0,
+        t: r[0] - t0,
+        value: MeasValue::Position {
+            n_e: n_from_lat_lon(r[1].to_radians(), r[2].to_radians()).into_vector(),
+            h: r[3],
+            sigma_horizontal_m: r[4].max(r[5]),
+            sigma_height_m: Some(r[6]),
+        },
+    });
+    let mut pending = fixes.next();
+    let mut out = Vec::new();
+    for k in 1..imu.len() {
+        let t = imu[k][0] - t0;
+        while let Some(m) = pending.filter(|m| m.t < t) {
+            out.push(Record::Measurement(m));
+            pending = fixes.next();
+        }
+        let dt = imu[k][0] - imu[k - 1][0];
+        let inc = ImuIncrement {
+            dtheta_ib_b: Vec3::new(imu[k][1], imu[k][2], imu[k][3]),
+            dv_ib_b: Vec3::new(imu[k][4], imu[k][5], imu[k][6]),
+            dt,
+        };
+        out.push(Record::Imu(ImuSample { t, inc }));
+    }
+    if let Some(m) = pending {
+        out.push(Record::Measurement(m));
+    }
+    out.extend(fixes.map(Record::Measurement));
+    (sensors, out)
+}
