@@ -22,6 +22,9 @@ pub enum Format {
     /// [m/s], forward-right-down), a GNSS file (time, lat, lon [deg], h [m], sigmas n e u [m])
     /// and optionally a `.nav` reference (week, time, lat, lon, h, v ned, roll pitch yaw [deg]).
     KfGins(KfGinsArgs),
+    /// CSV files with a TOML mapping of columns, units (deg or rad, g or m/s^2, rates or
+    /// increments, GPS week seconds) and sensor axes (frd, flu, rfu).
+    Csv(CsvArgs),
 }
 
 #[derive(Debug, clap::Args)]
@@ -41,6 +44,13 @@ pub struct KfGinsArgs {
     /// Antenna lever arm in the body frame, forward right down [m].
     #[arg(long, num_args = 3, value_names = ["X", "Y", "Z"], allow_hyphen_values = true, required = true)]
     lever_arm_b_m: Vec<f64>,
+    #[command(flatten)]
+    model: ModelFlags,
+}
+
+/// The IMU model the estimator assumes, for formats that do not carry one.
+#[derive(Debug, clap::Args)]
+pub struct ModelFlags {
     /// Gyro angle random walk [deg/sqrt(h)].
     #[arg(long)]
     arw_deg_per_sqrt_h: f64,
@@ -56,6 +66,18 @@ pub struct KfGinsArgs {
     /// Correlation time of both biases [s].
     #[arg(long)]
     bias_corr_time_s: f64,
+}
+
+#[derive(Debug, clap::Args)]
+pub struct CsvArgs {
+    /// The mapping file (TOML: columns, units, axes; see `aidnav_core::import::csv_map`).
+    #[arg(long)]
+    mapping: PathBuf,
+    /// Output directory.
+    #[arg(short, long)]
+    output: PathBuf,
+    #[command(flatten)]
+    model: ModelFlags,
 }
 
 #[derive(Debug, clap::Args)]
@@ -108,6 +130,7 @@ pub fn run(args: &Args) -> Result<ExitCode> {
     match &args.format {
         Format::Navego(a) => navego(a),
         Format::KfGins(a) => kfgins(a),
+        Format::Csv(a) => csv(a),
     }
 }
 
@@ -329,47 +352,88 @@ fn kfgins(a: &KfGinsArgs) -> Result<ExitCode> {
         Some(p) => Some(kfgins::read_nav(&read(p)?, &p.display().to_string())?),
         None => None,
     };
+    let lever = nalgebra::Vector3::new(a.lever_arm_b_m[0], a.lever_arm_b_m[1], a.lever_arm_b_m[2]);
+    let source = format!("{} and {}", a.imu.display(), a.gnss.display());
+    finish_rows(
+        &imu,
+        &gnss,
+        truth.as_deref(),
+        lever,
+        &a.model,
+        &a.output,
+        &source,
+    )
+}
+
+fn csv(a: &CsvArgs) -> Result<ExitCode> {
+    let text = fs::read_to_string(&a.mapping)
+        .with_context(|| format!("reading {}", a.mapping.display()))?;
+    let m = aidnav_core::import::csv_map::import(&text, &a.mapping)?;
+    finish_rows(
+        &m.imu,
+        &m.gnss,
+        None,
+        m.lever_arm_b,
+        &a.model,
+        &a.output,
+        &a.mapping.display().to_string(),
+    )
+}
+
+/// IMU and GNSS rows in the KF-GINS layout to a dataset, estimator.toml and truth.csv.
+fn finish_rows(
+    imu: &[Vec<f64>],
+    gnss: &[Vec<f64>],
+    truth: Option<&[Vec<f64>]>,
+    lever: nalgebra::Vector3<f64>,
+    model: &ModelFlags,
+    output: &Path,
+    source: &str,
+) -> Result<ExitCode> {
+    use aidnav_core::import::kfgins;
     for (name, v) in [
-        ("--arw-deg-per-sqrt-h", a.arw_deg_per_sqrt_h),
-        ("--vrw-mps-per-sqrt-h", a.vrw_mps_per_sqrt_h),
-        ("--gyro-bias-sigma-deg-per-h", a.gyro_bias_sigma_deg_per_h),
-        ("--accel-bias-sigma-mg", a.accel_bias_sigma_mg),
-        ("--bias-corr-time-s", a.bias_corr_time_s),
+        ("--arw-deg-per-sqrt-h", model.arw_deg_per_sqrt_h),
+        ("--vrw-mps-per-sqrt-h", model.vrw_mps_per_sqrt_h),
+        (
+            "--gyro-bias-sigma-deg-per-h",
+            model.gyro_bias_sigma_deg_per_h,
+        ),
+        ("--accel-bias-sigma-mg", model.accel_bias_sigma_mg),
+        ("--bias-corr-time-s", model.bias_corr_time_s),
     ] {
         if !(v.is_finite() && v >= 0.0) {
             bail!("{name} must be a non-negative number, got {v}");
         }
     }
     if imu.len() < 2 {
-        bail!("{}: fewer than two IMU samples", a.imu.display());
+        bail!("{source}: fewer than two IMU samples");
     }
-    let al = kfgins::align(&imu, &gnss)?;
-    let lever = nalgebra::Vector3::new(a.lever_arm_b_m[0], a.lever_arm_b_m[1], a.lever_arm_b_m[2]);
-    let (sensors, recs) = kfgins::records(&imu, &gnss, lever);
+    let al = kfgins::align(imu, gnss)?;
+    let (sensors, recs) = kfgins::records(imu, gnss, lever);
     let duration = imu[imu.len() - 1][0] - imu[0][0];
     let rate = (imu.len() - 1) as f64 / duration;
     let sigma = gnss.iter().map(|r| r[4].max(r[5])).fold(0.0, f64::max);
     let scenario = estimator_toml(
-        &format!("{} and {}", a.imu.display(), a.gnss.display()),
+        source,
         &al,
         duration,
         rate,
         &ImuModelFigures {
-            arw_deg_per_sqrt_h: a.arw_deg_per_sqrt_h,
-            vrw_mps_per_sqrt_h: a.vrw_mps_per_sqrt_h,
+            arw_deg_per_sqrt_h: model.arw_deg_per_sqrt_h,
+            vrw_mps_per_sqrt_h: model.vrw_mps_per_sqrt_h,
             gyro_bias_sigma_deg_per_h: 0.0,
-            gyro_gm: (a.gyro_bias_sigma_deg_per_h, a.bias_corr_time_s),
+            gyro_gm: (model.gyro_bias_sigma_deg_per_h, model.bias_corr_time_s),
             accel_bias_sigma_mg: 0.0,
-            accel_gm: (a.accel_bias_sigma_mg, a.bias_corr_time_s),
+            accel_gm: (model.accel_bias_sigma_mg, model.bias_corr_time_s),
         },
         sigma,
         lever,
         1.0,
     );
-    let fixes = write_import(&a.output, &scenario, rate, sensors, &recs)?;
+    let fixes = write_import(output, &scenario, rate, sensors, &recs)?;
     if let Some(rows) = truth {
         let t0 = imu[0][0];
-        let mut t = BufWriter::new(File::create(a.output.join("truth.csv"))?);
+        let mut t = BufWriter::new(File::create(output.join("truth.csv"))?);
         writeln!(t, "{TRUTH_HEADER}")?;
         for r in rows.iter().filter(|r| r[1] >= t0) {
             let p = Position::from_lat_lon(r[2].to_radians(), r[3].to_radians(), r[4])?.ecef();
@@ -400,6 +464,6 @@ fn kfgins(a: &KfGinsArgs) -> Result<ExitCode> {
         al.pitch.to_degrees(),
         al.heading.to_degrees()
     );
-    println!("wrote {}", a.output.join("dataset.mcap").display());
+    println!("wrote {}", output.join("dataset.mcap").display());
     Ok(ExitCode::SUCCESS)
 }

@@ -1,5 +1,6 @@
 //! Importing recorded data into the dataset format.
 
+pub mod csv_map;
 pub mod kfgins;
 pub mod mat;
 pub mod navego;

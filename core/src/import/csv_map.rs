@@ -1,0 +1,403 @@
+//! Import of CSV files with a column, unit and axis mapping in a TOML file:
+//!
+//! ```toml
+//! [imu]
+//! file = "imu.csv"                     # relative to the mapping file
+//! time_column = "time"
+//! week_column = "week"                 # optional: time = week * 604800 + time (GPS week seconds)
+//! kind = "rate"                        # "rate" (per second) or "increment" (per sample)
+//! gyro_columns = ["gx", "gy", "gz"]
+//! gyro_unit = "deg_per_s"              # rate: rad_per_s, deg_per_s; increment: rad, deg
+//! accel_columns = ["ax", "ay", "az"]
+//! accel_unit = "g"                     # rate: mps2, g; increment: mps
+//! axes = "flu"                         # the sensor axes: frd, flu (z up), rfu
+//!
+//! [gnss]
+//! file = "gnss.csv"
+//! time_column = "time"
+//! lat_column = "lat"
+//! lon_column = "lon"
+//! height_column = "h"
+//! angle_unit = "deg"                   # deg or rad
+//! sigma_horizontal_m = 1.0             # or sigma_horizontal_column = "sn"
+//! sigma_vertical_m = 2.0               # or sigma_vertical_column = "su"
+//! lever_arm_b_m = [0.0, 0.0, 0.0]      # antenna, forward right down
+//! ```
+//!
+//! Times are counted from the first IMU row (the GNSS file uses the same origin).
+//! The rows come out in the KF-GINS layout of [`super::kfgins`] (time, dtheta, dv in
+//! forward-right-down; time, lat, lon [deg], h, sigmas), so alignment and records are shared.
+
+use nalgebra::{Matrix3, Vector3};
+use serde::Deserialize;
+use toml::Spanned;
+
+use super::navego::ImportError;
+
+#[derive(Debug, Deserialize)]
+#[serde(deny_unknown_fields)]
+struct RawMapping {
+    imu: RawImu,
+    gnss: RawGnss,
+}
+
+#[derive(Debug, Deserialize)]
+#[serde(deny_unknown_fields)]
+struct RawImu {
+    file: String,
+    time_column: Spanned<String>,
+    week_column: Option<Spanned<String>>,
+    kind: Spanned<String>,
+    gyro_columns: Spanned<[String; 3]>,
+    gyro_unit: Spanned<String>,
+    accel_columns: Spanned<[String; 3]>,
+    accel_unit: Spanned<String>,
+    axes: Spanned<String>,
+}
+
+#[derive(Debug, Deserialize)]
+#[serde(deny_unknown_fields)]
+struct RawGnss {
+    file: String,
+    time_column: Spanned<String>,
+    week_column: Option<Spanned<String>>,
+    lat_column: Spanned<String>,
+    lon_column: Spanned<String>,
+    height_column: Spanned<String>,
+    angle_unit: Spanned<String>,
+    sigma_horizontal_m: Option<Spanned<f64>>,
+    sigma_horizontal_column: Option<Spanned<String>>,
+    sigma_vertical_m: Option<Spanned<f64>>,
+    sigma_vertical_column: Option<Spanned<String>>,
+    lever_arm_b_m: [f64; 3],
+}
+
+/// What an import by mapping produced.
+#[derive(Clone, Debug)]
+pub struct Mapped {
+    /// IMU rows: time, dtheta (3) [rad], dv (3) [m/s], forward-right-down.
+    pub imu: Vec<Vec<f64>>,
+    /// GNSS rows: time, lat [deg], lon [deg], h [m], sigma n, e, vertical [m].
+    pub gnss: Vec<Vec<f64>>,
+    /// Antenna lever arm [m].
+    pub lever_arm_b: Vector3<f64>,
+}
+
+struct Ctx<'a> {
+    file: &'a str,
+    text: &'a str,
+}
+
+impl Ctx<'_> {
+    fn err<T>(&self, s: &Spanned<T>, key: &str, what: impl Into<String>) -> ImportError {
+        let line = self.text[..s.span().start.min(self.text.len())]
+            .matches('\n')
+            .count()
+            + 1;
+        ImportError {
+            file: format!("{}:{line}", self.file),
+            what: format!("`{key}`: {}", what.into()),
+        }
+    }
+}
+
+/// A CSV file's header and numeric rows; errors name the file and line.
+struct Csv {
+    file: String,
+    header: Vec<String>,
+    rows: Vec<Vec<f64>>,
+}
+
+fn read_csv(path: &std::path::Path) -> Result<Csv, ImportError> {
+    let file = path.display().to_string();
+    let text = std::fs::read_to_string(path).map_err(|e| ImportError {
+        file: file.clone(),
+        what: e.to_string(),
+    })?;
+    let mut lines = text
+        .lines()
+        .enumerate()
+        .filter(|(_, l)| !l.trim().is_empty());
+    let (_, h) = lines.next().ok_or_else(|| ImportError {
+        file: file.clone(),
+        what: "empty file".into(),
+    })?;
+    let header: Vec<String> = h.split(',').map(|c| c.trim().to_owned()).collect();
+    let mut rows = Vec::new();
+    for (i, l) in lines {
+        let f: Vec<&str> = l.split(',').collect();
+        if f.len() != header.len() {
+            return Err(ImportError {
+                file: format!("{file}:{}", i + 1),
+                what: format!(
+                    "{} fields, the header has {} (a truncated line?)",
+                    f.len(),
+                    header.len()
+                ),
+            });
+        }
+        let v: Vec<f64> = f
+            .iter()
+            .enumerate()
+            .map(|(k, s)| {
+                s.trim().parse::<f64>().map_err(|_| ImportError {
+                    file: format!("{file}:{}", i + 1),
+                    what: format!("column `{}`: `{}` is not a number", header[k], s.trim()),
+                })
+            })
+            .collect::<Result<_, _>>()?;
+        rows.push(v);
+    }
+    Ok(Csv { file, header, rows })
+}
+
+impl Csv {
+    fn col(&self, ctx: &Ctx<'_>, name: &Spanned<String>, key: &str) -> Result<usize, ImportError> {
+        self.header
+            .iter()
+            .position(|h| h == name.get_ref())
+            .ok_or_else(|| {
+                ctx.err(
+                    name,
+                    key,
+                    format!(
+                        "{} has no column `{}` (it has: {})",
+                        self.file,
+                        name.get_ref(),
+                        self.header.join(", ")
+                    ),
+                )
+            })
+    }
+    /// Times relative to `reference` (week, seconds), which is set from the first row when
+    /// `None`: GPS week seconds (about 1.3e9 s in all) would otherwise lose the sub-microsecond
+    /// resolution that 5 ms sample intervals need.
+    fn time(
+        &self,
+        ctx: &Ctx<'_>,
+        t: &Spanned<String>,
+        week: &Option<Spanned<String>>,
+        key: &str,
+        reference: &mut Option<(f64, f64)>,
+    ) -> Result<Vec<f64>, ImportError> {
+        let tc = self.col(ctx, t, &format!("{key}.time_column"))?;
+        let wc = week
+            .as_ref()
+            .map(|w| self.col(ctx, w, &format!("{key}.week_column")))
+            .transpose()?;
+        let week_of = |r: &Vec<f64>| wc.map_or(0.0, |w| r[w]);
+        let (w0, s0) = *reference.get_or_insert_with(|| {
+            self.rows
+                .first()
+                .map_or((0.0, 0.0), |r| (week_of(r), r[tc]))
+        });
+        let out: Vec<f64> = self
+            .rows
+            .iter()
+            .map(|r| (week_of(r) - w0) * 604_800.0 + (r[tc] - s0))
+            .collect();
+        if let Some(k) = out.windows(2).position(|w| w[1] <= w[0]) {
+            // Data line k + 1 (0-based) is file line k + 3 (header, 1-based) when there are no blanks.
+            return Err(ImportError {
+                file: format!("{}:{}", self.file, k + 3),
+                what: format!(
+                    "time {} does not increase (previous {})",
+                    out[k + 1],
+                    out[k]
+                ),
+            });
+        }
+        Ok(out)
+    }
+}
+
+/// The sensor axes' rotation to forward-right-down.
+fn axes(ctx: &Ctx<'_>, a: &Spanned<String>) -> Result<Matrix3<f64>, ImportError> {
+    Ok(match a.get_ref().as_str() {
+        "frd" => Matrix3::identity(),
+        // x forward, y left, z up -> forward, right, down.
+        "flu" => Matrix3::new(1.0, 0.0, 0.0, 0.0, -1.0, 0.0, 0.0, 0.0, -1.0),
+        // x right, y forward, z up -> forward = y, right = x, down = -z.
+        "rfu" => Matrix3::new(0.0, 1.0, 0.0, 1.0, 0.0, 0.0, 0.0, 0.0, -1.0),
+        other => {
+            return Err(ctx.err(
+                a,
+                "imu.axes",
+                format!("unknown axes `{other}` (frd, flu, rfu)"),
+            ));
+        }
+    })
+}
+
+/// Import by mapping: `mapping_file` names the mapping (for errors and relative paths).
+pub fn import(mapping_text: &str, mapping_file: &std::path::Path) -> Result<Mapped, ImportError> {
+    let mfile = mapping_file.display().to_string();
+    let ctx = Ctx {
+        file: &mfile,
+        text: mapping_text,
+    };
+    let raw: RawMapping = toml::from_str(mapping_text).map_err(|e| {
+        let line = e
+            .span()
+            .map(|s| mapping_text[..s.start].matches('\n').count() + 1)
+            .unwrap_or(0);
+        ImportError {
+            file: format!("{mfile}:{line}"),
+            what: e.message().to_owned(),
+        }
+    })?;
+    let dir = mapping_file
+        .parent()
+        .unwrap_or_else(|| std::path::Path::new("."));
+    // IMU.
+    let i = &raw.imu;
+    let csv = read_csv(&dir.join(&i.file))?;
+    let mut reference = None;
+    let t = csv.time(&ctx, &i.time_column, &i.week_column, "imu", &mut reference)?;
+    let rate = match i.kind.get_ref().as_str() {
+        "rate" => true,
+        "increment" => false,
+        other => return Err(ctx.err(&i.kind, "imu.kind", format!("`{other}`: rate or increment"))),
+    };
+    let deg = std::f64::consts::PI / 180.0;
+    let gscale = match (rate, i.gyro_unit.get_ref().as_str()) {
+        (true, "rad_per_s") | (false, "rad") => 1.0,
+        (true, "deg_per_s") | (false, "deg") => deg,
+        (_, other) => {
+            let want = if rate {
+                "rad_per_s or deg_per_s"
+            } else {
+                "rad or deg"
+            };
+            return Err(ctx.err(
+                &i.gyro_unit,
+                "imu.gyro_unit",
+                format!(
+                    "`{other}` does not go with kind = {}: {want}",
+                    i.kind.get_ref()
+                ),
+            ));
+        }
+    };
+    let ascale = match (rate, i.accel_unit.get_ref().as_str()) {
+        (true, "mps2") | (false, "mps") => 1.0,
+        (true, "g") => 9.806_65,
+        (_, other) => {
+            let want = if rate { "mps2 or g" } else { "mps" };
+            return Err(ctx.err(
+                &i.accel_unit,
+                "imu.accel_unit",
+                format!(
+                    "`{other}` does not go with kind = {}: {want}",
+                    i.kind.get_ref()
+                ),
+            ));
+        }
+    };
+    let rot = axes(&ctx, &i.axes)?;
+    let gc: Vec<usize> = i
+        .gyro_columns
+        .get_ref()
+        .iter()
+        .map(|c| {
+            csv.header.iter().position(|h| h == c).ok_or_else(|| {
+                ctx.err(
+                    &i.gyro_columns,
+                    "imu.gyro_columns",
+                    format!(
+                        "{} has no column `{c}` (it has: {})",
+                        csv.file,
+                        csv.header.join(", ")
+                    ),
+                )
+            })
+        })
+        .collect::<Result<_, _>>()?;
+    let ac: Vec<usize> = i
+        .accel_columns
+        .get_ref()
+        .iter()
+        .map(|c| {
+            csv.header.iter().position(|h| h == c).ok_or_else(|| {
+                ctx.err(
+                    &i.accel_columns,
+                    "imu.accel_columns",
+                    format!(
+                        "{} has no column `{c}` (it has: {})",
+                        csv.file,
+                        csv.header.join(", ")
+                    ),
+                )
+            })
+        })
+        .collect::<Result<_, _>>()?;
+    let mut imu = Vec::with_capacity(csv.rows.len());
+    for (k, r) in csv.rows.iter().enumerate() {
+        let dt = if k == 0 { 0.0 } else { t[k] - t[k - 1] };
+        let per = if rate { dt } else { 1.0 };
+        let w = rot * Vector3::new(r[gc[0]], r[gc[1]], r[gc[2]]) * (gscale * per);
+        let f = rot * Vector3::new(r[ac[0]], r[ac[1]], r[ac[2]]) * (ascale * per);
+        imu.push(vec![t[k], w.x, w.y, w.z, f.x, f.y, f.z]);
+    }
+    // GNSS.
+    let g = &raw.gnss;
+    let csv = read_csv(&dir.join(&g.file))?;
+    let t = csv.time(&ctx, &g.time_column, &g.week_column, "gnss", &mut reference)?;
+    let ascale = match g.angle_unit.get_ref().as_str() {
+        "deg" => 1.0,
+        "rad" => 1.0 / deg,
+        other => {
+            return Err(ctx.err(
+                &g.angle_unit,
+                "gnss.angle_unit",
+                format!("`{other}`: deg or rad"),
+            ));
+        }
+    };
+    let (la, lo, hc) = (
+        csv.col(&ctx, &g.lat_column, "gnss.lat_column")?,
+        csv.col(&ctx, &g.lon_column, "gnss.lon_column")?,
+        csv.col(&ctx, &g.height_column, "gnss.height_column")?,
+    );
+    let sigma = |fixed: &Option<Spanned<f64>>,
+                 column: &Option<Spanned<String>>,
+                 key: &str|
+     -> Result<Result<f64, usize>, ImportError> {
+        match (fixed, column) {
+            (Some(v), None) if *v.get_ref() > 0.0 => Ok(Ok(*v.get_ref())),
+            (Some(v), None) => Err(ctx.err(v, &format!("gnss.{key}_m"), "must be > 0")),
+            (None, Some(c)) => Ok(Err(csv.col(&ctx, c, &format!("gnss.{key}_column"))?)),
+            _ => Err(ImportError {
+                file: mfile.clone(),
+                what: format!("give exactly one of `gnss.{key}_m` and `gnss.{key}_column`"),
+            }),
+        }
+    };
+    let sh = sigma(
+        &g.sigma_horizontal_m,
+        &g.sigma_horizontal_column,
+        "sigma_horizontal",
+    )?;
+    let sv = sigma(
+        &g.sigma_vertical_m,
+        &g.sigma_vertical_column,
+        "sigma_vertical",
+    )?;
+    let mut gnss = Vec::with_capacity(csv.rows.len());
+    for (k, r) in csv.rows.iter().enumerate() {
+        let s = |x: Result<f64, usize>| x.unwrap_or_else(|c| r[c]);
+        let (lat, lon) = (r[la] * ascale, r[lo] * ascale);
+        if lat.abs() > 90.0 {
+            return Err(ImportError {
+                file: format!("{}:{}", csv.file, k + 2),
+                what: format!("latitude {lat} deg beyond +-90 (angle_unit?)"),
+            });
+        }
+        gnss.push(vec![t[k], lat, lon, r[hc], s(sh), s(sh), s(sv)]);
+    }
+    Ok(Mapped {
+        imu,
+        gnss,
+        lever_arm_b: Vector3::from(g.lever_arm_b_m),
+    })
+}
