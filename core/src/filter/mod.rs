@@ -469,8 +469,7 @@ impl Filter {
             .step(&compensated)
             .map_err(|source| FilterError::Strapdown { t_s: t, source })?;
         self.omega_ib_b = dth / dt;
-        let f = self.system_matrix(&(dth / dt), &(dv / dt));
-        self.f_sum += f;
+        self.add_system_matrix(&(dth / dt), &(dv / dt));
         self.f_count += 1;
         if self.nav().t - self.t_cov >= self.cfg.propagation_interval_s - 1e-9 {
             self.flush_covariance()?;
@@ -478,10 +477,11 @@ impl Filter {
         Ok(())
     }
 
-    /// The continuous-time system matrix at the current state, for rates `omega_b`, `f_b`.
-    fn system_matrix(&self, omega_b: &Vector3<f64>, f_b: &Vector3<f64>) -> DMatrix<f64> {
-        let n = self.layout.n;
-        let s = self.nav();
+    /// Add the continuous-time system matrix at the current state, for rates `omega_b`, `f_b`,
+    /// to the running sum over the propagation interval (in place: no allocation per IMU
+    /// sample; every block has its own position, so adding equals writing into zeros).
+    fn add_system_matrix(&mut self, omega_b: &Vector3<f64>, f_b: &Vector3<f64>) {
+        let s = *self.nav();
         let c_lb = *s.c_lb.matrix();
         let omega_ie = earth_rate_l(&s.c_el).into_vector();
         let omega_el = transport_rate_l(&s.c_el, s.h, &s.v_eb_l).into_vector();
@@ -490,9 +490,20 @@ impl Filter {
         let inv_r = 0.5 * (k[(0, 0)] + k[(1, 1)]);
         let g = normal_gravity(sin_lat_of(&s.c_el), s.h);
         let ws2 = g * inv_r;
-        let mut f = DMatrix::zeros(n, n);
+        let (gyro_tau, accel_tau) = (self.cfg.imu.gyro_gm.1, self.cfg.imu.accel_gm.1);
+        let l = &self.layout;
+        let (gyro_bias, gyro_gm, accel_bias, accel_gm, gyro_scale, accel_scale) = (
+            l.gyro_bias,
+            l.gyro_gm,
+            l.accel_bias,
+            l.accel_gm,
+            l.gyro_scale,
+            l.accel_scale,
+        );
+        let f = &mut self.f_sum;
         let mut put = |r: usize, c: usize, m: &Matrix3<f64>| {
-            f.view_mut((r, c), (3, 3)).copy_from(m);
+            let mut v = f.view_mut((r, c), (3, 3));
+            v += m;
         };
         put(POS, VEL, &Matrix3::identity());
         put(POS, POS, &(-skew(&omega_el)));
@@ -504,28 +515,26 @@ impl Filter {
             &Matrix3::from_diagonal(&Vector3::new(-ws2, -ws2, 2.0 * ws2)),
         );
         put(ATT, ATT, &(-skew(&(omega_ie + omega_el))));
-        let l = &self.layout;
-        if let Some(o) = l.gyro_bias {
+        if let Some(o) = gyro_bias {
             put(ATT, o, &(-c_lb));
         }
-        if let Some(o) = l.gyro_gm {
+        if let Some(o) = gyro_gm {
             put(ATT, o, &(-c_lb));
-            put(o, o, &(-Matrix3::identity() / self.cfg.imu.gyro_gm.1));
+            put(o, o, &(-Matrix3::identity() / gyro_tau));
         }
-        if let Some(o) = l.accel_bias {
+        if let Some(o) = accel_bias {
             put(VEL, o, &(-c_lb));
         }
-        if let Some(o) = l.accel_gm {
+        if let Some(o) = accel_gm {
             put(VEL, o, &(-c_lb));
-            put(o, o, &(-Matrix3::identity() / self.cfg.imu.accel_gm.1));
+            put(o, o, &(-Matrix3::identity() / accel_tau));
         }
-        if let Some(o) = l.gyro_scale {
+        if let Some(o) = gyro_scale {
             put(ATT, o, &(-c_lb * Matrix3::from_diagonal(omega_b)));
         }
-        if let Some(o) = l.accel_scale {
+        if let Some(o) = accel_scale {
             put(VEL, o, &(-c_lb * Matrix3::from_diagonal(f_b)));
         }
-        f
     }
 
     fn process_noise(&self) -> DMatrix<f64> {
