@@ -184,11 +184,17 @@ impl Smoother {
         f.disable_log();
         f.flush_covariance()
             .map_err(|_| SmootherError::Corrupt("covariance propagation for an output"))?;
+        self.output_flushed(&f)
+    }
+
+    /// [`Smoother::output`] for a copy of the filter whose covariance the caller has already
+    /// propagated to its current time (flushing changes only the covariance).
+    pub fn output_flushed(&mut self, flushed: &Filter) -> Result<(), SmootherError> {
         let mut buf = Vec::new();
-        put_f64s(&mut buf, &nav_f64s(filter.nav()));
-        put_f64s(&mut buf, filter.estimates().as_slice());
-        put_f64s(&mut buf, f.covariance().diagonal().as_slice());
-        self.append(TAG_OUTPUT, filter.nav().t, &buf)?;
+        put_f64s(&mut buf, &nav_f64s(flushed.nav()));
+        put_f64s(&mut buf, flushed.estimates().as_slice());
+        put_f64s(&mut buf, flushed.covariance().diagonal().as_slice());
+        self.append(TAG_OUTPUT, flushed.nav().t, &buf)?;
         self.outputs += 1;
         Ok(())
     }
@@ -210,46 +216,14 @@ impl Smoother {
         let n = self.n;
         let file = self.file.get_ref().try_clone()?;
         let mut rd = BackwardReader::new(file)?;
-        // The epoch after the one being assembled (going backward).
-        let mut ds_next = DVector::<f64>::zeros(n);
-        let mut ps_next = filter.covariance().clone();
-        // The state of the epoch being read: corrections seen so far (later in forward time).
-        let mut c_epoch = DVector::<f64>::zeros(n);
-        // A transition whose earlier epoch is not yet resolved: (phi, p_minus_next, t_next).
-        let mut pending: Option<(DMatrix<f64>, DMatrix<f64>, f64)> = None;
-        // Outputs between the earlier epoch and `pending`'s, waiting for that epoch.
-        let mut waiting: Vec<(f64, NavState, DVector<f64>, DVector<f64>)> = Vec::new();
-        // The filtered covariance at the end has no correction after it: ps_next = P+_N.
-        let resolve = |p_plus: &DMatrix<f64>,
-                       t_k: f64,
-                       pending: &mut Option<(DMatrix<f64>, DMatrix<f64>, f64)>,
-                       ds_next: &mut DVector<f64>,
-                       ps_next: &mut DMatrix<f64>,
-                       c_epoch: &mut DVector<f64>,
-                       waiting: &mut Vec<(f64, NavState, DVector<f64>, DVector<f64>)>,
-                       sink: &mut dyn FnMut(SmoothedPoint) -> Result<(), SmootherError>|
-         -> Result<(), SmootherError> {
-            let Some((phi, p_minus, t_next)) = pending.take() else {
-                return Ok(());
-            };
-            let (ds_k, ps_k) = rts_step(p_plus, &phi, &p_minus, &(&*ds_next + &*c_epoch), ps_next)
-                .ok_or(SmootherError::NotPositiveDefinite { t_s: t_next })?;
-            // Outputs in [t_k, t_next): interpolate between ds_k and ds_{k+1} + c_{k+1}.
-            let end = &*ds_next + &*c_epoch;
-            for (t, nav, est, pf) in waiting.drain(..) {
-                let w = if t_next > t_k {
-                    ((t - t_k) / (t_next - t_k)).clamp(0.0, 1.0)
-                } else {
-                    1.0
-                };
-                let ds = &ds_k * (1.0 - w) + &end * w;
-                let ps = &ps_k * (1.0 - w) + &*ps_next * w;
-                sink(point(filter, t, &nav, &est, &ds, ps, pf))?;
-            }
-            *ds_next = ds_k;
-            *ps_next = ps_k;
-            *c_epoch = DVector::zeros(n);
-            Ok(())
+        let mut bw = Backward {
+            filter,
+            ds_next: DVector::zeros(n),
+            // The filtered covariance at the end has no correction after it: Ps_N = P+_N.
+            ps_next: filter.covariance().clone(),
+            c_epoch: DVector::zeros(n),
+            pending: None,
+            waiting: Vec::new(),
         };
         while let Some((tag, t, payload)) = rd.prev()? {
             let mut f = F64s { b: &payload, i: 0 };
@@ -258,62 +232,30 @@ impl Smoother {
                     let nav = f.nav(t)?;
                     let est = DVector::from_vec(f.take(n)?);
                     let pf = DVector::from_vec(f.take(n)?);
-                    if pending.is_some() {
-                        waiting.push((t, nav, est, pf));
+                    if bw.pending.is_some() {
+                        bw.waiting.push((t, nav, est, pf));
                     } else {
                         // At an epoch, before some of its corrections: those are still to come.
-                        let ds = &ds_next + &c_epoch;
-                        sink(point(filter, t, &nav, &est, &ds, ps_next.clone(), pf))?;
+                        let ds = &bw.ds_next + &bw.c_epoch;
+                        sink(point(filter, t, &nav, &est, &ds, bw.ps_next.clone(), pf))?;
                     }
                 }
                 TAG_CORRECTED => {
                     let dx = DVector::from_vec(f.take(n)?);
-                    let p_plus = f.upper(n)?;
-                    if pending.is_some() {
-                        resolve(
-                            &p_plus,
-                            t,
-                            &mut pending,
-                            &mut ds_next,
-                            &mut ps_next,
-                            &mut c_epoch,
-                            &mut waiting,
-                            &mut sink,
-                        )?;
-                    }
-                    c_epoch += dx;
+                    // The last correction of an epoch (the first one read) has its P+.
+                    bw.resolve(&f.upper(n)?, t, &mut sink)?;
+                    bw.c_epoch += dx;
                 }
                 TAG_PROPAGATED => {
                     let phi = DMatrix::from_vec(n, n, f.take(n * n)?);
                     let p_minus = f.upper(n)?;
-                    if pending.is_some() {
-                        // The epoch at t had no correction: P+ = P-.
-                        resolve(
-                            &p_minus,
-                            t,
-                            &mut pending,
-                            &mut ds_next,
-                            &mut ps_next,
-                            &mut c_epoch,
-                            &mut waiting,
-                            &mut sink,
-                        )?;
-                    }
-                    pending = Some((phi, p_minus, t));
+                    // If the epoch at t had no correction, P+ = P-.
+                    bw.resolve(&p_minus, t, &mut sink)?;
+                    bw.pending = Some((phi, p_minus, t));
                 }
                 TAG_START => {
-                    let p0 = f.upper(n)?;
-                    resolve(
-                        &p0,
-                        t,
-                        &mut pending,
-                        &mut ds_next,
-                        &mut ps_next,
-                        &mut c_epoch,
-                        &mut waiting,
-                        &mut sink,
-                    )?;
-                    if !waiting.is_empty() {
+                    bw.resolve(&f.upper(n)?, t, &mut sink)?;
+                    if !bw.waiting.is_empty() {
                         return Err(SmootherError::Corrupt("outputs before the start"));
                     }
                 }
@@ -321,6 +263,57 @@ impl Smoother {
             }
         }
         Ok(stats)
+    }
+}
+
+/// An output point waiting for the epoch before it: time, filtered state, estimates, filter
+/// covariance diagonal.
+type Waiting = (f64, NavState, DVector<f64>, DVector<f64>);
+
+/// The state of the backward pass.
+struct Backward<'f> {
+    filter: &'f Filter,
+    /// Smoothed correction and covariance of the epoch after the one being read.
+    ds_next: DVector<f64>,
+    ps_next: DMatrix<f64>,
+    /// Corrections of the epoch being read seen so far (later in forward time).
+    c_epoch: DVector<f64>,
+    /// A transition whose earlier epoch is not yet resolved: (Phi, P- of the later epoch, its t).
+    pending: Option<(DMatrix<f64>, DMatrix<f64>, f64)>,
+    /// Outputs between the earlier epoch and `pending`'s, waiting for that epoch.
+    waiting: Vec<Waiting>,
+}
+
+impl Backward<'_> {
+    /// The earlier epoch of `pending` is at `t_k` with covariance `p_plus`: one RTS step, then
+    /// the waiting outputs, interpolated between `ds_k` and `ds_{k+1} + c_{k+1}`. Nothing to do
+    /// without a pending transition.
+    fn resolve(
+        &mut self,
+        p_plus: &DMatrix<f64>,
+        t_k: f64,
+        sink: &mut impl FnMut(SmoothedPoint) -> Result<(), SmootherError>,
+    ) -> Result<(), SmootherError> {
+        let Some((phi, p_minus, t_next)) = self.pending.take() else {
+            return Ok(());
+        };
+        let end = &self.ds_next + &self.c_epoch;
+        let (ds_k, ps_k) = rts_step(p_plus, &phi, &p_minus, &end, &self.ps_next)
+            .ok_or(SmootherError::NotPositiveDefinite { t_s: t_next })?;
+        for (t, nav, est, pf) in self.waiting.drain(..) {
+            let w = if t_next > t_k {
+                ((t - t_k) / (t_next - t_k)).clamp(0.0, 1.0)
+            } else {
+                1.0
+            };
+            let ds = &ds_k * (1.0 - w) + &end * w;
+            let ps = &ps_k * (1.0 - w) + &self.ps_next * w;
+            sink(point(self.filter, t, &nav, &est, &ds, ps, pf))?;
+        }
+        self.ds_next = ds_k;
+        self.ps_next = ps_k;
+        self.c_epoch.fill(0.0);
+        Ok(())
     }
 }
 
