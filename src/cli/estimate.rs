@@ -213,7 +213,7 @@ pub fn estimate(dataset: &Path, config: Option<&Path>, output: &Path, smooth: bo
         f.flush_covariance()?;
         write_row(csv, &f, &columns)?;
         if let Some(sm) = smoother {
-            sm.output(est.filter())?;
+            sm.output_flushed(&f)?;
         }
         Ok(())
     };

@@ -204,6 +204,7 @@ pub fn run_opts(
                 next += every_s;
                 let f = est.filter();
                 let mut f2 = f.clone();
+                f2.disable_log();
                 f2.flush_covariance()?;
                 let p = f2.covariance();
                 let error = nav_error(f.nav(), &t.nav_state());
@@ -227,7 +228,7 @@ pub fn run_opts(
                     heading_sigma: f2.nav_sigmas()[8],
                 });
                 if let Some(sm) = &mut smoother {
-                    if let Err(e) = sm.output(f) {
+                    if let Err(e) = sm.output_flushed(&f2) {
                         smoother_failure.get_or_insert(e.to_string());
                     }
                     truths.push(*t);
