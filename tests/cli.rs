@@ -9,6 +9,36 @@ fn aidnav(args: &[&str]) -> Output {
         .expect("run aidnav")
 }
 
+/// The NaveGo rover set copied into the repo.
+const ROVER: &str = concat!(env!("CARGO_MANIFEST_DIR"), "/tests/data/navego-canada");
+
+/// The rover's IMU and its RTK reference track, read from the MAT files.
+fn rover() -> (
+    aidnav_core::import::navego::NavegoImu,
+    aidnav_core::import::navego::NavegoGnss,
+) {
+    use aidnav_core::import::mat::read_mat;
+    use aidnav_core::import::navego::{read_gnss, read_imu};
+    let ip = format!("{ROVER}/imu_planetary.mat");
+    let imu = read_imu(&read_mat(std::fs::File::open(&ip).unwrap()).unwrap(), &ip).unwrap();
+    let gp = format!("{ROVER}/gnss_planetary_r.mat");
+    let g = read_gnss(&read_mat(std::fs::File::open(&gp).unwrap()).unwrap(), &gp).unwrap();
+    (imu, g)
+}
+
+/// The first IMU record of a dataset.
+fn first_imu(path: &std::path::Path) -> aidnav_core::dataset::records::ImuSample {
+    let reader =
+        aidnav_core::dataset::DatasetReader::new(std::fs::File::open(path).unwrap()).unwrap();
+    reader
+        .filter_map(|r| match r.unwrap() {
+            aidnav_core::dataset::records::Record::Imu(s) => Some(s),
+            _ => None,
+        })
+        .next()
+        .unwrap()
+}
+
 mod position {
     use super::aidnav;
 
@@ -617,7 +647,7 @@ mod rover {
     use super::aidnav;
     use aidnav_core::export::read_trajectory_csv;
 
-    const DATA: &str = concat!(env!("CARGO_MANIFEST_DIR"), "/tests/data/navego-canada");
+    use super::ROVER as DATA;
 
     #[test]
     fn the_mat_reader_gives_what_the_dataset_readme_states() {
@@ -785,17 +815,10 @@ mod kf_gins {
     //! The KF-GINS / i2Nav text formats: the rover set written in them (from the MAT files,
     //! read here), imported, and estimated like the NaveGo import; bad lines are located.
     use super::aidnav;
-    use aidnav_core::import::mat::read_mat;
-    use aidnav_core::import::navego::{read_gnss, read_imu};
     use std::fmt::Write as _;
 
-    const DATA: &str = concat!(env!("CARGO_MANIFEST_DIR"), "/tests/data/navego-canada");
-
     fn write_fixture(dir: &std::path::Path) -> (usize, usize) {
-        let ip = format!("{DATA}/imu_planetary.mat");
-        let imu = read_imu(&read_mat(std::fs::File::open(&ip).unwrap()).unwrap(), &ip).unwrap();
-        let gp = format!("{DATA}/gnss_planetary_r.mat");
-        let g = read_gnss(&read_mat(std::fs::File::open(&gp).unwrap()).unwrap(), &gp).unwrap();
+        let (imu, g) = super::rover();
         let mut s = String::from("# time dtheta_x dtheta_y dtheta_z dv_x dv_y dv_z\n");
         for k in 1..imu.t.len() {
             let dt = imu.t[k] - imu.t[k - 1];
@@ -871,22 +894,14 @@ mod kf_gins {
         // The first fix (t = 0) comes before the first IMU line (t = 0.005 s) and is left out.
         assert!(text.contains(&format!("and {} fixes", n_fix - 1)), "{text}");
         // Spot check against the source: the first increment and fix as written above.
-        let mut reader = aidnav_core::dataset::DatasetReader::new(
-            std::fs::File::open(dir.path().join("dataset.mcap")).unwrap(),
-        )
-        .unwrap();
+        let data = dir.path().join("dataset.mcap");
+        let reader =
+            aidnav_core::dataset::DatasetReader::new(std::fs::File::open(&data).unwrap()).unwrap();
         assert_eq!(
             reader.header().sensors[0].lever_arm_b,
             nalgebra::Vector3::new(-0.156, 0.511, 0.004)
         );
-        let first_imu = reader
-            .by_ref()
-            .filter_map(|r| match r.unwrap() {
-                aidnav_core::dataset::records::Record::Imu(s) => Some(s),
-                _ => None,
-            })
-            .next()
-            .unwrap();
+        let first_imu = super::first_imu(&data);
         let line2: Vec<f64> = std::fs::read_to_string(dir.path().join("imu.txt"))
             .unwrap()
             .lines()
@@ -955,11 +970,8 @@ mod csv_mapping {
     //! CSV import with a column/unit/axis mapping: the rover set written as CSV in FLU axes,
     //! deg/s and g, GPS week seconds, GNSS in radians.
     use super::aidnav;
-    use aidnav_core::import::mat::read_mat;
-    use aidnav_core::import::navego::{read_gnss, read_imu};
     use std::fmt::Write as _;
 
-    const DATA: &str = concat!(env!("CARGO_MANIFEST_DIR"), "/tests/data/navego-canada");
     const WEEK: f64 = 2200.0;
     const T0: f64 = 345_600.0;
 
@@ -988,10 +1000,7 @@ lever_arm_b_m = [-0.156, 0.511, 0.004]
 "#;
 
     fn fixture(dir: &std::path::Path) -> (f64, f64) {
-        let ip = format!("{DATA}/imu_planetary.mat");
-        let imu = read_imu(&read_mat(std::fs::File::open(&ip).unwrap()).unwrap(), &ip).unwrap();
-        let gp = format!("{DATA}/gnss_planetary_r.mat");
-        let g = read_gnss(&read_mat(std::fs::File::open(&gp).unwrap()).unwrap(), &gp).unwrap();
+        let (imu, g) = super::rover();
         let mut s = String::from("week,sow,wx,wy,wz,ax,ay,az\n");
         for k in 0..imu.t.len() {
             let (w, f) = (
@@ -1056,18 +1065,7 @@ lever_arm_b_m = [-0.156, 0.511, 0.004]
             "{}",
             String::from_utf8_lossy(&out.stderr)
         );
-        let mut reader = aidnav_core::dataset::DatasetReader::new(
-            std::fs::File::open(dir.path().join("dataset.mcap")).unwrap(),
-        )
-        .unwrap();
-        let first = reader
-            .by_ref()
-            .filter_map(|r| match r.unwrap() {
-                aidnav_core::dataset::records::Record::Imu(s) => Some(s),
-                _ => None,
-            })
-            .next()
-            .unwrap();
+        let first = super::first_imu(&dir.path().join("dataset.mcap"));
         // Back in forward-right-down, rad and m/s, against the source's own values (to the
         // 1e-7 relative that the CSV's 9-decimal times leave of a 5 ms interval).
         assert!(
