@@ -22,6 +22,7 @@ pub mod filter;
 pub mod frames;
 pub mod import;
 pub mod nvector;
+pub mod offline;
 pub mod rotation;
 pub mod sim;
 pub mod smoother;

@@ -14,7 +14,6 @@ use aidnav_core::dataset::{DatasetError, DatasetHeader, DatasetWriter};
 use aidnav_core::frames::Rot;
 use aidnav_core::sim::builtin;
 use aidnav_core::sim::run::simulate;
-use aidnav_core::sim::scenario::{Scenario, Source};
 use aidnav_core::strapdown::NavState;
 
 #[derive(Debug, clap::Args)]
@@ -36,55 +35,7 @@ pub struct Args {
     seed: Option<u64>,
 }
 
-/// A scenario loaded from a file or a ready-made name, with its text.
-pub struct Loaded {
-    pub scenario: Scenario,
-    pub text: String,
-}
-
-/// Load a scenario: a path to a TOML file, or a ready-made name. Sensor specifications are
-/// looked up beside the file (`../sensors/NAME.toml`, then `NAME.toml` in the same folder),
-/// then among the ready-made ones.
-pub fn load(arg: &str) -> Result<Loaded> {
-    let path = Path::new(arg);
-    if path.exists() {
-        let text =
-            fs::read_to_string(path).with_context(|| format!("reading {}", path.display()))?;
-        let dir = path.parent().map(Path::to_path_buf).unwrap_or_default();
-        let resolve = |name: &str| -> Option<(String, String)> {
-            for candidate in [
-                dir.join("../sensors").join(format!("{name}.toml")),
-                dir.join(format!("{name}.toml")),
-            ] {
-                if let Ok(t) = fs::read_to_string(&candidate) {
-                    return Some((candidate.display().to_string(), t));
-                }
-            }
-            builtin::sensor_spec(name)
-        };
-        let file = path.display().to_string();
-        let scenario = Scenario::parse(
-            Source {
-                file: &file,
-                text: &text,
-            },
-            &resolve,
-        )?;
-        return Ok(Loaded { scenario, text });
-    }
-    match builtin::scenario(arg) {
-        Some((file, text)) => {
-            let scenario = Scenario::parse(Source { file: &file, text }, &builtin::sensor_spec)?;
-            Ok(Loaded {
-                scenario,
-                text: text.to_owned(),
-            })
-        }
-        None => bail!(
-            "no scenario file `{arg}`, and no ready-made scenario of that name (see `aidnav simulate --list`)"
-        ),
-    }
-}
+pub use aidnav_core::offline::{Loaded, load};
 
 /// The `description = "..."` line of a TOML text.
 fn description(text: &str) -> &str {

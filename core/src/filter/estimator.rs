@@ -13,7 +13,7 @@ use super::{Filter, FilterError, UpdateOutcome};
 use crate::dataset::records::{Measurement, Record};
 use crate::frames::{Rot, Vec3};
 use crate::rotation::{exp_so3, log_so3};
-use crate::strapdown::NavState;
+use crate::strapdown::{ImuIncrement, NavState};
 
 /// Per-sensor statistics.
 #[derive(Clone, Debug, Default, PartialEq)]
@@ -91,6 +91,29 @@ pub struct Estimator {
     /// IMU samples refused (not later than the previous one).
     pub imu_refused: u64,
     gate: bool,
+    /// The most recent navigation states (newest last), so that a measurement that arrives
+    /// late is compared with the state at its own time.
+    history: VecDeque<NavState>,
+}
+
+/// How many past IMU epochs the estimator keeps for late measurements (2.56 s at 100 Hz).
+pub const HISTORY_EPOCHS: usize = 256;
+
+/// The increment to integrate for an IMU sample at `t_sample` when the last integrated epoch
+/// is `t_now`: after a gap (lost samples) the increment spans the whole gap, up to
+/// [`crate::strapdown::MAX_DT`]. `first` is true before any sample was integrated.
+pub fn gap_increment(inc: &ImuIncrement, t_sample: f64, t_now: f64, first: bool) -> ImuIncrement {
+    let mut inc = *inc;
+    if !first && t_sample - t_now > 1.5 * inc.dt && t_sample - t_now <= crate::strapdown::MAX_DT {
+        inc.dt = t_sample - t_now;
+    }
+    inc
+}
+
+/// Whether an IMU sample at `t_sample` can follow the epoch `t_now` (not NaN, later, positive
+/// interval).
+pub fn imu_in_order(inc: &ImuIncrement, t_sample: f64, t_now: f64) -> bool {
+    !(t_sample.is_nan() || inc.dt.is_nan() || t_sample <= t_now || inc.dt <= 0.0)
 }
 
 impl Estimator {
@@ -105,6 +128,7 @@ impl Estimator {
             imu_samples: 0,
             imu_refused: 0,
             gate,
+            history: VecDeque::with_capacity(HISTORY_EPOCHS + 1),
         }
     }
 
@@ -123,22 +147,14 @@ impl Estimator {
         match rec {
             Record::Imu(s) => {
                 let t_now = self.filter.nav().t;
-                if s.t.is_nan() || s.inc.dt.is_nan() || s.t <= t_now || s.inc.dt <= 0.0 {
+                if !imu_in_order(&s.inc, s.t, t_now) {
                     // Out of order or duplicate.
                     self.imu_refused += 1;
                     return Ok(events);
                 }
-                // A gap (samples lost): the increment is integrated over the whole gap.
-                let mut inc = s.inc;
-                if self.imu_samples > 0
-                    && s.t - t_now > 1.5 * s.inc.dt
-                    && s.t - t_now <= crate::strapdown::MAX_DT
-                {
-                    inc.dt = s.t - t_now;
-                }
+                let inc = gap_increment(&s.inc, s.t, t_now, self.imu_samples == 0);
                 self.filter.propagate(&inc)?;
-                self.imu_samples += 1;
-                self.drain(&mut events)?;
+                self.after_step(&mut events)?;
             }
             Record::Measurement(m) => {
                 let i = m.sensor as usize;
@@ -170,6 +186,54 @@ impl Estimator {
             Record::Truth(_) => {}
         }
         Ok(events)
+    }
+
+    /// Take the next navigation state from a separate strapdown process: `next` was integrated
+    /// from the current state with `compensated` (the increment after
+    /// [`Filter::compensation`], already spanning any gap). Measurements that it reaches are
+    /// processed, as [`Estimator::feed`] does for an IMU record.
+    pub fn feed_nav(
+        &mut self,
+        next: NavState,
+        compensated: &ImuIncrement,
+    ) -> Result<Vec<Event>, FilterError> {
+        let mut events = Vec::new();
+        if !imu_in_order(compensated, next.t, self.filter.nav().t) {
+            self.imu_refused += 1;
+            return Ok(events);
+        }
+        self.filter.advance(next, compensated)?;
+        self.after_step(&mut events)?;
+        Ok(events)
+    }
+
+    fn after_step(&mut self, events: &mut Vec<Event>) -> Result<(), FilterError> {
+        self.imu_samples += 1;
+        if self.history.is_empty() {
+            self.history.push_back(*self.filter.prev_nav());
+        }
+        self.history.push_back(*self.filter.nav());
+        while self.history.len() > HISTORY_EPOCHS {
+            self.history.pop_front();
+        }
+        self.drain(events)
+    }
+
+    /// The navigation state at `t`, interpolated between the kept epochs around it (the
+    /// oldest kept one before them).
+    fn state_at(&self, t: f64) -> NavState {
+        let now = *self.filter.nav();
+        if t >= now.t || self.history.len() < 2 {
+            return interpolate(self.filter.prev_nav(), &now, t);
+        }
+        let i = self.history.partition_point(|s| s.t < t);
+        if i == 0 {
+            return self.history[0];
+        }
+        if i >= self.history.len() - 1 {
+            return interpolate(self.filter.prev_nav(), &now, t);
+        }
+        interpolate(&self.history[i - 1], &self.history[i], t)
     }
 
     /// Process the pending measurements whose time the IMU has reached, oldest first.
@@ -207,8 +271,7 @@ impl Estimator {
         // The state at the measurement time, interpolated between the last two IMU states;
         // the difference to the current state is added to the prediction.
         let now = *self.filter.nav();
-        let prev = *self.filter.prev_nav();
-        let at_t = interpolate(&prev, &now, m.t);
+        let at_t = self.state_at(m.t);
         let (z_then, _) = (prepared.model)(&at_t, self.filter.estimates());
         let (z_now, _) = (prepared.model)(&now, self.filter.estimates());
         let shift = &z_now - &z_then;
@@ -225,6 +288,11 @@ impl Estimator {
             &shifted,
             self.gate && !reset,
         )?;
+        if !outcome.rejected
+            && let Some(last) = self.history.back_mut()
+        {
+            *last = *self.filter.nav();
+        }
         let st = &mut self.stats[i];
         if reset {
             st.gate_resets.push(m.t);

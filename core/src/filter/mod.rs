@@ -332,6 +332,36 @@ pub struct UpdateOutcome {
     pub rejected: bool,
 }
 
+/// The IMU error estimates applied to raw increments: total biases and scale-factor errors.
+#[derive(Clone, Copy, Debug, Default, PartialEq)]
+pub struct Compensation {
+    /// Total gyro bias [rad/s].
+    pub gyro_bias: Vector3<f64>,
+    /// Total accelerometer bias [m/s^2].
+    pub accel_bias: Vector3<f64>,
+    /// Gyro scale-factor errors (fractions).
+    pub gyro_scale: Vector3<f64>,
+    /// Accelerometer scale-factor errors (fractions).
+    pub accel_scale: Vector3<f64>,
+}
+
+impl Compensation {
+    /// The compensated increment: `(1 - s) * raw - bias * dt` per axis.
+    pub fn apply(&self, inc: &ImuIncrement) -> ImuIncrement {
+        let dt = inc.dt;
+        let (sg, sa) = (self.gyro_scale, self.accel_scale);
+        let dth = Vector3::from_iterator((0..3).map(|k| (1.0 - sg[k]) * inc.dtheta_ib_b.get(k)))
+            - self.gyro_bias * dt;
+        let dv = Vector3::from_iterator((0..3).map(|k| (1.0 - sa[k]) * inc.dv_ib_b.get(k)))
+            - self.accel_bias * dt;
+        ImuIncrement {
+            dtheta_ib_b: Vec3::from_vector(dth),
+            dv_ib_b: Vec3::from_vector(dv),
+            dt,
+        }
+    }
+}
+
 impl Filter {
     /// Start at `initial` (the estimate) with the configured initial uncertainty.
     pub fn new(initial: NavState, cfg: FilterConfig) -> Self {
@@ -448,26 +478,49 @@ impl Filter {
         self.bias3(self.layout.accel_bias) + self.bias3(self.layout.accel_gm)
     }
 
+    /// The IMU error estimates that compensate the raw increments (what a separate strapdown
+    /// process needs from the filter).
+    pub fn compensation(&self) -> Compensation {
+        Compensation {
+            gyro_bias: self.gyro_bias(),
+            accel_bias: self.accel_bias(),
+            gyro_scale: self.bias3(self.layout.gyro_scale),
+            accel_scale: self.bias3(self.layout.accel_scale),
+        }
+    }
+
     /// Integrate one IMU increment (compensated with the estimated IMU errors) and accumulate
     /// the error dynamics; propagates the covariance when the interval is full.
     pub fn propagate(&mut self, inc: &ImuIncrement) -> Result<(), FilterError> {
-        let dt = inc.dt;
-        let sg = self.bias3(self.layout.gyro_scale);
-        let sa = self.bias3(self.layout.accel_scale);
-        let dth = Vector3::from_iterator((0..3).map(|k| (1.0 - sg[k]) * inc.dtheta_ib_b.get(k)))
-            - self.gyro_bias() * dt;
-        let dv = Vector3::from_iterator((0..3).map(|k| (1.0 - sa[k]) * inc.dv_ib_b.get(k)))
-            - self.accel_bias() * dt;
-        let compensated = ImuIncrement {
-            dtheta_ib_b: Vec3::from_vector(dth),
-            dv_ib_b: Vec3::from_vector(dv),
-            dt,
-        };
-        self.prev = *self.strapdown.state();
-        let t = self.prev.t;
+        let compensated = self.compensation().apply(inc);
+        let prev = *self.nav();
         self.strapdown
             .step(&compensated)
-            .map_err(|source| FilterError::Strapdown { t_s: t, source })?;
+            .map_err(|source| FilterError::Strapdown {
+                t_s: prev.t,
+                source,
+            })?;
+        self.accept(prev, &compensated)
+    }
+
+    /// Take `next`, integrated elsewhere (by a strapdown process) from the current state with
+    /// the increment `compensated` (already compensated with [`Filter::compensation`]), and
+    /// accumulate the error dynamics as [`Filter::propagate`] does.
+    pub fn advance(
+        &mut self,
+        next: NavState,
+        compensated: &ImuIncrement,
+    ) -> Result<(), FilterError> {
+        let prev = *self.nav();
+        self.strapdown.set_state(next);
+        self.accept(prev, compensated)
+    }
+
+    fn accept(&mut self, prev: NavState, compensated: &ImuIncrement) -> Result<(), FilterError> {
+        self.prev = prev;
+        let dt = compensated.dt;
+        let dth = compensated.dtheta_ib_b.into_vector();
+        let dv = compensated.dv_ib_b.into_vector();
         self.omega_ib_b = dth / dt;
         self.add_system_matrix(&(dth / dt), &(dv / dt));
         self.f_count += 1;

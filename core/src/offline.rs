@@ -1,0 +1,427 @@
+//! Offline runs as the CLI and the services share them: loading a scenario, resolving the
+//! estimator settings of a dataset, the initial estimate, and the forward filter + smoother
+//! over a record stream into the CSV outputs.
+
+use std::fs::{self, File};
+use std::io::{BufWriter, Write};
+use std::path::Path;
+
+use anyhow::{Context, Result, bail};
+
+use crate::dataset::DatasetError;
+use crate::dataset::records::Record;
+use crate::filter::estimator::{Estimator, Event};
+use crate::filter::output::{header, state_columns, write_row, write_state_row};
+use crate::filter::settings::EstimatorSettings;
+use crate::filter::{Filter, FilterConfig, draw_initial_error, perturb};
+use crate::sim::builtin;
+use crate::sim::scenario::{Scenario, Source};
+use crate::sim::trajectory::TrajectorySimulator;
+use crate::smoother::{ReverseLines, Smoother};
+
+/// A scenario loaded from a file or a ready-made name, with its text.
+#[derive(Clone, Debug)]
+pub struct Loaded {
+    /// The parsed scenario.
+    pub scenario: Scenario,
+    /// Its TOML text (stored in datasets).
+    pub text: String,
+}
+
+/// Load a scenario: a path to a TOML file, or a ready-made name. Sensor specifications are
+/// looked up beside the file (`../sensors/NAME.toml`, then `NAME.toml` in the same folder),
+/// then among the ready-made ones.
+pub fn load(arg: &str) -> Result<Loaded> {
+    let path = Path::new(arg);
+    if path.exists() {
+        let text =
+            fs::read_to_string(path).with_context(|| format!("reading {}", path.display()))?;
+        let dir = path.parent().map(Path::to_path_buf).unwrap_or_default();
+        let resolve = |name: &str| -> Option<(String, String)> {
+            for candidate in [
+                dir.join("../sensors").join(format!("{name}.toml")),
+                dir.join(format!("{name}.toml")),
+            ] {
+                if let Ok(t) = fs::read_to_string(&candidate) {
+                    return Some((candidate.display().to_string(), t));
+                }
+            }
+            builtin::sensor_spec(name)
+        };
+        let file = path.display().to_string();
+        let scenario = Scenario::parse(
+            Source {
+                file: &file,
+                text: &text,
+            },
+            &resolve,
+        )?;
+        return Ok(Loaded { scenario, text });
+    }
+    match builtin::scenario(arg) {
+        Some((file, text)) => {
+            let scenario = Scenario::parse(Source { file: &file, text }, &builtin::sensor_spec)?;
+            Ok(Loaded {
+                scenario,
+                text: text.to_owned(),
+            })
+        }
+        None => bail!(
+            "no scenario file `{arg}`, and no ready-made scenario of that name (see `aidnav simulate --list`)"
+        ),
+    }
+}
+
+/// Everything an estimation run needs.
+#[derive(Clone, Debug)]
+pub struct Setup {
+    /// The scenario that supplies the sensor and error models.
+    pub scenario: Scenario,
+    /// The estimator settings.
+    pub settings: EstimatorSettings,
+    /// Where the settings came from.
+    pub config_file: String,
+}
+
+/// Resolve the model and settings for a dataset whose header holds `stored` (a scenario text).
+pub fn setup(stored: Option<&str>, config: Option<&Path>) -> Result<Setup> {
+    let config_text = match config {
+        Some(p) => Some((
+            p.display().to_string(),
+            fs::read_to_string(p).with_context(|| format!("reading {}", p.display()))?,
+        )),
+        None => None,
+    };
+    // The model comes from a full scenario: the config file if it is one, else the dataset's.
+    let scenario = match &config_text {
+        Some((file, text)) if text.contains("[imu]") => load(file)?.scenario,
+        _ => {
+            let text = stored.context(
+                "the dataset stores no scenario, so the sensor and error models must come from a scenario file: pass -c SCENARIO.toml",
+            )?;
+            Scenario::parse(
+                Source {
+                    file: "dataset scenario",
+                    text,
+                },
+                &builtin::sensor_spec,
+            )
+            .context("the scenario stored in the dataset")?
+        }
+    };
+    let base = FilterConfig::matching(&scenario, crate::filter::settings::DEFAULT_INITIAL);
+    let (file, text) = match &config_text {
+        Some((f, t)) => (f.clone(), t.clone()),
+        None => (
+            "dataset scenario".to_owned(),
+            stored.unwrap_or_default().to_owned(),
+        ),
+    };
+    let settings = EstimatorSettings::parse(
+        Source {
+            file: &file,
+            text: &text,
+        },
+        &base,
+    )?;
+    Ok(Setup {
+        scenario,
+        settings,
+        config_file: file,
+    })
+}
+
+/// The initial estimate: the scenario's initial state, perturbed by an error drawn from the
+/// initial sigmas when `perturb_initial` is set (stream 1000 of the scenario's seed, as in the
+/// Monte Carlo runs).
+pub fn initial_state(s: &Setup) -> crate::strapdown::NavState {
+    let truth0 = TrajectorySimulator::new(s.scenario.trajectory.clone(), s.scenario.max_substep_s)
+        .truth()
+        .nav_state();
+    if !s.settings.perturb_initial {
+        return truth0;
+    }
+    let [dp, dv, psi] = draw_initial_error(s.scenario.seed, &s.settings.filter.initial);
+    perturb(&truth0, &-dp, &-dv, &-psi)
+}
+
+/// Where an offline estimation reads its records from and reports its progress to.
+#[allow(missing_debug_implementations)]
+pub struct Input<'a> {
+    /// The dataset's name for messages and the summary.
+    pub name: String,
+    /// The sensors the dataset holds (checked against the settings).
+    pub sensors: &'a [crate::dataset::records::SensorInfo],
+    /// The next record; `None` at the end.
+    pub next: &'a mut dyn FnMut() -> Option<Result<Record, DatasetError>>,
+    /// Called with the stage ("filtering", "smoothing") and the fraction done.
+    pub progress: &'a mut dyn FnMut(&str, f64),
+}
+
+/// What [`estimate`] wrote and found.
+#[derive(Clone, Debug)]
+pub struct Outcome {
+    /// The summary text (also in `summary.txt`).
+    pub summary: String,
+    /// Rows of `filter.csv`.
+    pub rows: u64,
+    /// Rows of `smoothed.csv` (0 without smoothing).
+    pub smoothed_rows: u64,
+}
+
+/// The forward filter (and, with `smooth`, the RTS smoother) over a record stream, into
+/// `output`: `filter.csv`, `innovations.csv`, `smoothed.csv`, `summary.txt`. Files are written
+/// as `*.partial` and renamed when complete, so an earlier result is not lost on failure.
+pub fn estimate(input: Input<'_>, s: &Setup, output: &Path, smooth: bool) -> Result<Outcome> {
+    let Input {
+        name,
+        sensors,
+        next,
+        progress,
+    } = input;
+    if !s.settings.from_file {
+        eprintln!(
+            "aidnav: warning: {} has no [estimator] table; using the default initial uncertainty (2 m, 0.5 m, 0.05 m/s, 0.5 deg, 2 deg)",
+            s.config_file
+        );
+    }
+    if sensors.len() != s.settings.filter.sensors.len()
+        || sensors
+            .iter()
+            .zip(&s.settings.filter.sensors)
+            .any(|(a, b)| a.name != b.info.name)
+    {
+        bail!(
+            "the scenario's sensors do not match the dataset's ({} in the dataset)",
+            sensors.len()
+        );
+    }
+    fs::create_dir_all(&output).with_context(|| format!("creating {}", output.display()))?;
+    let csv_tmp = output.join("filter.csv.partial");
+    let mut csv = BufWriter::new(
+        File::create(&csv_tmp).with_context(|| format!("creating {}", csv_tmp.display()))?,
+    );
+    let mut filter = Filter::new(initial_state(&s), s.settings.filter.clone());
+    let mut smoother = if smooth {
+        filter.enable_log();
+        Some(Smoother::new(
+            filter.layout().n,
+            filter.nav().t,
+            filter.covariance(),
+            Some(&output),
+        )?)
+    } else {
+        None
+    };
+    let mut est = Estimator::new(filter, s.settings.filter.gate_probability.is_some());
+    let columns = state_columns(est.filter());
+    writeln!(csv, "{}", header(&columns))?;
+    // innovations.csv: every measurement's NIS against its gate, and the refused ones.
+    let innov_tmp = output.join("innovations.csv.partial");
+    let mut innov = BufWriter::new(
+        File::create(&innov_tmp).with_context(|| format!("creating {}", innov_tmp.display()))?,
+    );
+    writeln!(innov, "t,sensor,nis,dim,gate,rejected,refused")?;
+    let names: Vec<String> = s
+        .settings
+        .filter
+        .sensors
+        .iter()
+        .map(|m| m.info.name.clone())
+        .collect();
+    let gate_p = s.settings.filter.gate_probability;
+    let gate_of =
+        |dim: usize| gate_p.map_or(f64::NAN, |p| crate::stats::chi2_quantile(p, dim.max(1)));
+    let duration = s.scenario.trajectory.duration;
+    let out_dt = 1.0 / s.settings.output_rate_hz;
+    let mut next_out = 0.0;
+    let mut truncated = None;
+    let mut rows = 0u64;
+    let write_out = |est: &Estimator,
+                     csv: &mut BufWriter<File>,
+                     smoother: &mut Option<Smoother>|
+     -> Result<()> {
+        let mut f = est.filter().clone();
+        f.disable_log();
+        f.flush_covariance()?;
+        write_row(csv, &f, &columns)?;
+        if let Some(sm) = smoother {
+            sm.output_flushed(&f)?;
+        }
+        Ok(())
+    };
+    if est.filter().nav().t >= next_out - 1e-9 {
+        write_out(&est, &mut csv, &mut smoother)?;
+        rows += 1;
+        next_out += out_dt;
+    }
+    loop {
+        let rec = match next() {
+            None => break,
+            Some(Ok(r)) => r,
+            Some(Err(e @ DatasetError::Truncated { .. })) => {
+                truncated = Some(e.to_string());
+                break;
+            }
+            Some(Err(e)) => {
+                return Err(e).with_context(|| format!("reading {name}"));
+            }
+        };
+        if let Record::Measurement(m) = &rec
+            && s.settings
+                .ignored
+                .get(m.sensor as usize)
+                .copied()
+                .unwrap_or(false)
+        {
+            continue;
+        }
+        let events = est
+            .feed(&rec)
+            .with_context(|| format!("estimating at t = {} s", rec.t()))?;
+        for e in events {
+            match e {
+                Event::Update { sensor, t, outcome } => writeln!(
+                    innov,
+                    "{t:.6},{},{:.6},{},{:.6},{},",
+                    names[sensor as usize],
+                    outcome.nis,
+                    outcome.dim,
+                    gate_of(outcome.dim),
+                    u8::from(outcome.rejected)
+                )?,
+                Event::Refused { sensor, t, reason } => writeln!(
+                    innov,
+                    "{t:.6},{},nan,0,nan,0,{}",
+                    names[sensor as usize],
+                    reason.name()
+                )?,
+            }
+        }
+        if let Some(sm) = &mut smoother {
+            sm.record(est.filter_mut().take_log())?;
+        }
+        if matches!(rec, Record::Imu(_)) && est.filter().nav().t >= next_out - 1e-9 {
+            write_out(&est, &mut csv, &mut smoother)?;
+            rows += 1;
+            next_out += out_dt;
+            progress("filtering", est.filter().nav().t / duration);
+        }
+    }
+    if let Some(t) = &truncated {
+        eprintln!("aidnav: warning: {name}: {t}; estimated up to the cut");
+    }
+    if est.imu_samples == 0 {
+        drop(csv);
+        drop(innov);
+        let _ = fs::remove_file(&csv_tmp);
+        let _ = fs::remove_file(&innov_tmp);
+        bail!("{name} has no IMU data");
+    }
+    csv.flush()?;
+    drop(csv);
+    fs::rename(&csv_tmp, output.join("filter.csv"))?;
+    innov.flush()?;
+    drop(innov);
+    fs::rename(&innov_tmp, output.join("innovations.csv"))?;
+    let mut smoothed_rows = 0u64;
+    if let Some(mut sm) = smoother {
+        est.filter_mut().flush_covariance()?;
+        sm.record(est.filter_mut().take_log())?;
+        let filter = est.filter().clone();
+        let mut lines = ReverseLines::new(Some(&output))?;
+        let mut line = Vec::new();
+        sm.finish(&filter, |p| {
+            line.clear();
+            write_state_row(&mut line, &p.nav, &p.est, &p.p, &columns)?;
+            lines.push(&line)?;
+            smoothed_rows += 1;
+            progress("smoothing", smoothed_rows as f64 / rows.max(1) as f64);
+            Ok(())
+        })?;
+        let tmp = output.join("smoothed.csv.partial");
+        let mut out = BufWriter::new(
+            File::create(&tmp).with_context(|| format!("creating {}", tmp.display()))?,
+        );
+        writeln!(out, "{}", header(&columns))?;
+        lines.write_forward(&mut out)?;
+        out.flush()?;
+        drop(out);
+        fs::rename(&tmp, output.join("smoothed.csv"))?;
+    }
+    let mut summary = summary_text(&name, s, &est, rows, truncated.as_deref());
+    if smoothed_rows > 0 {
+        summary.push_str(&format!("smoothed           {smoothed_rows} rows\n"));
+    }
+    fs::write(output.join("summary.txt"), &summary)?;
+    Ok(Outcome {
+        summary,
+        rows,
+        smoothed_rows,
+    })
+}
+
+/// The human-readable summary.
+pub fn summary_text(
+    dataset: &str,
+    s: &Setup,
+    est: &Estimator,
+    rows: u64,
+    truncated: Option<&str>,
+) -> String {
+    let mut o = String::new();
+    let f = est.filter();
+    o.push_str(&format!("dataset            {dataset}\n"));
+    o.push_str(&format!("settings           {}\n", s.config_file));
+    o.push_str(&format!("states             {}\n", f.layout().n));
+    o.push_str(&format!(
+        "imu samples        {} ({} refused)\n",
+        est.imu_samples, est.imu_refused
+    ));
+    o.push_str(&format!("end time           {:.3} s\n", f.nav().t));
+    o.push_str(&format!("rows               {rows}\n"));
+    o.push_str(&format!(
+        "gating             {}\n",
+        match f.config().gate_probability {
+            Some(p) => format!("on, chi-square probability {p}"),
+            None => "off".into(),
+        }
+    ));
+    o.push_str(&format!("iterations         {}\n", f.config().iterations));
+    if let Some(t) = truncated {
+        o.push_str(&format!("truncated          {t}\n"));
+    }
+    o.push_str("sensor             kind      used  refused  NIS/dim  refusals\n");
+    for (st, m) in est.stats.iter().zip(&f.config().sensors) {
+        let mut reasons: Vec<String> = st
+            .refused
+            .iter()
+            .map(|(r, n)| format!("{}: {n}", r.name()))
+            .collect();
+        if !st.gate_resets.is_empty() {
+            reasons.push(format!(
+                "gate reset after {} rejections: {}",
+                crate::filter::estimator::GATE_RESET_AFTER,
+                st.gate_resets.len()
+            ));
+        }
+        o.push_str(&format!(
+            "{:<18} {:<8} {:>5} {:>8} {:>8.3}  {}\n",
+            m.info.name,
+            m.info.kind.name(),
+            st.used,
+            st.refused_total(),
+            st.normalized_nis(),
+            reasons.join(", ")
+        ));
+    }
+    let sig = f.nav_sigmas();
+    o.push_str(&format!(
+        "final sigma        north {:.3} m, east {:.3} m, down {:.3} m, heading {:.4} deg\n",
+        sig[0],
+        sig[1],
+        sig[2],
+        sig[8].to_degrees()
+    ));
+    o
+}
