@@ -204,7 +204,9 @@ impl Strapdown {
     }
 }
 
-fn validate(inc: &ImuIncrement) -> Result<(), StrapdownError> {
+/// Check an increment as [`Strapdown::step`] does: finite, 0 < dt <= [`MAX_DT`], rotation at
+/// most pi, specific force at most [`MAX_SPECIFIC_FORCE`].
+pub fn validate(inc: &ImuIncrement) -> Result<(), StrapdownError> {
     if !(inc.dtheta_ib_b.is_finite() && inc.dv_ib_b.is_finite() && inc.dt.is_finite()) {
         return Err(StrapdownError::NotFinite);
     }

@@ -8,10 +8,12 @@ use clap::{Parser, Subcommand};
 mod estimate;
 mod export;
 mod import;
+mod live;
 mod montecarlo;
 mod pipeline;
 mod position;
 mod report;
+mod service;
 mod simulate;
 mod strapdown_check;
 
@@ -66,6 +68,15 @@ enum Command {
     /// equator, at 45 N and exactly at the North Pole; moving east along the equator across the
     /// date line) and print the position and attitude errors against the closed-form truth.
     StrapdownCheck(strapdown_check::Args),
+    /// The real-time service: simulator, strapdown, aiding and smoother as four processes
+    /// sharing iceoryx2 shared memory, with a live status line; at the end DIR/live-filter.csv
+    /// (the real-time filter), the after-mission DIR/filter.csv and DIR/smoothed.csv over the
+    /// archive (DIR/archive/), and DIR/report.html. `--mode lock-step` makes the run
+    /// deterministic (equal to `aidnav estimate` on the same data).
+    Live(live::Args),
+    /// Run one real-time process (simulator, strapdown, aiding, smoother) in this process; the
+    /// same as the binaries aidnav-<name>.
+    Service(service::Args),
 }
 
 /// Parse the arguments and run the command; errors are printed with their context chain.
@@ -81,6 +92,8 @@ pub fn main() -> ExitCode {
         Command::Export(args) => export::run(&args),
         Command::Report(args) => report::run(&args),
         Command::Import(args) => import::run(&args),
+        Command::Live(args) => live::run(&args),
+        Command::Service(args) => service::run(&args),
     };
     match result {
         Ok(code) => code,

@@ -166,7 +166,12 @@ pub struct DatasetWriter<W: Write + Seek> {
     truth: u16,
     sensors: Vec<u16>,
     seq: HashMap<u16, u32>,
+    raw: HashMap<String, u16>,
 }
+
+/// Prefix of topics that carry the real-time service's own messages in an archive (raw
+/// `#[repr(C)]` bytes, schema named by the message's type name); dataset readers skip them.
+pub const LIVE_TOPIC_PREFIX: &str = "/live/";
 
 impl<W: Write + Seek> std::fmt::Debug for DatasetWriter<W> {
     fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
@@ -179,9 +184,19 @@ impl<W: Write + Seek> std::fmt::Debug for DatasetWriter<W> {
 impl<W: Write + Seek> DatasetWriter<W> {
     /// Start a dataset: schemas, channels, and the header message.
     pub fn new(w: W, header: &DatasetHeader) -> Result<Self, DatasetError> {
+        Self::with_chunk_size(w, header, 256 * 1024)
+    }
+
+    /// As [`DatasetWriter::new`], with chunks of `chunk_bytes` (an archiver that may be killed
+    /// uses small chunks: a reader recovers everything up to the last complete chunk).
+    pub fn with_chunk_size(
+        w: W,
+        header: &DatasetHeader,
+        chunk_bytes: u64,
+    ) -> Result<Self, DatasetError> {
         let mut mcap = mcap::WriteOptions::new()
             .compression(Some(mcap::Compression::Zstd))
-            .chunk_size(Some(256 * 1024))
+            .chunk_size(Some(chunk_bytes))
             .profile("ros2")
             .library(concat!("aidnav-core ", env!("CARGO_PKG_VERSION")))
             .create(w)?;
@@ -225,11 +240,61 @@ impl<W: Write + Seek> DatasetWriter<W> {
             truth,
             sensors,
             seq: HashMap::new(),
+            raw: HashMap::new(),
         })
     }
 
     /// Append a record.
     pub fn write(&mut self, r: &Record) -> Result<(), DatasetError> {
+        self.write_inner(r, None)
+    }
+
+    /// Append a record with an explicit MCAP sequence number (an archiver stores the
+    /// stream's own sequence number, so that gaps can be found in the file).
+    pub fn write_with_sequence(&mut self, r: &Record, sequence: u32) -> Result<(), DatasetError> {
+        self.write_inner(r, Some(sequence))
+    }
+
+    /// Append raw bytes on a [`LIVE_TOPIC_PREFIX`] topic (created on first use with the schema
+    /// name `schema`).
+    pub fn write_raw(
+        &mut self,
+        topic: &str,
+        schema: &str,
+        sequence: u32,
+        t_ns: u64,
+        data: &[u8],
+    ) -> Result<(), DatasetError> {
+        let channel = match self.raw.get(topic) {
+            Some(c) => *c,
+            None => {
+                let sid = self.mcap.add_schema(schema, "aidnav-ipc-repr-c", &[])?;
+                let c = self
+                    .mcap
+                    .add_channel(sid, topic, "aidnav-ipc-repr-c", &BTreeMap::new())?;
+                self.raw.insert(topic.to_owned(), c);
+                c
+            }
+        };
+        self.mcap.write_to_known_channel(
+            &MessageHeader {
+                channel_id: channel,
+                sequence,
+                log_time: t_ns,
+                publish_time: t_ns,
+            },
+            data,
+        )?;
+        Ok(())
+    }
+
+    /// Close the current chunk, so that everything written so far survives a crash.
+    pub fn flush(&mut self) -> Result<(), DatasetError> {
+        self.mcap.flush()?;
+        Ok(())
+    }
+
+    fn write_inner(&mut self, r: &Record, explicit: Option<u32>) -> Result<(), DatasetError> {
         let (channel, data) = match r {
             Record::Imu(s) => (self.imu, cdr::encode_imu(s)),
             Record::Truth(t) => (self.truth, cdr::encode_truth(t)),
@@ -244,7 +309,7 @@ impl<W: Write + Seek> DatasetWriter<W> {
             }
         };
         let seq = self.seq.entry(channel).or_insert(0);
-        let sequence = *seq;
+        let sequence = explicit.unwrap_or(*seq);
         *seq += 1;
         let time = t_ns(r.t());
         self.mcap.write_to_known_channel(
@@ -272,6 +337,7 @@ enum Topic {
     Truth,
     Sensor(u16, SensorKind),
     Header,
+    Live,
 }
 
 /// One MCAP message with its channel.
@@ -290,6 +356,7 @@ pub struct DatasetReader<R: Read> {
     records: u64,
     last_t: f64,
     done: bool,
+    last_sequence: u32,
 }
 
 impl<R: Read> std::fmt::Debug for DatasetReader<R> {
@@ -314,6 +381,7 @@ impl<R: Read> DatasetReader<R> {
             topics: HashMap::new(),
             records: 0,
             last_t: 0.0,
+            last_sequence: 0,
             done: false,
         };
         let first = me
@@ -334,7 +402,12 @@ impl<R: Read> DatasetReader<R> {
         Ok(me)
     }
 
-    /// The dataset's header.
+    /// The MCAP sequence number of the record returned last.
+    pub fn last_sequence(&self) -> u32 {
+        self.last_sequence
+    }
+
+    /// The header.
     pub fn header(&self) -> &DatasetHeader {
         &self.header
     }
@@ -379,6 +452,7 @@ impl<R: Read> DatasetReader<R> {
             IMU_TOPIC => Topic::Imu,
             TRUTH_TOPIC => Topic::Truth,
             HEADER_TOPIC => Topic::Header,
+            other if other.starts_with(LIVE_TOPIC_PREFIX) => Topic::Live,
             other => match other.strip_prefix(SENSOR_TOPIC_PREFIX) {
                 Some(name) => {
                     let i = self
@@ -433,8 +507,9 @@ impl<R: Read> DatasetReader<R> {
                 sequence,
                 source,
             };
+            self.last_sequence = sequence;
             return Ok(Some(match topic {
-                Topic::Header => continue,
+                Topic::Header | Topic::Live => continue,
                 Topic::Imu => Record::Imu(cdr::decode_imu(&data).map_err(cdr_err)?),
                 Topic::Truth => Record::Truth(cdr::decode_truth(&data).map_err(cdr_err)?),
                 Topic::Sensor(i, kind) => {

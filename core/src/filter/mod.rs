@@ -489,6 +489,24 @@ impl Filter {
         }
     }
 
+    /// Take over IMU error estimates from elsewhere (a restarted filter continuing from a
+    /// strapdown process's compensation): totals go into the constant-bias states (the
+    /// Gauss-Markov ones where there are none), scale factors into theirs.
+    pub fn seed_compensation(&mut self, c: &Compensation) {
+        let l = self.layout.clone();
+        let mut set = |o: Option<usize>, v: &Vector3<f64>| {
+            if let Some(o) = o {
+                for k in 0..3 {
+                    self.est[o + k] = v[k];
+                }
+            }
+        };
+        set(l.gyro_bias.or(l.gyro_gm), &c.gyro_bias);
+        set(l.accel_bias.or(l.accel_gm), &c.accel_bias);
+        set(l.gyro_scale, &c.gyro_scale);
+        set(l.accel_scale, &c.accel_scale);
+    }
+
     /// Integrate one IMU increment (compensated with the estimated IMU errors) and accumulate
     /// the error dynamics; propagates the covariance when the interval is full.
     pub fn propagate(&mut self, inc: &ImuIncrement) -> Result<(), FilterError> {
