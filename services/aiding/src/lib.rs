@@ -82,6 +82,9 @@ struct Live {
     summary: Summary,
     flags: u64,
     ignored: Vec<bool>,
+    /// Measurements older than this are refused: a restarted filter receives the streams'
+    /// history, which it must not apply again [s].
+    not_before: f64,
 }
 
 impl Live {
@@ -173,6 +176,10 @@ impl Live {
                 s.info.name,
                 s.info.kind.name()
             );
+            return Ok(());
+        }
+        if m.t < self.not_before {
+            self.summary.meas_refused += 1;
             return Ok(());
         }
         if self
@@ -292,6 +299,7 @@ pub fn run(args: &Args, stop: Arc<AtomicBool>) -> Result<Summary> {
                 0
             },
         ignored: setup.settings.ignored.clone(),
+        not_before: restart.map_or(f64::NEG_INFINITY, |n| n.nav.t_s),
     };
     match restart {
         Some(n) => {
@@ -328,8 +336,17 @@ pub fn run(args: &Args, stop: Arc<AtomicBool>) -> Result<Summary> {
         wake_sim.wake();
         Ok(())
     };
+    let mut last_status = Instant::now();
     while !ctx.stopping() {
         waiter.wait(Duration::from_millis(20));
+        live.correction_pub.update_connections();
+        // A heartbeat: the status (READY) reaches a simulator that subscribed after it was
+        // sent, and shows the filter is alive.
+        if last_status.elapsed() > Duration::from_millis(200) {
+            live.status(consumed)?;
+            wake_sim.wake();
+            last_status = Instant::now();
+        }
         while let Some(r) = mission.next()? {
             match r.msg.command {
                 m::MISSION_END => {
@@ -368,14 +385,6 @@ pub fn run(args: &Args, stop: Arc<AtomicBool>) -> Result<Summary> {
                 live.summary.degraded += 1;
                 continue;
             }
-            if n.correction_id != live.last_id() {
-                live.summary.nav_stale += 1;
-                continue;
-            }
-            if live.last_imu_seq.is_some_and(|s| n.imu_seq <= s) {
-                live.summary.nav_refused += 1;
-                continue;
-            }
             let checked = convert::nav_state(&n.nav)
                 .and_then(|s| Ok((s, convert::increment(&n.dtheta_ib_b, &n.dv_ib_b, n.dt_s)?)));
             let (state, inc) = match checked {
@@ -386,6 +395,14 @@ pub fn run(args: &Args, stop: Arc<AtomicBool>) -> Result<Summary> {
                     continue;
                 }
             };
+            if n.correction_id != live.last_id() {
+                live.summary.nav_stale += 1;
+                continue;
+            }
+            if live.last_imu_seq.is_some_and(|s| n.imu_seq <= s) {
+                live.summary.nav_refused += 1;
+                continue;
+            }
             live.nav_received_ns = monotonic_ns();
             let events = live.est.feed_nav(state, &inc)?;
             live.last_imu_seq = Some(n.imu_seq);
@@ -399,6 +416,7 @@ pub fn run(args: &Args, stop: Arc<AtomicBool>) -> Result<Summary> {
                 next_out += out_dt;
             }
             ack(&mut live, consumed)?;
+            last_status = Instant::now();
         }
         if any {
             last_input = Instant::now();

@@ -236,6 +236,14 @@ impl<T: Stream> Pub<T> {
         Ok(())
     }
 
+    /// Take note of new or gone subscribers now (a new subscriber gets the stream's history
+    /// only when the publisher does this, which sending also does): processes call it in
+    /// their idle loop so that a late or restarted subscriber gets the latest samples even when
+    /// nothing new is sent.
+    pub fn update_connections(&self) {
+        let _ = self.port.update_connections();
+    }
+
     /// Number of connected subscribers.
     pub fn subscribers(&self) -> usize {
         let _ = self.port.update_connections();

@@ -253,11 +253,15 @@ pub fn run(args: &Args, stop: Arc<AtomicBool>) -> Result<Summary> {
         },
         |_| {},
     );
-    let end = control(m::MISSION_END, sum.imu, sum.measurements);
-    mission.send(end)?;
-    out.wake_strapdown.wake();
-    out.wake_aiding.wake();
-    wake_smoother.wake();
+    // Stopped by a signal, the data source is gone but the mission is not over: no END (the
+    // others keep running, as they would while a sensor driver restarts).
+    if !ctx.stopping() {
+        let end = control(m::MISSION_END, sum.imu, sum.measurements);
+        mission.send(end)?;
+        out.wake_strapdown.wake();
+        out.wake_aiding.wake();
+        wake_smoother.wake();
+    }
     match result {
         Ok(_) => {}
         Err(SimError::Sink(e)) => return Err(anyhow!("{e}")),

@@ -204,6 +204,7 @@ pub fn run(args: &Args, stop: Arc<AtomicBool>) -> Result<Summary> {
     );
     if new {
         writeln!(gaps, "segment,stream,first_missing_seq,lost,t_s")?;
+        gaps.flush()?;
     }
     let mut a = Archive {
         writer,
@@ -294,7 +295,8 @@ fn read_archive(
     let mut out = Vec::new();
     let mut header = None;
     let mut last: HashMap<(u8, u16), u32> = HashMap::new();
-    for seg in segments(dir)? {
+    let mut found = Vec::new();
+    for (index, seg) in segments(dir)?.into_iter().enumerate() {
         let file = File::open(&seg).with_context(|| format!("opening {}", seg.display()))?;
         let mut r = match DatasetReader::new(BufReader::new(file)) {
             Ok(r) => r,
@@ -325,6 +327,13 @@ fn read_archive(
                 if key.0 == 0 && seq > prev + 1 {
                     summary.archive_imu_gaps += 1;
                     summary.archive_imu_lost += u64::from(seq - prev - 1);
+                    found.push(format!(
+                        "{index},{} (in the archive),{},{},{:.6}",
+                        <m::ImuSample as m::Stream>::SERVICE,
+                        prev + 1,
+                        seq - prev - 1,
+                        rec.t()
+                    ));
                 }
             }
             last.insert(key, seq);
@@ -335,6 +344,12 @@ fn read_archive(
         }
     }
     let header = header.context("the archive holds no readable segment")?;
+    if !found.is_empty() {
+        let mut g = OpenOptions::new().append(true).open(dir.join("gaps.csv"))?;
+        for line in found {
+            writeln!(g, "{line}")?;
+        }
+    }
     // The archiver drains its streams one after the other, so the records are in time order
     // per stream only; put them back in the simulator's order: by time, at equal times the IMU
     // sample, then the truth, then the measurements by sensor (what `aidnav estimate` reads).

@@ -205,6 +205,12 @@ impl State {
                 }
             }
             None if initial || self.sd.is_none() => {
+                if !initial {
+                    eprintln!(
+                        "aidnav strapdown: starting from the filter's correction {} at IMU epoch {} (t = {:.2} s)",
+                        c.id, c.epoch_imu_seq, nav.t
+                    );
+                }
                 self.start(nav, (!initial).then_some(c.epoch_imu_seq));
             }
             None => {
@@ -245,6 +251,7 @@ pub fn run(args: &Args, stop: Arc<AtomicBool>) -> Result<Summary> {
     let mut last_seq: Option<u64> = None;
     while !ctx.stopping() {
         waiter.wait(deadline.min(Duration::from_millis(20)));
+        st.nav.update_connections();
         while let Some(r) = mission.next()? {
             let c = r.msg;
             if mission_id.is_some_and(|id| id != c.mission_id) {

@@ -1,0 +1,558 @@
+//! The real-time service end to end: the real processes (`aidnav live`, `aidnav service
+//! <name>`) on shared memory. Every test has its own iceoryx2 prefix and run name, so tests run
+//! in parallel and after a crashed test.
+
+use std::fs::{self, File};
+use std::path::{Path, PathBuf};
+use std::process::{Child, Command, Stdio};
+use std::sync::Arc;
+use std::sync::atomic::{AtomicBool, AtomicUsize, Ordering};
+use std::time::{Duration, Instant};
+
+use aidnav_ipc as m;
+use aidnav_service_common::{CommonArgs, Ctx};
+
+fn aidnav() -> Command {
+    Command::new(env!("CARGO_BIN_EXE_aidnav"))
+}
+
+static N: AtomicUsize = AtomicUsize::new(0);
+
+/// A prefix no other test (or earlier crashed run) uses.
+fn prefix(tag: &str) -> String {
+    format!(
+        "aidnav_t{}_{}_{}_",
+        std::process::id(),
+        N.fetch_add(1, Ordering::Relaxed),
+        tag
+    )
+}
+
+/// Files of iceoryx2 under `prefix` still on the machine, except the prefix's global
+/// management segment (iceoryx2 keeps that one for the prefix, not for a process).
+fn leftovers(prefix: &str) -> Vec<PathBuf> {
+    fn walk(d: &Path, prefix: &str, out: &mut Vec<PathBuf>) {
+        let Ok(rd) = fs::read_dir(d) else { return };
+        for e in rd.flatten() {
+            let p = e.path();
+            if p.is_dir() {
+                walk(&p, prefix, out);
+            } else if p
+                .file_name()
+                .and_then(|n| n.to_str())
+                .is_some_and(|n| n.starts_with(prefix) && !n.ends_with(".global_mgmt"))
+            {
+                out.push(p);
+            }
+        }
+    }
+    let mut out = Vec::new();
+    walk(Path::new("/dev/shm"), prefix, &mut out);
+    walk(Path::new("/tmp/iceoryx2"), prefix, &mut out);
+    out
+}
+
+struct Table {
+    header: Vec<String>,
+    rows: Vec<Vec<f64>>,
+}
+
+impl Table {
+    fn read(p: &Path) -> Table {
+        let text = fs::read_to_string(p).unwrap_or_else(|e| panic!("{}: {e}", p.display()));
+        let mut lines = text.lines();
+        let header = lines
+            .next()
+            .unwrap()
+            .split(',')
+            .map(str::to_owned)
+            .collect();
+        let rows = lines
+            .map(|l| l.split(',').map(|x| x.parse::<f64>().unwrap()).collect())
+            .collect();
+        Table { header, rows }
+    }
+    fn col(&self, name: &str) -> usize {
+        self.header.iter().position(|h| h == name).unwrap()
+    }
+}
+
+/// Largest horizontal position [m], height [m] and attitude [rad] difference, row by row.
+fn differences(a: &Table, b: &Table) -> (f64, f64, f64) {
+    assert_eq!(a.rows.len(), b.rows.len(), "row counts");
+    let (lat, lon, h) = (a.col("lat_deg"), a.col("lon_deg"), a.col("h"));
+    let att = [a.col("roll_deg"), a.col("pitch_deg"), a.col("heading_deg")];
+    let mut worst = (0.0f64, 0.0f64, 0.0f64);
+    for (x, y) in a.rows.iter().zip(&b.rows) {
+        assert_eq!(x[0], y[0], "times");
+        let r = 6.4e6;
+        let dn = (x[lat] - y[lat]).to_radians() * r;
+        let de = (x[lon] - y[lon]).to_radians() * r * x[lat].to_radians().cos();
+        worst.0 = worst.0.max(dn.hypot(de));
+        worst.1 = worst.1.max((x[h] - y[h]).abs());
+        for &k in &att {
+            let mut d = (x[k] - y[k]).to_radians().abs();
+            if d > std::f64::consts::PI {
+                d = 2.0 * std::f64::consts::PI - d;
+            }
+            worst.2 = worst.2.max(d);
+        }
+    }
+    worst
+}
+
+/// Largest horizontal error of `est` against `truth` at the rows of equal time [m].
+fn error_against_truth(est: &Table, truth: &Table) -> f64 {
+    let (lat, lon) = (est.col("lat_deg"), est.col("lon_deg"));
+    let mut worst = 0.0f64;
+    let mut j = 0;
+    for x in &est.rows {
+        while j < truth.rows.len() && truth.rows[j][0] < x[0] - 1e-6 {
+            j += 1;
+        }
+        let Some(y) = truth.rows.get(j) else { break };
+        if (y[0] - x[0]).abs() > 1e-6 {
+            continue;
+        }
+        assert!(
+            x.iter().all(|v| v.is_finite()),
+            "non-finite row at t = {}",
+            x[0]
+        );
+        let r = 6.4e6;
+        let dn = (x[lat] - y[1]).to_radians() * r;
+        let de = (x[lon] - y[2]).to_radians() * r * x[lat].to_radians().cos();
+        worst = worst.max(dn.hypot(de));
+    }
+    worst
+}
+
+#[test]
+fn lock_step_live_run_equals_the_offline_estimator() {
+    let dir = tempfile::tempdir().unwrap();
+    let p = prefix("lock");
+    let live = dir.path().join("live");
+    let out = aidnav()
+        .args([
+            "live",
+            "auv-survey",
+            "--mode",
+            "lock-step",
+            "--duration-s",
+            "60",
+            "--quiet",
+        ])
+        .arg("-o")
+        .arg(&live)
+        .args(["--ipc-prefix", &p])
+        .output()
+        .unwrap();
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert!(out.status.success(), "{err}");
+    let off = dir.path().join("off");
+    let s = aidnav()
+        .args(["simulate", "auv-survey", "--duration-s", "60", "-o"])
+        .arg(&off)
+        .output()
+        .unwrap();
+    assert!(s.status.success());
+    let e = aidnav()
+        .arg("estimate")
+        .arg(off.join("dataset.mcap"))
+        .arg("-o")
+        .arg(&off)
+        .output()
+        .unwrap();
+    assert!(e.status.success(), "{}", String::from_utf8_lossy(&e.stderr));
+
+    // The real-time filter, epoch by epoch, against the offline filter.
+    let (dp, dh, datt) = differences(
+        &Table::read(&live.join("live-filter.csv")),
+        &Table::read(&off.join("filter.csv")),
+    );
+    assert!(
+        dp < 1e-3 && dh < 1e-3 && datt < 1e-6,
+        "{dp} m, {dh} m, {datt} rad"
+    );
+    // The after-mission smoother over the archive against the offline smoother.
+    let (dp, dh, datt) = differences(
+        &Table::read(&live.join("smoothed.csv")),
+        &Table::read(&off.join("smoothed.csv")),
+    );
+    assert!(
+        dp < 1e-3 && dh < 1e-3 && datt < 1e-6,
+        "{dp} m, {dh} m, {datt} rad"
+    );
+    // Every message archived: no gap in any stream, all 6000 IMU samples.
+    let gaps = fs::read_to_string(live.join("archive/gaps.csv")).unwrap();
+    assert_eq!(gaps.lines().count(), 1, "{gaps}");
+    let summary = fs::read_to_string(live.join("summary.txt")).unwrap();
+    assert!(
+        summary.contains("6000 IMU samples, 0 IMU gaps (0 samples lost)"),
+        "{summary}"
+    );
+    assert!(err.contains("0 gaps (0 lost) while archiving"), "{err}");
+    assert!(
+        err.contains("6000 samples integrated, 0 refused, 0 out of order, 0 lost"),
+        "{err}"
+    );
+    assert!(live.join("report.html").exists());
+    assert!(leftovers(&p).is_empty(), "{:?}", leftovers(&p));
+}
+
+#[test]
+fn real_time_run_of_two_minutes_loses_no_imu_sample() {
+    let dir = tempfile::tempdir().unwrap();
+    let p = prefix("rt");
+    let out = aidnav()
+        .args([
+            "live",
+            "auv-survey",
+            "--mode",
+            "real-time",
+            "--duration-s",
+            "120",
+            "--quiet",
+        ])
+        .arg("-o")
+        .arg(dir.path())
+        .args(["--ipc-prefix", &p])
+        .output()
+        .unwrap();
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert!(out.status.success(), "{err}");
+    assert!(
+        err.contains("12000 samples integrated, 0 refused, 0 out of order, 0 lost"),
+        "{err}"
+    );
+    assert!(err.contains("12000 epochs (0 refused, "), "{err}");
+    let summary = fs::read_to_string(dir.path().join("summary.txt")).unwrap();
+    assert!(
+        summary.contains("12000 IMU samples, 0 IMU gaps (0 samples lost)"),
+        "{summary}"
+    );
+    let gaps = fs::read_to_string(dir.path().join("archive/gaps.csv")).unwrap();
+    assert_eq!(gaps.lines().count(), 1, "{gaps}");
+}
+
+/// One service process with its stderr in a file.
+struct Proc {
+    name: &'static str,
+    child: Child,
+    log: PathBuf,
+}
+
+impl Proc {
+    fn log(&self) -> String {
+        fs::read_to_string(&self.log).unwrap_or_default()
+    }
+}
+
+impl Drop for Proc {
+    fn drop(&mut self) {
+        let _ = self.child.kill();
+        let _ = self.child.wait();
+    }
+}
+
+fn start(
+    name: &'static str,
+    run: &str,
+    p: &str,
+    dir: &Path,
+    extra: &[&str],
+    instance: usize,
+) -> Proc {
+    let log = dir.join(format!("{name}-{instance}.log"));
+    let child = aidnav()
+        .args(["service", name, "--run", run, "--ipc-prefix", p])
+        .args(extra)
+        .stderr(Stdio::from(File::create(&log).unwrap()))
+        .stdout(Stdio::null())
+        .spawn()
+        .unwrap();
+    Proc { name, child, log }
+}
+
+fn pipeline(run: &str, p: &str, dir: &Path, duration: &str) -> Vec<Proc> {
+    let out = dir.to_str().unwrap();
+    vec![
+        start(
+            "smoother",
+            run,
+            p,
+            dir,
+            &["--scenario", "auv-survey", "-o", out],
+            0,
+        ),
+        start(
+            "aiding",
+            run,
+            p,
+            dir,
+            &["--scenario", "auv-survey", "-o", out],
+            0,
+        ),
+        start("strapdown", run, p, dir, &[], 0),
+        start(
+            "simulator",
+            run,
+            p,
+            dir,
+            &[
+                "--scenario",
+                "auv-survey",
+                "--mode",
+                "real-time",
+                "--duration-s",
+                duration,
+                "--wait-subscribers",
+                "2",
+            ],
+            0,
+        ),
+    ]
+}
+
+fn wait_exit(p: &mut Proc, limit: Duration) -> Option<std::process::ExitStatus> {
+    let t0 = Instant::now();
+    while t0.elapsed() < limit {
+        if let Some(s) = p.child.try_wait().unwrap() {
+            return Some(s);
+        }
+        std::thread::sleep(Duration::from_millis(10));
+    }
+    None
+}
+
+fn signal(p: &Proc, sig: &str) {
+    let ok = Command::new("kill")
+        .arg(sig)
+        .arg(p.child.id().to_string())
+        .status()
+        .unwrap();
+    assert!(ok.success());
+}
+
+#[test]
+fn sigterm_stops_every_process_within_a_second_and_leaves_nothing_behind() {
+    let dir = tempfile::tempdir().unwrap();
+    let p = prefix("term");
+    let run = format!("term{}", std::process::id());
+    let mut procs = pipeline(&run, &p, dir.path(), "600");
+    std::thread::sleep(Duration::from_secs(4));
+    // Mid-mission: the simulator first (else the others would see the mission end), then the
+    // consumers.
+    for i in [3, 2, 1, 0] {
+        let pr = &mut procs[i];
+        assert!(
+            pr.child.try_wait().unwrap().is_none(),
+            "{} ended early: {}",
+            pr.name,
+            pr.log()
+        );
+        let t0 = Instant::now();
+        signal(pr, "-TERM");
+        let status = wait_exit(pr, Duration::from_secs(5));
+        let took = t0.elapsed();
+        assert!(status.is_some(), "{} did not stop", pr.name);
+        assert!(took < Duration::from_secs(1), "{} took {took:?}", pr.name);
+    }
+    assert!(leftovers(&p).is_empty(), "{:?}", leftovers(&p));
+}
+
+#[test]
+fn killed_processes_restart_and_the_mission_still_ends_smoothed() {
+    let dir = tempfile::tempdir().unwrap();
+    let p = prefix("kill");
+    let run = format!("kill{}", std::process::id());
+    let out = dir.path().to_str().unwrap().to_owned();
+    let mut procs = pipeline(&run, &p, dir.path(), "45");
+    let kill_restart = |procs: &mut Vec<Proc>, i: usize, down: Duration, extra: &[&str]| {
+        let name = procs[i].name;
+        signal(&procs[i], "-KILL");
+        procs[i].child.wait().unwrap();
+        std::thread::sleep(down);
+        procs[i] = start(name, &run, &p, dir.path(), extra, 1);
+    };
+    std::thread::sleep(Duration::from_secs(6));
+    kill_restart(&mut procs, 2, Duration::from_millis(500), &[]);
+    std::thread::sleep(Duration::from_secs(6));
+    kill_restart(
+        &mut procs,
+        1,
+        Duration::from_millis(500),
+        &["--scenario", "auv-survey", "-o", &out],
+    );
+    std::thread::sleep(Duration::from_secs(6));
+    // Down for longer than the IMU stream's history: a real gap in the archive.
+    kill_restart(
+        &mut procs,
+        0,
+        Duration::from_secs(7),
+        &["--scenario", "auv-survey", "-o", &out],
+    );
+    for pr in &mut procs {
+        let s = wait_exit(pr, Duration::from_secs(90));
+        assert!(
+            s.is_some_and(|s| s.success()),
+            "{}: {:?}\n{}",
+            pr.name,
+            s,
+            pr.log()
+        );
+    }
+    let strapdown = procs[2].log();
+    assert!(
+        strapdown.contains("starting from the filter's correction"),
+        "{strapdown}"
+    );
+    let aiding = procs[1].log();
+    assert!(aiding.contains("restarted at IMU epoch"), "{aiding}");
+    // The archiver continued in a second segment and the gap is recorded.
+    let segs: Vec<_> = fs::read_dir(dir.path().join("archive"))
+        .unwrap()
+        .flatten()
+        .filter(|e| e.file_name().to_string_lossy().starts_with("segment-"))
+        .collect();
+    assert_eq!(segs.len(), 2);
+    let summary = fs::read_to_string(dir.path().join("summary.txt")).unwrap();
+    let line = summary.lines().find(|l| l.starts_with("archive")).unwrap();
+    assert!(!line.contains(" 0 IMU gaps"), "{line}");
+    let gaps = fs::read_to_string(dir.path().join("archive/gaps.csv")).unwrap();
+    assert!(gaps.lines().count() >= 2, "{gaps}");
+    // The smoothed result exists and stays on the truth (the filter and smoother bridged the
+    // restarts and the archive gap).
+    let smoothed = Table::read(&dir.path().join("smoothed.csv"));
+    let truth = Table::read(&dir.path().join("truth.csv"));
+    assert!(smoothed.rows.len() > 300);
+    let e = error_against_truth(&smoothed, &truth);
+    assert!(e < 10.0, "smoothed horizontal error {e} m");
+    let live = Table::read(&dir.path().join("live-filter.csv"));
+    let e = error_against_truth(&live, &truth);
+    assert!(e < 10.0, "live filter horizontal error {e} m");
+}
+
+#[test]
+fn bad_messages_are_refused_and_counted_and_never_reach_the_state() {
+    let dir = tempfile::tempdir().unwrap();
+    let p = prefix("bad");
+    let run = format!("bad{}", std::process::id());
+    let mut procs = pipeline(&run, &p, dir.path(), "20");
+    std::thread::sleep(Duration::from_secs(5));
+    let ctx = Ctx::new(
+        "test",
+        &CommonArgs {
+            run: run.clone(),
+            ipc_prefix: Some(p.clone()),
+            iceoryx2_config: None,
+            busy_poll: false,
+        },
+        Arc::new(AtomicBool::new(false)),
+    )
+    .unwrap();
+    let mut imu = ctx.publisher::<m::ImuSample>().unwrap();
+    let mut scalar = ctx.publisher::<m::ScalarMeasurement>().unwrap();
+    let mut pos = ctx.publisher::<m::PositionFix>().unwrap();
+    let mut nav = ctx.publisher::<m::NavigationState>().unwrap();
+    let good_imu = m::ImuSample {
+        t_s: 1e6,
+        dtheta_ib_b: [0.0; 3],
+        dv_ib_b: [0.0, 0.0, -0.098],
+        dt_s: 0.01,
+        ..Default::default()
+    };
+    let mut bad = good_imu;
+    bad.dv_ib_b[0] = f64::NAN;
+    imu.send(bad).unwrap();
+    let mut bad = good_imu;
+    bad.dv_ib_b[0] = 1e9; // 10^8 g
+    imu.send(bad).unwrap();
+    let mut bad = good_imu;
+    bad.dtheta_ib_b[2] = f64::INFINITY;
+    let seq = imu.send(bad).unwrap();
+    // The same sequence number again: refused by the sequence check.
+    bad.header.seq = seq;
+    imu.send_raw(bad).unwrap();
+    let depth = m::ScalarMeasurement {
+        t_s: 8.0,
+        sensor: 2,
+        kind: m::SCALAR_DEPTH,
+        value: f64::NAN,
+        sigma: 0.1,
+        ..Default::default()
+    };
+    scalar.send(depth).unwrap();
+    scalar
+        .send(m::ScalarMeasurement {
+            value: 1e9,
+            ..depth
+        })
+        .unwrap();
+    let seq = scalar
+        .send(m::ScalarMeasurement {
+            sigma: f64::NAN,
+            ..depth
+        })
+        .unwrap();
+    scalar
+        .send_raw(m::ScalarMeasurement {
+            header: m::Header { seq, t_ns: 0 },
+            ..depth
+        })
+        .unwrap();
+    pos.send(m::PositionFix {
+        t_s: 8.0,
+        n_e: [3.0, 0.0, 0.0],
+        h_m: 0.0,
+        sigma_horizontal_m: 1.0,
+        sigma_height_m: f64::NAN,
+        ..Default::default()
+    })
+    .unwrap();
+    let mut n = m::NavigationState::default();
+    n.nav.c_lb = [f64::NAN; 9];
+    n.imu_seq = u64::MAX - 1;
+    nav.send(n).unwrap();
+    for w in [m::Wake::Strapdown, m::Wake::Aiding] {
+        ctx.waker(w).unwrap().wake();
+    }
+    for pr in &mut procs {
+        let s = wait_exit(pr, Duration::from_secs(60));
+        assert!(
+            s.is_some_and(|s| s.success()),
+            "{}: {:?}\n{}",
+            pr.name,
+            s,
+            pr.log()
+        );
+    }
+    let sd = procs[2].log();
+    let count = |log: &str, what: &str| -> u64 {
+        let i = log.find(what).unwrap_or_else(|| panic!("{what} in {log}"));
+        let head = &log[..i];
+        head.rsplit([' ', '(', ','])
+            .find(|w| !w.is_empty())
+            .unwrap()
+            .parse()
+            .unwrap()
+    };
+    assert!(count(&sd, " refused, ") >= 3, "{sd}");
+    assert!(count(&sd, " out of order") >= 1, "{sd}");
+    assert!(sd.contains("dv_ib_b is not finite"), "{sd}");
+    let ad = procs[1].log();
+    assert!(ad.contains("depth_m is not finite"), "{ad}");
+    assert!(ad.contains("|n_e|"), "{ad}");
+    assert!(
+        ad.contains("navigation state") || ad.contains("refused"),
+        "{ad}"
+    );
+    // Four measurements refused by value or sequence (the NaN sigma, the repeat, the NaN and
+    // the absurd depth) and the fix with |n| = 3.
+    assert!(count(&ad, " refused; ") >= 5, "{ad}");
+    // Nothing reached the state: the filter stays on the truth with finite numbers.
+    let live = Table::read(&dir.path().join("live-filter.csv"));
+    let truth = Table::read(&dir.path().join("truth.csv"));
+    let e = error_against_truth(&live, &truth);
+    assert!(e < 5.0, "live filter horizontal error {e} m");
+}
