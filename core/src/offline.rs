@@ -196,19 +196,19 @@ pub fn estimate(input: Input<'_>, s: &Setup, output: &Path, smooth: bool) -> Res
             sensors.len()
         );
     }
-    fs::create_dir_all(&output).with_context(|| format!("creating {}", output.display()))?;
+    fs::create_dir_all(output).with_context(|| format!("creating {}", output.display()))?;
     let csv_tmp = output.join("filter.csv.partial");
     let mut csv = BufWriter::new(
         File::create(&csv_tmp).with_context(|| format!("creating {}", csv_tmp.display()))?,
     );
-    let mut filter = Filter::new(initial_state(&s), s.settings.filter.clone());
+    let mut filter = Filter::new(initial_state(s), s.settings.filter.clone());
     let mut smoother = if smooth {
         filter.enable_log();
         Some(Smoother::new(
             filter.layout().n,
             filter.nav().t,
             filter.covariance(),
-            Some(&output),
+            Some(output),
         )?)
     } else {
         None
@@ -329,7 +329,7 @@ pub fn estimate(input: Input<'_>, s: &Setup, output: &Path, smooth: bool) -> Res
         est.filter_mut().flush_covariance()?;
         sm.record(est.filter_mut().take_log())?;
         let filter = est.filter().clone();
-        let mut lines = ReverseLines::new(Some(&output))?;
+        let mut lines = ReverseLines::new(Some(output))?;
         let mut line = Vec::new();
         sm.finish(&filter, |p| {
             line.clear();

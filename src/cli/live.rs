@@ -150,10 +150,10 @@ pub fn run(args: &Args) -> Result<ExitCode> {
     let mut failed: Option<String> = None;
     loop {
         std::thread::sleep(Duration::from_millis(5));
-        while let Some(r) = status.next()? {
+        while let Some(r) = status.receive()? {
             latest = Some(r.msg);
         }
-        while let Some(r) = nav.next()? {
+        while let Some(r) = nav.receive()? {
             if r.msg.flags & m::NAV_REINTEGRATED == 0 {
                 window.push(monotonic_ns().saturating_sub(r.msg.imu_received_ns));
                 count_since.1 += 1;

@@ -209,7 +209,7 @@ fn drain_measurements<T: m::Stream>(
     let mut any = false;
     loop {
         let before = sub.stats.out_of_order;
-        let next = sub.next()?;
+        let next = sub.receive()?;
         let refused_seq = sub.stats.out_of_order - before;
         if refused_seq > 0 {
             live.summary.meas_refused += refused_seq;
@@ -247,7 +247,7 @@ pub fn run(args: &Args, stop: Arc<AtomicBool>) -> Result<Summary> {
 
     // A strapdown already running with a state means this is a restart mid-mission.
     let mut latest = None;
-    while let Some(r) = nav_sub.next()? {
+    while let Some(r) = nav_sub.receive()? {
         latest = Some(r.msg);
     }
     let cfg = setup.settings.filter.clone();
@@ -347,7 +347,7 @@ pub fn run(args: &Args, stop: Arc<AtomicBool>) -> Result<Summary> {
             wake_sim.wake();
             last_status = Instant::now();
         }
-        while let Some(r) = mission.next()? {
+        while let Some(r) = mission.receive()? {
             match r.msg.command {
                 m::MISSION_END => {
                     end = Some((r.msg.imu_published, r.msg.measurements_published));
@@ -376,7 +376,7 @@ pub fn run(args: &Args, stop: Arc<AtomicBool>) -> Result<Summary> {
         any |= drain_measurements(&mut dvl_sub, &mut live, convert::dvl, &mut consumed, ack)?;
         loop {
             let before = nav_sub.stats.out_of_order;
-            let next = nav_sub.next()?;
+            let next = nav_sub.receive()?;
             live.summary.nav_refused += nav_sub.stats.out_of_order - before;
             let Some(r) = next else { break };
             any = true;

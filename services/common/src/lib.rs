@@ -300,7 +300,7 @@ impl<T: Stream> std::fmt::Debug for Sub<T> {
 impl<T: Stream> Sub<T> {
     /// The next message in order; repeated or out-of-order sequence numbers are refused and
     /// counted, never returned.
-    pub fn next(&mut self) -> Result<Option<Received<T>>> {
+    pub fn receive(&mut self) -> Result<Option<Received<T>>> {
         loop {
             let Some(sample) = self
                 .port

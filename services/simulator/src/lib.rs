@@ -90,7 +90,7 @@ struct Out {
 
 impl Out {
     fn poll_status(&mut self) -> Result<()> {
-        while let Some(r) = self.status.next()? {
+        while let Some(r) = self.status.receive()? {
             self.latest = Some(r.msg);
         }
         Ok(())

@@ -163,7 +163,7 @@ fn drain<T: m::Stream>(
     mut f: impl FnMut(&Received<T>) -> Result<()>,
 ) -> Result<u64> {
     let mut n = 0;
-    while let Some(r) = sub.next()? {
+    while let Some(r) = sub.receive()? {
         f(&r)?;
         n += 1;
     }

@@ -252,7 +252,7 @@ pub fn run(args: &Args, stop: Arc<AtomicBool>) -> Result<Summary> {
     while !ctx.stopping() {
         waiter.wait(deadline.min(Duration::from_millis(20)));
         st.nav.update_connections();
-        while let Some(r) = mission.next()? {
+        while let Some(r) = mission.receive()? {
             let c = r.msg;
             if mission_id.is_some_and(|id| id != c.mission_id) {
                 // A new mission on the same run: start again.
@@ -265,13 +265,13 @@ pub fn run(args: &Args, stop: Arc<AtomicBool>) -> Result<Summary> {
                 _ => {}
             }
         }
-        while let Some(r) = corrections.next()? {
+        while let Some(r) = corrections.receive()? {
             if let Err(e) = st.apply(&r.msg) {
                 st.summary.corrections_refused += 1;
                 eprintln!("aidnav strapdown: correction {} refused: {e}", r.msg.id);
             }
         }
-        while let Some(r) = imu.next()? {
+        while let Some(r) = imu.receive()? {
             let received_ns = monotonic_ns();
             last_imu = Instant::now();
             match convert::imu_sample(&r.msg) {
