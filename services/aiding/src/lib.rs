@@ -246,9 +246,18 @@ pub fn run(args: &Args, stop: Arc<AtomicBool>) -> Result<Summary> {
     let run_id = monotonic_ns() ^ (u64::from(std::process::id()) << 40);
 
     // A strapdown already running with a state means this is a restart mid-mission.
+    // The stream's latest state reaches a new subscriber only when the strapdown's publisher
+    // next updates its connections (at least every 20 ms while it runs): wait up to 0.5 s.
     let mut latest = None;
-    while let Some(r) = nav_sub.receive()? {
-        latest = Some(r.msg);
+    let t0 = Instant::now();
+    while t0.elapsed() < Duration::from_millis(500) {
+        while let Some(r) = nav_sub.receive()? {
+            latest = Some(r.msg);
+        }
+        if latest.is_some() {
+            break;
+        }
+        std::thread::sleep(Duration::from_millis(5));
     }
     let cfg = setup.settings.filter.clone();
     let gate = cfg.gate_probability.is_some();
