@@ -215,8 +215,15 @@ fn cpu_ticks(pid: u32) -> u64 {
         + f.get(12).and_then(|x| x.parse::<u64>().ok()).unwrap_or(0)
 }
 
+/// Clock ticks per second of /proc's CPU times (`getconf CLK_TCK`).
 fn ticks_per_s() -> f64 {
-    100.0
+    Command::new("getconf")
+        .arg("CLK_TCK")
+        .output()
+        .ok()
+        .and_then(|o| String::from_utf8(o.stdout).ok())
+        .and_then(|s| s.trim().parse().ok())
+        .expect("getconf CLK_TCK")
 }
 
 fn crossbeam(n: usize) -> Stats {

@@ -170,6 +170,7 @@ fn lock_step_live_run_equals_the_offline_estimator() {
         &Table::read(&live.join("live-filter.csv")),
         &Table::read(&off.join("filter.csv")),
     );
+    println!("live filter - offline filter: {dp:e} m horizontal, {dh:e} m vertical, {datt:e} rad");
     assert!(
         dp < 1e-3 && dh < 1e-3 && datt < 1e-6,
         "{dp} m, {dh} m, {datt} rad"
@@ -179,6 +180,7 @@ fn lock_step_live_run_equals_the_offline_estimator() {
         &Table::read(&live.join("smoothed.csv")),
         &Table::read(&off.join("smoothed.csv")),
     );
+    println!("after-mission smoother - offline smoother: {dp:e} m, {dh:e} m, {datt:e} rad");
     assert!(
         dp < 1e-3 && dh < 1e-3 && datt < 1e-6,
         "{dp} m, {dh} m, {datt} rad"
@@ -511,6 +513,8 @@ fn bad_messages_are_refused_and_counted_and_never_reach_the_state() {
     })
     .unwrap();
     let mut n = m::NavigationState::default();
+    // A valid position, so that the NaN attitude is what is refused.
+    n.nav.c_el = [1.0, 0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0, 1.0];
     n.nav.c_lb = [f64::NAN; 9];
     n.imu_seq = u64::MAX - 1;
     nav.send(n).unwrap();
@@ -543,10 +547,8 @@ fn bad_messages_are_refused_and_counted_and_never_reach_the_state() {
     let ad = procs[1].log();
     assert!(ad.contains("depth_m is not finite"), "{ad}");
     assert!(ad.contains("|n_e|"), "{ad}");
-    assert!(
-        ad.contains("navigation state") || ad.contains("refused"),
-        "{ad}"
-    );
+    assert!(ad.contains("c_lb is not finite"), "{ad}");
+    assert!(count(&ad, " refused, ") >= 1, "{ad}");
     // Four measurements refused by value or sequence (the NaN sigma, the repeat, the NaN and
     // the absurd depth) and the fix with |n| = 3.
     assert!(count(&ad, " refused; ") >= 5, "{ad}");

@@ -427,6 +427,14 @@ pub fn as_bytes<T: Stream>(msg: &T) -> &[u8] {
     }
 }
 
+/// The explicit type name of a stream's message (what iceoryx2 compares across processes).
+#[allow(unsafe_code)]
+pub fn type_name<T: Stream>() -> &'static str {
+    // SAFETY: `type_name` is unsafe to implement (a wrong name would let processes map
+    // different types); calling it only reads the name the derive wrote.
+    unsafe { <T as ZeroCopySend>::type_name() }
+}
+
 /// A process's wake-up event service: whoever publishes something a process waits for
 /// notifies that process's event (one listener per process, so that its WaitSet has one
 /// attachment).
@@ -520,22 +528,18 @@ mod tests {
     }
 
     #[test]
-    #[allow(unsafe_code)]
     fn type_names_are_explicit_and_versioned() {
-        // SAFETY: `type_name` is only unsafe to implement; calling it is harmless.
-        let names = unsafe {
-            [
-                ImuSample::type_name(),
-                PositionFix::type_name(),
-                ScalarMeasurement::type_name(),
-                DvlVelocity::type_name(),
-                NavigationState::type_name(),
-                FilterCorrection::type_name(),
-                FilterStatus::type_name(),
-                Truth::type_name(),
-                MissionControl::type_name(),
-            ]
-        };
+        let names = [
+            type_name::<ImuSample>(),
+            type_name::<PositionFix>(),
+            type_name::<ScalarMeasurement>(),
+            type_name::<DvlVelocity>(),
+            type_name::<NavigationState>(),
+            type_name::<FilterCorrection>(),
+            type_name::<FilterStatus>(),
+            type_name::<Truth>(),
+            type_name::<MissionControl>(),
+        ];
         for n in names {
             assert!(n.starts_with("aidnav.") && n.contains(".v"), "{n}");
         }

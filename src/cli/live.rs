@@ -145,7 +145,6 @@ pub fn run(args: &Args) -> Result<ExitCode> {
     let mut last_nav: Option<m::NavigationState> = None;
     let mut window: Vec<u64> = Vec::new();
     let mut count_since = (Instant::now(), 0u64);
-    let mut rate = 0.0;
     let mut last_print = Instant::now();
     let mut failed: Option<String> = None;
     loop {
@@ -175,7 +174,7 @@ pub fn run(args: &Args) -> Result<ExitCode> {
         }
         if last_print.elapsed() > Duration::from_millis(500) && !args.quiet {
             let dt = count_since.0.elapsed().as_secs_f64();
-            rate = count_since.1 as f64 / dt;
+            let rate = count_since.1 as f64 / dt;
             count_since = (Instant::now(), 0);
             window.sort_unstable();
             let p50 = window.get(window.len() / 2).copied().unwrap_or(0);
@@ -205,7 +204,6 @@ pub fn run(args: &Args) -> Result<ExitCode> {
             last_print = Instant::now();
         }
     }
-    let _ = rate;
     if !args.quiet {
         eprintln!();
     }

@@ -75,7 +75,7 @@ enum Command {
     /// deterministic (equal to `aidnav estimate` on the same data).
     Live(live::Args),
     /// Run one real-time process (simulator, strapdown, aiding, smoother) in this process; the
-    /// same as the binaries aidnav-<name>.
+    /// same as the binaries `aidnav-<name>`.
     Service(service::Args),
 }
 

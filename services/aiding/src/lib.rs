@@ -322,6 +322,7 @@ pub fn run(args: &Args, stop: Arc<AtomicBool>) -> Result<Summary> {
     }
     wake_strapdown.wake();
     let out_dt = 1.0 / setup.settings.output_rate_hz;
+    let mut rows = 0u64;
     let mut next_out = 0.0;
     let write_out = |est: &Estimator, csv: &mut BufWriter<File>| -> Result<()> {
         let mut f = est.filter().clone();
@@ -332,6 +333,7 @@ pub fn run(args: &Args, stop: Arc<AtomicBool>) -> Result<Summary> {
     };
     if restart.is_none() && live.est.filter().nav().t >= next_out - 1e-9 {
         write_out(&live.est, &mut csv)?;
+        rows += 1;
         next_out += out_dt;
     } else {
         next_out = (live.est.filter().nav().t / out_dt).floor() * out_dt + out_dt;
@@ -422,6 +424,7 @@ pub fn run(args: &Args, stop: Arc<AtomicBool>) -> Result<Summary> {
             }
             if live.est.filter().nav().t >= next_out - 1e-9 {
                 write_out(&live.est, &mut csv)?;
+                rows += 1;
                 next_out += out_dt;
             }
             ack(&mut live, consumed)?;
@@ -444,7 +447,6 @@ pub fn run(args: &Args, stop: Arc<AtomicBool>) -> Result<Summary> {
     csv.flush()?;
     drop(csv);
     fs::rename(&csv_tmp, args.output.join("live-filter.csv"))?;
-    let rows = 0;
     let summary = offline::summary_text("live streams", &setup, &live.est, rows, None);
     fs::write(args.output.join("live-summary.txt"), &summary)?;
     live.flags |= m::STATUS_FINISHED;

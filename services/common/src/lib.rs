@@ -146,8 +146,9 @@ impl Ctx {
         })
     }
 
-    /// A subscriber of stream `T`, primed (one receive) so that no sample is dropped before
-    /// its first real receive.
+    /// A subscriber of stream `T`, asking for the stream's whole history: samples sent before
+    /// this subscriber's connection was set up (at the publisher's next send or connection
+    /// update) still arrive.
     pub fn subscriber<T: Stream>(&self) -> Result<Sub<T>> {
         let f = aidnav_ipc::open::<T>(&self.node, &self.run)?;
         let q = T::QOS;
@@ -157,7 +158,6 @@ impl Ctx {
             .history_request(q.history)
             .create()
             .map_err(|e| anyhow!("subscriber of {}: {e:?}", T::SERVICE))?;
-        let _ = s.has_samples();
         Ok(Sub {
             port: s,
             last: HashMap::new(),
@@ -249,11 +249,6 @@ impl<T: Stream> Pub<T> {
         let _ = self.port.update_connections();
         self._factory.dynamic_config().number_of_subscribers()
     }
-
-    /// The next sequence number.
-    pub fn next_seq(&self) -> u64 {
-        self.seq
-    }
 }
 
 /// What a subscriber saw of its stream's sequence numbers.
@@ -338,11 +333,6 @@ impl<T: Stream> Sub<T> {
                 new_publisher,
             }));
         }
-    }
-
-    /// Whether samples are waiting.
-    pub fn has_samples(&self) -> bool {
-        self.port.has_samples().unwrap_or(false)
     }
 }
 

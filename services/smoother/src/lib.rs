@@ -144,11 +144,10 @@ impl Archive {
 
     fn raw<T: m::Stream>(&mut self, r: &Received<T>, topic: &str) -> Result<()> {
         self.gap(r)?;
-        // SAFETY-free: the type name is only read.
         let h = r.msg.header();
         self.writer.write_raw(
             topic,
-            T::SERVICE,
+            m::type_name::<T>(),
             h.seq as u32,
             h.t_ns.max(0) as u64,
             m::as_bytes(&r.msg),
