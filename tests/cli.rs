@@ -746,8 +746,15 @@ mod rover {
         let d = dir.to_str().unwrap();
         let imu = format!("{DATA}/imu_planetary.mat");
         let gnss = format!("{DATA}/gnss_planetary_r.mat");
-        // NaveGo's own noise figures are too optimistic for this rover (NIS 3.07 with them,
-        // and the gate then locks the fixes out); these give NIS 1.1.
+        // The fixes are the RTK reference track itself, which is the track of the IMU, not of
+        // the antenna: with the file's lever arm (-0.156, 0.511, 0.004) m the filter and the
+        // smoother both sit a constant 0.43 m cross-track from it (filter 0.58 m, smoother
+        // 0.55 m RMS); with none, 0.21 m and 0.07 m cross-track. So the lever arm is zero.
+        // NaveGo's own noise figures are too optimistic for this rover (NIS 3.07 with them, and
+        // the gate then locks the fixes out). The velocity random walk is raised to 3 m/s/sqrt(h)
+        // to cover the rover's vibration and unmodelled errors: NIS per dimension 0.53 with
+        // 0.2 m fixes (0.05 m/s/sqrt(h) gives 1.1 m RMS and 0.5 m/s velocity errors the filter's
+        // sigma does not cover).
         let mut args = vec![
             "import",
             "navego",
@@ -760,7 +767,10 @@ mod rover {
             "--arw-deg-per-sqrt-h",
             "0.8",
             "--vrw-mps-per-sqrt-h",
-            "0.05",
+            "3",
+            "--fix-sigma-m",
+            "0.2",
+            "--lever-arm-m=0,0,0",
         ];
         if outage {
             args.extend(["--outage-period-s", "90", "--outage-length-s", "30"]);
@@ -779,9 +789,8 @@ mod rover {
         );
     }
 
-    /// Continuous 1 Hz fixes from the RTK track. Measured: filter 1.41 m, smoother 0.93 m
-    /// horizontal RMS. The bar (0.5 m; the C++ KF-GINS peer reports 0.30 m) is NOT
-    /// met; these are regression bars on what aidnav achieves now.
+    /// Continuous 1 Hz fixes from the RTK track. Measured: filter 0.271 m, smoother 0.115 m
+    /// horizontal RMS (the C++ KF-GINS peer reports 0.30 m). Bar: below 0.5 m.
     #[test]
     fn continuous_fixes() {
         let dir = tempfile::tempdir().unwrap();
@@ -789,10 +798,11 @@ mod rover {
         let (f, _) = horizontal_rms(dir.path(), "filter.csv", |_| false);
         let (s, _) = horizontal_rms(dir.path(), "smoothed.csv", |_| false);
         println!("rover, continuous 1 Hz fixes: horizontal RMS filter {f:.3} m, smoother {s:.3} m");
-        assert!(f < 2.0 && s < 1.2 && s < f);
+        assert!(f < 0.5, "filter {f} m");
+        assert!(s < 0.5 && s < f, "smoother {s} m, filter {f} m");
     }
 
-    /// 30 s outages every 90 s. Measured: outage RMS filter 45.9 m, smoother 13.9 m (the
+    /// 30 s outages every 90 s. Measured: outage RMS filter 24.6 m, smoother 1.50 m (the
     /// C++ peer's outage drift: 30.5 m RMS). The smoother's outage RMS is at most a third of
     /// the filter's (the bar) and below the peer's.
     #[test]

@@ -119,6 +119,9 @@ pub struct NavegoArgs {
     /// file's vrw).
     #[arg(long)]
     vrw_mps_per_sqrt_h: Option<f64>,
+    /// Antenna lever arm in body axes (forward, right, down) [m], replacing the file's `larm`.
+    #[arg(long, value_delimiter = ',', allow_hyphen_values = true)]
+    lever_arm_m: Option<Vec<f64>>,
 }
 
 fn load(p: &Path) -> Result<Vec<(String, aidnav_core::import::mat::MatValue)>> {
@@ -136,7 +139,13 @@ pub fn run(args: &Args) -> Result<ExitCode> {
 
 fn navego(a: &NavegoArgs) -> Result<ExitCode> {
     let imu = read_imu(&load(&a.imu)?, &a.imu.display().to_string())?;
-    let gnss = read_gnss(&load(&a.gnss)?, &a.gnss.display().to_string())?;
+    let mut gnss = read_gnss(&load(&a.gnss)?, &a.gnss.display().to_string())?;
+    if let Some(l) = &a.lever_arm_m {
+        if l.len() != 3 || l.iter().any(|x| !x.is_finite() || x.abs() > 100.0) {
+            bail!("--lever-arm-m must be three finite numbers within 100 m (got {l:?})");
+        }
+        gnss.larm = nalgebra::Vector3::new(l[0], l[1], l[2]);
+    }
     let reference = match &a.reference {
         Some(p) => read_gnss(&load(p)?, &p.display().to_string())?,
         None => gnss.clone(),
