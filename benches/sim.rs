@@ -46,6 +46,7 @@ fn auv_60s_to_mcap(bencher: Bencher) {
         imu_rate_hz: s.imu_rate_hz,
         sensors: s.sensors.iter().map(|x| x.info.clone()).collect(),
         scenario_toml: None,
+        preprocessing: Vec::new(),
     };
     bencher.bench(|| {
         let mut w = DatasetWriter::new(Cursor::new(Vec::with_capacity(4 << 20)), &header).unwrap();

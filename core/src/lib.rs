@@ -14,6 +14,7 @@
 //! to components in A, and names read `<quantity>_<from><to>_<decomposed-in>`.
 #![deny(missing_docs)]
 
+pub mod align;
 pub mod analytic;
 pub mod dataset;
 pub mod earth;
@@ -23,6 +24,7 @@ pub mod frames;
 pub mod import;
 pub mod nvector;
 pub mod offline;
+pub mod preproc;
 pub mod rotation;
 pub mod sim;
 pub mod smoother;

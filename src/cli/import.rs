@@ -7,10 +7,11 @@ use std::process::ExitCode;
 
 use anyhow::{Context, Result, bail};
 
+use aidnav_core::align::{AlignSettings, Alignment, align};
 use aidnav_core::dataset::csv::TRUTH_HEADER;
 use aidnav_core::dataset::{DatasetHeader, DatasetWriter};
 use aidnav_core::import::mat::read_mat;
-use aidnav_core::import::navego::{FixPlan, align, read_gnss, read_imu, records};
+use aidnav_core::import::navego::{FixPlan, read_gnss, read_imu, records};
 use aidnav_core::nvector::Position;
 
 #[derive(Debug, clap::Subcommand)]
@@ -46,6 +47,8 @@ pub struct KfGinsArgs {
     lever_arm_b_m: Vec<f64>,
     #[command(flatten)]
     model: ModelFlags,
+    #[command(flatten)]
+    align: AlignFlags,
 }
 
 /// The IMU model the estimator assumes, for formats that do not carry one.
@@ -68,6 +71,49 @@ pub struct ModelFlags {
     bias_corr_time_s: f64,
 }
 
+/// How the alignment finds the initial attitude (see `aidnav_core::align`).
+#[derive(Debug, clap::Args)]
+pub struct AlignFlags {
+    /// Shortest rest at the start that counts for levelling and gyrocompassing [s].
+    #[arg(long, default_value_t = 2.0)]
+    align_min_rest_s: f64,
+    /// Largest heading sigma at which gyrocompassing is used [deg].
+    #[arg(long, default_value_t = 5.0)]
+    align_max_gyrocompass_sigma_deg: f64,
+    /// Shortest displacement for the in-motion heading [m] (at least 20 times the fixes'
+    /// sigma is used). Longer averages a wobbling heading out.
+    #[arg(long, default_value_t = 2.0)]
+    align_course_min_m: f64,
+    /// Sigma given to an in-motion heading (sideslip) [deg].
+    #[arg(long, default_value_t = 30.0)]
+    align_heading_sigma_deg: f64,
+}
+
+impl AlignFlags {
+    fn settings(&self, base: AlignSettings) -> Result<AlignSettings> {
+        for (name, v) in [
+            ("--align-min-rest-s", self.align_min_rest_s),
+            (
+                "--align-max-gyrocompass-sigma-deg",
+                self.align_max_gyrocompass_sigma_deg,
+            ),
+            ("--align-course-min-m", self.align_course_min_m),
+            ("--align-heading-sigma-deg", self.align_heading_sigma_deg),
+        ] {
+            if !(v.is_finite() && v > 0.0) {
+                bail!("{name} must be a positive number, got {v}");
+            }
+        }
+        Ok(AlignSettings {
+            min_static_s: self.align_min_rest_s,
+            max_gyrocompass_sigma_rad: self.align_max_gyrocompass_sigma_deg.to_radians(),
+            motion_min_distance_m: self.align_course_min_m,
+            motion_heading_sigma_rad: self.align_heading_sigma_deg.to_radians(),
+            ..base
+        })
+    }
+}
+
 #[derive(Debug, clap::Args)]
 pub struct CsvArgs {
     /// The mapping file (TOML: columns, units, axes; see `aidnav_core::import::csv_map`).
@@ -78,6 +124,8 @@ pub struct CsvArgs {
     output: PathBuf,
     #[command(flatten)]
     model: ModelFlags,
+    #[command(flatten)]
+    align: AlignFlags,
 }
 
 #[derive(Debug, clap::Args)]
@@ -122,6 +170,8 @@ pub struct NavegoArgs {
     /// Antenna lever arm in body axes (forward, right, down) [m], replacing the file's `larm`.
     #[arg(long, value_delimiter = ',', allow_hyphen_values = true)]
     lever_arm_m: Option<Vec<f64>>,
+    #[command(flatten)]
+    align: AlignFlags,
 }
 
 fn load(p: &Path) -> Result<Vec<(String, aidnav_core::import::mat::MatValue)>> {
@@ -177,8 +227,22 @@ fn navego(a: &NavegoArgs) -> Result<ExitCode> {
         sigma_m: sigma,
         outage,
     };
-    let al = align(&imu, &gnss)?;
     let (sensors, recs) = records(&imu, &gnss, &plan);
+    let arw = a
+        .arw_deg_per_sqrt_h
+        .map_or(imu.arw, |x| x.to_radians() / 60.0);
+    let vrw = a.vrw_mps_per_sqrt_h.map_or(imu.vrw, |x| x / 60.0);
+    let al = align(
+        &recs,
+        &a.align.settings(AlignSettings {
+            gyro_bias_sigma_rad_s: imu.gb_sta.hypot(imu.gb_dyn.0),
+            gyro_arw_rad_per_sqrt_s: arw,
+            accel_bias_sigma_mps2: imu.ab_sta.hypot(imu.ab_dyn.0),
+            accel_vrw_mps_per_sqrt_s: vrw,
+            ..AlignSettings::default()
+        })?,
+    )
+    .with_context(|| format!("aligning {} and {}", a.imu.display(), a.gnss.display()))?;
     let duration = imu.t[imu.t.len() - 1] - imu.t[0];
     let rate = (imu.t.len() - 1) as f64 / duration;
     let d = f64::to_degrees;
@@ -227,7 +291,7 @@ fn navego(a: &NavegoArgs) -> Result<ExitCode> {
     }
     t.flush()?;
     println!(
-        "imported {} IMU samples ({:.1} Hz, {:.1} s) and {fixes} fixes ({} Hz, sigma {sigma} m{}); alignment: roll {:.2} deg, pitch {:.2} deg, heading {:.2} deg from the GNSS velocity",
+        "imported {} IMU samples ({:.1} Hz, {:.1} s) and {fixes} fixes ({} Hz, sigma {sigma} m{}); alignment: {}",
         imu.t.len() - 1,
         rate,
         duration,
@@ -235,9 +299,7 @@ fn navego(a: &NavegoArgs) -> Result<ExitCode> {
         outage.map_or(String::new(), |(p, l)| format!(
             ", {l} s outages every {p} s"
         )),
-        d(al.roll),
-        d(al.pitch),
-        d(al.heading)
+        al.describe()
     );
     println!(
         "wrote {}, {} and {}",
@@ -266,7 +328,7 @@ struct ImuModelFigures {
 #[allow(clippy::too_many_arguments)]
 fn estimator_toml(
     source: &str,
-    al: &aidnav_core::import::navego::Alignment,
+    al: &Alignment,
     duration: f64,
     rate: f64,
     m: &ImuModelFigures,
@@ -296,7 +358,7 @@ fn estimator_toml(
 name = \"import\"\nseed = 1\nduration_s = {duration}\n\n[initial]\nlat_deg = {lat}\nlon_deg = {lon}\nh_m = {h}\nroll_deg = {roll}\npitch_deg = {pitch}\nheading_deg = {heading}\nv_n_mps = [{vn}, {ve}, {vd}]\n\n\
 [imu]\nrate_hz = {rate}\ngyro_arw_deg_per_sqrt_h = {arw}\naccel_vrw_mps_per_sqrt_h = {vrw}\n{gb}{gg}{ab}{ag}\n\
 [[sensor]]\nname = \"gnss\"\nkind = \"position\"\nsigma_m = {sigma}\nheight_sigma_m = {sigma}\nlever_arm_b_m = [{lx}, {ly}, {lz}]\ntiming = {{ rate_hz = {fix_rate_hz} }}\n\n\
-[estimator]\ninitial_horizontal_sigma_m = {isig}\ninitial_vertical_sigma_m = {isig}\ninitial_velocity_sigma_mps = 0.1\ninitial_level_sigma_deg = 2.0\ninitial_heading_sigma_deg = 30.0\nperturb_initial = false\noutput_rate_hz = 10.0\n",
+[estimator]\ninitial_horizontal_sigma_m = {isig}\ninitial_vertical_sigma_m = {isig}\ninitial_velocity_sigma_mps = 0.1\ninitial_level_sigma_deg = {lsig}\ninitial_heading_sigma_deg = {hsig}\nperturb_initial = false\noutput_rate_hz = 10.0\n",
         lat = d(al.llh[0]),
         lon = d(al.llh[1]),
         h = al.llh[2],
@@ -316,6 +378,8 @@ name = \"import\"\nseed = 1\nduration_s = {duration}\n\n[initial]\nlat_deg = {la
         ly = larm.y,
         lz = larm.z,
         isig = sigma.max(1.0),
+        lsig = d(al.level_sigma_rad),
+        hsig = d(al.heading_sigma_rad),
     )
 }
 
@@ -333,6 +397,7 @@ fn write_import(
         imu_rate_hz: rate,
         sensors,
         scenario_toml: Some(scenario.to_owned()),
+        preprocessing: Vec::new(),
     };
     let path = out.join("dataset.mcap");
     let mut w = DatasetWriter::new(
@@ -369,6 +434,7 @@ fn kfgins(a: &KfGinsArgs) -> Result<ExitCode> {
         truth.as_deref(),
         lever,
         &a.model,
+        &a.align,
         &a.output,
         &source,
     )
@@ -384,18 +450,21 @@ fn csv(a: &CsvArgs) -> Result<ExitCode> {
         None,
         m.lever_arm_b,
         &a.model,
+        &a.align,
         &a.output,
         &a.mapping.display().to_string(),
     )
 }
 
 /// IMU and GNSS rows in the KF-GINS layout to a dataset, estimator.toml and truth.csv.
+#[allow(clippy::too_many_arguments)]
 fn finish_rows(
     imu: &[Vec<f64>],
     gnss: &[Vec<f64>],
     truth: Option<&[Vec<f64>]>,
     lever: nalgebra::Vector3<f64>,
     model: &ModelFlags,
+    align_flags: &AlignFlags,
     output: &Path,
     source: &str,
 ) -> Result<ExitCode> {
@@ -417,8 +486,18 @@ fn finish_rows(
     if imu.len() < 2 {
         bail!("{source}: fewer than two IMU samples");
     }
-    let al = kfgins::align(imu, gnss)?;
     let (sensors, recs) = kfgins::records(imu, gnss, lever);
+    let al = align(
+        &recs,
+        &align_flags.settings(AlignSettings {
+            gyro_bias_sigma_rad_s: model.gyro_bias_sigma_deg_per_h.to_radians() / 3600.0,
+            gyro_arw_rad_per_sqrt_s: model.arw_deg_per_sqrt_h.to_radians() / 60.0,
+            accel_bias_sigma_mps2: model.accel_bias_sigma_mg * 9.806_65e-3,
+            accel_vrw_mps_per_sqrt_s: model.vrw_mps_per_sqrt_h / 60.0,
+            ..AlignSettings::default()
+        })?,
+    )
+    .with_context(|| format!("aligning {source}"))?;
     let duration = imu[imu.len() - 1][0] - imu[0][0];
     let rate = (imu.len() - 1) as f64 / duration;
     let sigma = gnss.iter().map(|r| r[4].max(r[5])).fold(0.0, f64::max);
@@ -467,11 +546,9 @@ fn finish_rows(
         t.flush()?;
     }
     println!(
-        "imported {} IMU samples ({rate:.1} Hz, {duration:.1} s) and {fixes} fixes; alignment: roll {:.2} deg, pitch {:.2} deg, heading {:.2} deg from the GNSS track",
+        "imported {} IMU samples ({rate:.1} Hz, {duration:.1} s) and {fixes} fixes; alignment: {}",
         imu.len() - 1,
-        al.roll.to_degrees(),
-        al.pitch.to_degrees(),
-        al.heading.to_degrees()
+        al.describe()
     );
     println!("wrote {}", output.join("dataset.mcap").display());
     Ok(ExitCode::SUCCESS)

@@ -12,6 +12,7 @@ mod live;
 mod montecarlo;
 mod pipeline;
 mod position;
+mod preproc;
 mod report;
 mod service;
 mod simulate;
@@ -53,6 +54,12 @@ enum Command {
     /// and the estimator's settings (alignment found in the data, IMU model) as
     /// DIR/estimator.toml, also stored in the dataset.
     Import(import::Args),
+    /// Preprocess a dataset before estimation: unit conversion, time offsets between sensors,
+    /// IMU and DVL misalignment, lever arms, robust wild-point removal and decimation, as a
+    /// TOML file configures (see `aidnav_core::preproc`). Writes DIR/dataset.mcap (the steps
+    /// in its header), DIR/estimator.toml, DIR/preproc-log.txt and DIR/changes.csv (every
+    /// record removed or replaced, and why).
+    Preproc(preproc::Args),
     /// Write DIR/report.html from an estimate directory: track, errors against +-sigma
     /// (when truth.csv is there), filter versus smoother sigma, innovations with gates and
     /// wild points, sensor-error estimates, and a green/red verdict naming its reasons.
@@ -92,6 +99,7 @@ pub fn main() -> ExitCode {
         Command::Export(args) => export::run(&args),
         Command::Report(args) => report::run(&args),
         Command::Import(args) => import::run(&args),
+        Command::Preproc(args) => preproc::run(&args),
         Command::Live(args) => live::run(&args),
         Command::Service(args) => service::run(&args),
     };

@@ -126,6 +126,7 @@ pub fn write_dataset(
         imu_rate_hz: s.imu_rate_hz,
         sensors: s.sensors.iter().map(|x| x.info.clone()).collect(),
         scenario_toml: Some(loaded.text.clone()),
+        preprocessing: Vec::new(),
     };
     let file =
         File::create(&mcap_tmp).with_context(|| format!("creating {}", mcap_tmp.display()))?;

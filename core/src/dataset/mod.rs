@@ -40,6 +40,8 @@ pub struct DatasetHeader {
     pub sensors: Vec<SensorInfo>,
     /// The scenario file the data was simulated from, if any.
     pub scenario_toml: Option<String>,
+    /// The preprocessing steps applied to the data, one line each, in order (`aidnav preproc`).
+    pub preprocessing: Vec<String>,
 }
 
 #[derive(Debug, Serialize, Deserialize)]
@@ -50,6 +52,8 @@ struct HeaderFile {
     #[serde(default)]
     sensor: Vec<HeaderSensor>,
     scenario: Option<String>,
+    #[serde(default, skip_serializing_if = "Vec::is_empty")]
+    preprocessing: Vec<String>,
 }
 
 #[derive(Debug, Serialize, Deserialize)]
@@ -77,6 +81,7 @@ impl DatasetHeader {
                 })
                 .collect(),
             scenario: self.scenario_toml.clone(),
+            preprocessing: self.preprocessing.clone(),
         };
         toml::to_string(&file).expect("header serialises")
     }
@@ -111,6 +116,7 @@ impl DatasetHeader {
             imu_rate_hz: file.imu_rate_hz,
             sensors,
             scenario_toml: file.scenario,
+            preprocessing: file.preprocessing,
         })
     }
 }
@@ -377,6 +383,7 @@ impl<R: Read> DatasetReader<R> {
                 imu_rate_hz: 0.0,
                 sensors: Vec::new(),
                 scenario_toml: None,
+                preprocessing: Vec::new(),
             },
             topics: HashMap::new(),
             records: 0,

@@ -16,7 +16,7 @@ use crate::frames::Vec3;
 use crate::nvector::n_from_lat_lon;
 use crate::strapdown::ImuIncrement;
 
-use super::navego::{Alignment, ImportError};
+use super::navego::ImportError;
 
 /// Parse the numeric table of a text file: `cols` fields per line (extra columns ignored,
 /// `#` comments and blank lines skipped), time (column `time_col`) increasing.
@@ -121,43 +121,6 @@ pub fn read_gnss(text: &str, file: &str) -> Result<Vec<Vec<f64>>, ImportError> {
 /// Truth rows (`.nav`): week, time, lat, lon [deg], h, v n, e, d, roll, pitch, yaw [deg].
 pub fn read_nav(text: &str, file: &str) -> Result<Vec<Vec<f64>>, ImportError> {
     parse_table(text, file, 11, 1)
-}
-
-/// Levelling from the mean velocity increments of the first second, heading from the GNSS
-/// track's displacement over its first 2 m.
-pub fn align(imu: &[Vec<f64>], gnss: &[Vec<f64>]) -> Result<Alignment, ImportError> {
-    let t0 = imu[0][0];
-    let first: Vec<&Vec<f64>> = imu.iter().skip(1).take_while(|r| r[0] < t0 + 1.0).collect();
-    let span = first.last().map_or(1.0, |r| r[0] - t0).max(1e-6);
-    let f = first
-        .iter()
-        .fold(Vector3::zeros(), |a, r| a + Vector3::new(r[4], r[5], r[6]))
-        / span;
-    let roll = (-f.y).atan2(-f.z);
-    let pitch = f.x.atan2(f.y.hypot(f.z));
-    let (la0, lo0) = (gnss[0][1].to_radians(), gnss[0][2].to_radians());
-    let r_e = 6.371e6;
-    let moved = gnss.iter().find(|r| {
-        let dn = (r[1].to_radians() - la0) * r_e;
-        let de = (r[2].to_radians() - lo0) * r_e * la0.cos();
-        dn.hypot(de) > 2.0
-    });
-    let Some(m) = moved else {
-        return Err(ImportError {
-            file: "gnss".into(),
-            what: "the track never moves 2 m: no in-motion heading".into(),
-        });
-    };
-    let dn = (m[1].to_radians() - la0) * r_e;
-    let de = (m[2].to_radians() - lo0) * r_e * la0.cos();
-    let dt = (m[0] - gnss[0][0]).max(1e-6);
-    Ok(Alignment {
-        roll,
-        pitch,
-        heading: de.atan2(dn),
-        llh: [la0, lo0, gnss[0][3]],
-        vel: [dn / dt, de / dt, 0.0],
-    })
 }
 
 /// The dataset records: increments as given, fixes with their own sigmas (horizontal: the

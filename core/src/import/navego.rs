@@ -2,8 +2,8 @@
 //! struct with `t`, `lat`, `lon`, `h`, `vel`, `larm`, `stdm`), as in
 //! `shared/datasets/navego-canada`: IMU samples become increments (rate times interval), the
 //! GNSS track becomes position fixes at a chosen rate with the antenna lever arm (optionally
-//! with outages), and the alignment comes from the data: level from the mean specific force of
-//! the first second, heading from the GNSS velocity, so that no initial heading is guessed.
+//! with outages); the alignment comes from the data ([`crate::align`]), so that no initial
+//! heading is guessed.
 
 use nalgebra::Vector3;
 
@@ -191,56 +191,6 @@ impl FixPlan {
     pub fn in_outage(&self, t: f64) -> bool {
         self.outage.is_some_and(|(p, l)| t.rem_euclid(p) >= p - l)
     }
-}
-
-/// The initial state found from the data.
-#[derive(Clone, Copy, Debug, PartialEq)]
-pub struct Alignment {
-    /// Roll, pitch [rad] from the mean specific force of the first second.
-    pub roll: f64,
-    /// Pitch [rad].
-    pub pitch: f64,
-    /// Heading [rad] from the GNSS velocity where the speed first exceeds 0.2 m/s.
-    pub heading: f64,
-    /// Latitude, longitude [rad], height [m], NED velocity [m/s] at t = 0 (first GNSS sample).
-    pub llh: [f64; 3],
-    /// NED velocity [m/s].
-    pub vel: [f64; 3],
-}
-
-/// Levelling and in-motion heading (see [`Alignment`]).
-pub fn align(imu: &NavegoImu, gnss: &NavegoGnss) -> Result<Alignment, ImportError> {
-    let n1 = imu
-        .t
-        .iter()
-        .take_while(|&&t| t < imu.t[0] + 1.0)
-        .count()
-        .max(1);
-    let f: Vector3<f64> = imu.fb[..n1].iter().sum::<Vector3<f64>>() / n1 as f64;
-    // At rest or in steady motion f_b = -g_b: roll = atan2(-f_y, -f_z), pitch = atan2(f_x, |f_yz|).
-    let roll = (-f.y).atan2(-f.z);
-    let pitch = f.x.atan2(f.y.hypot(f.z));
-    let k = gnss
-        .vel
-        .iter()
-        .position(|v| v[0].hypot(v[1]) > 0.2)
-        .ok_or_else(|| ImportError {
-            file: "gnss".into(),
-            what: "the track never moves faster than 0.2 m/s: no in-motion heading".into(),
-        })?;
-    // Average the heading over the next second of motion.
-    let (mut sn, mut se) = (0.0, 0.0);
-    for v in gnss.vel.iter().skip(k).take(20) {
-        sn += v[0];
-        se += v[1];
-    }
-    Ok(Alignment {
-        roll,
-        pitch,
-        heading: se.atan2(sn),
-        llh: gnss.llh[0],
-        vel: gnss.vel[0],
-    })
 }
 
 /// The dataset records (IMU increments and fixes in time order) and the sensor list.

@@ -39,6 +39,10 @@ pub const SCENARIOS: &[(&str, &str)] = &[
         "stationary-alignment",
         include_str!("../../../config/scenarios/stationary-alignment.toml"),
     ),
+    (
+        "usbl-wild-points",
+        include_str!("../../../config/scenarios/usbl-wild-points.toml"),
+    ),
 ];
 
 /// `(name, text)` of every ready-made sensor specification.

@@ -67,6 +67,7 @@ fn simulated(name: &str, seconds: f64) -> (DatasetHeader, Vec<Record>) {
         imu_rate_hz: s.imu_rate_hz,
         sensors: s.sensors.iter().map(|x| x.info.clone()).collect(),
         scenario_toml: Some(text.to_owned()),
+        preprocessing: Vec::new(),
     };
     (header, out)
 }

@@ -1,11 +1,13 @@
 //! Integration tests of aidnav-core: one binary, one module per topic.
 
+mod align;
 mod dataset;
 mod estimator;
 mod export;
 mod gade_examples;
 mod geodesy;
 mod gravity;
+mod preproc;
 mod simulator;
 mod smoother;
 mod strapdown_analytic;

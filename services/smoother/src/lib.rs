@@ -80,6 +80,7 @@ pub fn dataset_header(loaded: &offline::Loaded) -> DatasetHeader {
         imu_rate_hz: s.imu_rate_hz,
         sensors: s.sensors.iter().map(|x| x.info.clone()).collect(),
         scenario_toml: Some(loaded.text.clone()),
+        preprocessing: Vec::new(),
     }
 }
 
