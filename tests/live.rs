@@ -296,23 +296,20 @@ fn pipeline(run: &str, p: &str, dir: &Path, duration: &str) -> Vec<Proc> {
             0,
         ),
         start("strapdown", run, p, dir, &[], 0),
-        start(
-            "simulator",
-            run,
-            p,
-            dir,
-            &[
-                "--scenario",
-                "auv-survey",
-                "--mode",
-                "real-time",
-                "--duration-s",
-                duration,
-                "--wait-subscribers",
-                "2",
-            ],
-            0,
-        ),
+        start("simulator", run, p, dir, &simulator_args(duration), 0),
+    ]
+}
+
+fn simulator_args(duration: &str) -> [&str; 8] {
+    [
+        "--scenario",
+        "auv-survey",
+        "--mode",
+        "real-time",
+        "--duration-s",
+        duration,
+        "--wait-subscribers",
+        "2",
     ]
 }
 
@@ -394,6 +391,10 @@ fn killed_processes_restart_and_the_mission_still_ends_smoothed() {
         Duration::from_secs(7),
         &["--scenario", "auv-survey", "-o", &out],
     );
+    std::thread::sleep(Duration::from_secs(3));
+    // The data source: the restarted simulator resumes the running mission where the
+    // strapdown stopped integrating, numbering every stream on as one run.
+    kill_restart(&mut procs, 3, Duration::from_secs(1), &simulator_args("45"));
     for pr in &mut procs {
         let s = wait_exit(pr, Duration::from_secs(90));
         assert!(
@@ -411,6 +412,24 @@ fn killed_processes_restart_and_the_mission_still_ends_smoothed() {
     );
     let aiding = procs[1].log();
     assert!(aiding.contains("restarted at IMU epoch"), "{aiding}");
+    let sim = procs[3].log();
+    for l in sim
+        .lines()
+        .chain(strapdown.lines())
+        .filter(|l| l.contains("resum") || l.contains("integrated"))
+    {
+        println!("{l}");
+    }
+    assert!(
+        sim.contains("resuming the running mission after it") && sim.contains("resumed at t = "),
+        "{sim}"
+    );
+    // The strapdown integrated every sample the resumed simulator sent: nothing out of order
+    // or refused (no sample sent twice), nothing lost within a publisher.
+    assert!(
+        strapdown.contains(" 0 refused, 0 out of order, 0 lost"),
+        "{strapdown}"
+    );
     // The archiver continued in a second segment and the gap is recorded.
     let segs: Vec<_> = fs::read_dir(dir.path().join("archive"))
         .unwrap()

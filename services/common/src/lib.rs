@@ -222,6 +222,12 @@ impl<T: Stream> Pub<T> {
         Ok(seq)
     }
 
+    /// Count a message without sending it: a simulator resuming a running mission numbers on
+    /// from where its killed predecessor stopped, so the stream's numbers stay those of one run.
+    pub fn skip(&mut self) {
+        self.seq += 1;
+    }
+
     /// Send `msg` exactly as it is (tests of bad input use this to send repeated or
     /// out-of-order sequence numbers).
     pub fn send_raw(&mut self, msg: T) -> Result<()> {

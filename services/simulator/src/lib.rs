@@ -3,6 +3,12 @@
 //! paced N times faster, or in lock-step (after every IMU sample and measurement it waits until
 //! the filter's status says the pipeline has consumed it, so that a live run is
 //! deterministic and equals the offline estimator on the same data).
+//!
+//! A simulator started while the strapdown already integrates a mission on the run (after a
+//! `kill -9` of its predecessor) resumes that mission: it regenerates the same scenario from
+//! the start without sending, numbering every stream as the first one did, and publishes from
+//! the IMU sample after the last one the strapdown integrated, paced on from there. No
+//! MISSION_START is sent again.
 
 use std::sync::Arc;
 use std::sync::atomic::AtomicBool;
@@ -56,12 +62,16 @@ pub struct Args {
 /// What the process published.
 #[derive(Clone, Copy, Debug, Default, PartialEq)]
 pub struct Summary {
-    /// IMU samples published.
+    /// IMU samples numbered (published, or skipped when resuming).
     pub imu: u64,
-    /// Measurements published.
+    /// Measurements numbered.
     pub measurements: u64,
-    /// Truth records published.
+    /// Truth records numbered.
     pub truth: u64,
+    /// When resuming: the last IMU sequence number the strapdown had integrated.
+    pub resumed_after: Option<u64>,
+    /// Records regenerated but not sent again when resuming.
+    pub skipped: u64,
     /// Largest lateness of a paced sample behind its deadline [s].
     pub max_late_s: f64,
 }
@@ -176,6 +186,16 @@ pub fn run(args: &Args, stop: Arc<AtomicBool>) -> Result<Summary> {
         waiter: ctx.waiter(m::Wake::Simulator)?,
     };
     let wake_smoother = ctx.waker(m::Wake::Smoother)?;
+    // A strapdown that publishes states integrates a running mission: resume it.
+    let mut nav = ctx.subscriber::<m::NavigationState>()?;
+    let mut integrated: Option<u64> = None;
+    let mut poll_nav = |integrated: &mut Option<u64>| -> Result<()> {
+        while let Some(r) = nav.receive()? {
+            let s = r.msg.imu_seq;
+            *integrated = Some(integrated.map_or(s, |x: u64| x.max(s)));
+        }
+        Ok(())
+    };
     // Ready: the filter has published its initial state and the IMU stream has its readers.
     let t0 = Instant::now();
     loop {
@@ -195,7 +215,15 @@ pub fn run(args: &Args, stop: Arc<AtomicBool>) -> Result<Summary> {
                 args.wait_subscribers
             );
         }
+        poll_nav(&mut integrated)?;
         out.waiter.wait(Duration::from_millis(10));
+    }
+    // The stream's latest states reach a new subscriber when the strapdown next updates its
+    // connections (at least every 20 ms while it runs).
+    let t_nav = Instant::now();
+    while integrated.is_none() && t_nav.elapsed() < Duration::from_millis(500) {
+        poll_nav(&mut integrated)?;
+        std::thread::sleep(Duration::from_millis(5));
     }
     let mission_id = monotonic_ns();
     let control = |command, imu, meas| m::MissionControl {
@@ -206,9 +234,20 @@ pub fn run(args: &Args, stop: Arc<AtomicBool>) -> Result<Summary> {
         measurements_published: meas,
         imu_rate_hz: loaded.scenario.imu_rate_hz,
     };
-    mission.send(control(m::MISSION_START, 0, 0))?;
-    let mut sum = Summary::default();
-    let start = Instant::now();
+    let mut sum = Summary {
+        resumed_after: integrated,
+        ..Summary::default()
+    };
+    match integrated {
+        None => mission.send(control(m::MISSION_START, 0, 0)).map(|_| ())?,
+        Some(k) => eprintln!(
+            "aidnav simulator: the strapdown has integrated IMU sample {k}: resuming the running mission after it"
+        ),
+    }
+    // Pacing: the wall clock runs from `start` at mission time `t_start`.
+    let mut start = Instant::now();
+    let mut t_start = 0.0;
+    let mut resuming = integrated.is_some();
     let lock_step = args.mode == Mode::LockStep;
     let mut run_id = None;
     let result = simulate::<Stop>(
@@ -217,10 +256,46 @@ pub fn run(args: &Args, stop: Arc<AtomicBool>) -> Result<Summary> {
             fn go<T>(r: Result<T>) -> Result<T, Stop> {
                 r.map_err(|e| Stop(format!("{e:#}")))
             }
+            if resuming {
+                match &rec {
+                    Record::Imu(s) => {
+                        if Some(sum.imu) == integrated {
+                            resuming = false;
+                            start = Instant::now();
+                            t_start = s.t;
+                            eprintln!(
+                                "aidnav simulator: resumed at t = {:.3} s ({} records not sent again)",
+                                s.t, sum.skipped
+                            );
+                        }
+                        out.imu.skip();
+                        sum.imu += 1;
+                    }
+                    Record::Measurement(meas) => {
+                        match convert::meas_msg(meas) {
+                            MeasMsg::Position(_) => out.pos.skip(),
+                            MeasMsg::Scalar(_) => out.scalar.skip(),
+                            MeasMsg::Dvl(_) => out.dvl.skip(),
+                        }
+                        sum.measurements += 1;
+                    }
+                    Record::Truth(_) => {
+                        out.truth.skip();
+                        sum.truth += 1;
+                    }
+                }
+                sum.skipped += 1;
+                return if ctx.stopping() {
+                    Err(Stop("stopped by a signal".into()))
+                } else {
+                    Ok(())
+                };
+            }
             match &rec {
                 Record::Imu(s) => {
                     if speed.is_finite() {
-                        let late = sleep_until(start + Duration::from_secs_f64(s.t / speed));
+                        let late =
+                            sleep_until(start + Duration::from_secs_f64((s.t - t_start) / speed));
                         sum.max_late_s = sum.max_late_s.max(late);
                     }
                     let seq = go(out.imu.send(convert::imu_msg(s)))?;
