@@ -424,12 +424,9 @@ fn killed_processes_restart_and_the_mission_still_ends_smoothed() {
         sim.contains("resuming the running mission after it") && sim.contains("resumed at t = "),
         "{sim}"
     );
-    // The strapdown integrated every sample the resumed simulator sent: nothing out of order
-    // or refused (no sample sent twice), nothing lost within a publisher.
-    assert!(
-        strapdown.contains(" 0 refused, 0 out of order, 0 lost"),
-        "{strapdown}"
-    );
+    // Nothing out of order or lost within a publisher. (Its refusals count the stream history
+    // older than the restarted strapdown's start state, so they do not show resends.)
+    assert!(strapdown.contains(" 0 out of order, 0 lost"), "{strapdown}");
     // The archiver continued in a second segment and the gap is recorded.
     let segs: Vec<_> = fs::read_dir(dir.path().join("archive"))
         .unwrap()
@@ -531,6 +528,20 @@ fn bad_messages_are_refused_and_counted_and_never_reach_the_state() {
         ..Default::default()
     })
     .unwrap();
+    // Valid values with timestamps out of order: an IMU sample from 4 s in the past (the
+    // mission is at about 5 s) and a depth from before the filter's kept states.
+    imu.send(m::ImuSample {
+        t_s: 1.0,
+        ..good_imu
+    })
+    .unwrap();
+    scalar
+        .send(m::ScalarMeasurement {
+            t_s: 0.5,
+            value: 30.0,
+            ..depth
+        })
+        .unwrap();
     let mut n = m::NavigationState::default();
     // A valid position, so that the NaN attitude is what is refused.
     n.nav.c_el = [1.0, 0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0, 1.0];
@@ -560,7 +571,8 @@ fn bad_messages_are_refused_and_counted_and_never_reach_the_state() {
             .parse()
             .unwrap()
     };
-    assert!(count(&sd, " refused, ") >= 3, "{sd}");
+    // Three bad values and the sample from the past.
+    assert!(count(&sd, " refused, ") >= 4, "{sd}");
     assert!(count(&sd, " out of order") >= 1, "{sd}");
     assert!(sd.contains("dv_ib_b is not finite"), "{sd}");
     let ad = procs[1].log();
@@ -569,8 +581,8 @@ fn bad_messages_are_refused_and_counted_and_never_reach_the_state() {
     assert!(ad.contains("c_lb is not finite"), "{ad}");
     assert!(count(&ad, " refused, ") >= 1, "{ad}");
     // Four measurements refused by value or sequence (the NaN sigma, the repeat, the NaN and
-    // the absurd depth) and the fix with |n| = 3.
-    assert!(count(&ad, " refused; ") >= 5, "{ad}");
+    // the absurd depth), the fix with |n| = 3 and the depth from before the kept states.
+    assert!(count(&ad, " refused; ") >= 6, "{ad}");
     // Nothing reached the state: the filter stays on the truth with finite numbers.
     let live = Table::read(&dir.path().join("live-filter.csv"));
     let truth = Table::read(&dir.path().join("truth.csv"));
