@@ -11,8 +11,7 @@ use anyhow::{Context, Result, bail};
 use plotters::prelude::*;
 
 use aidnav_core::export::{TrajectoryRow, read_trajectory_csv};
-use aidnav_core::frames::{E, Vec3};
-use aidnav_core::nvector::{Position, c_en_from_n};
+use aidnav_core::nvector::Position;
 
 const GREEN: RGBColor = RGBColor(0, 150, 0);
 const GREEN_LIGHT: RGBColor = RGBColor(140, 210, 140);
@@ -112,15 +111,10 @@ fn read_innovations(path: &Path) -> Result<Vec<Innovation>> {
 /// Local north/east/down [m] of each row relative to `origin`, by the ECEF difference rotated
 /// to NED at the origin (nonsingular, also over a pole).
 fn local_ned(rows: &[TrajectoryRow], origin: &Position) -> Vec<[f64; 3]> {
-    let c_ne = c_en_from_n(&origin.n_eb_e).transpose();
-    let r0 = origin.ecef();
     rows.iter()
         .map(|r| {
-            let p = Position::from_lat_lon(r.lat, r.lon, r.h)
-                .map(|p| p.ecef())
-                .unwrap_or(r0);
-            let d = c_ne * (p - r0);
-            [d.get(0), d.get(1), d.get(2)]
+            let p = Position::from_lat_lon(r.lat, r.lon, r.h).unwrap_or(*origin);
+            origin.delta_n_to(&p).into_vector().into()
         })
         .collect()
 }
@@ -140,8 +134,7 @@ fn errors(est: &[TrajectoryRow], truth: &[TrajectoryRow]) -> Vec<(f64, [f64; 9])
         ) else {
             continue;
         };
-        let d: Vec3<E> = pe.ecef() - pt.ecef();
-        let dn = c_en_from_n(&pt.n_eb_e).transpose() * d;
+        let dn = pt.delta_n_to(&pe);
         let wrap = aidnav_core::sim::sensors::wrap_pi;
         out.push((
             e.t,
@@ -611,13 +604,11 @@ fn read_fixes(dir: &Path, origin: &Position) -> Vec<(f64, f64)> {
     let Ok(reader) = DatasetReader::new(std::io::BufReader::new(f)) else {
         return Vec::new();
     };
-    let c_ne = c_en_from_n(&origin.n_eb_e).transpose();
-    let r0 = origin.ecef();
     reader
         .filter_map(|r| match r {
             Ok(Record::Measurement(m)) => match m.value {
                 MeasValue::Position { n_e, h, .. } => Position::from_n(n_e, h).ok().map(|p| {
-                    let d = c_ne * (p.ecef() - r0);
+                    let d = origin.delta_n_to(&p);
                     (d.get(1), d.get(0))
                 }),
                 _ => None,

@@ -23,9 +23,10 @@
 //! the velocity zero at rest or the first fixes' displacement rate otherwise.
 
 use crate::dataset::records::{MeasValue, Record};
+use crate::earth::Ellipsoid;
 use crate::earth::OMEGA_IE;
 use crate::frames::Vec3;
-use crate::nvector::{c_en_from_n, lat_lon_from_n};
+use crate::nvector::{delta_n, lat_lon_from_n};
 use nalgebra::Vector3;
 
 /// What the alignment may assume about the IMU and how it detects rest and motion.
@@ -308,7 +309,7 @@ pub fn align(records: &[Record], s: &AlignSettings) -> Result<Alignment, AlignEr
         gyro_sigma = Some(if sigma.is_finite() { sigma } else { f64::MAX });
     }
 
-    // In-motion heading: the first displacement of motion_min_distance_m after the rest.
+    // In-motion heading: from the first fix after the rest (the first fix without one).
     let start = match rest {
         Some(_) => fixes
             .iter()
@@ -321,12 +322,15 @@ pub fn align(records: &[Record], s: &AlignSettings) -> Result<Alignment, AlignEr
     let need = |x: &Fix| s.motion_min_distance_m.max(20.0 * a.sigma.max(x.sigma));
     // Heading change from the start to t: the rate about the level frame's down axis. (In the
     // start's N frame, a tangent plane, so it holds at a pole too; the Earth rate is ignored.)
+    // Asked for increasing times only, so the sum runs on from where it stopped.
     let down_b = c_hb.transpose() * Vector3::z();
-    let turned_at = |t: f64| -> f64 {
-        imu.iter()
-            .take_while(|i| i.t <= t)
-            .map(|i| i.inc.dtheta_ib_b.vector().dot(&down_b))
-            .sum()
+    let (mut k_turn, mut turn) = (0, 0.0);
+    let mut turned_at = |t: f64| -> f64 {
+        while k_turn < imu.len() && imu[k_turn].t <= t {
+            turn += imu[k_turn].inc.dtheta_ib_b.vector().dot(&down_b);
+            k_turn += 1;
+        }
+        turn
     };
     // Each displacement between consecutive fixes points along the heading of its time (no
     // sideslip); turned back by the heading change since the start they all point along the
@@ -365,8 +369,6 @@ pub fn align(records: &[Record], s: &AlignSettings) -> Result<Alignment, AlignEr
     // just the end points, so the fixes' noise averages down).
     let (v, sigma_v) = ls_rate(&path, a.sigma);
     let heading0 = v.y.atan2(v.x);
-    let dist = sum.norm();
-    let t_course = t_end;
     let turned = turned_at(t_end);
     let course_sigma = (sigma_v / v.xy().norm().max(1e-9)).atan();
     let vel = match rest {
@@ -396,8 +398,8 @@ pub fn align(records: &[Record], s: &AlignSettings) -> Result<Alignment, AlignEr
             },
         },
         heading_source: HeadingSource::Motion {
-            t_course,
-            distance_m: dist,
+            t_course: t_end,
+            distance_m: sum.norm(),
             turned_rad: turned,
             gyrocompass_sigma_rad: gyro_sigma,
         },
@@ -440,11 +442,16 @@ fn ls_rate(pts: &[(f64, Vector3<f64>)], sigma: f64) -> (Vector3<f64>, f64) {
     (v, sigma / stt.sqrt())
 }
 
-/// The displacement from `a` to `b` in `a`'s north, east, down [m] (small displacements: the
-/// chord of the n-vectors scaled by the radius; the down part is not used).
+/// The displacement from `a` to `b` in `a`'s north, east, down [m].
 fn chord_m(a: &Fix, b: &Fix) -> Vector3<f64> {
-    let c_en = *c_en_from_n(&Vec3::from_vector(a.n)).matrix();
-    c_en * ((b.n - a.n) * (6.371e6 + a.h))
+    delta_n(
+        &Vec3::from_vector(a.n),
+        a.h,
+        &Vec3::from_vector(b.n),
+        b.h,
+        &Ellipsoid::WGS84,
+    )
+    .into_vector()
 }
 
 /// End time of the rest at the start (`t0` when there is none).

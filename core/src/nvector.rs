@@ -213,6 +213,17 @@ impl Position {
         n_and_h_to_ecef(&self.n_eb_e, self.h, &Ellipsoid::WGS84)
     }
 
+    /// [`delta_n`] on WGS-84: `other` relative to this position in its north, east, down [m].
+    pub fn delta_n_to(&self, other: &Position) -> Vec3<N> {
+        delta_n(
+            &self.n_eb_e,
+            self.h,
+            &other.n_eb_e,
+            other.h,
+            &Ellipsoid::WGS84,
+        )
+    }
+
     /// Latitude and longitude [rad].
     pub fn lat_lon(&self) -> (f64, f64) {
         lat_lon_from_n(&self.n_eb_e)
@@ -222,6 +233,12 @@ impl Position {
 /// Delta position `p_ab_e` from A to B (Gade (2010), Example 1): exact, on any ellipsoid.
 pub fn delta_e(n_ea_e: &Vec3<E>, h_a: f64, n_eb_e: &Vec3<E>, h_b: f64, ell: &Ellipsoid) -> Vec3<E> {
     n_and_h_to_ecef(n_eb_e, h_b, ell) - n_and_h_to_ecef(n_ea_e, h_a, ell)
+}
+
+/// Delta position `p_ab_n` from A to B in A's north, east, down axes (Gade (2010), Example 1):
+/// [`delta_e`] turned into N at A. At a pole, north is that of longitude 0 ([`c_en_from_n`]).
+pub fn delta_n(n_ea_e: &Vec3<E>, h_a: f64, n_eb_e: &Vec3<E>, h_b: f64, ell: &Ellipsoid) -> Vec3<N> {
+    c_en_from_n(n_ea_e).transpose() * delta_e(n_ea_e, h_a, n_eb_e, h_b, ell)
 }
 
 /// Position B from position A and the delta `p_ab_e` (Gade (2010), Example 2).

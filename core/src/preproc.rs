@@ -32,8 +32,9 @@
 
 use crate::dataset::DatasetHeader;
 use crate::dataset::records::{ImuSample, MeasValue, Record, SensorKind};
+use crate::earth::Ellipsoid;
 use crate::frames::Vec3;
-use crate::nvector::c_en_from_n;
+use crate::nvector::delta_n;
 use crate::rotation::Euler;
 use crate::sim::sensors::wrap_pi;
 use nalgebra::{Matrix3, Vector3};
@@ -108,7 +109,7 @@ fn default_threshold() -> f64 {
 /// A record a step dropped or changed.
 #[derive(Clone, Debug, PartialEq)]
 pub struct Change {
-    /// Time of the record (before any time offset) [s].
+    /// Time of the record when the step ran (after any time offset) [s].
     pub t: f64,
     /// `imu` or the sensor name.
     pub stream: String,
@@ -578,7 +579,6 @@ fn wild_measurements(records: &[Record], i: usize, w: &WildPoints) -> Vec<(usize
     let mut comps: Vec<(&'static str, Vec<f64>, Vec<f64>)> = Vec::new();
     match first {
         MeasValue::Position { n_e, .. } => {
-            let c_en = *c_en_from_n(&Vec3::from_vector(n_e)).matrix();
             let (mut no, mut ea, mut he, mut sh, mut sv) = (vec![], vec![], vec![], vec![], vec![]);
             for k in 0..idx.len() {
                 if let MeasValue::Position {
@@ -588,9 +588,15 @@ fn wild_measurements(records: &[Record], i: usize, w: &WildPoints) -> Vec<(usize
                     sigma_height_m,
                 } = meas(k).value
                 {
-                    let d = c_en * ((n - n_e) * 6.371e6);
-                    no.push(d.x);
-                    ea.push(d.y);
+                    let d = delta_n(
+                        &Vec3::from_vector(n_e),
+                        0.0,
+                        &Vec3::from_vector(n),
+                        0.0,
+                        &Ellipsoid::WGS84,
+                    );
+                    no.push(d.get(0));
+                    ea.push(d.get(1));
                     he.push(h);
                     sh.push(sigma_horizontal_m);
                     sv.push(sigma_height_m.unwrap_or(f64::INFINITY));
@@ -738,14 +744,14 @@ fn imu_spikes(records: &mut [Record], w: &WildPoints, changes: &mut Vec<Change>)
 }
 
 /// Sum every `n` IMU increments into one (a trailing partial group is summed too); other
-/// records keep their place.
+/// records keep their place. The records must be in time order.
 fn decimate_imu(records: Vec<Record>, n: usize) -> Vec<Record> {
     let mut out = Vec::with_capacity(records.len() / n + 16);
     let mut acc: Option<(ImuSample, usize)> = None;
     for r in records {
         match r {
             Record::Imu(s) => {
-                let (mut a, k) = acc.take().map_or((s, 1), |(mut a, k)| {
+                let (a, k) = acc.take().map_or((s, 1), |(mut a, k)| {
                     a.inc.dtheta_ib_b =
                         Vec3::from_vector(a.inc.dtheta_ib_b.vector() + s.inc.dtheta_ib_b.vector());
                     a.inc.dv_ib_b =
@@ -757,18 +763,17 @@ fn decimate_imu(records: Vec<Record>, n: usize) -> Vec<Record> {
                 if k == n {
                     out.push(Record::Imu(a));
                 } else {
-                    a.t = s.t;
                     acc = Some((a, k));
                 }
             }
-            // Other records keep their times; the stable sort below puts them back in order.
+            // A record inside a group comes out before the group's sum, which ends at the
+            // group's last sample: time order is kept.
             other => out.push(other),
         }
     }
     if let Some((a, _)) = acc {
         out.push(Record::Imu(a));
     }
-    out.sort_by(|a, b| a.t().total_cmp(&b.t()));
     out
 }
 

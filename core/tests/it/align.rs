@@ -12,14 +12,14 @@ use nalgebra::Matrix3;
 
 /// A scenario at `lat` with a rest of `rest_s`, then (if `move_s > 0`) a forward acceleration
 /// to 2 m/s and a 6 deg/s turn, on the given IMU, with 1 Hz GNSS fixes.
-fn scenario(lat: f64, heading: f64, imu: &str, rest_s: f64, move_s: f64) -> String {
+fn scenario(lat: f64, lon: f64, heading: f64, imu: &str, rest_s: f64, move_s: f64) -> String {
     let mut s = format!(
         r#"
 seed = 7
 duration_s = {dur}
 [initial]
 lat_deg = {lat}
-lon_deg = 179.9
+lon_deg = {lon}
 h_m = 20.0
 roll_deg = 1.5
 pitch_deg = -2.5
@@ -122,7 +122,7 @@ fn check_level(a: &aidnav_core::align::Alignment, truth: [f64; 3]) {
 
 #[test]
 fn navigation_grade_imu_gyrocompasses_at_60_deg_north() {
-    let (recs, truth) = run(&scenario(60.0, 37.0, "nav-grade-imu", 300.0, 0.0));
+    let (recs, truth) = run(&scenario(60.0, 179.9, 37.0, "nav-grade-imu", 300.0, 0.0));
     let a = align(&recs, &settings("nav-grade-imu")).unwrap_or_else(|e| panic!("{e}"));
     println!("nav grade, 60 N: {}", a.describe());
     assert!(matches!(a.level, LevelSource::Rest { duration_s } if duration_s > 299.0));
@@ -147,7 +147,7 @@ fn navigation_grade_imu_gyrocompasses_at_60_deg_north() {
 
 #[test]
 fn tactical_imu_at_rest_cannot_gyrocompass_and_says_so() {
-    let (recs, _) = run(&scenario(45.0, 120.0, "tactical-mems-imu", 60.0, 0.0));
+    let (recs, _) = run(&scenario(45.0, 10.0, 120.0, "tactical-mems-imu", 60.0, 0.0));
     let err = align(&recs, &settings("tactical-mems-imu")).unwrap_err();
     let AlignError::NoHeading(why) = &err else {
         panic!("{err}")
@@ -157,7 +157,14 @@ fn tactical_imu_at_rest_cannot_gyrocompass_and_says_so() {
 
 #[test]
 fn tactical_imu_takes_the_heading_from_motion_after_a_rest() {
-    let (recs, truth) = run(&scenario(45.0, 120.0, "tactical-mems-imu", 60.0, 30.0));
+    let (recs, truth) = run(&scenario(
+        45.0,
+        10.0,
+        120.0,
+        "tactical-mems-imu",
+        60.0,
+        30.0,
+    ));
     let a = align(&recs, &settings("tactical-mems-imu")).unwrap_or_else(|e| panic!("{e}"));
     println!("tactical, rest then motion: {}", a.describe());
     assert!(matches!(a.level, LevelSource::Rest { .. }));
@@ -186,7 +193,7 @@ fn tactical_imu_takes_the_heading_from_motion_after_a_rest() {
 
 #[test]
 fn at_the_north_pole_gyrocompassing_is_refused_and_motion_gives_the_heading() {
-    let (recs, truth, c_eb) = run_eb(&scenario(90.0, 10.0, "nav-grade-imu", 30.0, 30.0));
+    let (recs, truth, c_eb) = run_eb(&scenario(90.0, 179.9, 10.0, "nav-grade-imu", 30.0, 30.0));
     let a = align(&recs, &settings("nav-grade-imu")).unwrap_or_else(|e| panic!("{e}"));
     println!("nav grade, North Pole: {}", a.describe());
     assert!(matches!(
@@ -211,7 +218,7 @@ fn at_the_north_pole_gyrocompassing_is_refused_and_motion_gives_the_heading() {
 #[test]
 fn no_rest_levels_on_the_first_second_and_takes_the_course() {
     // Moving from the start: 1 m/s north-east, no turn.
-    let text = scenario(-33.0, 45.0, "tactical-mems-imu", 60.0, 0.0).replace(
+    let text = scenario(-33.0, -70.0, 45.0, "tactical-mems-imu", 60.0, 0.0).replace(
         "v_n_mps = [0.0, 0.0, 0.0]",
         "v_n_mps = [0.7071, 0.7071, 0.0]",
     );
@@ -242,7 +249,7 @@ fn no_rest_levels_on_the_first_second_and_takes_the_course() {
 
 #[test]
 fn specific_force_far_from_gravity_is_an_error() {
-    let (mut recs, _) = run(&scenario(45.0, 0.0, "nav-grade-imu", 10.0, 0.0));
+    let (mut recs, _) = run(&scenario(45.0, 179.9, 0.0, "nav-grade-imu", 10.0, 0.0));
     for r in &mut recs {
         if let Record::Imu(i) = r {
             // As if the accelerometers were given in g instead of m/s^2.

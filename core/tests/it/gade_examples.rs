@@ -6,8 +6,9 @@
 use aidnav_core::earth::Ellipsoid;
 use aidnav_core::frames::{B, E, N, Rot, Vec3};
 use aidnav_core::nvector::{
-    add_delta_e, c_en_from_n, cross_track_angle, delta_e, destination_on_sphere, ecef_to_n_and_h,
-    great_circle_angle, great_circle_intersection, lat_lon_from_n, n_and_h_to_ecef, n_from_lat_lon,
+    add_delta_e, c_en_from_n, cross_track_angle, delta_e, delta_n, destination_on_sphere,
+    ecef_to_n_and_h, great_circle_angle, great_circle_intersection, lat_lon_from_n,
+    n_and_h_to_ecef, n_from_lat_lon,
 };
 use aidnav_core::rotation::Euler;
 
@@ -46,6 +47,9 @@ fn example_1_a_and_b_to_delta() {
     close(p_ab_n.get(0), 331_730.23, 0.005, "north");
     close(p_ab_n.get(1), 332_997.87, 0.005, "east");
     close(p_ab_n.get(2), 17_404.27, 0.005, "down");
+    // The library's own delta in N is the same computation.
+    let d = delta_n(&n_ea_e, -3.0, &n_eb_e, -6.0, &Ellipsoid::WGS84);
+    assert!((d.into_vector() - p_ab_n.into_vector()).norm() < 1e-9);
     let azimuth = p_ab_n.get(1).atan2(p_ab_n.get(0)).to_degrees();
     close(azimuth, 45.11, 0.005, "azimuth [deg]");
     let distance = p_ab_n.norm();
