@@ -424,9 +424,13 @@ fn killed_processes_restart_and_the_mission_still_ends_smoothed() {
         sim.contains("resuming the running mission after it") && sim.contains("resumed at t = "),
         "{sim}"
     );
-    // Nothing out of order or lost within a publisher. (Its refusals count the stream history
-    // older than the restarted strapdown's start state, so they do not show resends.)
-    assert!(strapdown.contains(" 0 out of order, 0 lost"), "{strapdown}");
+    // The strapdown integrated every sample the resumed simulator sent: nothing refused (a
+    // sample sent twice would be, being no later than the state), out of order or lost. The
+    // stream history older than its own restart state is counted apart, as skipped.
+    assert!(
+        strapdown.contains(" 0 refused, 0 out of order, 0 lost"),
+        "{strapdown}"
+    );
     // The archiver continued in a second segment and the gap is recorded.
     let segs: Vec<_> = fs::read_dir(dir.path().join("archive"))
         .unwrap()
@@ -529,7 +533,8 @@ fn bad_messages_are_refused_and_counted_and_never_reach_the_state() {
     })
     .unwrap();
     // Valid values with timestamps out of order: an IMU sample from 4 s in the past (the
-    // mission is at about 5 s) and a depth from before the filter's kept states.
+    // mission is at about 5 s), refused as not later than the state, and a depth earlier
+    // than the depths the filter already took, refused as not monotonic.
     imu.send(m::ImuSample {
         t_s: 1.0,
         ..good_imu
@@ -581,7 +586,7 @@ fn bad_messages_are_refused_and_counted_and_never_reach_the_state() {
     assert!(ad.contains("c_lb is not finite"), "{ad}");
     assert!(count(&ad, " refused, ") >= 1, "{ad}");
     // Four measurements refused by value or sequence (the NaN sigma, the repeat, the NaN and
-    // the absurd depth), the fix with |n| = 3 and the depth from before the kept states.
+    // the absurd depth), the fix with |n| = 3 and the depth out of time order.
     assert!(count(&ad, " refused; ") >= 6, "{ad}");
     // Nothing reached the state: the filter stays on the truth with finite numbers.
     let live = Table::read(&dir.path().join("live-filter.csv"));

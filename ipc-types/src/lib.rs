@@ -307,7 +307,8 @@ pub struct MissionControl {
     pub header: Header,
     /// `MISSION_*` command.
     pub command: u64,
-    /// Identifies the mission (the same in every message of one run).
+    /// Identifies the simulator process that sent it (the same in its START and END; a
+    /// simulator resuming a mission after a restart sends no START and has its own id).
     pub mission_id: u64,
     /// With [`MISSION_END`]: IMU samples published in all.
     pub imu_published: u64,

@@ -265,7 +265,8 @@ pub fn run(args: &Args, stop: Arc<AtomicBool>) -> Result<Summary> {
                             t_start = s.t;
                             eprintln!(
                                 "aidnav simulator: resumed at t = {:.3} s ({} records not sent again)",
-                                s.t, sum.skipped
+                                s.t,
+                                sum.skipped + 1
                             );
                         }
                         out.imu.skip();

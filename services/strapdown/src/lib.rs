@@ -43,6 +43,9 @@ pub struct Summary {
     pub integrated: u64,
     /// IMU samples refused (bad values, not later than the state).
     pub imu_refused: u64,
+    /// IMU samples at or before the epoch a restarted process started from (the stream's
+    /// history, already covered by the filter's correction): skipped, not refused.
+    pub imu_before_start: u64,
     /// IMU samples refused by their sequence number (repeated, out of order).
     pub imu_out_of_order: u64,
     /// IMU samples missing in the stream.
@@ -78,6 +81,8 @@ struct State {
     kept: VecDeque<Kept>,
     /// Samples received before the first state is known.
     pending: VecDeque<(u64, ImuSample, u64)>,
+    /// The IMU epoch a restart started from: samples up to it are covered.
+    started_after: Option<u64>,
     summary: Summary,
     nav: Pub<m::NavigationState>,
     wake_aiding: Waker,
@@ -154,6 +159,10 @@ impl State {
             }
             return;
         }
+        if self.started_after.is_some_and(|a| seq <= a) {
+            self.summary.imu_before_start += 1;
+            return;
+        }
         if self.integrate(seq, raw, received_ns, 0) {
             self.summary.integrated += 1;
         }
@@ -164,9 +173,11 @@ impl State {
     fn start(&mut self, nav: NavState, after_seq: Option<u64>) {
         self.sd = Some(Strapdown::new(nav));
         self.kept.clear();
+        self.started_after = after_seq;
         let pending = std::mem::take(&mut self.pending);
         for (seq, raw, ns) in pending {
-            if after_seq.is_none_or(|a| seq > a) && raw.t > nav.t {
+            // Covered samples are counted as such (in take_imu); others must be later.
+            if raw.t > nav.t || self.started_after.is_some_and(|a| seq <= a) {
                 self.take_imu(seq, raw, ns);
             }
         }
@@ -239,6 +250,7 @@ pub fn run(args: &Args, stop: Arc<AtomicBool>) -> Result<Summary> {
         correction_applied_ns: 0,
         kept: VecDeque::new(),
         pending: VecDeque::new(),
+        started_after: None,
         summary: Summary::default(),
         nav: ctx.publisher::<m::NavigationState>()?,
         wake_aiding: ctx.waker(m::Wake::Aiding)?,
@@ -255,7 +267,7 @@ pub fn run(args: &Args, stop: Arc<AtomicBool>) -> Result<Summary> {
         while let Some(r) = mission.receive()? {
             let c = r.msg;
             if mission_id.is_some_and(|id| id != c.mission_id) {
-                // A new mission on the same run: start again.
+                // Another simulator (a new mission, or one resuming this one): its END counts.
                 end = None;
             }
             mission_id = Some(c.mission_id);
@@ -319,11 +331,12 @@ fn finish(mut s: Summary, imu: &aidnav_service_common::Sub<m::ImuSample>) -> Sum
     s.imu_out_of_order = imu.stats.out_of_order;
     s.imu_lost = imu.stats.lost;
     eprintln!(
-        "aidnav strapdown: {} samples integrated, {} refused, {} out of order, {} lost; {} corrections ({} refused), {} epochs integrated again, {} deadline misses",
+        "aidnav strapdown: {} samples integrated, {} refused, {} out of order, {} lost, {} from before the start state skipped; {} corrections ({} refused), {} epochs integrated again, {} deadline misses",
         s.integrated,
         s.imu_refused,
         s.imu_out_of_order,
         s.imu_lost,
+        s.imu_before_start,
         s.corrections,
         s.corrections_refused,
         s.reintegrated,
