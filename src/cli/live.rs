@@ -76,11 +76,19 @@ pub fn run(args: &Args) -> Result<ExitCode> {
     }
     std::fs::create_dir_all(&args.output)
         .with_context(|| format!("creating {}", args.output.display()))?;
-    // A new run starts a new archive.
+    // A new run starts a new archive; an earlier one is kept beside it, renamed.
     let archive = args.output.join("archive");
     if archive.exists() {
-        std::fs::remove_dir_all(&archive)
-            .with_context(|| format!("removing the old {}", archive.display()))?;
+        let secs = std::time::SystemTime::now()
+            .duration_since(std::time::UNIX_EPOCH)
+            .map_or(0, |d| d.as_secs());
+        let kept = args.output.join(format!("archive-{secs}"));
+        std::fs::rename(&archive, &kept)
+            .with_context(|| format!("moving the earlier {} aside", archive.display()))?;
+        eprintln!(
+            "aidnav live: the earlier archive is kept as {}",
+            kept.display()
+        );
     }
     let out = args.output.display().to_string();
     let busy: Vec<String> = if args.busy_poll {
