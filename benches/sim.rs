@@ -42,12 +42,7 @@ fn auv_60s_records(bencher: Bencher) {
 #[divan::bench(sample_count = 20)]
 fn auv_60s_to_mcap(bencher: Bencher) {
     let s = scenario();
-    let header = DatasetHeader {
-        imu_rate_hz: s.imu_rate_hz,
-        sensors: s.sensors.iter().map(|x| x.info.clone()).collect(),
-        scenario_toml: None,
-        preprocessing: Vec::new(),
-    };
+    let header = DatasetHeader::for_scenario(&s, None);
     bencher.bench(|| {
         let mut w = DatasetWriter::new(Cursor::new(Vec::with_capacity(4 << 20)), &header).unwrap();
         simulate(&s, |r| w.write(&r), |_| {}).unwrap();

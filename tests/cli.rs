@@ -9,6 +9,20 @@ fn aidnav(args: &[&str]) -> Output {
         .expect("run aidnav")
 }
 
+/// The IMU model given to the KF-GINS and CSV importers in the tests.
+const MODEL_FLAGS: [&str; 10] = [
+    "--arw-deg-per-sqrt-h",
+    "0.8",
+    "--vrw-mps-per-sqrt-h",
+    "0.05",
+    "--gyro-bias-sigma-deg-per-h",
+    "1000",
+    "--accel-bias-sigma-mg",
+    "2",
+    "--bias-corr-time-s",
+    "1000",
+];
+
 /// The NaveGo rover set copied into the repo.
 const ROVER: &str = concat!(env!("CARGO_MANIFEST_DIR"), "/tests/data/navego-canada");
 
@@ -349,17 +363,8 @@ mod estimate {
         let s = aidnav_core::sim::builtin::load("auv-survey")
             .unwrap()
             .unwrap();
-        let header = DatasetHeader {
-            imu_rate_hz: 100.0,
-            sensors: s.sensors.iter().map(|x| x.info.clone()).collect(),
-            scenario_toml: Some(
-                aidnav_core::sim::builtin::scenario("auv-survey")
-                    .unwrap()
-                    .1
-                    .to_owned(),
-            ),
-            preprocessing: Vec::new(),
-        };
+        let text = aidnav_core::sim::builtin::scenario("auv-survey").unwrap().1;
+        let header = DatasetHeader::for_scenario(&s, Some(text));
         let path = dir.path().join("noimu.mcap");
         let mut w = DatasetWriter::new(
             std::io::BufWriter::new(std::fs::File::create(&path).unwrap()),
@@ -747,15 +752,16 @@ mod rover {
         let d = dir.to_str().unwrap();
         let imu = format!("{DATA}/imu_planetary.mat");
         let gnss = format!("{DATA}/gnss_planetary_r.mat");
-        // The fixes are the RTK reference track itself, which is the track of the IMU, not of
-        // the antenna: with the file's lever arm (-0.156, 0.511, 0.004) m the filter and the
-        // smoother both sit a constant 0.43 m cross-track from it (filter 0.58 m, smoother
-        // 0.55 m RMS); with none, 0.21 m and 0.07 m cross-track. So the lever arm is zero.
+        // The fixes are the RTK reference track itself, and the score compares the estimate with
+        // that same track, so the estimate is taken at the point the track describes: lever arm
+        // zero. (With the file's lever arm (-0.156, 0.511, 0.004) m the filter and smoother are
+        // 0.57 m and 0.55 m RMS from the track. If the track is the antenna's, the IMU is 0.54 m
+        // from it, which this score cannot show.)
         // NaveGo's own noise figures are too optimistic for this rover (NIS 3.07 with them, and
         // the gate then locks the fixes out). The velocity random walk is raised to 3 m/s/sqrt(h)
-        // to cover the rover's vibration and unmodelled errors: NIS per dimension 0.53 with
-        // 0.2 m fixes (0.05 m/s/sqrt(h) gives 1.1 m RMS and 0.5 m/s velocity errors the filter's
-        // sigma does not cover).
+        // to cover the rover's vibration and unmodelled errors: NIS per dimension 0.62 with
+        // 0.2 m fixes (0.05 m/s/sqrt(h) leaves velocity errors the filter's sigma does not
+        // cover).
         let mut args = vec![
             "import",
             "navego",
@@ -790,11 +796,12 @@ mod rover {
         );
     }
 
-    /// Continuous 1 Hz fixes from the RTK track. Measured: filter 0.295 m, smoother 0.112 m
+    /// Continuous 1 Hz fixes from the RTK track. Measured: filter 0.293 m, smoother 0.115 m
     /// horizontal RMS (the C++ KF-GINS peer reports 0.30 m). Bar: below 0.5 m. The position
     /// is what is checked; the heading is poorly determined by position-only aiding at 0.4 m/s
-    /// (the filter's heading differs from the direction of travel by about 100 deg median with
-    /// these noise figures, -30 deg with VRW 0.05), which a non-holonomic constraint would fix.
+    /// (the filter's heading differs from the direction of travel by about 115 deg median with
+    /// these noise figures; with VRW 0.05 and 1 m fixes it follows it, but the position RMS is
+    /// 1.3 m), which a non-holonomic constraint would fix.
     #[test]
     fn continuous_fixes() {
         let dir = tempfile::tempdir().unwrap();
@@ -806,7 +813,7 @@ mod rover {
         assert!(s < 0.5 && s < f, "smoother {s} m, filter {f} m");
     }
 
-    /// 30 s outages every 90 s. Measured: outage RMS filter 21.8 m, smoother 1.82 m (the
+    /// 30 s outages every 90 s. Measured: outage RMS filter 24.7 m, smoother 1.82 m (the
     /// C++ peer's outage drift: 30.5 m RMS). The smoother's outage RMS is at most a third of
     /// the filter's (the bar) and below the peer's.
     #[test]
@@ -864,30 +871,26 @@ mod kf_gins {
 
     fn import(dir: &std::path::Path, gnss: &str) -> std::process::Output {
         let d = dir.to_str().unwrap();
-        aidnav(&[
-            "import",
-            "kf-gins",
-            "--imu",
-            &format!("{d}/imu.txt"),
-            "--gnss",
-            &format!("{d}/{gnss}"),
-            "-o",
-            d,
-            "--lever-arm-b-m",
-            "-0.156",
-            "0.511",
-            "0.004",
-            "--arw-deg-per-sqrt-h",
-            "0.8",
-            "--vrw-mps-per-sqrt-h",
-            "0.05",
-            "--gyro-bias-sigma-deg-per-h",
-            "1000",
-            "--accel-bias-sigma-mg",
-            "2",
-            "--bias-corr-time-s",
-            "1000",
-        ])
+        aidnav(
+            &[
+                "import",
+                "kf-gins",
+                "--imu",
+                &format!("{d}/imu.txt"),
+                "--gnss",
+                &format!("{d}/{gnss}"),
+                "-o",
+                d,
+                "--lever-arm-b-m",
+                "-0.156",
+                "0.511",
+                "0.004",
+            ]
+            .iter()
+            .chain(&super::MODEL_FLAGS)
+            .copied()
+            .collect::<Vec<_>>(),
+        )
     }
 
     #[test]
@@ -1049,24 +1052,20 @@ lever_arm_b_m = [-0.156, 0.511, 0.004]
 
     fn import(dir: &std::path::Path, mapping: &str) -> std::process::Output {
         let d = dir.to_str().unwrap();
-        aidnav(&[
-            "import",
-            "csv",
-            "--mapping",
-            &format!("{d}/{mapping}"),
-            "-o",
-            d,
-            "--arw-deg-per-sqrt-h",
-            "0.8",
-            "--vrw-mps-per-sqrt-h",
-            "0.05",
-            "--gyro-bias-sigma-deg-per-h",
-            "1000",
-            "--accel-bias-sigma-mg",
-            "2",
-            "--bias-corr-time-s",
-            "1000",
-        ])
+        aidnav(
+            &[
+                "import",
+                "csv",
+                "--mapping",
+                &format!("{d}/{mapping}"),
+                "-o",
+                d,
+            ]
+            .iter()
+            .chain(&super::MODEL_FLAGS)
+            .copied()
+            .collect::<Vec<_>>(),
+        )
     }
 
     #[test]

@@ -241,9 +241,7 @@ pub fn estimate(input: Input<'_>, s: &Setup, output: &Path, smooth: bool) -> Res
                      csv: &mut BufWriter<File>,
                      smoother: &mut Option<Smoother>|
      -> Result<()> {
-        let mut f = est.filter().clone();
-        f.disable_log();
-        f.flush_covariance()?;
+        let f = est.filter().flushed()?;
         write_row(csv, &f, &columns)?;
         if let Some(sm) = smoother {
             sm.output_flushed(&f)?;
@@ -328,10 +326,9 @@ pub fn estimate(input: Input<'_>, s: &Setup, output: &Path, smooth: bool) -> Res
     if let Some(mut sm) = smoother {
         est.filter_mut().flush_covariance()?;
         sm.record(est.filter_mut().take_log())?;
-        let filter = est.filter().clone();
         let mut lines = ReverseLines::new(Some(output))?;
         let mut line = Vec::new();
-        sm.finish(&filter, |p| {
+        sm.finish(est.filter(), |p| {
             line.clear();
             write_state_row(&mut line, &p.nav, &p.est, &p.p, &columns)?;
             lines.push(&line)?;

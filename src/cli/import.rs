@@ -228,41 +228,26 @@ fn navego(a: &NavegoArgs) -> Result<ExitCode> {
         outage,
     };
     let (sensors, recs) = records(&imu, &gnss, &plan);
-    let arw = a
-        .arw_deg_per_sqrt_h
-        .map_or(imu.arw, |x| x.to_radians() / 60.0);
-    let vrw = a.vrw_mps_per_sqrt_h.map_or(imu.vrw, |x| x / 60.0);
-    let al = align(
-        &recs,
-        &a.align.settings(AlignSettings {
-            gyro_bias_sigma_rad_s: imu.gb_sta.hypot(imu.gb_dyn.0),
-            gyro_arw_rad_per_sqrt_s: arw,
-            accel_bias_sigma_mps2: imu.ab_sta.hypot(imu.ab_dyn.0),
-            accel_vrw_mps_per_sqrt_s: vrw,
-            ..AlignSettings::default()
-        })?,
-    )
-    .with_context(|| format!("aligning {} and {}", a.imu.display(), a.gnss.display()))?;
-    let duration = imu.t[imu.t.len() - 1] - imu.t[0];
-    let rate = (imu.t.len() - 1) as f64 / duration;
-    let d = f64::to_degrees;
     let dph = DEG_PER_H_PER_RAD_S;
     let mg = MG_PER_MPS2;
+    let figures = ImuModelFigures {
+        arw_deg_per_sqrt_h: a.arw_deg_per_sqrt_h.unwrap_or(imu.arw.to_degrees() * 60.0),
+        vrw_mps_per_sqrt_h: a.vrw_mps_per_sqrt_h.unwrap_or(imu.vrw * 60.0),
+        gyro_bias_sigma_deg_per_h: imu.gb_sta * dph,
+        gyro_gm: (imu.gb_dyn.0 * dph, imu.gb_dyn.1),
+        accel_bias_sigma_mg: imu.ab_sta * mg,
+        accel_gm: (imu.ab_dyn.0 * mg, imu.ab_dyn.1),
+    };
+    let al = align(&recs, &a.align.settings(figures.align_base())?)
+        .with_context(|| format!("aligning {} and {}", a.imu.display(), a.gnss.display()))?;
+    let duration = imu.t[imu.t.len() - 1] - imu.t[0];
+    let rate = (imu.t.len() - 1) as f64 / duration;
     let scenario = estimator_toml(
         &format!("{} and {}", a.imu.display(), a.gnss.display()),
         &al,
         duration,
         rate,
-        &ImuModelFigures {
-            arw_deg_per_sqrt_h: a
-                .arw_deg_per_sqrt_h
-                .unwrap_or(imu.arw * 180.0 / std::f64::consts::PI * 60.0),
-            vrw_mps_per_sqrt_h: a.vrw_mps_per_sqrt_h.unwrap_or(imu.vrw * 60.0),
-            gyro_bias_sigma_deg_per_h: imu.gb_sta * dph,
-            gyro_gm: (imu.gb_dyn.0 * dph, imu.gb_dyn.1),
-            accel_bias_sigma_mg: imu.ab_sta * mg,
-            accel_gm: (imu.ab_dyn.0 * mg, imu.ab_dyn.1),
-        },
+        &figures,
         sigma,
         gnss.larm,
         a.fix_rate_hz,
@@ -274,19 +259,12 @@ fn navego(a: &NavegoArgs) -> Result<ExitCode> {
     writeln!(t, "{TRUTH_HEADER}")?;
     for (i, &ti) in reference.t.iter().enumerate() {
         let [lat, lon, h] = reference.llh[i];
-        let p = Position::from_lat_lon(lat, lon, h)?.ecef();
-        let v = reference.vel[i];
-        writeln!(
-            t,
-            "{ti:.6},{:.12},{:.12},{h:.6},{:.6},{:.6},{:.6},NaN,NaN,NaN,{:.4},{:.4},{:.4}",
-            d(lat),
-            d(lon),
-            v[0],
-            v[1],
-            v[2],
-            p.get(0),
-            p.get(1),
-            p.get(2)
+        truth_row(
+            &mut t,
+            ti,
+            [lat.to_degrees(), lon.to_degrees(), h],
+            reference.vel[i],
+            [f64::NAN; 3],
         )?;
     }
     t.flush()?;
@@ -321,6 +299,47 @@ struct ImuModelFigures {
     gyro_gm: (f64, f64),
     accel_bias_sigma_mg: f64,
     accel_gm: (f64, f64),
+}
+
+impl ImuModelFigures {
+    /// What the alignment assumes of this IMU: bias sigmas of the constant and the
+    /// Gauss-Markov parts combined, noise densities per second.
+    fn align_base(&self) -> AlignSettings {
+        AlignSettings {
+            gyro_bias_sigma_rad_s: self.gyro_bias_sigma_deg_per_h.hypot(self.gyro_gm.0)
+                / DEG_PER_H_PER_RAD_S,
+            gyro_arw_rad_per_sqrt_s: self.arw_deg_per_sqrt_h.to_radians() / 60.0,
+            accel_bias_sigma_mps2: self.accel_bias_sigma_mg.hypot(self.accel_gm.0) / MG_PER_MPS2,
+            accel_vrw_mps_per_sqrt_s: self.vrw_mps_per_sqrt_h / 60.0,
+            ..AlignSettings::default()
+        }
+    }
+}
+
+/// One truth.csv row: latitude, longitude [deg], height [m]; NED velocity [m/s]; roll, pitch,
+/// heading [deg] (NaN when unknown); ECEF [m] computed from the position.
+fn truth_row(
+    w: &mut impl Write,
+    t: f64,
+    [lat, lon, h]: [f64; 3],
+    v: [f64; 3],
+    att: [f64; 3],
+) -> Result<()> {
+    let p = Position::from_lat_lon(lat.to_radians(), lon.to_radians(), h)?.ecef();
+    writeln!(
+        w,
+        "{t:.6},{lat:.12},{lon:.12},{h:.6},{:.6},{:.6},{:.6},{:.9},{:.9},{:.9},{:.4},{:.4},{:.4}",
+        v[0],
+        v[1],
+        v[2],
+        att[0],
+        att[1],
+        att[2],
+        p.get(0),
+        p.get(1),
+        p.get(2)
+    )?;
+    Ok(())
 }
 
 /// The estimator scenario for imported data: the alignment as the initial state, the IMU model,
@@ -487,60 +506,32 @@ fn finish_rows(
         bail!("{source}: fewer than two IMU samples");
     }
     let (sensors, recs) = kfgins::records(imu, gnss, lever);
-    let al = align(
-        &recs,
-        &align_flags.settings(AlignSettings {
-            gyro_bias_sigma_rad_s: model.gyro_bias_sigma_deg_per_h.to_radians() / 3600.0,
-            gyro_arw_rad_per_sqrt_s: model.arw_deg_per_sqrt_h.to_radians() / 60.0,
-            accel_bias_sigma_mps2: model.accel_bias_sigma_mg * 9.806_65e-3,
-            accel_vrw_mps_per_sqrt_s: model.vrw_mps_per_sqrt_h / 60.0,
-            ..AlignSettings::default()
-        })?,
-    )
-    .with_context(|| format!("aligning {source}"))?;
+    let figures = ImuModelFigures {
+        arw_deg_per_sqrt_h: model.arw_deg_per_sqrt_h,
+        vrw_mps_per_sqrt_h: model.vrw_mps_per_sqrt_h,
+        gyro_bias_sigma_deg_per_h: 0.0,
+        gyro_gm: (model.gyro_bias_sigma_deg_per_h, model.bias_corr_time_s),
+        accel_bias_sigma_mg: 0.0,
+        accel_gm: (model.accel_bias_sigma_mg, model.bias_corr_time_s),
+    };
+    let al = align(&recs, &align_flags.settings(figures.align_base())?)
+        .with_context(|| format!("aligning {source}"))?;
     let duration = imu[imu.len() - 1][0] - imu[0][0];
     let rate = (imu.len() - 1) as f64 / duration;
     let sigma = gnss.iter().map(|r| r[4].max(r[5])).fold(0.0, f64::max);
-    let scenario = estimator_toml(
-        source,
-        &al,
-        duration,
-        rate,
-        &ImuModelFigures {
-            arw_deg_per_sqrt_h: model.arw_deg_per_sqrt_h,
-            vrw_mps_per_sqrt_h: model.vrw_mps_per_sqrt_h,
-            gyro_bias_sigma_deg_per_h: 0.0,
-            gyro_gm: (model.gyro_bias_sigma_deg_per_h, model.bias_corr_time_s),
-            accel_bias_sigma_mg: 0.0,
-            accel_gm: (model.accel_bias_sigma_mg, model.bias_corr_time_s),
-        },
-        sigma,
-        lever,
-        1.0,
-    );
+    let scenario = estimator_toml(source, &al, duration, rate, &figures, sigma, lever, 1.0);
     let fixes = write_import(output, &scenario, rate, sensors, &recs)?;
     if let Some(rows) = truth {
         let t0 = imu[0][0];
         let mut t = BufWriter::new(File::create(output.join("truth.csv"))?);
         writeln!(t, "{TRUTH_HEADER}")?;
         for r in rows.iter().filter(|r| r[1] >= t0) {
-            let p = Position::from_lat_lon(r[2].to_radians(), r[3].to_radians(), r[4])?.ecef();
-            writeln!(
-                t,
-                "{:.6},{:.12},{:.12},{:.6},{:.6},{:.6},{:.6},{:.9},{:.9},{:.9},{:.4},{:.4},{:.4}",
+            truth_row(
+                &mut t,
                 r[1] - t0,
-                r[2],
-                r[3],
-                r[4],
-                r[5],
-                r[6],
-                r[7],
-                r[8],
-                r[9],
-                r[10],
-                p.get(0),
-                p.get(1),
-                p.get(2)
+                [r[2], r[3], r[4]],
+                [r[5], r[6], r[7]],
+                [r[8], r[9], r[10]],
             )?;
         }
         t.flush()?;

@@ -122,12 +122,7 @@ pub fn write_dataset(
     fs::create_dir_all(dir).with_context(|| format!("creating {}", dir.display()))?;
     let mcap_tmp = dir.join("dataset.mcap.partial");
     let csv_tmp = dir.join("truth.csv.partial");
-    let header = DatasetHeader {
-        imu_rate_hz: s.imu_rate_hz,
-        sensors: s.sensors.iter().map(|x| x.info.clone()).collect(),
-        scenario_toml: Some(loaded.text.clone()),
-        preprocessing: Vec::new(),
-    };
+    let header = DatasetHeader::for_scenario(s, Some(&loaded.text));
     let file =
         File::create(&mcap_tmp).with_context(|| format!("creating {}", mcap_tmp.display()))?;
     let mut writer = DatasetWriter::new(BufWriter::new(file), &header)?;

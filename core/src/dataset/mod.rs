@@ -66,6 +66,16 @@ struct HeaderSensor {
 }
 
 impl DatasetHeader {
+    /// The header of data simulated from `scenario` (whose text, if given, is stored).
+    pub fn for_scenario(scenario: &crate::sim::scenario::Scenario, text: Option<&str>) -> Self {
+        Self {
+            imu_rate_hz: scenario.imu_rate_hz,
+            sensors: scenario.sensors.iter().map(|x| x.info.clone()).collect(),
+            scenario_toml: text.map(str::to_owned),
+            preprocessing: Vec::new(),
+        }
+    }
+
     fn to_toml(&self) -> String {
         let file = HeaderFile {
             version: DATASET_VERSION,

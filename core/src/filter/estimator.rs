@@ -318,8 +318,9 @@ impl Estimator {
     }
 }
 
-/// Linear interpolation of a navigation state between two IMU times (position through ECEF,
-/// attitude along the rotation between them).
+/// Linear interpolation of a navigation state between two IMU times (position along the
+/// rotation between the two `c_el` and the height linearly, velocity linearly, attitude along
+/// the rotation between them).
 pub fn interpolate(a: &NavState, b: &NavState, t: f64) -> NavState {
     if b.t <= a.t || t >= b.t {
         return *b;

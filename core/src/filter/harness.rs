@@ -203,9 +203,7 @@ pub fn run_opts(
             {
                 next += every_s;
                 let f = est.filter();
-                let mut f2 = f.clone();
-                f2.disable_log();
-                f2.flush_covariance()?;
+                let f2 = f.flushed()?;
                 let p = f2.covariance();
                 let error = nav_error(f.nav(), &t.nav_state());
                 let pb = [block(p, POS), block(p, VEL), block(p, ATT)];

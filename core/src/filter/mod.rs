@@ -629,6 +629,15 @@ impl Filter {
         q
     }
 
+    /// A copy whose covariance is propagated to the current time, for reading the sigmas at an
+    /// output epoch without changing the filter (the copy records nothing for the smoother).
+    pub fn flushed(&self) -> Result<Filter, FilterError> {
+        let mut f = self.clone();
+        f.disable_log();
+        f.flush_covariance()?;
+        Ok(f)
+    }
+
     /// Propagate the covariance over the IMU steps accumulated since the last propagation.
     pub fn flush_covariance(&mut self) -> Result<(), FilterError> {
         if self.f_count == 0 {

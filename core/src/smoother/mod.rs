@@ -180,9 +180,8 @@ impl Smoother {
     /// Record an output point: the filter's current state (its covariance is propagated on a
     /// copy for the filter-sigma comparison).
     pub fn output(&mut self, filter: &Filter) -> Result<(), SmootherError> {
-        let mut f = filter.clone();
-        f.disable_log();
-        f.flush_covariance()
+        let f = filter
+            .flushed()
             .map_err(|_| SmootherError::Corrupt("covariance propagation for an output"))?;
         self.output_flushed(&f)
     }

@@ -63,12 +63,7 @@ fn simulated(name: &str, seconds: f64) -> (DatasetHeader, Vec<Record>) {
         |_| {},
     )
     .unwrap();
-    let header = DatasetHeader {
-        imu_rate_hz: s.imu_rate_hz,
-        sensors: s.sensors.iter().map(|x| x.info.clone()).collect(),
-        scenario_toml: Some(text.to_owned()),
-        preprocessing: Vec::new(),
-    };
+    let header = DatasetHeader::for_scenario(&s, Some(text));
     (header, out)
 }
 

@@ -13,12 +13,7 @@ fn data() -> (DatasetHeader, Vec<Record>) {
         .1;
     let sc = parse(text).unwrap();
     let recs = simulate(&sc);
-    let header = DatasetHeader {
-        imu_rate_hz: 100.0,
-        sensors: sc.sensors.iter().map(|s| s.info.clone()).collect(),
-        scenario_toml: Some(text.to_owned()),
-        preprocessing: Vec::new(),
-    };
+    let header = DatasetHeader::for_scenario(&sc, Some(text));
     (header, recs)
 }
 

@@ -325,10 +325,7 @@ pub fn run(args: &Args, stop: Arc<AtomicBool>) -> Result<Summary> {
     let mut rows = 0u64;
     let mut next_out = 0.0;
     let write_out = |est: &Estimator, csv: &mut BufWriter<File>| -> Result<()> {
-        let mut f = est.filter().clone();
-        f.disable_log();
-        f.flush_covariance()?;
-        write_row(csv, &f, &columns)?;
+        write_row(csv, &est.filter().flushed()?, &columns)?;
         Ok(())
     };
     if restart.is_none() && live.est.filter().nav().t >= next_out - 1e-9 {

@@ -73,17 +73,6 @@ pub struct Summary {
     pub smoothed_rows: u64,
 }
 
-/// The dataset header of a run of `loaded`.
-pub fn dataset_header(loaded: &offline::Loaded) -> DatasetHeader {
-    let s = &loaded.scenario;
-    DatasetHeader {
-        imu_rate_hz: s.imu_rate_hz,
-        sensors: s.sensors.iter().map(|x| x.info.clone()).collect(),
-        scenario_toml: Some(loaded.text.clone()),
-        preprocessing: Vec::new(),
-    }
-}
-
 /// The archive's segment files, in order.
 pub fn segments(archive: &Path) -> Result<Vec<PathBuf>> {
     let mut v = Vec::new();
@@ -191,8 +180,11 @@ pub fn run(args: &Args, stop: Arc<AtomicBool>) -> Result<Summary> {
     let segment = segments(&dir)?.len();
     let path = dir.join(format!("segment-{segment:03}.mcap"));
     let file = File::create(&path).with_context(|| format!("creating {}", path.display()))?;
-    let writer =
-        DatasetWriter::with_chunk_size(BufWriter::new(file), &dataset_header(&loaded), 16 * 1024)?;
+    let writer = DatasetWriter::with_chunk_size(
+        BufWriter::new(file),
+        &DatasetHeader::for_scenario(&loaded.scenario, Some(&loaded.text)),
+        16 * 1024,
+    )?;
     let gaps_path = dir.join("gaps.csv");
     let new = !gaps_path.exists();
     let mut gaps = BufWriter::new(
@@ -288,10 +280,7 @@ pub fn run(args: &Args, stop: Arc<AtomicBool>) -> Result<Summary> {
 }
 
 /// The records of all segments in order, each sample once; IMU gaps counted.
-fn read_archive(
-    dir: &Path,
-    summary: &mut Summary,
-) -> Result<(DatasetHeader, Vec<Result<Record, DatasetError>>)> {
+fn read_archive(dir: &Path, summary: &mut Summary) -> Result<(DatasetHeader, Vec<Record>)> {
     let mut out = Vec::new();
     let mut header = None;
     let mut last: HashMap<(u8, u16), u32> = HashMap::new();
@@ -364,7 +353,7 @@ fn read_archive(
             .then(ka.1.cmp(&kb.1))
             .then(ka.2.cmp(&kb.2))
     });
-    Ok((header, out.into_iter().map(Ok).collect()))
+    Ok((header, out))
 }
 
 /// Filter and smoother over the archive into `output`, plus `truth.csv`.
@@ -382,7 +371,7 @@ pub fn post_mission(
     writeln!(csv, "{TRUTH_HEADER}")?;
     let dt = 1.0 / loaded.scenario.truth_csv_rate_hz;
     let mut next = 0.0;
-    for r in records.iter().flatten() {
+    for r in &records {
         if let Record::Truth(t) = r
             && t.t >= next - 1e-9
         {
@@ -394,7 +383,7 @@ pub fn post_mission(
     drop(csv);
     fs::rename(&tmp, output.join("truth.csv"))?;
     let mut it = records.into_iter();
-    let mut next_rec = || it.next();
+    let mut next_rec = || it.next().map(Ok);
     let mut progress = |_: &str, _: f64| {};
     let out = offline::estimate(
         offline::Input {
