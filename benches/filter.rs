@@ -2,9 +2,9 @@
 //! Gauss-Markov biases and scale factors). Run: `cargo bench --bench filter`.
 
 use aidnav_core::dataset::records::{MeasValue, Record};
-use aidnav_core::filter::estimator::Estimator;
+use aidnav_core::filter::estimator::{Estimator, EstimatorOptions};
 use aidnav_core::filter::models::prepare;
-use aidnav_core::filter::{Filter, FilterConfig, InitialSigmas};
+use aidnav_core::filter::{Filter, FilterConfig, Gate, InitialSigmas};
 use aidnav_core::sim::builtin;
 use aidnav_core::sim::run::simulate;
 use aidnav_core::sim::trajectory::TrajectorySimulator;
@@ -57,7 +57,7 @@ fn filter_epoch_27_states(bencher: Bencher) {
         .truth()
         .nav_state();
     let f0 = Filter::new(start, cfg);
-    assert_eq!(f0.layout().n, 27);
+    assert_eq!(f0.layout().n(), 27);
     let dvl = MeasValue::Dvl {
         v_b: Vector3::new(1.0, 0.0, 0.0),
         sigma_mps: 0.01,
@@ -68,8 +68,8 @@ fn filter_epoch_27_states(bencher: Bencher) {
             for inc in &incs {
                 f.propagate(inc).unwrap();
             }
-            let p = prepare(&f, 1, &dvl).unwrap();
-            f.update(&p.z, &p.r, &p.wrap, &*p.model, true).unwrap();
+            let model = prepare(&f, 1, &dvl).unwrap();
+            f.update(model.as_ref(), Gate::On(16.27)).unwrap();
             black_box(f)
         });
 }
@@ -88,8 +88,10 @@ fn auv_mission_1380s(bencher: Bencher) {
         let mut est = Estimator::new(Filter::new(start, cfg.clone()), true);
         for r in &records {
             est.feed(r).unwrap();
+            est.take_final().for_each(drop);
         }
-        black_box(est.imu_samples)
+        est.finish().unwrap();
+        black_box(est.imu.samples)
     });
 }
 
@@ -107,19 +109,25 @@ fn auv_mission_1380s_filter_and_smoother(bencher: Bencher) {
     bencher.bench_local(|| {
         let mut f = Filter::new(start, cfg.clone());
         f.enable_log();
-        let mut sm = Smoother::new(f.layout().n, 0.0, f.covariance(), None).unwrap();
-        let mut est = Estimator::new(f, true);
-        let mut next = 0.0;
+        let mut sm = Smoother::new(f.layout().n(), 0.0, f.covariance(), None).unwrap();
+        let mut est = Estimator::with_options(
+            f,
+            EstimatorOptions {
+                gate: true,
+                output_rate_hz: 10.0,
+                smoother_outputs: true,
+            },
+        );
         for r in &records {
             est.feed(r).unwrap();
-            sm.record(est.filter_mut().take_log()).unwrap();
-            if matches!(r, Record::Imu(_)) && est.filter().nav().t >= next - 1e-9 {
-                sm.output(est.filter()).unwrap();
-                next += 0.1;
+            for item in est.take_final() {
+                sm.push(item).unwrap();
             }
         }
-        est.filter_mut().flush_covariance().unwrap();
-        sm.record(est.filter_mut().take_log()).unwrap();
+        est.finish().unwrap();
+        for item in est.take_final() {
+            sm.push(item).unwrap();
+        }
         let filter = est.filter().clone();
         let mut n = 0u64;
         sm.finish(&filter, |_| {

@@ -231,6 +231,32 @@ impl<A: Frame, X: Frame> Rot<A, X> {
             _f: PhantomData,
         }
     }
+    /// `c_ax exp([phi x])`: frame X turned by the small rotation `phi` about its own axes
+    /// (the result is a rotation whenever `self` is one; `phi` in X components) [rad].
+    #[inline]
+    pub fn turned_second(&self, phi_x: &Vec3<X>) -> Self {
+        Self {
+            m: self.m * crate::rotation::exp_so3(phi_x.vector()),
+            _f: PhantomData,
+        }
+    }
+    /// `exp([phi x]) c_ax`: frame A turned by the rotation `phi` about its own axes, seen from
+    /// A (`phi` in A components) [rad].
+    #[inline]
+    pub fn turned_first(&self, phi_a: &Vec3<A>) -> Self {
+        Self {
+            m: crate::rotation::exp_so3(phi_a.vector()) * self.m,
+            _f: PhantomData,
+        }
+    }
+    /// Tag a matrix read from outside (a file, a message) as `c_ax` after checking that it is
+    /// finite, orthonormal to `tol` and of determinant +1.
+    pub fn try_from_matrix(m: Matrix3<f64>, tol: f64) -> Option<Self> {
+        (m.iter().all(|x| x.is_finite())
+            && crate::rotation::orthonormality_error(&m) <= tol
+            && m.determinant() > 0.0)
+            .then_some(Self { m, _f: PhantomData })
+    }
     /// Rotation angle between this and another `c_ax` [rad]: the norm of
     /// `log(c_ax_other^T * c_ax)`.
     pub fn angle_to(&self, other: &Self) -> f64 {

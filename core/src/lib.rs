@@ -22,6 +22,7 @@ pub mod export;
 pub mod filter;
 pub mod frames;
 pub mod import;
+pub mod montecarlo;
 pub mod nvector;
 pub mod offline;
 pub mod preproc;

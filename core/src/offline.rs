@@ -10,10 +10,11 @@ use anyhow::{Context, Result, bail};
 
 use crate::dataset::DatasetError;
 use crate::dataset::records::Record;
-use crate::filter::estimator::{Estimator, Event};
-use crate::filter::output::{header, state_columns, write_row, write_state_row};
+use crate::filter::estimator::{Estimator, EstimatorOptions, Event, Final};
+use crate::filter::output::{header, state_columns, write_state_row};
 use crate::filter::settings::EstimatorSettings;
-use crate::filter::{Filter, FilterConfig, draw_initial_error, perturb};
+use crate::filter::{Filter, FilterConfig, with_error};
+use crate::montecarlo::harness::draw_initial_error;
 use crate::sim::builtin;
 use crate::sim::scenario::{Scenario, Source};
 use crate::sim::trajectory::TrajectorySimulator;
@@ -141,8 +142,8 @@ pub fn initial_state(s: &Setup) -> crate::strapdown::NavState {
     if !s.settings.perturb_initial {
         return truth0;
     }
-    let [dp, dv, psi] = draw_initial_error(s.scenario.seed, &s.settings.filter.initial);
-    perturb(&truth0, &-dp, &-dv, &-psi)
+    let err = draw_initial_error(s.scenario.seed, &s.settings.filter.initial);
+    with_error(&truth0, &err)
 }
 
 /// Where an offline estimation reads its records from and reports its progress to.
@@ -205,7 +206,7 @@ pub fn estimate(input: Input<'_>, s: &Setup, output: &Path, smooth: bool) -> Res
     let mut smoother = if smooth {
         filter.enable_log();
         Some(Smoother::new(
-            filter.layout().n,
+            filter.layout().n(),
             filter.nav().t,
             filter.covariance(),
             Some(output),
@@ -213,10 +214,19 @@ pub fn estimate(input: Input<'_>, s: &Setup, output: &Path, smooth: bool) -> Res
     } else {
         None
     };
-    let mut est = Estimator::new(filter, s.settings.filter.gate_probability.is_some());
-    let columns = state_columns(est.filter());
+    let columns = state_columns(&filter);
+    let layout = filter.layout().clone();
+    let mut est = Estimator::with_options(
+        filter,
+        EstimatorOptions {
+            gate: s.settings.filter.gate_probability.is_some(),
+            output_rate_hz: s.settings.output_rate_hz,
+            smoother_outputs: smooth,
+        },
+    );
     writeln!(csv, "{}", header(&columns))?;
-    // innovations.csv: every measurement's NIS against its gate, and the refused ones.
+    // innovations.csv: every measurement's NIS against its gate, and the refused ones (the
+    // final stream: late measurements appear where they belong, once).
     let innov_tmp = output.join("innovations.csv.partial");
     let mut innov = BufWriter::new(
         File::create(&innov_tmp).with_context(|| format!("creating {}", innov_tmp.display()))?,
@@ -233,26 +243,47 @@ pub fn estimate(input: Input<'_>, s: &Setup, output: &Path, smooth: bool) -> Res
     let gate_of =
         |dim: usize| gate_p.map_or(f64::NAN, |p| crate::stats::chi2_quantile(p, dim.max(1)));
     let duration = s.scenario.trajectory.duration;
-    let out_dt = 1.0 / s.settings.output_rate_hz;
-    let mut next_out = 0.0;
     let mut truncated = None;
     let mut rows = 0u64;
-    let write_out = |est: &Estimator,
-                     csv: &mut BufWriter<File>,
-                     smoother: &mut Option<Smoother>|
+    let mut handle = |est: &mut Estimator,
+                      events: Vec<Event>,
+                      smoother: &mut Option<Smoother>,
+                      rows: &mut u64|
      -> Result<()> {
-        let f = est.filter().flushed()?;
-        write_row(csv, &f, &columns)?;
-        if let Some(sm) = smoother {
-            sm.output_flushed(&f)?;
+        for e in events {
+            if let Event::Row(snap) = e {
+                write_state_row(
+                    &mut csv, &layout, &snap.nav, &snap.est, &snap.p, snap.flags, &columns,
+                )?;
+                *rows += 1;
+                progress("filtering", snap.nav.t / duration);
+            }
+        }
+        for item in est.take_final() {
+            match &item {
+                Final::Update { sensor, t, outcome } => writeln!(
+                    innov,
+                    "{t:.6},{},{:.6},{},{:.6},{},",
+                    names[*sensor as usize],
+                    outcome.nis,
+                    outcome.dim,
+                    gate_of(outcome.dim),
+                    u8::from(outcome.rejected)
+                )?,
+                Final::Refused { sensor, t, reason } => writeln!(
+                    innov,
+                    "{t:.6},{},nan,0,nan,0,{}",
+                    names[*sensor as usize],
+                    reason.name()
+                )?,
+                _ => {}
+            }
+            if let Some(sm) = smoother {
+                sm.push(item)?;
+            }
         }
         Ok(())
     };
-    if est.filter().nav().t >= next_out - 1e-9 {
-        write_out(&est, &mut csv, &mut smoother)?;
-        rows += 1;
-        next_out += out_dt;
-    }
     loop {
         let rec = match next() {
             None => break,
@@ -277,44 +308,20 @@ pub fn estimate(input: Input<'_>, s: &Setup, output: &Path, smooth: bool) -> Res
         let events = est
             .feed(&rec)
             .with_context(|| format!("estimating at t = {} s", rec.t()))?;
-        for e in events {
-            match e {
-                Event::Update { sensor, t, outcome } => writeln!(
-                    innov,
-                    "{t:.6},{},{:.6},{},{:.6},{},",
-                    names[sensor as usize],
-                    outcome.nis,
-                    outcome.dim,
-                    gate_of(outcome.dim),
-                    u8::from(outcome.rejected)
-                )?,
-                Event::Refused { sensor, t, reason } => writeln!(
-                    innov,
-                    "{t:.6},{},nan,0,nan,0,{}",
-                    names[sensor as usize],
-                    reason.name()
-                )?,
-            }
-        }
-        if let Some(sm) = &mut smoother {
-            sm.record(est.filter_mut().take_log())?;
-        }
-        if matches!(rec, Record::Imu(_)) && est.filter().nav().t >= next_out - 1e-9 {
-            write_out(&est, &mut csv, &mut smoother)?;
-            rows += 1;
-            next_out += out_dt;
-            progress("filtering", est.filter().nav().t / duration);
-        }
+        handle(&mut est, events, &mut smoother, &mut rows)?;
     }
+    let events = est.finish().context("estimating at the end")?;
+    handle(&mut est, events, &mut smoother, &mut rows)?;
+    drop(handle);
     if let Some(t) = &truncated {
         eprintln!("aidnav: warning: {name}: {t}; estimated up to the cut");
     }
-    if est.imu_samples == 0 {
+    if est.imu.samples == 0 {
         drop(csv);
         drop(innov);
         let _ = fs::remove_file(&csv_tmp);
         let _ = fs::remove_file(&innov_tmp);
-        bail!("{name} has no IMU data");
+        bail!("{name} has no IMU data after the estimator's start");
     }
     csv.flush()?;
     drop(csv);
@@ -323,14 +330,12 @@ pub fn estimate(input: Input<'_>, s: &Setup, output: &Path, smooth: bool) -> Res
     drop(innov);
     fs::rename(&innov_tmp, output.join("innovations.csv"))?;
     let mut smoothed_rows = 0u64;
-    if let Some(mut sm) = smoother {
-        est.filter_mut().flush_covariance()?;
-        sm.record(est.filter_mut().take_log())?;
+    if let Some(sm) = smoother {
         let mut lines = ReverseLines::new(Some(output))?;
         let mut line = Vec::new();
         sm.finish(est.filter(), |p| {
             line.clear();
-            write_state_row(&mut line, &p.nav, &p.est, &p.p, &columns)?;
+            write_state_row(&mut line, &layout, &p.nav, &p.est, &p.p, p.flags, &columns)?;
             lines.push(&line)?;
             smoothed_rows += 1;
             progress("smoothing", smoothed_rows as f64 / rows.max(1) as f64);
@@ -370,10 +375,15 @@ pub fn summary_text(
     let f = est.filter();
     o.push_str(&format!("dataset            {dataset}\n"));
     o.push_str(&format!("settings           {}\n", s.config_file));
-    o.push_str(&format!("states             {}\n", f.layout().n));
+    o.push_str(&format!("states             {}\n", f.layout().n()));
+    let imu = est.imu;
     o.push_str(&format!(
-        "imu samples        {} ({} refused)\n",
-        est.imu_samples, est.imu_refused
+        "imu samples        {} ({} refused as bad values, {} out of order, {} before the start)\n",
+        imu.samples, imu.refused_bad, imu.refused_order, imu.before_start
+    ));
+    o.push_str(&format!(
+        "imu gaps           {} bridged ({} sample intervals, {:.3} s; {} longer than 1 s, degraded)\n",
+        imu.gaps, imu.bridged_steps, imu.bridged_s, imu.degraded_gaps
     ));
     o.push_str(&format!("end time           {:.3} s\n", f.nav().t));
     o.push_str(&format!("rows               {rows}\n"));
@@ -395,12 +405,15 @@ pub fn summary_text(
             .iter()
             .map(|(r, n)| format!("{}: {n}", r.name()))
             .collect();
-        if !st.gate_resets.is_empty() {
+        if !st.recoveries.is_empty() {
             reasons.push(format!(
-                "gate reset after {} rejections: {}",
-                crate::filter::estimator::GATE_RESET_AFTER,
-                st.gate_resets.len()
+                "gate recoveries (covariance inflated after {} rejections): {}",
+                f.config().gate_recover_after,
+                st.recoveries.len()
             ));
+        }
+        if st.late > 0 {
+            reasons.push(format!("late, replayed: {}", st.late));
         }
         o.push_str(&format!(
             "{:<18} {:<8} {:>5} {:>8} {:>8.3}  {}\n",

@@ -189,6 +189,24 @@ impl Strapdown {
         self.steps
     }
 
+    /// Integrate one IMU increment whose interval ends at `t_end` (the sample's stamp): the
+    /// state's time is set to `t_end` rather than accumulated, so that time always comes from
+    /// the stamps. On error the state is left unchanged.
+    pub fn step_to(&mut self, inc: &ImuIncrement, t_end: f64) -> Result<&NavState, StrapdownError> {
+        if !t_end.is_finite() {
+            return Err(StrapdownError::NotFinite);
+        }
+        let t0 = self.state.t;
+        self.step(inc)?;
+        debug_assert!(
+            (t0 + inc.dt - t_end).abs() <= 1e-6 * inc.dt.max(1e-3),
+            "interval {} s does not end at {t_end} s (starts {t0} s)",
+            inc.dt
+        );
+        self.state.t = t_end;
+        Ok(&self.state)
+    }
+
     /// Integrate one IMU increment. On error the state is left unchanged.
     pub fn step(&mut self, inc: &ImuIncrement) -> Result<&NavState, StrapdownError> {
         validate(inc)?;

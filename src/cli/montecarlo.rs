@@ -9,8 +9,8 @@ use anyhow::{Context, Result, bail};
 use indicatif::{ProgressBar, ProgressStyle};
 
 use aidnav_core::filter::FilterConfig;
-use aidnav_core::filter::montecarlo::{McOptions, monte_carlo};
 use aidnav_core::filter::settings::EstimatorSettings;
+use aidnav_core::montecarlo::{McOptions, monte_carlo};
 use aidnav_core::sim::scenario::Source;
 
 #[derive(Debug, clap::Args)]
@@ -121,13 +121,13 @@ pub fn run(args: &Args) -> Result<ExitCode> {
     }
     if !mc.smoother_groups.is_empty() {
         println!(
-            "smoothed sigma <= filter sigma at every epoch: {}; at the last epoch they differ by {:.1e} (relative)",
-            if mc.smoother_not_above_filter {
-                "yes"
+            "largest relative excess of a smoothed variance over the filter's a posteriori one: {:.1e} ({})",
+            mc.smoothed_excess,
+            if mc.smoothed_excess <= 1e-9 {
+                "smoothed sigma <= filter sigma everywhere"
             } else {
-                "NO"
-            },
-            mc.last_epoch_difference
+                "SMOOTHED ABOVE FILTER"
+            }
         );
     }
     println!("NIS per sensor (mean NIS / dimension, 1 when consistent):");

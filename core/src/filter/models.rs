@@ -1,14 +1,23 @@
-//! Measurement models: the predicted measurement at a navigation state and its Jacobian with
-//! respect to the error state (`dp`, `dv`, `psi` in L, then IMU and sensor states).
+//! Measurement models: for each sensor kind, the innovation `z - h(x)` and the Jacobian
+//! `H = dh/d(dx)` with respect to the error state ([`super::error_state`]), both at an explicit
+//! linearisation point ([`LinPoint`]). The filter borrows a model for one update and may
+//! relinearise it at its iterates (IEKF).
 //!
-//! Lever arms: a sensor at `l_b` is at `r + c_lb l_b`; with the attitude error
-//! `c_lb_true = (I + [psi x]) c_lb` its position error is `dp - [(c_lb l_b) x] psi`.
+//! Lever arms: a sensor at `l_b` (configured plus the estimated lever-arm error) is at
+//! `r + C_eb l_b`; with `C_lb_true = (I + [psi x]) C_lb` its position error is
+//! `dp - [(C_lb l_b) x] psi + C_lb dl_b`.
+//!
+//! Mounting misalignment (DVL): the sensor's axes S are B turned by the small rotation `mu`,
+//! so a vector in B reads `(I - [mu x]) v_b` in S, and `d/d mu ((I - [mu x]) v) = [v x]`.
 
-use nalgebra::{DMatrix, DVector, Matrix3, Vector3};
+use std::borrow::Cow;
 
-use super::{ATT, Filter, POS, VEL, sensor_ecef};
+use nalgebra::{DMatrix, DVector, Matrix3, RowVector3, Vector3};
+
+use super::engine::Filter;
+use super::layout::{BiasStates, Jacobian, SensorStates, StateLayout};
 use crate::dataset::records::{MeasValue, SensorKind};
-use crate::frames::{E, Vec3};
+use crate::frames::{B, E, Vec3};
 use crate::nvector::Position;
 use crate::rotation::{Euler, exp_so3, skew};
 use crate::strapdown::NavState;
@@ -22,10 +31,16 @@ pub enum Refusal {
     BadSigma,
     /// The value is physically absurd (e.g. a DVL speed of 1 km/s, a non-unit n-vector).
     Absurd,
-    /// Not later than the previous measurement of the same sensor.
-    NotMonotonic,
-    /// Before the first IMU sample.
-    BeforeImu,
+    /// The same sensor at the same time again.
+    Duplicate,
+    /// Before the estimator's start.
+    BeforeStart,
+    /// Older than the replay window behind the newest IMU time.
+    TooLate,
+    /// Stamped later than the newest IMU time plus the lead tolerance.
+    Future,
+    /// Too many measurements already wait for the IMU.
+    PendingFull,
     /// A range sensor without a known transponder position.
     UnknownTransponder,
     /// The sensor index is not in the dataset's sensor list.
@@ -43,8 +58,11 @@ impl Refusal {
             Refusal::NotFinite => "not finite",
             Refusal::BadSigma => "sigma <= 0",
             Refusal::Absurd => "absurd value",
-            Refusal::NotMonotonic => "non-monotonic or duplicate time",
-            Refusal::BeforeImu => "before the first IMU sample",
+            Refusal::Duplicate => "duplicate time",
+            Refusal::BeforeStart => "before the start",
+            Refusal::TooLate => "older than the replay window",
+            Refusal::Future => "stamped in the future",
+            Refusal::PendingFull => "too many waiting for the IMU",
             Refusal::UnknownTransponder => "unknown transponder",
             Refusal::UnknownSensor => "unknown sensor",
             Refusal::HeadingAtPole => "heading at a pole",
@@ -53,43 +71,338 @@ impl Refusal {
     }
 }
 
-/// Model function type: predicted measurement and Jacobian at `(nav, est)`.
-pub type ModelFn = Box<super::MeasurementFn<'static>>;
-
-/// A measurement ready for the update.
-pub struct Prepared {
-    /// Measured values.
-    pub z: DVector<f64>,
-    /// Noise covariance.
-    pub r: DMatrix<f64>,
-    /// Indices of angle components.
-    pub wrap: Vec<usize>,
-    /// The model.
-    pub model: ModelFn,
+/// Where a model is linearised: a navigation state, the IMU and sensor error estimates, the
+/// compensated angular rate, and the layout that locates the estimates.
+#[derive(Clone, Debug)]
+pub struct LinPoint<'a> {
+    /// Navigation state.
+    pub nav: NavState,
+    /// IMU and sensor error estimates (navigation entries zero).
+    pub est: Cow<'a, DVector<f64>>,
+    /// Compensated angular rate of B relative to I, in B [rad/s].
+    pub omega_ib_b: Vector3<f64>,
+    /// The layout of the error state.
+    pub layout: &'a StateLayout,
 }
 
-impl std::fmt::Debug for Prepared {
-    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
-        f.debug_struct("Prepared").field("z", &self.z).finish()
+/// A model linearised at a point.
+#[derive(Clone, Debug, PartialEq)]
+pub struct Linearized {
+    /// `z - h(x)`, angles wrapped to (-pi, pi].
+    pub innovation: DVector<f64>,
+    /// `dh / d(dx)`.
+    pub h: DMatrix<f64>,
+}
+
+/// A measurement with its model: the predicted measurement and Jacobian at a linearisation
+/// point, and the noise covariance.
+pub trait MeasurementModel: std::fmt::Debug {
+    /// Number of components.
+    fn dim(&self) -> usize;
+    /// Noise covariance `R`.
+    fn noise(&self) -> DMatrix<f64>;
+    /// Innovation and Jacobian at `at`.
+    fn linearize(&self, at: &LinPoint<'_>) -> Linearized;
+}
+
+fn bias_scalar(states: &SensorStates, est: &DVector<f64>) -> f64 {
+    match states.bias {
+        Some(BiasStates::Scalar(b)) => b.get(est),
+        _ => 0.0,
     }
 }
 
-fn put3(h: &mut DMatrix<f64>, row: usize, col: usize, m: &Matrix3<f64>, rows: usize) {
-    for i in 0..rows {
+fn lever_of(lever_b: &Vector3<f64>, states: &SensorStates, est: &DVector<f64>) -> Vector3<f64> {
+    lever_b + states.lever.map_or_else(Vector3::zeros, |b| b.get(est))
+}
+
+/// The sensor's ECEF position for a lever arm [m].
+pub fn sensor_ecef(nav: &NavState, lever_b: &Vector3<f64>) -> Vec3<E> {
+    nav.position().ecef() + nav.c_eb() * Vec3::<B>::from_vector(*lever_b)
+}
+
+/// A position fix (GNSS, USBL): horizontal, optionally with height.
+#[derive(Clone, Debug)]
+pub struct PositionFix {
+    /// The fix, ECEF [m].
+    pub fix_e: Vec3<E>,
+    /// The fix's height [m].
+    pub fix_h: f64,
+    /// Configured lever arm [m].
+    pub lever_b: Vector3<f64>,
+    /// The sensor's error states.
+    pub states: SensorStates,
+    /// Horizontal sigma per axis [m].
+    pub sigma_horizontal_m: f64,
+    /// Height sigma [m], when the height is measured.
+    pub sigma_height_m: Option<f64>,
+}
+
+impl MeasurementModel for PositionFix {
+    fn dim(&self) -> usize {
+        if self.sigma_height_m.is_some() { 3 } else { 2 }
+    }
+    fn noise(&self) -> DMatrix<f64> {
+        let s = self.sigma_horizontal_m.powi(2);
+        let mut r = DMatrix::from_diagonal_element(self.dim(), self.dim(), s);
+        if let Some(v) = self.sigma_height_m {
+            r[(2, 2)] = v * v;
+        }
+        r
+    }
+    fn linearize(&self, at: &LinPoint<'_>) -> Linearized {
+        let dim = self.dim();
+        let nav = &at.nav;
+        let lever = lever_of(&self.lever_b, &self.states, &at.est);
+        let cl = nav.c_lb.matrix() * lever;
+        let d_l = (nav.c_el.transpose() * (self.fix_e - sensor_ecef(nav, &lever))).into_vector();
+        // Vertical: the height difference (down positive), as the error state's dp_z.
+        let h_sensor = nav.h - cl.z;
+        let nu = [d_l.x, d_l.y, -(self.fix_h - h_sensor)];
+        let mut h = Jacobian::zeros(dim, at.layout);
+        h.set3(0, at.layout.pos, &Matrix3::identity(), dim);
+        h.set3(0, at.layout.att, &(-skew(&cl)), dim);
+        if let Some(b) = self.states.lever {
+            h.set3(0, b, nav.c_lb.matrix(), dim);
+        }
+        Linearized {
+            innovation: DVector::from_column_slice(&nu[..dim]),
+            h: h.into_matrix(),
+        }
+    }
+}
+
+/// Depth below (sign +1) or height above (sign -1) the ellipsoid of the sensor, with bias.
+#[derive(Clone, Debug)]
+pub struct Vertical {
+    /// Measured depth or height [m].
+    pub z: f64,
+    /// +1 for depth, -1 for height.
+    pub sign: f64,
+    /// Sigma [m].
+    pub sigma_m: f64,
+    /// Configured lever arm [m].
+    pub lever_b: Vector3<f64>,
+    /// The sensor's error states.
+    pub states: SensorStates,
+}
+
+impl MeasurementModel for Vertical {
+    fn dim(&self) -> usize {
+        1
+    }
+    fn noise(&self) -> DMatrix<f64> {
+        DMatrix::from_element(1, 1, self.sigma_m.powi(2))
+    }
+    fn linearize(&self, at: &LinPoint<'_>) -> Linearized {
+        let nav = &at.nav;
+        let cl = nav.c_lb.matrix() * self.lever_b;
+        let h_sensor = nav.h - cl.z;
+        let pred = -self.sign * h_sensor + bias_scalar(&self.states, &at.est);
+        let mut h = Jacobian::zeros(1, at.layout);
+        // dp_z is down: the true height is h - dp_z.
+        h.set_row3(0, at.layout.pos, &RowVector3::new(0.0, 0.0, self.sign));
+        let row = -skew(&cl).row(2) * self.sign;
+        h.set_row3(0, at.layout.att, &row);
+        if let Some(BiasStates::Scalar(b)) = self.states.bias {
+            h.set1(0, b, 1.0);
+        }
+        Linearized {
+            innovation: DVector::from_element(1, self.z - pred),
+            h: h.into_matrix(),
+        }
+    }
+}
+
+/// Doppler velocity log: velocity over ground of the sensor in its axes, with scale factor,
+/// bias, mounting misalignment and lever arm.
+#[derive(Clone, Debug)]
+pub struct Dvl {
+    /// Measured velocity [m/s].
+    pub v: Vector3<f64>,
+    /// Sigma per axis [m/s].
+    pub sigma_mps: f64,
+    /// Configured lever arm [m].
+    pub lever_b: Vector3<f64>,
+    /// The sensor's error states.
+    pub states: SensorStates,
+}
+
+impl MeasurementModel for Dvl {
+    fn dim(&self) -> usize {
+        3
+    }
+    fn noise(&self) -> DMatrix<f64> {
+        DMatrix::identity(3, 3) * self.sigma_mps.powi(2)
+    }
+    fn linearize(&self, at: &LinPoint<'_>) -> Linearized {
+        let nav = &at.nav;
+        let est = &at.est;
+        let st = &self.states;
+        let c_bl = nav.c_lb.matrix().transpose();
+        let v = nav.v_eb_l.into_vector();
+        let omega_ie_b = c_bl * crate::earth::earth_rate_l(&nav.c_el).into_vector();
+        let omega_eb_b = at.omega_ib_b - omega_ie_b;
+        let lever = lever_of(&self.lever_b, st, est);
+        let v_body = c_bl * v + omega_eb_b.cross(&lever);
+        let mu = st.mounting.map_or_else(Vector3::zeros, |b| b.get(est));
+        let m = Matrix3::identity() - skew(&mu);
+        let v_sensor = m * v_body;
+        let k = st.scale.map_or(0.0, |s| s.get(est));
+        let b = match st.bias {
+            Some(BiasStates::Vector(b)) => b.get(est),
+            _ => Vector3::zeros(),
+        };
+        let pred = v_sensor * (1.0 + k) + b;
+        let mut h = Jacobian::zeros(3, at.layout);
+        h.set3(0, at.layout.vel, &(m * c_bl * (1.0 + k)), 3);
+        h.set3(0, at.layout.att, &(m * c_bl * skew(&v) * (1.0 + k)), 3);
+        if let Some(s) = st.scale {
+            h.set_col(0, s, v_sensor.as_slice());
+        }
+        if let Some(BiasStates::Vector(bb)) = st.bias {
+            h.set3(0, bb, &Matrix3::identity(), 3);
+        }
+        if let Some(mb) = st.mounting {
+            h.set3(0, mb, &(skew(&v_body) * (1.0 + k)), 3);
+        }
+        if let Some(lb) = st.lever {
+            h.set3(0, lb, &(m * skew(&omega_eb_b) * (1.0 + k)), 3);
+        }
+        Linearized {
+            innovation: DVector::from_column_slice((self.v - pred).as_slice()),
+            h: h.into_matrix(),
+        }
+    }
+}
+
+/// Heading of B relative to north, with bias.
+#[derive(Clone, Debug)]
+pub struct Heading {
+    /// Measured heading [rad].
+    pub heading_rad: f64,
+    /// Sigma [rad].
+    pub sigma_rad: f64,
+    /// The sensor's error states.
+    pub states: SensorStates,
+}
+
+impl MeasurementModel for Heading {
+    fn dim(&self) -> usize {
+        1
+    }
+    fn noise(&self) -> DMatrix<f64> {
+        DMatrix::from_element(1, 1, self.sigma_rad.powi(2))
+    }
+    fn linearize(&self, at: &LinPoint<'_>) -> Linearized {
+        let nav = &at.nav;
+        let c_nl = *nav.c_nl().matrix();
+        let yaw =
+            |psi: &Vector3<f64>| Euler::from_dcm(&(c_nl * exp_so3(psi) * nav.c_lb.matrix())).yaw;
+        let pred = yaw(&Vector3::zeros()) + bias_scalar(&self.states, &at.est);
+        let mut h = Jacobian::zeros(1, at.layout);
+        let eps = 1e-6;
+        let mut row = RowVector3::zeros();
         for j in 0..3 {
-            h[(row + i, col + j)] = m[(i, j)];
+            let mut d = Vector3::zeros();
+            d[j] = eps;
+            row[j] = crate::sim::sensors::wrap_pi(yaw(&d) - yaw(&-d)) / (2.0 * eps);
+        }
+        h.set_row3(0, at.layout.att, &row);
+        if let Some(BiasStates::Scalar(b)) = self.states.bias {
+            h.set1(0, b, 1.0);
+        }
+        Linearized {
+            innovation: DVector::from_element(
+                1,
+                crate::sim::sensors::wrap_pi(self.heading_rad - pred),
+            ),
+            h: h.into_matrix(),
+        }
+    }
+}
+
+/// Zero velocity: the vehicle is at rest.
+#[derive(Clone, Debug)]
+pub struct Zupt {
+    /// Sigma per axis [m/s].
+    pub sigma_mps: f64,
+}
+
+impl MeasurementModel for Zupt {
+    fn dim(&self) -> usize {
+        3
+    }
+    fn noise(&self) -> DMatrix<f64> {
+        DMatrix::identity(3, 3) * self.sigma_mps.powi(2)
+    }
+    fn linearize(&self, at: &LinPoint<'_>) -> Linearized {
+        let mut h = Jacobian::zeros(3, at.layout);
+        h.set3(0, at.layout.vel, &Matrix3::identity(), 3);
+        Linearized {
+            innovation: DVector::from_column_slice((-at.nav.v_eb_l.into_vector()).as_slice()),
+            h: h.into_matrix(),
+        }
+    }
+}
+
+/// Range from the sensor to a transponder at a known position, with bias.
+#[derive(Clone, Debug)]
+pub struct Range {
+    /// Measured range [m].
+    pub range_m: f64,
+    /// Sigma [m].
+    pub sigma_m: f64,
+    /// Transponder, ECEF [m].
+    pub transponder_e: Vec3<E>,
+    /// Configured lever arm [m].
+    pub lever_b: Vector3<f64>,
+    /// The sensor's error states.
+    pub states: SensorStates,
+}
+
+impl MeasurementModel for Range {
+    fn dim(&self) -> usize {
+        1
+    }
+    fn noise(&self) -> DMatrix<f64> {
+        DMatrix::from_element(1, 1, self.sigma_m.powi(2))
+    }
+    fn linearize(&self, at: &LinPoint<'_>) -> Linearized {
+        let nav = &at.nav;
+        let lever = lever_of(&self.lever_b, &self.states, &at.est);
+        let d_e = self.transponder_e - sensor_ecef(nav, &lever);
+        let range = d_e.norm();
+        let u_l = (nav.c_el.transpose() * d_e).into_vector() / range.max(1e-9);
+        let cl = nav.c_lb.matrix() * lever;
+        let mut h = Jacobian::zeros(1, at.layout);
+        h.set_row3(0, at.layout.pos, &(-u_l.transpose()));
+        // d range / d psi = -u^T (-[cl x]) = u^T [cl x]
+        h.set_row3(0, at.layout.att, &(u_l.transpose() * skew(&cl)));
+        if let Some(b) = self.states.lever {
+            h.set_row3(0, b, &(-u_l.transpose() * nav.c_lb.matrix()));
+        }
+        if let Some(BiasStates::Scalar(b)) = self.states.bias {
+            h.set1(0, b, 1.0);
+        }
+        let pred = range + bias_scalar(&self.states, &at.est);
+        Linearized {
+            innovation: DVector::from_element(1, self.range_m - pred),
+            h: h.into_matrix(),
         }
     }
 }
 
 /// Validate a measurement and build its model. `sensor` indexes the filter's sensor list.
-pub fn prepare(filter: &Filter, sensor: usize, value: &MeasValue) -> Result<Prepared, Refusal> {
+pub fn prepare(
+    filter: &Filter,
+    sensor: usize,
+    value: &MeasValue,
+) -> Result<Box<dyn MeasurementModel>, Refusal> {
     let cfg = filter.config();
     let sm = cfg.sensors.get(sensor).ok_or(Refusal::UnknownSensor)?;
-    let n = filter.layout().n;
-    let lever = sm.info.lever_arm_b;
-    let bias = filter.layout().sensor_bias[sensor];
-    let scale = filter.layout().sensor_scale[sensor];
+    let states = filter.layout().sensors[sensor];
+    let lever_b = sm.info.lever_arm_b;
     let sigma = |s: f64| -> Result<f64, Refusal> {
         if !s.is_finite() {
             return Err(Refusal::NotFinite);
@@ -113,44 +426,15 @@ pub fn prepare(filter: &Filter, sensor: usize, value: &MeasValue) -> Result<Prep
             if (n_e.norm() - 1.0).abs() > 1e-6 {
                 return Err(Refusal::Absurd);
             }
-            let s_h = sigma(sigma_horizontal_m)?;
-            let s_v = sigma_height_m.map(sigma).transpose()?;
-            let fix = Position::from_n(n_e, h)
-                .map_err(|_| Refusal::Absurd)?
-                .ecef();
-            let dim = if s_v.is_some() { 3 } else { 2 };
-            let mut r = DMatrix::zeros(dim, dim);
-            r[(0, 0)] = s_h * s_h;
-            r[(1, 1)] = s_h * s_h;
-            if let Some(s) = s_v {
-                r[(2, 2)] = s * s;
-            }
-            // Measurement: the fix in the estimate's L, relative to the estimate; predicted:
-            // the sensor's offset from the estimate (zero without a lever arm... plus the
-            // offset of the evaluation point in iterations).
-            let nav0 = *filter.nav();
-            let model: ModelFn = Box::new(move |nav: &NavState, _est: &DVector<f64>| {
-                let c_le = nav0.c_el.transpose();
-                let pred = sensor_ecef(nav, &lever) - nav0.position().ecef();
-                let pred_l = (c_le * pred).into_vector();
-                let mut h = DMatrix::zeros(dim, n);
-                let cl = nav.c_lb.matrix() * lever;
-                put3(&mut h, 0, POS, &Matrix3::identity(), dim);
-                put3(&mut h, 0, ATT, &(-skew(&cl)), dim);
-                (
-                    DVector::from_iterator(dim, pred_l.iter().take(dim).copied()),
-                    h,
-                )
-            });
-            let z_l = (nav0.c_el.transpose()
-                * (Vec3::<E>::from_vector(fix.into_vector()) - nav0.position().ecef()))
-            .into_vector();
-            Prepared {
-                z: DVector::from_iterator(dim, z_l.iter().take(dim).copied()),
-                r,
-                wrap: vec![],
-                model,
-            }
+            let fix = Position::from_n(n_e, h).map_err(|_| Refusal::Absurd)?;
+            Box::new(PositionFix {
+                fix_e: fix.ecef(),
+                fix_h: fix.h,
+                lever_b,
+                states,
+                sigma_horizontal_m: sigma(sigma_horizontal_m)?,
+                sigma_height_m: sigma_height_m.map(sigma).transpose()?,
+            })
         }
         MeasValue::Depth { depth_m, sigma_m }
         | MeasValue::Height {
@@ -163,34 +447,17 @@ pub fn prepare(filter: &Filter, sensor: usize, value: &MeasValue) -> Result<Prep
             if depth_m.abs() > 1e8 {
                 return Err(Refusal::Absurd);
             }
-            let s = sigma(sigma_m)?;
-            // Depth = -h_sensor (+ bias); height = h_sensor (+ bias). dp_z is down.
-            let sign = if value.kind() == SensorKind::Depth {
-                1.0
-            } else {
-                -1.0
-            };
-            let model: ModelFn = Box::new(move |nav: &NavState, est: &DVector<f64>| {
-                let cl = nav.c_lb.matrix() * lever;
-                let h_sensor = nav.h - cl.z;
-                let b = bias.map_or(0.0, |o| est[o]);
-                let mut h = DMatrix::zeros(1, n);
-                h[(0, POS + 2)] = sign;
-                let row = -skew(&cl);
-                for j in 0..3 {
-                    h[(0, ATT + j)] = sign * row[(2, j)];
-                }
-                if let Some(o) = bias {
-                    h[(0, o)] = 1.0;
-                }
-                (DVector::from_element(1, -sign * h_sensor + b), h)
-            });
-            Prepared {
-                z: DVector::from_element(1, depth_m),
-                r: DMatrix::from_element(1, 1, s * s),
-                wrap: vec![],
-                model,
-            }
+            Box::new(Vertical {
+                z: depth_m,
+                sign: if value.kind() == SensorKind::Depth {
+                    1.0
+                } else {
+                    -1.0
+                },
+                sigma_m: sigma(sigma_m)?,
+                lever_b,
+                states,
+            })
         }
         MeasValue::Dvl { v_b, sigma_mps } => {
             if !finite(v_b.as_slice()) {
@@ -199,38 +466,12 @@ pub fn prepare(filter: &Filter, sensor: usize, value: &MeasValue) -> Result<Prep
             if v_b.norm() > 100.0 {
                 return Err(Refusal::Absurd);
             }
-            let s = sigma(sigma_mps)?;
-            let omega_ib_b = filter.omega_ib_b();
-            let model: ModelFn = Box::new(move |nav: &NavState, est: &DVector<f64>| {
-                let c_bl = nav.c_lb.matrix().transpose();
-                let v = nav.v_eb_l.into_vector();
-                let omega_ie_b = c_bl * crate::earth::earth_rate_l(&nav.c_el).into_vector();
-                let omega_eb_b = omega_ib_b - omega_ie_b;
-                let v_sensor = c_bl * v + omega_eb_b.cross(&lever);
-                let k = scale.map_or(0.0, |o| est[o]);
-                let b = bias.map_or_else(Vector3::zeros, |o| {
-                    Vector3::new(est[o], est[o + 1], est[o + 2])
-                });
-                let pred = v_sensor * (1.0 + k) + b;
-                let mut h = DMatrix::zeros(3, n);
-                put3(&mut h, 0, VEL, &(c_bl * (1.0 + k)), 3);
-                put3(&mut h, 0, ATT, &(c_bl * skew(&v) * (1.0 + k)), 3);
-                if let Some(o) = scale {
-                    for i in 0..3 {
-                        h[(i, o)] = v_sensor[i];
-                    }
-                }
-                if let Some(o) = bias {
-                    put3(&mut h, 0, o, &Matrix3::identity(), 3);
-                }
-                (DVector::from_column_slice(pred.as_slice()), h)
-            });
-            Prepared {
-                z: DVector::from_column_slice(v_b.as_slice()),
-                r: DMatrix::identity(3, 3) * (s * s),
-                wrap: vec![],
-                model,
-            }
+            Box::new(Dvl {
+                v: v_b,
+                sigma_mps: sigma(sigma_mps)?,
+                lever_b,
+                states,
+            })
         }
         MeasValue::Heading {
             heading_rad,
@@ -245,50 +486,15 @@ pub fn prepare(filter: &Filter, sensor: usize, value: &MeasValue) -> Result<Prep
             if (1.0 - nz.abs()) * 6.4e6 < 10.0 {
                 return Err(Refusal::HeadingAtPole);
             }
-            let model: ModelFn = Box::new(move |nav: &NavState, est: &DVector<f64>| {
-                let c_nl = *nav.c_nl().matrix();
-                let yaw = |psi: &Vector3<f64>| {
-                    Euler::from_dcm(&(c_nl * exp_so3(psi) * nav.c_lb.matrix())).yaw
-                };
-                let y0 = yaw(&Vector3::zeros());
-                let b = bias.map_or(0.0, |o| est[o]);
-                let mut h = DMatrix::zeros(1, n);
-                let eps = 1e-6;
-                for j in 0..3 {
-                    let mut d = Vector3::zeros();
-                    d[j] = eps;
-                    h[(0, ATT + j)] =
-                        crate::sim::sensors::wrap_pi(yaw(&d) - yaw(&-d)) / (2.0 * eps);
-                }
-                if let Some(o) = bias {
-                    h[(0, o)] = 1.0;
-                }
-                (DVector::from_element(1, y0 + b), h)
-            });
-            Prepared {
-                z: DVector::from_element(1, heading_rad),
-                r: DMatrix::from_element(1, 1, s * s),
-                wrap: vec![0],
-                model,
-            }
+            Box::new(Heading {
+                heading_rad,
+                sigma_rad: s,
+                states,
+            })
         }
-        MeasValue::Zupt { sigma_mps } => {
-            let s = sigma(sigma_mps)?;
-            let model: ModelFn = Box::new(move |nav: &NavState, _est: &DVector<f64>| {
-                let mut h = DMatrix::zeros(3, n);
-                put3(&mut h, 0, VEL, &Matrix3::identity(), 3);
-                (
-                    DVector::from_column_slice(nav.v_eb_l.vector().as_slice()),
-                    h,
-                )
-            });
-            Prepared {
-                z: DVector::zeros(3),
-                r: DMatrix::identity(3, 3) * (s * s),
-                wrap: vec![],
-                model,
-            }
-        }
+        MeasValue::Zupt { sigma_mps } => Box::new(Zupt {
+            sigma_mps: sigma(sigma_mps)?,
+        }),
         MeasValue::Range { range_m, sigma_m } => {
             if !range_m.is_finite() {
                 return Err(Refusal::NotFinite);
@@ -298,33 +504,13 @@ pub fn prepare(filter: &Filter, sensor: usize, value: &MeasValue) -> Result<Prep
             }
             let s = sigma(sigma_m)?;
             let transponder = sm.info.transponder_e.ok_or(Refusal::UnknownTransponder)?;
-            let model: ModelFn = Box::new(move |nav: &NavState, est: &DVector<f64>| {
-                let r_s = sensor_ecef(nav, &lever);
-                let d_e = Vec3::<E>::from_vector(transponder) - r_s;
-                let range = d_e.norm();
-                let u_l = (nav.c_el.transpose() * d_e).into_vector() / range.max(1e-9);
-                let cl = nav.c_lb.matrix() * lever;
-                let mut h = DMatrix::zeros(1, n);
-                for j in 0..3 {
-                    h[(0, POS + j)] = -u_l[j];
-                }
-                // d range / d psi = -u^T (-[cl x]) = u^T [cl x]
-                let row = u_l.transpose() * skew(&cl);
-                for j in 0..3 {
-                    h[(0, ATT + j)] = row[j];
-                }
-                let b = bias.map_or(0.0, |o| est[o]);
-                if let Some(o) = bias {
-                    h[(0, o)] = 1.0;
-                }
-                (DVector::from_element(1, range + b), h)
-            });
-            Prepared {
-                z: DVector::from_element(1, range_m),
-                r: DMatrix::from_element(1, 1, s * s),
-                wrap: vec![],
-                model,
-            }
+            Box::new(Range {
+                range_m,
+                sigma_m: s,
+                transponder_e: Vec3::from_vector(transponder),
+                lever_b,
+                states,
+            })
         }
     })
 }

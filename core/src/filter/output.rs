@@ -1,78 +1,97 @@
-//! `filter.csv` (and later `smoothed.csv`): the `DESIGN.md` columns, then every IMU and sensor
-//! error state with its sigma, units in the names.
+//! `filter.csv` and `smoothed.csv`: the `DESIGN.md` columns (time, position, velocity,
+//! attitude, their sigmas), then `flags` (the bits of [`super::estimator::flags`]: what
+//! happened since the previous row), then every IMU and sensor error state with its sigma,
+//! units in the names.
 
 use std::io::Write;
 
-use super::Filter;
+use nalgebra::{DMatrix, DVector};
+
+use super::engine::state_nav_sigmas;
+use super::layout::{BiasStates, Block3, Scalar, StateLayout};
 use crate::dataset::csv::write_nav_columns;
 use crate::dataset::records::SensorKind;
+use crate::strapdown::NavState;
 
-/// One extra column: name, state index, scale from SI to the named unit.
+/// One extra column: name, state, scale from SI to the named unit.
 #[derive(Clone, Debug, PartialEq)]
 pub struct Column {
     /// Column name (its sigma is `sigma_<name>`).
     pub name: String,
-    /// State index.
-    pub index: usize,
+    /// The state.
+    pub state: Scalar,
     /// Multiply the SI value by this.
     pub scale: f64,
 }
 
-/// The extra columns of a filter's layout.
-pub fn state_columns(f: &Filter) -> Vec<Column> {
-    let l = f.layout();
+/// The extra columns of a filter's layout, for the sensors of its configuration.
+pub fn state_columns(f: &super::Filter) -> Vec<Column> {
+    layout_columns(
+        f.layout(),
+        &f.config()
+            .sensors
+            .iter()
+            .map(|s| (s.info.name.clone(), s.info.kind))
+            .collect::<Vec<_>>(),
+    )
+}
+
+/// The extra columns of a layout; `sensors` are the sensors' names and kinds in order.
+pub fn layout_columns(l: &StateLayout, sensors: &[(String, SensorKind)]) -> Vec<Column> {
     let mut out = Vec::new();
     let dph = 180.0 / core::f64::consts::PI * 3600.0;
     let mg = 1.0 / 9.806_65e-3;
-    let mut triad = |o: Option<usize>, stem: &str, unit: &str, scale: f64| {
-        if let Some(o) = o {
-            for (k, ax) in ["x", "y", "z"].iter().enumerate() {
+    let deg = 180.0 / core::f64::consts::PI;
+    fn triad(out: &mut Vec<Column>, b: Option<Block3>, stem: &str, unit: &str, scale: f64) {
+        if let Some(b) = b {
+            for (ax, state) in ["x", "y", "z"].iter().zip(b.scalars()) {
                 out.push(Column {
                     name: format!("{stem}_{ax}_{unit}"),
-                    index: o + k,
+                    state,
                     scale,
                 });
             }
         }
-    };
-    triad(l.gyro_bias, "gyro_bias", "deg_per_h", dph);
-    triad(l.gyro_gm, "gyro_gm_bias", "deg_per_h", dph);
-    triad(l.accel_bias, "accel_bias", "mg", mg);
-    triad(l.accel_gm, "accel_gm_bias", "mg", mg);
-    triad(l.gyro_scale, "gyro_scale_factor", "ppm", 1e6);
-    triad(l.accel_scale, "accel_scale_factor", "ppm", 1e6);
-    for (j, s) in f.config().sensors.iter().enumerate() {
-        let name = &s.info.name;
-        if let Some(o) = l.sensor_bias[j] {
-            match s.info.kind {
-                SensorKind::Dvl => {
-                    for (k, ax) in ["x", "y", "z"].iter().enumerate() {
-                        out.push(Column {
-                            name: format!("{name}_bias_{ax}_mps"),
-                            index: o + k,
-                            scale: 1.0,
-                        });
-                    }
-                }
-                SensorKind::Heading => out.push(Column {
-                    name: format!("{name}_bias_deg"),
-                    index: o,
-                    scale: 180.0 / core::f64::consts::PI,
-                }),
-                _ => out.push(Column {
-                    name: format!("{name}_bias_m"),
-                    index: o,
-                    scale: 1.0,
-                }),
+    }
+    triad(&mut out, l.gyro_bias, "gyro_bias", "deg_per_h", dph);
+    triad(&mut out, l.gyro_gm, "gyro_gm_bias", "deg_per_h", dph);
+    triad(&mut out, l.accel_bias, "accel_bias", "mg", mg);
+    triad(&mut out, l.accel_gm, "accel_gm_bias", "mg", mg);
+    triad(&mut out, l.gyro_scale, "gyro_scale_factor", "ppm", 1e6);
+    triad(&mut out, l.accel_scale, "accel_scale_factor", "ppm", 1e6);
+    for ((name, kind), st) in sensors.iter().zip(&l.sensors) {
+        match st.bias {
+            Some(BiasStates::Vector(b)) => {
+                triad(&mut out, Some(b), &format!("{name}_bias"), "mps", 1.0);
             }
+            Some(BiasStates::Scalar(s)) => {
+                let (unit, scale) = match kind {
+                    SensorKind::Heading => ("deg", deg),
+                    _ => ("m", 1.0),
+                };
+                out.push(Column {
+                    name: format!("{name}_bias_{unit}"),
+                    state: s,
+                    scale,
+                });
+            }
+            None => {}
         }
-        if let Some(o) = l.sensor_scale[j] {
+        if let Some(s) = st.scale {
             out.push(Column {
                 name: format!("{name}_scale_factor_ppm"),
-                index: o,
+                state: s,
                 scale: 1e6,
             });
         }
+        triad(
+            &mut out,
+            st.mounting,
+            &format!("{name}_mounting"),
+            "deg",
+            deg,
+        );
+        triad(&mut out, st.lever, &format!("{name}_lever_arm"), "m", 1.0);
     }
     out
 }
@@ -80,7 +99,7 @@ pub fn state_columns(f: &Filter) -> Vec<Column> {
 /// The header line.
 pub fn header(columns: &[Column]) -> String {
     let mut h = String::from(
-        "t,lat_deg,lon_deg,h,v_n,v_e,v_d,roll_deg,pitch_deg,heading_deg,sigma_n,sigma_e,sigma_d,sigma_v_n,sigma_v_e,sigma_v_d,sigma_roll_deg,sigma_pitch_deg,sigma_heading_deg",
+        "t,lat_deg,lon_deg,h,v_n,v_e,v_d,roll_deg,pitch_deg,heading_deg,sigma_n,sigma_e,sigma_d,sigma_v_n,sigma_v_e,sigma_v_d,sigma_roll_deg,sigma_pitch_deg,sigma_heading_deg,flags",
     );
     for c in columns {
         h.push(',');
@@ -93,25 +112,23 @@ pub fn header(columns: &[Column]) -> String {
     h
 }
 
-/// One row for the filter's current state (the covariance should be flushed first).
-pub fn write_row<W: Write>(w: &mut W, f: &Filter, columns: &[Column]) -> std::io::Result<()> {
-    write_state_row(w, f.nav(), f.estimates(), f.covariance(), columns)
-}
-
-/// One row for a state, its error-state estimates and covariance.
+/// One row for a state, its error-state estimates, covariance (full, or only its diagonal
+/// outside the navigation blocks) and flags.
 pub fn write_state_row<W: Write>(
     w: &mut W,
-    nav: &crate::strapdown::NavState,
-    est: &nalgebra::DVector<f64>,
-    p: &nalgebra::DMatrix<f64>,
+    layout: &StateLayout,
+    nav: &NavState,
+    est: &DVector<f64>,
+    p: &DMatrix<f64>,
+    flags: u32,
     columns: &[Column],
 ) -> std::io::Result<()> {
     write_nav_columns(w, nav)?;
-    let s = super::nav_sigmas(nav, p);
+    let s = state_nav_sigmas(layout, nav, p);
     let d = 180.0 / core::f64::consts::PI;
     write!(
         w,
-        ",{:.4},{:.4},{:.4},{:.5},{:.5},{:.5},{:.6},{:.6},{:.6}",
+        ",{:.4},{:.4},{:.4},{:.5},{:.5},{:.5},{:.6},{:.6},{:.6},{flags}",
         s[0],
         s[1],
         s[2],
@@ -123,10 +140,10 @@ pub fn write_state_row<W: Write>(
         s[8] * d
     )?;
     for c in columns {
-        write!(w, ",{:.6e}", est[c.index] * c.scale)?;
+        write!(w, ",{:.6e}", c.state.get(est) * c.scale)?;
     }
     for c in columns {
-        write!(w, ",{:.6e}", p[(c.index, c.index)].sqrt() * c.scale)?;
+        write!(w, ",{:.6e}", c.state.var(p).sqrt() * c.scale)?;
     }
     writeln!(w)
 }

@@ -15,6 +15,13 @@
 //! iterations = 1                       # IEKF iterations (1 = EKF)
 //! propagation_interval_s = 0.1         # covariance propagation interval
 //! output_rate_hz = 10.0                # rows of filter.csv
+//! gate_recover_after = 3               # consecutive rejections before a covariance inflation
+//!                                      # (0: never)
+//! replay_window_s = 5.0                # late measurements are replayed up to this far back
+//! lead_tolerance_s = 1.0               # measurements may be stamped this far ahead of the IMU
+//! max_imu_gap_s = 60.0                 # longest IMU gap bridged (longer: an error)
+//! imu_gap_rate_walk_deg_s_per_sqrt_s = 1.0  # how fast the vehicle's turn rate can change
+//! imu_gap_accel_walk_mps2_per_sqrt_s = 0.5  # and its acceleration (bridging IMU gaps)
 //! [estimator.imu]                      # the IMU model the filter assumes (default: the truth's)
 //! gyro_arw_deg_per_sqrt_h = 0.1        # also accel_vrw_mps_per_sqrt_h, gyro_bias_sigma_deg_per_h,
 //!                                      # gyro_gm_sigma_deg_per_h, gyro_gm_tau_s, accel_bias_sigma_mg,
@@ -24,6 +31,8 @@
 //! sigma = 3.0                          # replaces each measurement's sigma (m, m/s, or deg)
 //! bias_sigma = 0.0                     # bias state sigma (same unit; 0 = no state)
 //! scale_factor_sigma_ppm = 0.0         # DVL scale factor state
+//! mounting_sigma_deg = 0.0             # mounting-misalignment states (DVL)
+//! lever_arm_sigma_m = 0.0              # lever-arm error states (position, DVL, range)
 //! ignore = false                       # leave the sensor out
 //! ```
 
@@ -79,6 +88,12 @@ struct RawEstimator {
     iterations: Option<Spanned<i64>>,
     propagation_interval_s: Option<Spanned<f64>>,
     output_rate_hz: Option<Spanned<f64>>,
+    gate_recover_after: Option<Spanned<i64>>,
+    replay_window_s: Option<Spanned<f64>>,
+    lead_tolerance_s: Option<Spanned<f64>>,
+    max_imu_gap_s: Option<Spanned<f64>>,
+    imu_gap_rate_walk_deg_s_per_sqrt_s: Option<Spanned<f64>>,
+    imu_gap_accel_walk_mps2_per_sqrt_s: Option<Spanned<f64>>,
     imu: Option<RawImuModel>,
     #[serde(default)]
     sensors: BTreeMap<String, Spanned<RawSensorModel>>,
@@ -105,6 +120,8 @@ struct RawSensorModel {
     sigma: Option<Spanned<f64>>,
     bias_sigma: Option<Spanned<f64>>,
     scale_factor_sigma_ppm: Option<Spanned<f64>>,
+    mounting_sigma_deg: Option<Spanned<f64>>,
+    lever_arm_sigma_m: Option<Spanned<f64>>,
     #[serde(default)]
     ignore: bool,
 }
@@ -270,6 +287,72 @@ impl EstimatorSettings {
         }
         let output_rate_hz =
             value(&raw.output_rate_hz, &src, &k("output_rate_hz"), false, 1.0)?.unwrap_or(10.0);
+        if let Some(it) = &raw.gate_recover_after {
+            let x = *it.get_ref();
+            if !(0..=1000).contains(&x) {
+                return Err(err(
+                    &src,
+                    it.span(),
+                    &k("gate_recover_after"),
+                    format!("must be in 0..=1000, got {x}"),
+                ));
+            }
+            filter.gate_recover_after = x as usize;
+        }
+        let tm = &mut filter.timing;
+        for (v, key, slot, zero, max) in [
+            (
+                &raw.replay_window_s,
+                "replay_window_s",
+                &mut tm.replay_window_s,
+                true,
+                3600.0,
+            ),
+            (
+                &raw.lead_tolerance_s,
+                "lead_tolerance_s",
+                &mut tm.lead_tolerance_s,
+                true,
+                3600.0,
+            ),
+            (
+                &raw.max_imu_gap_s,
+                "max_imu_gap_s",
+                &mut tm.max_imu_gap_s,
+                false,
+                86_400.0,
+            ),
+        ] {
+            if let Some(x) = value(v, &src, &k(key), zero, 1.0)? {
+                if x > max {
+                    return Err(err(
+                        &src,
+                        v.as_ref().map_or(0..0, |s| s.span()),
+                        &k(key),
+                        format!("must be at most {max} s, got {x}"),
+                    ));
+                }
+                *slot = x;
+            }
+        }
+        if let Some(x) = value(
+            &raw.imu_gap_rate_walk_deg_s_per_sqrt_s,
+            &src,
+            &k("imu_gap_rate_walk_deg_s_per_sqrt_s"),
+            true,
+            deg,
+        )? {
+            tm.gap_rate_walk = x;
+        }
+        if let Some(x) = value(
+            &raw.imu_gap_accel_walk_mps2_per_sqrt_s,
+            &src,
+            &k("imu_gap_accel_walk_mps2_per_sqrt_s"),
+            true,
+            1.0,
+        )? {
+            tm.gap_accel_walk = x;
+        }
         if let Some(m) = &raw.imu {
             let i = &mut filter.imu;
             let kk = |n: &str| format!("estimator.imu.{n}");
@@ -374,7 +457,7 @@ impl EstimatorSettings {
                 true,
                 1e-6,
             )? {
-                if m.info.kind != SensorKind::Dvl && x > 0.0 {
+                if !m.info.kind.has_scale_state() && x > 0.0 {
                     return Err(err(
                         &src,
                         sm.span(),
@@ -383,6 +466,43 @@ impl EstimatorSettings {
                     ));
                 }
                 m.scale_sigma = x;
+            }
+            if let Some(x) = value(
+                &sm_in.mounting_sigma_deg,
+                &src,
+                &format!("{key}.mounting_sigma_deg"),
+                true,
+                deg,
+            )? {
+                if !m.info.kind.has_mounting_state() && x > 0.0 {
+                    return Err(err(
+                        &src,
+                        sm.span(),
+                        &format!("{key}.mounting_sigma_deg"),
+                        format!(
+                            "a {} sensor has no mounting-misalignment state",
+                            m.info.kind.name()
+                        ),
+                    ));
+                }
+                m.mounting_sigma_rad = x;
+            }
+            if let Some(x) = value(
+                &sm_in.lever_arm_sigma_m,
+                &src,
+                &format!("{key}.lever_arm_sigma_m"),
+                true,
+                1.0,
+            )? {
+                if !m.info.kind.has_lever_arm() && x > 0.0 {
+                    return Err(err(
+                        &src,
+                        sm.span(),
+                        &format!("{key}.lever_arm_sigma_m"),
+                        format!("a {} sensor has no lever-arm state", m.info.kind.name()),
+                    ));
+                }
+                m.lever_arm_sigma_m = x;
             }
             ignored[idx] = sm_in.ignore;
         }

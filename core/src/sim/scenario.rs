@@ -75,6 +75,18 @@ pub struct Scenario {
     pub truth_csv_rate_hz: f64,
     /// Largest RK4 step of the truth integration [s].
     pub max_substep_s: f64,
+    /// IMU samples lost in delivery (the truth goes on; the estimator sees gaps).
+    pub imu_loss: ImuLoss,
+}
+
+/// IMU samples the simulator leaves out of the record stream.
+#[derive(Clone, Debug, Default, PartialEq)]
+pub struct ImuLoss {
+    /// Runs of lost samples: the first sample at or after `t_s` [s] and the `samples` after
+    /// it.
+    pub dropouts: Vec<(f64, u64)>,
+    /// Probability that any other sample is lost (independently, seeded) [-].
+    pub loss_rate: f64,
 }
 
 /// A source text and its name, for locating errors.
@@ -235,6 +247,13 @@ struct RawTiming {
 
 #[derive(Clone, Debug, Deserialize)]
 #[serde(deny_unknown_fields)]
+struct RawDropout {
+    t_s: f64,
+    samples: u64,
+}
+
+#[derive(Clone, Debug, Deserialize)]
+#[serde(deny_unknown_fields)]
 struct RawWildPoint {
     t_s: f64,
     north_m: f64,
@@ -308,6 +327,8 @@ mergeable!(
         accel_scale_factor_ppm: [f64; 3],
         accel_scale_factor_sigma_ppm: f64,
         accel_misalignment_mrad: [f64; 3],
+        dropouts: Vec<RawDropout>,
+        loss_rate: f64,
         description: String,
     }
 );
@@ -333,6 +354,7 @@ mergeable!(RawSensor, Sensor {
     wild_points: Vec<RawWildPoint>,
     bottom_lock_loss_s: Vec<[f64; 2]>,
     transponder: RawTransponder,
+    delivery_delay_s: f64,
 });
 
 // ---------------------------------------------------------------------------------------------
@@ -643,6 +665,7 @@ impl Scenario {
             None => Imu::merge(imu_raw, &src, None),
         };
         let (imu_rate_hz, imu_model) = validate_imu(&imu, &imu_at)?;
+        let imu_loss = validate_imu_loss(&imu, duration)?;
         let mut epochs = duration * imu_rate_hz;
 
         // Sensors.
@@ -725,8 +748,44 @@ impl Scenario {
             sensors,
             truth_csv_rate_hz,
             max_substep_s,
+            imu_loss,
         })
     }
+}
+
+fn validate_imu_loss(imu: &Imu, duration: f64) -> Result<ImuLoss, ScenarioError> {
+    let mut out = ImuLoss::default();
+    if let Some(d) = &imu.dropouts {
+        for (i, x) in d.v.iter().enumerate() {
+            let key = format!("imu.dropouts[{i}]");
+            if !(x.t_s.is_finite() && (0.0..=duration).contains(&x.t_s)) {
+                return Err(d.at.err(
+                    &format!("{key}.t_s"),
+                    format!(
+                        "must be within the mission [0, {duration}] s, got {}",
+                        x.t_s
+                    ),
+                ));
+            }
+            if !(1..=10_000_000).contains(&x.samples) {
+                return Err(d.at.err(
+                    &format!("{key}.samples"),
+                    format!("must be in 1..=10000000, got {}", x.samples),
+                ));
+            }
+            out.dropouts.push((x.t_s, x.samples));
+        }
+    }
+    if let Some(r) = &imu.loss_rate {
+        let x = finite(r, "imu.loss_rate")?;
+        if !(0.0..=0.5).contains(&x) {
+            return Err(r
+                .at
+                .err("imu.loss_rate", format!("must be in [0, 0.5], got {x}")));
+        }
+        out.loss_rate = x;
+    }
+    Ok(out)
 }
 
 fn load_spec(
@@ -959,7 +1018,16 @@ fn validate_sensor(
         SensorKind::Range => &["lever_arm_b_m", "sigma_m", "bias_m", "transponder"],
     };
     for (k, loc) in s.set_keys() {
-        if !["name", "kind", "spec", "description", "timing"].contains(&k) && !allowed.contains(&k)
+        if ![
+            "name",
+            "kind",
+            "spec",
+            "description",
+            "timing",
+            "delivery_delay_s",
+        ]
+        .contains(&k)
+            && !allowed.contains(&k)
         {
             return Err(loc.err(
                 &key(k),
@@ -1116,6 +1184,16 @@ fn validate_sensor(
             }
         }
     };
+    let delivery_delay_s = match &s.delivery_delay_s {
+        Some(d) => {
+            let x = non_negative(d, &key("delivery_delay_s"))?;
+            if x > 3600.0 {
+                return Err(d.at.err(&key("delivery_delay_s"), "must be at most 3600 s"));
+            }
+            x
+        }
+        None => 0.0,
+    };
     Ok(AidingSpec {
         info: SensorInfo {
             name,
@@ -1125,5 +1203,6 @@ fn validate_sensor(
         },
         timing,
         model,
+        delivery_delay_s,
     })
 }

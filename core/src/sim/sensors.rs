@@ -347,6 +347,9 @@ pub struct AidingSpec {
     pub timing: Timing,
     /// Error model.
     pub model: AidingModel,
+    /// How long after its time of validity each measurement is delivered (a USBL fix relayed
+    /// from a surface vessel): the records come out in arrival order [s].
+    pub delivery_delay_s: f64,
 }
 
 /// The simulator of one aiding sensor.

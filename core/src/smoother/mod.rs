@@ -24,6 +24,7 @@ use std::path::Path;
 
 use nalgebra::{DMatrix, DVector};
 
+use crate::filter::estimator::Final;
 use crate::filter::{Filter, LogEntry};
 use crate::frames::{Rot, Vec3};
 use crate::strapdown::NavState;
@@ -48,6 +49,8 @@ pub struct SmoothedPoint {
     pub p_filter_diag: DVector<f64>,
     /// The filtered navigation state at the point.
     pub filtered: NavState,
+    /// The filter's flags at the point (see [`crate::filter::estimator::flags`]).
+    pub flags: u32,
 }
 
 /// Statistics of a smoothing run.
@@ -158,42 +161,61 @@ impl Smoother {
 
     /// Record the filter's log entries (in order).
     pub fn record(&mut self, entries: Vec<LogEntry>) -> Result<(), SmootherError> {
-        for e in entries {
-            let mut buf = Vec::new();
-            match e {
-                LogEntry::Propagated { t, phi, p_minus } => {
-                    put_f64s(&mut buf, phi.as_slice());
-                    put_upper(&mut buf, &p_minus);
-                    self.append(TAG_PROPAGATED, t, &buf)?;
-                }
-                LogEntry::Corrected { t, dx, p_plus } => {
-                    put_f64s(&mut buf, dx.as_slice());
-                    put_upper(&mut buf, &p_plus);
-                    self.append(TAG_CORRECTED, t, &buf)?;
-                }
-            }
-            self.epochs += 1;
+        for e in &entries {
+            self.record_entry(e)?;
         }
         Ok(())
     }
 
-    /// Record an output point: the filter's current state (its covariance is propagated on a
-    /// copy for the filter-sigma comparison).
-    pub fn output(&mut self, filter: &Filter) -> Result<(), SmootherError> {
-        let f = filter
-            .flushed()
-            .map_err(|_| SmootherError::Corrupt("covariance propagation for an output"))?;
-        self.output_flushed(&f)
+    /// Record one log entry.
+    pub fn record_entry(&mut self, e: &LogEntry) -> Result<(), SmootherError> {
+        let mut buf = Vec::new();
+        match e {
+            LogEntry::Propagated { t, phi, p_minus } => {
+                put_f64s(&mut buf, phi.as_slice());
+                put_upper(&mut buf, p_minus);
+                self.append(TAG_PROPAGATED, *t, &buf)?;
+            }
+            LogEntry::Corrected { t, dx, p_plus } => {
+                put_f64s(&mut buf, dx.as_slice());
+                put_upper(&mut buf, p_plus);
+                self.append(TAG_CORRECTED, *t, &buf)?;
+            }
+        }
+        self.epochs += 1;
+        Ok(())
     }
 
-    /// [`Smoother::output`] for a copy of the filter whose covariance the caller has already
-    /// propagated to its current time (flushing changes only the covariance).
-    pub fn output_flushed(&mut self, flushed: &Filter) -> Result<(), SmootherError> {
+    /// Take one item of the estimator's final stream: log entries and output points are
+    /// stored, the rest is not the smoother's.
+    pub fn push(&mut self, item: Final) -> Result<(), SmootherError> {
+        match item {
+            Final::Log(e) => self.record_entry(&e),
+            Final::Output {
+                nav,
+                est,
+                p_diag,
+                flags,
+            } => self.output_point(&nav, &est, &p_diag, flags),
+            Final::Update { .. } | Final::Refused { .. } => Ok(()),
+        }
+    }
+
+    /// Record an output point: the filter's state there, its estimates, the diagonal of its
+    /// (propagated) covariance and its flags.
+    pub fn output_point(
+        &mut self,
+        nav: &NavState,
+        est: &DVector<f64>,
+        p_diag: &DVector<f64>,
+        flags: u32,
+    ) -> Result<(), SmootherError> {
         let mut buf = Vec::new();
-        put_f64s(&mut buf, &nav_f64s(flushed.nav()));
-        put_f64s(&mut buf, flushed.estimates().as_slice());
-        put_f64s(&mut buf, flushed.covariance().diagonal().as_slice());
-        self.append(TAG_OUTPUT, flushed.nav().t, &buf)?;
+        put_f64s(&mut buf, &nav_f64s(nav));
+        put_f64s(&mut buf, est.as_slice());
+        put_f64s(&mut buf, p_diag.as_slice());
+        put_f64s(&mut buf, &[f64::from(flags)]);
+        self.append(TAG_OUTPUT, nav.t, &buf)?;
         self.outputs += 1;
         Ok(())
     }
@@ -231,12 +253,14 @@ impl Smoother {
                     let nav = f.nav(t)?;
                     let est = DVector::from_vec(f.take(n)?);
                     let pf = DVector::from_vec(f.take(n)?);
+                    let flags = f.take(1)?[0] as u32;
                     if bw.pending.is_some() {
-                        bw.waiting.push((t, nav, est, pf));
+                        bw.waiting.push((t, nav, est, pf, flags));
                     } else {
                         // At an epoch, before some of its corrections: those are still to come.
                         let ds = &bw.ds_next + &bw.c_epoch;
-                        sink(point(filter, t, &nav, &est, &ds, bw.ps_next.clone(), pf))?;
+                        let ps = bw.ps_next.clone();
+                        sink(point(filter, t, &nav, &est, &ds, ps, pf, flags))?;
                     }
                 }
                 TAG_CORRECTED => {
@@ -266,8 +290,8 @@ impl Smoother {
 }
 
 /// An output point waiting for the epoch before it: time, filtered state, estimates, filter
-/// covariance diagonal.
-type Waiting = (f64, NavState, DVector<f64>, DVector<f64>);
+/// covariance diagonal, flags.
+type Waiting = (f64, NavState, DVector<f64>, DVector<f64>, u32);
 
 /// The state of the backward pass.
 struct Backward<'f> {
@@ -299,7 +323,7 @@ impl Backward<'_> {
         let end = &self.ds_next + &self.c_epoch;
         let (ds_k, ps_k) = rts_step(p_plus, &phi, &p_minus, &end, &self.ps_next)
             .ok_or(SmootherError::NotPositiveDefinite { t_s: t_next })?;
-        for (t, nav, est, pf) in self.waiting.drain(..) {
+        for (t, nav, est, pf, flags) in self.waiting.drain(..) {
             let w = if t_next > t_k {
                 ((t - t_k) / (t_next - t_k)).clamp(0.0, 1.0)
             } else {
@@ -307,7 +331,7 @@ impl Backward<'_> {
             };
             let ds = &ds_k * (1.0 - w) + &end * w;
             let ps = &ps_k * (1.0 - w) + &self.ps_next * w;
-            sink(point(self.filter, t, &nav, &est, &ds, ps, pf))?;
+            sink(point(self.filter, t, &nav, &est, &ds, ps, pf, flags))?;
         }
         self.ds_next = ds_k;
         self.ps_next = ps_k;
@@ -336,6 +360,7 @@ pub fn rts_step(
     Some((ds, ps))
 }
 
+#[allow(clippy::too_many_arguments)]
 fn point(
     filter: &Filter,
     t: f64,
@@ -344,7 +369,9 @@ fn point(
     ds: &DVector<f64>,
     p: DMatrix<f64>,
     p_filter_diag: DVector<f64>,
+    flags: u32,
 ) -> SmoothedPoint {
+    // The smoothed correction applied with the filter's own convention (error_state::inject).
     let (s_nav, s_est) = filter.corrected(nav, est, ds);
     SmoothedPoint {
         t,
@@ -353,6 +380,7 @@ fn point(
         p,
         p_filter_diag,
         filtered: *nav,
+        flags,
     }
 }
 
@@ -389,12 +417,19 @@ impl F64s<'_> {
     }
     fn nav(&mut self, t: f64) -> Result<NavState, SmootherError> {
         let v = self.take(22)?;
+        fn rot<A: crate::frames::Frame, X: crate::frames::Frame>(
+            v: &[f64],
+        ) -> Result<Rot<A, X>, SmootherError> {
+            Rot::try_from_matrix(nalgebra::Matrix3::from_column_slice(v), 1e-6).ok_or(
+                SmootherError::Corrupt("a stored attitude is not a rotation"),
+            )
+        }
         Ok(NavState {
             t,
-            c_el: Rot::from_matrix_unchecked(nalgebra::Matrix3::from_column_slice(&v[0..9])),
+            c_el: rot(&v[0..9])?,
             h: v[9],
             v_eb_l: Vec3::new(v[10], v[11], v[12]),
-            c_lb: Rot::from_matrix_unchecked(nalgebra::Matrix3::from_column_slice(&v[13..22])),
+            c_lb: rot(&v[13..22])?,
         })
     }
 }

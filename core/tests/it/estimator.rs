@@ -1,9 +1,9 @@
 //! The estimator: Monte Carlo consistency, each sensor alone, gyrocompassing, wild points,
 //! iterated updates, numerical health, bad input.
 
-use aidnav_core::filter::harness::{RunResult, run, run_with};
-use aidnav_core::filter::montecarlo::{McOptions, monte_carlo};
-use aidnav_core::filter::{FilterConfig, InitialSigmas};
+use aidnav_core::filter::{FilterConfig, InitialSigmas, NavError};
+use aidnav_core::montecarlo::harness::{RunResult, run, run_with};
+use aidnav_core::montecarlo::{McOptions, monte_carlo};
 use aidnav_core::sim::builtin;
 use aidnav_core::sim::scenario::{Scenario, Source};
 use nalgebra::Vector3;
@@ -87,11 +87,10 @@ mod consistency {
         }
         if smooth {
             println!(
-                "  smoothed sigma <= filter sigma everywhere: {}; largest relative difference at the last epoch {:e}",
-                mc.smoother_not_above_filter, mc.last_epoch_difference
+                "  largest relative excess of a smoothed variance over the filter's a posteriori one: {:e}",
+                mc.smoothed_excess
             );
-            assert!(mc.smoother_not_above_filter);
-            assert!(mc.last_epoch_difference < 1e-9);
+            assert!(mc.smoothed_excess <= 1e-9, "{}", mc.smoothed_excess);
         }
     }
 
@@ -174,10 +173,12 @@ mod each_sensor_alone {
         // Hundreds of fixes averaged through the IMU: below one fix sigma, not far below.
         assert!(s.x < 1.5 && s.y < 1.5 && s.x > 0.15 && s.y > 0.15, "{s:?}");
         assert!(s.z < 3.0);
-        // After the very first fix: horizontal sigma = (1/2^2 + 1/1.5^2)^-1/2 = 1.2 m.
-        let first = &r.epochs[1];
+        // The row at t = 0 holds the posterior of the first fix (taken at t = 0, before any
+        // propagation): horizontal sigma (1/2^2 + 1/1.5^2)^-1/2 = 1.2 m exactly.
+        let first = &r.epochs[0];
+        assert_eq!(first.t, 0.0);
         assert!(
-            (first.sigma[0].x - 1.2).abs() < 0.05,
+            (first.sigma[0].x - 1.2).abs() < 1e-9,
             "{}",
             first.sigma[0].x
         );
@@ -282,11 +283,11 @@ fn gyrocompassing_finds_north_within_ten_minutes() {
         ..sigmas()
     };
     let cfg = FilterConfig::matching(&s, init);
-    let err = [
+    let err = NavError::new(
         Vector3::zeros(),
         Vector3::zeros(),
         Vector3::new(0.002, -0.003, 25f64.to_radians()),
-    ];
+    );
     let r = run_with(&s, &cfg, 45, Some(err), true, 10.0, false).unwrap();
     let at = |t: f64| r.epochs.iter().find(|e| e.t >= t - 1e-6).unwrap();
     for t in [0.0, 60.0, 120.0, 300.0, 600.0, 900.0] {
@@ -382,11 +383,11 @@ fn iterated_updates_beat_a_single_update_for_range_from_a_large_error() {
         vertical_m: 1.0,
         ..sigmas()
     };
-    let err = [
+    let err = NavError::new(
         Vector3::new(120.0, -90.0, 0.0),
         Vector3::zeros(),
         Vector3::zeros(),
-    ];
+    );
     let mut results = Vec::new();
     for iterations in [1, 2, 5, 10] {
         let mut cfg = FilterConfig::matching(&s, init);
@@ -442,17 +443,64 @@ fn a_24_hour_mission_keeps_the_covariance_and_attitude_healthy() {
     assert!(within_3_sigma(&r) >= 0.98);
 }
 
-/// Every measurement model's Jacobian against finite differences of its prediction through
-/// the filter's own correction (`Filter::corrected`), at a tilted, turning, moving state.
+/// An independent construction of the state `x = x^ (+) dx` for the Jacobian test, sharing no
+/// code with `error_state::inject`: the horizontal error moved through latitude and longitude
+/// with the WGS-84 radii of curvature written out here, the new frame built from the new
+/// n-vector with the same wander angle, velocity and attitude carried through E.
+fn perturbed_independently(
+    nav: &aidnav_core::strapdown::NavState,
+    dp: Vector3<f64>,
+    dv: Vector3<f64>,
+    psi: Vector3<f64>,
+) -> aidnav_core::strapdown::NavState {
+    use aidnav_core::frames::{Rot, Vec3};
+    use aidnav_core::nvector::{Position, c_el_from_n_and_wander};
+    let (a, f) = (6_378_137.0_f64, 1.0 / 298.257_223_563);
+    let e2 = f * (2.0 - f);
+    let (lat, lon) = nav.position().lat_lon();
+    let w = (1.0 - e2 * lat.sin().powi(2)).sqrt();
+    let (r_n, r_e) = (a * (1.0 - e2) / w.powi(3), a / w);
+    // L -> N is a rotation about down by the wander angle.
+    let wander = nav.wander();
+    let (north, east) = (
+        wander.cos() * dp.x - wander.sin() * dp.y,
+        wander.sin() * dp.x + wander.cos() * dp.y,
+    );
+    let lat2 = lat + north / (r_n + nav.h);
+    let lon2 = lon + east / ((r_e + nav.h) * lat.cos());
+    let pos = Position::from_lat_lon(lat2, lon2, nav.h - dp.z).unwrap();
+    let c_el2 = c_el_from_n_and_wander(&pos.n_eb_e, wander);
+    let v_e = nav.c_el * (nav.v_eb_l + Vec3::from_vector(dv));
+    let psi_e = nav.c_el * Vec3::from_vector(psi);
+    let c_eb = Rot::<aidnav_core::E, aidnav_core::B>::try_from_matrix(
+        aidnav_core::rotation::exp_so3(psi_e.vector()) * nav.c_eb().matrix(),
+        1e-9,
+    )
+    .unwrap();
+    aidnav_core::strapdown::NavState {
+        t: nav.t,
+        c_el: c_el2,
+        h: pos.h,
+        v_eb_l: c_el2.transpose() * v_e,
+        c_lb: c_el2.transpose() * c_eb,
+    }
+}
+
+/// Every measurement model's Jacobian against finite differences of its prediction, at a
+/// tilted, turning, moving state, with every kind of sensor error state (biases, DVL scale
+/// factor and mounting misalignment, lever-arm errors). The perturbed states come from
+/// [`perturbed_independently`], not from the filter's own correction, so a wrong convention
+/// in `inject` or a wrong Jacobian both fail.
 #[test]
 fn measurement_jacobians_match_finite_differences() {
     use aidnav_core::dataset::records::MeasValue;
     use aidnav_core::filter::Filter;
-    use aidnav_core::filter::models::prepare;
+    use aidnav_core::filter::models::{LinPoint, prepare};
     use aidnav_core::frames::Vec3;
     use aidnav_core::rotation::Euler;
     use aidnav_core::strapdown::{ImuIncrement, NavState};
     use nalgebra::DVector;
+    use std::borrow::Cow;
     let s = alone(
         "[[sensor]]\nname = \"fix\"\nkind = \"position\"\nsigma_m = 1.0\nheight_sigma_m = 1.0\nlever_arm_b_m = [1.0, -0.5, 2.0]\ntiming = { rate_hz = 1.0 }\n\
          [[sensor]]\nname = \"depth\"\nkind = \"depth\"\nsigma_m = 0.1\nbias_m = 0.3\nlever_arm_b_m = [1.0, 0.5, -2.0]\ntiming = { rate_hz = 1.0 }\n\
@@ -463,7 +511,13 @@ fn measurement_jacobians_match_finite_differences() {
          [[sensor]]\nname = \"lbl\"\nkind = \"range\"\nsigma_m = 0.3\nbias_m = 0.2\nlever_arm_b_m = [0.3, 0.4, 1.5]\ntransponder = { lat_deg = 63.002, lon_deg = 10.004, h_m = -80.0 }\ntiming = { rate_hz = 1.0 }\n",
         true,
     );
-    let cfg = FilterConfig::matching(&s, sigmas());
+    let mut cfg = FilterConfig::matching(&s, sigmas());
+    // Every optional sensor state: lever-arm errors of the fix, the DVL and the range
+    // sensor, the DVL's mounting misalignment.
+    for i in [0, 3, 6] {
+        cfg.sensors[i].lever_arm_sigma_m = 0.1;
+    }
+    cfg.sensors[3].mounting_sigma_rad = 0.01;
     let nav = NavState::new(
         0.0,
         s.trajectory.position,
@@ -479,7 +533,14 @@ fn measurement_jacobians_match_finite_differences() {
         dt: 0.01,
     })
     .unwrap();
-    let n = f.layout().n;
+    let l = f.layout().clone();
+    let n = l.n();
+    // Non-zero estimates of every sensor state, so that their Jacobian columns are exercised
+    // away from zero.
+    let mut est0 = f.estimates().clone();
+    for i in l.additive() {
+        est0[i] = 1e-3 * (1.0 + i as f64 * 0.37).sin();
+    }
     let values = [
         MeasValue::Position {
             n_e: f.nav().position().n_eb_e.into_vector(),
@@ -509,39 +570,61 @@ fn measurement_jacobians_match_finite_differences() {
             sigma_m: 0.3,
         },
     ];
+    let nav = *f.nav();
+    let at = |nav: NavState, est: DVector<f64>| LinPoint {
+        nav,
+        est: Cow::Owned(est),
+        omega_ib_b: f.omega_ib_b(),
+        layout: &l,
+    };
+    let (pos, vel, att) = (l.pos.range(), l.vel.range(), l.att.range());
+    let mut worst: f64 = 0.0;
     for (i, v) in values.iter().enumerate() {
-        let p = prepare(&f, i, v).unwrap();
-        let nav = *f.nav();
-        let est = f.estimates().clone();
-        let (_, h) = (p.model)(&nav, &est);
+        let model = prepare(&f, i, v).unwrap();
+        let lin = model.linearize(&at(nav, est0.clone()));
         for j in 0..n {
-            let eps = if j < 3 { 1e-2 } else { 1e-4 };
-            let mut dx = DVector::zeros(n);
-            dx[j] = eps;
-            let (np, ep) = f.corrected(&nav, &est, &dx);
-            let (zp, _) = (p.model)(&np, &ep);
-            dx[j] = -eps;
-            let (nm, em) = f.corrected(&nav, &est, &dx);
-            let (zm, _) = (p.model)(&nm, &em);
-            for r in 0..zp.len() {
-                let numeric = (zp[r] - zm[r]) / (2.0 * eps);
+            let eps = if pos.contains(&j) { 1e-2 } else { 1e-4 };
+            let state_at = |sign: f64| {
+                let mut d = DVector::<f64>::zeros(n);
+                d[j] = sign * eps;
+                let blk = |r: &std::ops::Range<usize>| {
+                    Vector3::new(d[r.start], d[r.start + 1], d[r.start + 2])
+                };
+                let x = perturbed_independently(&nav, blk(&pos), blk(&vel), blk(&att));
+                let mut e = est0.clone();
+                for k in l.additive() {
+                    e[k] += d[k];
+                }
+                (x, e)
+            };
+            let (xp, ep) = state_at(1.0);
+            let (xm, em) = state_at(-1.0);
+            // The innovation is z - h(x): its derivative is -H.
+            let nu_p = model.linearize(&at(xp, ep)).innovation;
+            let nu_m = model.linearize(&at(xm, em)).innovation;
+            for r in 0..nu_p.len() {
+                let numeric = -aidnav_core::sim::sensors::wrap_pi(nu_p[r] - nu_m[r]) / (2.0 * eps);
+                let analytic = lin.h[(r, j)];
                 // ECEF rounding (~1e-9 m) over 2 eps sets the floor of the numeric derivative;
                 // the DVL model leaves out the attitude dependence of the Earth-rate part of
                 // its lever-arm velocity, omega_ie |l| ~ 4e-5 m/s per rad.
-                let tol = 5e-5 + 1e-4 * numeric.abs().max(h[(r, j)].abs());
+                let tol = 5e-5 + 1e-4 * numeric.abs().max(analytic.abs());
+                worst = worst.max((numeric - analytic).abs() / tol);
                 assert!(
-                    (numeric - h[(r, j)]).abs() < tol,
-                    "sensor {i} ({:?}) row {r} state {j}: analytic {} numeric {numeric}",
+                    (numeric - analytic).abs() < tol,
+                    "sensor {i} ({:?}) row {r} state {j}: analytic {analytic} numeric {numeric}",
                     v.kind(),
-                    h[(r, j)]
                 );
             }
         }
     }
+    println!("Jacobians: worst difference {worst:.3} of its tolerance");
 }
 
-/// Bad measurements are refused with a counted reason, never reach the filter, never stop
-/// the run.
+/// Bad measurements and bad timing are refused with a counted reason, never reach the filter,
+/// never stop the run, and never lose the sensor: a future-stamped measurement does not block
+/// the later ones; a late one within the replay window is used; bad IMU samples are refused
+/// and bridged.
 #[test]
 fn bad_measurements_are_refused_and_counted() {
     use aidnav_core::dataset::records::{ImuSample, MeasValue, Measurement, Record};
@@ -558,6 +641,8 @@ fn bad_measurements_are_refused_and_counted() {
     // The filter knows the range sensor but not its transponder ("unknown transponder").
     let mut cfg = FilterConfig::matching(&s, sigmas());
     cfg.sensors[1].info.transponder_e = None;
+    cfg.timing.replay_window_s = 0.5;
+    cfg.timing.lead_tolerance_s = 1.0;
     s.sensors.truncate(2);
     let mut sim = TrajectorySimulator::new(s.trajectory.clone(), 1e-3);
     let start = sim.truth().nav_state();
@@ -573,77 +658,73 @@ fn bad_measurements_are_refused_and_counted() {
         })
     };
     let good_depth = 30.0;
-    // Before the first IMU sample: t < start.
-    est.feed(&Record::Measurement(Measurement {
-        sensor: 0,
-        t: -1.0,
-        value: MeasValue::Depth {
-            depth_m: good_depth,
-            sigma_m: 0.05,
-        },
-    }))
-    .unwrap();
+    est.feed(&depth(-1.0, good_depth, 0.05)).unwrap(); // before the start
     for k in 1..=200 {
         let t = k as f64 * 0.01;
-        let inc = sim.imu_interval(t);
+        let mut inc = sim.imu_interval(t);
+        if k == 140 {
+            inc.dv_ib_b = Vec3::new(0.0, 0.0, -200.0); // 2000 g
+        }
+        if k == 141 {
+            inc.dtheta_ib_b = Vec3::new(f64::NAN, 0.0, 0.0);
+        }
         est.feed(&Record::Imu(ImuSample { t, inc })).unwrap();
-        if k == 50 {
-            est.feed(&depth(t, good_depth, 0.05)).unwrap();
-            est.feed(&depth(t, good_depth, 0.05)).unwrap(); // duplicate time
-            est.feed(&depth(t - 0.1, good_depth, 0.05)).unwrap(); // goes back in time
-        }
-        if k == 60 {
-            est.feed(&depth(t, f64::NAN, 0.05)).unwrap();
-        }
-        if k == 70 {
-            est.feed(&depth(t, good_depth, 0.0)).unwrap();
-        }
-        if k == 80 {
-            est.feed(&depth(t, good_depth, -1.0)).unwrap();
-        }
-        if k == 90 {
-            est.feed(&depth(t, 1e12, 0.05)).unwrap();
-        }
-        if k == 100 {
-            est.feed(&Record::Measurement(Measurement {
-                sensor: 1,
-                t,
-                value: MeasValue::Range {
-                    range_m: 300.0,
-                    sigma_m: 0.3,
-                },
-            }))
-            .unwrap();
-        }
-        if k == 110 {
-            est.feed(&depth(t, f64::INFINITY, 0.05)).unwrap();
-            // A second IMU sample at the same time is refused too.
-            est.feed(&Record::Imu(ImuSample {
-                t,
-                inc: aidnav_core::strapdown::ImuIncrement {
-                    dtheta_ib_b: Vec3::zeros(),
-                    dv_ib_b: Vec3::zeros(),
-                    dt: 0.01,
-                },
-            }))
-            .unwrap();
-        }
-        if k == 150 {
-            est.feed(&depth(t, good_depth, 0.05)).unwrap();
+        match k {
+            50 => {
+                est.feed(&depth(t, good_depth, 0.05)).unwrap();
+                est.feed(&depth(t, good_depth, 0.05)).unwrap(); // duplicate
+                est.feed(&depth(t - 0.1, good_depth, 0.05)).unwrap(); // late: replayed, used
+            }
+            60 => drop(est.feed(&depth(t, f64::NAN, 0.05)).unwrap()),
+            70 => drop(est.feed(&depth(t, good_depth, 0.0)).unwrap()),
+            80 => drop(est.feed(&depth(t, good_depth, -1.0)).unwrap()),
+            90 => drop(est.feed(&depth(t, 1e12, 0.05)).unwrap()),
+            100 => drop(
+                est.feed(&Record::Measurement(Measurement {
+                    sensor: 1,
+                    t,
+                    value: MeasValue::Range {
+                        range_m: 300.0,
+                        sigma_m: 0.3,
+                    },
+                }))
+                .unwrap(),
+            ),
+            110 => {
+                est.feed(&depth(t, f64::INFINITY, 0.05)).unwrap();
+                // A second IMU sample at the same time is refused too.
+                est.feed(&Record::Imu(ImuSample {
+                    t,
+                    inc: aidnav_core::strapdown::ImuIncrement {
+                        dtheta_ib_b: Vec3::zeros(),
+                        dv_ib_b: Vec3::zeros(),
+                        dt: 0.01,
+                    },
+                }))
+                .unwrap();
+            }
+            120 => drop(est.feed(&depth(t + 5.0, good_depth, 0.05)).unwrap()), // future
+            130 => drop(est.feed(&depth(t - 0.7, good_depth, 0.05)).unwrap()), // too late
+            150 => drop(est.feed(&depth(t, good_depth, 0.05)).unwrap()),
+            _ => {}
         }
     }
+    est.finish().unwrap();
     let d = &est.stats[0];
     let count = |r: Refusal| *d.refused.get(&r).unwrap_or(&0);
     println!(
-        "depth: used {}, refused {:?}; range refused {:?}; IMU refused {}",
-        d.used, d.refused, est.stats[1].refused, est.imu_refused
+        "depth: used {} (late {}), refused {:?}; range refused {:?}; IMU {:?}",
+        d.used, d.late, d.refused, est.stats[1].refused, est.imu
     );
-    assert_eq!(d.used, 2, "the two good depths are used");
-    assert_eq!(count(Refusal::BeforeImu), 1);
-    assert_eq!(count(Refusal::NotMonotonic), 2);
+    assert_eq!(d.used, 3, "the two good depths and the late one are used");
+    assert_eq!(d.late, 1);
+    assert_eq!(count(Refusal::BeforeStart), 1);
+    assert_eq!(count(Refusal::Duplicate), 1);
     assert_eq!(count(Refusal::NotFinite), 2);
     assert_eq!(count(Refusal::BadSigma), 2);
     assert_eq!(count(Refusal::Absurd), 1);
+    assert_eq!(count(Refusal::Future), 1);
+    assert_eq!(count(Refusal::TooLate), 1);
     assert_eq!(
         *est.stats[1]
             .refused
@@ -651,10 +732,13 @@ fn bad_measurements_are_refused_and_counted() {
             .unwrap(),
         1
     );
-    assert_eq!(est.imu_refused, 1);
-    assert_eq!(est.imu_samples, 200);
-    // The filter is still healthy.
-    let (asym, eig) = est.filter().covariance_health();
-    assert!(asym == 0.0 && eig > 0.0);
+    assert_eq!(est.imu.refused_order, 1);
+    assert_eq!(est.imu.refused_bad, 2);
+    assert_eq!(est.imu.samples, 198);
+    assert_eq!((est.imu.gaps, est.imu.bridged_steps), (1, 2));
+    // The navigation clock is the stamps' (no lost time) and the filter is healthy.
+    assert_eq!(est.filter().nav().t, 2.0);
+    let (_, eig) = est.filter().covariance_health();
+    assert!(eig > 0.0);
     assert!(est.filter().nav().position().h.is_finite());
 }

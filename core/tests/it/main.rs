@@ -2,6 +2,7 @@
 
 mod align;
 mod dataset;
+mod error_state;
 mod estimator;
 mod export;
 mod gade_examples;
@@ -11,3 +12,4 @@ mod preproc;
 mod simulator;
 mod smoother;
 mod strapdown_analytic;
+mod timing;

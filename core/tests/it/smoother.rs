@@ -121,8 +121,8 @@ mod paper {
     //! The NavLab paper's smoothing results (section 3.2), on the ready-made scenarios
     //! `paper-fig5`, `paper-fig6` and `paper-sec321` with their own [estimator] settings.
     use aidnav_core::filter::FilterConfig;
-    use aidnav_core::filter::harness::{Epoch, RunOptions, RunResult, run_opts};
     use aidnav_core::filter::settings::{DEFAULT_INITIAL, EstimatorSettings};
+    use aidnav_core::montecarlo::harness::{Epoch, RunOptions, RunResult, run_opts};
     use aidnav_core::sim::builtin;
     use aidnav_core::sim::scenario::Source;
 
@@ -172,8 +172,7 @@ mod paper {
         let after = r.epochs.iter().find(|e| e.t > gap1 + 60.0).unwrap().sigma[0].x;
         let mid = 0.5 * (gap0 + gap1);
         println!(
-            "Figure 5: filter north sigma passes 5 m {filter_crosses:?} s into the gap, reaches {filter_at_end_of_gap:.2} m, then {after:.2} m after the fixes return; smoother peak {peak:.3} m at {t_peak} s (gap midpoint {mid} s); last-epoch difference {:e}",
-            r.last_epoch_difference
+            "Figure 5: filter north sigma passes 5 m {filter_crosses:?} s into the gap, reaches {filter_at_end_of_gap:.2} m, then {after:.2} m after the fixes return; smoother peak {peak:.3} m at {t_peak} s (gap midpoint {mid} s)"
         );
         assert!(
             (t_peak - mid).abs() <= 0.15 * (gap1 - gap0),
@@ -192,8 +191,11 @@ mod paper {
             after < 1.0 && filter_at_end_of_gap > 5.0,
             "the filter's sigma drops when the fixes return"
         );
-        assert!(r.last_epoch_difference < 1e-9);
-        assert!(r.smoothed_not_above_filter.0);
+        assert!(
+            r.smoothed_excess <= 1e-9,
+            "a smoothed variance exceeds the filter's a posteriori one by {:e} (relative)",
+            r.smoothed_excess
+        );
     }
 
     /// Figure 6: a 41 m wild point against 2.4 m fixes, then a 60 s dropout, gating off.
@@ -257,21 +259,26 @@ fn the_temporary_store_is_removed_also_after_an_error() {
     let mut f = Filter::new(start, cfg);
     f.enable_log();
     {
-        let mut sm = Smoother::new(f.layout().n, 0.0, f.covariance(), Some(dir.path())).unwrap();
+        let mut sm = Smoother::new(f.layout().n(), 0.0, f.covariance(), Some(dir.path())).unwrap();
         for k in 1..=50 {
             f.propagate(&sim.imu_interval(k as f64 * 0.01)).unwrap();
             sm.record(f.take_log()).unwrap();
-            sm.output(&f).unwrap();
+            let g = f.flushed().unwrap();
+            sm.output_point(g.nav(), g.estimates(), &g.covariance().diagonal(), 0)
+                .unwrap();
         }
         assert_eq!(count(), 1, "the store exists during the forward pass");
         // Dropped here without finish: the run failed.
     }
     assert_eq!(count(), 0, "the store is removed after an error");
-    let mut sm = Smoother::new(f.layout().n, f.nav().t, f.covariance(), Some(dir.path())).unwrap();
+    let mut sm =
+        Smoother::new(f.layout().n(), f.nav().t, f.covariance(), Some(dir.path())).unwrap();
     for k in 51..=100 {
         f.propagate(&sim.imu_interval(k as f64 * 0.01)).unwrap();
         sm.record(f.take_log()).unwrap();
-        sm.output(&f).unwrap();
+        let g = f.flushed().unwrap();
+        sm.output_point(g.nav(), g.estimates(), &g.covariance().diagonal(), 0)
+            .unwrap();
     }
     f.flush_covariance().unwrap();
     sm.record(f.take_log()).unwrap();

@@ -20,7 +20,7 @@ use std::time::{Duration, Instant};
 
 use aidnav_core::dataset::records::{Measurement, Record};
 use aidnav_core::filter::estimator::{Estimator, Event};
-use aidnav_core::filter::output::{header, state_columns, write_row};
+use aidnav_core::filter::output::{header, state_columns, write_state_row};
 use aidnav_core::filter::{Filter, FilterConfig};
 use aidnav_core::offline;
 use aidnav_ipc as m;
@@ -145,6 +145,8 @@ impl Live {
                     corrected = true;
                 }
                 Event::Refused { .. } => self.summary.meas_refused += 1,
+                Event::Replayed { .. } => corrected = true,
+                Event::Row(_) => {}
             }
         }
         corrected
@@ -196,6 +198,25 @@ impl Live {
             self.correct(m::CORRECTION_UPDATE, epoch)?;
         }
         Ok(())
+    }
+}
+
+/// The raw increment behind one compensated with `c` (the inverse of
+/// [`aidnav_core::filter::Compensation::apply`]).
+fn uncompensate(
+    inc: &aidnav_core::strapdown::ImuIncrement,
+    c: &aidnav_core::filter::Compensation,
+) -> aidnav_core::strapdown::ImuIncrement {
+    use nalgebra::Vector3;
+    let one = Vector3::repeat(1.0);
+    let dth =
+        (inc.dtheta_ib_b.into_vector() + c.gyro_bias * inc.dt).component_div(&(one - c.gyro_scale));
+    let dv =
+        (inc.dv_ib_b.into_vector() + c.accel_bias * inc.dt).component_div(&(one - c.accel_scale));
+    aidnav_core::strapdown::ImuIncrement {
+        dtheta_ib_b: aidnav_core::frames::Vec3::from_vector(dth),
+        dv_ib_b: aidnav_core::frames::Vec3::from_vector(dv),
+        dt: inc.dt,
     }
 }
 
@@ -321,20 +342,19 @@ pub fn run(args: &Args, stop: Arc<AtomicBool>) -> Result<Summary> {
         None => live.correct(m::CORRECTION_INITIAL, m::EPOCH_INITIAL)?,
     }
     wake_strapdown.wake();
-    let out_dt = 1.0 / setup.settings.output_rate_hz;
     let mut rows = 0u64;
-    let mut next_out = 0.0;
-    let write_out = |est: &Estimator, csv: &mut BufWriter<File>| -> Result<()> {
-        write_row(csv, &est.filter().flushed()?, &columns)?;
+    let layout = live.est.filter().layout().clone();
+    let mut write_rows = |events: &[Event], csv: &mut BufWriter<File>| -> Result<()> {
+        for e in events {
+            if let Event::Row(snap) = e {
+                write_state_row(
+                    csv, &layout, &snap.nav, &snap.est, &snap.p, snap.flags, &columns,
+                )?;
+                rows += 1;
+            }
+        }
         Ok(())
     };
-    if restart.is_none() && live.est.filter().nav().t >= next_out - 1e-9 {
-        write_out(&live.est, &mut csv)?;
-        rows += 1;
-        next_out += out_dt;
-    } else {
-        next_out = (live.est.filter().nav().t / out_dt).floor() * out_dt + out_dt;
-    }
     let mut consumed = 0u64;
     live.status(consumed)?;
     let mut end: Option<(u64, u64)> = None;
@@ -412,17 +432,23 @@ pub fn run(args: &Args, stop: Arc<AtomicBool>) -> Result<Summary> {
                 continue;
             }
             live.nav_received_ns = monotonic_ns();
-            let events = live.est.feed_nav(state, &inc)?;
+            // Interim (until the aiding takes the raw IMU stream): the raw sample behind the
+            // strapdown's compensated increment.
+            let _ = state;
+            let comp = live.est.filter().compensation();
+            let raw = uncompensate(&inc, &comp);
+            let events = live
+                .est
+                .feed(&Record::Imu(aidnav_core::dataset::records::ImuSample {
+                    t: n.nav.t_s,
+                    inc: raw,
+                }))?;
+            write_rows(&events, &mut csv)?;
             live.last_imu_seq = Some(n.imu_seq);
             live.summary.epochs += 1;
             if live.events(&events) {
                 live.correct(m::CORRECTION_UPDATE, n.imu_seq)?;
                 wake_strapdown.wake();
-            }
-            if live.est.filter().nav().t >= next_out - 1e-9 {
-                write_out(&live.est, &mut csv)?;
-                rows += 1;
-                next_out += out_dt;
             }
             ack(&mut live, consumed)?;
             last_status = Instant::now();
@@ -441,6 +467,9 @@ pub fn run(args: &Args, stop: Arc<AtomicBool>) -> Result<Summary> {
             }
         }
     }
+    let events = live.est.finish()?;
+    write_rows(&events, &mut csv)?;
+    drop(write_rows);
     csv.flush()?;
     drop(csv);
     fs::rename(&csv_tmp, args.output.join("live-filter.csv"))?;

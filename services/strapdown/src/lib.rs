@@ -18,7 +18,10 @@ use std::time::{Duration, Instant};
 
 use aidnav_core::dataset::records::ImuSample;
 use aidnav_core::filter::Compensation;
-use aidnav_core::filter::estimator::{gap_increment, imu_in_order};
+use aidnav_core::filter::TimingOptions;
+use aidnav_core::filter::estimator::{LastRates, imu_in_order, imu_steps};
+use aidnav_core::frames::Vec3;
+use aidnav_core::strapdown::validate;
 use aidnav_core::strapdown::{ImuIncrement, NavState, Strapdown};
 use aidnav_ipc as m;
 use aidnav_service_common::convert::{self, Bad};
@@ -75,6 +78,8 @@ const KEPT: usize = 512;
 struct State {
     sd: Option<Strapdown>,
     comp: Compensation,
+    /// How IMU gaps are bridged (the estimator's defaults).
+    timing: TimingOptions,
     /// (run id, correction id) of the last correction taken.
     correction: Option<(u64, u64)>,
     correction_applied_ns: u64,
@@ -125,18 +130,34 @@ impl State {
             return false;
         };
         let t_now = sd.state().t;
-        if !imu_in_order(&raw.inc, raw.t, t_now) {
+        if !imu_in_order(raw.t, t_now) || validate(&raw.inc).is_err() {
             self.summary.imu_refused += 1;
             return false;
         }
-        let first = self.kept.is_empty() && sd.steps() == 0;
-        let inc = self
-            .comp
-            .apply(&gap_increment(&raw.inc, raw.t, t_now, first));
-        if sd.step(&inc).is_err() {
+        // A gap is bridged as the estimator bridges it (same sub-steps and interpolation).
+        let last = self.kept.back().map(|k| LastRates::of(&k.raw));
+        let Ok((steps, _)) = imu_steps(t_now, last.as_ref(), &raw, &self.timing) else {
             self.summary.imu_refused += 1;
             return false;
+        };
+        let mut trial = sd.clone();
+        let mut total = ImuIncrement {
+            dtheta_ib_b: Vec3::zeros(),
+            dv_ib_b: Vec3::zeros(),
+            dt: 0.0,
+        };
+        for st in &steps {
+            let inc = self.comp.apply(&st.inc);
+            if trial.step_to(&inc, st.t_end).is_err() {
+                self.summary.imu_refused += 1;
+                return false;
+            }
+            total.dtheta_ib_b += inc.dtheta_ib_b;
+            total.dv_ib_b += inc.dv_ib_b;
+            total.dt += inc.dt;
         }
+        *sd = trial;
+        let inc = total;
         let s = *sd.state();
         self.kept.push_back(Kept {
             seq,
@@ -246,6 +267,7 @@ pub fn run(args: &Args, stop: Arc<AtomicBool>) -> Result<Summary> {
     let mut st = State {
         sd: None,
         comp: Compensation::default(),
+        timing: TimingOptions::default(),
         correction: None,
         correction_applied_ns: 0,
         kept: VecDeque::new(),

@@ -2,10 +2,12 @@
 //! run-averaged NEES of each state group at every scored epoch against the two-sided 95 %
 //! chi-square bounds, and the NIS per sensor.
 
-use super::FilterConfig;
-use super::harness::{Epoch, GROUPS, HarnessError, RunOptions, RunResult, run_opts};
+pub mod harness;
+
+use crate::filter::FilterConfig;
 use crate::sim::scenario::Scenario;
 use crate::stats::averaged_chi2_bounds;
+use harness::{Epoch, GROUPS, HarnessError, RunOptions, RunResult, run_opts};
 
 /// Consistency of one state group.
 #[derive(Clone, Debug, PartialEq)]
@@ -35,10 +37,10 @@ pub struct MonteCarlo {
     pub groups: Vec<GroupConsistency>,
     /// The same for the smoother (empty if it was not run).
     pub smoother_groups: Vec<GroupConsistency>,
-    /// Whether, in every run, every smoothed sigma was at most the filter's.
-    pub smoother_not_above_filter: bool,
-    /// Largest relative difference of smoothed and filter sigma at the last epoch.
-    pub last_epoch_difference: f64,
+    /// Over all runs and scored epochs, the largest relative excess of a smoothed variance
+    /// over the filter's a posteriori variance at the same epoch (at most rounding for an
+    /// optimal smoother; NaN without smoothing).
+    pub smoothed_excess: f64,
     /// Per sensor.
     pub nis: Vec<SensorNis>,
 }
@@ -157,11 +159,13 @@ pub fn monte_carlo(
         times,
         groups,
         smoother_groups,
-        smoother_not_above_filter: all.iter().all(|(_, r)| r.smoothed_not_above_filter.0),
-        last_epoch_difference: all
-            .iter()
-            .map(|(_, r)| r.last_epoch_difference)
-            .fold(0.0, f64::max),
+        smoothed_excess: if smooth {
+            all.iter()
+                .map(|(_, r)| r.smoothed_excess)
+                .fold(f64::NEG_INFINITY, f64::max)
+        } else {
+            f64::NAN
+        },
         nis,
     })
 }

@@ -1,0 +1,151 @@
+//! The error-state convention (`filter::error_state`): `nav_error(x^, x)` is the error of
+//! the estimate `x^` relative to the truth `x` (true minus estimate, in the estimate's L), and
+//! `inject(x^, dx)` the state whose error is `dx`. Their round trip must leave a remainder that
+//! is second order in `dx`, for large errors, fast vehicles, anywhere on the Earth.
+
+use aidnav_core::filter::{NavError, inject, nav_error, with_error};
+use aidnav_core::frames::Vec3;
+use aidnav_core::nvector::Position;
+use aidnav_core::rotation::Euler;
+use aidnav_core::strapdown::NavState;
+use nalgebra::Vector3;
+
+/// Mean Earth radius for the dimensionless size of a position error [m].
+const R: f64 = 6.371e6;
+
+fn state(lat_deg: f64, lon_deg: f64) -> NavState {
+    NavState::new(
+        0.0,
+        Position::from_lat_lon(lat_deg.to_radians(), lon_deg.to_radians(), 350.0).unwrap(),
+        // A fast vehicle: the frame rotation of a position correction shows in velocity.
+        Vec3::new(180.0, -120.0, 15.0),
+        Euler::from_deg(12.0, -25.0, 140.0),
+        0.7,
+    )
+}
+
+/// The remainder `nav_error(x, inject(x, dx)) - dx` per block.
+fn remainder(
+    x: &NavState,
+    dx: &NavError,
+    inj: impl Fn(&NavState, &NavError) -> NavState,
+) -> [f64; 3] {
+    let e = nav_error(x, &inj(x, dx));
+    [
+        (e.dp - dx.dp).norm(),
+        (e.dv - dx.dv).norm(),
+        (e.psi - dx.psi).norm(),
+    ]
+}
+
+/// Errors up to 10 km and 10 deg (and 5 m/s), in mixed directions.
+fn errors() -> Vec<NavError> {
+    let mut out = Vec::new();
+    for (k, scale) in [1.0, 0.3, 0.05].iter().enumerate() {
+        let s = *scale;
+        let sgn = if k % 2 == 0 { 1.0 } else { -1.0 };
+        out.push(NavError::new(
+            Vector3::new(7000.0, -7000.0 * sgn, 300.0) * s,
+            Vector3::new(3.0, -2.0, 4.0 * sgn) * s,
+            Vector3::new(5.0, -6.0, 8.0 * sgn).map(f64::to_radians) * s,
+        ));
+    }
+    out
+}
+
+/// The convention's own round trip: second order. Bound: the position remainder stays below
+/// `c |dp|^2 / R` with `c = 2` (chord against arc, and the horizontal scale `R + h` changing
+/// with the vertical error: both `|dp|^2 / R` at most); velocity and attitude are exact to
+/// rounding (a position correction turns L, and inject turns both with it).
+#[test]
+fn round_trip_remainder_is_second_order_everywhere() {
+    for (lat, lon) in [(0.0, 179.9), (60.0, -45.0), (90.0, 0.0), (-89.99, 120.0)] {
+        let x = state(lat, lon);
+        for dx in errors() {
+            let r = remainder(&x, &dx, inject);
+            let half = NavError::new(dx.dp * 0.5, dx.dv * 0.5, dx.psi * 0.5);
+            let rh = remainder(&x, &half, inject);
+            let bound = 2.0 * dx.dp.norm().powi(2) / R;
+            println!(
+                "lat {lat:>6}: |dp| {:>7.1} m, |psi| {:>5.2} deg: remainder dp {:.3e} m (bound {:.3e}), dv {:.1e} m/s, psi {:.1e} rad; halved: dp {:.3e} (ratio {:.2})",
+                dx.dp.norm(),
+                dx.psi.norm().to_degrees(),
+                r[0],
+                bound,
+                r[1],
+                r[2],
+                rh[0],
+                r[0] / rh[0]
+            );
+            assert!(
+                r[0] <= bound,
+                "position remainder {} m above {bound} m",
+                r[0]
+            );
+            assert!(
+                r[1] < 1e-9 && r[2] < 1e-12,
+                "velocity/attitude remainder {r:?}"
+            );
+            // Second order: halving dx divides the remainder by about four (at least 3.5; a
+            // first-order remainder would halve).
+            assert!(
+                r[0] / rh[0] > 3.5,
+                "position remainder falls by only {} when dx is halved",
+                r[0] / rh[0]
+            );
+        }
+    }
+}
+
+/// The convention the filter once had: position corrected, velocity and attitude added in the
+/// old components without the turn of L. Its remainder is first order (`dtheta x v`,
+/// `dtheta`), which the test above would catch: here that is shown on the very same errors.
+#[test]
+fn the_mixed_convention_fails_the_same_check() {
+    use aidnav_core::filter::error_state::position_angles;
+    let mixed = |nav: &NavState, dx: &NavError| {
+        let dtheta = position_angles(nav, &dx.dp);
+        let mut s = *nav;
+        s.c_el = nav.c_el.turned_second(&dtheta);
+        s.h = nav.h - dx.dp.z;
+        s.v_eb_l = nav.v_eb_l + Vec3::from_vector(dx.dv);
+        s.c_lb = nav.c_lb.turned_first(&Vec3::from_vector(dx.psi));
+        s
+    };
+    let x = state(60.0, -45.0);
+    let dx = errors()[0];
+    let r = remainder(&x, &dx, mixed);
+    let half = NavError::new(dx.dp * 0.5, dx.dv * 0.5, dx.psi * 0.5);
+    let rh = remainder(&x, &half, mixed);
+    println!(
+        "mixed convention: velocity remainder {:.3e} m/s, halved {:.3e} (ratio {:.2}); attitude {:.3e} rad (ratio {:.2})",
+        r[1],
+        rh[1],
+        r[1] / rh[1],
+        r[2],
+        r[2] / rh[2]
+    );
+    assert!(r[1] > 1e-3 && (r[1] / rh[1] - 2.0).abs() < 0.3);
+    assert!(r[2] > 1e-4 && (r[2] / rh[2] - 2.0).abs() < 0.3);
+}
+
+/// Monte Carlo draws start with exactly the drawn error.
+#[test]
+fn with_error_gives_exactly_the_error_asked_for() {
+    for (lat, lon) in [(0.0, 179.9), (60.0, -45.0), (90.0, 0.0)] {
+        let x = state(lat, lon);
+        for dx in errors() {
+            let est = with_error(&x, &dx);
+            let e = nav_error(&est, &x);
+            let d = [
+                (e.dp - dx.dp).norm(),
+                (e.dv - dx.dv).norm(),
+                (e.psi - dx.psi).norm(),
+            ];
+            assert!(
+                d[0] < 1e-6 && d[1] < 1e-9 && d[2] < 1e-12,
+                "lat {lat}: {d:?}"
+            );
+        }
+    }
+}

@@ -1,0 +1,384 @@
+//! Real timing: IMU gaps bridged over their real interval, late and out-of-order measurements
+//! processed exactly as if on time (replay), measurements older than the window refused.
+
+use aidnav_core::dataset::records::Record;
+use aidnav_core::filter::estimator::{Estimator, EstimatorOptions, Event, Snapshot};
+use aidnav_core::filter::models::Refusal;
+use aidnav_core::filter::{Filter, FilterConfig, InitialSigmas, nav_error, with_error};
+use aidnav_core::montecarlo::harness::{Epoch, RunOptions, draw_initial_error, run_opts};
+use aidnav_core::montecarlo::{McOptions, monte_carlo};
+use aidnav_core::sim::builtin;
+use aidnav_core::sim::run::simulate;
+use aidnav_core::sim::scenario::{Scenario, Source};
+use aidnav_core::sim::trajectory::TrajectorySimulator;
+use aidnav_core::smoother::{SmoothedPoint, Smoother};
+use aidnav_core::stats::averaged_chi2_bounds;
+
+fn parse(text: &str) -> Scenario {
+    Scenario::parse(
+        Source {
+            file: "test.toml",
+            text,
+        },
+        &builtin::sensor_spec,
+    )
+    .unwrap_or_else(|e| panic!("{e}"))
+}
+
+fn sigmas() -> InitialSigmas {
+    InitialSigmas {
+        horizontal_m: 2.0,
+        vertical_m: 0.5,
+        velocity_mps: 0.05,
+        level_rad: 0.5f64.to_radians(),
+        heading_rad: 2f64.to_radians(),
+    }
+}
+
+/// 300 s at 63 N, 1.5 m/s, a 90-degree turn at 3 deg/s from 100 s to 130 s, tactical IMU,
+/// 1 Hz position fixes (2 m), depth and a 5 Hz DVL; `imu_extra` goes into `[imu]`.
+fn turning_mission(imu_extra: &str) -> Scenario {
+    parse(&format!(
+        "seed = 31\nduration_s = 300.0\n[initial]\nlat_deg = 63.0\nlon_deg = 10.0\nh_m = -30.0\nroll_deg = 0.0\npitch_deg = 0.0\nheading_deg = 0.0\nv_n_mps = [1.5, 0.0, 0.0]\n\
+         [[segment]]\nduration_s = 100.0\n[[segment]]\nduration_s = 30.0\nomega_lb_b_deg_s = [0.0, 0.0, 3.0]\n[[segment]]\nduration_s = 170.0\n\
+         [imu]\nspec = \"tactical-mems-imu\"\n{imu_extra}\n\
+         [[sensor]]\nname = \"usbl\"\nkind = \"position\"\nsigma_m = 2.0\ntiming = {{ rate_hz = 1.0 }}\n\
+         [[sensor]]\nname = \"depth\"\nspec = \"pressure-depth\"\n\
+         [[sensor]]\nname = \"dvl\"\nspec = \"dvl-600khz\"\ntiming = {{ rate_hz = 5.0 }}\n"
+    ))
+}
+
+/// Fraction of component errors (position, velocity, attitude) within 3 sigma.
+fn within_3_sigma(epochs: &[Epoch]) -> f64 {
+    let (mut n, mut inside) = (0, 0);
+    for e in epochs {
+        for g in 0..3 {
+            for k in 0..3 {
+                n += 1;
+                inside += usize::from(e.error[g][k].abs() <= 3.0 * e.sigma[g][k]);
+            }
+        }
+    }
+    inside as f64 / n as f64
+}
+
+/// Dropouts of 1, 4, 50 and 200 consecutive samples (the 50 across the start of the turn, the
+/// 200 across its end) and 1 % of the other samples lost at random: every gap bridged and
+/// counted, the clock on the stamps, the errors within their sigmas.
+#[test]
+fn imu_dropouts_and_random_loss_are_bridged_consistently() {
+    let s = turning_mission(
+        "dropouts = [{ t_s = 30.0, samples = 1 }, { t_s = 60.0, samples = 4 }, { t_s = 99.7, samples = 50 }, { t_s = 129.0, samples = 200 }]\nloss_rate = 0.01",
+    );
+    let cfg = FilterConfig::matching(&s, sigmas());
+    let mut lost = 0;
+    simulate::<std::convert::Infallible>(&s, |_| Ok(()), |_| {})
+        .map(|sum| lost = sum.imu_lost)
+        .unwrap();
+    let r = run_opts(
+        &s,
+        &cfg,
+        s.seed,
+        RunOptions {
+            gate: true,
+            every_s: 1.0,
+            ..RunOptions::default()
+        },
+    )
+    .unwrap();
+    let f = within_3_sigma(&r.epochs);
+    let mean = |g: usize| r.epochs.iter().map(|e| e.nees[g]).sum::<f64>() / r.epochs.len() as f64;
+    let bounds = averaged_chi2_bounds(3, r.epochs.len(), 0.05);
+    println!(
+        "IMU: {} samples, {} lost by the simulator; {} gaps bridged over {} intervals ({:.2} s); {:.2} % within 3 sigma; mean NEES pos {:.2} vel {:.2} att {:.2} (95 % bounds of the mean {:.2}..{:.2})",
+        r.imu.samples,
+        lost,
+        r.imu.gaps,
+        r.imu.bridged_steps,
+        r.imu.bridged_s,
+        f * 100.0,
+        mean(0),
+        mean(1),
+        mean(2),
+        bounds.0,
+        bounds.1
+    );
+    assert_eq!(
+        r.imu.samples + lost,
+        30_000,
+        "every sample integrated or lost"
+    );
+    assert_eq!(r.imu.bridged_steps, lost, "every lost sample bridged");
+    assert!(r.imu.gaps >= 4 && r.imu.gaps <= lost);
+    assert!(f >= 0.99, "only {:.2} % within 3 sigma", f * 100.0);
+    for g in 0..3 {
+        assert!(
+            mean(g) >= bounds.0 && mean(g) <= bounds.1,
+            "mean NEES of group {g}: {}",
+            mean(g)
+        );
+    }
+    // The filter's time is the stamps': every scored epoch (at whole seconds, from the truth's
+    // stamps) was found, so the clock never fell behind.
+    assert_eq!(r.epochs.len(), 301);
+    // The rows after a gap say so.
+    assert!(
+        r.epochs
+            .iter()
+            .any(|e| e.flags & aidnav_core::filter::estimator::flags::IMU_GAP != 0)
+    );
+}
+
+/// A degraded interval: a 3 s gap (longer than the navigation equations' 1 s step) is bridged
+/// in sample-length steps, flagged, and the clock stays on the stamps.
+#[test]
+fn a_gap_longer_than_one_second_is_a_flagged_degraded_interval() {
+    use aidnav_core::filter::estimator::flags;
+    let s = turning_mission("dropouts = [{ t_s = 200.0, samples = 300 }]");
+    let cfg = FilterConfig::matching(&s, sigmas());
+    let r = run_opts(
+        &s,
+        &cfg,
+        s.seed,
+        RunOptions {
+            gate: true,
+            every_s: 1.0,
+            ..RunOptions::default()
+        },
+    )
+    .unwrap();
+    println!("{:?}", r.imu);
+    assert_eq!(
+        (r.imu.gaps, r.imu.degraded_gaps, r.imu.bridged_steps),
+        (1, 1, 300)
+    );
+    let flagged: Vec<f64> = r
+        .epochs
+        .iter()
+        .filter(|e| e.flags & flags::DEGRADED != 0)
+        .map(|e| e.t)
+        .collect();
+    assert_eq!(
+        flagged,
+        vec![201.0],
+        "the first row after the gap carries the flag"
+    );
+    assert!(within_3_sigma(&r.epochs) >= 0.99);
+}
+
+/// Monte Carlo with 1 % of the IMU samples lost (CI: 20 runs of the 300 s turning mission;
+/// the full run on the AUV survey is `imu_loss_monte_carlo_auv_survey`, ignored).
+#[test]
+fn monte_carlo_with_one_percent_imu_loss_is_consistent() {
+    let s = turning_mission("loss_rate = 0.01");
+    check_loss_mc(&s, 20, 5.0);
+}
+
+/// The full run: the AUV survey (1380 s) with 1 % of the IMU samples lost, 20 runs.
+/// `cargo test --release -p aidnav-core --test it -- --ignored imu_loss_monte_carlo_auv_survey --nocapture`
+#[test]
+#[ignore]
+fn imu_loss_monte_carlo_auv_survey() {
+    let mut s = builtin::load("auv-survey").unwrap().unwrap();
+    s.imu_loss.loss_rate = 0.01;
+    check_loss_mc(&s, 20, 5.0);
+}
+
+fn check_loss_mc(s: &Scenario, runs: usize, every_s: f64) {
+    let cfg = FilterConfig::matching(s, sigmas());
+    let mc = monte_carlo(
+        s,
+        &cfg,
+        McOptions {
+            runs,
+            seed0: 100,
+            threads: 2,
+            every_s,
+            smooth: false,
+        },
+        &|_| {},
+    )
+    .unwrap();
+    for g in &mc.groups {
+        println!(
+            "{} runs, 1 % IMU loss: {:<11} NEES inside the 95 % bounds [{:.2}, {:.2}] for {:.1} % of {} epochs",
+            mc.runs,
+            g.name,
+            g.bounds.0,
+            g.bounds.1,
+            g.inside * 100.0,
+            mc.times.len()
+        );
+    }
+    for name in ["position", "velocity", "attitude"] {
+        let g = mc.groups.iter().find(|g| g.name == name).unwrap();
+        assert!(g.inside >= 0.9, "{name}: {:.1} %", g.inside * 100.0);
+    }
+}
+
+/// Estimator and smoother over records in memory: the real-time rows and the smoothed points.
+fn estimate(
+    s: &Scenario,
+    cfg: &FilterConfig,
+    records: &[Record],
+) -> (Vec<Snapshot>, Vec<SmoothedPoint>, Estimator) {
+    let truth0 = TrajectorySimulator::new(s.trajectory.clone(), s.max_substep_s)
+        .truth()
+        .nav_state();
+    let start = with_error(&truth0, &draw_initial_error(s.seed, &cfg.initial));
+    let mut f = Filter::new(start, cfg.clone());
+    f.enable_log();
+    let mut sm = Smoother::new(f.layout().n(), start.t, f.covariance(), None).unwrap();
+    let mut est = Estimator::with_options(
+        f,
+        EstimatorOptions {
+            gate: true,
+            output_rate_hz: 10.0,
+            smoother_outputs: true,
+        },
+    );
+    let mut rows = Vec::new();
+    let mut take = |evs: Vec<Event>, est: &mut Estimator, rows: &mut Vec<Snapshot>| {
+        for e in evs {
+            if let Event::Row(s) = e {
+                rows.push(*s);
+            }
+        }
+        for it in est.take_final() {
+            sm.push(it).unwrap();
+        }
+    };
+    for r in records {
+        let evs = est.feed(r).unwrap();
+        take(evs, &mut est, &mut rows);
+    }
+    let evs = est.finish().unwrap();
+    take(evs, &mut est, &mut rows);
+    drop(take);
+    let mut points = Vec::new();
+    sm.finish(est.filter(), |p| {
+        points.push(p);
+        Ok(())
+    })
+    .unwrap();
+    points.reverse();
+    (rows, points, est)
+}
+
+fn records(s: &Scenario) -> Vec<Record> {
+    let mut out = Vec::new();
+    simulate::<std::convert::Infallible>(
+        s,
+        |r| {
+            out.push(r);
+            Ok(())
+        },
+        |_| {},
+    )
+    .unwrap();
+    out
+}
+
+/// Position [m] and attitude [rad] difference of two states.
+fn difference(
+    a: &aidnav_core::strapdown::NavState,
+    b: &aidnav_core::strapdown::NavState,
+) -> (f64, f64) {
+    let e = nav_error(a, b);
+    (e.dp.norm(), e.psi.norm())
+}
+
+/// The AUV survey with its USBL fixes delivered 2 s late (records in arrival order) against
+/// the same data on time: from the arrival of each late fix on, the real-time rows equal the
+/// on-time ones; the smoothed trajectory equals the on-time one over the whole mission.
+#[test]
+fn usbl_two_seconds_late_gives_the_on_time_result() {
+    let s = builtin::load("auv-survey").unwrap().unwrap();
+    let cfg = FilterConfig::matching(&s, sigmas());
+    let on_time = records(&s);
+    let mut late_s = s.clone();
+    let usbl = late_s
+        .sensors
+        .iter()
+        .position(|x| x.info.name == "usbl")
+        .unwrap();
+    late_s.sensors[usbl].delivery_delay_s = 2.0;
+    let late = records(&late_s);
+    assert_eq!(on_time.len(), late.len());
+    assert_ne!(
+        on_time, late,
+        "the late run's records come in another order"
+    );
+    let (rows_a, sm_a, est_a) = estimate(&s, &cfg, &on_time);
+    let (rows_b, sm_b, est_b) = estimate(&late_s, &cfg, &late);
+    // The USBL fixes' times: rows in [t_fix, t_fix + 2 s) are real-time rows before its arrival.
+    let fixes: Vec<f64> = on_time
+        .iter()
+        .filter_map(|r| match r {
+            Record::Measurement(m) if m.sensor as usize == usbl => Some(m.t),
+            _ => None,
+        })
+        .collect();
+    assert_eq!(rows_a.len(), rows_b.len());
+    let (mut equal, mut before_arrival, mut worst) = (0, 0, (0.0f64, 0.0f64));
+    for (a, b) in rows_a.iter().zip(&rows_b) {
+        assert_eq!(a.nav.t, b.nav.t);
+        let waiting = fixes
+            .iter()
+            .any(|&t| a.nav.t >= t - 1e-9 && a.nav.t < t + 2.0 - 1e-9);
+        let (dp, da) = difference(&a.nav, &b.nav);
+        if waiting {
+            before_arrival += 1;
+        } else {
+            worst = (worst.0.max(dp), worst.1.max(da));
+            equal += 1;
+        }
+    }
+    assert_eq!(sm_a.len(), sm_b.len());
+    let mut worst_s = (0.0f64, 0.0f64);
+    for (a, b) in sm_a.iter().zip(&sm_b) {
+        let (dp, da) = difference(&a.nav, &b.nav);
+        worst_s = (worst_s.0.max(dp), worst_s.1.max(da));
+    }
+    let st = &est_b.stats[usbl];
+    println!(
+        "late USBL: {} fixes, {} replayed; rows after arrival: {equal}, largest difference {:.2e} m, {:.2e} rad ({before_arrival} rows before an arrival differ); smoothed ({} points): {:.2e} m, {:.2e} rad",
+        fixes.len(),
+        st.late,
+        worst.0,
+        worst.1,
+        sm_a.len(),
+        worst_s.0,
+        worst_s.1
+    );
+    assert_eq!(st.late as usize, fixes.len(), "every fix was replayed");
+    assert_eq!(st.used, est_a.stats[usbl].used);
+    assert!(worst.0 < 1e-6 && worst.1 < 1e-8, "{worst:?}");
+    assert!(worst_s.0 < 1e-6 && worst_s.1 < 1e-8, "{worst_s:?}");
+    assert!(equal > rows_a.len() / 2);
+}
+
+/// A fix later than the replay window is refused and counted, never compared with a wrong
+/// state.
+#[test]
+fn a_fix_older_than_the_window_is_refused_and_counted() {
+    let mut s = turning_mission("");
+    s.sensors[0].delivery_delay_s = 7.0;
+    let mut cfg = FilterConfig::matching(&s, sigmas());
+    cfg.timing.replay_window_s = 5.0;
+    let recs = records(&s);
+    let (_, _, est) = estimate(&s, &cfg, &recs);
+    let st = &est.stats[0];
+    println!(
+        "fixes 7 s late with a 5 s window: {} used, refused {:?}",
+        st.used, st.refused
+    );
+    // A fix at t arrives with the IMU at min(t + 7 s, 300 s) (the last ones after the end of
+    // the IMU stream): too late when older than 5 s then, so t < 295 s.
+    assert_eq!(*st.refused.get(&Refusal::TooLate).unwrap_or(&0), 295);
+    assert_eq!((st.used, st.late), (6, 6));
+    let mut cfg = cfg;
+    cfg.timing.replay_window_s = 8.0;
+    let (_, _, est) = estimate(&s, &cfg, &recs);
+    assert_eq!((est.stats[0].used, est.stats[0].late), (301, 301));
+}
