@@ -106,14 +106,17 @@ pub fn nav_error(est: &NavState, truth: &NavState) -> NavError {
 }
 
 /// An estimate of `truth` whose error ([`nav_error`]) is `dx` to rounding: [`inject`] with
-/// `-dx`, then two corrections of the second-order remainder (for Monte Carlo draws, which must
-/// start with exactly the drawn error).
+/// `-dx`, then corrections of the remainder until it is below 1e-12 (relative) or after
+/// twenty steps (for Monte Carlo draws, which must start with exactly the drawn error).
 pub fn with_error(truth: &NavState, dx: &NavError) -> NavState {
     let mut est = inject(truth, &dx.neg());
-    for _ in 0..2 {
+    for _ in 0..20 {
         let e = nav_error(&est, truth);
         // Moving the estimate by d changes its error by -d (first order).
         let d = NavError::new(e.dp - dx.dp, e.dv - dx.dv, e.psi - dx.psi);
+        if d.dp.norm() < 1e-9 && d.dv.norm() < 1e-12 && d.psi.norm() < 1e-15 {
+            break;
+        }
         est = inject(&est, &d);
     }
     est

@@ -276,6 +276,8 @@ pub struct ImuStep {
     pub t_end: f64,
     /// Extra process noise (bridged steps).
     pub extra: ExtraNoise,
+    /// The [`flags`] this step sets on the next row (bridged steps: a gap, degraded).
+    pub flags: u32,
 }
 
 /// A bridged gap.
@@ -318,6 +320,7 @@ pub fn imu_steps(
             attitude: timing.gap_rate_walk.powi(2) * bridge * bridge / 12.0,
             velocity: timing.gap_accel_walk.powi(2) * bridge * bridge / 12.0,
         };
+        let flags = flags::IMU_GAP | if bridge > MAX_DT { flags::DEGRADED } else { 0 };
         let mut steps = Vec::with_capacity(n + 1);
         for j in 0..n {
             let t_end = if j + 1 == n {
@@ -342,12 +345,14 @@ pub fn imu_steps(
                 },
                 t_end,
                 extra,
+                flags,
             });
         }
         steps.push(ImuStep {
             inc: s.inc,
             t_end: s.t,
             extra: ExtraNoise::default(),
+            flags: 0,
         });
         return Ok((
             steps,
@@ -370,6 +375,7 @@ pub fn imu_steps(
             inc,
             t_end: s.t,
             extra: ExtraNoise::default(),
+            flags: 0,
         }],
         None,
     ))
@@ -691,10 +697,8 @@ impl Estimator {
             st.gaps += 1;
             st.bridged_steps += g.steps;
             st.bridged_s += g.length_s;
-            self.core.flags |= flags::IMU_GAP;
             if g.length_s > MAX_DT {
                 st.degraded_gaps += 1;
-                self.core.flags |= flags::DEGRADED;
             }
         }
         let last = steps.len() - 1;
@@ -702,6 +706,7 @@ impl Estimator {
             // Measurements at the end of a bridged sub-step are applied there; those at the
             // sample's end after the checkpoint below.
             self.step(&st.inc, st.t_end, st.extra, k < last, events)?;
+            self.core.flags |= st.flags;
         }
         self.core.imu.samples += 1;
         self.core.last = Some(LastRates::of(s));

@@ -12,7 +12,7 @@ use aidnav_core::sim::run::simulate;
 use aidnav_core::sim::scenario::{Scenario, Source};
 use aidnav_core::sim::trajectory::TrajectorySimulator;
 use aidnav_core::smoother::{SmoothedPoint, Smoother};
-use aidnav_core::stats::averaged_chi2_bounds;
+use aidnav_core::stats::chi2_quantile;
 
 fn parse(text: &str) -> Scenario {
     Scenario::parse(
@@ -87,21 +87,27 @@ fn imu_dropouts_and_random_loss_are_bridged_consistently() {
     )
     .unwrap();
     let f = within_3_sigma(&r.epochs);
-    let mean = |g: usize| r.epochs.iter().map(|e| e.nees[g]).sum::<f64>() / r.epochs.len() as f64;
-    let bounds = averaged_chi2_bounds(3, r.epochs.len(), 0.05);
+    // Each epoch's NEES is chi-square(3) for a consistent filter, however correlated the
+    // epochs are: the fraction inside its two-sided 95 % interval should be about 95 %.
+    let (lo, hi) = (chi2_quantile(0.025, 3), chi2_quantile(0.975, 3));
+    let inside = |g: usize| {
+        r.epochs
+            .iter()
+            .filter(|e| e.nees[g] >= lo && e.nees[g] <= hi)
+            .count() as f64
+            / r.epochs.len() as f64
+    };
     println!(
-        "IMU: {} samples, {} lost by the simulator; {} gaps bridged over {} intervals ({:.2} s); {:.2} % within 3 sigma; mean NEES pos {:.2} vel {:.2} att {:.2} (95 % bounds of the mean {:.2}..{:.2})",
+        "IMU: {} samples, {} lost by the simulator; {} gaps bridged over {} intervals ({:.2} s); {:.2} % of errors within 3 sigma; NEES inside [{lo:.3}, {hi:.2}] at {:.1} / {:.1} / {:.1} % of epochs (position / velocity / attitude)",
         r.imu.samples,
         lost,
         r.imu.gaps,
         r.imu.bridged_steps,
         r.imu.bridged_s,
         f * 100.0,
-        mean(0),
-        mean(1),
-        mean(2),
-        bounds.0,
-        bounds.1
+        inside(0) * 100.0,
+        inside(1) * 100.0,
+        inside(2) * 100.0,
     );
     assert_eq!(
         r.imu.samples + lost,
@@ -113,9 +119,9 @@ fn imu_dropouts_and_random_loss_are_bridged_consistently() {
     assert!(f >= 0.99, "only {:.2} % within 3 sigma", f * 100.0);
     for g in 0..3 {
         assert!(
-            mean(g) >= bounds.0 && mean(g) <= bounds.1,
-            "mean NEES of group {g}: {}",
-            mean(g)
+            inside(g) >= 0.9,
+            "group {g}: NEES inside its bounds at {:.1} %",
+            inside(g) * 100.0
         );
     }
     // The filter's time is the stamps': every scored epoch (at whole seconds, from the truth's
@@ -160,8 +166,8 @@ fn a_gap_longer_than_one_second_is_a_flagged_degraded_interval() {
         .collect();
     assert_eq!(
         flagged,
-        vec![201.0],
-        "the first row after the gap carries the flag"
+        vec![200.0, 201.0, 202.0, 203.0],
+        "the rows inside the gap and the first one after it carry the flag"
     );
     assert!(within_3_sigma(&r.epochs) >= 0.99);
 }
@@ -201,14 +207,21 @@ fn check_loss_mc(s: &Scenario, runs: usize, every_s: f64) {
     .unwrap();
     for g in &mc.groups {
         println!(
-            "{} runs, 1 % IMU loss: {:<11} NEES inside the 95 % bounds [{:.2}, {:.2}] for {:.1} % of {} epochs",
+            "{} runs: {:<11} NEES inside the 95 % bounds [{:.2}, {:.2}] for {:.1} % of {} epochs ({:.1} % below, {:.1} % above)",
             mc.runs,
             g.name,
             g.bounds.0,
             g.bounds.1,
             g.inside * 100.0,
-            mc.times.len()
+            mc.times.len(),
+            g.below * 100.0,
+            g.above * 100.0,
         );
+        if std::env::var("AIDNAV_PRINT_NEES").is_ok() {
+            for (t, m) in mc.times.iter().zip(&g.mean_nees) {
+                println!("    {t:8.2} {m:8.3}");
+            }
+        }
     }
     for name in ["position", "velocity", "attitude"] {
         let g = mc.groups.iter().find(|g| g.name == name).unwrap();
