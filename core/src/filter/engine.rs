@@ -35,6 +35,9 @@ use crate::frames::Vec3;
 use crate::rotation::skew;
 use crate::strapdown::{ImuIncrement, NavState, Strapdown, StrapdownError};
 
+/// Largest covariance inflation of one gate recovery.
+pub const MAX_INFLATION: f64 = 1e6;
+
 /// Why the filter stopped.
 #[derive(Clone, Debug, PartialEq, thiserror::Error)]
 pub enum FilterError {
@@ -123,8 +126,11 @@ pub struct UpdateOutcome {
     pub dim: usize,
     /// Whether the gate rejected it.
     pub rejected: bool,
-    /// The covariance inflation factor of a gate recovery, if one was made.
+    /// The covariance inflation factor of a gate recovery, if this update started one.
     pub inflation: Option<f64>,
+    /// The inflation applied before this update while a recovery continues (fading to match
+    /// the recent innovations), if any.
+    pub fading: Option<f64>,
 }
 
 /// The IMU error estimates applied to raw increments: total biases and scale-factor errors.
@@ -474,10 +480,31 @@ impl Filter {
         Ok(())
     }
 
-    /// Scale the covariance by `lambda` (a fading-memory step); the smoother sees it as a
-    /// propagation with `Phi = I`.
-    fn inflate(&mut self, lambda: f64) {
-        self.p *= lambda;
+    /// The covariance with its navigation block (position, velocity, attitude and their
+    /// cross-covariances with the rest) scaled as by `lambda` (`S P S`, `S = sqrt(lambda)` on
+    /// the navigation states).
+    fn nav_scaled(&self, lambda: f64) -> DMatrix<f64> {
+        let n = self.layout.n();
+        let mut s = DVector::from_element(n, 1.0);
+        let k = lambda.sqrt();
+        for b in [self.layout.pos, self.layout.vel, self.layout.att] {
+            b.set(&mut s, &Vector3::repeat(k));
+        }
+        DMatrix::from_fn(n, n, |i, j| self.p[(i, j)] * s[i] * s[j])
+    }
+
+    /// Scale the navigation block of the covariance as by `lambda` (see [`Filter::update`]'s
+    /// recovery), propagated to the current time first; the smoother sees a propagation with
+    /// `Phi = I`.
+    pub fn inflate_nav(&mut self, lambda: f64) -> Result<(), FilterError> {
+        self.flush_covariance()?;
+        self.p = self.nav_scaled(lambda.clamp(1.0, MAX_INFLATION));
+        self.log_inflation();
+        Ok(())
+    }
+
+    /// Record a covariance inflation for the smoother: a propagation with `Phi = I`.
+    fn log_inflation(&mut self) {
         if let Some(log) = &mut self.log {
             let n = self.layout.n();
             log.push(LogEntry::Propagated {
@@ -543,36 +570,38 @@ impl Filter {
                         dim: m,
                         rejected: true,
                         inflation: None,
+                        fading: None,
                     });
                 }
             }
             Gate::Recover(limit) => {
                 if first_nis > limit {
-                    // NIS(lambda) = nu^T (lambda H P H^T + R)^-1 nu falls monotonically in
-                    // lambda; find lambda with NIS = m by bisection in log(lambda).
-                    let hph = &lin0.h * &self.p * lin0.h.transpose();
+                    // The navigation block is scaled by lambda (P <- S P S, S = sqrt(lambda)
+                    // on position, velocity and attitude, 1 elsewhere: still a covariance);
+                    // NIS(lambda) falls monotonically in lambda: find lambda with NIS = m by
+                    // bisection in log(lambda), at most MAX_INFLATION.
                     let nis_at = |lam: f64| {
-                        let s = &hph * lam + &r;
+                        let p = self.nav_scaled(lam);
+                        let s = &lin0.h * &p * lin0.h.transpose() + &r;
                         s.cholesky().map_or(f64::INFINITY, |c| {
                             lin0.innovation.dot(&c.solve(&lin0.innovation))
                         })
                     };
                     let target = m as f64;
-                    let (mut lo, mut hi) = (0.0f64, 1.0f64);
-                    while nis_at(hi.exp()) > target && hi < 60.0 {
-                        lo = hi;
-                        hi *= 2.0;
-                    }
-                    for _ in 0..60 {
-                        let mid = 0.5 * (lo + hi);
-                        if nis_at(mid.exp()) > target {
-                            lo = mid;
-                        } else {
-                            hi = mid;
+                    let (mut lo, mut hi) = (0.0f64, MAX_INFLATION.ln());
+                    if nis_at(hi.exp()) <= target {
+                        for _ in 0..50 {
+                            let mid = 0.5 * (lo + hi);
+                            if nis_at(mid.exp()) > target {
+                                lo = mid;
+                            } else {
+                                hi = mid;
+                            }
                         }
                     }
                     let lambda = hi.exp();
-                    self.inflate(lambda);
+                    self.p = self.nav_scaled(lambda);
+                    self.log_inflation();
                     inflation = Some(lambda);
                 }
             }
@@ -633,6 +662,7 @@ impl Filter {
             dim: m,
             rejected: false,
             inflation,
+            fading: None,
         })
     }
 

@@ -53,6 +53,9 @@ use crate::dataset::records::{ImuSample, Measurement, Record};
 use crate::frames::Vec3;
 use crate::strapdown::{ImuIncrement, MAX_DT, NavState, validate};
 
+/// Updates over which a recovery's fading compares the innovations with their covariance.
+pub const RECOVERY_WINDOW: usize = 20;
+
 /// Per-sensor statistics (of the final, replayed stream).
 #[derive(Clone, Debug, Default, PartialEq)]
 pub struct SensorStats {
@@ -66,8 +69,10 @@ pub struct SensorStats {
     pub dim_sum: u64,
     /// Times of the measurements the gate rejected [s].
     pub gated_times: Vec<f64>,
-    /// Times of the gate recoveries (covariance inflations) [s].
+    /// Times of the gate recoveries (covariance inflations after consecutive rejections) [s].
     pub recoveries: Vec<f64>,
+    /// Updates preceded by a recovery's continued fading.
+    pub fading_updates: u64,
     /// Measurements that arrived after the newest IMU epoch had passed their time and were
     /// replayed.
     pub late: u64,
@@ -396,6 +401,8 @@ struct Core {
     flags: u32,
     /// Consecutive gate rejections per sensor.
     consecutive: Vec<usize>,
+    /// Per sensor in recovery: the normalised NIS (NIS / dimension) of its recent updates.
+    recovering: Vec<Option<VecDeque<f64>>>,
     /// The epoch of the measurements applied last and the highest sensor index among them.
     applied_at: Option<(f64, u16)>,
     imu: ImuStats,
@@ -465,6 +472,7 @@ impl Estimator {
             out_k,
             flags: 0,
             consecutive: vec![0; n],
+            recovering: vec![None; n],
             applied_at: None,
             imu: ImuStats::default(),
         };
@@ -819,7 +827,33 @@ impl Estimator {
         } else {
             Gate::On(limit)
         };
-        let outcome = self.core.filter.update(model.as_ref(), gate)?;
+        // A recovery goes on as fading memory: the filter has shown that its model misses
+        // something, so from then on, whenever the recent innovations of the sensor are larger
+        // than their covariance says (mean NIS per dimension above 1 over its last
+        // RECOVERY_WINDOW updates), the navigation block is inflated by that ratio before the
+        // next update (innovation-based adaptive fading).
+        let mut fading = None;
+        if let Some(w) = &self.core.recovering[i] {
+            let mean = w.iter().sum::<f64>() / w.len().max(1) as f64;
+            if w.len() >= RECOVERY_WINDOW && mean > 1.0 {
+                self.core.filter.inflate_nav(mean)?;
+                fading = Some(mean);
+                self.core.flags |= flags::GATE_RECOVERY;
+            }
+        }
+        let mut outcome = self.core.filter.update(model.as_ref(), gate)?;
+        outcome.fading = fading;
+        if outcome.inflation.is_some() {
+            self.core.recovering[i] = Some(VecDeque::with_capacity(RECOVERY_WINDOW + 1));
+        }
+        if !outcome.rejected
+            && let Some(w) = &mut self.core.recovering[i]
+        {
+            w.push_back(outcome.nis / outcome.dim as f64);
+            while w.len() > RECOVERY_WINDOW {
+                w.pop_front();
+            }
+        }
         if outcome.rejected {
             self.core.consecutive[i] += 1;
             self.core.flags |= flags::GATED;
@@ -955,6 +989,9 @@ impl Estimator {
                 let st = &mut self.stats[*sensor as usize];
                 if outcome.inflation.is_some() {
                     st.recoveries.push(*t);
+                }
+                if outcome.fading.is_some() {
+                    st.fading_updates += 1;
                 }
                 if outcome.rejected {
                     st.refuse(Refusal::Gated);

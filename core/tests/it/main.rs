@@ -6,6 +6,7 @@ mod error_state;
 mod estimator;
 mod export;
 mod gade_examples;
+mod gating;
 mod geodesy;
 mod gravity;
 mod preproc;
