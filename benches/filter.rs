@@ -116,6 +116,7 @@ fn auv_mission_1380s_filter_and_smoother(bencher: Bencher) {
                 gate: true,
                 output_rate_hz: 10.0,
                 smoother_outputs: true,
+                start_exclusive: false,
             },
         );
         for r in &records {

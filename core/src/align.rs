@@ -1,35 +1,51 @@
-//! Initial alignment from recorded data, so that no initial attitude has to be guessed.
+//! Initial alignment from recorded data: the initial position, velocity and attitude at an
+//! alignment epoch, each with a sigma derived from the data and the stated sensor and vehicle
+//! figures (none fixed in the code). The estimator starts at that epoch, after the data the
+//! alignment used, so nothing is counted twice.
 //!
-//! Three steps, each chosen from what the data allows and reported with its sigma:
+//! **At rest, with a gyro good enough** (gyrocompassing): the rest at the start is found from
+//! blocks whose mean specific force and rate stay near the running mean, and checked against
+//! the fixes (steady straight motion looks like rest to an IMU: a least-squares fix velocity
+//! above 0.05 m/s and 5 sigma means motion). Level from the mean specific force,
+//! `roll = atan2(-f_y, -f_z)`, `pitch = atan2(f_x, |f_yz|)`, sigma from the accelerometer bias
+//! and noise over the rest; heading from the levelled mean rate, `heading = atan2(-w_y, w_x)`,
+//! sigma `sqrt(sigma_w^2 / (Omega cos lat)^2 + (tan(lat) sigma_level)^2)` with
+//! `sigma_w^2 = b_g^2 + arw^2 / T`, used when at most the configured limit (so never at a pole,
+//! nor with a MEMS gyro). Position: the mean of the fixes over the rest minus the lever arm;
+//! velocity zero, with the least-squares rate sigma of those fixes. Epoch: the end of the rest.
 //!
-//! - **Levelling.** Roll and pitch from the mean specific force: at rest (or in steady
-//!   motion) `f_b = -g_b`, so `roll = atan2(-f_y, -f_z)`, `pitch = atan2(f_x, |f_yz|)`. The
-//!   average runs over the stationary interval at the start when there is one (found from the
-//!   data: blocks whose mean specific force and rate stay within tolerances of the running
-//!   mean), otherwise over the first second, assuming steady motion (larger sigma).
-//! - **Gyrocompassing**, where the IMU allows it: at rest the gyros measure the Earth rate,
-//!   whose horizontal part `Omega cos(lat)` points north. With the rate levelled,
-//!   `heading = atan2(-w_y, w_x)`. Its sigma is
-//!   `sqrt(sigma_w^2 / (Omega cos lat)^2 + (tan(lat) sigma_level)^2)` with
-//!   `sigma_w^2 = gyro_bias^2 + arw^2 / T`; when it exceeds the configured limit (a low-grade
-//!   IMU, a short rest, or a latitude near a pole where the horizontal Earth rate vanishes) the
-//!   heading comes from motion instead.
-//! - **In-motion heading** from position fixes: the course over the first displacement of at
-//!   least `motion_min_distance_m` after the rest, carried back to the start with the
-//!   integrated rate about the down axis. It assumes the vehicle moves forward (no sideslip),
-//!   so its sigma is large (the filter then converges with it).
+//! **Otherwise (in motion, or a rest the gyro cannot compass)**: a least-squares fit of the
+//! state at the epoch `t_a` (the first IMU epoch at or after the last fix of a window) to the
+//! window's fixes through the IMU. With unknowns `x = [r_a, v_a, phi, b_a]` (position and
+//! velocity in a local-level frame T at the first fix, the attitude `C_Tb(t_a) = exp([phi x])
+//! C0`, the accelerometer bias), the IMU is integrated backwards from `t_a`:
+//! `C(t) = exp([omega_ie dt x]) C(t + dt) exp(-[dtheta x])`,
+//! `v(t) = v(t + dt) - C dv_b - (g - 2 omega_ie x v) dt`, `r(t) = r(t + dt) - (v(t) + v(t + dt))
+//! dt / 2`, and the residuals are
+//! - each fix (at the antenna): `p_i - (r(t_i) + C(t_i) l_b)`, sigma the fix's own;
+//! - for a land vehicle ([`AlignSettings::nhc_sigma_mps`]): the body's lateral and vertical
+//!   velocity `(C(t_i)^T v(t_i))_{y,z}`, sigma that vehicle figure (the heading from the course);
+//! - the accelerometer bias against its prior sigma.
 //!
-//! The alignment epoch is the start of the first IMU interval; the position is the first fix,
-//! the velocity zero at rest or the first fixes' displacement rate otherwise.
+//! Gauss-Newton on central differences of this model gives the estimate and the covariance
+//! `(J^T J)^-1` of the whitened residuals, scaled by the a-posteriori variance factor
+//! `chi^2 / dof` when that exceeds 1 (the data disagree with the stated sigmas). The gyro bias
+//! and the accelerometer and gyro noise over the window are left out of the fit; the gyro bias
+//! adds `(b_g T / 2)^2` to the attitude variance. The window starts at the first fix and grows
+//! (by its initial length) until the heading sigma is at most the configured limit; the fit is
+//! started from headings 60 deg apart and the best (forward-moving) solution kept. All of it
+//! works in the wander-azimuth frame of the first fix, so at a pole too.
 
-use crate::dataset::records::{MeasValue, Record};
-use crate::earth::Ellipsoid;
-use crate::earth::OMEGA_IE;
-use crate::frames::Vec3;
-use crate::nvector::{delta_n, lat_lon_from_n};
-use nalgebra::Vector3;
+use nalgebra::{DMatrix, DVector, Matrix3, Vector3};
 
-/// What the alignment may assume about the IMU and how it detects rest and motion.
+use crate::dataset::records::{ImuSample, MeasValue, Record};
+use crate::earth::{OMEGA_IE, earth_rate_l, normal_gravity, sin_lat_of};
+use crate::frames::{B, E, L, Rot, Vec3};
+use crate::nvector::{Position, c_el_from_n_and_wander};
+use crate::rotation::exp_so3;
+use crate::strapdown::NavState;
+
+/// What the alignment may assume about the IMU and the vehicle, and how it detects rest.
 #[derive(Clone, Copy, Debug, PartialEq)]
 pub struct AlignSettings {
     /// Block length for rest detection [s].
@@ -53,13 +69,16 @@ pub struct AlignSettings {
     pub accel_vrw_mps_per_sqrt_s: f64,
     /// Gyrocompassing is used when its heading sigma is at most this [rad].
     pub max_gyrocompass_sigma_rad: f64,
-    /// Shortest displacement that defines the course for the in-motion heading [m] (at least
-    /// twenty times the fixes' sigma is used).
-    pub motion_min_distance_m: f64,
-    /// Sigma given to an in-motion heading (sideslip, the course's noise) [rad].
-    pub motion_heading_sigma_rad: f64,
-    /// Level sigma when there is no rest and the level assumes steady motion [rad].
-    pub motion_level_sigma_rad: f64,
+    /// Initial length of the in-motion window, and its growth step [s].
+    pub window_s: f64,
+    /// Longest in-motion window [s].
+    pub max_window_s: f64,
+    /// The in-motion window grows until the heading sigma is at most this [rad].
+    pub max_heading_sigma_rad: f64,
+    /// A land vehicle's lateral and vertical velocity in its body axes (1 sigma; sideslip and
+    /// climb relative to its own axes) [m/s]; `None`: not a land vehicle, the heading must come
+    /// from the accelerations the fixes show.
+    pub nhc_sigma_mps: Option<f64>,
 }
 
 impl Default for AlignSettings {
@@ -75,9 +94,10 @@ impl Default for AlignSettings {
             accel_bias_sigma_mps2: 0.01,
             accel_vrw_mps_per_sqrt_s: 0.1 / 60.0,
             max_gyrocompass_sigma_rad: 5.0_f64.to_radians(),
-            motion_min_distance_m: 2.0,
-            motion_heading_sigma_rad: 30.0_f64.to_radians(),
-            motion_level_sigma_rad: 2.0_f64.to_radians(),
+            window_s: 10.0,
+            max_window_s: 120.0,
+            max_heading_sigma_rad: 5.0_f64.to_radians(),
+            nhc_sigma_mps: None,
         }
     }
 }
@@ -90,11 +110,10 @@ pub enum LevelSource {
         /// Length of the rest used [s].
         duration_s: f64,
     },
-    /// The mean specific force at the start, assuming steady motion: over the interval the
-    /// IMU sees as steady (straight, constant speed) or the first second.
-    SteadyMotion {
-        /// Length of the interval [s].
-        duration_s: f64,
+    /// The least-squares fit of the fixes through the IMU over a window.
+    Fit {
+        /// Length of the window [s].
+        window_s: f64,
     },
 }
 
@@ -106,14 +125,15 @@ pub enum HeadingSource {
         /// Length of the rest used [s].
         duration_s: f64,
     },
-    /// The course of the first displacement, carried back to the start with the gyros.
-    Motion {
-        /// Time the course was complete [s].
-        t_course: f64,
-        /// The displacement [m].
-        distance_m: f64,
-        /// Heading change integrated from the start to `t_course` [rad] (for the report).
-        turned_rad: f64,
+    /// The least-squares fit over a window: accelerations and turns seen by both the fixes and
+    /// the IMU, and for a land vehicle its course.
+    Fit {
+        /// Length of the window [s].
+        window_s: f64,
+        /// Fixes in it.
+        fixes: usize,
+        /// Whether the land-vehicle constraint was used.
+        course: bool,
         /// The gyrocompass sigma that was too large, if there was a rest [rad].
         gyrocompass_sigma_rad: Option<f64>,
     },
@@ -122,7 +142,9 @@ pub enum HeadingSource {
 /// The initial state found from the data.
 #[derive(Clone, Copy, Debug, PartialEq)]
 pub struct Alignment {
-    /// Epoch [s] (start of the first IMU interval).
+    /// The state at the alignment epoch (where the estimator starts).
+    pub nav: NavState,
+    /// Epoch [s]: the estimator starts here; the data up to it were used by the alignment.
     pub t: f64,
     /// Roll [rad].
     pub roll: f64,
@@ -130,10 +152,17 @@ pub struct Alignment {
     pub pitch: f64,
     /// Heading [rad].
     pub heading: f64,
-    /// Sigma of roll and of pitch [rad].
+    /// Sigma of roll and of pitch (the larger) [rad].
     pub level_sigma_rad: f64,
+    /// Sigma of the attitude about the two horizontal axes and down of the local-level frame
+    /// (the error-state psi's axes) [rad].
+    pub att_sigma_rad: [f64; 3],
     /// Sigma of the heading [rad].
     pub heading_sigma_rad: f64,
+    /// Sigma of the position, two horizontal axes and down [m].
+    pub pos_sigma_m: [f64; 3],
+    /// Sigma of the velocity, two horizontal axes and down [m/s].
+    pub vel_sigma_mps: [f64; 3],
     /// How the level was found.
     pub level: LevelSource,
     /// How the heading was found.
@@ -142,30 +171,69 @@ pub struct Alignment {
     pub llh: [f64; 3],
     /// North, east, down velocity [m/s].
     pub vel: [f64; 3],
+    /// The fit's chi-square per degree of freedom (1 when the data match their sigmas; the
+    /// sigmas are scaled by its root when above 1), NaN at rest.
+    pub chi2_per_dof: f64,
 }
 
 impl Alignment {
-    /// One line: the angles, their sigmas and their sources.
+    #[allow(clippy::too_many_arguments)]
+    fn from_nav(
+        nav: NavState,
+        att_sigma_rad: [f64; 3],
+        pos_sigma_m: [f64; 3],
+        vel_sigma_mps: [f64; 3],
+        level: LevelSource,
+        heading_source: HeadingSource,
+        chi2_per_dof: f64,
+    ) -> Self {
+        let e = nav.euler_nb();
+        let (lat, lon) = nav.position().lat_lon();
+        let v = nav.v_eb_n();
+        Self {
+            t: nav.t,
+            nav,
+            roll: e.roll,
+            pitch: e.pitch,
+            heading: e.yaw,
+            level_sigma_rad: att_sigma_rad[0].max(att_sigma_rad[1]),
+            heading_sigma_rad: att_sigma_rad[2],
+            att_sigma_rad,
+            pos_sigma_m,
+            vel_sigma_mps,
+            level,
+            heading_source,
+            llh: [lat, lon, nav.h],
+            vel: [v.get(0), v.get(1), v.get(2)],
+            chi2_per_dof,
+        }
+    }
+
+    /// One line: the epoch, the angles, their sigmas and their sources.
     pub fn describe(&self) -> String {
         let d = f64::to_degrees;
         let level = match self.level {
             LevelSource::Rest { duration_s } => format!("levelled over a {duration_s:.1} s rest"),
-            LevelSource::SteadyMotion { duration_s } => {
-                format!("levelled over {duration_s:.1} s of steady motion (no rest)")
+            LevelSource::Fit { window_s } => {
+                format!("fitted to the fixes over {window_s:.1} s")
             }
         };
         let heading = match self.heading_source {
             HeadingSource::Gyrocompass { duration_s } => {
                 format!("heading by gyrocompassing over {duration_s:.1} s")
             }
-            HeadingSource::Motion {
-                t_course,
-                distance_m,
-                turned_rad,
+            HeadingSource::Fit {
+                window_s,
+                fixes,
+                course,
                 gyrocompass_sigma_rad,
             } => format!(
-                "heading from the course over {distance_m:.1} m at t = {t_course:.1} s, {:.1} deg turned since the start{}",
-                d(turned_rad),
+                "heading fitted to {fixes} fixes over {window_s:.1} s{}{}",
+                if course {
+                    " with the land-vehicle constraint"
+                } else {
+                    ""
+                },
                 gyrocompass_sigma_rad.map_or(String::new(), |s| format!(
                     " (gyrocompassing would give {:.1} deg sigma)",
                     d(s)
@@ -173,12 +241,24 @@ impl Alignment {
             ),
         };
         format!(
-            "roll {:.2} deg, pitch {:.2} deg (sigma {:.2} deg, {level}), heading {:.2} deg (sigma {:.2} deg, {heading})",
+            "at t = {:.3} s: roll {:.2} deg, pitch {:.2} deg (sigma {:.3} deg, {level}), heading {:.2} deg (sigma {:.3} deg, {heading}); position sigma {:.2}/{:.2}/{:.2} m, velocity sigma {:.3}/{:.3}/{:.3} m/s{}",
+            self.t,
             d(self.roll),
             d(self.pitch),
             d(self.level_sigma_rad),
             d(self.heading),
             d(self.heading_sigma_rad),
+            self.pos_sigma_m[0],
+            self.pos_sigma_m[1],
+            self.pos_sigma_m[2],
+            self.vel_sigma_mps[0],
+            self.vel_sigma_mps[1],
+            self.vel_sigma_mps[2],
+            if self.chi2_per_dof.is_finite() {
+                format!(", fit chi^2/dof {:.2}", self.chi2_per_dof)
+            } else {
+                String::new()
+            }
         )
     }
 }
@@ -189,12 +269,12 @@ pub enum AlignError {
     /// No IMU samples.
     #[error("no IMU samples to align with")]
     NoImu,
-    /// No position fix (the latitude and the start position are needed).
+    /// No position fix (the start position is needed).
     #[error("no position fix: the alignment needs the start position")]
     NoFix,
     /// Neither gyrocompassing nor motion gives a heading.
     #[error(
-        "no heading: {0}; give a longer rest for gyrocompassing or motion of at least the configured distance"
+        "no heading: {0}; give a longer rest for gyrocompassing, motion (accelerations or turns), or for a land vehicle its constraint (--align-nhc-sigma-mps)"
     )]
     NoHeading(String),
     /// The specific force is not close to gravity: the IMU data are not in m/s^2 or are broken.
@@ -202,27 +282,35 @@ pub enum AlignError {
         "mean specific force {0:.3} m/s^2 over the levelling interval is not near 9.8 m/s^2 (wrong units or axes?)"
     )]
     NotGravity(f64),
+    /// The fit did not converge.
+    #[error("the in-motion fit did not converge ({0})")]
+    NoFit(String),
 }
 
 /// A position fix as the alignment uses it.
 #[derive(Clone, Copy, Debug)]
 struct Fix {
     t: f64,
-    n: Vector3<f64>,
-    h: f64,
-    sigma: f64,
+    r_e: Vec3<E>,
+    sigma_h: f64,
+    sigma_v: Option<f64>,
 }
 
-/// Align from a record stream (IMU samples and position fixes in time order).
-pub fn align(records: &[Record], s: &AlignSettings) -> Result<Alignment, AlignError> {
-    let imu: Vec<_> = records
+/// Align from a record stream (IMU samples and position fixes in time order); `lever_b` is the
+/// position sensor's lever arm in the body axes [m].
+pub fn align(
+    records: &[Record],
+    lever_b: &Vector3<f64>,
+    s: &AlignSettings,
+) -> Result<Alignment, AlignError> {
+    let imu: Vec<ImuSample> = records
         .iter()
         .filter_map(|r| match r {
             Record::Imu(i) => Some(*i),
             _ => None,
         })
         .collect();
-    let fixes: Vec<Fix> = records
+    let mut fixes: Vec<Fix> = records
         .iter()
         .filter_map(|r| match r {
             Record::Measurement(m) => match m.value {
@@ -230,196 +318,524 @@ pub fn align(records: &[Record], s: &AlignSettings) -> Result<Alignment, AlignEr
                     n_e,
                     h,
                     sigma_horizontal_m,
-                    ..
-                } => Some(Fix {
+                    sigma_height_m,
+                } => Position::from_n(n_e, h).ok().map(|p| Fix {
                     t: m.t,
-                    n: n_e,
-                    h,
-                    sigma: sigma_horizontal_m,
+                    r_e: p.ecef(),
+                    sigma_h: sigma_horizontal_m,
+                    sigma_v: sigma_height_m,
                 }),
                 _ => None,
             },
             _ => None,
         })
         .collect();
+    fixes.sort_by(|a, b| a.t.total_cmp(&b.t));
     let first = imu.first().ok_or(AlignError::NoImu)?;
     let t0 = first.t - first.inc.dt;
+    fixes.retain(|f| f.t >= t0);
     let fix0 = *fixes.first().ok_or(AlignError::NoFix)?;
-    let (lat, lon) = lat_lon_from_n(&Vec3::from_vector(fix0.n));
+    let pos0 = Position::from_ecef(&fix0.r_e).map_err(|_| AlignError::NoFix)?;
+    // The local-level frame T of the first fix (wander azimuth, nonsingular at the poles).
+    let c_et = c_el_from_n_and_wander(&pos0.n_eb_e, 0.0);
+    let g = normal_gravity(sin_lat_of(&c_et), pos0.h);
 
-    // Rest detection: blocks of block_s whose mean specific force and rate stay near the
-    // running mean since the start.
+    // Rest detection, checked against the fixes.
     let rest_end = rest_length(&imu, t0, s);
-    // Steady straight motion looks like a rest to the IMU; the fixes tell them apart.
-    let steady = moving(&fixes, &fix0, rest_end);
+    let steady = moving(&fixes, &c_et, rest_end);
     let rest = (rest_end - t0 >= s.min_static_s && !steady).then_some(rest_end - t0);
-    let level_span = if steady {
-        rest_end - t0
-    } else {
-        rest.unwrap_or(1.0)
-    };
-    let (sum_dv, sum_dth, span) = imu
-        .iter()
-        .take_while(|i| i.t <= t0 + level_span + 1e-9)
-        .fold((Vector3::zeros(), Vector3::zeros(), 0.0), |(v, w, t), i| {
-            (
-                v + i.inc.dv_ib_b.vector(),
-                w + i.inc.dtheta_ib_b.vector(),
-                t + i.inc.dt,
-            )
-        });
-    let f = sum_dv / span;
-    let w = sum_dth / span;
-    let g = f.norm();
-    if !(9.0..=10.6).contains(&g) {
-        return Err(AlignError::NotGravity(g));
-    }
-    let roll = (-f.y).atan2(-f.z);
-    let pitch = f.x.atan2(f.y.hypot(f.z));
-    let level_sigma = match rest {
-        Some(tr) => {
-            (s.accel_bias_sigma_mps2.powi(2) + s.accel_vrw_mps_per_sqrt_s.powi(2) / tr).sqrt() / g
-        }
-        None => s.motion_level_sigma_rad,
-    };
-    // Body to level-frame (heading-free) rotation: C_hb = R_y(pitch) R_x(roll).
-    let c_hb = nalgebra::Rotation3::from_axis_angle(&Vector3::y_axis(), pitch).into_inner()
-        * nalgebra::Rotation3::from_axis_angle(&Vector3::x_axis(), roll).into_inner();
-
     let mut gyro_sigma = None;
     if let Some(tr) = rest {
+        let (sum_dv, sum_dth, span) = imu.iter().take_while(|i| i.t <= rest_end + 1e-9).fold(
+            (Vector3::zeros(), Vector3::zeros(), 0.0),
+            |(v, w, t), i| {
+                (
+                    v + i.inc.dv_ib_b.vector(),
+                    w + i.inc.dtheta_ib_b.vector(),
+                    t + i.inc.dt,
+                )
+            },
+        );
+        let f = sum_dv / span;
+        let w = sum_dth / span;
+        if !(9.0..=10.6).contains(&f.norm()) {
+            return Err(AlignError::NotGravity(f.norm()));
+        }
+        let roll = (-f.y).atan2(-f.z);
+        let pitch = f.x.atan2(f.y.hypot(f.z));
+        let level_sigma =
+            (s.accel_bias_sigma_mps2.powi(2) + s.accel_vrw_mps_per_sqrt_s.powi(2) / tr).sqrt()
+                / f.norm();
+        let lat = sin_lat_of(&c_et).asin();
         let horiz = OMEGA_IE * lat.cos();
         let sw2 = s.gyro_bias_sigma_rad_s.powi(2) + s.gyro_arw_rad_per_sqrt_s.powi(2) / tr;
         let sigma = (sw2 / (horiz * horiz) + (lat.tan() * level_sigma).powi(2)).sqrt();
         if sigma <= s.max_gyrocompass_sigma_rad && horiz > 0.0 {
+            // Body to level frame (heading-free): C_hb = R_y(pitch) R_x(roll).
+            let c_hb = nalgebra::Rotation3::from_axis_angle(&Vector3::y_axis(), pitch).into_inner()
+                * nalgebra::Rotation3::from_axis_angle(&Vector3::x_axis(), roll).into_inner();
             let wh = c_hb * w;
-            return Ok(Alignment {
-                t: t0,
+            let heading = (-wh.y).atan2(wh.x);
+            return Ok(at_rest(
+                &imu,
+                &fixes,
+                lever_b,
+                rest_end,
+                tr,
                 roll,
                 pitch,
-                heading: (-wh.y).atan2(wh.x),
-                level_sigma_rad: level_sigma,
-                heading_sigma_rad: sigma,
-                level: LevelSource::Rest { duration_s: tr },
-                heading_source: HeadingSource::Gyrocompass { duration_s: tr },
-                llh: [lat, lon, fix0.h],
-                vel: [0.0; 3],
-            });
+                heading,
+                level_sigma,
+                sigma,
+            ));
         }
         gyro_sigma = Some(if sigma.is_finite() { sigma } else { f64::MAX });
     }
 
-    // In-motion heading: from the first fix after the rest (the first fix without one).
-    let start = match rest {
-        Some(_) => fixes
-            .iter()
-            .position(|x| x.t >= rest_end - 1e-9)
-            .unwrap_or(fixes.len() - 1),
-        None => 0,
-    };
-    let a = fixes[start];
-    // Long enough that the fixes' noise moves the course by about 4 deg at most.
-    let need = |x: &Fix| s.motion_min_distance_m.max(20.0 * a.sigma.max(x.sigma));
-    // Heading change from the start to t: the rate about the level frame's down axis. (In the
-    // start's N frame, a tangent plane, so it holds at a pole too; the Earth rate is ignored.)
-    // Asked for increasing times only, so the sum runs on from where it stopped.
-    let down_b = c_hb.transpose() * Vector3::z();
-    let (mut k_turn, mut turn) = (0, 0.0);
-    let mut turned_at = |t: f64| -> f64 {
-        while k_turn < imu.len() && imu[k_turn].t <= t {
-            turn += imu[k_turn].inc.dtheta_ib_b.vector().dot(&down_b);
-            k_turn += 1;
+    // In motion: the fit over a growing window.
+    let mut window = s.window_s.max(1.0);
+    loop {
+        let end = t0 + window;
+        let in_window: Vec<Fix> = fixes.iter().copied().filter(|f| f.t <= end).collect();
+        let last_imu = imu.last().map_or(t0, |i| i.t);
+        if in_window.len() >= 3 {
+            let fit = fit_window(&imu, &in_window, &c_et, g, lever_b, s)?;
+            let done = fit.heading_sigma <= s.max_heading_sigma_rad;
+            if done || window >= s.max_window_s || end >= last_imu {
+                if !done {
+                    return Err(AlignError::NoHeading(format!(
+                        "over {window:.0} s of data ({} fixes) the heading sigma is {:.1} deg, above the {:.1} deg the alignment accepts{}",
+                        in_window.len(),
+                        fit.heading_sigma.to_degrees(),
+                        s.max_heading_sigma_rad.to_degrees(),
+                        gyro_sigma.map_or(String::new(), |g| format!(
+                            "; gyrocompassing over the rest would give {:.1} deg",
+                            g.to_degrees()
+                        ))
+                    )));
+                }
+                return Ok(Alignment::from_nav(
+                    fit.nav,
+                    fit.att_sigma.into(),
+                    fit.pos_sigma,
+                    fit.vel_sigma,
+                    LevelSource::Fit { window_s: window },
+                    HeadingSource::Fit {
+                        window_s: window,
+                        fixes: in_window.len(),
+                        course: s.nhc_sigma_mps.is_some(),
+                        gyrocompass_sigma_rad: gyro_sigma,
+                    },
+                    fit.chi2_per_dof,
+                ));
+            }
+        } else if window >= s.max_window_s || end >= last_imu {
+            return Err(AlignError::NoHeading(format!(
+                "only {} fixes in the first {window:.0} s",
+                in_window.len()
+            )));
         }
-        turn
-    };
-    // Each displacement between consecutive fixes points along the heading of its time (no
-    // sideslip); turned back by the heading change since the start they all point along the
-    // start heading, and their sum is its direction.
-    let mut sum = Vector3::zeros();
-    let mut path = vec![(fixes[start].t, sum)];
-    let mut found = None;
-    for k in start + 1..fixes.len() {
-        let (p, q) = (&fixes[k - 1], &fixes[k]);
-        let d = chord_m(&fix0, q) - chord_m(&fix0, p);
-        let back =
-            nalgebra::Rotation3::from_axis_angle(&Vector3::z_axis(), -turned_at(0.5 * (p.t + q.t)));
-        sum += back * Vector3::new(d.x, d.y, 0.0);
-        path.push((q.t, sum));
-        if sum.norm() >= need(q) {
-            found = Some(q.t);
-            break;
-        }
+        window += s.window_s.max(1.0);
     }
-    let Some(t_end) = found else {
-        let why = match gyro_sigma {
-            Some(sg) => format!(
-                "gyrocompassing over the rest gives {:.1} deg sigma and the track never moves {:.1} m",
-                sg.to_degrees(),
-                need(&a)
-            ),
-            None => format!(
-                "no rest of {} s and the track never moves {:.1} m",
-                s.min_static_s,
-                need(&a)
-            ),
-        };
-        return Err(AlignError::NoHeading(why));
-    };
-    // The direction of the turned-back path: its least-squares rate over all its points (not
-    // just the end points, so the fixes' noise averages down).
-    let (v, sigma_v) = ls_rate(&path, a.sigma);
-    let heading0 = v.y.atan2(v.x);
-    let turned = turned_at(t_end);
-    let course_sigma = (sigma_v / v.xy().norm().max(1e-9)).atan();
-    let vel = match rest {
-        Some(_) => [0.0; 3],
-        None => {
-            // The displacement rate of the first fixes spanning at least a second.
-            let k = fixes
-                .iter()
-                .position(|x| x.t >= fix0.t + 1.0)
-                .unwrap_or(fixes.len() - 1);
-            let dt = (fixes[k].t - fix0.t).max(1e-3);
-            let v = chord_m(&fix0, &fixes[k]) / dt;
-            [v.x, v.y, (fix0.h - fixes[k].h) / dt]
-        }
-    };
-    Ok(Alignment {
-        t: t0,
+}
+
+/// The alignment at the end of a rest (gyrocompassing).
+#[allow(clippy::too_many_arguments)]
+fn at_rest(
+    imu: &[ImuSample],
+    fixes: &[Fix],
+    lever_b: &Vector3<f64>,
+    rest_end: f64,
+    rest_s: f64,
+    roll: f64,
+    pitch: f64,
+    heading: f64,
+    level_sigma: f64,
+    heading_sigma: f64,
+) -> Alignment {
+    let t_a = imu
+        .iter()
+        .find(|i| i.t >= rest_end - 1e-9)
+        .map_or(rest_end, |i| i.t);
+    let during: Vec<&Fix> = fixes.iter().filter(|f| f.t <= t_a + 1e-9).collect();
+    let n = during.len().max(1) as f64;
+    let mean_e = during
+        .iter()
+        .fold(Vector3::zeros(), |a, f| a + f.r_e.vector())
+        / n;
+    let p = Position::from_ecef(&Vec3::from_vector(mean_e)).expect("a fix position");
+    let euler = crate::rotation::Euler {
         roll,
         pitch,
-        heading: crate::sim::sensors::wrap_pi(heading0),
-        level_sigma_rad: level_sigma,
-        heading_sigma_rad: s.motion_heading_sigma_rad.hypot(course_sigma),
-        level: match rest {
-            Some(tr) => LevelSource::Rest { duration_s: tr },
-            None => LevelSource::SteadyMotion {
-                duration_s: level_span,
+        yaw: heading,
+    };
+    let mut nav = NavState::new(t_a, p, Vec3::zeros(), euler, 0.0);
+    // The fixes are at the antenna: the body origin is `C_eb l` away.
+    let r = nav.r_eb_e() - nav.c_eb() * Vec3::<B>::from_vector(*lever_b);
+    let p = Position::from_ecef(&r).expect("a position");
+    nav = NavState::new(t_a, p, Vec3::zeros(), euler, 0.0);
+    let sh = during.iter().map(|f| f.sigma_h).fold(0.0, f64::max);
+    let sv = during
+        .iter()
+        .filter_map(|f| f.sigma_v)
+        .fold(f64::NAN, f64::max);
+    // The lever arm rotated with an attitude error: |l| sigma_att in each axis, at most.
+    let lev = lever_b.norm() * level_sigma.max(heading_sigma);
+    let span: f64 = during
+        .iter()
+        .map(|f| (f.t - t_a).powi(2))
+        .sum::<f64>()
+        .max(1e-6);
+    let sig_v = sh / span.sqrt();
+    Alignment::from_nav(
+        nav,
+        [level_sigma, level_sigma, heading_sigma],
+        [
+            (sh * sh / n + lev * lev).sqrt(),
+            (sh * sh / n + lev * lev).sqrt(),
+            if sv.is_finite() {
+                (sv * sv / n + lev * lev).sqrt()
+            } else {
+                100.0
             },
-        },
-        heading_source: HeadingSource::Motion {
-            t_course: t_end,
-            distance_m: sum.norm(),
-            turned_rad: turned,
-            gyrocompass_sigma_rad: gyro_sigma,
-        },
-        llh: [lat, lon, fix0.h],
-        vel,
+        ],
+        [sig_v, sig_v, sig_v],
+        LevelSource::Rest { duration_s: rest_s },
+        HeadingSource::Gyrocompass { duration_s: rest_s },
+        f64::NAN,
+    )
+}
+
+/// The result of a window fit.
+struct Fit {
+    nav: NavState,
+    pos_sigma: [f64; 3],
+    vel_sigma: [f64; 3],
+    /// Attitude sigma about the axes of the level frame (x, y: level; z: heading) [rad].
+    att_sigma: Vector3<f64>,
+    heading_sigma: f64,
+    chi2_per_dof: f64,
+}
+
+/// Position, velocity and attitude of the model at a fix time.
+#[derive(Clone, Copy, Debug)]
+struct Point {
+    r: Vector3<f64>,
+    v: Vector3<f64>,
+    c: Matrix3<f64>,
+}
+
+/// Sigma of the weak prior on the fit's attitude step [rad].
+const ATTITUDE_PRIOR_RAD: f64 = 1.0;
+
+/// One IMU sample as the backward integration uses it (rotations precomputed).
+struct Step {
+    t: f64,
+    dt: f64,
+    /// `exp(-[dtheta x])`.
+    back: Matrix3<f64>,
+    /// `exp(-[dtheta x] / 2)`.
+    half: Matrix3<f64>,
+    dv: Vector3<f64>,
+    /// `exp([omega_ie dt x])`.
+    earth: Matrix3<f64>,
+}
+
+/// The window's data in the frame T.
+struct Problem {
+    /// The samples up to `t_a`, latest first.
+    steps: Vec<Step>,
+    /// Fix times and positions in T [s, m], their sigmas.
+    fixes: Vec<(f64, Vector3<f64>, f64, Option<f64>)>,
+    lever: Vector3<f64>,
+    omega_ie: Vector3<f64>,
+    g: Vector3<f64>,
+    nhc: Option<f64>,
+    accel_bias_sigma: f64,
+}
+
+impl Problem {
+    /// The model at the fix times, integrating backwards from the state `x` at `t_a` with the
+    /// attitude `exp([phi x]) c0`.
+    fn trajectory(&self, x: &[f64; 12], c0: &Matrix3<f64>) -> Vec<Point> {
+        let phi = Vector3::new(x[6], x[7], x[8]);
+        let ba = Vector3::new(x[9], x[10], x[11]);
+        let mut p = Point {
+            r: Vector3::new(x[0], x[1], x[2]),
+            v: Vector3::new(x[3], x[4], x[5]),
+            c: exp_so3(&phi) * c0,
+        };
+        let mut out = vec![p; self.fixes.len()];
+        // Fixes from the last backwards.
+        let mut k = self.fixes.len();
+        for s in &self.steps {
+            let (t, dt) = (s.t, s.dt);
+            let c_prev = s.earth * p.c * s.back;
+            let dv = p.c * s.half * (s.dv - ba * dt);
+            let v_prev = p.v - dv - (self.g - 2.0 * self.omega_ie.cross(&p.v)) * dt;
+            let r_prev = p.r - (p.v + v_prev) * (0.5 * dt);
+            let prev = Point {
+                r: r_prev,
+                v: v_prev,
+                c: c_prev,
+            };
+            let t_prev = t - dt;
+            while k > 0 && self.fixes[k - 1].0 > t_prev - 1e-9 {
+                let tf = self.fixes[k - 1].0;
+                let w = ((t - tf) / dt).clamp(0.0, 1.0);
+                out[k - 1] = Point {
+                    r: p.r * (1.0 - w) + prev.r * w,
+                    v: p.v * (1.0 - w) + prev.v * w,
+                    c: if w < 0.5 { p.c } else { prev.c },
+                };
+                k -= 1;
+            }
+            p = prev;
+            if k == 0 {
+                break;
+            }
+        }
+        out
+    }
+
+    /// Whitened residuals at `x`.
+    fn residuals(&self, x: &[f64; 12], c0: &Matrix3<f64>) -> Vec<f64> {
+        let pts = self.trajectory(x, c0);
+        let mut e = Vec::with_capacity(self.fixes.len() * 5 + 3);
+        for ((_, p_fix, sh, sv), pt) in self.fixes.iter().zip(&pts) {
+            let d = p_fix - (pt.r + pt.c * self.lever);
+            e.push(d.x / sh);
+            e.push(d.y / sh);
+            if let Some(sv) = sv {
+                e.push(d.z / sv);
+            }
+            if let Some(s) = self.nhc {
+                let vb = pt.c.transpose() * pt.v;
+                e.push(vb.y / s);
+                e.push(vb.z / s);
+            }
+        }
+        for k in 0..3 {
+            e.push(x[9 + k] / self.accel_bias_sigma.max(1e-12));
+        }
+        // A weak prior (1 rad) on the attitude step keeps the equations regular where the data
+        // do not see the heading (at rest, straight motion without the vehicle constraint): the
+        // heading sigma then says so, and the window grows.
+        for k in 0..3 {
+            e.push(x[6 + k] / ATTITUDE_PRIOR_RAD);
+        }
+        e
+    }
+}
+
+/// Fit the state at the first IMU epoch at or after the last fix of `fixes`.
+fn fit_window(
+    imu: &[ImuSample],
+    fixes: &[Fix],
+    c_et: &Rot<E, L>,
+    g: f64,
+    lever_b: &Vector3<f64>,
+    s: &AlignSettings,
+) -> Result<Fit, AlignError> {
+    let last = fixes.last().expect("fixes").t;
+    let t_a = imu
+        .iter()
+        .find(|i| i.t >= last - 1e-9)
+        .map_or(last, |i| i.t);
+    let window_imu: Vec<ImuSample> = imu
+        .iter()
+        .copied()
+        .filter(|i| i.t <= t_a + 1e-9 && i.t > fixes[0].t - 1.0)
+        .collect();
+    let r0 = fixes[0].r_e;
+    let to_t = |r: &Vec3<E>| (c_et.transpose() * (*r - r0)).into_vector();
+    let omega_ie = earth_rate_l(c_et).into_vector();
+    let steps = window_imu
+        .iter()
+        .rev()
+        .map(|i| {
+            let dth = i.inc.dtheta_ib_b.into_vector();
+            Step {
+                t: i.t,
+                dt: i.inc.dt,
+                back: exp_so3(&-dth),
+                half: exp_so3(&(-dth * 0.5)),
+                dv: i.inc.dv_ib_b.into_vector(),
+                earth: exp_so3(&(omega_ie * i.inc.dt)),
+            }
+        })
+        .collect();
+    let pb = Problem {
+        steps,
+        fixes: fixes
+            .iter()
+            .map(|f| (f.t, to_t(&f.r_e), f.sigma_h, f.sigma_v))
+            .collect(),
+        lever: *lever_b,
+        omega_ie,
+        g: Vector3::new(0.0, 0.0, g),
+        nhc: s.nhc_sigma_mps,
+        accel_bias_sigma: s.accel_bias_sigma_mps2,
+    };
+    // Starting point: the last fix's position, the displacement rate of the last second or
+    // more, level from the window's mean specific force, headings 60 deg apart.
+    let n = pb.fixes.len();
+    let pn = pb.fixes[n - 1].1;
+    let k0 = pb
+        .fixes
+        .iter()
+        .rposition(|f| f.0 <= pb.fixes[n - 1].0 - 1.0)
+        .unwrap_or(0);
+    let dtf = (pb.fixes[n - 1].0 - pb.fixes[k0].0).max(1e-3);
+    let v0 = (pn - pb.fixes[k0].1) / dtf;
+    let (sum_dv, span) = window_imu
+        .iter()
+        .rev()
+        .take_while(|i| i.t >= t_a - 1.0)
+        .fold((Vector3::zeros(), 0.0), |(v, t), i| {
+            (v + i.inc.dv_ib_b.vector(), t + i.inc.dt)
+        });
+    let f = sum_dv / span.max(1e-9);
+    if !(7.0..=12.6).contains(&f.norm()) {
+        return Err(AlignError::NotGravity(f.norm()));
+    }
+    let roll = (-f.y).atan2(-f.z);
+    let pitch = f.x.atan2(f.y.hypot(f.z));
+    let course = v0.y.atan2(v0.x);
+    let mut best: Option<(f64, [f64; 12], Matrix3<f64>, DMatrix<f64>)> = None;
+    for k in 0..6 {
+        let heading = course + k as f64 * std::f64::consts::FRAC_PI_3;
+        let c0 = crate::rotation::Euler {
+            roll,
+            pitch,
+            yaw: heading,
+        }
+        .to_dcm();
+        let mut x = [0.0; 12];
+        x[0..3].copy_from_slice(pn.as_slice());
+        x[3..6].copy_from_slice(v0.as_slice());
+        let Some((cost, x, c, jtj)) = gauss_newton(&pb, x, c0) else {
+            continue;
+        };
+        // A vehicle moves forward: a land-vehicle fit backwards is the other solution.
+        let v_b = c.transpose() * Vector3::new(x[3], x[4], x[5]);
+        if pb.nhc.is_some() && v_b.x < 0.0 {
+            continue;
+        }
+        if best.as_ref().is_none_or(|b| cost < b.0) {
+            best = Some((cost, x, c, jtj));
+        }
+    }
+    let (cost, x, c, jtj) =
+        best.ok_or_else(|| AlignError::NoFit("no starting heading converged".into()))?;
+    let rows = pb.residuals(&x, &c).len();
+    let dof = rows.saturating_sub(12).max(1) as f64;
+    let chi2 = cost / dof;
+    let cov = jtj
+        .clone()
+        .try_inverse()
+        .ok_or_else(|| AlignError::NoFit("singular normal equations".into()))?
+        * chi2.max(1.0);
+    let window_s = t_a - fixes[0].t;
+    let sd = |i: usize| cov[(i, i)].max(0.0).sqrt();
+    // Attitude: the fit's phi is a rotation of T; the gyro bias over the window adds about
+    // (b_g T / 2)^2.
+    let bg = s.gyro_bias_sigma_rad_s * window_s / 2.0;
+    let att_sigma = Vector3::new(sd(6).hypot(bg), sd(7).hypot(bg), sd(8).hypot(bg));
+    // The state at t_a in E.
+    let r_e = r0 + *c_et * Vec3::new(x[0], x[1], x[2]);
+    let pos = Position::from_ecef(&r_e).map_err(|e| AlignError::NoFit(e.to_string()))?;
+    let c_el = c_el_from_n_and_wander(&pos.n_eb_e, 0.0);
+    let c_lt: Rot<L, L> = c_el.transpose() * *c_et;
+    let v_l = c_lt * Vec3::<L>::new(x[3], x[4], x[5]);
+    let c_tb: Rot<L, B> =
+        Rot::try_from_matrix(c, 1e-6).ok_or_else(|| AlignError::NoFit("attitude".into()))?;
+    let nav = NavState {
+        t: t_a,
+        c_el,
+        h: pos.h,
+        v_eb_l: v_l,
+        c_lb: c_lt * c_tb,
+    };
+    Ok(Fit {
+        nav,
+        pos_sigma: [sd(0), sd(1), sd(2)],
+        vel_sigma: [sd(3), sd(4), sd(5)],
+        heading_sigma: att_sigma.z,
+        att_sigma,
+        chi2_per_dof: chi2,
     })
+}
+
+/// Gauss-Newton from `x` (attitude `c0`, re-linearised multiplicatively): the final cost (sum
+/// of squared whitened residuals), state, attitude and `J^T J`. `None` if it diverges.
+fn gauss_newton(
+    pb: &Problem,
+    mut x: [f64; 12],
+    mut c0: Matrix3<f64>,
+) -> Option<(f64, [f64; 12], Matrix3<f64>, DMatrix<f64>)> {
+    let steps = [
+        1e-2, 1e-2, 1e-2, 1e-3, 1e-3, 1e-3, 1e-5, 1e-5, 1e-5, 1e-5, 1e-5, 1e-5,
+    ];
+    let jacobian = |x: &[f64; 12], c0: &Matrix3<f64>, rows: usize| {
+        let mut j = DMatrix::zeros(rows, 12);
+        for (k, h) in steps.iter().enumerate() {
+            let mut xp = *x;
+            let mut xm = *x;
+            xp[k] += h;
+            xm[k] -= h;
+            let ep = pb.residuals(&xp, c0);
+            let em = pb.residuals(&xm, c0);
+            for r in 0..rows {
+                j[(r, k)] = (ep[r] - em[r]) / (2.0 * h);
+            }
+        }
+        j
+    };
+    let mut prev_cost = f64::INFINITY;
+    for _ in 0..40 {
+        let e0 = DVector::from_vec(pb.residuals(&x, &c0));
+        let cost = e0.norm_squared();
+        if !cost.is_finite() {
+            return None;
+        }
+        let j = jacobian(&x, &c0, e0.len());
+        let jtj = j.transpose() * &j;
+        // Converged: the cost (a chi-square) no longer falls by a statistically meaningful
+        // amount.
+        if (prev_cost - cost).abs() <= 1e-3 {
+            return Some((cost, x, c0, jtj));
+        }
+        prev_cost = cost;
+        let step = jtj.clone().lu().solve(&(-(j.transpose() * &e0)))?;
+        if !step.iter().all(|v| v.is_finite()) {
+            return None;
+        }
+        for k in 0..12 {
+            x[k] += step[k];
+        }
+        // Fold the attitude step into c0.
+        c0 = exp_so3(&Vector3::new(x[6], x[7], x[8])) * c0;
+        x[6] = 0.0;
+        x[7] = 0.0;
+        x[8] = 0.0;
+    }
+    None
 }
 
 /// Whether the fixes up to `until` show motion: the least-squares velocity of the fixes is
 /// above 0.05 m/s and five times its own sigma.
-fn moving(fixes: &[Fix], fix0: &Fix, until: f64) -> bool {
+fn moving(fixes: &[Fix], c_et: &Rot<E, L>, until: f64) -> bool {
+    let r0 = fixes[0].r_e;
     let pts: Vec<(f64, Vector3<f64>)> = fixes
         .iter()
         .take_while(|x| x.t <= until)
-        .map(|x| (x.t, chord_m(fix0, x)))
+        .map(|x| (x.t, (c_et.transpose() * (x.r_e - r0)).into_vector()))
         .collect();
     if pts.len() < 3 {
         return false;
     }
-    let (v, sigma_v) = ls_rate(&pts, fix0.sigma);
+    let (v, sigma_v) = ls_rate(&pts, fixes[0].sigma_h);
     let speed = v.xy().norm();
     speed > 0.05 && speed > 5.0 * sigma_v
 }
@@ -442,20 +858,8 @@ fn ls_rate(pts: &[(f64, Vector3<f64>)], sigma: f64) -> (Vector3<f64>, f64) {
     (v, sigma / stt.sqrt())
 }
 
-/// The displacement from `a` to `b` in `a`'s north, east, down [m].
-fn chord_m(a: &Fix, b: &Fix) -> Vector3<f64> {
-    delta_n(
-        &Vec3::from_vector(a.n),
-        a.h,
-        &Vec3::from_vector(b.n),
-        b.h,
-        &Ellipsoid::WGS84,
-    )
-    .into_vector()
-}
-
 /// End time of the rest at the start (`t0` when there is none).
-fn rest_length(imu: &[crate::dataset::records::ImuSample], t0: f64, s: &AlignSettings) -> f64 {
+fn rest_length(imu: &[ImuSample], t0: f64, s: &AlignSettings) -> f64 {
     let mut end = t0;
     let (mut sum_f, mut sum_w, mut n) = (Vector3::zeros(), Vector3::zeros(), 0usize);
     let mut i = 0;

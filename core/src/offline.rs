@@ -136,9 +136,13 @@ pub fn setup(stored: Option<&str>, config: Option<&Path>) -> Result<Setup> {
 /// initial sigmas when `perturb_initial` is set (stream 1000 of the scenario's seed, as in the
 /// Monte Carlo runs).
 pub fn initial_state(s: &Setup) -> crate::strapdown::NavState {
-    let truth0 = TrajectorySimulator::new(s.scenario.trajectory.clone(), s.scenario.max_substep_s)
-        .truth()
-        .nav_state();
+    let mut truth0 =
+        TrajectorySimulator::new(s.scenario.trajectory.clone(), s.scenario.max_substep_s)
+            .truth()
+            .nav_state();
+    if let Some(t) = s.settings.start_s {
+        truth0.t = t;
+    }
     if !s.settings.perturb_initial {
         return truth0;
     }
@@ -222,6 +226,7 @@ pub fn estimate(input: Input<'_>, s: &Setup, output: &Path, smooth: bool) -> Res
             gate: s.settings.filter.gate_probability.is_some(),
             output_rate_hz: s.settings.output_rate_hz,
             smoother_outputs: smooth,
+            start_exclusive: s.settings.start_s.is_some(),
         },
     );
     writeln!(csv, "{}", header(&columns))?;

@@ -233,6 +233,9 @@ pub struct EstimatorOptions {
     pub output_rate_hz: f64,
     /// Keep the output points in the final stream (for the smoother).
     pub smoother_outputs: bool,
+    /// Measurements at the start time were used by the alignment: refuse them as before the
+    /// start (otherwise those at the start time are applied there).
+    pub start_exclusive: bool,
 }
 
 /// Total order of measurements: time, then sensor.
@@ -451,6 +454,7 @@ impl Estimator {
                 gate,
                 output_rate_hz: 0.0,
                 smoother_outputs: false,
+                start_exclusive: false,
             },
         )
     }
@@ -594,7 +598,7 @@ impl Estimator {
         let now = self.now();
         let reason = if !m.t.is_finite() {
             Some(Refusal::NotFinite)
-        } else if m.t < self.start_t {
+        } else if m.t < self.start_t || (self.opts.start_exclusive && m.t <= self.start_t) {
             Some(Refusal::BeforeStart)
         } else if m.t > now + self.timing.lead_tolerance_s {
             Some(Refusal::Future)

@@ -15,6 +15,7 @@
 //! iterations = 1                       # IEKF iterations (1 = EKF)
 //! propagation_interval_s = 0.1         # covariance propagation interval
 //! output_rate_hz = 10.0                # rows of filter.csv
+//! start_s = 12.0                       # start here with [initial] (an alignment's epoch)
 //! gate_recover_after = 3               # consecutive rejections before a covariance inflation
 //!                                      # (0: never)
 //! replay_window_s = 5.0                # late measurements are replayed up to this far back
@@ -58,6 +59,10 @@ pub struct EstimatorSettings {
     pub ignored: Vec<bool>,
     /// Whether the file had an `[estimator]` table (otherwise defaults were used).
     pub from_file: bool,
+    /// The estimator starts at this time with the `[initial]` state (an alignment's epoch);
+    /// the measurements up to it were the alignment's and are not used again [s]. `None`: it
+    /// starts at the trajectory's start (0) and uses the measurements there.
+    pub start_s: Option<f64>,
 }
 
 /// The initial uncertainty used when a scenario names none.
@@ -88,6 +93,7 @@ struct RawEstimator {
     iterations: Option<Spanned<i64>>,
     propagation_interval_s: Option<Spanned<f64>>,
     output_rate_hz: Option<Spanned<f64>>,
+    start_s: Option<Spanned<f64>>,
     gate_recover_after: Option<Spanned<i64>>,
     replay_window_s: Option<Spanned<f64>>,
     lead_tolerance_s: Option<Spanned<f64>>,
@@ -181,6 +187,7 @@ impl EstimatorSettings {
                 output_rate_hz: 10.0,
                 ignored,
                 from_file: false,
+                start_s: None,
             });
         };
         let raw = raw.into_inner();
@@ -287,6 +294,21 @@ impl EstimatorSettings {
         }
         let output_rate_hz =
             value(&raw.output_rate_hz, &src, &k("output_rate_hz"), false, 1.0)?.unwrap_or(10.0);
+        let start_s = match &raw.start_s {
+            Some(v) => {
+                let x = *v.get_ref();
+                if !(x.is_finite() && (0.0..=1e9).contains(&x)) {
+                    return Err(err(
+                        &src,
+                        v.span(),
+                        &k("start_s"),
+                        format!("must be a time in [0, 1e9] s, got {x}"),
+                    ));
+                }
+                Some(x)
+            }
+            None => None,
+        };
         if let Some(it) = &raw.gate_recover_after {
             let x = *it.get_ref();
             if !(0..=1000).contains(&x) {
@@ -512,6 +534,7 @@ impl EstimatorSettings {
             output_rate_hz,
             ignored,
             from_file: true,
+            start_s,
         })
     }
 }

@@ -239,6 +239,7 @@ pub fn run_opts(
             gate: o.gate,
             output_rate_hz: 1.0 / o.every_s,
             smoother_outputs: o.smooth,
+            start_exclusive: false,
         },
     );
     let mut truths: VecDeque<TruthRecord> = VecDeque::new();

@@ -248,6 +248,7 @@ fn estimate(
             gate: true,
             output_rate_hz: 10.0,
             smoother_outputs: true,
+            start_exclusive: false,
         },
     );
     let mut rows = Vec::new();
