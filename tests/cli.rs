@@ -288,7 +288,7 @@ mod estimate {
         let csv = std::fs::read_to_string(dir.path().join("filter.csv")).unwrap();
         let header = csv.lines().next().unwrap();
         assert!(header.starts_with(
-            "t,lat_deg,lon_deg,h,v_n,v_e,v_d,roll_deg,pitch_deg,heading_deg,sigma_n,sigma_e,sigma_d,sigma_v_n,sigma_v_e,sigma_v_d,sigma_roll_deg,sigma_pitch_deg,sigma_heading_deg,gyro_bias_x_deg_per_h"
+            "t,lat_deg,lon_deg,h,v_n,v_e,v_d,roll_deg,pitch_deg,heading_deg,sigma_n,sigma_e,sigma_d,sigma_v_n,sigma_v_e,sigma_v_d,sigma_roll_deg,sigma_pitch_deg,sigma_heading_deg,flags,gyro_bias_x_deg_per_h"
         ), "{header}");
         assert!(header.contains("sigma_accel_scale_factor_z_ppm"));
         // 10 Hz for 60 s, plus t = 0.

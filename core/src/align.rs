@@ -16,22 +16,22 @@
 //!
 //! **Otherwise (in motion, or a rest the gyro cannot compass)**: a least-squares fit of the
 //! state at the epoch `t_a` (the first IMU epoch at or after the last fix of a window) to the
-//! window's fixes through the IMU. With unknowns `x = [r_a, v_a, phi, b_a]` (position and
+//! window's fixes through the IMU. With unknowns `x = [r_a, v_a, phi, b_a, b_g]` (position and
 //! velocity in a local-level frame T at the first fix, the attitude `C_Tb(t_a) = exp([phi x])
-//! C0`, the accelerometer bias), the IMU is integrated backwards from `t_a`:
-//! `C(t) = exp([omega_ie dt x]) C(t + dt) exp(-[dtheta x])`,
+//! C0`, the accelerometer and gyro biases), the IMU is integrated backwards from `t_a`:
+//! `C(t) = exp([omega_ie dt x]) C(t + dt) exp(-[(dtheta - b_g dt) x])`,
 //! `v(t) = v(t + dt) - C dv_b - (g - 2 omega_ie x v) dt`, `r(t) = r(t + dt) - (v(t) + v(t + dt))
 //! dt / 2`, and the residuals are
 //! - each fix (at the antenna): `p_i - (r(t_i) + C(t_i) l_b)`, sigma the fix's own;
 //! - for a land vehicle ([`AlignSettings::nhc_sigma_mps`]): the body's lateral and vertical
 //!   velocity `(C(t_i)^T v(t_i))_{y,z}`, sigma that vehicle figure (the heading from the course);
-//! - the accelerometer bias against its prior sigma.
+//! - the accelerometer and gyro biases against their prior sigmas.
 //!
 //! Gauss-Newton on central differences of this model gives the estimate and the covariance
 //! `(J^T J)^-1` of the whitened residuals, scaled by the a-posteriori variance factor
-//! `chi^2 / dof` when that exceeds 1 (the data disagree with the stated sigmas). The gyro bias
-//! and the accelerometer and gyro noise over the window are left out of the fit; the gyro bias
-//! adds `(b_g T / 2)^2` to the attitude variance. The window starts at the first fix and grows
+//! `chi^2 / dof` when that exceeds 1 (the data disagree with the stated sigmas). The
+//! accelerometer and gyro noise over the window are left out of the fit (for the IMUs here
+//! their effect over a window is far below the fixes'). The window starts at the first fix and grows
 //! (by its initial length) until the heading sigma is at most the configured limit; the fit is
 //! started from headings 60 deg apart and the best (forward-moving) solution kept. All of it
 //! works in the wander-azimuth frame of the first fix, so at a pole too.
@@ -525,6 +525,9 @@ struct Point {
     c: Matrix3<f64>,
 }
 
+/// Unknowns of the fit: position, velocity, attitude step, accelerometer bias, gyro bias.
+const NX: usize = 15;
+
 /// Sigma of the weak prior on the fit's attitude step [rad].
 const ATTITUDE_PRIOR_RAD: f64 = 1.0;
 
@@ -552,14 +555,16 @@ struct Problem {
     g: Vector3<f64>,
     nhc: Option<f64>,
     accel_bias_sigma: f64,
+    gyro_bias_sigma: f64,
 }
 
 impl Problem {
     /// The model at the fix times, integrating backwards from the state `x` at `t_a` with the
     /// attitude `exp([phi x]) c0`.
-    fn trajectory(&self, x: &[f64; 12], c0: &Matrix3<f64>) -> Vec<Point> {
+    fn trajectory(&self, x: &[f64; NX], c0: &Matrix3<f64>) -> Vec<Point> {
         let phi = Vector3::new(x[6], x[7], x[8]);
         let ba = Vector3::new(x[9], x[10], x[11]);
+        let bg = Vector3::new(x[12], x[13], x[14]);
         let mut p = Point {
             r: Vector3::new(x[0], x[1], x[2]),
             v: Vector3::new(x[3], x[4], x[5]),
@@ -570,8 +575,11 @@ impl Problem {
         let mut k = self.fixes.len();
         for s in &self.steps {
             let (t, dt) = (s.t, s.dt);
-            let c_prev = s.earth * p.c * s.back;
-            let dv = p.c * s.half * (s.dv - ba * dt);
+            // exp(-[(dtheta - b_g dt) x]) to first order in the (tiny) b_g dt.
+            let corr = Matrix3::identity() + crate::rotation::skew(&(bg * dt));
+            let corr_half = Matrix3::identity() + crate::rotation::skew(&(bg * (0.5 * dt)));
+            let c_prev = s.earth * p.c * s.back * corr;
+            let dv = p.c * s.half * corr_half * (s.dv - ba * dt);
             let v_prev = p.v - dv - (self.g - 2.0 * self.omega_ie.cross(&p.v)) * dt;
             let r_prev = p.r - (p.v + v_prev) * (0.5 * dt);
             let prev = Point {
@@ -599,7 +607,7 @@ impl Problem {
     }
 
     /// Whitened residuals at `x`.
-    fn residuals(&self, x: &[f64; 12], c0: &Matrix3<f64>) -> Vec<f64> {
+    fn residuals(&self, x: &[f64; NX], c0: &Matrix3<f64>) -> Vec<f64> {
         let pts = self.trajectory(x, c0);
         let mut e = Vec::with_capacity(self.fixes.len() * 5 + 3);
         for ((_, p_fix, sh, sv), pt) in self.fixes.iter().zip(&pts) {
@@ -617,6 +625,7 @@ impl Problem {
         }
         for k in 0..3 {
             e.push(x[9 + k] / self.accel_bias_sigma.max(1e-12));
+            e.push(x[12 + k] / self.gyro_bias_sigma.max(1e-15));
         }
         // A weak prior (1 rad) on the attitude step keeps the equations regular where the data
         // do not see the heading (at rest, straight motion without the vehicle constraint): the
@@ -676,6 +685,7 @@ fn fit_window(
         g: Vector3::new(0.0, 0.0, g),
         nhc: s.nhc_sigma_mps,
         accel_bias_sigma: s.accel_bias_sigma_mps2,
+        gyro_bias_sigma: s.gyro_bias_sigma_rad_s,
     };
     // Starting point: the last fix's position, the displacement rate of the last second or
     // more, level from the window's mean specific force, headings 60 deg apart.
@@ -702,7 +712,7 @@ fn fit_window(
     let roll = (-f.y).atan2(-f.z);
     let pitch = f.x.atan2(f.y.hypot(f.z));
     let course = v0.y.atan2(v0.x);
-    let mut best: Option<(f64, [f64; 12], Matrix3<f64>, DMatrix<f64>)> = None;
+    let mut best: Option<(f64, [f64; NX], Matrix3<f64>, DMatrix<f64>)> = None;
     for k in 0..6 {
         let heading = course + k as f64 * std::f64::consts::FRAC_PI_3;
         let c0 = crate::rotation::Euler {
@@ -711,13 +721,14 @@ fn fit_window(
             yaw: heading,
         }
         .to_dcm();
-        let mut x = [0.0; 12];
+        let mut x = [0.0; NX];
         x[0..3].copy_from_slice(pn.as_slice());
         x[3..6].copy_from_slice(v0.as_slice());
         let Some((cost, x, c, jtj)) = gauss_newton(&pb, x, c0) else {
             continue;
         };
-        // A vehicle moves forward: a land-vehicle fit backwards is the other solution.
+        // A land vehicle is taken to move forward at the alignment epoch: the constraint alone
+        // cannot tell forward from backward.
         let v_b = c.transpose() * Vector3::new(x[3], x[4], x[5]);
         if pb.nhc.is_some() && v_b.x < 0.0 {
             continue;
@@ -729,19 +740,15 @@ fn fit_window(
     let (cost, x, c, jtj) =
         best.ok_or_else(|| AlignError::NoFit("no starting heading converged".into()))?;
     let rows = pb.residuals(&x, &c).len();
-    let dof = rows.saturating_sub(12).max(1) as f64;
+    let dof = rows.saturating_sub(NX).max(1) as f64;
     let chi2 = cost / dof;
     let cov = jtj
         .clone()
         .try_inverse()
         .ok_or_else(|| AlignError::NoFit("singular normal equations".into()))?
         * chi2.max(1.0);
-    let window_s = t_a - fixes[0].t;
     let sd = |i: usize| cov[(i, i)].max(0.0).sqrt();
-    // Attitude: the fit's phi is a rotation of T; the gyro bias over the window adds about
-    // (b_g T / 2)^2.
-    let bg = s.gyro_bias_sigma_rad_s * window_s / 2.0;
-    let att_sigma = Vector3::new(sd(6).hypot(bg), sd(7).hypot(bg), sd(8).hypot(bg));
+    let att_sigma = Vector3::new(sd(6), sd(7), sd(8));
     // The state at t_a in E.
     let r_e = r0 + *c_et * Vec3::new(x[0], x[1], x[2]);
     let pos = Position::from_ecef(&r_e).map_err(|e| AlignError::NoFit(e.to_string()))?;
@@ -771,14 +778,14 @@ fn fit_window(
 /// of squared whitened residuals), state, attitude and `J^T J`. `None` if it diverges.
 fn gauss_newton(
     pb: &Problem,
-    mut x: [f64; 12],
+    mut x: [f64; NX],
     mut c0: Matrix3<f64>,
-) -> Option<(f64, [f64; 12], Matrix3<f64>, DMatrix<f64>)> {
+) -> Option<(f64, [f64; NX], Matrix3<f64>, DMatrix<f64>)> {
     let steps = [
-        1e-2, 1e-2, 1e-2, 1e-3, 1e-3, 1e-3, 1e-5, 1e-5, 1e-5, 1e-5, 1e-5, 1e-5,
+        1e-2, 1e-2, 1e-2, 1e-3, 1e-3, 1e-3, 1e-5, 1e-5, 1e-5, 1e-5, 1e-5, 1e-5, 1e-7, 1e-7, 1e-7,
     ];
-    let jacobian = |x: &[f64; 12], c0: &Matrix3<f64>, rows: usize| {
-        let mut j = DMatrix::zeros(rows, 12);
+    let jacobian = |x: &[f64; NX], c0: &Matrix3<f64>, rows: usize| {
+        let mut j = DMatrix::zeros(rows, NX);
         for (k, h) in steps.iter().enumerate() {
             let mut xp = *x;
             let mut xm = *x;
@@ -811,7 +818,7 @@ fn gauss_newton(
         if !step.iter().all(|v| v.is_finite()) {
             return None;
         }
-        for k in 0..12 {
+        for k in 0..NX {
             x[k] += step[k];
         }
         // Fold the attitude step into c0.

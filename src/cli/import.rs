@@ -80,13 +80,20 @@ pub struct AlignFlags {
     /// Largest heading sigma at which gyrocompassing is used [deg].
     #[arg(long, default_value_t = 5.0)]
     align_max_gyrocompass_sigma_deg: f64,
-    /// Shortest displacement for the in-motion heading [m] (at least 20 times the fixes'
-    /// sigma is used). Longer averages a wobbling heading out.
-    #[arg(long, default_value_t = 2.0)]
-    align_course_min_m: f64,
-    /// Sigma given to an in-motion heading (sideslip) [deg].
-    #[arg(long, default_value_t = 30.0)]
-    align_heading_sigma_deg: f64,
+    /// Initial length of the in-motion alignment window, and its growth step [s].
+    #[arg(long, default_value_t = 10.0)]
+    align_window_s: f64,
+    /// Longest in-motion alignment window [s].
+    #[arg(long, default_value_t = 120.0)]
+    align_max_window_s: f64,
+    /// The in-motion window grows until the heading sigma is at most this [deg].
+    #[arg(long, default_value_t = 5.0)]
+    align_max_heading_sigma_deg: f64,
+    /// A land vehicle: its lateral and vertical velocity in its own axes, 1 sigma (sideslip
+    /// and climb relative to the body) [m/s]; lets the alignment take the heading from the
+    /// course. Without it the heading must come from accelerations and turns.
+    #[arg(long)]
+    align_nhc_sigma_mps: Option<f64>,
 }
 
 impl AlignFlags {
@@ -97,18 +104,31 @@ impl AlignFlags {
                 "--align-max-gyrocompass-sigma-deg",
                 self.align_max_gyrocompass_sigma_deg,
             ),
-            ("--align-course-min-m", self.align_course_min_m),
-            ("--align-heading-sigma-deg", self.align_heading_sigma_deg),
+            ("--align-window-s", self.align_window_s),
+            ("--align-max-window-s", self.align_max_window_s),
+            (
+                "--align-max-heading-sigma-deg",
+                self.align_max_heading_sigma_deg,
+            ),
+            (
+                "--align-nhc-sigma-mps",
+                self.align_nhc_sigma_mps.unwrap_or(1.0),
+            ),
         ] {
             if !(v.is_finite() && v > 0.0) {
                 bail!("{name} must be a positive number, got {v}");
             }
         }
+        if self.align_window_s > self.align_max_window_s {
+            bail!("--align-window-s must not exceed --align-max-window-s");
+        }
         Ok(AlignSettings {
             min_static_s: self.align_min_rest_s,
             max_gyrocompass_sigma_rad: self.align_max_gyrocompass_sigma_deg.to_radians(),
-            motion_min_distance_m: self.align_course_min_m,
-            motion_heading_sigma_rad: self.align_heading_sigma_deg.to_radians(),
+            window_s: self.align_window_s,
+            max_window_s: self.align_max_window_s,
+            max_heading_sigma_rad: self.align_max_heading_sigma_deg.to_radians(),
+            nhc_sigma_mps: self.align_nhc_sigma_mps,
             ..base
         })
     }
@@ -238,7 +258,7 @@ fn navego(a: &NavegoArgs) -> Result<ExitCode> {
         accel_bias_sigma_mg: imu.ab_sta * mg,
         accel_gm: (imu.ab_dyn.0 * mg, imu.ab_dyn.1),
     };
-    let al = align(&recs, &a.align.settings(figures.align_base())?)
+    let al = align(&recs, &gnss.larm, &a.align.settings(figures.align_base())?)
         .with_context(|| format!("aligning {} and {}", a.imu.display(), a.gnss.display()))?;
     let duration = imu.t[imu.t.len() - 1] - imu.t[0];
     let rate = (imu.t.len() - 1) as f64 / duration;
@@ -377,7 +397,7 @@ fn estimator_toml(
 name = \"import\"\nseed = 1\nduration_s = {duration}\n\n[initial]\nlat_deg = {lat}\nlon_deg = {lon}\nh_m = {h}\nroll_deg = {roll}\npitch_deg = {pitch}\nheading_deg = {heading}\nv_n_mps = [{vn}, {ve}, {vd}]\n\n\
 [imu]\nrate_hz = {rate}\ngyro_arw_deg_per_sqrt_h = {arw}\naccel_vrw_mps_per_sqrt_h = {vrw}\n{gb}{gg}{ab}{ag}\n\
 [[sensor]]\nname = \"gnss\"\nkind = \"position\"\nsigma_m = {sigma}\nheight_sigma_m = {sigma}\nlever_arm_b_m = [{lx}, {ly}, {lz}]\ntiming = {{ rate_hz = {fix_rate_hz} }}\n\n\
-[estimator]\ninitial_horizontal_sigma_m = {isig}\ninitial_vertical_sigma_m = {isig}\ninitial_velocity_sigma_mps = 0.1\ninitial_level_sigma_deg = {lsig}\ninitial_heading_sigma_deg = {hsig}\nperturb_initial = false\noutput_rate_hz = 10.0\n",
+[estimator]\n# The alignment's epoch and sigmas ({describe}).\nstart_s = {start}\ninitial_horizontal_sigma_m = {hpos}\ninitial_vertical_sigma_m = {vpos}\ninitial_velocity_sigma_mps = {vel}\ninitial_level_sigma_deg = {lsig}\ninitial_heading_sigma_deg = {hsig}\nperturb_initial = false\noutput_rate_hz = 10.0\n",
         lat = d(al.llh[0]),
         lon = d(al.llh[1]),
         h = al.llh[2],
@@ -396,7 +416,11 @@ name = \"import\"\nseed = 1\nduration_s = {duration}\n\n[initial]\nlat_deg = {la
         lx = larm.x,
         ly = larm.y,
         lz = larm.z,
-        isig = sigma.max(1.0),
+        describe = al.describe(),
+        start = al.t,
+        hpos = al.pos_sigma_m[0].max(al.pos_sigma_m[1]),
+        vpos = al.pos_sigma_m[2],
+        vel = al.vel_sigma_mps.iter().copied().fold(0.0, f64::max),
         lsig = d(al.level_sigma_rad),
         hsig = d(al.heading_sigma_rad),
     )
@@ -514,7 +538,7 @@ fn finish_rows(
         accel_bias_sigma_mg: 0.0,
         accel_gm: (model.accel_bias_sigma_mg, model.bias_corr_time_s),
     };
-    let al = align(&recs, &align_flags.settings(figures.align_base())?)
+    let al = align(&recs, &lever, &align_flags.settings(figures.align_base())?)
         .with_context(|| format!("aligning {source}"))?;
     let duration = imu[imu.len() - 1][0] - imu[0][0];
     let rate = (imu.len() - 1) as f64 / duration;
