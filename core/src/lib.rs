@@ -9,6 +9,7 @@
 //! - [`analytic`]: closed-form reference motions with exact IMU increments.
 //! - [`sim`]: trajectory and sensor simulator, scenario files.
 //! - [`dataset`]: the MCAP dataset format (CDR + ros2msg), CSV output.
+//! - [`policy`]: the one policy for bad input (what is fatal, what is refused and counted).
 //!
 //! Units are SI inside (m, s, rad); frames follow `DESIGN.md`: `c_ab` maps components in B
 //! to components in A, and names read `<quantity>_<from><to>_<decomposed-in>`.
@@ -24,6 +25,7 @@ pub mod frames;
 pub mod import;
 pub mod nvector;
 pub mod offline;
+pub mod policy;
 pub mod preproc;
 pub mod rotation;
 pub mod sim;

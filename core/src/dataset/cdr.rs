@@ -91,6 +91,12 @@ pub enum CdrError {
     /// A string is not UTF-8 or not terminated.
     #[error("bad CDR string")]
     BadString,
+    /// Bytes after the message's last field.
+    #[error("{extra} bytes after the message's last field")]
+    Trailing {
+        /// How many.
+        extra: usize,
+    },
 }
 
 const HEADER_LE: [u8; 4] = [0x00, 0x01, 0x00, 0x00];
@@ -207,6 +213,13 @@ impl<'a> CdrReader<'a> {
     pub fn bool(&mut self) -> Result<bool, CdrError> {
         Ok(self.take(1, 1)?[0] != 0)
     }
+    /// The end of the message: no bytes may follow the last field.
+    pub fn end(&self) -> Result<(), CdrError> {
+        match self.data.len() - self.pos {
+            0 => Ok(()),
+            extra => Err(CdrError::Trailing { extra }),
+        }
+    }
     /// string.
     pub fn string(&mut self) -> Result<String, CdrError> {
         let n = u32::from_le_bytes(self.take(4, 4)?.try_into().expect("4 bytes")) as usize;
@@ -256,6 +269,7 @@ pub fn decode_imu(data: &[u8]) -> Result<ImuSample, CdrError> {
     let dth = r.f64s::<3>()?;
     let dv = r.f64s::<3>()?;
     let dt = r.f64()?;
+    r.end()?;
     Ok(ImuSample {
         t,
         inc: ImuIncrement {
@@ -284,7 +298,7 @@ pub fn encode_truth(s: &TruthRecord) -> Vec<u8> {
 /// Decode a truth record.
 pub fn decode_truth(data: &[u8]) -> Result<TruthRecord, CdrError> {
     let mut r = CdrReader::new(data)?;
-    Ok(TruthRecord {
+    let t = TruthRecord {
         t: r.f64()?,
         c_el: Rot::from_matrix_unchecked(from_row_major(r.f64s()?)),
         h: r.f64()?,
@@ -294,7 +308,9 @@ pub fn decode_truth(data: &[u8]) -> Result<TruthRecord, CdrError> {
         f_ib_b: Vec3::from_vector(Vector3::from(r.f64s::<3>()?)),
         gyro_bias_b: Vector3::from(r.f64s::<3>()?),
         accel_bias_b: Vector3::from(r.f64s::<3>()?),
-    })
+    };
+    r.end()?;
+    Ok(t)
 }
 
 /// Encode a measurement (its time and value).
@@ -381,6 +397,7 @@ pub fn decode_measurement(kind: SensorKind, data: &[u8]) -> Result<(f64, MeasVal
             sigma_m: r.f64()?,
         },
     };
+    r.end()?;
     Ok((t, v))
 }
 
@@ -393,7 +410,14 @@ pub fn encode_header(toml_text: &str) -> Vec<u8> {
 
 /// Decode the dataset header.
 pub fn decode_header(data: &[u8]) -> Result<String, CdrError> {
-    CdrReader::new(data)?.string()
+    let mut r = CdrReader::new(data)?;
+    let s = r.string()?;
+    // The writer pads nothing after the string; a reader of XCDR1 may see up to 3 bytes of
+    // alignment padding from other writers.
+    if data.len() - r.pos > 3 {
+        r.end()?;
+    }
+    Ok(s)
 }
 
 #[cfg(test)]

@@ -8,13 +8,12 @@
 pub mod cdr;
 pub mod csv;
 pub mod records;
+pub mod walk;
 
-use std::borrow::Cow;
 use std::collections::{BTreeMap, HashMap};
 use std::io::{Read, Seek, Write};
 
 use mcap::records::MessageHeader;
-use mcap::sans_io::{MessageReadEvent, MessageReader};
 use nalgebra::Vector3;
 use serde::{Deserialize, Serialize};
 
@@ -105,17 +104,54 @@ impl DatasetHeader {
                 file.version
             )));
         }
+        let rate = file.imu_rate_hz;
+        if !(crate::policy::MIN_IMU_RATE_HZ..=crate::policy::MAX_RATE_HZ).contains(&rate) {
+            return Err(DatasetError::Header(format!(
+                "imu_rate_hz {rate} is outside [{}, {}] Hz",
+                crate::policy::MIN_IMU_RATE_HZ,
+                crate::policy::MAX_RATE_HZ
+            )));
+        }
+        let mut names = std::collections::HashSet::new();
         let sensors = file
             .sensor
             .into_iter()
-            .map(|s| {
+            .enumerate()
+            .map(|(i, s)| {
+                let bad = |what: String| {
+                    DatasetError::Header(format!("sensor {i} `{}`: {what}", clip(&s.name)))
+                };
+                if let Err(what) = crate::policy::check_name(&s.name) {
+                    return Err(bad(what));
+                }
+                if !names.insert(s.name.clone()) {
+                    return Err(bad("the name is used by an earlier sensor".into()));
+                }
+                let kind = SensorKind::from_name(&s.kind)
+                    .ok_or_else(|| bad(format!("unknown kind `{}`", clip(&s.kind))))?;
+                if !crate::policy::lever_arm_ok(&s.lever_arm_b_m) {
+                    return Err(bad(format!(
+                        "lever_arm_b_m {:?} is not finite or longer than {} m",
+                        s.lever_arm_b_m,
+                        crate::policy::MAX_LEVER_ARM_M
+                    )));
+                }
+                if let Some(t) = s.transponder_e_m {
+                    let r = Vector3::from(t).norm();
+                    if !(r.is_finite()
+                        && r > 6.0e6 + crate::earth::MIN_HEIGHT
+                        && r < 6.4e6 + crate::earth::MAX_HEIGHT)
+                    {
+                        return Err(bad(format!(
+                            "transponder_e_m {t:?} is not an ECEF position in the supported height range"
+                        )));
+                    }
+                    if kind != SensorKind::Range {
+                        return Err(bad("only a range sensor has a transponder".into()));
+                    }
+                }
                 Ok(SensorInfo {
-                    kind: SensorKind::from_name(&s.kind).ok_or_else(|| {
-                        DatasetError::Header(format!(
-                            "sensor `{}` has unknown kind `{}`",
-                            s.name, s.kind
-                        ))
-                    })?,
+                    kind,
                     name: s.name,
                     lever_arm_b: Vector3::from(s.lever_arm_b_m),
                     transponder_e: s.transponder_e_m.map(Vector3::from),
@@ -131,25 +167,35 @@ impl DatasetHeader {
     }
 }
 
-/// Errors reading or writing a dataset.
+/// Errors reading or writing a dataset. Each names the part of the file it concerns, and no
+/// variant repeats its cause's text (the cause is in the message, not also a `source`).
 #[derive(Debug, thiserror::Error)]
 pub enum DatasetError {
     /// I/O.
-    #[error("I/O: {0}")]
+    #[error(transparent)]
     Io(#[from] std::io::Error),
-    /// The MCAP layer.
-    #[error("MCAP: {0}")]
+    /// The MCAP writer.
+    #[error(transparent)]
     Mcap(#[from] mcap::McapError),
+    /// A part of the file is damaged (see [`walk`]): nothing of it is used.
+    #[error("damaged file: byte {at} ({part}): {what}")]
+    Corrupt {
+        /// Byte offset of the damaged part.
+        at: u64,
+        /// Which part (record kind, chunk number).
+        part: String,
+        /// What is wrong.
+        what: String,
+    },
     /// A message did not decode.
-    #[error("message {sequence} on {topic}: {source}")]
+    #[error("message {sequence} on {topic}: {cause}")]
     Cdr {
-        /// Topic.
+        /// Topic (and where its message is).
         topic: String,
         /// Sequence number in the channel.
         sequence: u32,
         /// Cause.
-        #[source]
-        source: cdr::CdrError,
+        cause: cdr::CdrError,
     },
     /// The header is missing or invalid.
     #[error("dataset header: {0}")]
@@ -163,12 +209,18 @@ pub enum DatasetError {
         records: u64,
         /// Time of the last good record [s].
         last_t_s: f64,
-        /// What the MCAP reader reported.
+        /// Where the file ends.
         cause: String,
     },
     /// A message on a topic this reader does not know.
     #[error("unknown topic {0}")]
     UnknownTopic(String),
+}
+
+/// A text from a file shortened for an error message (at most 80 characters, control
+/// characters shown escaped), so that a damaged or hostile field is never echoed whole.
+pub fn clip(s: &str) -> std::borrow::Cow<'_, str> {
+    crate::policy::clip(s)
 }
 
 fn t_ns(t: f64) -> u64 {
@@ -356,18 +408,24 @@ enum Topic {
     Live,
 }
 
-/// One MCAP message with its channel.
+/// One message with its channel.
 struct RawMessage {
-    channel: std::sync::Arc<mcap::Channel<'static>>,
-    data: Cow<'static, [u8]>,
+    channel_id: u16,
+    data: Vec<u8>,
     sequence: u32,
+    /// Chunk number and its byte offset, for errors.
+    at: (u32, u64),
 }
 
-/// Reads a dataset as a stream.
+/// Reads a dataset as a stream, through the bounded record walk of [`walk`]: every chunk's
+/// CRC is checked before any of its records is returned, and damage to what is only an index
+/// or a copy (a chunk's time range, a message index, the summary, the footer) is collected in
+/// [`DatasetReader::warnings`] without stopping the stream.
 pub struct DatasetReader<R: Read> {
-    source: R,
-    reader: MessageReader,
+    walker: walk::Walker<R>,
     header: DatasetHeader,
+    /// Channel id -> topic and message encoding.
+    channels: HashMap<u16, (String, String)>,
     topics: HashMap<u16, Topic>,
     records: u64,
     last_t: f64,
@@ -387,14 +445,14 @@ impl<R: Read> DatasetReader<R> {
     /// Open a stream: reads up to and including the header message.
     pub fn new(source: R) -> Result<Self, DatasetError> {
         let mut me = Self {
-            source,
-            reader: MessageReader::new(),
+            walker: walk::Walker::new(source),
             header: DatasetHeader {
                 imu_rate_hz: 0.0,
                 sensors: Vec::new(),
                 scenario_toml: None,
                 preprocessing: Vec::new(),
             },
+            channels: HashMap::new(),
             topics: HashMap::new(),
             records: 0,
             last_t: 0.0,
@@ -404,16 +462,17 @@ impl<R: Read> DatasetReader<R> {
         let first = me
             .next_message()?
             .ok_or_else(|| DatasetError::Header("the file has no messages".into()))?;
-        if first.channel.topic != HEADER_TOPIC {
+        let topic = &me.channels[&first.channel_id].0;
+        if topic != HEADER_TOPIC {
             return Err(DatasetError::Header(format!(
                 "the first message is on {}, not {HEADER_TOPIC}",
-                first.channel.topic
+                clip(topic)
             )));
         }
-        let text = cdr::decode_header(&first.data).map_err(|source| DatasetError::Cdr {
+        let text = cdr::decode_header(&first.data).map_err(|cause| DatasetError::Cdr {
             topic: HEADER_TOPIC.into(),
             sequence: 0,
-            source,
+            cause,
         })?;
         me.header = DatasetHeader::from_toml(&text)?;
         Ok(me)
@@ -429,43 +488,90 @@ impl<R: Read> DatasetReader<R> {
         &self.header
     }
 
+    /// Damage found so far that did not stop the stream (each names the part and its byte
+    /// offset): read them after the last record.
+    pub fn warnings(&self) -> &[String] {
+        self.walker.warnings()
+    }
+
     fn next_message(&mut self) -> Result<Option<RawMessage>, DatasetError> {
         loop {
-            match self.reader.next_event() {
-                None => return Ok(None),
-                Some(Ok(MessageReadEvent::ReadRequest(n))) => {
-                    let buf = self.reader.insert(n);
-                    let got = read_some(&mut self.source, buf)?;
-                    self.reader.notify_read(got);
-                }
-                Some(Ok(MessageReadEvent::Message(m))) => {
-                    return Ok(Some(RawMessage {
-                        channel: m.channel,
-                        data: m.data,
-                        sequence: m.sequence,
-                    }));
-                }
-                Some(Err(e)) => {
-                    return Err(match e {
-                        mcap::McapError::UnexpectedEof | mcap::McapError::UnexpectedEoc => {
-                            DatasetError::Truncated {
-                                records: self.records,
-                                last_t_s: self.last_t,
-                                cause: e.to_string(),
-                            }
-                        }
-                        other => DatasetError::Mcap(other),
+            let item = match self.walker.next_item() {
+                Ok(Some(item)) => item,
+                Ok(None) => return Ok(None),
+                Err(walk::WalkError::Truncated { at, part }) => {
+                    return Err(DatasetError::Truncated {
+                        records: self.records,
+                        last_t_s: self.last_t,
+                        cause: format!("byte {at}: the file ends inside the {part}"),
                     });
+                }
+                Err(walk::WalkError::Corrupt { at, part, what }) => {
+                    return Err(DatasetError::Corrupt { at, part, what });
+                }
+                Err(walk::WalkError::Io(e)) => return Err(DatasetError::Io(e)),
+            };
+            match item {
+                walk::Item::Schema { .. } => {}
+                walk::Item::Channel {
+                    id,
+                    topic,
+                    encoding,
+                    ..
+                } => {
+                    if let Some((t, _)) = self.channels.get(&id)
+                        && *t != topic
+                    {
+                        return Err(DatasetError::Corrupt {
+                            at: 0,
+                            part: format!("channel {id}"),
+                            what: format!(
+                                "defined twice, as {} and as {}",
+                                clip(t),
+                                clip(&topic)
+                            ),
+                        });
+                    }
+                    self.channels.insert(id, (topic, encoding));
+                }
+                walk::Item::Message {
+                    channel_id,
+                    sequence,
+                    data,
+                    at,
+                    ..
+                } => {
+                    let Some((topic, encoding)) = self.channels.get(&channel_id) else {
+                        return Err(DatasetError::Corrupt {
+                            at: at.1,
+                            part: format!("chunk {}", at.0),
+                            what: format!("a message on channel {channel_id}, which no channel record defines"),
+                        });
+                    };
+                    if encoding != "cdr" && !topic.starts_with(LIVE_TOPIC_PREFIX) {
+                        return Err(DatasetError::Corrupt {
+                            at: at.1,
+                            part: format!("channel {channel_id} ({})", clip(topic)),
+                            what: format!("message encoding `{}`, not cdr", clip(encoding)),
+                        });
+                    }
+                    return Ok(Some(RawMessage {
+                        channel_id,
+                        data,
+                        sequence,
+                        at,
+                    }));
                 }
             }
         }
     }
 
-    fn topic(&mut self, channel: &mcap::Channel<'_>) -> Result<Topic, DatasetError> {
-        if let Some(t) = self.topics.get(&channel.id) {
+    fn topic(&mut self, channel_id: u16) -> Result<Topic, DatasetError> {
+        if let Some(t) = self.topics.get(&channel_id) {
             return Ok(t.clone());
         }
-        let t = match channel.topic.as_str() {
+        let topic = self.channels[&channel_id].0.as_str();
+        let t = match topic {
             IMU_TOPIC => Topic::Imu,
             TRUTH_TOPIC => Topic::Truth,
             HEADER_TOPIC => Topic::Header,
@@ -479,15 +585,16 @@ impl<R: Read> DatasetReader<R> {
                         .position(|s| s.name == name)
                         .ok_or_else(|| {
                             DatasetError::Header(format!(
-                                "topic {other} names a sensor the header does not list"
+                                "topic {} names a sensor the header does not list",
+                                clip(other)
                             ))
                         })?;
                     Topic::Sensor(i as u16, self.header.sensors[i].kind)
                 }
-                None => return Err(DatasetError::UnknownTopic(other.to_owned())),
+                None => return Err(DatasetError::UnknownTopic(clip(other).into_owned())),
             },
         };
-        self.topics.insert(channel.id, t.clone());
+        self.topics.insert(channel_id, t.clone());
         Ok(t)
     }
 
@@ -511,18 +618,25 @@ impl<R: Read> DatasetReader<R> {
     fn next_inner(&mut self) -> Result<Option<Record>, DatasetError> {
         loop {
             let Some(RawMessage {
-                channel,
+                channel_id,
                 data,
                 sequence,
+                at,
             }) = self.next_message()?
             else {
                 return Ok(None);
             };
-            let topic = self.topic(&channel)?;
-            let cdr_err = |source| DatasetError::Cdr {
-                topic: channel.topic.clone(),
+            let topic = self.topic(channel_id)?;
+            let channels = &self.channels;
+            let cdr_err = |cause| DatasetError::Cdr {
+                topic: format!(
+                    "{} (chunk {} at byte {})",
+                    clip(&channels[&channel_id].0),
+                    at.0,
+                    at.1
+                ),
                 sequence,
-                source,
+                cause,
             };
             self.last_sequence = sequence;
             return Ok(Some(match topic {
@@ -547,17 +661,4 @@ impl<R: Read> Iterator for DatasetReader<R> {
     fn next(&mut self) -> Option<Self::Item> {
         self.next_record()
     }
-}
-
-fn read_some<R: Read>(r: &mut R, buf: &mut [u8]) -> std::io::Result<usize> {
-    let mut total = 0;
-    while total < buf.len() {
-        match r.read(&mut buf[total..]) {
-            Ok(0) => break,
-            Ok(n) => total += n,
-            Err(e) if e.kind() == std::io::ErrorKind::Interrupted => {}
-            Err(e) => return Err(e),
-        }
-    }
-    Ok(total)
 }

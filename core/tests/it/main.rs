@@ -7,6 +7,7 @@ mod export;
 mod gade_examples;
 mod geodesy;
 mod gravity;
+mod hostile_dataset;
 mod preproc;
 mod simulator;
 mod smoother;

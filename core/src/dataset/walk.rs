@@ -1,0 +1,838 @@
+//! A bounded, checked walk over the records of an MCAP file (the format's specification:
+//! magic, then `opcode u8 | length u64 | body` records; chunks hold compressed schema, channel
+//! and message records; a data-end record with the data section's CRC; a summary; a footer;
+//! the magic again).
+//!
+//! Why our own walk rather than the mcap crate's streaming reader: every length read from
+//! the file is checked against [`MAX_RECORD_BYTES`] and against the bytes that contain it
+//! before anything is allocated (a flipped bit in a length must not make the reader reserve
+//! 70 TB), every chunk is decompressed whole and its CRC checked before any of its messages
+//! is returned (a damaged chunk never yields different numbers), and every error and warning
+//! names the byte offset and the record it concerns.
+//!
+//! What is an error and what a warning: damage to anything the records are decoded from (a
+//! chunk's header fields that decoding uses, its compressed bytes, its CRC, a record's length)
+//! is an error, because the reader cannot tell what the records were. Damage to what is only
+//! an index or a copy (a chunk's time range, a message index, the data section's CRC when
+//! every chunk's own CRC matched, the summary, the footer, the end magic) is a warning: the
+//! records read are intact, and the warning says which part is damaged. A file that ends in
+//! the data section is [`WalkError::Truncated`], after every complete chunk was returned.
+
+use std::collections::{HashMap, VecDeque};
+use std::io::Read;
+
+/// Longest record (and longest decompressed chunk) the reader accepts [bytes]. aidnav writes
+/// chunks of 256 KiB (16 KiB in the live archive); a length above this is taken as damage.
+pub const MAX_RECORD_BYTES: u64 = 64 << 20;
+
+/// The MCAP magic at the start and the end of a file.
+pub const MAGIC: [u8; 8] = [0x89, b'M', b'C', b'A', b'P', b'0', b'\r', b'\n'];
+
+mod op {
+    pub const HEADER: u8 = 0x01;
+    pub const FOOTER: u8 = 0x02;
+    pub const SCHEMA: u8 = 0x03;
+    pub const CHANNEL: u8 = 0x04;
+    pub const MESSAGE: u8 = 0x05;
+    pub const CHUNK: u8 = 0x06;
+    pub const MESSAGE_INDEX: u8 = 0x07;
+    pub const CHUNK_INDEX: u8 = 0x08;
+    pub const ATTACHMENT: u8 = 0x09;
+    pub const ATTACHMENT_INDEX: u8 = 0x0a;
+    pub const STATISTICS: u8 = 0x0b;
+    pub const METADATA: u8 = 0x0c;
+    pub const METADATA_INDEX: u8 = 0x0d;
+    pub const SUMMARY_OFFSET: u8 = 0x0e;
+    pub const DATA_END: u8 = 0x0f;
+}
+
+fn record_name(opcode: u8) -> &'static str {
+    match opcode {
+        0x01 => "header record",
+        0x02 => "footer record",
+        0x03 => "schema record",
+        0x04 => "channel record",
+        0x05 => "message record",
+        0x06 => "chunk record",
+        0x07 => "message index record",
+        0x08 => "chunk index record",
+        0x09 => "attachment record",
+        0x0a => "attachment index record",
+        0x0b => "statistics record",
+        0x0c => "metadata record",
+        0x0d => "metadata index record",
+        0x0e => "summary offset record",
+        0x0f => "data end record",
+        _ => "record of unknown type",
+    }
+}
+
+/// What the walk could not read.
+#[derive(Debug, thiserror::Error)]
+pub enum WalkError {
+    /// I/O.
+    #[error("I/O: {0}")]
+    Io(#[from] std::io::Error),
+    /// The file ends inside the data section.
+    #[error("byte {at}: the file ends inside the {part}")]
+    Truncated {
+        /// Byte offset of the part that is cut.
+        at: u64,
+        /// Which part.
+        part: String,
+    },
+    /// A part of the file is damaged.
+    #[error("byte {at} ({part}): {what}")]
+    Corrupt {
+        /// Byte offset of the damaged part.
+        at: u64,
+        /// Which part (record kind, chunk number).
+        part: String,
+        /// What is wrong.
+        what: String,
+    },
+}
+
+fn corrupt(at: u64, part: impl Into<String>, what: impl Into<String>) -> WalkError {
+    WalkError::Corrupt {
+        at,
+        part: part.into(),
+        what: what.into(),
+    }
+}
+
+/// A schema, channel or message record.
+#[derive(Clone, Debug, PartialEq)]
+pub enum Item {
+    /// A schema.
+    Schema {
+        /// Schema id.
+        id: u16,
+        /// Schema name.
+        name: String,
+    },
+    /// A channel.
+    Channel {
+        /// Channel id.
+        id: u16,
+        /// Its schema (0: none).
+        schema_id: u16,
+        /// Topic.
+        topic: String,
+        /// Message encoding.
+        encoding: String,
+    },
+    /// A message.
+    Message {
+        /// Channel id.
+        channel_id: u16,
+        /// Sequence number.
+        sequence: u32,
+        /// Log time [ns].
+        log_time: u64,
+        /// The message bytes.
+        data: Vec<u8>,
+        /// Where it is: the chunk number and the chunk's offset in the file, for errors.
+        at: (u32, u64),
+    },
+}
+
+/// A little-endian reader over a record body; every read is bounded by the body.
+struct Body<'a> {
+    b: &'a [u8],
+    i: usize,
+    /// File offset of `b[0]`, for errors.
+    base: u64,
+    part: &'a str,
+}
+
+impl<'a> Body<'a> {
+    fn take(&mut self, n: usize, field: &str) -> Result<&'a [u8], WalkError> {
+        let rest = self.b.len() - self.i;
+        if n > rest {
+            return Err(corrupt(
+                self.base + self.i as u64,
+                self.part,
+                format!("`{field}` needs {n} bytes, the record has {rest} left"),
+            ));
+        }
+        let s = &self.b[self.i..self.i + n];
+        self.i += n;
+        Ok(s)
+    }
+    fn u16(&mut self, field: &str) -> Result<u16, WalkError> {
+        Ok(u16::from_le_bytes(
+            self.take(2, field)?.try_into().expect("2"),
+        ))
+    }
+    fn u32(&mut self, field: &str) -> Result<u32, WalkError> {
+        Ok(u32::from_le_bytes(
+            self.take(4, field)?.try_into().expect("4"),
+        ))
+    }
+    fn u64(&mut self, field: &str) -> Result<u64, WalkError> {
+        Ok(u64::from_le_bytes(
+            self.take(8, field)?.try_into().expect("8"),
+        ))
+    }
+    fn string(&mut self, field: &str) -> Result<String, WalkError> {
+        let at = self.base + self.i as u64;
+        let n = self.u32(field)? as usize;
+        let b = self.take(n, field)?;
+        String::from_utf8(b.to_vec())
+            .map_err(|_| corrupt(at, self.part, format!("`{field}` is not UTF-8")))
+    }
+    /// A `u32`-byte-length-prefixed field, skipped (maps of channel metadata).
+    fn skip_prefixed(&mut self, field: &str) -> Result<(), WalkError> {
+        let n = self.u32(field)? as usize;
+        self.take(n, field).map(|_| ())
+    }
+    fn offset(&self) -> u64 {
+        self.base + self.i as u64
+    }
+    fn end(&self, what: &str) -> Result<(), WalkError> {
+        if self.i != self.b.len() {
+            return Err(corrupt(
+                self.offset(),
+                self.part,
+                format!("{} bytes after the last field of the {what}", self.b.len() - self.i),
+            ));
+        }
+        Ok(())
+    }
+}
+
+#[derive(Clone, Copy, PartialEq)]
+enum Section {
+    Start,
+    Data,
+    Summary,
+    Done,
+}
+
+/// The record walk over a byte stream.
+pub struct Walker<R: Read> {
+    src: R,
+    /// Bytes read so far (the offset of the next byte).
+    pos: u64,
+    /// CRC of the data section so far (from the magic up to the data end record).
+    data_crc: crc32fast::Hasher,
+    /// CRC of the summary section so far (from the data end record's end).
+    summary_crc: crc32fast::Hasher,
+    summary_start: u64,
+    section: Section,
+    pending: VecDeque<Item>,
+    chunks: u32,
+    /// The messages of the last chunk, per channel: (log time, offset in the chunk), to check
+    /// the message index records that follow it.
+    last_chunk: Option<(u32, u64, HashMap<u16, Vec<(u64, u64)>>)>,
+    /// Messages read from chunks.
+    messages: u64,
+    /// The summary's statistics record: its offset, message and chunk counts.
+    statistics: Option<(u64, u64, u32)>,
+    warnings: Vec<String>,
+}
+
+impl<R: Read> std::fmt::Debug for Walker<R> {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.debug_struct("Walker")
+            .field("pos", &self.pos)
+            .field("chunks", &self.chunks)
+            .finish()
+    }
+}
+
+enum Got {
+    All(Vec<u8>),
+    /// The stream ended after this many of the wanted bytes.
+    Short(usize),
+}
+
+impl<R: Read> Walker<R> {
+    /// Start a walk at the beginning of a file.
+    pub fn new(src: R) -> Self {
+        Self {
+            src,
+            pos: 0,
+            data_crc: crc32fast::Hasher::new(),
+            summary_crc: crc32fast::Hasher::new(),
+            summary_start: 0,
+            section: Section::Start,
+            pending: VecDeque::new(),
+            chunks: 0,
+            last_chunk: None,
+            messages: 0,
+            statistics: None,
+            warnings: Vec::new(),
+        }
+    }
+
+    /// What was found damaged without stopping the walk (each names the part).
+    pub fn warnings(&self) -> &[String] {
+        &self.warnings
+    }
+
+    fn warn(&mut self, at: u64, part: &str, what: impl Into<String>) {
+        self.warnings
+            .push(format!("byte {at} ({part}): {}", what.into()));
+    }
+
+    /// Read `n` bytes (bounded by the caller), growing the buffer only as bytes arrive.
+    fn read(&mut self, n: u64) -> Result<Got, WalkError> {
+        let mut buf = Vec::new();
+        (&mut self.src).take(n).read_to_end(&mut buf)?;
+        match self.section {
+            Section::Start | Section::Data => self.data_crc.update(&buf),
+            Section::Summary => self.summary_crc.update(&buf),
+            Section::Done => {}
+        }
+        self.pos += buf.len() as u64;
+        if (buf.len() as u64) < n {
+            return Ok(Got::Short(buf.len()));
+        }
+        Ok(Got::All(buf))
+    }
+
+    /// The next schema, channel or message, `None` at the end of the data section's records
+    /// (the summary and footer are then checked).
+    pub fn next_item(&mut self) -> Result<Option<Item>, WalkError> {
+        loop {
+            if let Some(item) = self.pending.pop_front() {
+                return Ok(Some(item));
+            }
+            match self.section {
+                Section::Done => return Ok(None),
+                Section::Start => self.start()?,
+                Section::Data => self.data_record()?,
+                Section::Summary => self.summary()?,
+            }
+        }
+    }
+
+    fn start(&mut self) -> Result<(), WalkError> {
+        match self.read(8)? {
+            Got::All(m) if m == MAGIC => {}
+            Got::All(_) => {
+                return Err(corrupt(
+                    0,
+                    "magic",
+                    "not an MCAP file (the first 8 bytes are not the MCAP magic)",
+                ));
+            }
+            Got::Short(n) => {
+                return Err(corrupt(
+                    0,
+                    "magic",
+                    format!("not an MCAP file ({n} bytes, shorter than the magic)"),
+                ));
+            }
+        }
+        self.section = Section::Data;
+        Ok(())
+    }
+
+    /// Opcode and length of the next record; `None` at a clean end of the stream.
+    fn record_head(&mut self, part: &str) -> Result<Option<(u8, u64, u64)>, WalkError> {
+        let at = self.pos;
+        match self.read(9)? {
+            Got::All(b) => {
+                let len = u64::from_le_bytes(b[1..9].try_into().expect("8"));
+                Ok(Some((b[0], len, at)))
+            }
+            Got::Short(0) => Ok(None),
+            Got::Short(_) => Err(WalkError::Truncated {
+                at,
+                part: part.to_owned(),
+            }),
+        }
+    }
+
+    fn body(&mut self, opcode: u8, len: u64, at: u64) -> Result<Vec<u8>, WalkError> {
+        let part = record_name(opcode);
+        if len > MAX_RECORD_BYTES {
+            return Err(corrupt(
+                at,
+                part,
+                format!("claims {len} bytes, more than the {MAX_RECORD_BYTES}-byte limit (a damaged length)"),
+            ));
+        }
+        match self.read(len)? {
+            Got::All(b) => Ok(b),
+            Got::Short(_) => Err(WalkError::Truncated {
+                at,
+                part: part.to_owned(),
+            }),
+        }
+    }
+
+    fn data_record(&mut self) -> Result<(), WalkError> {
+        // The data section's CRC covers every byte before the data end record: take it before
+        // reading that record's opcode.
+        let crc_before = self.data_crc.clone().finalize();
+        let Some((opcode, len, at)) = self.record_head("data section")? else {
+            return Err(WalkError::Truncated {
+                at: self.pos,
+                part: "data section (no data end record)".into(),
+            });
+        };
+        if opcode != op::MESSAGE_INDEX {
+            self.last_chunk = None;
+        }
+        match opcode {
+            op::CHUNK => {
+                let body = self.body(opcode, len, at)?;
+                self.chunk(&body, at)
+            }
+            op::SCHEMA | op::CHANNEL => {
+                let body = self.body(opcode, len, at)?;
+                let item = parse_item(opcode, &body, at + 9, record_name(opcode), (0, at))?;
+                if let Some(item) = item {
+                    self.pending.push_back(item);
+                }
+                Ok(())
+            }
+            op::MESSAGE => Err(corrupt(
+                at,
+                "message record",
+                "a message outside any chunk (aidnav writes every message in a chunk: a damaged opcode?)",
+            )),
+            op::MESSAGE_INDEX => {
+                let body = self.body(opcode, len, at)?;
+                self.message_index(&body, at)
+            }
+            op::DATA_END => {
+                let body = self.body(opcode, len, at)?;
+                if body.len() < 4 {
+                    return Err(corrupt(at, "data end record", "shorter than its CRC"));
+                }
+                let saved = u32::from_le_bytes(body[..4].try_into().expect("4"));
+                if saved != 0 && saved != crc_before {
+                    self.warn(
+                        at,
+                        "data section",
+                        format!(
+                            "CRC mismatch (stored {saved:#010x}, computed {crc_before:#010x}): a byte outside the chunks' contents is damaged (a chunk's header, a message index or the file header); every chunk's own CRC matched, so the records read are intact"
+                        ),
+                    );
+                }
+                self.section = Section::Summary;
+                self.summary_start = self.pos;
+                Ok(())
+            }
+            op::HEADER if at == 8 => {
+                let body = self.body(opcode, len, at)?;
+                let mut b = Body {
+                    b: &body,
+                    i: 0,
+                    base: at + 9,
+                    part: "header record",
+                };
+                let profile = b.string("profile");
+                let library = profile.is_ok().then(|| b.string("library"));
+                let end = b.end("header");
+                match (profile, library, end) {
+                    (Ok(_), Some(Ok(_)), Ok(())) => {}
+                    _ => self.warn(
+                        at,
+                        "header record",
+                        "its profile or library string is damaged (not used)",
+                    ),
+                }
+                Ok(())
+            }
+            op::ATTACHMENT | op::METADATA => {
+                // Records a data section may hold that a dataset does not use: skipped, bounded.
+                let _ = self.body(opcode, len, at)?;
+                if at == 8 {
+                    self.warn(
+                        at,
+                        "header record",
+                        format!(
+                            "the first record has opcode {opcode:#04x}, not the MCAP header's 0x01 (skipped)"
+                        ),
+                    );
+                }
+                Ok(())
+            }
+            _ => Err(corrupt(
+                at,
+                record_name(opcode),
+                format!(
+                    "opcode {opcode:#04x} has no place in the data section (a damaged opcode or a lost record boundary)"
+                ),
+            )),
+        }
+    }
+
+    fn chunk(&mut self, body: &[u8], at: u64) -> Result<(), WalkError> {
+        self.chunks += 1;
+        let n = self.chunks;
+        let part = format!("chunk {n}");
+        let mut b = Body {
+            b: body,
+            i: 0,
+            base: at + 9,
+            part: &part,
+        };
+        let start_t = b.u64("message_start_time")?;
+        let end_t = b.u64("message_end_time")?;
+        let size_at = b.offset();
+        let uncompressed_size = b.u64("uncompressed_size")?;
+        let crc_at = b.offset();
+        let crc = b.u32("uncompressed_crc")?;
+        let comp_at = b.offset();
+        let compression = b.string("compression")?;
+        let len_at = b.offset();
+        let compressed_size = b.u64("compressed_size")?;
+        let rest = (body.len() - b.i) as u64;
+        if compressed_size != rest {
+            return Err(corrupt(
+                len_at,
+                &part,
+                format!(
+                    "compressed_size {compressed_size} disagrees with the record's length ({rest} bytes left)"
+                ),
+            ));
+        }
+        if uncompressed_size > MAX_RECORD_BYTES {
+            return Err(corrupt(
+                size_at,
+                &part,
+                format!("uncompressed_size {uncompressed_size} is above the {MAX_RECORD_BYTES}-byte limit"),
+            ));
+        }
+        let data = b.take(rest as usize, "records")?;
+        let plain = match compression.as_str() {
+            "" => data.to_vec(),
+            "zstd" => {
+                let mut out = Vec::new();
+                let dec = zstd::stream::read::Decoder::new(data).map_err(|e| {
+                    corrupt(len_at + 8, &part, format!("zstd decoder: {e}"))
+                })?;
+                dec.take(uncompressed_size + 1)
+                    .read_to_end(&mut out)
+                    .map_err(|e| {
+                        corrupt(
+                            len_at + 8,
+                            &part,
+                            format!("the compressed records do not decompress: {e}"),
+                        )
+                    })?;
+                out
+            }
+            other => {
+                let shown: String = other.chars().take(32).collect();
+                return Err(corrupt(
+                    comp_at,
+                    &part,
+                    format!("compression `{shown}` is not supported (zstd or none)"),
+                ));
+            }
+        };
+        if plain.len() as u64 != uncompressed_size {
+            return Err(corrupt(
+                size_at,
+                &part,
+                format!(
+                    "uncompressed_size {uncompressed_size} disagrees with the {} bytes the records decompress to",
+                    plain.len()
+                ),
+            ));
+        }
+        let computed = crc32fast::hash(&plain);
+        if crc != 0 && crc != computed {
+            return Err(corrupt(
+                crc_at,
+                &part,
+                format!(
+                    "CRC mismatch (stored {crc:#010x}, computed {computed:#010x}): the chunk is damaged, none of its records is used"
+                ),
+            ));
+        }
+        // The records inside: each bounded by the chunk.
+        let mut i = 0usize;
+        let mut index: HashMap<u16, Vec<(u64, u64)>> = HashMap::new();
+        let mut times = (u64::MAX, 0u64);
+        let mut items = Vec::new();
+        while i < plain.len() {
+            let rec_at = i;
+            if plain.len() - i < 9 {
+                return Err(corrupt(
+                    at,
+                    &part,
+                    format!("{} stray bytes at the end of its records", plain.len() - i),
+                ));
+            }
+            let opcode = plain[i];
+            let len = u64::from_le_bytes(plain[i + 1..i + 9].try_into().expect("8"));
+            i += 9;
+            if len > (plain.len() - i) as u64 {
+                return Err(corrupt(
+                    at,
+                    &part,
+                    format!(
+                        "a {} at offset {rec_at} in the chunk claims {len} bytes, the chunk has {} left",
+                        record_name(opcode),
+                        plain.len() - i
+                    ),
+                ));
+            }
+            let body = &plain[i..i + len as usize];
+            i += len as usize;
+            let inner_part = format!("{} in chunk {n}", record_name(opcode));
+            if let Some(item) = parse_item(opcode, body, at, &inner_part, (n, at))? {
+                if let Item::Message {
+                    channel_id,
+                    log_time,
+                    ..
+                } = &item
+                {
+                    index
+                        .entry(*channel_id)
+                        .or_default()
+                        .push((*log_time, rec_at as u64));
+                    times = (times.0.min(*log_time), times.1.max(*log_time));
+                }
+                items.push(item);
+            }
+        }
+        if times.0 <= times.1 && (times.0 != start_t || times.1 != end_t) {
+            self.warn(
+                at,
+                &part,
+                format!(
+                    "its time range [{start_t}, {end_t}] ns disagrees with its messages' [{}, {}] ns: the chunk header is damaged (not used; the records' CRC matched)",
+                    times.0, times.1
+                ),
+            );
+        }
+        self.messages += index.values().map(|v| v.len() as u64).sum::<u64>();
+        self.pending.extend(items);
+        self.last_chunk = Some((n, at, index));
+        Ok(())
+    }
+
+    /// Check a message index record against the chunk before it. An index is not used for
+    /// reading, so one that parses but disagrees is a warning; one that does not parse, or
+    /// stands where no chunk precedes it, may be a chunk whose opcode is damaged: an error.
+    fn message_index(&mut self, body: &[u8], at: u64) -> Result<(), WalkError> {
+        let Some((n, _, index)) = &self.last_chunk else {
+            return Err(corrupt(
+                at,
+                "message index record",
+                "not after a chunk (a chunk's damaged opcode?)",
+            ));
+        };
+        let n = *n;
+        let mut b = Body {
+            b: body,
+            i: 0,
+            base: at + 9,
+            part: "message index record",
+        };
+        let channel = b.u16("channel_id")?;
+        let bytes = b.u32("records")? as usize;
+        if bytes % 16 != 0 || bytes != body.len() - b.i {
+            return Err(corrupt(
+                at,
+                "message index record",
+                format!(
+                    "its entries claim {bytes} bytes, the record has {} (a chunk's damaged opcode?)",
+                    body.len() - b.i
+                ),
+            ));
+        }
+        let mut entries = Vec::with_capacity(bytes / 16);
+        for _ in 0..bytes / 16 {
+            entries.push((b.u64("log_time")?, b.u64("offset")?));
+        }
+        let mut want = index.get(&channel).cloned().unwrap_or_default();
+        entries.sort_unstable();
+        want.sort_unstable();
+        if entries != want {
+            self.warn(
+                at,
+                &format!("message index of channel {channel} after chunk {n}"),
+                "disagrees with the chunk's messages: the index is damaged (not used)",
+            );
+        }
+        Ok(())
+    }
+
+    fn summary(&mut self) -> Result<(), WalkError> {
+        let at = self.pos;
+        // After the data section every record read is whole; damage here is a warning.
+        let head = match self.record_head("summary") {
+            Ok(Some(h)) => h,
+            Ok(None) | Err(WalkError::Truncated { .. }) => {
+                self.warn(
+                    at,
+                    "summary or footer",
+                    "the file ends before its footer (cut off after the data, or the footer is damaged); every record was read",
+                );
+                self.section = Section::Done;
+                return Ok(());
+            }
+            Err(e) => return Err(e),
+        };
+        let (opcode, len, at) = head;
+        // The summary CRC covers the summary records and the footer up to its CRC field.
+        let mut crc = self.summary_crc.clone();
+        let body = match self.body(opcode, len, at) {
+            Ok(b) => b,
+            Err(WalkError::Io(e)) => return Err(WalkError::Io(e)),
+            Err(_) => {
+                self.warn(
+                    at,
+                    record_name(opcode),
+                    format!("a damaged length ({len} bytes) in the summary or footer; every record was read"),
+                );
+                self.section = Section::Done;
+                return Ok(());
+            }
+        };
+        match opcode {
+            op::FOOTER => {}
+            op::STATISTICS => {
+                if body.len() >= 26 {
+                    let messages = u64::from_le_bytes(body[..8].try_into().expect("8"));
+                    let chunks = u32::from_le_bytes(body[22..26].try_into().expect("4"));
+                    self.statistics = Some((at, messages, chunks));
+                }
+                return Ok(());
+            }
+            op::SCHEMA
+            | op::CHANNEL
+            | op::CHUNK_INDEX
+            | op::ATTACHMENT_INDEX
+            | op::METADATA_INDEX
+            | op::SUMMARY_OFFSET => return Ok(()),
+            op::CHUNK | op::MESSAGE_INDEX | op::MESSAGE | op::DATA_END => {
+                // Data after the data end record: that record (or this opcode) is damaged,
+                // and the records after it would be lost.
+                return Err(corrupt(
+                    at,
+                    record_name(opcode),
+                    "a data record after the data end record (the data end record or this opcode is damaged)",
+                ));
+            }
+            _ => {
+                self.warn(
+                    at,
+                    "summary section",
+                    format!(
+                        "opcode {opcode:#04x} has no place in the summary: the summary is damaged (not used; every record was read)"
+                    ),
+                );
+                self.section = Section::Done;
+                return Ok(());
+            }
+        }
+        self.section = Section::Done;
+        if body.len() != 20 {
+            self.warn(at, "footer record", format!("{} bytes, not 20", body.len()));
+            return Ok(());
+        }
+        let summary_start = u64::from_le_bytes(body[..8].try_into().expect("8"));
+        let saved = u32::from_le_bytes(body[16..20].try_into().expect("4"));
+        crc.update(&body[..16]);
+        let computed = crc.finalize();
+        if saved != 0 && saved != computed {
+            self.warn(
+                at,
+                "summary section or footer",
+                format!(
+                    "CRC mismatch (stored {saved:#010x}, computed {computed:#010x}): the summary is damaged (not used: the data section was read in full)"
+                ),
+            );
+        } else if let Some((sat, messages, chunks)) = self.statistics
+            && (messages != self.messages || chunks != self.chunks)
+        {
+            // The summary is intact (its CRC matched) and counts other records than were
+            // read: records of the data section were lost (e.g. a chunk skipped).
+            return Err(corrupt(
+                sat,
+                "statistics record",
+                format!(
+                    "the summary counts {messages} messages in {chunks} chunks; the data section held {} in {}: records were lost",
+                    self.messages, self.chunks
+                ),
+            ));
+        } else if summary_start != 0 && summary_start != self.summary_start {
+            self.warn(
+                at,
+                "footer record",
+                format!(
+                    "summary_start {summary_start} is not where the summary starts ({})",
+                    self.summary_start
+                ),
+            );
+        }
+        let end = self.pos;
+        match self.read(8)? {
+            Got::All(m) if m == MAGIC => {
+                let mut extra = [0u8; 1];
+                if self.src.read(&mut extra)? > 0 {
+                    self.warn(self.pos, "end of file", "bytes after the end magic");
+                }
+            }
+            _ => self.warn(end, "end magic", "missing or damaged"),
+        }
+        Ok(())
+    }
+}
+
+/// Parse a schema, channel or message record body; other opcodes give `None`.
+fn parse_item(
+    opcode: u8,
+    body: &[u8],
+    base: u64,
+    part: &str,
+    at: (u32, u64),
+) -> Result<Option<Item>, WalkError> {
+    let mut b = Body {
+        b: body,
+        i: 0,
+        base,
+        part,
+    };
+    Ok(match opcode {
+        op::SCHEMA => {
+            let id = b.u16("id")?;
+            let name = b.string("name")?;
+            let _encoding = b.string("encoding")?;
+            b.skip_prefixed("data")?;
+            b.end("schema")?;
+            Some(Item::Schema { id, name })
+        }
+        op::CHANNEL => {
+            let id = b.u16("id")?;
+            let schema_id = b.u16("schema_id")?;
+            let topic = b.string("topic")?;
+            let encoding = b.string("message_encoding")?;
+            b.skip_prefixed("metadata")?;
+            b.end("channel")?;
+            Some(Item::Channel {
+                id,
+                schema_id,
+                topic,
+                encoding,
+            })
+        }
+        op::MESSAGE => {
+            let channel_id = b.u16("channel_id")?;
+            let sequence = b.u32("sequence")?;
+            let log_time = b.u64("log_time")?;
+            let _publish_time = b.u64("publish_time")?;
+            let data = body[b.i..].to_vec();
+            Some(Item::Message {
+                channel_id,
+                sequence,
+                log_time,
+                data,
+                at,
+            })
+        }
+        _ => None,
+    })
+}
