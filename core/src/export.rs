@@ -96,7 +96,10 @@ const SIGMA_COLUMNS: [&str; 9] = [
 ];
 
 /// Read a trajectory CSV with the `DESIGN.md` columns (`filter.csv`, `smoothed.csv`, or
-/// `truth.csv` without sigmas). Times must increase.
+/// `truth.csv` without sigmas). Times must increase; every value must be finite and in its
+/// unit's range (latitude within 90 deg, height within the supported range, sigmas >= 0),
+/// except an attitude unknown as a whole (NaN roll, pitch and heading, as an imported
+/// reference track has). An error names the file, line and column.
 pub fn read_trajectory_csv<R: BufRead>(r: R, file: &str) -> Result<Vec<TrajectoryRow>, CsvError> {
     let mut lines = r.lines();
     let io_err = |source| CsvError::Io {
@@ -143,18 +146,58 @@ pub fn read_trajectory_csv<R: BufRead>(r: R, file: &str) -> Result<Vec<Trajector
                 ),
             });
         }
+        let bad = |k: usize, what: &str| CsvError::Line {
+            file: file.into(),
+            line: line_no,
+            message: format!(
+                "column `{}`: `{}` {what}",
+                crate::policy::clip(cols[k]),
+                crate::policy::clip(f[k].trim())
+            ),
+        };
         let num = |k: usize| -> Result<f64, CsvError> {
-            f[k].trim().parse::<f64>().map_err(|_| CsvError::Line {
-                file: file.into(),
-                line: line_no,
-                message: format!("column `{}`: `{}` is not a number", cols[k], f[k]),
-            })
+            f[k].trim()
+                .parse::<f64>()
+                .map_err(|_| bad(k, "is not a number"))
         };
         let v: Vec<f64> = nav.iter().map(|&k| num(k)).collect::<Result<_, _>>()?;
         let s: Vec<f64> = sig
             .iter()
             .map(|k| k.map_or(Ok(f64::NAN), num))
             .collect::<Result<_, _>>()?;
+        // Every value finite, except an attitude that is unknown as a whole (NaN roll, pitch
+        // and heading: a reference track without attitude); each in its unit's range.
+        let attitude_unknown = v[7..10].iter().all(|x| x.is_nan());
+        for (j, &k) in nav.iter().enumerate() {
+            let x = v[j];
+            if j >= 7 && attitude_unknown {
+                continue;
+            }
+            if !x.is_finite() {
+                return Err(bad(k, "is not a finite number"));
+            }
+            let range = match j {
+                1 => Some((-90.0, 90.0)),
+                2 => Some((-360.0, 360.0)),
+                3 => Some((crate::earth::MIN_HEIGHT, crate::earth::MAX_HEIGHT)),
+                4..=6 => Some((-1e5, 1e5)),
+                7 | 9 => Some((-360.0, 360.0)),
+                8 => Some((-90.0, 90.0)),
+                _ => None,
+            };
+            if let Some((lo, hi)) = range
+                && !(lo..=hi).contains(&x)
+            {
+                return Err(bad(k, &format!("is outside [{lo}, {hi}]")));
+            }
+        }
+        for (j, k) in sig.iter().enumerate() {
+            if let Some(k) = *k
+                && !(s[j].is_finite() && s[j] >= 0.0)
+            {
+                return Err(bad(k, "is not a sigma (finite, >= 0)"));
+            }
+        }
         if let Some(prev) = out.last()
             && v[0] <= prev.t
         {

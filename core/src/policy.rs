@@ -82,7 +82,8 @@ pub fn check_name(name: &str) -> Result<(), String> {
 
 /// Whether a lever arm is finite and within [`MAX_LEVER_ARM_M`].
 pub fn lever_arm_ok(l: &[f64; 3]) -> bool {
-    l.iter().all(|x| x.is_finite()) && l.iter().map(|x| x * x).sum::<f64>().sqrt() <= MAX_LEVER_ARM_M
+    l.iter().all(|x| x.is_finite())
+        && l.iter().map(|x| x * x).sum::<f64>().sqrt() <= MAX_LEVER_ARM_M
 }
 
 #[cfg(test)]

@@ -525,11 +525,7 @@ impl<R: Read> DatasetReader<R> {
                         return Err(DatasetError::Corrupt {
                             at: 0,
                             part: format!("channel {id}"),
-                            what: format!(
-                                "defined twice, as {} and as {}",
-                                clip(t),
-                                clip(&topic)
-                            ),
+                            what: format!("defined twice, as {} and as {}", clip(t), clip(&topic)),
                         });
                     }
                     self.channels.insert(id, (topic, encoding));
@@ -545,7 +541,9 @@ impl<R: Read> DatasetReader<R> {
                         return Err(DatasetError::Corrupt {
                             at: at.1,
                             part: format!("chunk {}", at.0),
-                            what: format!("a message on channel {channel_id}, which no channel record defines"),
+                            what: format!(
+                                "a message on channel {channel_id}, which no channel record defines"
+                            ),
                         });
                     };
                     if encoding != "cdr" && !topic.starts_with(LIVE_TOPIC_PREFIX) {

@@ -195,7 +195,10 @@ impl<'a> Body<'a> {
             return Err(corrupt(
                 self.offset(),
                 self.part,
-                format!("{} bytes after the last field of the {what}", self.b.len() - self.i),
+                format!(
+                    "{} bytes after the last field of the {what}",
+                    self.b.len() - self.i
+                ),
             ));
         }
         Ok(())
@@ -353,7 +356,9 @@ impl<R: Read> Walker<R> {
             return Err(corrupt(
                 at,
                 part,
-                format!("claims {len} bytes, more than the {MAX_RECORD_BYTES}-byte limit (a damaged length)"),
+                format!(
+                    "claims {len} bytes, more than the {MAX_RECORD_BYTES}-byte limit (a damaged length)"
+                ),
             ));
         }
         match self.read(len)? {
@@ -498,7 +503,9 @@ impl<R: Read> Walker<R> {
             return Err(corrupt(
                 size_at,
                 &part,
-                format!("uncompressed_size {uncompressed_size} is above the {MAX_RECORD_BYTES}-byte limit"),
+                format!(
+                    "uncompressed_size {uncompressed_size} is above the {MAX_RECORD_BYTES}-byte limit"
+                ),
             ));
         }
         let data = b.take(rest as usize, "records")?;
@@ -506,9 +513,8 @@ impl<R: Read> Walker<R> {
             "" => data.to_vec(),
             "zstd" => {
                 let mut out = Vec::new();
-                let dec = zstd::stream::read::Decoder::new(data).map_err(|e| {
-                    corrupt(len_at + 8, &part, format!("zstd decoder: {e}"))
-                })?;
+                let dec = zstd::stream::read::Decoder::new(data)
+                    .map_err(|e| corrupt(len_at + 8, &part, format!("zstd decoder: {e}")))?;
                 dec.take(uncompressed_size + 1)
                     .read_to_end(&mut out)
                     .map_err(|e| {

@@ -33,6 +33,7 @@ use serde::Deserialize;
 use toml::Spanned;
 
 use super::navego::ImportError;
+use crate::policy::clip;
 
 #[derive(Debug, Deserialize)]
 #[serde(deny_unknown_fields)]
@@ -81,6 +82,8 @@ pub struct Mapped {
     pub gnss: Vec<Vec<f64>>,
     /// Antenna lever arm [m].
     pub lever_arm_b: Vector3<f64>,
+    /// The data files read (role, path), for the run manifest.
+    pub files: Vec<(String, std::path::PathBuf)>,
 }
 
 struct Ctx<'a> {
@@ -140,10 +143,18 @@ fn read_csv(path: &std::path::Path) -> Result<Csv, ImportError> {
             .iter()
             .enumerate()
             .map(|(k, s)| {
-                s.trim().parse::<f64>().map_err(|_| ImportError {
-                    file: format!("{file}:{}", i + 1),
-                    what: format!("column `{}`: `{}` is not a number", header[k], s.trim()),
-                })
+                s.trim()
+                    .parse::<f64>()
+                    .ok()
+                    .filter(|x| x.is_finite())
+                    .ok_or_else(|| ImportError {
+                        file: format!("{file}:{}", i + 1),
+                        what: format!(
+                            "column `{}`: `{}` is not a finite number",
+                            clip(&header[k]),
+                            clip(s.trim())
+                        ),
+                    })
             })
             .collect::<Result<_, _>>()?;
         rows.push(v);
@@ -163,8 +174,8 @@ impl Csv {
                     format!(
                         "{} has no column `{}` (it has: {})",
                         self.file,
-                        name.get_ref(),
-                        self.header.join(", ")
+                        clip(name.get_ref()),
+                        clip(&self.header.join(", "))
                     ),
                 )
             })
@@ -305,9 +316,10 @@ pub fn import(mapping_text: &str, mapping_file: &std::path::Path) -> Result<Mapp
                     &i.gyro_columns,
                     "imu.gyro_columns",
                     format!(
-                        "{} has no column `{c}` (it has: {})",
+                        "{} has no column `{}` (it has: {})",
                         csv.file,
-                        csv.header.join(", ")
+                        clip(c),
+                        clip(&csv.header.join(", "))
                     ),
                 )
             })
@@ -323,9 +335,10 @@ pub fn import(mapping_text: &str, mapping_file: &std::path::Path) -> Result<Mapp
                     &i.accel_columns,
                     "imu.accel_columns",
                     format!(
-                        "{} has no column `{c}` (it has: {})",
+                        "{} has no column `{}` (it has: {})",
                         csv.file,
-                        csv.header.join(", ")
+                        clip(c),
+                        clip(&csv.header.join(", "))
                     ),
                 )
             })
@@ -395,9 +408,23 @@ pub fn import(mapping_text: &str, mapping_file: &std::path::Path) -> Result<Mapp
         }
         gnss.push(vec![t[k], lat, lon, r[hc], s(sh), s(sh), s(sv)]);
     }
+    if !crate::policy::lever_arm_ok(&g.lever_arm_b_m) {
+        return Err(ImportError {
+            file: mfile.clone(),
+            what: format!(
+                "`gnss.lever_arm_b_m` {:?} is not finite or longer than {} m",
+                g.lever_arm_b_m,
+                crate::policy::MAX_LEVER_ARM_M
+            ),
+        });
+    }
     Ok(Mapped {
         imu,
         gnss,
         lever_arm_b: Vector3::from(g.lever_arm_b_m),
+        files: vec![
+            ("imu".into(), dir.join(&i.file)),
+            ("gnss".into(), dir.join(&g.file)),
+        ],
     })
 }

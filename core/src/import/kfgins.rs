@@ -50,8 +50,16 @@ pub fn parse_table(
             .iter()
             .enumerate()
             .map(|(k, s)| {
-                s.parse::<f64>()
-                    .map_err(|_| err(i + 1, format!("field {} `{s}` is not a number", k + 1)))
+                s.parse::<f64>().map_err(|_| {
+                    err(
+                        i + 1,
+                        format!(
+                            "field {} `{}` is not a number",
+                            k + 1,
+                            crate::policy::clip(s)
+                        ),
+                    )
+                })
             })
             .collect::<Result<_, _>>()?;
         if let Some(k) = v.iter().position(|x| !x.is_finite()) {
@@ -115,12 +123,45 @@ pub fn read_gnss(text: &str, file: &str) -> Result<Vec<Vec<f64>>, ImportError> {
             ),
         });
     }
+    check_heights(&rows, 3, file)?;
     Ok(rows)
 }
 
 /// Truth rows (`.nav`): week, time, lat, lon [deg], h, v n, e, d, roll, pitch, yaw [deg].
 pub fn read_nav(text: &str, file: &str) -> Result<Vec<Vec<f64>>, ImportError> {
-    parse_table(text, file, 11, 1)
+    let rows = parse_table(text, file, 11, 1)?;
+    if let Some(r) = rows
+        .iter()
+        .find(|r| r[2].abs() > 90.0 || r[3].abs() > 360.0)
+    {
+        return Err(ImportError {
+            file: file.into(),
+            what: format!(
+                "at t = {}: latitude beyond +-90 deg or longitude beyond 360 deg",
+                r[1]
+            ),
+        });
+    }
+    check_heights(&rows, 4, file)?;
+    Ok(rows)
+}
+
+/// Heights (column `col`) within the supported range.
+fn check_heights(rows: &[Vec<f64>], col: usize, file: &str) -> Result<(), ImportError> {
+    use crate::earth::{MAX_HEIGHT, MIN_HEIGHT};
+    if let Some(r) = rows
+        .iter()
+        .find(|r| !(MIN_HEIGHT..=MAX_HEIGHT).contains(&r[col]))
+    {
+        return Err(ImportError {
+            file: file.into(),
+            what: format!(
+                "height {} m is outside [{MIN_HEIGHT}, {MAX_HEIGHT}] m",
+                r[col]
+            ),
+        });
+    }
+    Ok(())
 }
 
 /// The dataset records: increments as given, fixes with their own sigmas (horizontal: the

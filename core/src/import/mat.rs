@@ -27,7 +27,7 @@ pub enum MatValue {
 #[derive(Debug, thiserror::Error)]
 pub enum MatError {
     /// I/O.
-    #[error("{0}")]
+    #[error(transparent)]
     Io(#[from] std::io::Error),
     /// Not a level-5 MAT file.
     #[error("not a MAT v5 file ({0})")]
@@ -83,6 +83,9 @@ impl<'a> Cursor<'a> {
         if first >> 16 != 0 {
             // Small data element: size in the upper half, data in the next 4 bytes.
             let (ty, n) = (first & 0xffff, (first >> 16) as usize);
+            if n > 4 {
+                return Err(self.err(format!("a small element of {n} bytes (at most 4)")));
+            }
             let d = self
                 .b
                 .get(self.i..self.i + n)
@@ -131,8 +134,16 @@ fn numbers(ty: u32, d: &[u8], at: usize) -> Result<Vec<f64>, MatError> {
     })
 }
 
-fn matrix(body: &[u8]) -> Result<(String, MatValue), MatError> {
+/// Deepest nesting of structures accepted (a crafted file must not exhaust the stack).
+pub const MAX_DEPTH: usize = 16;
+/// Largest decompressed size of one compressed element [bytes].
+pub const MAX_DECOMPRESSED: u64 = 1 << 30;
+
+fn matrix(body: &[u8], depth: usize) -> Result<(String, MatValue), MatError> {
     let mut c = Cursor { b: body, i: 0 };
+    if depth > MAX_DEPTH {
+        return Err(c.err(format!("structures nested deeper than {MAX_DEPTH}")));
+    }
     if body.is_empty() {
         return Ok((
             String::new(),
@@ -149,12 +160,26 @@ fn matrix(body: &[u8]) -> Result<(String, MatValue), MatError> {
     let class = flags[0];
     let complex = flags[1] & 0x08 != 0;
     let (_, dims_raw) = c.element()?;
-    let dims: Vec<usize> = dims_raw
-        .chunks_exact(4)
-        .map(|x| i32::from_le_bytes(x.try_into().expect("4")).max(0) as usize)
-        .collect();
+    if dims_raw.len() < 8 || dims_raw.len() % 4 != 0 {
+        return Err(c.err(format!(
+            "{} bytes of dimensions (at least two 4-byte dimensions)",
+            dims_raw.len()
+        )));
+    }
+    let mut dims = Vec::new();
+    for x in dims_raw.chunks_exact(4) {
+        let d = i32::from_le_bytes(x.try_into().expect("4"));
+        if d < 0 {
+            return Err(c.err(format!("a negative dimension {d}")));
+        }
+        dims.push(d as usize);
+    }
+    let count = dims
+        .iter()
+        .try_fold(1usize, |a, &d| a.checked_mul(d))
+        .ok_or_else(|| c.err(format!("dimensions {dims:?} overflow")))?;
     let (_, name_raw) = c.element()?;
-    let name = String::from_utf8_lossy(name_raw).into_owned();
+    let name = crate::policy::clip(&String::from_utf8_lossy(name_raw)).into_owned();
     let value = match class {
         // Numeric and logical classes: double, single, int8..uint64.
         6..=15 => {
@@ -163,10 +188,17 @@ fn matrix(body: &[u8]) -> Result<(String, MatValue), MatError> {
             if complex {
                 let _ = c.element()?;
             }
-            MatValue::Numeric {
-                dims,
-                data: numbers(ty, re, at)?,
+            let data = numbers(ty, re, at)?;
+            if data.len() != count {
+                return Err(MatError::Malformed {
+                    at,
+                    what: format!(
+                        "variable `{name}`: dimensions {dims:?} ({count} values) but {} values of data",
+                        data.len()
+                    ),
+                });
             }
+            MatValue::Numeric { dims, data }
         }
         4 => {
             let (ty, d) = c.element()?;
@@ -202,7 +234,7 @@ fn matrix(body: &[u8]) -> Result<(String, MatValue), MatError> {
                     String::from_utf8_lossy(n.split(|&b| b == 0).next().unwrap_or(&[])).into_owned()
                 })
                 .collect();
-            let count: usize = dims.iter().product::<usize>().max(1);
+            let count = count.max(1);
             let mut fields = Vec::new();
             for k in 0..count {
                 for n in &names {
@@ -210,7 +242,7 @@ fn matrix(body: &[u8]) -> Result<(String, MatValue), MatError> {
                     if ty != MI_MATRIX {
                         return Err(c.err(format!("field `{n}` is not a matrix element")));
                     }
-                    let (_, v) = matrix(d)?;
+                    let (_, v) = matrix(d, depth + 1)?;
                     if k == 0 {
                         fields.push((n.clone(), v));
                     }
@@ -244,15 +276,28 @@ pub fn read_mat<R: Read>(mut r: R) -> Result<Vec<(String, MatValue)>, MatError> 
         let (ty, d) = c.element()?;
         match ty {
             MI_COMPRESSED => {
+                let at = c.i;
                 let mut plain = Vec::new();
-                flate2::read::ZlibDecoder::new(d).read_to_end(&mut plain)?;
+                flate2::read::ZlibDecoder::new(d)
+                    .take(MAX_DECOMPRESSED + 1)
+                    .read_to_end(&mut plain)
+                    .map_err(|e| MatError::Malformed {
+                        at,
+                        what: format!("a compressed element does not decompress: {e}"),
+                    })?;
+                if plain.len() as u64 > MAX_DECOMPRESSED {
+                    return Err(MatError::Malformed {
+                        at,
+                        what: format!("a compressed element of more than {MAX_DECOMPRESSED} bytes"),
+                    });
+                }
                 let mut inner = Cursor { b: &plain, i: 0 };
                 let (ty, d) = inner.element()?;
                 if ty == MI_MATRIX {
-                    out.push(matrix(d)?);
+                    out.push(matrix(d, 0)?);
                 }
             }
-            MI_MATRIX => out.push(matrix(d)?),
+            MI_MATRIX => out.push(matrix(d, 0)?),
             _ => {}
         }
     }

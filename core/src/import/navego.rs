@@ -71,62 +71,131 @@ fn struct_of<'a>(vars: &'a [(String, MatValue)], file: &str) -> Result<&'a MatVa
         })
 }
 
-fn field<'a>(
-    s: &'a MatValue,
+/// A numeric field of `rows` x `cols` values (`rows` `None`: any count of at least 1; a
+/// vector may be stored as a row or a column; an N x 3 field also as 3 x N), checked for
+/// finite values, as rows of `cols` values each.
+fn field(
+    s: &MatValue,
     name: &str,
     file: &str,
     rows: Option<usize>,
     cols: usize,
-) -> Result<(&'a [usize], &'a [f64]), ImportError> {
+) -> Result<Vec<Vec<f64>>, ImportError> {
     let e = |what: String| ImportError {
         file: file.into(),
-        what,
+        what: format!("field `{name}` {what}"),
     };
     let (dims, data) = s
         .field(name)
         .and_then(MatValue::numeric)
-        .ok_or_else(|| e(format!("field `{name}` is missing or not numeric")))?;
-    let ok = dims.len() == 2
-        && (dims[1] == cols || (cols == 1 && dims[0] == 1))
-        && rows.is_none_or(|r| dims[0] == r || dims[1] == r);
-    if !ok {
+        .ok_or_else(|| e("is missing or not numeric".into()))?;
+    if dims.len() != 2 || data.len() != dims[0] * dims[1] {
         return Err(e(format!(
-            "field `{name}` has dimensions {dims:?}, expected {}x{cols}",
-            rows.map_or("N".into(), |r| r.to_string())
+            "has dimensions {dims:?} and {} values",
+            data.len()
         )));
     }
-    if data.iter().any(|x| !x.is_finite()) {
-        return Err(e(format!("field `{name}` has non-finite values")));
+    if data.is_empty() {
+        return Err(e("is empty".into()));
     }
-    Ok((dims, data))
+    let (r, c) = (dims[0], dims[1]);
+    // Column-major: element (i, j) is data[i + r j].
+    let out: Vec<Vec<f64>> = if c == cols {
+        (0..r)
+            .map(|i| (0..c).map(|j| data[i + r * j]).collect())
+            .collect()
+    } else if r == cols {
+        // Stored transposed (cols x N, or a row vector).
+        (0..c)
+            .map(|j| (0..r).map(|i| data[i + r * j]).collect())
+            .collect()
+    } else {
+        return Err(e(format!(
+            "has dimensions {dims:?}, expected {}x{cols}",
+            rows.map_or("N".into(), |r| r.to_string())
+        )));
+    };
+    if let Some(n) = rows
+        && out.len() != n
+    {
+        return Err(e(format!(
+            "has {} rows of {cols}, the time field has {n} samples",
+            out.len()
+        )));
+    }
+    if out.iter().flatten().any(|x| !x.is_finite()) {
+        return Err(e("has non-finite values".into()));
+    }
+    Ok(out)
 }
 
-fn rows3(dims: &[usize], d: &[f64]) -> Vec<Vector3<f64>> {
-    let n = dims[0];
-    (0..n)
-        .map(|i| Vector3::new(d[i], d[n + i], d[2 * n + i]))
+fn vec3(rows: &[Vec<f64>]) -> Vec<Vector3<f64>> {
+    rows.iter()
+        .map(|r| Vector3::new(r[0], r[1], r[2]))
         .collect()
 }
 
-/// Read the IMU struct.
-pub fn read_imu(vars: &[(String, MatValue)], file: &str) -> Result<NavegoImu, ImportError> {
-    let s = struct_of(vars, file)?;
-    let (_, t) = field(s, "t", file, None, 1)?;
-    let n = t.len();
-    let (fd, f) = field(s, "fb", file, Some(n), 3)?;
-    let (wd, w) = field(s, "wb", file, Some(n), 3)?;
+fn column(rows: Vec<Vec<f64>>) -> Vec<f64> {
+    rows.into_iter().map(|r| r[0]).collect()
+}
+
+fn increasing(t: &[f64], file: &str) -> Result<(), ImportError> {
+    if t.len() < 2 {
+        return Err(ImportError {
+            file: file.into(),
+            what: format!("field `t` has {} samples, at least 2 are needed", t.len()),
+        });
+    }
     if let Some(k) = t.windows(2).position(|w| w[1] <= w[0]) {
         return Err(ImportError {
             file: file.into(),
             what: format!("field `t` does not increase at sample {}", k + 1),
         });
     }
-    let first =
-        |name: &str| -> Result<f64, ImportError> { Ok(field(s, name, file, None, 3)?.1[0].abs()) };
+    Ok(())
+}
+
+/// Largest angular rate accepted [rad/s] (2000 deg/s is the largest MEMS gyro range; a rate
+/// in deg/s where NaveGo has rad/s exceeds it for any real motion).
+pub const MAX_RATE_RAD_S: f64 = 40.0;
+
+/// Read the IMU struct.
+pub fn read_imu(vars: &[(String, MatValue)], file: &str) -> Result<NavegoImu, ImportError> {
+    let s = struct_of(vars, file)?;
+    let t = column(field(s, "t", file, None, 1)?);
+    increasing(&t, file)?;
+    let n = t.len();
+    let fb = vec3(&field(s, "fb", file, Some(n), 3)?);
+    let wb = vec3(&field(s, "wb", file, Some(n), 3)?);
+    if let Some(k) = wb.iter().position(|w| w.norm() > MAX_RATE_RAD_S) {
+        return Err(ImportError {
+            file: file.into(),
+            what: format!(
+                "field `wb` sample {k}: {:.1} rad/s is beyond any gyro (deg/s where NaveGo has rad/s?)",
+                wb[k].norm()
+            ),
+        });
+    }
+    if let Some(k) = fb
+        .iter()
+        .position(|f| f.norm() > crate::strapdown::MAX_SPECIFIC_FORCE)
+    {
+        return Err(ImportError {
+            file: file.into(),
+            what: format!(
+                "field `fb` sample {k}: {:.1} m/s^2 is beyond 1000 g",
+                fb[k].norm()
+            ),
+        });
+    }
+    let first = |name: &str| -> Result<f64, ImportError> {
+        let v = field(s, name, file, None, 3)?;
+        Ok(v[0][0].abs())
+    };
     Ok(NavegoImu {
-        t: t.to_vec(),
-        fb: rows3(fd, f),
-        wb: rows3(wd, w),
+        t,
+        fb,
+        wb,
         arw: first("arw")?,
         vrw: first("vrw")?,
         gb_sta: first("gb_sta")?,
@@ -139,39 +208,66 @@ pub fn read_imu(vars: &[(String, MatValue)], file: &str) -> Result<NavegoImu, Im
 /// Read the GNSS struct.
 pub fn read_gnss(vars: &[(String, MatValue)], file: &str) -> Result<NavegoGnss, ImportError> {
     let s = struct_of(vars, file)?;
-    let (_, t) = field(s, "t", file, None, 1)?;
+    let t = column(field(s, "t", file, None, 1)?);
+    increasing(&t, file)?;
     let n = t.len();
-    let (_, lat) = field(s, "lat", file, Some(n), 1)?;
-    let (_, lon) = field(s, "lon", file, Some(n), 1)?;
-    let (_, h) = field(s, "h", file, Some(n), 1)?;
-    let (vd, v) = field(s, "vel", file, Some(n), 3)?;
-    let (_, larm) = s
+    let lat = column(field(s, "lat", file, Some(n), 1)?);
+    let lon = column(field(s, "lon", file, Some(n), 1)?);
+    let h = column(field(s, "h", file, Some(n), 1)?);
+    let vel = field(s, "vel", file, Some(n), 3)?;
+    let bad = |what: String| ImportError {
+        file: file.into(),
+        what,
+    };
+    if let Some(k) = lat
+        .iter()
+        .position(|x| x.abs() > core::f64::consts::FRAC_PI_2)
+    {
+        return Err(bad(format!(
+            "field `lat` sample {k}: {} is beyond pi/2 (degrees where NaveGo has radians?)",
+            lat[k]
+        )));
+    }
+    if let Some(k) = lon
+        .iter()
+        .position(|x| x.abs() > 2.0 * core::f64::consts::PI)
+    {
+        return Err(bad(format!(
+            "field `lon` sample {k}: {} is beyond 2 pi (degrees where NaveGo has radians?)",
+            lon[k]
+        )));
+    }
+    use crate::earth::{MAX_HEIGHT, MIN_HEIGHT};
+    if let Some(k) = h
+        .iter()
+        .position(|x| !(MIN_HEIGHT..=MAX_HEIGHT).contains(x))
+    {
+        return Err(bad(format!(
+            "field `h` sample {k}: {} m is outside [{MIN_HEIGHT}, {MAX_HEIGHT}] m",
+            h[k]
+        )));
+    }
+    let larm = s
         .field("larm")
         .and_then(MatValue::numeric)
-        .ok_or_else(|| ImportError {
-            file: file.into(),
-            what: "field `larm` is missing".into(),
-        })?;
-    if larm.len() != 3 {
-        return Err(ImportError {
-            file: file.into(),
-            what: "field `larm` must have 3 values".into(),
-        });
+        .map(|(_, d)| d.to_vec())
+        .ok_or_else(|| bad("field `larm` is missing".into()))?;
+    if larm.len() != 3 || !crate::policy::lever_arm_ok(&[larm[0], larm[1], larm[2]]) {
+        return Err(bad(format!(
+            "field `larm` must be 3 finite values within {} m",
+            crate::policy::MAX_LEVER_ARM_M
+        )));
     }
-    let (_, stdm) = field(s, "stdm", file, None, 3)?;
-    if let Some(k) = t.windows(2).position(|w| w[1] <= w[0]) {
-        return Err(ImportError {
-            file: file.into(),
-            what: format!("field `t` does not increase at sample {}", k + 1),
-        });
+    let stdm = field(s, "stdm", file, None, 3)?[0][0];
+    if stdm <= 0.0 {
+        return Err(bad(format!("field `stdm` {stdm} is not a positive sigma")));
     }
-    let vel = rows3(vd, v).into_iter().map(|x| [x.x, x.y, x.z]).collect();
     Ok(NavegoGnss {
-        t: t.to_vec(),
+        t,
         llh: (0..n).map(|i| [lat[i], lon[i], h[i]]).collect(),
-        vel,
+        vel: vel.iter().map(|r| [r[0], r[1], r[2]]).collect(),
         larm: Vector3::new(larm[0], larm[1], larm[2]),
-        stdm: stdm[0],
+        stdm,
     })
 }
 

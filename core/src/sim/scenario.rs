@@ -25,7 +25,10 @@ use crate::sim::trajectory::{Profile, Segment, TrajectorySpec};
 /// Most measurement or IMU epochs a scenario may ask for in total (about 10 GB of records).
 pub const MAX_EPOCHS: f64 = 1e9;
 /// Highest rate a sensor or the IMU may have [Hz].
-pub const MAX_RATE_HZ: f64 = 10_000.0;
+pub const MAX_RATE_HZ: f64 = crate::policy::MAX_RATE_HZ;
+/// How far inside the supported height range a scenario must start [m]: the estimator's free
+/// vertical channel drifts, and a state outside the range is refused.
+pub const HEIGHT_MARGIN_M: f64 = 10_000.0;
 
 const DEG_PER_H: f64 = core::f64::consts::PI / 180.0 / 3600.0;
 const MG: f64 = 9.806_65e-3;
@@ -140,19 +143,27 @@ fn lift<T>(s: Option<Spanned<T>>, src: &Source<'_>) -> Option<Val<T>> {
 fn parse_toml<T: for<'de> Deserialize<'de>>(src: &Source<'_>) -> Result<T, ScenarioError> {
     toml::from_str(src.text).map_err(|e| {
         let line = e.span().map(|s| src.line(s));
-        // The key is what stands before `=` on the offending line.
-        let key = line
-            .and_then(|l| src.text.lines().nth(l - 1))
-            .and_then(|l| {
-                l.split_once('=')
-                    .map(|(k, _)| k.trim().trim_matches(['[', ']']).to_owned())
-            })
-            .unwrap_or_default();
+        let message = e.message().trim().to_owned();
+        // A missing key is named by the message (its span is the table that lacks it);
+        // otherwise the key is what stands before `=` on the offending line, or the table
+        // header there.
+        let missing = message
+            .strip_prefix("missing field `")
+            .and_then(|m| m.split_once('`'))
+            .map(|(k, _)| k.to_owned());
+        let key = missing.unwrap_or_else(|| {
+            line.and_then(|l| src.text.lines().nth(l - 1))
+                .map(|l| match l.split_once('=') {
+                    Some((k, _)) => k.trim().to_owned(),
+                    None => l.trim().trim_matches(['[', ']']).to_owned(),
+                })
+                .unwrap_or_default()
+        });
         ScenarioError {
             file: src.file.to_owned(),
             line,
-            key,
-            message: e.message().to_owned(),
+            key: crate::policy::clip(&key).into_owned(),
+            message: crate::policy::clip(&message).into_owned(),
         }
     })
 }
@@ -394,6 +405,14 @@ fn param(
         if sign == Sign::NonNegative && x < 0.0 {
             return Err(v.at.err(key, format!("must be >= 0, got {x}")));
         }
+        if sign == Sign::Positive && x <= 0.0 {
+            return Err(v.at.err(
+                key,
+                format!(
+                    "must be > 0, got {x} (the estimator refuses a measurement with a sigma <= 0)"
+                ),
+            ));
+        }
         Ok(x * scale)
     };
     match &v.v {
@@ -418,6 +437,8 @@ fn param(
 enum Sign {
     Any,
     NonNegative,
+    /// A sigma: the estimator refuses a measurement whose sigma is not positive.
+    Positive,
 }
 
 fn check_times(t: &[f64], duration: f64, at: &Loc, key: &str) -> Result<(), ScenarioError> {
@@ -750,10 +771,13 @@ fn initial_position(
 ) -> Result<Position, ScenarioError> {
     let h = lift(Some(ini.h_m.clone()), src).unwrap();
     let hv = finite(&h, "initial.h_m")?;
-    if !(MIN_HEIGHT..=MAX_HEIGHT).contains(&hv) {
+    let (lo, hi) = (MIN_HEIGHT + HEIGHT_MARGIN_M, MAX_HEIGHT - HEIGHT_MARGIN_M);
+    if !(lo..=hi).contains(&hv) {
         return Err(h.at.err(
             "initial.h_m",
-            format!("must be within [{MIN_HEIGHT}, {MAX_HEIGHT}] m"),
+            format!(
+                "must be within [{lo}, {hi}] m ({HEIGHT_MARGIN_M} m inside the supported range, which an estimate's vertical channel must not leave)"
+            ),
         ));
     }
     match (&ini.lat_deg, &ini.lon_deg, &ini.n_vector) {
@@ -899,10 +923,15 @@ fn validate_imu(imu: &Imu, at: &Loc) -> Result<(f64, ImuModel), ScenarioError> {
     }
     let rate = required(&imu.rate_hz, "imu.rate_hz", at, "the IMU")?;
     let r = positive(rate, "imu.rate_hz")?;
-    if r > MAX_RATE_HZ {
-        return Err(rate
-            .at
-            .err("imu.rate_hz", format!("must be at most {MAX_RATE_HZ} Hz")));
+    let min = crate::policy::MIN_IMU_RATE_HZ;
+    if !(min..=MAX_RATE_HZ).contains(&r) {
+        return Err(rate.at.err(
+            "imu.rate_hz",
+            format!(
+                "must be within [{min}, {MAX_RATE_HZ}] Hz (the strapdown refuses IMU intervals above {} s)",
+                crate::strapdown::MAX_DT
+            ),
+        ));
     }
     Ok((
         r,
@@ -976,9 +1005,26 @@ fn validate_sensor(
         duration,
     )?;
     let lever_arm_b = match &s.lever_arm_b_m {
-        Some(l) => finite3(l, &key("lever_arm_b_m"))?,
+        Some(l) => {
+            let v = finite3(l, &key("lever_arm_b_m"))?;
+            if !crate::policy::lever_arm_ok(&l.v) {
+                return Err(l.at.err(
+                    &key("lever_arm_b_m"),
+                    format!(
+                        "is {:.3e} m long, more than {} m (a unit mistake?)",
+                        v.norm(),
+                        crate::policy::MAX_LEVER_ARM_M
+                    ),
+                ));
+            }
+            v
+        }
         None => Vector3::zeros(),
     };
+    if let Err(why) = crate::policy::check_name(&name) {
+        let loc = s.name.as_ref().map_or(at, |n| &n.at);
+        return Err(loc.err(&key("name"), why));
+    }
     let p = |v: &Option<Val<RawParam>>,
              k: &str,
              scale: f64,
@@ -990,7 +1036,7 @@ fn validate_sensor(
     };
     let need = |v: &Option<Val<RawParam>>, k: &str, scale: f64| -> Result<Param, ScenarioError> {
         let v = required(v, &key(k), at, &what)?;
-        param(v, &key(k), scale, duration, Sign::NonNegative)
+        param(v, &key(k), scale, duration, Sign::Positive)
     };
     let zero = Param::Constant(0.0);
     let mut transponder_e = None;
@@ -1034,7 +1080,7 @@ fn validate_sensor(
                 sigma_m: need(&s.sigma_m, "sigma_m", 1.0)?,
                 gm_sigma_m,
                 gm_tau_s,
-                height_sigma_m: p(&s.height_sigma_m, "height_sigma_m", 1.0, Sign::NonNegative)?,
+                height_sigma_m: p(&s.height_sigma_m, "height_sigma_m", 1.0, Sign::Positive)?,
                 wild_points,
             }
         }

@@ -21,7 +21,8 @@ fn dataset(seconds: f64) -> Vec<u8> {
     s.trajectory.duration = seconds;
     let text = builtin::scenario("auv-survey").unwrap().1;
     let header = DatasetHeader::for_scenario(&s, Some(text));
-    let mut w = DatasetWriter::with_chunk_size(Cursor::new(Vec::new()), &header, 16 * 1024).unwrap();
+    let mut w =
+        DatasetWriter::with_chunk_size(Cursor::new(Vec::new()), &header, 16 * 1024).unwrap();
     simulate::<aidnav_core::dataset::DatasetError>(&s, |r| w.write(&r), |_| {}).unwrap();
     w.finish().unwrap().into_inner()
 }
@@ -195,10 +196,20 @@ fn names_a_part(m: &str) -> bool {
 fn a_flip_of_each_field_of_each_record_type_is_reported_or_harmless() {
     let bytes = dataset(30.0);
     let clean = read(&bytes);
-    assert!(clean.error.is_none() && clean.warnings.is_empty(), "{clean:?}");
+    assert!(
+        clean.error.is_none() && clean.warnings.is_empty(),
+        "{clean:?}"
+    );
     let fields = layout(&bytes);
     // Every record type is present, and several chunks.
-    for r in ["header", "chunk", "message index", "data end", "summary", "footer"] {
+    for r in [
+        "header",
+        "chunk",
+        "message index",
+        "data end",
+        "summary",
+        "footer",
+    ] {
         assert!(fields.iter().any(|f| f.record == r), "no {r} record");
     }
     let chunks = fields
@@ -256,14 +267,24 @@ fn a_flip_of_each_field_of_each_record_type_is_reported_or_harmless() {
                         fd.record,
                         fd.name
                     ),
-                    Outcome::Error(e) => panic!("{} {}: an error for an index: {e}", fd.record, fd.name),
+                    Outcome::Error(e) => {
+                        panic!("{} {}: an error for an index: {e}", fd.record, fd.name)
+                    }
                 }
             }
             // A damaged chunk CRC or compressed record is always an error.
             if fd.record == "chunk"
-                && matches!(fd.name, "uncompressed_crc" | "compressed records" | "uncompressed_size")
+                && matches!(
+                    fd.name,
+                    "uncompressed_crc" | "compressed records" | "uncompressed_size"
+                )
             {
-                assert!(matches!(outcome, Outcome::Error(_)), "{} {}: {outcome:?}", fd.record, fd.name);
+                assert!(
+                    matches!(outcome, Outcome::Error(_)),
+                    "{} {}: {outcome:?}",
+                    fd.record,
+                    fd.name
+                );
             }
         }
     }
