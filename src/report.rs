@@ -5,12 +5,13 @@
 
 use std::fmt::Write as _;
 use std::fs;
-use std::path::Path;
+use std::path::{Path, PathBuf};
 
 use anyhow::{Context, Result, bail};
 use plotters::prelude::*;
 
 use aidnav_core::export::{TrajectoryRow, read_trajectory_csv};
+use aidnav_core::manifest;
 use aidnav_core::nvector::Position;
 
 const GREEN: RGBColor = RGBColor(0, 150, 0);
@@ -29,6 +30,10 @@ pub struct Verdict {
     pub reasons: Vec<String>,
     /// Number of plots in the page.
     pub plots: usize,
+    /// Files present but not used, and why.
+    pub notes: Vec<String>,
+    /// Earlier outputs moved aside.
+    pub moved: Vec<PathBuf>,
 }
 
 /// Options of the report.
@@ -50,14 +55,34 @@ fn read_table(path: &Path) -> Result<Table> {
     let mut lines = text.lines();
     let names: Vec<String> = lines
         .next()
-        .context("empty file")?
+        .with_context(|| format!("{}: empty file", path.display()))?
         .split(',')
         .map(str::to_owned)
         .collect();
     let mut cols = vec![Vec::new(); names.len()];
-    for line in lines {
-        for (i, f) in line.split(',').enumerate().take(names.len()) {
-            cols[i].push(f.trim().parse::<f64>().unwrap_or(f64::NAN));
+    for (i, line) in lines.enumerate() {
+        let f: Vec<&str> = line.split(',').collect();
+        if f.len() != names.len() {
+            bail!(
+                "{}:{}: {} fields, the header has {}",
+                path.display(),
+                i + 2,
+                f.len(),
+                names.len()
+            );
+        }
+        for (k, f) in f.iter().enumerate() {
+            let x = f.trim().parse::<f64>().ok().filter(|x| x.is_finite());
+            let Some(x) = x else {
+                bail!(
+                    "{}:{}: column `{}`: `{}` is not a finite number",
+                    path.display(),
+                    i + 2,
+                    clip(&names[k]),
+                    clip(f)
+                );
+            };
+            cols[k].push(x);
         }
     }
     Ok(Table { names, cols })
@@ -86,26 +111,160 @@ fn read_innovations(path: &Path) -> Result<Vec<Innovation>> {
     let text = fs::read_to_string(path).with_context(|| format!("reading {}", path.display()))?;
     let mut out = Vec::new();
     for (i, line) in text.lines().enumerate().skip(1) {
+        let at = || format!("{}:{}", path.display(), i + 1);
         let f: Vec<&str> = line.split(',').collect();
-        if f.len() < 7 {
-            bail!(
-                "{}:{}: {} fields, expected 7",
-                path.display(),
-                i + 1,
-                f.len()
-            );
+        if f.len() != 7 {
+            bail!("{}: {} fields, expected 7", at(), f.len());
+        }
+        let num = |k: usize, name: &str, nan_ok: bool| -> Result<f64> {
+            match f[k].trim().parse::<f64>() {
+                Ok(x) if x.is_finite() || (nan_ok && x.is_nan()) => Ok(x),
+                _ => bail!(
+                    "{}: `{name}`: `{}` is not a finite number",
+                    at(),
+                    clip(f[k])
+                ),
+            }
+        };
+        let refused = (!f[6].is_empty()).then(|| f[6].to_owned());
+        let t = num(0, "t", false)?;
+        // A refused measurement has no NIS; a gate is NaN when gating is off.
+        let nis = num(2, "nis", refused.is_some())?;
+        let dim = num(3, "dim", false)?;
+        let gate = num(4, "gate", true)?;
+        if !(0.0..=6.0).contains(&dim) || dim.fract() != 0.0 || !matches!(f[5], "0" | "1") {
+            bail!("{}: `dim` or `rejected` is not what aidnav writes", at());
+        }
+        if f[1].is_empty() {
+            bail!("{}: no sensor name", at());
         }
         out.push(Innovation {
-            t: f[0].parse().unwrap_or(f64::NAN),
+            t,
             sensor: f[1].to_owned(),
-            nis: f[2].parse().unwrap_or(f64::NAN),
-            dim: f[3].parse().unwrap_or(f64::NAN),
-            gate: f[4].parse().unwrap_or(f64::NAN),
+            nis,
+            dim,
+            gate,
             rejected: f[5] == "1",
-            refused: (!f[6].is_empty()).then(|| f[6].to_owned()),
+            refused,
         });
     }
     Ok(out)
+}
+
+/// Text from data or paths made safe for HTML (element content and attribute values).
+pub fn esc(s: &str) -> String {
+    let mut o = String::with_capacity(s.len());
+    for c in s.chars() {
+        match c {
+            '&' => o.push_str("&amp;"),
+            '<' => o.push_str("&lt;"),
+            '>' => o.push_str("&gt;"),
+            '"' => o.push_str("&quot;"),
+            '\'' => o.push_str("&#39;"),
+            c => o.push(c),
+        }
+    }
+    o
+}
+
+fn clip(s: &str) -> std::borrow::Cow<'_, str> {
+    aidnav_core::policy::clip(s)
+}
+
+/// The files of an estimate directory that its run manifest lists and that are unchanged,
+/// and the truth and dataset of the run that wrote the dataset the estimate read.
+struct Inputs {
+    filter: PathBuf,
+    smoothed: Option<PathBuf>,
+    innovations: Option<PathBuf>,
+    summary: Option<PathBuf>,
+    truth: Option<PathBuf>,
+    dataset: Option<PathBuf>,
+    /// Why a file present was not used.
+    notes: Vec<String>,
+}
+
+fn inputs(dir: &Path) -> Result<Inputs> {
+    if dir.is_file() {
+        bail!(
+            "{} is a file: report takes an estimate directory (the -o of aidnav estimate)",
+            dir.display()
+        );
+    }
+    if !dir.is_dir() {
+        bail!("{}: no such directory", dir.display());
+    }
+    let est = match manifest::read(dir, "estimate")? {
+        Some(m) => m,
+        None => manifest::read(dir, "live")?.with_context(|| {
+            format!(
+                "{} has no {} (report reads only files a run manifest lists): run aidnav estimate DATASET -o {} first",
+                dir.display(),
+                manifest::file_name("estimate"),
+                dir.display()
+            )
+        })?,
+    };
+    let filter = est.verified(dir, "filter.csv")?.with_context(|| {
+        format!(
+            "{}: the {} run lists no filter.csv",
+            dir.display(),
+            est.command
+        )
+    })?;
+    let mut notes = Vec::new();
+    let (truth, dataset) = if est.command == "live" {
+        (est.verified(dir, "truth.csv")?, None)
+    } else {
+        match est.input("dataset") {
+            Some(d) => dataset_origin(d, 0)?,
+            None => (None, None),
+        }
+    };
+    let here = dir.join("truth.csv");
+    if truth.is_none() && here.exists() {
+        notes.push(format!(
+            "{} is not from the run that wrote the dataset this estimate read (no manifest says so): not used",
+            here.display()
+        ));
+    }
+    Ok(Inputs {
+        filter,
+        smoothed: est.verified(dir, "smoothed.csv")?,
+        innovations: est.verified(dir, "innovations.csv")?,
+        summary: est.verified(dir, "summary.txt")?,
+        truth,
+        dataset,
+        notes,
+    })
+}
+
+/// The truth and the dataset of the run whose manifest lists `dataset` (by its hash) as an
+/// output, beside the dataset; a preprocessed dataset leads to the truth of its input.
+fn dataset_origin(
+    dataset: &manifest::FileEntry,
+    depth: usize,
+) -> Result<(Option<PathBuf>, Option<PathBuf>)> {
+    let path = Path::new(&dataset.path);
+    let (Some(dir), Some(name)) = (path.parent(), path.file_name().and_then(|n| n.to_str())) else {
+        return Ok((None, None));
+    };
+    for (_, m) in manifest::all(dir)? {
+        let Some(out) = m.output(name) else { continue };
+        if out.sha256 != dataset.sha256 {
+            continue;
+        }
+        let ds = m.verified(dir, name)?;
+        if let Some(t) = m.verified(dir, "truth.csv")? {
+            return Ok((Some(t), ds));
+        }
+        if let (Some(input), true) = (m.input("dataset"), depth < 4) {
+            let (t, _) = dataset_origin(input, depth + 1)?;
+            return Ok((t, ds));
+        }
+        return Ok((None, ds));
+    }
+    Ok((None, None))
 }
 
 /// Local north/east/down [m] of each row relative to `origin`, by the ECEF difference rotated
@@ -245,25 +404,18 @@ fn chart(
 
 /// Write `dir/report.html` from the files an estimate left there.
 pub fn write_report(dir: &Path, o: &Options) -> Result<Verdict> {
-    let load = |name: &str| -> Result<Option<Vec<TrajectoryRow>>> {
-        let p = dir.join(name);
-        if !p.exists() {
-            return Ok(None);
-        }
-        let f = fs::File::open(&p).with_context(|| format!("opening {}", p.display()))?;
+    let inp = inputs(dir)?;
+    let load = |p: &Option<PathBuf>| -> Result<Option<Vec<TrajectoryRow>>> {
+        let Some(p) = p else { return Ok(None) };
+        let f = fs::File::open(p).with_context(|| format!("opening {}", p.display()))?;
         Ok(Some(read_trajectory_csv(
             std::io::BufReader::new(f),
             &p.display().to_string(),
         )?))
     };
-    let filter = load("filter.csv")?.with_context(|| {
-        format!(
-            "{} has no filter.csv (run aidnav estimate first)",
-            dir.display()
-        )
-    })?;
-    let smoothed = load("smoothed.csv")?;
-    let truth = load("truth.csv")?;
+    let filter = load(&Some(inp.filter.clone()))?.expect("given");
+    let smoothed = load(&inp.smoothed)?;
+    let truth = load(&inp.truth)?;
     if filter.is_empty() {
         bail!("{}: filter.csv has no rows", dir.display());
     }
@@ -282,7 +434,11 @@ pub fn write_report(dir: &Path, o: &Options) -> Result<Verdict> {
     if let Some(t) = &truth {
         series.push(("truth", BLACK, en(t), false));
     }
-    let fixes = read_fixes(dir, &origin);
+    let mut notes = inp.notes.clone();
+    let fixes = match &inp.dataset {
+        Some(p) => read_fixes(p, &origin, &mut notes),
+        None => Vec::new(),
+    };
     if !fixes.is_empty() {
         series.push(("position fixes", BLUE, fixes, true));
     }
@@ -386,10 +542,9 @@ pub fn write_report(dir: &Path, o: &Options) -> Result<Verdict> {
     ));
 
     // 4. Innovations with gates and rejections; per-sensor statistics.
-    let innov_path = dir.join("innovations.csv");
     let mut table = String::new();
-    if innov_path.exists() {
-        let inn = read_innovations(&innov_path)?;
+    if let Some(innov_path) = &inp.innovations {
+        let inn = read_innovations(innov_path)?;
         let mut sensors: Vec<String> = Vec::new();
         for i in &inn {
             if !sensors.contains(&i.sensor) {
@@ -431,8 +586,9 @@ pub fn write_report(dir: &Path, o: &Options) -> Result<Verdict> {
             }
             let _ = writeln!(
                 table,
-                "<tr class=\"{}\"><td>{name}</td><td>{}</td><td>{}</td><td>{refused}</td><td>{norm:.3}</td><td>{lo:.3} .. {hi:.3}</td></tr>",
+                "<tr class=\"{}\"><td>{}</td><td>{}</td><td>{}</td><td>{refused}</td><td>{norm:.3}</td><td>{lo:.3} .. {hi:.3}</td></tr>",
                 if flags.is_empty() { "ok" } else { "bad" },
+                esc(name),
                 used.len(),
                 rejected.len()
             );
@@ -478,11 +634,7 @@ pub fn write_report(dir: &Path, o: &Options) -> Result<Verdict> {
     }
 
     // 5. Sensor-error estimates with their sigma (smoother if present).
-    let est_path = if dir.join("smoothed.csv").exists() {
-        dir.join("smoothed.csv")
-    } else {
-        dir.join("filter.csv")
-    };
+    let est_path = inp.smoothed.clone().unwrap_or_else(|| inp.filter.clone());
     let tab = read_table(&est_path)?;
     let t = tab.col("t").cloned().unwrap_or_default();
     let extra: Vec<String> = tab
@@ -557,20 +709,20 @@ body{{font-family:sans-serif;margin:20px;max-width:960px}} .verdict{{padding:12p
 .green{{background:#2a2}} .red{{background:#c22}} table{{border-collapse:collapse}} td,th{{border:1px solid #aaa;padding:4px 8px}}\
 tr.bad{{background:#fdd}} figure{{margin:16px 0}} figcaption{{font-weight:bold}}</style></head><body>\
 <h1>aidnav report</h1><p>{}</p><div id=\"verdict\" class=\"verdict {}\">{}</div>",
-        dir.display(),
+        esc(&dir.display().to_string()),
         if ok { "green" } else { "red" },
-        if ok {
+        esc(&if ok {
             "GREEN: consistent".to_owned()
         } else {
             format!("RED: {}", reasons.join("; "))
-        }
+        })
     );
-    if let Ok(summary) = fs::read_to_string(dir.join("summary.txt")) {
-        let _ = write!(
-            html,
-            "<h2>Summary</h2><pre>{}</pre>",
-            summary.replace('&', "&amp;").replace('<', "&lt;")
-        );
+    for n in &notes {
+        let _ = write!(html, "<p class=\"note\">{}</p>", esc(n));
+    }
+    if let Some(p) = &inp.summary {
+        let summary = fs::read_to_string(p).with_context(|| format!("reading {}", p.display()))?;
+        let _ = write!(html, "<h2>Summary</h2><pre>{}</pre>", esc(&summary));
     }
     if !table.is_empty() {
         let _ = write!(
@@ -581,39 +733,81 @@ tr.bad{{background:#fdd}} figure{{margin:16px 0}} figcaption{{font-weight:bold}}
     for (name, svg) in &plots {
         let _ = write!(
             html,
-            "<figure class=\"plot\"><figcaption>{name}</figcaption>{svg}</figure>"
+            "<figure class=\"plot\"><figcaption>{}</figcaption>{svg}</figure>",
+            esc(name)
         );
     }
     html.push_str("</body></html>\n");
+    let mut run = manifest::Run::new("report", dir);
+    for p in [
+        Some(&inp.filter),
+        inp.smoothed.as_ref(),
+        inp.innovations.as_ref(),
+        inp.summary.as_ref(),
+        inp.truth.as_ref(),
+        inp.dataset.as_ref(),
+    ]
+    .into_iter()
+    .flatten()
+    {
+        let role = p
+            .file_name()
+            .map_or(String::new(), |n| n.to_string_lossy().into_owned());
+        run.input(&role, p)?;
+    }
+    if let Some(m) = o.max_horizontal_sigma_m {
+        run.setting("max_horizontal_sigma_m", m);
+    }
+    run.setting("max_rejection_rate", o.max_rejection_rate);
     let out = dir.join("report.html");
-    fs::write(&out, html).with_context(|| format!("writing {}", out.display()))?;
+    let tmp = dir.join("report.html.partial");
+    fs::write(&tmp, html).with_context(|| format!("writing {}", tmp.display()))?;
+    fs::rename(&tmp, &out).with_context(|| format!("writing {}", out.display()))?;
+    let moved = run.finish(&["report.html"], &["report.html"])?;
     Ok(Verdict {
         ok,
         reasons,
         plots: plots.len(),
+        notes,
+        moved,
     })
 }
 
-/// Position fixes from `dir/dataset.mcap`, as (east, north) from the origin (empty if none).
-fn read_fixes(dir: &Path, origin: &Position) -> Vec<(f64, f64)> {
+/// Position fixes from the dataset, as (east, north) from the origin; a dataset that does not
+/// read to its end adds a note (the fixes read up to there are shown).
+fn read_fixes(path: &Path, origin: &Position, notes: &mut Vec<String>) -> Vec<(f64, f64)> {
     use aidnav_core::dataset::DatasetReader;
     use aidnav_core::dataset::records::{MeasValue, Record};
-    let Ok(f) = fs::File::open(dir.join("dataset.mcap")) else {
-        return Vec::new();
+    let reader = fs::File::open(path)
+        .map_err(anyhow::Error::from)
+        .and_then(|f| Ok(DatasetReader::new(std::io::BufReader::new(f))?));
+    let mut reader = match reader {
+        Ok(r) => r,
+        Err(e) => {
+            notes.push(format!("{}: {e}: no fixes shown", path.display()));
+            return Vec::new();
+        }
     };
-    let Ok(reader) = DatasetReader::new(std::io::BufReader::new(f)) else {
-        return Vec::new();
-    };
-    reader
-        .filter_map(|r| match r {
-            Ok(Record::Measurement(m)) => match m.value {
-                MeasValue::Position { n_e, h, .. } => Position::from_n(n_e, h).ok().map(|p| {
+    let mut out = Vec::new();
+    for r in reader.by_ref() {
+        match r {
+            Ok(Record::Measurement(m)) => {
+                if let MeasValue::Position { n_e, h, .. } = m.value
+                    && let Ok(p) = Position::from_n(n_e, h)
+                {
                     let d = origin.delta_n_to(&p);
-                    (d.get(1), d.get(0))
-                }),
-                _ => None,
-            },
-            _ => None,
-        })
-        .collect()
+                    out.push((d.get(1), d.get(0)));
+                }
+            }
+            Ok(_) => {}
+            Err(e) => {
+                notes.push(format!("{}: {e}: fixes shown up to there", path.display()));
+                break;
+            }
+        }
+    }
+    for w in reader.warnings() {
+        notes.push(format!("{}: {w}", path.display()));
+    }
+    out
 }

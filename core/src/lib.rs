@@ -10,6 +10,7 @@
 //! - [`sim`]: trajectory and sensor simulator, scenario files.
 //! - [`dataset`]: the MCAP dataset format (CDR + ros2msg), CSV output.
 //! - [`policy`]: the one policy for bad input (what is fatal, what is refused and counted).
+//! - [`manifest`]: run manifests, so that outputs of different runs are never mixed.
 //!
 //! Units are SI inside (m, s, rad); frames follow `DESIGN.md`: `c_ab` maps components in B
 //! to components in A, and names read `<quantity>_<from><to>_<decomposed-in>`.
@@ -23,6 +24,7 @@ pub mod export;
 pub mod filter;
 pub mod frames;
 pub mod import;
+pub mod manifest;
 pub mod nvector;
 pub mod offline;
 pub mod policy;

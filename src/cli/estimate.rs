@@ -9,6 +9,7 @@ use anyhow::{Context, Result};
 use indicatif::{ProgressBar, ProgressStyle};
 
 use aidnav_core::dataset::DatasetReader;
+use aidnav_core::manifest::Run;
 
 #[derive(Debug, clap::Args)]
 pub struct Args {
@@ -38,8 +39,23 @@ pub fn run(args: &Args) -> Result<ExitCode> {
     Ok(ExitCode::SUCCESS)
 }
 
+/// What `estimate` can write (an earlier run's files that this one does not rewrite are
+/// moved aside).
+const WRITES: [&str; 4] = [
+    "filter.csv",
+    "innovations.csv",
+    "smoothed.csv",
+    "summary.txt",
+];
+
 /// Estimate `dataset` into `output` (see [`Args`]).
 pub fn estimate(dataset: &Path, config: Option<&Path>, output: &Path, smooth: bool) -> Result<()> {
+    let mut run = Run::new("estimate", output);
+    run.input("dataset", dataset)?;
+    if let Some(c) = config {
+        run.input("config", c)?;
+    }
+    run.setting("smooth", smooth);
     let file = File::open(dataset).with_context(|| format!("opening {}", dataset.display()))?;
     let mut reader = DatasetReader::new(BufReader::new(file))
         .with_context(|| format!("reading {}", dataset.display()))?;
@@ -83,16 +99,26 @@ pub fn estimate(dataset: &Path, config: Option<&Path>, output: &Path, smooth: bo
     if let Some((_, b)) = &bars {
         b.finish_and_clear();
     }
-    print!("{}", out.summary);
+    drop(next);
+    for w in reader.warnings() {
+        eprintln!("aidnav: warning: {}: {w}", dataset.display());
+    }
+    let mut written = vec!["filter.csv", "innovations.csv", "summary.txt"];
     if out.smoothed_rows > 0 {
-        println!(
+        written.push("smoothed.csv");
+    }
+    let moved = run.finish(&written, &WRITES)?;
+    super::moved_aside(&moved)?;
+    outln!("{}", out.summary.trim_end());
+    if out.smoothed_rows > 0 {
+        outln!(
             "wrote {}, {} and {}",
             output.join("filter.csv").display(),
             output.join("smoothed.csv").display(),
             output.join("summary.txt").display()
         );
     } else {
-        println!(
+        outln!(
             "wrote {} and {}",
             output.join("filter.csv").display(),
             output.join("summary.txt").display()

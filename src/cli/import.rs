@@ -12,6 +12,7 @@ use aidnav_core::dataset::csv::TRUTH_HEADER;
 use aidnav_core::dataset::{DatasetHeader, DatasetWriter};
 use aidnav_core::import::mat::read_mat;
 use aidnav_core::import::navego::{FixPlan, read_gnss, read_imu, records};
+use aidnav_core::manifest::Run;
 use aidnav_core::nvector::Position;
 
 #[derive(Debug, clap::Subcommand)]
@@ -255,7 +256,7 @@ fn navego(a: &NavegoArgs) -> Result<ExitCode> {
     let fixes = write_import(&a.output, &scenario, rate, sensors, &recs)?;
     let path = a.output.join("dataset.mcap");
     // The reference track as truth.csv (attitude unknown: NaN).
-    let mut t = BufWriter::new(File::create(a.output.join("truth.csv"))?);
+    let mut t = BufWriter::new(File::create(a.output.join("truth.csv.partial"))?);
     writeln!(t, "{TRUTH_HEADER}")?;
     for (i, &ti) in reference.t.iter().enumerate() {
         let [lat, lon, h] = reference.llh[i];
@@ -268,7 +269,18 @@ fn navego(a: &NavegoArgs) -> Result<ExitCode> {
         )?;
     }
     t.flush()?;
-    println!(
+    drop(t);
+    let mut run = Run::new("import", &a.output);
+    run.input("imu", &a.imu)?;
+    run.input("gnss", &a.gnss)?;
+    if let Some(r) = &a.reference {
+        run.input("reference", r)?;
+    }
+    run.setting("format", "navego");
+    run.setting("fix_rate_hz", a.fix_rate_hz);
+    run.setting("fix_sigma_m", sigma);
+    commit(&a.output, run, true)?;
+    outln!(
         "imported {} IMU samples ({:.1} Hz, {:.1} s) and {fixes} fixes ({} Hz, sigma {sigma} m{}); alignment: {}",
         imu.t.len() - 1,
         rate,
@@ -279,7 +291,7 @@ fn navego(a: &NavegoArgs) -> Result<ExitCode> {
         )),
         al.describe()
     );
-    println!(
+    outln!(
         "wrote {}, {} and {}",
         path.display(),
         a.output.join("truth.csv").display(),
@@ -402,7 +414,8 @@ name = \"import\"\nseed = 1\nduration_s = {duration}\n\n[initial]\nlat_deg = {la
     )
 }
 
-/// Write dataset.mcap (with the scenario in its header) and estimator.toml; returns the fix count.
+/// Write dataset.mcap (with the scenario in its header) and estimator.toml as `*.partial`
+/// files; returns the fix count. [`commit`] renames them into place with truth.csv.
 fn write_import(
     out: &Path,
     scenario: &str,
@@ -411,14 +424,14 @@ fn write_import(
     recs: &[aidnav_core::dataset::records::Record],
 ) -> Result<usize> {
     fs::create_dir_all(out).with_context(|| format!("creating {}", out.display()))?;
-    fs::write(out.join("estimator.toml"), scenario)?;
+    fs::write(out.join("estimator.toml.partial"), scenario)?;
     let header = DatasetHeader {
         imu_rate_hz: rate,
         sensors,
         scenario_toml: Some(scenario.to_owned()),
         preprocessing: Vec::new(),
     };
-    let path = out.join("dataset.mcap");
+    let path = out.join("dataset.mcap.partial");
     let mut w = DatasetWriter::new(
         BufWriter::new(
             File::create(&path).with_context(|| format!("creating {}", path.display()))?,
@@ -436,6 +449,21 @@ fn write_import(
     Ok(fixes)
 }
 
+/// Rename the `*.partial` outputs of an import into place and write its manifest (an earlier
+/// import's files are replaced only now, when every new one is complete).
+fn commit(out: &Path, run: Run, truth: bool) -> Result<()> {
+    let mut names = vec!["dataset.mcap", "estimator.toml"];
+    if truth {
+        names.push("truth.csv");
+    }
+    for n in &names {
+        fs::rename(out.join(format!("{n}.partial")), out.join(n))
+            .with_context(|| format!("renaming {}.partial", out.join(n).display()))?;
+    }
+    let moved = run.finish(&names, &["dataset.mcap", "estimator.toml", "truth.csv"])?;
+    super::moved_aside(&moved)
+}
+
 fn kfgins(a: &KfGinsArgs) -> Result<ExitCode> {
     use aidnav_core::import::kfgins;
     let read = |p: &Path| fs::read_to_string(p).with_context(|| format!("reading {}", p.display()));
@@ -447,7 +475,15 @@ fn kfgins(a: &KfGinsArgs) -> Result<ExitCode> {
     };
     let lever = nalgebra::Vector3::new(a.lever_arm_b_m[0], a.lever_arm_b_m[1], a.lever_arm_b_m[2]);
     let source = format!("{} and {}", a.imu.display(), a.gnss.display());
+    let mut run = Run::new("import", &a.output);
+    run.input("imu", &a.imu)?;
+    run.input("gnss", &a.gnss)?;
+    if let Some(t) = &a.truth {
+        run.input("truth", t)?;
+    }
+    run.setting("format", "kf-gins");
     finish_rows(
+        run,
         &imu,
         &gnss,
         truth.as_deref(),
@@ -463,7 +499,14 @@ fn csv(a: &CsvArgs) -> Result<ExitCode> {
     let text = fs::read_to_string(&a.mapping)
         .with_context(|| format!("reading {}", a.mapping.display()))?;
     let m = aidnav_core::import::csv_map::import(&text, &a.mapping)?;
+    let mut run = Run::new("import", &a.output);
+    run.input("mapping", &a.mapping)?;
+    for (role, p) in &m.files {
+        run.input(role, p)?;
+    }
+    run.setting("format", "csv");
     finish_rows(
+        run,
         &m.imu,
         &m.gnss,
         None,
@@ -478,6 +521,7 @@ fn csv(a: &CsvArgs) -> Result<ExitCode> {
 /// IMU and GNSS rows in the KF-GINS layout to a dataset, estimator.toml and truth.csv.
 #[allow(clippy::too_many_arguments)]
 fn finish_rows(
+    run: Run,
     imu: &[Vec<f64>],
     gnss: &[Vec<f64>],
     truth: Option<&[Vec<f64>]>,
@@ -523,7 +567,7 @@ fn finish_rows(
     let fixes = write_import(output, &scenario, rate, sensors, &recs)?;
     if let Some(rows) = truth {
         let t0 = imu[0][0];
-        let mut t = BufWriter::new(File::create(output.join("truth.csv"))?);
+        let mut t = BufWriter::new(File::create(output.join("truth.csv.partial"))?);
         writeln!(t, "{TRUTH_HEADER}")?;
         for r in rows.iter().filter(|r| r[1] >= t0) {
             truth_row(
@@ -536,11 +580,12 @@ fn finish_rows(
         }
         t.flush()?;
     }
-    println!(
+    commit(output, run, truth.is_some())?;
+    outln!(
         "imported {} IMU samples ({rate:.1} Hz, {duration:.1} s) and {fixes} fixes; alignment: {}",
         imu.len() - 1,
         al.describe()
     );
-    println!("wrote {}", output.join("dataset.mcap").display());
+    outln!("wrote {}", output.join("dataset.mcap").display());
     Ok(ExitCode::SUCCESS)
 }

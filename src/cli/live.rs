@@ -228,6 +228,21 @@ pub fn run(args: &Args) -> Result<ExitCode> {
             archive.display()
         );
     }
+    // The run's manifest (issue 14), so that report and export read only this run's files.
+    let mut run = aidnav_core::manifest::Run::new("live", &args.output);
+    run.setting("scenario", &args.scenario);
+    let written: Vec<&str> = [
+        "live-filter.csv",
+        "filter.csv",
+        "smoothed.csv",
+        "innovations.csv",
+        "summary.txt",
+        "truth.csv",
+    ]
+    .into_iter()
+    .filter(|n| args.output.join(n).is_file())
+    .collect();
+    run.finish(&written, &[])?;
     let v = crate::report::write_report(
         &args.output,
         &crate::report::Options {

@@ -5,6 +5,15 @@ use std::process::ExitCode;
 
 use clap::{Parser, Subcommand};
 
+/// `println!` that returns an error instead of panicking when stdout is closed
+/// (`aidnav ... | head -1`); `main` ends quietly on that error.
+macro_rules! outln {
+    ($($t:tt)*) => {{
+        use std::io::Write as _;
+        writeln!(std::io::stdout(), $($t)*)?;
+    }};
+}
+
 mod estimate;
 mod export;
 mod import;
@@ -86,8 +95,23 @@ enum Command {
     Service(service::Args),
 }
 
-/// Parse the arguments and run the command; errors are printed with their context chain.
+/// Parse the arguments and run the command; an error is printed as one line: its context
+/// chain, each cause once.
 pub fn main() -> ExitCode {
+    // A closed stdout (`| head -1`) ends the program quietly, also where a library prints.
+    let default_hook = std::panic::take_hook();
+    std::panic::set_hook(Box::new(move |info| {
+        let msg = info
+            .payload()
+            .downcast_ref::<String>()
+            .map(String::as_str)
+            .or_else(|| info.payload().downcast_ref::<&str>().copied())
+            .unwrap_or("");
+        if msg.contains("failed printing to stdout") && msg.contains("Broken pipe") {
+            std::process::exit(141);
+        }
+        default_hook(info);
+    }));
     let cli = Cli::parse();
     let result = match cli.command {
         Command::Position(args) => position::run(&args),
@@ -105,9 +129,85 @@ pub fn main() -> ExitCode {
     };
     match result {
         Ok(code) => code,
+        Err(err) if broken_pipe(&err) => ExitCode::from(141),
         Err(err) => {
-            eprintln!("aidnav: error: {err:#}");
+            eprintln!("aidnav: error: {}", one_line(&err));
             ExitCode::from(2)
         }
+    }
+}
+
+fn broken_pipe(err: &anyhow::Error) -> bool {
+    err.chain().any(|e| {
+        e.downcast_ref::<std::io::Error>()
+            .is_some_and(|e| e.kind() == std::io::ErrorKind::BrokenPipe)
+    })
+}
+
+/// An error chain as one line: `context: cause: cause`, leaving out a cause whose text the
+/// message before it already ends with (an error that prints its source and also returns it
+/// as `source()`), line breaks replaced, and each part clipped to a readable length.
+pub fn one_line(err: &anyhow::Error) -> String {
+    let mut parts: Vec<String> = Vec::new();
+    for e in err.chain() {
+        let text = e.to_string().replace(['\n', '\r'], " ");
+        let text = text.trim().to_owned();
+        if text.is_empty()
+            || parts
+                .last()
+                .is_some_and(|p| p.ends_with(&text) || p == &text)
+        {
+            continue;
+        }
+        parts.push(text);
+    }
+    let line = parts.join(": ");
+    // A part is clipped by the reader that made it; this bounds the whole line.
+    if line.chars().count() > 2000 {
+        let short: String = line.chars().take(2000).collect();
+        format!("{short}... ({} bytes in all)", line.len())
+    } else {
+        line
+    }
+}
+
+/// Tell the user what [`aidnav_core::manifest::Run::finish`] moved aside.
+pub fn moved_aside(moved: &[std::path::PathBuf]) -> anyhow::Result<()> {
+    for p in moved {
+        outln!("moved aside (from an earlier run) {}", p.display());
+    }
+    Ok(())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::one_line;
+
+    #[derive(Debug, thiserror::Error)]
+    #[error("bad magic number")]
+    struct Inner;
+    #[derive(Debug, thiserror::Error)]
+    #[error("bad magic number")]
+    struct Outer(#[source] Inner);
+    #[derive(Debug, thiserror::Error)]
+    #[error("height 1e9 m left the range: {0}")]
+    struct Repeats(#[source] Inner2);
+    #[derive(Debug, thiserror::Error)]
+    #[error("left the range")]
+    struct Inner2;
+
+    #[test]
+    fn an_error_chain_is_one_line_without_repetition() {
+        let e = anyhow::Error::new(Outer(Inner)).context("reading x.mcap");
+        assert_eq!(one_line(&e), "reading x.mcap: bad magic number");
+        let e = anyhow::Error::new(Repeats(Inner2)).context("at t = 1 s");
+        assert_eq!(
+            one_line(&e),
+            "at t = 1 s: height 1e9 m left the range: left the range"
+        );
+        let e = anyhow::anyhow!("two\nlines").context("c");
+        assert_eq!(one_line(&e), "c: two lines");
+        let e = anyhow::anyhow!("{}", "x".repeat(5000));
+        assert!(one_line(&e).len() < 2100);
     }
 }

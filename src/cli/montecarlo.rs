@@ -85,17 +85,23 @@ pub fn run(args: &Args) -> Result<ExitCode> {
         bar.set_position(n as u64)
     })?;
     bar.finish_and_clear();
-    println!(
+    outln!(
         "{}: {} runs, {} epochs every {} s",
         loaded.scenario.name,
         mc.runs,
         mc.times.len(),
         args.every_s
     );
-    println!("run-averaged NEES against the two-sided 95 % chi-square bounds:");
-    println!(
+    outln!("run-averaged NEES against the two-sided 95 % chi-square bounds:");
+    outln!(
         "  {:<11} {:>7} {:>7} {:>8} {:>7} {:>7} {:>6}",
-        "group", "lower", "upper", "inside", "below", "above", "mean"
+        "group",
+        "lower",
+        "upper",
+        "inside",
+        "below",
+        "above",
+        "mean"
     );
     let mut ok = true;
     let tagged = mc
@@ -105,7 +111,7 @@ pub fn run(args: &Args) -> Result<ExitCode> {
         .chain(mc.smoother_groups.iter().map(|g| ("smoother", g)));
     for (which, g) in tagged {
         let mean = g.mean_nees.iter().sum::<f64>() / g.mean_nees.len().max(1) as f64;
-        println!(
+        outln!(
             "  {which:<8} {:<11} {:>7.3} {:>7.3} {:>7.1}% {:>6.1}% {:>6.1}% {:>6.3}",
             g.name,
             g.bounds.0,
@@ -120,7 +126,7 @@ pub fn run(args: &Args) -> Result<ExitCode> {
         }
     }
     if !mc.smoother_groups.is_empty() {
-        println!(
+        outln!(
             "smoothed sigma <= filter sigma at every epoch: {}; at the last epoch they differ by {:.1e} (relative)",
             if mc.smoother_not_above_filter {
                 "yes"
@@ -130,14 +136,19 @@ pub fn run(args: &Args) -> Result<ExitCode> {
             mc.last_epoch_difference
         );
     }
-    println!("NIS per sensor (mean NIS / dimension, 1 when consistent):");
+    outln!("NIS per sensor (mean NIS / dimension, 1 when consistent):");
     for n in &mc.nis {
-        println!(
+        outln!(
             "  {:<11} {:>7.4} (95 % bounds {:.4}..{:.4}), {} used, {} gated",
-            n.name, n.normalized, n.bounds.0, n.bounds.1, n.used, n.gated
+            n.name,
+            n.normalized,
+            n.bounds.0,
+            n.bounds.1,
+            n.used,
+            n.gated
         );
     }
-    println!(
+    outln!(
         "verdict: {}",
         if ok {
             "consistent (position, velocity, attitude inside the bounds for >= 90 % of epochs)"
@@ -163,7 +174,14 @@ pub fn run(args: &Args) -> Result<ExitCode> {
             }
             writeln!(w)?;
         }
-        println!("wrote {}", dir.join("montecarlo.csv").display());
+        w.flush()?;
+        drop(w);
+        let mut run = aidnav_core::manifest::Run::new("montecarlo", dir);
+        run.setting("scenario", &args.scenario);
+        run.setting("runs", args.runs);
+        let moved = run.finish(&["montecarlo.csv"], &["montecarlo.csv"])?;
+        outln!("wrote {}", dir.join("montecarlo.csv").display());
+        super::moved_aside(&moved)?;
     }
     Ok(ExitCode::SUCCESS)
 }

@@ -18,8 +18,8 @@ pub struct Args {
 
 pub fn run(args: &Args) -> Result<ExitCode> {
     let loaded = super::simulate::load(&args.scenario)?;
-    let summary = super::simulate::write_dataset(&loaded, &args.output, true)?;
-    println!(
+    let summary = super::simulate::write_dataset(&loaded, &args.scenario, &[], &args.output, true)?;
+    outln!(
         "simulated {}: {:.1} s, {} IMU samples, {} measurements",
         loaded.scenario.name,
         loaded.scenario.trajectory.duration,

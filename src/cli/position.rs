@@ -57,25 +57,25 @@ pub fn run(args: &Args) -> Result<ExitCode> {
     let sin_lat = n.get(2);
     let radii = Ellipsoid::WGS84.radii(sin_lat);
     let omega_l = earth_rate_l(&c_el_from_n_and_wander(&n, 0.0));
-    println!("lat_deg            {:.12}", lat.to_degrees());
-    println!("lon_deg            {:.12}", lon.to_degrees());
-    println!("h_m                {:.6}", pos.h);
-    println!(
+    outln!("lat_deg            {:.12}", lat.to_degrees());
+    outln!("lon_deg            {:.12}", lon.to_degrees());
+    outln!("h_m                {:.6}", pos.h);
+    outln!(
         "n_eb_e             [{:.15}, {:.15}, {:.15}]",
         n.get(0),
         n.get(1),
         n.get(2)
     );
-    println!(
+    outln!(
         "r_eb_e_m           [{:.6}, {:.6}, {:.6}]",
         p.get(0),
         p.get(1),
         p.get(2)
     );
-    println!("gravity_mps2       {:.10}", normal_gravity(sin_lat, pos.h));
-    println!("r_meridian_m       {:.4}", radii.meridian);
-    println!("r_transverse_m     {:.4}", radii.transverse);
-    println!(
+    outln!("gravity_mps2       {:.10}", normal_gravity(sin_lat, pos.h));
+    outln!("r_meridian_m       {:.4}", radii.meridian);
+    outln!("r_transverse_m     {:.4}", radii.transverse);
+    outln!(
         "omega_ie_n_rad_s   [{:.6e}, {:.6e}, {:.6e}]",
         omega_l.get(0),
         omega_l.get(1),

@@ -120,7 +120,27 @@ pub fn run(a: &Args) -> Result<ExitCode> {
         )?;
     }
     c.flush()?;
-    print!("{log}");
-    println!("wrote {}", out_path.display());
+    drop(c);
+    let mut run = aidnav_core::manifest::Run::new("preproc", &a.output);
+    run.input("dataset", &a.dataset)?;
+    if let Some(p) = &a.config {
+        run.input("steps", p)?;
+    }
+    let mut written = vec!["dataset.mcap", "preproc-log.txt", "changes.csv"];
+    if header.scenario_toml.is_some() {
+        written.push("estimator.toml");
+    }
+    let moved = run.finish(
+        &written,
+        &[
+            "dataset.mcap",
+            "preproc-log.txt",
+            "changes.csv",
+            "estimator.toml",
+        ],
+    )?;
+    outln!("{}", log.trim_end());
+    outln!("wrote {}", out_path.display());
+    super::moved_aside(&moved)?;
     Ok(ExitCode::SUCCESS)
 }

@@ -35,17 +35,21 @@ pub fn run(args: &Args) -> Result<ExitCode> {
         max_rejection_rate: args.max_rejection_percent / 100.0,
     };
     let v = write_report(&args.dir, &o)?;
-    println!(
+    for n in &v.notes {
+        eprintln!("aidnav: warning: {n}");
+    }
+    super::moved_aside(&v.moved)?;
+    outln!(
         "wrote {} ({} plots)",
         args.dir.join("report.html").display(),
         v.plots
     );
     if v.ok {
-        println!("verdict: GREEN");
+        outln!("verdict: GREEN");
     } else {
-        println!("verdict: RED");
+        outln!("verdict: RED");
         for r in &v.reasons {
-            println!("  {r}");
+            outln!("  {r}");
         }
     }
     Ok(ExitCode::SUCCESS)

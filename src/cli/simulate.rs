@@ -12,6 +12,7 @@ use aidnav_core::dataset::csv::{TRUTH_HEADER, write_truth_row};
 use aidnav_core::dataset::records::Record;
 use aidnav_core::dataset::{DatasetError, DatasetHeader, DatasetWriter};
 use aidnav_core::frames::Rot;
+use aidnav_core::manifest::Run;
 use aidnav_core::sim::builtin;
 use aidnav_core::sim::run::simulate;
 use aidnav_core::strapdown::NavState;
@@ -45,20 +46,21 @@ fn description(text: &str) -> &str {
         .trim_matches('"')
 }
 
-fn list() {
-    println!("ready-made scenarios (aidnav simulate NAME -o DIR):");
+fn list() -> Result<()> {
+    outln!("ready-made scenarios (aidnav simulate NAME -o DIR):");
     for (name, text) in builtin::SCENARIOS {
-        println!("  {name:<26} {}", description(text));
+        outln!("  {name:<26} {}", description(text));
     }
-    println!("sensor specifications (spec = \"NAME\" in [imu] or [[sensor]]):");
+    outln!("sensor specifications (spec = \"NAME\" in [imu] or [[sensor]]):");
     for (name, text) in builtin::SENSORS {
-        println!("  {name:<26} {}", description(text));
+        outln!("  {name:<26} {}", description(text));
     }
+    Ok(())
 }
 
 pub fn run(args: &Args) -> Result<ExitCode> {
     if args.list {
-        list();
+        list()?;
         return Ok(ExitCode::SUCCESS);
     }
     let (Some(arg), Some(out)) = (&args.scenario, &args.output) else {
@@ -88,8 +90,15 @@ pub fn run(args: &Args) -> Result<ExitCode> {
     if let Some(seed) = args.seed {
         loaded.scenario.seed = seed;
     }
-    let summary = write_dataset(&loaded, out, true)?;
-    println!(
+    let mut settings = Vec::new();
+    if let Some(d) = args.duration_s {
+        settings.push(("duration_s", d.to_string()));
+    }
+    if let Some(seed) = args.seed {
+        settings.push(("seed", seed.to_string()));
+    }
+    let summary = write_dataset(&loaded, arg, &settings, out, true)?;
+    outln!(
         "{}: {:.1} s simulated: {} IMU samples, {} truth records",
         loaded.scenario.name,
         loaded.scenario.trajectory.duration,
@@ -97,13 +106,13 @@ pub fn run(args: &Args) -> Result<ExitCode> {
         summary.truth_records
     );
     for (s, n) in loaded.scenario.sensors.iter().zip(&summary.measurements) {
-        println!(
+        outln!(
             "  {:<16} {:<9} {n} measurements",
             s.info.name,
             s.info.kind.name()
         );
     }
-    println!(
+    outln!(
         "wrote {} and {}",
         out.join("dataset.mcap").display(),
         out.join("truth.csv").display()
@@ -111,13 +120,25 @@ pub fn run(args: &Args) -> Result<ExitCode> {
     Ok(ExitCode::SUCCESS)
 }
 
-/// Simulate `loaded` into `dir/dataset.mcap` and `dir/truth.csv`. The files are written as
-/// `*.partial` and renamed at the end, so an earlier result is not lost if this run fails.
+/// Simulate `loaded` (from `source`, a path or a ready-made name) into `dir/dataset.mcap` and
+/// `dir/truth.csv`, with the run's manifest. The files are written as `*.partial` and renamed
+/// at the end, so an earlier result is not lost if this run fails.
 pub fn write_dataset(
     loaded: &Loaded,
+    source: &str,
+    settings: &[(&str, String)],
     dir: &Path,
     progress_bar: bool,
 ) -> Result<aidnav_core::sim::run::SimSummary> {
+    let mut run = Run::new("simulate", dir);
+    if Path::new(source).is_file() {
+        run.input("scenario", Path::new(source))?;
+    } else {
+        run.input_text("scenario", &format!("builtin:{source}"), &loaded.text);
+    }
+    for (k, v) in settings {
+        run.setting(k, v);
+    }
     let s = &loaded.scenario;
     fs::create_dir_all(dir).with_context(|| format!("creating {}", dir.display()))?;
     let mcap_tmp = dir.join("dataset.mcap.partial");
@@ -170,5 +191,10 @@ pub fn write_dataset(
     drop(csv);
     fs::rename(&mcap_tmp, dir.join("dataset.mcap"))?;
     fs::rename(&csv_tmp, dir.join("truth.csv"))?;
+    let moved = run.finish(
+        &["dataset.mcap", "truth.csv"],
+        &["dataset.mcap", "truth.csv"],
+    )?;
+    super::moved_aside(&moved)?;
     Ok(summary)
 }

@@ -73,13 +73,18 @@ pub fn run(args: &Args) -> Result<ExitCode> {
             ),
         ),
     ];
-    println!(
+    outln!(
         "{} h at {} Hz ({} steps per run), exact increments, free vertical channel",
-        args.hours, args.rate_hz, steps
+        args.hours,
+        args.rate_hz,
+        steps
     );
-    println!(
+    outln!(
         "{:<26} {:>14} {:>14} {:>14}",
-        "case", "horizontal_m", "vertical_m", "attitude_rad"
+        "case",
+        "horizontal_m",
+        "vertical_m",
+        "attitude_rad"
     );
     let mut all_ok = true;
     for (name, motion) in cases {
@@ -92,7 +97,7 @@ pub fn run(args: &Args) -> Result<ExitCode> {
         let e = motion.errors(sd.state());
         let ok = e.horizontal_m < 0.01 && e.vertical_m < 0.01 && e.attitude_rad < 1e-6;
         all_ok &= ok;
-        println!(
+        outln!(
             "{:<26} {:>14.3e} {:>14.3e} {:>14.3e} {}",
             name,
             e.horizontal_m,
