@@ -82,17 +82,17 @@ impl Ellipsoid {
     }
 }
 
-/// Normal gravity magnitude on the WGS-84 ellipsoid by Somigliana's closed formula, with the
-/// WGS-84 second-order height correction (NIMA TR8350.2 eqs. 4-1 and 4-3):
+/// Normal gravity by Somigliana's closed formula on the ellipsoid with the WGS-84
+/// second-order height series (NIMA TR8350.2 eqs. 4-1 and 4-3):
 ///
 /// `gamma_0 = gamma_e (1 + k sin^2 lat) / sqrt(1 - e^2 sin^2 lat)`,
 /// `gamma_h = gamma_0 [1 - 2/a (1 + f + m - 2 f sin^2 lat) h + 3 h^2 / a^2]`,
 /// `m = omega^2 a^2 b / GM`.
 ///
-/// `sin_lat` is the z component of the n-vector; `h` is the height above the ellipsoid [m].
-/// Returns [m/s^2]. The height series is accurate to about 1e-7 m/s^2 at 10 km and should not be
-/// used far above the atmosphere.
-pub fn normal_gravity(sin_lat: f64, h: f64) -> f64 {
+/// The series is accurate to about 1e-7 m/s^2 at 10 km and 1e-6 m/s^2 at 20 km, and is used
+/// up to [`SERIES_MAX_HEIGHT`] (and below the ellipsoid, as the normal field's downward
+/// continuation); [`normal_gravity_ne`] uses the closed form above it.
+pub fn normal_gravity_series(sin_lat: f64, h: f64) -> f64 {
     let ell = Ellipsoid::WGS84;
     let s2 = sin_lat * sin_lat;
     let e2 = ell.e2();
@@ -102,18 +102,163 @@ pub fn normal_gravity(sin_lat: f64, h: f64) -> f64 {
     gamma0 * (1.0 - 2.0 / a * (1.0 + ell.f + m - 2.0 * ell.f * s2) * h + 3.0 * h * h / (a * a))
 }
 
-/// Gravity (gravitation plus centrifugal) decomposed in L: normal gravity along the ellipsoid
-/// normal, pointing down (+z in L). The small horizontal component of normal gravity above the
-/// ellipsoid (a few 1e-6 m/s^2 at aircraft heights) is neglected, by the simulator as well.
+/// Highest height at which the height series [`normal_gravity_series`] is used [m].
+pub const SERIES_MAX_HEIGHT: f64 = 20_000.0;
+/// Lowest height from which the closed form [`normal_gravity_exact_ne`] alone is used [m];
+/// between [`SERIES_MAX_HEIGHT`] and this the two are blended smoothly.
+pub const EXACT_MIN_HEIGHT: f64 = 30_000.0;
+
+/// The WGS-84 normal gravity vector in closed form, valid at every height above the
+/// ellipsoid (gravitation of the level ellipsoid plus the centrifugal acceleration), as its
+/// north and down components at geodetic `sin(lat)` and height `h` [m/s^2].
+///
+/// In ellipsoidal-harmonic coordinates `(u, beta)` (NIMA TR8350.2 eqs. 4-5 to 4-8;
+/// Hofmann-Wellenhof and Moritz, Physical Geodesy, section 2.9), with the linear eccentricity
+/// `E = sqrt(a^2 - b^2)`:
+/// `u^2 = (r^2 - E^2)/2 [1 + sqrt(1 + 4 E^2 z^2 / (r^2 - E^2)^2)]`,
+/// `tan beta = z sqrt(u^2 + E^2) / (u sqrt(x^2 + y^2))`,
+/// `w = sqrt((u^2 + E^2 sin^2 beta) / (u^2 + E^2))`,
+/// `q = [(1 + 3 u^2/E^2) atan(E/u) - 3 u/E] / 2`, `q_0` the same at `u = b`,
+/// `q' = 3 (1 + u^2/E^2) [1 - (u/E) atan(E/u)] - 1` (evaluated as series, see `q_series`),
+/// `gamma_u = -[GM/(u^2 + E^2) + omega^2 a^2 E q'/((u^2 + E^2) q_0) (sin^2 beta / 2 - 1/6)
+/// - omega^2 u cos^2 beta] / w`,
+/// `gamma_beta = [omega^2 a^2 q/(sqrt(u^2 + E^2) q_0) - omega^2 sqrt(u^2 + E^2)]
+/// sin beta cos beta / w` (the gradient of the normal potential along the unit vector of
+/// increasing `beta`, `(-sqrt(u^2 + E^2) sin beta, u cos beta) / (w sqrt(u^2 + E^2))` in the
+/// meridian plane; the sign of TR8350.2's `gamma_beta` depends on its axis convention, the
+/// test checks this one against the differentiated potential).
+/// On the ellipsoid its magnitude is Somigliana's formula and it is normal to the surface.
+pub fn normal_gravity_exact_ne(sin_lat: f64, h: f64) -> (f64, f64) {
+    let ell = Ellipsoid::WGS84;
+    let (a, b, e2) = (ell.a, ell.b(), ell.e2());
+    let s = sin_lat.clamp(-1.0, 1.0);
+    let c = (1.0 - s * s).max(0.0).sqrt();
+    // The point in its meridian plane (x horizontal, z along the polar axis).
+    let r_e = a / (1.0 - e2 * s * s).sqrt();
+    let x = (r_e + h) * c;
+    let z = (r_e * (1.0 - e2) + h) * s;
+    let big_e2 = a * a - b * b;
+    let big_e = big_e2.sqrt();
+    let d = x * x + z * z - big_e2;
+    let u2 = 0.5 * (d + (d * d + 4.0 * big_e2 * z * z).sqrt());
+    let u = u2.sqrt();
+    let ue = (u2 + big_e2).sqrt();
+    let (ta, tb) = (z * ue, u * x);
+    let n = ta.hypot(tb);
+    let (sb, cb) = if n > 0.0 {
+        (ta / n, tb / n)
+    } else {
+        (1.0, 0.0)
+    };
+    let w = ((u2 + big_e2 * sb * sb) / (u2 + big_e2)).sqrt();
+    let (q0, _) = q_series(big_e / b);
+    let (q, qp) = q_series(big_e / u);
+    let om2 = OMEGA_IE * OMEGA_IE;
+    let g_u = -(GM / (u2 + big_e2)
+        + om2 * a * a * big_e * qp / ((u2 + big_e2) * q0) * (0.5 * sb * sb - 1.0 / 6.0)
+        - om2 * u * cb * cb)
+        / w;
+    let g_b = (om2 * a * a * q / (ue * q0) - om2 * ue) * sb * cb / w;
+    // Unit vectors of u and beta in the meridian plane (x, z).
+    let e_u = (u * cb / ue / w, sb / w);
+    let e_b = (-sb / w, u * cb / ue / w);
+    let gx = g_u * e_u.0 + g_b * e_b.0;
+    let gz = g_u * e_u.1 + g_b * e_b.1;
+    // Local down is -(cos lat, sin lat), north (-sin lat, cos lat).
+    let down = -(gx * c + gz * s);
+    let north = -gx * s + gz * c;
+    (north, down)
+}
+
+/// `q` and `q'` of [`normal_gravity_exact_ne`] as series in `x = E/u`, which the closed
+/// forms lose to cancellation far out (at 1e8 m, `q` is 1e-8 of its terms):
+/// `q = sum_{m>=1} (-1)^(m+1) 2m x^(2m+1) / ((2m+1)(2m+3))`,
+/// `q' = sum_{m>=1} (-1)^(m+1) 6 x^(2m) / ((2m+1)(2m+3))` (from the series of `atan x`).
+/// Over the supported heights `x < 0.085`: 12 terms reach the rounding level.
+fn q_series(x: f64) -> (f64, f64) {
+    let x2 = x * x;
+    let (mut q, mut qp) = (0.0, 0.0);
+    let mut p = x2; // x^(2m)
+    let mut sign = 1.0;
+    for m in 1..=12 {
+        let mf = m as f64;
+        let den = (2.0 * mf + 1.0) * (2.0 * mf + 3.0);
+        q += sign * 2.0 * mf * p * x / den;
+        qp += sign * 6.0 * p / den;
+        p *= x2;
+        sign = -sign;
+    }
+    (q, qp)
+}
+
+/// Normal gravity (gravitation plus centrifugal) at geodetic `sin(lat)` and height `h`, as
+/// its north and down components [m/s^2], valid from [`MIN_HEIGHT`] to [`MAX_HEIGHT`]: the
+/// height series along the ellipsoid normal up to [`SERIES_MAX_HEIGHT`] (its horizontal part,
+/// the curvature of the normal plumb line, is neglected there, by the simulator as well: about
+/// 8e-6 m/s^2 per km of height at 45 deg, 8e-5 m/s^2 at 10 km, 1.6e-4 m/s^2 at 20 km and
+/// 8e-4 m/s^2 at -100 km; measured with the closed form), the closed form
+/// [`normal_gravity_exact_ne`] from [`EXACT_MIN_HEIGHT`], and a smooth blend between them.
+/// Far out the centrifugal term wins: beyond geostationary height over the equator the down
+/// component is negative (the net vector points away from the Earth).
+pub fn normal_gravity_ne(sin_lat: f64, h: f64) -> (f64, f64) {
+    if h <= SERIES_MAX_HEIGHT {
+        return (0.0, normal_gravity_series(sin_lat, h));
+    }
+    let exact = normal_gravity_exact_ne(sin_lat, h);
+    if h >= EXACT_MIN_HEIGHT {
+        return exact;
+    }
+    // Smoothstep weight: continuous with a continuous first derivative at both ends.
+    let t = (h - SERIES_MAX_HEIGHT) / (EXACT_MIN_HEIGHT - SERIES_MAX_HEIGHT);
+    let wgt = t * t * (3.0 - 2.0 * t);
+    let series = normal_gravity_series(sin_lat, h);
+    (wgt * exact.0, (1.0 - wgt) * series + wgt * exact.1)
+}
+
+/// The down component of normal gravity [m/s^2] (see [`normal_gravity_ne`]): below
+/// [`SERIES_MAX_HEIGHT`] Somigliana's formula with the TR8350.2 height series. `sin_lat` is the
+/// z component of the n-vector; `h` the height above the ellipsoid [m].
+pub fn normal_gravity(sin_lat: f64, h: f64) -> f64 {
+    normal_gravity_ne(sin_lat, h).1
+}
+
+/// Gravity (gravitation plus centrifugal) decomposed in L: [`normal_gravity_ne`], down along
+/// +z of L and north along the horizontal part of the polar axis in L (the north component
+/// vanishes at the poles, where that direction is undefined).
 #[inline]
 pub fn gravity_l(c_el: &Rot<E, L>, h: f64) -> Vec3<L> {
-    Vec3::new(0.0, 0.0, normal_gravity(sin_lat_of(c_el), h))
+    let sin_lat = sin_lat_of(c_el);
+    let (g_n, g_d) = normal_gravity_ne(sin_lat, h);
+    if g_n == 0.0 {
+        return Vec3::new(0.0, 0.0, g_d);
+    }
+    let m = c_el.matrix();
+    // The polar axis in L is the third row of c_el; its horizontal part is cos(lat) north.
+    let p = Vector2::new(m[(2, 0)], m[(2, 1)]);
+    let cos_lat = p.norm();
+    if cos_lat < 1e-12 {
+        return Vec3::new(0.0, 0.0, g_d);
+    }
+    let k = g_n / cos_lat;
+    Vec3::new(k * p.x, k * p.y, g_d)
 }
 
 /// Gravity decomposed in E (see [`gravity_l`]).
 #[inline]
 pub fn gravity_e(n_eb_e: &Vec3<E>, h: f64) -> Vec3<E> {
-    *n_eb_e * (-normal_gravity(n_eb_e.get(2), h))
+    let (g_n, g_d) = normal_gravity_ne(n_eb_e.get(2), h);
+    let down = *n_eb_e * (-g_d);
+    if g_n == 0.0 {
+        return down;
+    }
+    // North: the polar axis less its part along n, over cos(lat).
+    let n = n_eb_e.vector();
+    let north = Vector3::new(-n.z * n.x, -n.z * n.y, 1.0 - n.z * n.z);
+    let cos_lat = north.norm();
+    if cos_lat < 1e-12 {
+        return down;
+    }
+    down + Vec3::from_vector(north * (g_n / cos_lat))
 }
 
 /// `sin(lat)` of the point under L: the n-vector is minus L's z axis, so

@@ -20,6 +20,12 @@ pub enum PositionError {
     /// The n-vector has (near) zero length.
     #[error("n-vector has zero length")]
     ZeroNVector,
+    /// A latitude beyond +-90 deg.
+    #[error("latitude {lat_deg} deg is beyond +-90 deg")]
+    LatitudeOutOfRange {
+        /// The latitude [deg].
+        lat_deg: f64,
+    },
     /// The height is outside the supported range.
     #[error("height {height_m} m is outside the supported range [{MIN_HEIGHT} m, {MAX_HEIGHT} m]")]
     HeightOutOfRange {
@@ -183,24 +189,34 @@ pub fn wander_from_c_el(c_el: &Rot<E, L>) -> f64 {
 }
 
 impl Position {
-    /// Position from geodetic latitude, longitude [rad] and height [m].
+    /// Position from geodetic latitude, longitude [rad] and height [m]. A latitude beyond
+    /// +-pi/2 is an error (it would fold over the pole); any finite longitude is taken modulo
+    /// 2 pi.
     pub fn from_lat_lon(lat: f64, lon: f64, h: f64) -> Result<Self, PositionError> {
         if !(lat.is_finite() && lon.is_finite() && h.is_finite()) {
             return Err(PositionError::NotFinite);
         }
+        if lat.abs() > core::f64::consts::FRAC_PI_2 {
+            return Err(PositionError::LatitudeOutOfRange {
+                lat_deg: lat.to_degrees(),
+            });
+        }
         finish(n_from_lat_lon(lat, lon), h)
     }
 
-    /// Position from an n-vector (normalised here) and height [m].
+    /// Position from an n-vector (normalised here, without overflow or underflow for any
+    /// finite components: scaled by its largest component first) and height [m].
     pub fn from_n(n: Vector3<f64>, h: f64) -> Result<Self, PositionError> {
         if !(n.iter().all(|x| x.is_finite()) && h.is_finite()) {
             return Err(PositionError::NotFinite);
         }
-        let norm = n.norm();
-        if norm < 1e-12 {
+        let big = n.amax();
+        if big == 0.0 {
             return Err(PositionError::ZeroNVector);
         }
-        finish(Vec3::from_vector(n / norm), h)
+        let scaled = n / big;
+        let norm = scaled.norm();
+        finish(Vec3::from_vector(scaled / norm), h)
     }
 
     /// Position from an ECEF vector on WGS-84.

@@ -3,7 +3,7 @@
 use anyhow::{Context, Result, bail};
 use std::process::ExitCode;
 
-use aidnav_core::earth::{Ellipsoid, earth_rate_l, normal_gravity};
+use aidnav_core::earth::{Ellipsoid, earth_rate_l, normal_gravity_ne};
 use aidnav_core::frames::{E, Vec3};
 use aidnav_core::nvector::{Position, c_el_from_n_and_wander};
 
@@ -32,7 +32,18 @@ pub fn run(args: &Args) -> Result<ExitCode> {
             let h = args
                 .h_m
                 .context("--h-m is required with --lat-deg/--lon-deg")?;
-            Position::from_lat_lon(lat.to_radians(), lon.to_radians(), h)
+            if !(lat.is_finite() && lat.abs() <= 90.0) {
+                bail!("--lat-deg {lat} is beyond +-90 deg");
+            }
+            if !lon.is_finite() {
+                bail!("--lon-deg {lon} is not a finite number");
+            }
+            // Longitude taken into (-180, 180] explicitly, and said so.
+            let norm = normalise_lon_deg(*lon);
+            if norm != *lon {
+                outln!("note: --lon-deg {lon} is taken as {norm} (longitude within (-180, 180])");
+            }
+            Position::from_lat_lon(lat.to_radians(), norm.to_radians(), h)
                 .context("invalid --lat-deg/--lon-deg/--h-m")?
         }
         (None, None, Some(p), None) => {
@@ -72,7 +83,9 @@ pub fn run(args: &Args) -> Result<ExitCode> {
         p.get(1),
         p.get(2)
     );
-    outln!("gravity_mps2       {:.10}", normal_gravity(sin_lat, pos.h));
+    let (g_n, g_d) = normal_gravity_ne(sin_lat, pos.h);
+    outln!("gravity_mps2       {:.10}", g_n.hypot(g_d));
+    outln!("gravity_ned_mps2   [{g_n:.10}, 0, {g_d:.10}]");
     outln!("r_meridian_m       {:.4}", radii.meridian);
     outln!("r_transverse_m     {:.4}", radii.transverse);
     outln!(
@@ -82,4 +95,10 @@ pub fn run(args: &Args) -> Result<ExitCode> {
         omega_l.get(2)
     );
     Ok(ExitCode::SUCCESS)
+}
+
+/// A longitude in degrees taken into (-180, 180].
+fn normalise_lon_deg(lon: f64) -> f64 {
+    let x = lon.rem_euclid(360.0);
+    if x > 180.0 { x - 360.0 } else { x }
 }
