@@ -158,7 +158,7 @@ pub fn parse_config(text: &str, file: &str) -> Result<PreprocConfig, PreprocErro
                 Some(l) => format!("{file}:{l}"),
                 None => file.to_owned(),
             },
-            e.message().to_owned(),
+            crate::policy::clip(e.message().trim()).into_owned(),
         )
     })
 }

@@ -8,6 +8,7 @@ mod gade_examples;
 mod geodesy;
 mod gravity;
 mod hostile_dataset;
+mod hostile_readers;
 mod preproc;
 mod simulator;
 mod smoother;

@@ -575,7 +575,18 @@ mod bad_input {
             (
                 "[[sensor]]\nname = \"x\"\nkind = \"depth\"\nsigma_m = -1.0\ntiming = { rate_hz = 1.0 }\n",
                 "test.toml:17: `sensor[0].sigma_m`",
-                ">= 0",
+                "must be > 0",
+            ),
+            // Issue 14: what the estimator would refuse, refused at its line and key.
+            (
+                "[[sensor]]\nname = \"x\"\nkind = \"depth\"\nsigma_m = 0.0\ntiming = { rate_hz = 1.0 }\n",
+                "test.toml:17: `sensor[0].sigma_m`",
+                "the estimator refuses a measurement with a sigma <= 0",
+            ),
+            (
+                "[[sensor]]\nname = \"x\"\nkind = \"depth\"\nsigma_m = 1.0\nlever_arm_b_m = [0.0, 1e9, 0.0]\ntiming = { rate_hz = 1.0 }\n",
+                "test.toml:18: `sensor[0].lever_arm_b_m`",
+                "more than 1000 m",
             ),
             (
                 "[[sensor]]\nname = \"x\"\nkind = \"position\"\nsigma_m = 1.0\ngm_sigma_m = 1.0\ngm_tau_s = 0.0\ntiming = { rate_hz = 1.0 }\n",
