@@ -222,7 +222,11 @@ fn inputs(dir: &Path) -> Result<Inputs> {
         }
     };
     let here = dir.join("truth.csv");
-    if truth.is_none() && here.exists() {
+    if here.exists()
+        && truth
+            .as_ref()
+            .is_none_or(|t| manifest_path_differs(t, &here))
+    {
         notes.push(format!(
             "{} is not from the run that wrote the dataset this estimate read (no manifest says so): not used",
             here.display()
@@ -237,6 +241,13 @@ fn inputs(dir: &Path) -> Result<Inputs> {
         dataset,
         notes,
     })
+}
+
+fn manifest_path_differs(a: &Path, b: &Path) -> bool {
+    match (fs::canonicalize(a), fs::canonicalize(b)) {
+        (Ok(x), Ok(y)) => x != y,
+        _ => true,
+    }
 }
 
 /// The truth and the dataset of the run whose manifest lists `dataset` (by its hash) as an

@@ -1369,7 +1369,7 @@ mod hostile {
         for (file, want) in [
             (
                 "imu-dims-disagree.mat",
-                "field `fb` has dimensions [5, 3] and 6 values",
+                "field `fb`: dimensions [5, 3] (15 values) but 6 values of data",
             ),
             ("imu-empty-t.mat", "field `t` is empty"),
             ("imu-rates-in-degrees.mat", "deg/s where NaveGo has rad/s"),

@@ -193,7 +193,12 @@ fn matrix(body: &[u8], depth: usize) -> Result<(String, MatValue), MatError> {
                 return Err(MatError::Malformed {
                     at,
                     what: format!(
-                        "variable `{name}`: dimensions {dims:?} ({count} values) but {} values of data",
+                        "{}dimensions {dims:?} ({count} values) but {} values of data",
+                        if name.is_empty() {
+                            String::new()
+                        } else {
+                            format!("variable `{name}`: ")
+                        },
                         data.len()
                     ),
                 });
@@ -242,7 +247,13 @@ fn matrix(body: &[u8], depth: usize) -> Result<(String, MatValue), MatError> {
                     if ty != MI_MATRIX {
                         return Err(c.err(format!("field `{n}` is not a matrix element")));
                     }
-                    let (_, v) = matrix(d, depth + 1)?;
+                    let (_, v) = matrix(d, depth + 1).map_err(|e| match e {
+                        MatError::Malformed { at, what } => MatError::Malformed {
+                            at,
+                            what: format!("field `{}`: {what}", crate::policy::clip(n)),
+                        },
+                        other => other,
+                    })?;
                     if k == 0 {
                         fields.push((n.clone(), v));
                     }
