@@ -114,19 +114,25 @@ pub const EXACT_MIN_HEIGHT: f64 = 30_000.0;
 ///
 /// In ellipsoidal-harmonic coordinates `(u, beta)` (NIMA TR8350.2 eqs. 4-5 to 4-8;
 /// Hofmann-Wellenhof and Moritz, Physical Geodesy, section 2.9), with the linear eccentricity
-/// `E = sqrt(a^2 - b^2)`:
-/// `u^2 = (r^2 - E^2)/2 [1 + sqrt(1 + 4 E^2 z^2 / (r^2 - E^2)^2)]`,
-/// `tan beta = z sqrt(u^2 + E^2) / (u sqrt(x^2 + y^2))`,
-/// `w = sqrt((u^2 + E^2 sin^2 beta) / (u^2 + E^2))`,
-/// `q = [(1 + 3 u^2/E^2) atan(E/u) - 3 u/E] / 2`, `q_0` the same at `u = b`,
-/// `q' = 3 (1 + u^2/E^2) [1 - (u/E) atan(E/u)] - 1` (evaluated as series, see `q_series`),
-/// `gamma_u = -[GM/(u^2 + E^2) + omega^2 a^2 E q'/((u^2 + E^2) q_0) (sin^2 beta / 2 - 1/6)
-/// - omega^2 u cos^2 beta] / w`,
-/// `gamma_beta = [omega^2 a^2 q/(sqrt(u^2 + E^2) q_0) - omega^2 sqrt(u^2 + E^2)]
-/// sin beta cos beta / w` (the gradient of the normal potential along the unit vector of
-/// increasing `beta`, `(-sqrt(u^2 + E^2) sin beta, u cos beta) / (w sqrt(u^2 + E^2))` in the
-/// meridian plane; the sign of TR8350.2's `gamma_beta` depends on its axis convention, the
-/// test checks this one against the differentiated potential).
+/// `E = sqrt(a^2 - b^2)` (`q'` is evaluated as a series, see `q_series`):
+///
+/// ```text
+/// u^2        = (r^2 - E^2)/2 [1 + sqrt(1 + 4 E^2 z^2 / (r^2 - E^2)^2)]
+/// tan beta   = z sqrt(u^2 + E^2) / (u sqrt(x^2 + y^2))
+/// w          = sqrt((u^2 + E^2 sin^2 beta) / (u^2 + E^2))
+/// q          = [(1 + 3 u^2/E^2) atan(E/u) - 3 u/E] / 2,   q_0 = q at u = b
+/// q'         = 3 (1 + u^2/E^2) [1 - (u/E) atan(E/u)] - 1
+/// gamma_u    = -[GM/(u^2 + E^2) + omega^2 a^2 E q'/((u^2 + E^2) q_0) (sin^2 beta/2 - 1/6)
+///                - omega^2 u cos^2 beta] / w
+/// gamma_beta = [omega^2 a^2 q/(sqrt(u^2 + E^2) q_0) - omega^2 sqrt(u^2 + E^2)]
+///                sin beta cos beta / w
+/// ```
+///
+/// `gamma_beta` is the gradient of the normal potential along the unit vector of increasing
+/// `beta`, `(-sqrt(u^2 + E^2) sin beta, u cos beta) / (w sqrt(u^2 + E^2))` in the meridian
+/// plane (the sign of TR8350.2's `gamma_beta` depends on its axis convention; the test checks
+/// this one against the differentiated potential).
+///
 /// On the ellipsoid its magnitude is Somigliana's formula and it is normal to the surface.
 pub fn normal_gravity_exact_ne(sin_lat: f64, h: f64) -> (f64, f64) {
     let ell = Ellipsoid::WGS84;

@@ -99,7 +99,6 @@ pub fn estimate(dataset: &Path, config: Option<&Path>, output: &Path, smooth: bo
     if let Some((_, b)) = &bars {
         b.finish_and_clear();
     }
-    drop(next);
     for w in reader.warnings() {
         eprintln!("aidnav: warning: {}: {w}", dataset.display());
     }

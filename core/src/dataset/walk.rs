@@ -213,6 +213,9 @@ enum Section {
     Done,
 }
 
+/// The messages of a chunk per channel: (log time, offset in the chunk).
+type ChunkIndex = HashMap<u16, Vec<(u64, u64)>>;
+
 /// The record walk over a byte stream.
 pub struct Walker<R: Read> {
     src: R,
@@ -228,7 +231,7 @@ pub struct Walker<R: Read> {
     chunks: u32,
     /// The messages of the last chunk, per channel: (log time, offset in the chunk), to check
     /// the message index records that follow it.
-    last_chunk: Option<(u32, u64, HashMap<u16, Vec<(u64, u64)>>)>,
+    last_chunk: Option<(u32, u64, ChunkIndex)>,
     /// Messages read from chunks.
     messages: u64,
     /// The summary's statistics record: its offset, message and chunk counts.
@@ -638,7 +641,7 @@ impl<R: Read> Walker<R> {
         };
         let channel = b.u16("channel_id")?;
         let bytes = b.u32("records")? as usize;
-        if bytes % 16 != 0 || bytes != body.len() - b.i {
+        if !bytes.is_multiple_of(16) || bytes != body.len() - b.i {
             return Err(corrupt(
                 at,
                 "message index record",

@@ -104,6 +104,9 @@ const IMU_CSV: &str =
     "t,gx,gy,gz,ax,ay,az\n0.0,0,0,0,0,0,1\n0.01,0.1,0,0,0,0,1\n0.02,0,0,0.1,0.01,0,1\n";
 const GNSS_CSV: &str = "t,lat,lon,h\n0.0,45.0,7.0,100\n1.0,45.00001,7.0,100\n";
 
+/// A KF-GINS text reader.
+type TextReader = fn(&str, &str) -> Result<Vec<Vec<f64>>, navego::ImportError>;
+
 fn cfg() -> ProptestConfig {
     ProptestConfig {
         cases: 2000,
@@ -150,7 +153,7 @@ proptest! {
 
     #[test]
     fn kf_gins_text(which in 0usize..3, edits in proptest::collection::vec(edit(), 1..4)) {
-        let (seed, f): (&str, fn(&str, &str) -> Result<Vec<Vec<f64>>, navego::ImportError>) = match which {
+        let (seed, f): (&str, TextReader) = match which {
             0 => (IMU_TXT, kfgins::read_imu),
             1 => (GNSS_TXT, kfgins::read_gnss),
             _ => (NAV_TXT, kfgins::read_nav),
