@@ -51,6 +51,9 @@ pub fn run(a: &Args) -> Result<ExitCode> {
     while let Some(r) = reader.next_record() {
         records.push(r.with_context(|| format!("reading {}", a.dataset.display()))?);
     }
+    for w in reader.warnings() {
+        eprintln!("aidnav: warning: {}: {w}", a.dataset.display());
+    }
     let n_in = records.len();
     let (mut header, records, report) = preprocess(&header, records, &cfg).with_context(|| {
         format!(
