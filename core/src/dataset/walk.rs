@@ -355,6 +355,14 @@ impl<R: Read> Walker<R> {
 
     fn body(&mut self, opcode: u8, len: u64, at: u64) -> Result<Vec<u8>, WalkError> {
         let part = record_name(opcode);
+        if len == u64::MAX {
+            // The mcap writer's placeholder, backfilled when a chunk is closed: the writer
+            // was killed while this record was open, so the file ends here.
+            return Err(WalkError::Truncated {
+                at,
+                part: format!("{part} left open by its writer (its length never written)"),
+            });
+        }
         if len > MAX_RECORD_BYTES {
             return Err(corrupt(
                 at,
