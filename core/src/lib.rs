@@ -9,6 +9,8 @@
 //! - [`analytic`]: closed-form reference motions with exact IMU increments.
 //! - [`sim`]: trajectory and sensor simulator, scenario files.
 //! - [`dataset`]: the MCAP dataset format (CDR + ros2msg), CSV output.
+//! - [`policy`]: the one policy for bad input (what is fatal, what is refused and counted).
+//! - [`manifest`]: run manifests, so that outputs of different runs are never mixed.
 //!
 //! Units are SI inside (m, s, rad); frames follow `DESIGN.md`: `c_ab` maps components in B
 //! to components in A, and names read `<quantity>_<from><to>_<decomposed-in>`.
@@ -22,9 +24,11 @@ pub mod export;
 pub mod filter;
 pub mod frames;
 pub mod import;
+pub mod manifest;
 pub mod montecarlo;
 pub mod nvector;
 pub mod offline;
+pub mod policy;
 pub mod preproc;
 pub mod rotation;
 pub mod sim;

@@ -3,7 +3,7 @@
 use anyhow::{Context, Result, bail};
 use std::process::ExitCode;
 
-use aidnav_core::earth::{Ellipsoid, earth_rate_l, normal_gravity};
+use aidnav_core::earth::{Ellipsoid, earth_rate_l, normal_gravity_ne};
 use aidnav_core::frames::{E, Vec3};
 use aidnav_core::nvector::{Position, c_el_from_n_and_wander};
 
@@ -32,7 +32,18 @@ pub fn run(args: &Args) -> Result<ExitCode> {
             let h = args
                 .h_m
                 .context("--h-m is required with --lat-deg/--lon-deg")?;
-            Position::from_lat_lon(lat.to_radians(), lon.to_radians(), h)
+            if !(lat.is_finite() && lat.abs() <= 90.0) {
+                bail!("--lat-deg {lat} is beyond +-90 deg");
+            }
+            if !lon.is_finite() {
+                bail!("--lon-deg {lon} is not a finite number");
+            }
+            // Longitude taken into (-180, 180] explicitly, and said so.
+            let norm = normalise_lon_deg(*lon);
+            if norm != *lon {
+                outln!("note: --lon-deg {lon} is taken as {norm} (longitude within (-180, 180])");
+            }
+            Position::from_lat_lon(lat.to_radians(), norm.to_radians(), h)
                 .context("invalid --lat-deg/--lon-deg/--h-m")?
         }
         (None, None, Some(p), None) => {
@@ -57,29 +68,37 @@ pub fn run(args: &Args) -> Result<ExitCode> {
     let sin_lat = n.get(2);
     let radii = Ellipsoid::WGS84.radii(sin_lat);
     let omega_l = earth_rate_l(&c_el_from_n_and_wander(&n, 0.0));
-    println!("lat_deg            {:.12}", lat.to_degrees());
-    println!("lon_deg            {:.12}", lon.to_degrees());
-    println!("h_m                {:.6}", pos.h);
-    println!(
+    outln!("lat_deg            {:.12}", lat.to_degrees());
+    outln!("lon_deg            {:.12}", lon.to_degrees());
+    outln!("h_m                {:.6}", pos.h);
+    outln!(
         "n_eb_e             [{:.15}, {:.15}, {:.15}]",
         n.get(0),
         n.get(1),
         n.get(2)
     );
-    println!(
+    outln!(
         "r_eb_e_m           [{:.6}, {:.6}, {:.6}]",
         p.get(0),
         p.get(1),
         p.get(2)
     );
-    println!("gravity_mps2       {:.10}", normal_gravity(sin_lat, pos.h));
-    println!("r_meridian_m       {:.4}", radii.meridian);
-    println!("r_transverse_m     {:.4}", radii.transverse);
-    println!(
+    let (g_n, g_d) = normal_gravity_ne(sin_lat, pos.h);
+    outln!("gravity_mps2       {:.10}", g_n.hypot(g_d));
+    outln!("gravity_ned_mps2   [{g_n:.10}, 0, {g_d:.10}]");
+    outln!("r_meridian_m       {:.4}", radii.meridian);
+    outln!("r_transverse_m     {:.4}", radii.transverse);
+    outln!(
         "omega_ie_n_rad_s   [{:.6e}, {:.6e}, {:.6e}]",
         omega_l.get(0),
         omega_l.get(1),
         omega_l.get(2)
     );
     Ok(ExitCode::SUCCESS)
+}
+
+/// A longitude in degrees taken into (-180, 180].
+fn normalise_lon_deg(lon: f64) -> f64 {
+    let x = lon.rem_euclid(360.0);
+    if x > 180.0 { x - 360.0 } else { x }
 }

@@ -51,6 +51,9 @@ pub fn run(a: &Args) -> Result<ExitCode> {
     while let Some(r) = reader.next_record() {
         records.push(r.with_context(|| format!("reading {}", a.dataset.display()))?);
     }
+    for w in reader.warnings() {
+        eprintln!("aidnav: warning: {}: {w}", a.dataset.display());
+    }
     let n_in = records.len();
     let (mut header, records, report) = preprocess(&header, records, &cfg).with_context(|| {
         format!(
@@ -120,7 +123,27 @@ pub fn run(a: &Args) -> Result<ExitCode> {
         )?;
     }
     c.flush()?;
-    print!("{log}");
-    println!("wrote {}", out_path.display());
+    drop(c);
+    let mut run = aidnav_core::manifest::Run::new("preproc", &a.output);
+    run.input("dataset", &a.dataset)?;
+    if let Some(p) = &a.config {
+        run.input("steps", p)?;
+    }
+    let mut written = vec!["dataset.mcap", "preproc-log.txt", "changes.csv"];
+    if header.scenario_toml.is_some() {
+        written.push("estimator.toml");
+    }
+    let moved = run.finish(
+        &written,
+        &[
+            "dataset.mcap",
+            "preproc-log.txt",
+            "changes.csv",
+            "estimator.toml",
+        ],
+    )?;
+    outln!("{}", log.trim_end());
+    outln!("wrote {}", out_path.display());
+    super::moved_aside(&moved)?;
     Ok(ExitCode::SUCCESS)
 }

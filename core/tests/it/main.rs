@@ -9,6 +9,8 @@ mod gade_examples;
 mod gating;
 mod geodesy;
 mod gravity;
+mod hostile_dataset;
+mod hostile_readers;
 mod preproc;
 mod simulator;
 mod smoother;
