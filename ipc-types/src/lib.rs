@@ -13,6 +13,16 @@
 //! Every stream implements [`Stream`]: its service name and its [`Qos`] are constants of the
 //! type, and [`open`] is the only way the services open a stream, so that every opener asks for
 //! exactly what the creator set (iceoryx2 refuses a mismatch, see the pitfalls in the README).
+//!
+//! Zero-copy: [`loan_in_place`] hands the publisher's loaned shared-memory sample to a closure
+//! that writes the message where the subscribers will read it (no message is built on the stack
+//! and copied in), and subscribers read the received sample in place.
+//!
+//! This is also the one crate allowed `unsafe` (the ZeroCopySend derive, the in-place loan, and
+//! the few operating-system calls of [`os`] that no safe crate offers), so that the rest of the
+//! workspace can forbid it.
+
+pub mod os;
 
 use iceoryx2::node::Node;
 use iceoryx2::prelude::ZeroCopySend;
@@ -49,7 +59,7 @@ pub fn t_ns(t_s: f64) -> i64 {
 /// One IMU output: angle and velocity increments in the body frame.
 #[repr(C)]
 #[derive(Clone, Copy, Debug, Default, PartialEq, ZeroCopySend)]
-#[type_name("aidnav.ImuSample.v1")]
+#[type_name("aidnav.ImuSample.v2")]
 pub struct ImuSample {
     /// Header.
     pub header: Header,
@@ -61,8 +71,19 @@ pub struct ImuSample {
     pub dv_ib_b: [f64; 3],
     /// Interval [s].
     pub dt_s: f64,
+    /// CLOCK_MONOTONIC [ns] at which the source published the sample (pipeline latency).
+    pub sent_ns: u64,
+    /// The next sequence number of each measurement stream (position, scalar, DVL) when this
+    /// sample was published: every measurement the source published before this sample has a
+    /// lower number. A consumer that takes the measurements below these numbers before the
+    /// sample sees the source's order exactly, whatever the streams' relative delays.
+    /// [`ORDER_UNKNOWN`] when the source does not know (a sensor driver on its own).
+    pub meas_next_seq: [u64; 3],
 }
-const _: () = assert!(core::mem::size_of::<ImuSample>() == 80);
+const _: () = assert!(core::mem::size_of::<ImuSample>() == 112);
+
+/// [`ImuSample::meas_next_seq`] of a source that does not order its streams.
+pub const ORDER_UNKNOWN: u64 = u64::MAX;
 
 /// Position fix: n-vector and height.
 #[repr(C)]
@@ -171,7 +192,7 @@ const _: () = assert!(core::mem::size_of::<CompensationFields>() == 96);
 /// The strapdown output at one IMU epoch.
 #[repr(C)]
 #[derive(Clone, Copy, Debug, Default, PartialEq, ZeroCopySend)]
-#[type_name("aidnav.NavigationState.v1")]
+#[type_name("aidnav.NavigationState.v2")]
 pub struct NavigationState {
     /// Header (its `t_ns` is the epoch's time).
     pub header: Header,
@@ -196,14 +217,25 @@ pub struct NavigationState {
     pub imu_received_ns: u64,
     /// CLOCK_MONOTONIC [ns] at which the correction `correction_id` was applied.
     pub correction_applied_ns: u64,
+    /// CLOCK_MONOTONIC [ns] at which the source published the IMU sample of this epoch (its
+    /// [`ImuSample::sent_ns`]).
+    pub imu_sent_ns: u64,
+    /// CLOCK_MONOTONIC [ns] at which this state was written: `published_ns - imu_sent_ns` is the
+    /// pipeline's IMU-to-state latency as the processes themselves measured it.
+    pub published_ns: u64,
 }
-const _: () = assert!(core::mem::size_of::<NavigationState>() == 392);
+const _: () = assert!(core::mem::size_of::<NavigationState>() == 408);
 
 /// [`NavigationState::flags`]: the IMU stream stalled past its deadline; the state was not
 /// advanced and is getting old.
 pub const NAV_DEGRADED: u64 = 1;
 /// [`NavigationState::flags`]: the epoch was integrated again after a late correction.
 pub const NAV_REINTEGRATED: u64 = 2;
+/// [`NavigationState::flags`]: the strapdown process waits for its initial state (from the
+/// filter); the state fields are not set. Published while waiting, so that a filter process
+/// that starts can tell a fresh mission (a waiting strapdown) from a running one (a strapdown
+/// that integrates) by the strapdown's state rather than by a timer.
+pub const NAV_WAITING: u64 = 4;
 
 /// A filter correction: the corrected navigation state at one IMU epoch and the IMU error
 /// estimates from then on. A strapdown process that is already past the epoch goes back to
@@ -240,11 +272,14 @@ pub const CORRECTION_INITIAL: u64 = 0;
 pub const CORRECTION_UPDATE: u64 = 1;
 /// [`FilterCorrection::kind`]: a restarted filter taking over the strapdown's state.
 pub const CORRECTION_RESTART: u64 = 2;
+/// [`FilterCorrection::kind`]: the filter's current state sent again because the strapdown's
+/// states kept an older correction id (a correction it refused or never got).
+pub const CORRECTION_RESYNC: u64 = 3;
 
 /// Filter status, published after every processed epoch and measurement.
 #[repr(C)]
 #[derive(Clone, Copy, Debug, Default, PartialEq, ZeroCopySend)]
-#[type_name("aidnav.FilterStatus.v1")]
+#[type_name("aidnav.FilterStatus.v2")]
 pub struct FilterStatus {
     /// Header.
     pub header: Header,
@@ -258,8 +293,14 @@ pub struct FilterStatus {
     pub gated: u64,
     /// Refused before the filter (bad input: not finite, out of order, out of range).
     pub refused: u64,
-    /// Navigation-state messages refused (bad values, out of order, stale correction).
+    /// Navigation-state messages refused (bad values, out of order).
     pub nav_refused: u64,
+    /// IMU samples refused by the filter (bad values, out of order).
+    pub imu_refused: u64,
+    /// Messages lost on the filter's input streams (sequence gaps).
+    pub lost: u64,
+    /// Corrections sent again because the strapdown kept an older correction id.
+    pub resyncs: u64,
     /// Id of the last correction published.
     pub last_correction_id: u64,
     /// Filter run id (as in the corrections).
@@ -269,7 +310,28 @@ pub struct FilterStatus {
     /// 1-sigma: north, east, down [m], velocity NED [m/s], roll, pitch, heading [rad].
     pub sigmas: [f64; 9],
 }
-const _: () = assert!(core::mem::size_of::<FilterStatus>() == 160);
+const _: () = assert!(core::mem::size_of::<FilterStatus>() == 184);
+
+/// The filter's acknowledgement of what it consumed: what a lock-step source waits for, and
+/// how it learns that the filter is ready. Only the newest matters, so this stream overwrites
+/// (it never holds its publisher back, which keeps the lossless streams free of a cycle
+/// through the source).
+#[repr(C)]
+#[derive(Clone, Copy, Debug, Default, PartialEq, ZeroCopySend)]
+#[type_name("aidnav.FilterAck.v1")]
+pub struct FilterAck {
+    /// Header.
+    pub header: Header,
+    /// Filter run id (as in the corrections).
+    pub run_id: u64,
+    /// Last IMU sequence number the filter took (u64::MAX: none).
+    pub last_imu_seq: u64,
+    /// Measurement messages consumed (used, rejected or refused), all kinds.
+    pub measurements_consumed: u64,
+    /// `STATUS_*` flags.
+    pub flags: u64,
+}
+const _: () = assert!(core::mem::size_of::<FilterAck>() == 48);
 
 /// [`FilterStatus::flags`]: the filter is set up and has published its initial state.
 pub const STATUS_READY: u64 = 1;
@@ -338,14 +400,26 @@ pub struct Qos {
     /// Subscriber buffer (samples).
     pub buffer: usize,
     /// Overflow policy: `true` overwrites the oldest sample of a full buffer (the publisher
-    /// never blocks; a lost sample shows as a sequence gap), `false` makes it wait.
+    /// never waits; only for streams where just the newest sample matters), `false` leaves
+    /// the choice to the publisher's back-pressure strategy: wait until the subscriber has
+    /// room (lossless; `--back-pressure`), or drop the sample for that subscriber and count
+    /// it (real time, where a sensor cannot wait). Either way a lost sample shows as a
+    /// sequence gap.
     pub safe_overflow: bool,
     /// Nodes that may use the service.
     pub max_nodes: usize,
 }
 
-/// A message stream: its payload type, service name and QoS.
-pub trait Stream: ZeroCopySend + Copy + Default + core::fmt::Debug + 'static {
+mod sealed {
+    /// Only the message types of this crate are streams: [`super::as_bytes`] and
+    /// [`super::loan_in_place`] rely on their layout (8-byte numeric fields only).
+    pub trait Sealed {}
+}
+
+/// A message stream: its payload type, service name and QoS. Implemented only by this
+/// crate's messages, each `#[repr(C)]` and made only of `u64`, `i64` and `f64` fields and
+/// arrays of them (no padding; every bit pattern, all zeros included, is a valid value).
+pub trait Stream: sealed::Sealed + ZeroCopySend + Copy + Default + core::fmt::Debug + 'static {
     /// Service name, below the run's prefix (`<prefix>/<SERVICE>`).
     const SERVICE: &'static str;
     /// The one QoS of this stream.
@@ -356,14 +430,15 @@ pub trait Stream: ZeroCopySend + Copy + Default + core::fmt::Debug + 'static {
     fn header_mut(&mut self) -> &mut Header;
 }
 
-/// A fast stream at IMU rate: ten seconds of buffer at 100 Hz, overwrite (never block the
-/// producer), and history so that a restarted consumer can go back to an earlier epoch.
+/// A fast stream at IMU rate: ten seconds of buffer at 100 Hz, no overwrite (the publisher
+/// waits or counts a drop, see [`Qos::safe_overflow`]), and history so that a restarted
+/// consumer can go back to an earlier epoch.
 const FAST: Qos = Qos {
     max_publishers: 4,
     max_subscribers: 8,
     history: 512,
     buffer: 1024,
-    safe_overflow: true,
+    safe_overflow: false,
     max_nodes: 16,
 };
 
@@ -377,15 +452,24 @@ const SPARSE: Qos = Qos {
     ..FAST
 };
 
-/// A "latest value" stream: a late subscriber gets the newest sample.
+/// A "latest value" stream: a late subscriber gets the newest sample; lossless like the others.
 const LATEST: Qos = Qos {
     history: 1,
     buffer: 512,
     ..FAST
 };
 
+/// An overwriting "latest value" stream: only the newest sample matters to its readers.
+const OVERWRITE: Qos = Qos {
+    history: 1,
+    buffer: 4,
+    safe_overflow: true,
+    ..FAST
+};
+
 macro_rules! stream {
     ($t:ty, $name:literal, $qos:expr) => {
+        impl sealed::Sealed for $t {}
         impl Stream for $t {
             const SERVICE: &'static str = $name;
             const QOS: Qos = $qos;
@@ -406,6 +490,7 @@ stream!(DvlVelocity, "aiding/dvl", SPARSE);
 stream!(NavigationState, "nav/state", LATEST);
 stream!(FilterCorrection, "filter/correction", LATEST);
 stream!(FilterStatus, "filter/status", LATEST);
+stream!(FilterAck, "filter/ack", OVERWRITE);
 stream!(Truth, "truth", SPARSE);
 stream!(
     MissionControl,
@@ -426,6 +511,27 @@ pub fn as_bytes<T: Stream>(msg: &T) -> &[u8] {
     unsafe {
         core::slice::from_raw_parts((msg as *const T).cast::<u8>(), core::mem::size_of::<T>())
     }
+}
+
+/// Loan a sample of `publisher`, zero it in place and let `write` fill in the message where
+/// the subscribers will read it (no copy of the message); the sample is then ready to send.
+#[allow(unsafe_code)]
+pub fn loan_in_place<T: Stream>(
+    publisher: &iceoryx2::port::publisher::Publisher<ipc::Service, T, ()>,
+    write: impl FnOnce(&mut T),
+) -> Result<iceoryx2::sample_mut::SampleMut<ipc::Service, T, ()>, iceoryx2::port::LoanError> {
+    let mut sample = publisher.loan_uninit()?;
+    let slot = sample.payload_mut();
+    // SAFETY: `T` is one of this crate's messages (the trait is sealed): `#[repr(C)]` and
+    // made only of u64, i64 and f64 fields, for which the all-zero bit pattern is a valid
+    // value, so after zeroing every byte the slot holds an initialised `T`.
+    let msg = unsafe {
+        core::ptr::write_bytes(slot.as_mut_ptr(), 0, 1);
+        slot.assume_init_mut()
+    };
+    write(msg);
+    // SAFETY: the payload was initialised above.
+    Ok(unsafe { sample.assume_init() })
 }
 
 /// The explicit type name of a stream's message (what iceoryx2 compares across processes).
@@ -540,6 +646,7 @@ mod tests {
             type_name::<FilterStatus>(),
             type_name::<Truth>(),
             type_name::<MissionControl>(),
+            type_name::<FilterAck>(),
         ];
         for n in names {
             assert!(n.starts_with("aidnav.") && n.contains(".v"), "{n}");
@@ -562,5 +669,47 @@ mod tests {
         publisher.send_copy(s).unwrap();
         let got = subscriber.receive().unwrap().unwrap();
         assert_eq!(*got, s);
+    }
+
+    #[test]
+    fn a_message_written_in_place_arrives_whole_and_zeroed_elsewhere() {
+        let node = iceoryx2::prelude::NodeBuilder::new()
+            .create::<ipc::Service>()
+            .unwrap();
+        let run = format!("ipc-test-inplace-{}", std::process::id());
+        let f = open::<NavigationState>(&node, &run).unwrap();
+        let publisher = f.publisher_builder().create().unwrap();
+        let subscriber = f.subscriber_builder().create().unwrap();
+        // Dirty the shared memory first: a later in-place message must not show these bytes.
+        let dirty = NavigationState {
+            imu_seq: 99,
+            flags: 7,
+            dt_s: 1.5,
+            nav: NavFields {
+                h_m: -3.0,
+                ..Default::default()
+            },
+            ..Default::default()
+        };
+        for _ in 0..4 {
+            publisher.send_copy(dirty).unwrap();
+            drop(subscriber.receive().unwrap().unwrap());
+        }
+        let sample = loan_in_place(&publisher, |m| {
+            m.imu_seq = 5;
+            m.nav.c_lb[8] = 1.0;
+        })
+        .unwrap();
+        sample.send().unwrap();
+        let got = subscriber.receive().unwrap().unwrap();
+        let want = NavigationState {
+            imu_seq: 5,
+            nav: NavFields {
+                c_lb: [0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 1.0],
+                ..Default::default()
+            },
+            ..Default::default()
+        };
+        assert_eq!(*got, want);
     }
 }

@@ -1,13 +1,22 @@
-//! `aidnav live`: the four real-time processes as children of this one, a one-line live
-//! status, and at the end the smoothed result and the report.
+//! `aidnav live`: the four real-time processes (and the optional Foxglove bridge) as children
+//! of this one, a one-line live status, and at the end the smoothed result and the report.
+//!
+//! Every argument of every child is built and checked here before the first child starts
+//! (one clean line for a bad value), and handed over as `--name=value`, intact. The children
+//! end with this process, whatever ends it (a parent-death signal, and a check that their
+//! parent is still this one). Their log lines are passed on whole; their closing summaries are
+//! printed together at the end, in start order. Any message lost on any stream, any record
+//! refused as malformed or out of order, makes the report RED with the counts named, and the
+//! exit code 3.
 
-use std::io::Write;
+use std::io::{BufRead, BufReader, Write};
 use std::path::PathBuf;
-use std::process::{Child, Command, ExitCode};
+use std::process::{Child, Command, ExitCode, Stdio};
+use std::sync::mpsc;
 use std::time::{Duration, Instant};
 
 use aidnav_ipc as m;
-use aidnav_service_common::{CommonArgs, Ctx, monotonic_ns};
+use aidnav_service_common::{CommonArgs, Ctx, seconds};
 use aidnav_service_simulator::Mode;
 use anyhow::{Context, Result, bail};
 
@@ -20,10 +29,12 @@ pub struct Args {
     /// (after the mission, over the archive), archive/, summary.txt, report.html.
     #[arg(short, long, default_value = "out-live")]
     output: PathBuf,
-    /// Pacing of the simulator.
+    /// Pacing of the simulator. Fast and lock-step are lossless (the simulator waits for the
+    /// slowest consumer); real time counts every loss.
     #[arg(long, value_enum, default_value_t = Mode::RealTime)]
     mode: Mode,
-    /// Speed-up of `--mode fast`.
+    /// Speed-up of `--mode fast` (at most 1000; beyond what the machine carries the run slows
+    /// down, it loses nothing).
     #[arg(long, default_value_t = 10.0)]
     speed: f64,
     /// Override the scenario's mission length [s].
@@ -32,6 +43,20 @@ pub struct Args {
     /// Busy-poll in the strapdown and aiding processes instead of sleeping on events.
     #[arg(long)]
     busy_poll: bool,
+    /// Event-driven waits spin this long before the next expected IMU sample [us].
+    #[arg(long, default_value_t = 1500.0)]
+    spin_window_us: f64,
+    /// SCHED_FIFO priority (1-99) and memory locking for the strapdown and aiding processes;
+    /// what the system refuses is reported.
+    #[arg(long)]
+    rt_priority: Option<i32>,
+    /// Lossless modes: a consumer that takes nothing for this long is given up on (its
+    /// samples are lost, loudly) [s].
+    #[arg(long, default_value_t = 10.0)]
+    stall_timeout_s: f64,
+    /// Name of the run (default live-<pid>): other tools attach to aidnav/<RUN>/...
+    #[arg(long)]
+    run: Option<String>,
     /// iceoryx2 file prefix (default: the configuration's).
     #[arg(long)]
     ipc_prefix: Option<String>,
@@ -43,37 +68,112 @@ pub struct Args {
     quiet: bool,
 }
 
-struct Children(Vec<(&'static str, Child)>);
+/// A child process with its output readers.
+struct Child_ {
+    name: &'static str,
+    child: Child,
+    summary: mpsc::Receiver<String>,
+}
+
+struct Children(Vec<Child_>);
 
 impl Drop for Children {
     fn drop(&mut self) {
         // Stop and reap whatever still runs (a supervisor must reap: an unreaped child keeps
         // its iceoryx2 resources counted).
-        for (_, c) in &mut self.0 {
-            if matches!(c.try_wait(), Ok(None)) {
+        for c in &mut self.0 {
+            if matches!(c.child.try_wait(), Ok(None)) {
                 let _ = Command::new("kill")
                     .arg("-TERM")
-                    .arg(c.id().to_string())
+                    .arg(c.child.id().to_string())
                     .status();
             }
         }
-        for (_, c) in &mut self.0 {
-            let _ = c.wait();
+        for c in &mut self.0 {
+            let _ = c.child.wait();
         }
     }
 }
 
-pub fn run(args: &Args) -> Result<ExitCode> {
+/// A line from a child's stderr.
+struct Line {
+    name: &'static str,
+    text: String,
+}
+
+/// The children's arguments, built and checked.
+struct Plan {
+    smoother: aidnav_service_smoother::Args,
+    aiding: aidnav_service_aiding::Args,
+    strapdown: aidnav_service_strapdown::Args,
+    simulator: aidnav_service_simulator::Args,
+}
+
+fn plan(args: &Args, run: &str) -> Result<Plan> {
+    seconds("--stall-timeout-s", args.stall_timeout_s)?;
+    let common = CommonArgs {
+        run: run.to_owned(),
+        ipc_prefix: args.ipc_prefix.clone(),
+        iceoryx2_config: args.iceoryx2_config.clone(),
+        busy_poll: false,
+        spin_window_us: args.spin_window_us,
+        back_pressure: args.mode != Mode::RealTime,
+        stall_timeout_s: args.stall_timeout_s,
+        rt_priority: None,
+        parent_pid: Some(std::process::id()),
+    };
+    let fast = CommonArgs {
+        busy_poll: args.busy_poll,
+        rt_priority: args.rt_priority,
+        ..common.clone()
+    };
+    let p = Plan {
+        smoother: aidnav_service_smoother::Args {
+            common: common.clone(),
+            scenario: args.scenario.clone(),
+            output: args.output.clone(),
+            no_post: false,
+            post_only: false,
+        },
+        aiding: aidnav_service_aiding::Args {
+            common: fast.clone(),
+            scenario: args.scenario.clone(),
+            output: args.output.clone(),
+            restart_inflation: 3.0,
+            resync_after_epochs: 50,
+            startup_timeout_s: 60.0,
+        },
+        strapdown: aidnav_service_strapdown::Args {
+            common: fast,
+            imu_deadline_ms: 50.0,
+        },
+        simulator: aidnav_service_simulator::Args {
+            common,
+            scenario: args.scenario.clone(),
+            mode: args.mode,
+            speed: args.speed,
+            duration_s: args.duration_s,
+            wait_subscribers: 2,
+            startup_timeout_s: 60.0,
+            ack_timeout_s: 10.0,
+        },
+    };
+    p.smoother.check()?;
+    p.aiding.check()?;
+    p.strapdown.check()?;
+    p.simulator.check()?;
+    Ok(p)
+}
+
+pub fn run(args: &Args, log: Option<&str>) -> Result<ExitCode> {
     let stop = aidnav_service_common::install_signal_flag()?;
+    let _span = aidnav_service_common::process_span("live").entered();
     let exe = std::env::current_exe().context("finding the aidnav executable")?;
-    let run = format!("live-{}", std::process::id());
-    let mut common: Vec<String> = vec!["--run".into(), run.clone()];
-    if let Some(p) = &args.ipc_prefix {
-        common.extend(["--ipc-prefix".into(), p.clone()]);
-    }
-    if let Some(c) = &args.iceoryx2_config {
-        common.extend(["--iceoryx2-config".into(), c.display().to_string()]);
-    }
+    let run = args
+        .run
+        .clone()
+        .unwrap_or_else(|| format!("live-{}", std::process::id()));
+    let plan = plan(args, &run)?;
     std::fs::create_dir_all(&args.output)
         .with_context(|| format!("creating {}", args.output.display()))?;
     // A new run starts a new archive; an earlier one is kept beside it, renamed.
@@ -85,65 +185,66 @@ pub fn run(args: &Args) -> Result<ExitCode> {
         let kept = args.output.join(format!("archive-{secs}"));
         std::fs::rename(&archive, &kept)
             .with_context(|| format!("moving the earlier {} aside", archive.display()))?;
-        eprintln!(
-            "aidnav live: the earlier archive is kept as {}",
-            kept.display()
-        );
+        tracing::info!("the earlier archive is kept as {}", kept.display());
     }
-    let out = args.output.display().to_string();
-    let busy: Vec<String> = if args.busy_poll {
-        vec!["--busy-poll".into()]
-    } else {
-        Vec::new()
-    };
-    let spawn = |name: &'static str, extra: Vec<String>| -> Result<(&'static str, Child)> {
-        let child = Command::new(&exe)
-            .arg("service")
-            .arg(name)
-            .args(&common)
-            .args(extra)
+    let failures_path = args.output.join("live-failures.txt");
+    let _ = std::fs::remove_file(&failures_path);
+
+    let (line_tx, line_rx) = mpsc::channel::<Line>();
+    let spawn = |name: &'static str, argv: Vec<String>| -> Result<Child_> {
+        let mut cmd = Command::new(&exe);
+        cmd.arg("service").arg(name).args(argv);
+        if let Some(l) = log {
+            cmd.arg(format!("--log={l}"));
+        }
+        let mut child = cmd
+            .stdin(Stdio::null())
+            .stdout(Stdio::piped())
+            .stderr(Stdio::piped())
             .spawn()
             .with_context(|| format!("starting the {name} process"))?;
-        Ok((name, child))
+        let err = child.stderr.take().unwrap();
+        let tx = line_tx.clone();
+        std::thread::spawn(move || {
+            for text in BufReader::new(err).lines().map_while(Result::ok) {
+                if tx.send(Line { name, text }).is_err() {
+                    break;
+                }
+            }
+        });
+        let out = child.stdout.take().unwrap();
+        let (stx, srx) = mpsc::channel();
+        std::thread::spawn(move || {
+            for l in BufReader::new(out).lines().map_while(Result::ok) {
+                let _ = stx.send(l);
+            }
+        });
+        Ok(Child_ {
+            name,
+            child,
+            summary: srx,
+        })
     };
-    let scen = vec!["--scenario".to_owned(), args.scenario.clone()];
     let mut children = Children(Vec::new());
-    children.0.push(spawn(
-        "smoother",
-        [scen.clone(), vec!["-o".into(), out.clone()]].concat(),
-    )?);
-    children.0.push(spawn(
-        "aiding",
-        [scen.clone(), vec!["-o".into(), out.clone()], busy.clone()].concat(),
-    )?);
-    children.0.push(spawn("strapdown", busy.clone())?);
-    let mut sim = scen.clone();
-    sim.extend([
-        "--mode".into(),
-        match args.mode {
-            Mode::RealTime => "real-time",
-            Mode::Fast => "fast",
-            Mode::LockStep => "lock-step",
-        }
-        .into(),
-        "--speed".into(),
-        args.speed.to_string(),
-        "--wait-subscribers".into(),
-        "2".into(),
-    ]);
-    if let Some(d) = args.duration_s {
-        sim.extend(["--duration-s".into(), d.to_string()]);
-    }
-    children.0.push(spawn("simulator", sim)?);
+    children
+        .0
+        .push(spawn("smoother", plan.smoother.to_argv())?);
+    children.0.push(spawn("aiding", plan.aiding.to_argv())?);
+    children
+        .0
+        .push(spawn("strapdown", plan.strapdown.to_argv())?);
+    children
+        .0
+        .push(spawn("simulator", plan.simulator.to_argv())?);
+    drop(line_tx);
 
     // Watch the run: status and navigation streams, one status line.
     let watch = Ctx::new(
         "live",
         &CommonArgs {
-            run: run.clone(),
-            ipc_prefix: args.ipc_prefix.clone(),
-            iceoryx2_config: args.iceoryx2_config.clone(),
-            busy_poll: false,
+            parent_pid: None,
+            rt_priority: None,
+            ..plan.smoother.common.clone()
         },
         stop.clone(),
     )?;
@@ -154,25 +255,40 @@ pub fn run(args: &Args) -> Result<ExitCode> {
     let mut window: Vec<u64> = Vec::new();
     let mut count_since = (Instant::now(), 0u64);
     let mut last_print = Instant::now();
+    let mut status_shown = false;
     let mut failed: Option<String> = None;
+    let mut summaries: Vec<(&'static str, String)> = Vec::new();
+    let mut err = std::io::stderr();
     loop {
-        std::thread::sleep(Duration::from_millis(5));
+        std::thread::sleep(Duration::from_millis(1));
         while let Some(r) = status.receive()? {
-            latest = Some(r.msg);
+            latest = Some(*r);
         }
         while let Some(r) = nav.receive()? {
-            if r.msg.flags & m::NAV_REINTEGRATED == 0 {
-                window.push(monotonic_ns().saturating_sub(r.msg.imu_received_ns));
+            if r.flags & (m::NAV_REINTEGRATED | m::NAV_WAITING | m::NAV_DEGRADED) == 0 {
+                // The pipeline's own stamps: the simulator's send, the strapdown's publish.
+                window.push(r.published_ns.saturating_sub(r.imu_sent_ns));
                 count_since.1 += 1;
             }
-            last_nav = Some(r.msg);
+            last_nav = Some(*r);
+        }
+        for l in line_rx.try_iter() {
+            if l.text.contains("summary: ") {
+                summaries.push((l.name, l.text));
+                continue;
+            }
+            if status_shown {
+                let _ = write!(err, "\r\x1b[K");
+                status_shown = false;
+            }
+            let _ = writeln!(err, "{}", l.text);
         }
         let mut all_done = true;
-        for (name, c) in &mut children.0 {
-            match c.try_wait()? {
+        for c in &mut children.0 {
+            match c.child.try_wait()? {
                 None => all_done = false,
                 Some(s) if !s.success() => {
-                    failed.get_or_insert(format!("the {name} process failed ({s})"));
+                    failed.get_or_insert(format!("the {} process failed ({s})", c.name));
                 }
                 Some(_) => {}
             }
@@ -185,40 +301,84 @@ pub fn run(args: &Args) -> Result<ExitCode> {
             let rate = count_since.1 as f64 / dt;
             count_since = (Instant::now(), 0);
             window.sort_unstable();
-            let p50 = window.get(window.len() / 2).copied().unwrap_or(0);
+            let q = |p: f64| {
+                window
+                    .get(((window.len() as f64 * p) as usize).min(window.len().saturating_sub(1)))
+                    .copied()
+                    .unwrap_or(0) as f64
+                    / 1e3
+            };
+            let (p50, p99) = (q(0.5), q(0.99));
             window.clear();
             if let (Some(s), Some(n)) = (&latest, &last_nav) {
                 let sig = s.sigmas;
-                eprint!(
-                    "\rt {:8.1} s  IMU {:6.1} Hz  nav latency p50 {:6.1} us  sigma N/E/D {:.2}/{:.2}/{:.2} m  heading {:.3} deg  used {} gated {} refused {}{}   ",
+                let _ = write!(
+                    err,
+                    "\r\x1b[Kt {:8.1} s  IMU {:7.1} Hz  latency p50 {:6.1} us p99 {:7.1} us  sigma N/E/D {:.2}/{:.2}/{:.2} m  heading {:.3} deg  used {} gated {} refused {} lost {}{}",
                     n.nav.t_s,
                     rate,
-                    p50 as f64 / 1e3,
+                    p50,
+                    p99,
                     sig[0],
                     sig[1],
                     sig[2],
                     sig[8].to_degrees(),
                     s.used,
                     s.gated,
-                    s.refused + s.nav_refused,
+                    s.refused + s.nav_refused + s.imu_refused,
+                    s.lost,
                     if n.flags & m::NAV_DEGRADED != 0 {
                         "  DEGRADED"
                     } else {
                         ""
                     }
                 );
-                let _ = std::io::stderr().flush();
+                let _ = err.flush();
+                status_shown = true;
             }
             last_print = Instant::now();
         }
     }
-    if !args.quiet {
-        eprintln!();
+    if status_shown {
+        let _ = writeln!(err);
     }
+    let watcher_lost = status.stats.lost + nav.stats.lost;
     drop(status);
     drop(nav);
     drop(watch);
+    // Let them end (a failure stops the others), then collect what they said.
+    let mut children = children;
+    if failed.is_some() || stop.load(std::sync::atomic::Ordering::Relaxed) {
+        drop(std::mem::replace(&mut children, Children(Vec::new())));
+    } else {
+        for c in &mut children.0 {
+            let _ = c.child.wait();
+        }
+    }
+    for l in line_rx.iter() {
+        if l.text.contains("summary: ") {
+            summaries.push((l.name, l.text));
+        } else {
+            let _ = writeln!(err, "{}", l.text);
+        }
+    }
+    let mut json = Vec::new();
+    for c in &children.0 {
+        for l in c.summary.try_iter() {
+            if let Ok(v) = serde_json::from_str::<serde_json::Value>(&l) {
+                json.push(v);
+            }
+        }
+    }
     drop(children);
+    // The children's closing lines, whole and in start order.
+    for name in ["smoother", "aiding", "strapdown", "foxglove", "simulator"] {
+        for (n, text) in &summaries {
+            if *n == name {
+                let _ = writeln!(err, "{text}");
+            }
+        }
+    }
     if let Some(f) = failed {
         bail!("{f}");
     }
@@ -228,6 +388,19 @@ pub fn run(args: &Args) -> Result<ExitCode> {
             archive.display()
         );
     }
+    let mut losses = losses(&json);
+    if watcher_lost > 0 {
+        losses.push(format!(
+            "live watcher: {watcher_lost} status/navigation messages lost"
+        ));
+    }
+    for want in ["smoother", "aiding", "strapdown", "simulator"] {
+        if !json.iter().any(|v| v["process"] == want) {
+            losses.push(format!("{want}: no summary (its counts are unknown)"));
+        }
+    }
+    std::fs::write(&failures_path, losses.join("\n"))
+        .with_context(|| format!("writing {}", failures_path.display()))?;
     let v = crate::report::write_report(
         &args.output,
         &crate::report::Options {
@@ -244,5 +417,69 @@ pub fn run(args: &Args) -> Result<ExitCode> {
         v.plots,
         if v.ok { "GREEN" } else { "RED" }
     );
+    if !losses.is_empty() {
+        tracing::error!("RED: {}", losses.join("; "));
+        return Ok(ExitCode::from(3));
+    }
     Ok(ExitCode::SUCCESS)
+}
+
+/// What the children's summaries say was lost or refused, one reason per process and kind.
+fn losses(json: &[serde_json::Value]) -> Vec<String> {
+    let fields: &[(&str, &[(&str, &str)])] = &[
+        ("simulator", &[("dropped", "messages a subscriber could not take")]),
+        (
+            "strapdown",
+            &[
+                ("imu_lost", "IMU samples lost"),
+                ("imu_refused", "IMU samples refused"),
+                ("imu_out_of_order", "IMU samples out of order"),
+                ("nav_dropped", "navigation states a subscriber could not take"),
+            ],
+        ),
+        (
+            "aiding",
+            &[
+                ("imu_lost", "IMU samples lost"),
+                ("imu_refused", "IMU samples refused"),
+                ("imu_out_of_order", "IMU samples out of order"),
+                ("meas_lost", "measurements lost"),
+                ("meas_malformed", "measurements refused as malformed"),
+                ("meas_out_of_order", "measurements out of order"),
+                ("nav_refused", "navigation states refused"),
+                ("order_timeouts", "IMU samples taken before their measurements"),
+                ("dropped", "corrections or status messages a subscriber could not take"),
+            ],
+        ),
+        (
+            "smoother",
+            &[
+                ("live_lost", "messages lost while archiving"),
+                ("refused", "messages refused"),
+                ("out_of_order", "messages out of order"),
+                ("archive_imu_lost", "IMU samples missing in the archive"),
+            ],
+        ),
+        ("foxglove", &[("lost", "messages lost")]),
+    ];
+    let mut out = Vec::new();
+    for v in json {
+        let Some(name) = v["process"].as_str() else {
+            continue;
+        };
+        let Some((_, keys)) = fields.iter().find(|(n, _)| *n == name) else {
+            continue;
+        };
+        let parts: Vec<String> = keys
+            .iter()
+            .filter_map(|(k, what)| {
+                let n = v["summary"][k].as_u64().unwrap_or(0);
+                (n > 0).then(|| format!("{n} {what}"))
+            })
+            .collect();
+        if !parts.is_empty() {
+            out.push(format!("{name}: {}", parts.join(", ")));
+        }
+    }
+    out
 }

@@ -27,6 +27,11 @@ mod strapdown_check;
 struct Cli {
     #[command(subcommand)]
     command: Command,
+    /// Log filter: a `tracing` filter such as `info`, `debug` or
+    /// `info,aidnav_service_aiding=debug` (default: RUST_LOG, else info). `aidnav live` hands
+    /// it to its children.
+    #[arg(long, global = true)]
+    log: Option<String>,
 }
 
 #[derive(Debug, Subcommand)]
@@ -89,6 +94,11 @@ enum Command {
 /// Parse the arguments and run the command; errors are printed with their context chain.
 pub fn main() -> ExitCode {
     let cli = Cli::parse();
+    let log = cli.log.clone();
+    if let Err(e) = aidnav_service_common::init_logging(log.as_deref()) {
+        eprintln!("aidnav: error: {e:#}");
+        return ExitCode::from(2);
+    }
     let result = match cli.command {
         Command::Position(args) => position::run(&args),
         Command::StrapdownCheck(args) => strapdown_check::run(&args),
@@ -100,13 +110,14 @@ pub fn main() -> ExitCode {
         Command::Report(args) => report::run(&args),
         Command::Import(args) => import::run(&args),
         Command::Preproc(args) => preproc::run(&args),
-        Command::Live(args) => live::run(&args),
-        Command::Service(args) => service::run(&args),
+        Command::Live(args) => live::run(&args, log.as_deref()),
+        // Its own frame: signals, parent death, logging under the process's name.
+        Command::Service(args) => Ok(service::run(&args, log.as_deref())),
     };
     match result {
         Ok(code) => code,
         Err(err) => {
-            eprintln!("aidnav: error: {err:#}");
+            tracing::error!("{err:#}");
             ExitCode::from(2)
         }
     }

@@ -1,16 +1,28 @@
-//! The aiding process: the Kalman filter of `aidnav estimate` run against the strapdown
-//! process's navigation states and the aiding measurement streams.
+//! The aiding process: the Kalman filter of `aidnav estimate`, fed the raw IMU stream and the
+//! aiding measurement streams exactly as `aidnav estimate` is fed a dataset's records.
 //!
-//! Each navigation state carries the compensated increment it was integrated with, so the
-//! filter accumulates exactly the error dynamics it would have integrated itself; measurements
-//! are processed at their own time (the estimator keeps the recent epochs, so a delayed
-//! measurement is compared with the state at its time). After an update the process publishes
-//! the corrected state of that epoch and the IMU error estimates as a correction; states the
-//! strapdown integrated before it took that correction are stale and skipped (it publishes those
-//! epochs again). A restarted aiding process takes over from the strapdown's latest state with
-//! inflated covariance. Every consumed input is acknowledged in the status stream, which is
-//! what the simulator waits for in lock-step.
+//! Order: every IMU sample carries the next sequence number of each measurement stream at the
+//! time the source published it ([`aidnav_ipc::ImuSample::meas_next_seq`]). Before an IMU
+//! sample is fed, the measurements published before it are fed (they may still be in flight
+//! on their own streams: the sample waits for them, up to [`mission::ORDER_WAIT`]), so the
+//! filter sees the source's record order whatever the streams' relative delays, and
+//! `live-filter.csv` equals `aidnav estimate` on the same records by construction. A source
+//! that does not order its streams (a sensor driver) is taken in arrival order; the estimator
+//! handles late measurements itself.
+//!
+//! After an update the process publishes the corrected state of that epoch and the IMU error
+//! estimates as a correction, which the strapdown process applies (going back to that epoch
+//! when it is already past it). The strapdown's states are watched: states published well after
+//! a correction was sent that still carry an older correction id, for
+//! [`Args::resync_after_epochs`] epochs in a row, make the process send its current state
+//! again (a resynchronisation, counted). Whether the mission runs is the strapdown's to say: a
+//! strapdown waiting for its initial state ([`aidnav_ipc::NAV_WAITING`]) means a fresh mission
+//! (the process publishes the initial state); one that integrates means this process restarted
+//! mid-mission, and it takes over from the strapdown's latest state with inflated covariance.
+//! Every consumed input is acknowledged on the overwriting `filter/ack` stream (what a
+//! lock-step source waits for), and the filter status is published after every input.
 
+use std::collections::VecDeque;
 use std::fs::{self, File};
 use std::io::{BufWriter, Write};
 use std::path::PathBuf;
@@ -18,14 +30,16 @@ use std::sync::Arc;
 use std::sync::atomic::AtomicBool;
 use std::time::{Duration, Instant};
 
-use aidnav_core::dataset::records::{Measurement, Record};
+use aidnav_core::dataset::records::{ImuSample, Measurement, Record};
 use aidnav_core::filter::estimator::{Estimator, Event};
-use aidnav_core::filter::output::{header, state_columns, write_row};
+use aidnav_core::filter::models::Refusal;
+use aidnav_core::filter::output::{Column, header, state_columns, write_row};
 use aidnav_core::filter::{Filter, FilterConfig};
 use aidnav_core::offline;
 use aidnav_ipc as m;
 use aidnav_service_common::convert::{self, Bad};
-use aidnav_service_common::{CommonArgs, Ctx, Pub, Sub, monotonic_ns};
+use aidnav_service_common::mission::{self, Ending, MissionEnd};
+use aidnav_service_common::{CommonArgs, Ctx, Pub, Sub, Waker, monotonic_ns, seconds};
 use anyhow::{Context, Result, bail};
 
 /// Options of the aiding process.
@@ -45,36 +59,174 @@ pub struct Args {
     /// times this factor.
     #[arg(long, default_value_t = 3.0)]
     pub restart_inflation: f64,
+    /// Resynchronise after this many consecutive strapdown states that carry an older
+    /// correction id than the last one sent (published more than 100 ms after it).
+    #[arg(long, default_value_t = 50)]
+    pub resync_after_epochs: u64,
+    /// Give up when no strapdown process answers after this long [s].
+    #[arg(long, default_value_t = 60.0)]
+    pub startup_timeout_s: f64,
 }
 
+impl Args {
+    /// Check every value (and load the scenario) without starting anything.
+    pub fn check(&self) -> Result<offline::Setup> {
+        self.common.check()?;
+        seconds("--startup-timeout-s", self.startup_timeout_s)?;
+        if !(self.restart_inflation.is_finite() && (1.0..=1e3).contains(&self.restart_inflation))
+        {
+            bail!(
+                "--restart-inflation must be between 1 and 1000, got {}",
+                self.restart_inflation
+            );
+        }
+        if self.resync_after_epochs == 0 {
+            bail!("--resync-after-epochs must be at least 1");
+        }
+        let loaded = offline::load(&self.scenario)?;
+        offline::setup(Some(&loaded.text), None)
+    }
+
+    /// The options as command-line arguments.
+    pub fn to_argv(&self) -> Vec<String> {
+        let mut v = self.common.to_argv();
+        v.extend([
+            format!("--scenario={}", self.scenario),
+            format!("--output={}", self.output.display()),
+            format!("--restart-inflation={}", self.restart_inflation),
+            format!("--resync-after-epochs={}", self.resync_after_epochs),
+            format!("--startup-timeout-s={}", self.startup_timeout_s),
+        ]);
+        v
+    }
+}
+
+/// A strapdown state is evidence of a lost or refused correction only when it was published
+/// this long after the correction was sent.
+pub const RESYNC_GRACE: Duration = Duration::from_millis(100);
+
 /// What the process did.
-#[derive(Clone, Debug, Default, PartialEq)]
+#[derive(Clone, Debug, Default, PartialEq, serde::Serialize)]
 pub struct Summary {
-    /// Navigation states taken.
+    /// IMU samples fed to the filter.
     pub epochs: u64,
-    /// Navigation states refused (bad values, out of order).
+    /// IMU samples refused (bad values, not later than the state).
+    pub imu_refused: u64,
+    /// IMU samples refused by their sequence number.
+    pub imu_out_of_order: u64,
+    /// IMU samples missing (sequence gaps, and announced ones that never came).
+    pub imu_lost: u64,
+    /// IMU samples from before a restart's start epoch (the stream's history): skipped.
+    pub imu_before_start: u64,
+    /// Navigation states refused (bad values).
     pub nav_refused: u64,
-    /// Navigation states skipped as stale (integrated before the latest correction).
-    pub nav_stale: u64,
     /// Degraded-state notices from the strapdown.
     pub degraded: u64,
-    /// Measurements refused before the filter (bad values, wrong kind, unknown sensor,
-    /// repeated or out-of-order sequence numbers or times).
-    pub meas_refused: u64,
+    /// Measurements refused as malformed (bad values, unknown sensor or kind).
+    pub meas_malformed: u64,
+    /// Measurements refused as out of order (repeated or out-of-order sequence numbers,
+    /// times not after the sensor's previous one, before the first IMU sample).
+    pub meas_out_of_order: u64,
+    /// Measurements the models could not use (range without transponder, heading at a pole).
+    pub meas_unusable: u64,
+    /// Measurements from before a restart's start (the streams' history): skipped.
+    pub meas_before_start: u64,
+    /// Measurements missing (sequence gaps, announced ones that never came).
+    pub meas_lost: u64,
     /// Measurements used.
     pub used: u64,
-    /// Measurements rejected by the gate.
+    /// Measurements rejected by the gate (wild points: reported, not a failure).
     pub gated: u64,
     /// Corrections published.
     pub corrections: u64,
+    /// Corrections sent again because the strapdown kept an older correction id.
+    pub resyncs: u64,
+    /// IMU samples fed before the measurements published before them had arrived (after
+    /// [`mission::ORDER_WAIT`]).
+    pub order_timeouts: u64,
+    /// Corrections and status messages a full subscriber could not take.
+    pub dropped: u64,
     /// Whether this process took over mid-mission.
     pub restarted: bool,
 }
 
+/// The filter's output file, written at the output rate as `aidnav estimate` writes
+/// `filter.csv`.
+struct Output {
+    csv: BufWriter<File>,
+    columns: Vec<Column>,
+    out_dt: f64,
+    next_out: f64,
+    rows: u64,
+}
+
+impl Output {
+    fn row_if_due(&mut self, est: &Estimator) -> Result<()> {
+        if est.filter().nav().t >= self.next_out - 1e-9 {
+            write_row(&mut self.csv, &est.filter().flushed()?, &self.columns)?;
+            self.rows += 1;
+            self.next_out += self.out_dt;
+        }
+        Ok(())
+    }
+}
+
+/// A measurement waiting to be fed: stream index (0 position, 1 scalar, 2 DVL), sequence
+/// number, and the checked record.
+struct Waiting {
+    stream: usize,
+    seq: u64,
+    meas: Result<Measurement, Bad>,
+}
+
+/// An IMU sample waiting for the measurements published before it.
+struct WaitingImu {
+    seq: u64,
+    sample: Result<ImuSample, Bad>,
+    next_seq: [u64; 3],
+    since: Instant,
+}
+
+/// Watches the strapdown's correction ids.
+#[derive(Clone, Copy, Debug, Default)]
+pub struct Resync {
+    /// When the latest correction was sent [ns].
+    sent_ns: u64,
+    /// Consecutive stale states.
+    run: u64,
+}
+
+impl Resync {
+    /// A correction was sent at `now_ns`.
+    pub fn sent(&mut self, now_ns: u64) {
+        self.sent_ns = now_ns;
+        self.run = 0;
+    }
+
+    /// A strapdown state carrying `id`, published at `published_ns`, while `latest` is the id
+    /// last sent: whether to resynchronise now (after `after` stale states in a row).
+    pub fn observe(&mut self, id: u64, published_ns: u64, latest: u64, after: u64) -> bool {
+        let grace = RESYNC_GRACE.as_nanos() as u64;
+        if id == latest {
+            self.run = 0;
+        } else if published_ns > self.sent_ns + grace {
+            self.run += 1;
+        }
+        if self.run >= after {
+            self.run = 0;
+            return true;
+        }
+        false
+    }
+}
+
 struct Live {
     est: Estimator,
+    out: Output,
     correction_pub: Pub<m::FilterCorrection>,
     status_pub: Pub<m::FilterStatus>,
+    ack_pub: Pub<m::FilterAck>,
+    wake_strapdown: Waker,
     run_id: u64,
     next_id: u64,
     last_imu_seq: Option<u64>,
@@ -82,55 +234,79 @@ struct Live {
     summary: Summary,
     flags: u64,
     ignored: Vec<bool>,
-    /// Measurements older than this are refused: a restarted filter receives the streams'
+    /// Measurements older than this are skipped: a restarted filter receives the streams'
     /// history, which it must not apply again [s].
     not_before: f64,
+    /// IMU samples up to this sequence number are covered by the state a restart took over.
+    imu_after: Option<u64>,
+    /// Measurement messages consumed (fed or refused), for the acknowledgement.
+    consumed: u64,
+    resync: Resync,
+    waiting_resync: Option<Instant>,
+    lost_seen: u64,
 }
 
 impl Live {
-    fn correct(&mut self, kind: u64, epoch: u64) -> Result<()> {
-        let f = self.est.filter();
-        let c = m::FilterCorrection {
-            header: m::Header {
-                seq: 0,
-                t_ns: m::t_ns(f.nav().t),
-            },
-            id: self.next_id,
-            epoch_imu_seq: epoch,
-            kind,
-            run_id: self.run_id,
-            nav: convert::nav_fields(f.nav()),
-            compensation: convert::compensation_fields(&f.compensation()),
-            nav_received_ns: self.nav_received_ns,
-        };
-        self.correction_pub.send(c)?;
-        self.next_id += 1;
-        self.summary.corrections += u64::from(kind == m::CORRECTION_UPDATE);
-        Ok(())
-    }
-
     fn last_id(&self) -> u64 {
         self.next_id - 1
     }
 
-    fn status(&mut self, consumed: u64) -> Result<()> {
-        let s = m::FilterStatus {
-            header: m::Header {
-                seq: 0,
-                t_ns: m::t_ns(self.est.filter().nav().t),
-            },
-            last_imu_seq: self.last_imu_seq.unwrap_or(u64::MAX),
-            measurements_consumed: consumed,
-            used: self.summary.used,
-            gated: self.summary.gated,
-            refused: self.summary.meas_refused,
-            nav_refused: self.summary.nav_refused,
-            last_correction_id: self.last_id(),
-            run_id: self.run_id,
-            flags: self.flags,
-            sigmas: self.est.filter().nav_sigmas(),
-        };
-        self.status_pub.send(s)?;
+    fn correct(&mut self, kind: u64, epoch: u64) -> Result<()> {
+        let f = self.est.filter();
+        let (id, run_id, nav_received_ns) = (self.next_id, self.run_id, self.nav_received_ns);
+        let nav = *f.nav();
+        let comp = convert::compensation_fields(&f.compensation());
+        self.correction_pub.send_with(|c| {
+            c.header.t_ns = m::t_ns(nav.t);
+            c.id = id;
+            c.epoch_imu_seq = epoch;
+            c.kind = kind;
+            c.run_id = run_id;
+            convert::write_nav_fields(&mut c.nav, &nav);
+            c.compensation = comp;
+            c.nav_received_ns = nav_received_ns;
+        })?;
+        self.resync.sent(monotonic_ns());
+        self.next_id += 1;
+        self.summary.corrections += u64::from(kind == m::CORRECTION_UPDATE);
+        self.wake_strapdown.wake();
+        Ok(())
+    }
+
+    fn status(&mut self) -> Result<()> {
+        let f = self.est.filter();
+        let t = f.nav().t;
+        let sigmas = f.nav_sigmas();
+        let s = &self.summary;
+        let (last_imu, consumed) = (self.last_imu_seq.unwrap_or(u64::MAX), self.consumed);
+        let (used, gated) = (s.used, s.gated);
+        let refused = s.meas_malformed + s.meas_out_of_order + s.meas_unusable;
+        let (nav_refused, imu_refused) = (s.nav_refused, s.imu_refused + s.imu_out_of_order);
+        let (lost, resyncs) = (self.lost_seen, s.resyncs);
+        let (last_id, run_id, flags) = (self.last_id(), self.run_id, self.flags);
+        self.status_pub.send_with(|st| {
+            st.header.t_ns = m::t_ns(t);
+            st.last_imu_seq = last_imu;
+            st.measurements_consumed = consumed;
+            st.used = used;
+            st.gated = gated;
+            st.refused = refused;
+            st.nav_refused = nav_refused;
+            st.imu_refused = imu_refused;
+            st.lost = lost;
+            st.resyncs = resyncs;
+            st.last_correction_id = last_id;
+            st.run_id = run_id;
+            st.flags = flags;
+            st.sigmas = sigmas;
+        })?;
+        self.ack_pub.send_with(|a| {
+            a.header.t_ns = m::t_ns(t);
+            a.run_id = run_id;
+            a.last_imu_seq = last_imu;
+            a.measurements_consumed = consumed;
+            a.flags = flags;
+        })?;
         Ok(())
     }
 
@@ -144,124 +320,264 @@ impl Live {
                     self.summary.used += 1;
                     corrected = true;
                 }
-                Event::Refused { .. } => self.summary.meas_refused += 1,
+                Event::Refused { reason, .. } => match reason {
+                    Refusal::NotFinite
+                    | Refusal::BadSigma
+                    | Refusal::Absurd
+                    | Refusal::UnknownSensor => self.summary.meas_malformed += 1,
+                    Refusal::NotMonotonic | Refusal::BeforeImu => {
+                        self.summary.meas_out_of_order += 1
+                    }
+                    _ => self.summary.meas_unusable += 1,
+                },
             }
         }
         corrected
     }
 
-    fn measurement(&mut self, m: Result<Measurement, Bad>) -> Result<()> {
-        let m = match m {
-            Ok(m) => m,
+    /// The one place where records reach the estimator (as in `aidnav estimate`'s loop):
+    /// ignored sensors skipped, the events counted, a correction after an update, a row of
+    /// `live-filter.csv` after an IMU sample when one is due.
+    fn feed(&mut self, rec: &Record) -> Result<()> {
+        if let Record::Measurement(mm) = rec
+            && self
+                .ignored
+                .get(mm.sensor as usize)
+                .copied()
+                .unwrap_or(false)
+        {
+            return Ok(());
+        }
+        let events = self
+            .est
+            .feed(rec)
+            .with_context(|| format!("estimating at t = {} s", rec.t()))?;
+        if self.events(&events) {
+            let epoch = self.last_imu_seq.unwrap_or(m::EPOCH_INITIAL);
+            self.correct(m::CORRECTION_UPDATE, epoch)?;
+        }
+        if matches!(rec, Record::Imu(_)) {
+            self.out.row_if_due(&self.est)?;
+        }
+        Ok(())
+    }
+
+    fn measurement(&mut self, w: Waiting) -> Result<()> {
+        let mm = match w.meas {
+            Ok(mm) => mm,
             Err(e) => {
-                self.summary.meas_refused += 1;
-                eprintln!("aidnav aiding: measurement refused: {e}");
+                self.summary.meas_malformed += 1;
+                tracing::warn!("measurement {} refused: {e}", w.seq);
                 return Ok(());
             }
         };
         let sensors = &self.est.filter().config().sensors;
-        let Some(s) = sensors.get(m.sensor as usize) else {
-            self.summary.meas_refused += 1;
-            eprintln!(
-                "aidnav aiding: measurement of unknown sensor {} refused",
-                m.sensor
-            );
+        let Some(s) = sensors.get(mm.sensor as usize) else {
+            self.summary.meas_malformed += 1;
+            tracing::warn!("measurement of unknown sensor {} refused", mm.sensor);
             return Ok(());
         };
-        if s.info.kind != m.value.kind() {
-            self.summary.meas_refused += 1;
-            eprintln!(
-                "aidnav aiding: a {} measurement for sensor {} ({}) refused",
-                m.value.kind().name(),
+        if s.info.kind != mm.value.kind() {
+            self.summary.meas_malformed += 1;
+            tracing::warn!(
+                "a {} measurement for sensor {} ({}) refused",
+                mm.value.kind().name(),
                 s.info.name,
                 s.info.kind.name()
             );
             return Ok(());
         }
-        if m.t < self.not_before {
-            self.summary.meas_refused += 1;
+        if mm.t < self.not_before {
+            self.summary.meas_before_start += 1;
             return Ok(());
         }
-        if self
-            .ignored
-            .get(m.sensor as usize)
-            .copied()
-            .unwrap_or(false)
-        {
+        self.feed(&Record::Measurement(mm))
+    }
+
+    fn imu(&mut self, w: WaitingImu) -> Result<()> {
+        if self.imu_after.is_some_and(|a| w.seq <= a) {
+            self.summary.imu_before_start += 1;
             return Ok(());
         }
-        let events = self.est.feed(&Record::Measurement(m))?;
-        if self.events(&events) {
-            let epoch = self.last_imu_seq.unwrap_or(m::EPOCH_INITIAL);
-            self.correct(m::CORRECTION_UPDATE, epoch)?;
+        let s = match w.sample {
+            Ok(s) => s,
+            Err(e) => {
+                self.summary.imu_refused += 1;
+                tracing::warn!("IMU sample {} refused: {e}", w.seq);
+                return Ok(());
+            }
+        };
+        let before = self.est.imu_refused;
+        self.last_imu_seq = Some(w.seq);
+        self.feed(&Record::Imu(s))?;
+        if self.est.imu_refused > before {
+            self.summary.imu_refused += 1;
+        } else {
+            self.summary.epochs += 1;
         }
         Ok(())
     }
 }
 
-fn drain_measurements<T: m::Stream>(
+/// The inputs waiting to be fed in the source's order.
+#[derive(Default)]
+struct Queue {
+    imu: VecDeque<WaitingImu>,
+    meas: Vec<Waiting>,
+    /// Per measurement stream: the next sequence number after the highest received.
+    received: [u64; 3],
+    /// The latest IMU sample came from a source that does not order its streams: its
+    /// measurements are fed as they arrive.
+    unordered: bool,
+}
+
+impl Queue {
+    /// Whether every measurement published before an IMU sample with `next_seq` is here.
+    fn covered(&self, next_seq: &[u64; 3]) -> bool {
+        (0..3).all(|k| next_seq[k] == m::ORDER_UNKNOWN || self.received[k] >= next_seq[k])
+    }
+
+    /// Feed what can be fed: for each IMU sample in turn, the measurements published before it
+    /// (by time, then sensor), then the sample; measurements of an unordered source at once.
+    /// `all` (the end): everything left.
+    fn feed(&mut self, live: &mut Live, all: bool) -> Result<u64> {
+        let mut fed = 0;
+        loop {
+            let Some(head) = self.imu.front() else { break };
+            let ordered = head.next_seq.iter().all(|&s| s != m::ORDER_UNKNOWN);
+            if ordered && !self.covered(&head.next_seq) {
+                if !all && head.since.elapsed() < mission::ORDER_WAIT {
+                    break;
+                }
+                live.summary.order_timeouts += 1;
+                tracing::warn!(
+                    "IMU sample {} fed before the measurements published before it arrived",
+                    head.seq
+                );
+            }
+            let head = self.imu.pop_front().unwrap();
+            let next = head.next_seq;
+            let (mut due, keep): (Vec<Waiting>, Vec<Waiting>) = std::mem::take(&mut self.meas)
+                .into_iter()
+                .partition(|w| !ordered || w.seq < next[w.stream]);
+            self.meas = keep;
+            fed += feed_measurements(live, &mut due)?;
+            live.imu(head)?;
+            fed += 1;
+        }
+        if all || (self.unordered && self.imu.is_empty()) {
+            let mut rest = std::mem::take(&mut self.meas);
+            fed += feed_measurements(live, &mut rest)?;
+        }
+        Ok(fed)
+    }
+}
+
+fn feed_measurements(live: &mut Live, due: &mut Vec<Waiting>) -> Result<u64> {
+    let key = |w: &Waiting| match &w.meas {
+        Ok(mm) => (mm.t, mm.sensor),
+        Err(_) => (f64::NEG_INFINITY, 0),
+    };
+    due.sort_by(|a, b| {
+        let (ka, kb) = (key(a), key(b));
+        ka.0.total_cmp(&kb.0).then(ka.1.cmp(&kb.1))
+    });
+    let n = due.len() as u64;
+    for w in due.drain(..) {
+        live.measurement(w)?;
+    }
+    Ok(n)
+}
+
+fn receive_measurements<T: m::Stream>(
     sub: &mut Sub<T>,
+    stream: usize,
+    q: &mut Queue,
     live: &mut Live,
     conv: impl Fn(&T) -> Result<Measurement, Bad>,
-    consumed: &mut u64,
-    mut after_each: impl FnMut(&mut Live, u64) -> Result<()>,
-) -> Result<bool> {
-    let mut any = false;
+) -> Result<u64> {
+    let mut n = 0;
     loop {
         let before = sub.stats.out_of_order;
         let next = sub.receive()?;
-        let refused_seq = sub.stats.out_of_order - before;
-        if refused_seq > 0 {
-            live.summary.meas_refused += refused_seq;
-            *consumed += refused_seq;
-        }
+        let refused = sub.stats.out_of_order - before;
+        live.summary.meas_out_of_order += refused;
+        live.consumed += refused;
         let Some(r) = next else { break };
-        live.measurement(conv(&r.msg))?;
-        *consumed += 1;
-        after_each(live, *consumed)?;
-        any = true;
+        let seq = r.header().seq;
+        q.received[stream] = q.received[stream].max(seq + 1);
+        q.meas.push(Waiting {
+            stream,
+            seq,
+            meas: conv(&r),
+        });
+        live.consumed += 1;
+        n += 1;
     }
-    Ok(any)
+    Ok(n)
+}
+
+/// How the process starts: fresh (the strapdown waits for its initial state) or taking over
+/// from the state of a strapdown that integrates.
+fn decide_start(
+    ctx: &Ctx,
+    nav_sub: &mut Sub<m::NavigationState>,
+    timeout: Duration,
+) -> Result<Option<m::NavigationState>> {
+    let t0 = Instant::now();
+    loop {
+        let mut latest: Option<m::NavigationState> = None;
+        while let Some(r) = nav_sub.receive()? {
+            latest = Some(*r);
+        }
+        if let Some(n) = latest {
+            if n.flags & m::NAV_WAITING != 0 {
+                return Ok(None);
+            }
+            if n.flags & m::NAV_DEGRADED == 0 || convert::nav_state(&n.nav).is_ok() {
+                return Ok(Some(n));
+            }
+        }
+        if ctx.stopping() {
+            bail!("stopped by a signal before the start");
+        }
+        if t0.elapsed() > timeout {
+            bail!(
+                "no strapdown process answered within {} s (--startup-timeout-s)",
+                timeout.as_secs_f64()
+            );
+        }
+        std::thread::sleep(Duration::from_millis(2));
+    }
 }
 
 /// Run the aiding process until the mission ends, SHUTDOWN, or SIGINT/SIGTERM.
 pub fn run(args: &Args, stop: Arc<AtomicBool>) -> Result<Summary> {
-    let loaded = offline::load(&args.scenario)?;
-    let setup = offline::setup(Some(&loaded.text), None)?;
-    if !(args.restart_inflation.is_finite() && args.restart_inflation >= 1.0) {
-        bail!(
-            "--restart-inflation must be at least 1, got {}",
-            args.restart_inflation
-        );
-    }
+    let setup = args.check()?;
     let ctx = Ctx::new("aiding", &args.common, stop)?;
+    ctx.realtime();
     let mut nav_sub = ctx.subscriber::<m::NavigationState>()?;
+    let mut imu_sub = ctx.subscriber::<m::ImuSample>()?;
     let mut pos_sub = ctx.subscriber::<m::PositionFix>()?;
     let mut scalar_sub = ctx.subscriber::<m::ScalarMeasurement>()?;
     let mut dvl_sub = ctx.subscriber::<m::DvlVelocity>()?;
-    let mut mission = ctx.subscriber::<m::MissionControl>()?;
+    let mut mission_sub = ctx.subscriber::<m::MissionControl>()?;
     let wake_strapdown = ctx.waker(m::Wake::Strapdown)?;
     let wake_sim = ctx.waker(m::Wake::Simulator)?;
-    let waiter = ctx.waiter(m::Wake::Aiding)?;
+    let mut waiter = ctx.waiter(m::Wake::Aiding)?;
+    let correction_pub = ctx.publisher::<m::FilterCorrection>()?;
+    let status_pub = ctx.publisher::<m::FilterStatus>()?;
+    let ack_pub = ctx.publisher::<m::FilterAck>()?;
     let run_id = monotonic_ns() ^ (u64::from(std::process::id()) << 40);
 
-    // A strapdown already running with a state means this is a restart mid-mission.
-    // The stream's latest state reaches a new subscriber only when the strapdown's publisher
-    // next updates its connections (at least every 20 ms while it runs): wait up to 0.5 s.
-    let mut latest = None;
-    let t0 = Instant::now();
-    while t0.elapsed() < Duration::from_millis(500) {
-        while let Some(r) = nav_sub.receive()? {
-            latest = Some(r.msg);
-        }
-        if latest.is_some() {
-            break;
-        }
-        std::thread::sleep(Duration::from_millis(5));
-    }
+    let restart = decide_start(
+        &ctx,
+        &mut nav_sub,
+        Duration::from_secs_f64(args.startup_timeout_s),
+    )?;
     let cfg = setup.settings.filter.clone();
     let gate = cfg.gate_probability.is_some();
-    let (filter, restart) = match latest.map(|n| (convert::nav_state(&n.nav), n)) {
+    let filter = match restart.map(|n| (convert::nav_state(&n.nav), n)) {
         Some((Ok(nav), n)) => {
             let mut c: FilterConfig = cfg.clone();
             let k = args.restart_inflation;
@@ -274,12 +590,13 @@ pub fn run(args: &Args, stop: Arc<AtomicBool>) -> Result<Summary> {
             if let Ok(comp) = convert::compensation(&n.compensation) {
                 f.seed_compensation(&comp);
             }
-            (f, Some(n))
+            f
         }
-        _ => (
-            Filter::new(offline::initial_state(&setup), cfg.clone()),
-            None,
+        Some((Err(e), n)) => bail!(
+            "the strapdown's latest state (IMU epoch {}) is not a valid state to take over from: {e}",
+            n.imu_seq
         ),
+        None => Filter::new(offline::initial_state(&setup), cfg.clone()),
     };
     fs::create_dir_all(&args.output)
         .with_context(|| format!("creating {}", args.output.display()))?;
@@ -289,10 +606,24 @@ pub fn run(args: &Args, stop: Arc<AtomicBool>) -> Result<Summary> {
     );
     let columns = state_columns(&filter);
     writeln!(csv, "{}", header(&columns))?;
+    let out_dt = 1.0 / setup.settings.output_rate_hz;
+    let t_start = filter.nav().t;
     let mut live = Live {
         est: Estimator::new(filter, gate),
-        correction_pub: ctx.publisher::<m::FilterCorrection>()?,
-        status_pub: ctx.publisher::<m::FilterStatus>()?,
+        out: Output {
+            csv,
+            columns,
+            out_dt,
+            next_out: match restart {
+                None => 0.0,
+                Some(_) => (t_start / out_dt).floor() * out_dt + out_dt,
+            },
+            rows: 0,
+        },
+        correction_pub,
+        status_pub,
+        ack_pub,
+        wake_strapdown,
         run_id,
         next_id: restart.map_or(0, |n| n.correction_id + 1),
         last_imu_seq: restart.map(|n| n.imu_seq),
@@ -309,150 +640,224 @@ pub fn run(args: &Args, stop: Arc<AtomicBool>) -> Result<Summary> {
             },
         ignored: setup.settings.ignored.clone(),
         not_before: restart.map_or(f64::NEG_INFINITY, |n| n.nav.t_s),
+        imu_after: restart.map(|n| n.imu_seq),
+        consumed: 0,
+        resync: Resync::default(),
+        waiting_resync: None,
+        lost_seen: 0,
     };
     match restart {
         Some(n) => {
-            eprintln!(
-                "aidnav aiding: restarted at IMU epoch {} (t = {:.2} s) with {}x the initial sigmas",
-                n.imu_seq, n.nav.t_s, args.restart_inflation
+            tracing::info!(
+                "restarted at IMU epoch {} (t = {:.2} s) with {}x the initial sigmas",
+                n.imu_seq,
+                n.nav.t_s,
+                args.restart_inflation
             );
             live.correct(m::CORRECTION_RESTART, n.imu_seq)?;
         }
-        None => live.correct(m::CORRECTION_INITIAL, m::EPOCH_INITIAL)?,
+        None => {
+            live.correct(m::CORRECTION_INITIAL, m::EPOCH_INITIAL)?;
+            live.out.row_if_due(&live.est)?;
+        }
     }
-    wake_strapdown.wake();
-    let out_dt = 1.0 / setup.settings.output_rate_hz;
-    let mut rows = 0u64;
-    let mut next_out = 0.0;
-    let write_out = |est: &Estimator, csv: &mut BufWriter<File>| -> Result<()> {
-        write_row(csv, &est.filter().flushed()?, &columns)?;
-        Ok(())
-    };
-    if restart.is_none() && live.est.filter().nav().t >= next_out - 1e-9 {
-        write_out(&live.est, &mut csv)?;
-        rows += 1;
-        next_out += out_dt;
-    } else {
-        next_out = (live.est.filter().nav().t / out_dt).floor() * out_dt + out_dt;
-    }
-    let mut consumed = 0u64;
-    live.status(consumed)?;
-    let mut end: Option<(u64, u64)> = None;
-    let mut last_input = Instant::now();
-    let ack = |live: &mut Live, consumed: u64| -> Result<()> {
-        live.status(consumed)?;
-        wake_sim.wake();
-        Ok(())
-    };
+    live.status()?;
+    wake_sim.wake();
+    let mut end = MissionEnd::new();
+    let mut q = Queue::default();
     let mut last_status = Instant::now();
+    let mut imu_next = 0u64;
+    let mut ending = None;
+    let mut cadence = aidnav_service_common::Cadence::default();
     while !ctx.stopping() {
-        waiter.wait(Duration::from_millis(20));
+        waiter.wait(mission::IDLE_WAIT);
         live.correction_pub.update_connections();
-        // A heartbeat: the status (READY) reaches a simulator that subscribed after it was
-        // sent, and shows the filter is alive.
-        if last_status.elapsed() > Duration::from_millis(200) {
-            live.status(consumed)?;
+        live.status_pub.update_connections();
+        while let Some(r) = mission_sub.receive()? {
+            end.take(&r);
+        }
+        let mut any = 0;
+        // The strapdown's states: correction ids, takeover notices. Drained first, and between
+        // inputs, so that the strapdown never waits for room while the filter sends to it.
+        watch_nav(&mut nav_sub, &mut live, args.resync_after_epochs)?;
+        loop {
+            let before = imu_sub.stats.out_of_order;
+            let Some(r) = imu_sub.receive()? else {
+                live.summary.imu_out_of_order += imu_sub.stats.out_of_order - before;
+                break;
+            };
+            live.summary.imu_out_of_order += imu_sub.stats.out_of_order - before;
+            let seq = r.header.seq;
+            imu_next = imu_next.max(seq + 1);
+            q.unordered = r.meas_next_seq.contains(&m::ORDER_UNKNOWN);
+            cadence.arrived(Instant::now());
+            q.imu.push_back(WaitingImu {
+                seq,
+                sample: convert::imu_sample(&r),
+                next_seq: r.meas_next_seq,
+                since: Instant::now(),
+            });
+            any += 1;
+        }
+        any += receive_measurements(&mut pos_sub, 0, &mut q, &mut live, convert::position)?;
+        any += receive_measurements(&mut scalar_sub, 1, &mut q, &mut live, convert::scalar)?;
+        any += receive_measurements(&mut dvl_sub, 2, &mut q, &mut live, convert::dvl)?;
+        live.lost_seen =
+            imu_sub.stats.lost + pos_sub.stats.lost + scalar_sub.stats.lost + dvl_sub.stats.lost;
+        if any > 0 {
+            end.input();
+            live.nav_received_ns = monotonic_ns();
+        }
+        waiter.expect(cadence.next());
+        let fed = q.feed(&mut live, false)?;
+        watch_nav(&mut nav_sub, &mut live, args.resync_after_epochs)?;
+        if any > 0 || fed > 0 {
+            live.status()?;
+            wake_sim.wake();
+            last_status = Instant::now();
+        } else if last_status.elapsed() > mission::HEARTBEAT {
+            // A heartbeat: the status (READY) reaches a source that subscribed after it was
+            // sent, and shows the filter is alive.
+            live.status()?;
             wake_sim.wake();
             last_status = Instant::now();
         }
-        while let Some(r) = mission.receive()? {
-            match r.msg.command {
-                m::MISSION_END => {
-                    end = Some((r.msg.imu_published, r.msg.measurements_published));
-                }
-                m::MISSION_SHUTDOWN => {
-                    end = Some((0, 0));
-                }
-                _ => {}
-            }
-        }
-        let mut any = false;
-        any |= drain_measurements(
-            &mut pos_sub,
-            &mut live,
-            convert::position,
-            &mut consumed,
-            ack,
-        )?;
-        any |= drain_measurements(
-            &mut scalar_sub,
-            &mut live,
-            convert::scalar,
-            &mut consumed,
-            ack,
-        )?;
-        any |= drain_measurements(&mut dvl_sub, &mut live, convert::dvl, &mut consumed, ack)?;
-        loop {
-            let before = nav_sub.stats.out_of_order;
-            let next = nav_sub.receive()?;
-            live.summary.nav_refused += nav_sub.stats.out_of_order - before;
-            let Some(r) = next else { break };
-            any = true;
-            let n = r.msg;
-            if n.flags & m::NAV_DEGRADED != 0 {
-                live.summary.degraded += 1;
-                continue;
-            }
-            let checked = convert::nav_state(&n.nav)
-                .and_then(|s| Ok((s, convert::increment(&n.dtheta_ib_b, &n.dv_ib_b, n.dt_s)?)));
-            let (state, inc) = match checked {
-                Ok(x) => x,
-                Err(e) => {
-                    live.summary.nav_refused += 1;
-                    eprintln!("aidnav aiding: navigation state {} refused: {e}", n.imu_seq);
-                    continue;
-                }
-            };
-            if n.correction_id != live.last_id() {
-                live.summary.nav_stale += 1;
-                continue;
-            }
-            if live.last_imu_seq.is_some_and(|s| n.imu_seq <= s) {
-                live.summary.nav_refused += 1;
-                continue;
-            }
-            live.nav_received_ns = monotonic_ns();
-            let events = live.est.feed_nav(state, &inc)?;
-            live.last_imu_seq = Some(n.imu_seq);
-            live.summary.epochs += 1;
-            if live.events(&events) {
-                live.correct(m::CORRECTION_UPDATE, n.imu_seq)?;
-                wake_strapdown.wake();
-            }
-            if live.est.filter().nav().t >= next_out - 1e-9 {
-                write_out(&live.est, &mut csv)?;
-                rows += 1;
-                next_out += out_dt;
-            }
-            ack(&mut live, consumed)?;
-            last_status = Instant::now();
-        }
-        if any {
-            last_input = Instant::now();
-            wake_strapdown.wake();
-        }
-        if let Some((imu, meas)) = end {
-            let done = live
-                .last_imu_seq
-                .is_some_and(|s| s != u64::MAX && s + 1 >= imu)
-                && consumed >= meas;
-            if done || imu == 0 || last_input.elapsed() > Duration::from_secs(2) {
-                break;
-            }
+        let meas_next = q.received.iter().sum::<u64>();
+        if let Some(e) = end.ending(imu_next, Some(meas_next))
+            && q.imu.is_empty()
+        {
+            ending = Some(e);
+            break;
         }
     }
-    csv.flush()?;
-    drop(csv);
+    // What is left (measurements after the last IMU sample) goes to the estimator as
+    // `aidnav estimate` gives it the records after the last IMU record.
+    q.feed(&mut live, true)?;
+    live.summary.dropped = live.correction_pub.dropped() + live.status_pub.dropped();
+    let Live {
+        est,
+        mut out,
+        mut summary,
+        ..
+    } = live;
+    summary.imu_lost = imu_sub.stats.lost;
+    summary.meas_lost = pos_sub.stats.lost + scalar_sub.stats.lost + dvl_sub.stats.lost;
+    if let Some(Ending::Silent {
+        imu_missing,
+        measurements_missing,
+    }) = ending
+    {
+        tracing::warn!(
+            "the mission ended without {imu_missing} announced IMU samples and {measurements_missing} measurements"
+        );
+        summary.imu_lost += imu_missing;
+        summary.meas_lost += measurements_missing;
+    }
+    out.csv.flush()?;
+    let rows = out.rows;
+    drop(out);
     fs::rename(&csv_tmp, args.output.join("live-filter.csv"))?;
-    let summary = offline::summary_text("live streams", &setup, &live.est, rows, None);
-    fs::write(args.output.join("live-summary.txt"), &summary)?;
-    live.flags |= m::STATUS_FINISHED;
-    live.status(consumed)?;
-    wake_sim.wake();
-    let s = live.summary.clone();
-    eprintln!(
-        "aidnav aiding: {} epochs ({} refused, {} stale), {} measurements used, {} gated, {} refused; {} corrections",
-        s.epochs, s.nav_refused, s.nav_stale, s.used, s.gated, s.meas_refused, s.corrections
+    let text = offline::summary_text("live streams", &setup, &est, rows, None);
+    fs::write(args.output.join("live-summary.txt"), &text)?;
+    if ctx.stopping() {
+        tracing::info!("stopped by a signal");
+    }
+    let s = summary;
+    tracing::info!(
+        "summary: {} epochs ({} IMU refused, {} out of order, {} lost, {} before the start), {} measurements used, {} gated, {} malformed, {} out of order, {} unusable, {} lost; {} corrections, {} resynchronisations, {} order timeouts, {} dropped",
+        s.epochs,
+        s.imu_refused,
+        s.imu_out_of_order,
+        s.imu_lost,
+        s.imu_before_start,
+        s.used,
+        s.gated,
+        s.meas_malformed,
+        s.meas_out_of_order,
+        s.meas_unusable,
+        s.meas_lost,
+        s.corrections,
+        s.resyncs,
+        s.order_timeouts,
+        s.dropped
     );
     Ok(s)
+}
+
+fn watch_nav(sub: &mut Sub<m::NavigationState>, live: &mut Live, after: u64) -> Result<()> {
+    while let Some(r) = sub.receive()? {
+        if r.flags & m::NAV_DEGRADED != 0 {
+            live.summary.degraded += 1;
+            continue;
+        }
+        if r.flags & m::NAV_WAITING != 0 {
+            // A strapdown (re)started and waits for a state while this filter runs: send it
+            // the current one (at most once per grace period).
+            drop(r);
+            if live.summary.epochs > 0
+                && live
+                    .waiting_resync
+                    .is_none_or(|t| t.elapsed() > RESYNC_GRACE * 5)
+            {
+                live.waiting_resync = Some(Instant::now());
+                resync(live)?;
+            }
+            continue;
+        }
+        if let Err(e) = convert::nav_state(&r.nav) {
+            live.summary.nav_refused += 1;
+            tracing::warn!("navigation state {} refused: {e}", r.imu_seq);
+            continue;
+        }
+        let (id, published) = (r.correction_id, r.published_ns);
+        drop(r);
+        if live.last_imu_seq.is_some()
+            && live.resync.observe(id, published, live.last_id(), after)
+        {
+            // Past whatever id the strapdown holds, so that it takes this one.
+            live.next_id = live.next_id.max(id.saturating_add(1));
+            resync(live)?;
+        }
+    }
+    Ok(())
+}
+
+fn resync(live: &mut Live) -> Result<()> {
+    let epoch = live.last_imu_seq.unwrap_or(m::EPOCH_INITIAL);
+    if epoch == m::EPOCH_INITIAL {
+        return Ok(());
+    }
+    tracing::warn!(
+        "the strapdown's states keep an older correction id: sending the current state again (correction {}, IMU epoch {epoch})",
+        live.next_id
+    );
+    live.correct(m::CORRECTION_RESYNC, epoch)?;
+    live.summary.resyncs += 1;
+    Ok(())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn stale_ids_trigger_a_resync_only_after_the_grace_and_the_count() {
+        let mut r = Resync::default();
+        let ms = 1_000_000u64;
+        r.sent(1000 * ms);
+        // States published within the grace carry the old id legitimately.
+        for k in 0..200 {
+            assert!(!r.observe(4, 1000 * ms + k * ms / 10, 5, 3));
+        }
+        // After it, three in a row.
+        assert!(!r.observe(4, 1200 * ms, 5, 3));
+        assert!(!r.observe(4, 1210 * ms, 5, 3));
+        assert!(r.observe(4, 1220 * ms, 5, 3));
+        // A state with the latest id breaks the run.
+        assert!(!r.observe(4, 1230 * ms, 5, 3));
+        assert!(!r.observe(5, 1240 * ms, 5, 3));
+        assert!(!r.observe(4, 1250 * ms, 5, 3));
+        assert!(!r.observe(4, 1260 * ms, 5, 3));
+        assert!(r.observe(4, 1270 * ms, 5, 3));
+    }
 }

@@ -3,15 +3,18 @@
 use clap::Parser;
 
 #[derive(Debug, Parser)]
-#[command(about = "aidnav aiding process: Kalman filter on the aiding streams")]
+#[command(about = "aidnav aiding process (see aidnav service aiding --help)")]
 struct Cli {
     #[command(flatten)]
     args: aidnav_service_aiding::Args,
+    /// Log filter (a tracing filter: info, debug, ...); default RUST_LOG, else info.
+    #[arg(long)]
+    log: Option<String>,
 }
 
-fn main() -> anyhow::Result<()> {
-    let stop = aidnav_service_common::install_signal_flag()?;
+fn main() -> std::process::ExitCode {
     let cli = Cli::parse();
-    aidnav_service_aiding::run(&cli.args, stop)?;
-    Ok(())
+    aidnav_service_common::service_main("aiding", &cli.args.common, cli.log.as_deref(), |stop| {
+        aidnav_service_aiding::run(&cli.args, stop)
+    })
 }

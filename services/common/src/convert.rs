@@ -98,13 +98,18 @@ fn arr(v: &Vector3<f64>) -> [f64; 3] {
 
 /// A navigation state as message fields.
 pub fn nav_fields(s: &NavState) -> m::NavFields {
-    m::NavFields {
-        t_s: s.t,
-        c_el: rows(s.c_el.matrix()),
-        h_m: s.h,
-        v_eb_l: arr(&s.v_eb_l.into_vector()),
-        c_lb: rows(s.c_lb.matrix()),
-    }
+    let mut f = m::NavFields::default();
+    write_nav_fields(&mut f, s);
+    f
+}
+
+/// Write a navigation state into message fields in place (a loaned sample).
+pub fn write_nav_fields(f: &mut m::NavFields, s: &NavState) {
+    f.t_s = s.t;
+    f.c_el = rows(s.c_el.matrix());
+    f.h_m = s.h;
+    f.v_eb_l = arr(&s.v_eb_l.into_vector());
+    f.c_lb = rows(s.c_lb.matrix());
 }
 
 /// A navigation state from message fields, checked.
@@ -158,18 +163,24 @@ pub fn compensation(f: &m::CompensationFields) -> Result<Compensation, Bad> {
     Ok(c)
 }
 
-/// An IMU record as a message.
+/// An IMU record as a message (no send time, order unknown).
 pub fn imu_msg(s: &ImuSample) -> m::ImuSample {
-    m::ImuSample {
-        header: m::Header {
-            seq: 0,
-            t_ns: m::t_ns(s.t),
-        },
-        t_s: s.t,
-        dtheta_ib_b: arr(&s.inc.dtheta_ib_b.into_vector()),
-        dv_ib_b: arr(&s.inc.dv_ib_b.into_vector()),
-        dt_s: s.inc.dt,
-    }
+    let mut msg = m::ImuSample {
+        meas_next_seq: [m::ORDER_UNKNOWN; 3],
+        ..Default::default()
+    };
+    write_imu(&mut msg, s);
+    msg
+}
+
+/// Write an IMU record into a message in place (header time and payload; the send time and
+/// the order fields are the publisher's).
+pub fn write_imu(msg: &mut m::ImuSample, s: &ImuSample) {
+    msg.header.t_ns = m::t_ns(s.t);
+    msg.t_s = s.t;
+    msg.dtheta_ib_b = arr(&s.inc.dtheta_ib_b.into_vector());
+    msg.dv_ib_b = arr(&s.inc.dv_ib_b.into_vector());
+    msg.dt_s = s.inc.dt;
 }
 
 /// An IMU record from a message, checked as the strapdown checks an increment.
@@ -334,17 +345,19 @@ pub fn dvl(msg: &m::DvlVelocity) -> Result<Measurement, Bad> {
 
 /// A truth record as a message.
 pub fn truth_msg(t: &TruthRecord) -> m::Truth {
-    m::Truth {
-        header: m::Header {
-            seq: 0,
-            t_ns: m::t_ns(t.t),
-        },
-        nav: nav_fields(&t.nav_state()),
-        omega_ib_b: arr(&t.omega_ib_b.into_vector()),
-        f_ib_b: arr(&t.f_ib_b.into_vector()),
-        gyro_bias_b: arr(&t.gyro_bias_b),
-        accel_bias_b: arr(&t.accel_bias_b),
-    }
+    let mut msg = m::Truth::default();
+    write_truth(&mut msg, t);
+    msg
+}
+
+/// Write a truth record into a message in place.
+pub fn write_truth(msg: &mut m::Truth, t: &TruthRecord) {
+    msg.header.t_ns = m::t_ns(t.t);
+    write_nav_fields(&mut msg.nav, &t.nav_state());
+    msg.omega_ib_b = arr(&t.omega_ib_b.into_vector());
+    msg.f_ib_b = arr(&t.f_ib_b.into_vector());
+    msg.gyro_bias_b = arr(&t.gyro_bias_b);
+    msg.accel_bias_b = arr(&t.accel_bias_b);
 }
 
 /// A truth record from its message, checked.

@@ -1,26 +1,32 @@
 //! What the four real-time services share: the iceoryx2 set-up of a process (configuration
-//! loaded explicitly, prefix, dead-node clean-up, signal handling), publishers and subscribers
-//! that number and check their messages, wake-up events, and the conversions between
+//! loaded explicitly, prefix, dead-node clean-up, signal handling, the parent's death),
+//! publishers and subscribers that number and check their messages and either wait for a full
+//! subscriber (lossless) or count what they drop, wake-up events with an adaptive spin, the
+//! end-of-mission rule with its named timeouts, logging, and the conversions between
 //! `aidnav-core` types and `aidnav-ipc` messages with the checks that keep bad values out.
 
 pub mod convert;
+pub mod mission;
 
 use std::collections::HashMap;
 use std::path::PathBuf;
 use std::sync::Arc;
-use std::sync::atomic::{AtomicBool, Ordering};
-use std::time::Duration;
+use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
+use std::time::{Duration, Instant};
 
 use aidnav_ipc::{Header, Stream, Wake};
-use anyhow::{Context, Result, anyhow};
+use anyhow::{Context, Result, anyhow, bail};
 use iceoryx2::config::Config;
-use iceoryx2::node::{Node, NodeBuilder};
+use iceoryx2::node::{Node, NodeBuilder, NodeState};
 use iceoryx2::port::listener::Listener;
 use iceoryx2::port::notifier::Notifier;
 use iceoryx2::port::publisher::Publisher;
 use iceoryx2::port::subscriber::Subscriber;
 use iceoryx2::port::update_connections::UpdateConnections;
-use iceoryx2::prelude::{FileName, NodeName, SemanticString, SignalHandlingMode};
+use iceoryx2::port::{BackpressureAction, BackpressureInfo, SendError};
+use iceoryx2::prelude::{BackpressureStrategy, FileName, NodeName, SemanticString};
+use iceoryx2::prelude::SignalHandlingMode;
+use iceoryx2::sample::Sample;
 use iceoryx2::service::ipc;
 use iceoryx2::service::port_factory::PortFactory as _;
 use iceoryx2::waitset::{WaitSet, WaitSetBuilder};
@@ -28,8 +34,21 @@ use iceoryx2::waitset::{WaitSet, WaitSetBuilder};
 /// The iceoryx2 configuration built into the binaries (`config/iceoryx2.toml`).
 pub const BUILTIN_ICEORYX2_CONFIG: &str = include_str!("../../../config/iceoryx2.toml");
 
+/// Longest accepted duration or timeout of any option [s] (about 31.7 years; `simulate`
+/// bounds a mission by its number of epochs instead, see the simulator).
+pub const MAX_SECONDS: f64 = 1.0e9;
+
+/// A duration option checked: finite, positive, at most [`MAX_SECONDS`]. The error names
+/// the option.
+pub fn seconds(option: &str, value: f64) -> Result<Duration> {
+    if !(value.is_finite() && value > 0.0 && value <= MAX_SECONDS) {
+        bail!("{option} must be a positive number of seconds up to {MAX_SECONDS:e}, got {value}");
+    }
+    Ok(Duration::from_secs_f64(value))
+}
+
 /// Options every service takes.
-#[derive(Clone, Debug, Default, clap::Args)]
+#[derive(Clone, Debug, clap::Args)]
 pub struct CommonArgs {
     /// Name of the run: the services of one run talk on `aidnav/<RUN>/...`.
     #[arg(long, default_value = "default")]
@@ -45,12 +64,187 @@ pub struct CommonArgs {
     /// one core fully used).
     #[arg(long)]
     pub busy_poll: bool,
+    /// Event-driven waits poll during this window before the next expected input [us] (an
+    /// adaptive spin: sleep until shortly before the next IMU sample, spin only then); 0 turns
+    /// it off (pure event wake-ups).
+    #[arg(long, default_value_t = 1500.0)]
+    pub spin_window_us: f64,
+    /// Lossless streams: a publisher whose subscriber has a full buffer waits until it has room
+    /// (up to --stall-timeout-s) instead of dropping the sample for it. For sources that can
+    /// wait (the simulator in fast and lock-step modes); real sensors cannot, and then every
+    /// dropped sample is counted.
+    #[arg(long)]
+    pub back_pressure: bool,
+    /// With --back-pressure: a subscriber that takes nothing for this long is given up (the
+    /// sample is lost for it, loudly) [s].
+    #[arg(long, default_value_t = 10.0)]
+    pub stall_timeout_s: f64,
+    /// Run the processing thread under SCHED_FIFO at this priority (1-99) and lock the
+    /// process's memory; where the system refuses, the process says so and runs on.
+    #[arg(long)]
+    pub rt_priority: Option<i32>,
+    /// Process id of the supervisor that started this process (`aidnav live` sets it): when it
+    /// is gone, this process stops (besides the parent-death signal, which covers a parent
+    /// that dies later than this process's start).
+    #[arg(long, hide = true)]
+    pub parent_pid: Option<u32>,
+}
+
+impl Default for CommonArgs {
+    fn default() -> Self {
+        Self {
+            run: "default".into(),
+            ipc_prefix: None,
+            iceoryx2_config: None,
+            busy_poll: false,
+            spin_window_us: 1500.0,
+            back_pressure: false,
+            stall_timeout_s: 10.0,
+            rt_priority: None,
+            parent_pid: None,
+        }
+    }
+}
+
+impl CommonArgs {
+    /// Check every value (run name, prefix, configuration file, timeouts) without starting
+    /// anything.
+    pub fn check(&self) -> Result<()> {
+        service_name_ok(&self.run)?;
+        load_config(self.iceoryx2_config.as_deref(), self.ipc_prefix.as_deref())?;
+        seconds("--stall-timeout-s", self.stall_timeout_s)?;
+        if !(self.spin_window_us.is_finite() && (0.0..=1.0e6).contains(&self.spin_window_us)) {
+            bail!(
+                "--spin-window-us must be between 0 and 1e6 microseconds, got {}",
+                self.spin_window_us
+            );
+        }
+        if let Some(p) = self.rt_priority
+            && !(1..=99).contains(&p)
+        {
+            bail!("--rt-priority must be between 1 and 99, got {p}");
+        }
+        Ok(())
+    }
+
+    /// The options as command-line arguments (each value attached with `=`, so that values
+    /// that start with `-` reach the child intact).
+    pub fn to_argv(&self) -> Vec<String> {
+        let mut v = vec![format!("--run={}", self.run)];
+        if let Some(p) = &self.ipc_prefix {
+            v.push(format!("--ipc-prefix={p}"));
+        }
+        if let Some(c) = &self.iceoryx2_config {
+            v.push(format!("--iceoryx2-config={}", c.display()));
+        }
+        if self.busy_poll {
+            v.push("--busy-poll".into());
+        }
+        v.push(format!("--spin-window-us={}", self.spin_window_us));
+        if self.back_pressure {
+            v.push("--back-pressure".into());
+        }
+        v.push(format!("--stall-timeout-s={}", self.stall_timeout_s));
+        if let Some(p) = self.rt_priority {
+            v.push(format!("--rt-priority={p}"));
+        }
+        if let Some(p) = self.parent_pid {
+            v.push(format!("--parent-pid={p}"));
+        }
+        v
+    }
+}
+
+fn service_name_ok(run: &str) -> Result<()> {
+    if run.is_empty() || run.contains('/') || run.len() > 64 {
+        bail!("--run must be a non-empty name of at most 64 characters without '/', got {run:?}");
+    }
+    aidnav_ipc::service_name(run, "imu").map_err(|e| anyhow!("--run {run:?}: {e}"))?;
+    Ok(())
 }
 
 /// Monotonic clock [ns] (CLOCK_MONOTONIC: the same clock in every process of the machine).
 pub fn monotonic_ns() -> u64 {
     let t = rustix::time::clock_gettime(rustix::time::ClockId::Monotonic);
     t.tv_sec as u64 * 1_000_000_000 + t.tv_nsec as u64
+}
+
+/// The log filter without `--log` or `RUST_LOG`: our lines from `info` on; iceoryx2's own
+/// (target `iceoryx2_bb_loggers`) off, since every failure it reports reaches the user once,
+/// as our error (`--log info,iceoryx2_bb_loggers=warn` shows them).
+pub const DEFAULT_LOG: &str = "info,iceoryx2_bb_loggers=off";
+
+/// Set up logging: the filter from `level` (a `tracing` filter such as `info` or
+/// `aidnav_service_aiding=debug`), else `RUST_LOG`, else [`DEFAULT_LOG`]. Every line goes to
+/// stderr whole, under the process's span (see [`process_span`]).
+pub fn init_logging(level: Option<&str>) -> Result<()> {
+    use tracing_subscriber::EnvFilter;
+    let filter = match level {
+        Some(l) => EnvFilter::try_new(l).map_err(|e| anyhow!("--log {l:?}: {e}"))?,
+        None => match std::env::var("RUST_LOG") {
+            Ok(v) if !v.is_empty() => {
+                EnvFilter::try_new(&v).map_err(|e| anyhow!("RUST_LOG={v:?}: {e}"))?
+            }
+            _ => EnvFilter::new(DEFAULT_LOG),
+        },
+    };
+    let _ = tracing_subscriber::fmt()
+        .with_env_filter(filter)
+        .with_writer(std::io::stderr)
+        .with_target(false)
+        .with_ansi(false)
+        .try_init();
+    Ok(())
+}
+
+/// The span every line of a service carries: `aidnav <name>`.
+pub fn process_span(name: &'static str) -> tracing::Span {
+    match name {
+        "simulator" => tracing::info_span!("simulator"),
+        "strapdown" => tracing::info_span!("strapdown"),
+        "aiding" => tracing::info_span!("aiding"),
+        "smoother" => tracing::info_span!("smoother"),
+        "foxglove" => tracing::info_span!("foxglove"),
+        "live" => tracing::info_span!("live"),
+        _ => tracing::info_span!("service"),
+    }
+}
+
+/// The frame of every service process (`aidnav service <name>` and the `aidnav-<name>`
+/// binaries): SIGINT/SIGTERM flag first, the parent-death signal, logging, the process's span;
+/// then `run`. On success the summary is printed on stdout as one JSON line
+/// (`{"process": NAME, "summary": {...}}`, what `aidnav live` reads); an error is one line on
+/// stderr and exit code 2.
+pub fn service_main<S: serde::Serialize>(
+    name: &'static str,
+    common: &CommonArgs,
+    log: Option<&str>,
+    run: impl FnOnce(Arc<AtomicBool>) -> Result<S>,
+) -> std::process::ExitCode {
+    let result = (|| -> Result<S> {
+        let stop = install_signal_flag()?;
+        init_logging(log)?;
+        die_with_parent(common.parent_pid, &stop)?;
+        let _span = process_span(name).entered();
+        run(stop)
+    })();
+    match result {
+        Ok(s) => {
+            let line = serde_json::json!({ "process": name, "summary": s });
+            // A supervisor that died has closed the pipe: nothing to tell then.
+            use std::io::Write as _;
+            let _ = writeln!(std::io::stdout(), "{line}");
+            std::process::ExitCode::SUCCESS
+        }
+        Err(e) => {
+            let _span = process_span(name).entered();
+            tracing::error!("{e:#}");
+            if !tracing::dispatcher::has_been_set() {
+                eprintln!("aidnav {name}: error: {e:#}");
+            }
+            std::process::ExitCode::from(2)
+        }
+    }
 }
 
 /// Load the iceoryx2 configuration: `path`, or the built-in one; then the prefix.
@@ -80,10 +274,12 @@ pub struct Ctx {
     pub node: Node<ipc::Service>,
     /// The run name.
     pub run: String,
-    /// Set by SIGINT/SIGTERM.
+    /// Set by SIGINT/SIGTERM (and so by the parent-death signal).
     pub stop: Arc<AtomicBool>,
     /// Busy polling instead of waiting on events.
     pub busy_poll: bool,
+    config: Config,
+    args: CommonArgs,
 }
 
 impl std::fmt::Debug for Ctx {
@@ -103,10 +299,30 @@ pub fn install_signal_flag() -> Result<Arc<AtomicBool>> {
     Ok(stop)
 }
 
+/// Ask the kernel to send this process SIGTERM when its parent ends (by any signal, kill -9
+/// included), which the signal flag turns into a clean stop. Called after
+/// [`install_signal_flag`]. When `parent` is given and is already gone (it died before this
+/// call), the flag is set at once.
+pub fn die_with_parent(parent: Option<u32>, stop: &AtomicBool) -> Result<()> {
+    rustix::process::set_parent_process_death_signal(Some(rustix::process::Signal::TERM))
+        .context("setting the parent-death signal")?;
+    if parent_gone(parent) {
+        stop.store(true, Ordering::Relaxed);
+    }
+    Ok(())
+}
+
+fn parent_gone(parent: Option<u32>) -> bool {
+    parent.is_some_and(|p| {
+        rustix::process::getppid().map(|pid| pid.as_raw_nonzero().get() as u32) != Some(p)
+    })
+}
+
 impl Ctx {
     /// Connect process `name` to the run of `args`; the node removes the resources of dead
     /// nodes as it is created.
     pub fn new(name: &str, args: &CommonArgs, stop: Arc<AtomicBool>) -> Result<Self> {
+        args.check()?;
         let config = load_config(args.iceoryx2_config.as_deref(), args.ipc_prefix.as_deref())?;
         let node_name = NodeName::new(&format!("aidnav-{name}"))
             .map_err(|e| anyhow!("node name {name}: {e:?}"))?;
@@ -123,25 +339,113 @@ impl Ctx {
             run: args.run.clone(),
             stop,
             busy_poll: args.busy_poll,
+            config,
+            args: args.clone(),
         })
     }
 
-    /// Whether SIGINT/SIGTERM arrived.
+    /// Whether SIGINT/SIGTERM arrived or the supervisor is gone.
     pub fn stopping(&self) -> bool {
-        self.stop.load(Ordering::Relaxed)
+        if self.stop.load(Ordering::Relaxed) {
+            return true;
+        }
+        if parent_gone(self.args.parent_pid) {
+            self.stop.store(true, Ordering::Relaxed);
+            return true;
+        }
+        false
     }
 
-    /// A publisher of stream `T`.
+    /// Real-time scheduling as `--rt-priority` asks; what the system refuses is logged.
+    pub fn realtime(&self) -> RealTime {
+        let Some(p) = self.args.rt_priority else {
+            return RealTime::default();
+        };
+        let fifo = aidnav_ipc::os::set_fifo(p);
+        let lock = aidnav_ipc::os::lock_memory();
+        match &fifo {
+            Ok(()) => tracing::info!("SCHED_FIFO priority {p}"),
+            Err(e) => tracing::warn!("SCHED_FIFO priority {p} refused by the system: {e}"),
+        }
+        match &lock {
+            Ok(()) => tracing::info!("memory locked (mlockall)"),
+            Err(e) => tracing::warn!("memory locking refused by the system: {e}"),
+        }
+        RealTime {
+            fifo: fifo.is_ok(),
+            locked: lock.is_ok(),
+        }
+    }
+
+    /// A publisher of stream `T`: lossless (waits for a full subscriber, up to the stall
+    /// timeout) with `--back-pressure`, else dropping and counting what a full subscriber
+    /// cannot take.
     pub fn publisher<T: Stream>(&self) -> Result<Pub<T>> {
         let f = aidnav_ipc::open::<T>(&self.node, &self.run)?;
-        let p = f
-            .publisher_builder()
-            .max_loaned_samples(4)
-            .create()
-            .map_err(|e| anyhow!("publisher of {}: {e:?}", T::SERVICE))?;
+        let dropped = Arc::new(AtomicU64::new(0));
+        let stalled = Arc::new(AtomicU64::new(0));
+        let builder = f.publisher_builder().max_loaned_samples(4);
+        let lossless = self.args.back_pressure && !T::QOS.safe_overflow;
+        let p = if lossless {
+            let stop = Arc::clone(&self.stop);
+            let stall = Duration::from_secs_f64(self.args.stall_timeout_s);
+            let config = self.config.clone();
+            let (dropped, stalled) = (Arc::clone(&dropped), Arc::clone(&stalled));
+            let last_cleanup = std::cell::Cell::new(Duration::ZERO);
+            // Subscribers given up on, and when: their samples are dropped (and counted) at
+            // once for one stall period, then waited for again.
+            let given_up = std::cell::RefCell::new(HashMap::<u128, Instant>::new());
+            builder
+                .backpressure_strategy(BackpressureStrategy::RetryUntilDelivered)
+                .set_backpressure_handler(move |info: &BackpressureInfo| {
+                    if stop.load(Ordering::Relaxed) {
+                        return BackpressureAction::DiscardDataAndFail;
+                    }
+                    let mut g = given_up.borrow_mut();
+                    if let Some(t) = g.get(&info.receiver_port_id) {
+                        if t.elapsed() < stall {
+                            dropped.fetch_add(1, Ordering::Relaxed);
+                            return BackpressureAction::DiscardData;
+                        }
+                        g.remove(&info.receiver_port_id);
+                    }
+                    if info.elapsed_time > stall {
+                        g.insert(info.receiver_port_id, Instant::now());
+                        stalled.fetch_add(1, Ordering::Relaxed);
+                        dropped.fetch_add(1, Ordering::Relaxed);
+                        tracing::error!(
+                            "{}: a subscriber took nothing for {} s (--stall-timeout-s): its samples are lost until it takes again",
+                            T::SERVICE,
+                            stall.as_secs_f64()
+                        );
+                        return BackpressureAction::DiscardData;
+                    }
+                    // A subscriber killed with -9 keeps its full buffer until its node is
+                    // cleaned up: do that now and then while waiting.
+                    if info.elapsed_time > last_cleanup.get() + Duration::from_millis(500) {
+                        last_cleanup.set(info.elapsed_time);
+                        cleanup_dead_nodes(&config);
+                    }
+                    BackpressureAction::Retry
+                })
+                .create()
+        } else {
+            let dropped = Arc::clone(&dropped);
+            builder
+                .backpressure_strategy(BackpressureStrategy::DiscardData)
+                .set_backpressure_handler(move |_: &BackpressureInfo| {
+                    dropped.fetch_add(1, Ordering::Relaxed);
+                    BackpressureAction::DiscardData
+                })
+                .create()
+        }
+        .map_err(|e| anyhow!("publisher of {}: {e:?}", T::SERVICE))?;
         Ok(Pub {
             port: p,
             seq: 0,
+            dropped,
+            stalled,
+            lossless,
             _factory: f,
         })
     }
@@ -162,6 +466,7 @@ impl Ctx {
             port: s,
             last: HashMap::new(),
             stats: SubStats::default(),
+            max_seq: None,
             _factory: f,
         })
     }
@@ -194,15 +499,38 @@ impl Ctx {
             listener,
             waitset,
             busy: self.busy_poll,
+            window: Duration::from_secs_f64(self.args.spin_window_us * 1e-6),
+            expect: None,
             _factory: f,
         })
     }
 }
 
-/// A publisher that numbers its messages.
+/// What `--rt-priority` obtained.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq)]
+pub struct RealTime {
+    /// SCHED_FIFO in force.
+    pub fifo: bool,
+    /// Memory locked.
+    pub locked: bool,
+}
+
+fn cleanup_dead_nodes(config: &Config) {
+    let _ = Node::<ipc::Service>::list(config, |state| {
+        if let NodeState::Dead(dead) = state {
+            let _ = dead.try_remove_stale_resources();
+        }
+        iceoryx2::prelude::CallbackProgression::Continue
+    });
+}
+
+/// A publisher that numbers its messages and writes them in place.
 pub struct Pub<T: Stream> {
     port: Publisher<ipc::Service, T, ()>,
     seq: u64,
+    dropped: Arc<AtomicU64>,
+    stalled: Arc<AtomicU64>,
+    lossless: bool,
     _factory: iceoryx2::service::port_factory::publish_subscribe::PortFactory<ipc::Service, T, ()>,
 }
 
@@ -213,13 +541,32 @@ impl<T: Stream> std::fmt::Debug for Pub<T> {
 }
 
 impl<T: Stream> Pub<T> {
-    /// Send `msg` with the next sequence number (returned); the header's time is kept.
-    pub fn send(&mut self, mut msg: T) -> Result<u64> {
+    /// Write the next message in place (`write` fills a zeroed message in the shared memory;
+    /// the sequence number is set after it) and send it; returns its sequence number. With
+    /// back-pressure a full subscriber is waited for; one that stays full past the stall
+    /// timeout is an error (the message reached the others).
+    pub fn send_with(&mut self, write: impl FnOnce(&mut T)) -> Result<u64> {
         let seq = self.seq;
-        msg.header_mut().seq = seq;
-        self.send_raw(msg)?;
+        let sample = aidnav_ipc::loan_in_place(&self.port, |m| {
+            write(m);
+            m.header_mut().seq = seq;
+        })
+        .map_err(|e| anyhow!("loan on {}: {e:?}", T::SERVICE))?;
         self.seq += 1;
-        Ok(seq)
+        match sample.send() {
+            Ok(_) => Ok(seq),
+            Err(SendError::UnableToDeliver) => Err(anyhow!(
+                "{}: stopped by a signal while a subscriber was full (message {seq})",
+                T::SERVICE
+            )),
+            Err(e) => Err(anyhow!("send on {}: {e:?}", T::SERVICE)),
+        }
+    }
+
+    /// Send a copy of `msg` with the next sequence number (tests and tools; the services
+    /// write in place with [`Pub::send_with`]).
+    pub fn send(&mut self, msg: T) -> Result<u64> {
+        self.send_with(|m| *m = msg)
     }
 
     /// Count a message without sending it: a simulator resuming a running mission numbers on
@@ -228,18 +575,34 @@ impl<T: Stream> Pub<T> {
         self.seq += 1;
     }
 
+    /// The sequence number the next message will get.
+    pub fn next_seq(&self) -> u64 {
+        self.seq
+    }
+
     /// Send `msg` exactly as it is (tests of bad input use this to send repeated or
     /// out-of-order sequence numbers).
     pub fn send_raw(&mut self, msg: T) -> Result<()> {
-        let sample = self
-            .port
-            .loan_uninit()
-            .map_err(|e| anyhow!("loan on {}: {e:?}", T::SERVICE))?;
-        sample
-            .write_payload(msg)
-            .send()
+        self.port
+            .send_copy(msg)
             .map_err(|e| anyhow!("send on {}: {e:?}", T::SERVICE))?;
         Ok(())
+    }
+
+    /// Messages not delivered to a full subscriber (without back-pressure, or with it to a
+    /// subscriber given up after the stall timeout).
+    pub fn dropped(&self) -> u64 {
+        self.dropped.load(Ordering::Relaxed)
+    }
+
+    /// Times a subscriber was given up after the stall timeout.
+    pub fn stalls(&self) -> u64 {
+        self.stalled.load(Ordering::Relaxed)
+    }
+
+    /// Whether this publisher waits for full subscribers.
+    pub fn lossless(&self) -> bool {
+        self.lossless
     }
 
     /// Take note of new or gone subscribers now (a new subscriber gets the stream's history
@@ -272,15 +635,27 @@ pub struct SubStats {
     pub publishers: u64,
 }
 
-/// One received message with what its sequence number says.
-#[derive(Clone, Copy, Debug)]
-pub struct Received<T> {
-    /// The message.
-    pub msg: T,
+/// One received message, read in place in the shared memory (dereferences to the message),
+/// with what its sequence number says.
+pub struct Received<T: Stream> {
+    sample: Sample<ipc::Service, T, ()>,
     /// Messages lost just before it (from the same publisher).
     pub lost_before: u64,
     /// The first message of a publisher this subscriber had not seen.
     pub new_publisher: bool,
+}
+
+impl<T: Stream> std::ops::Deref for Received<T> {
+    type Target = T;
+    fn deref(&self) -> &T {
+        self.sample.payload()
+    }
+}
+
+impl<T: Stream> std::fmt::Debug for Received<T> {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        write!(f, "Received({:?})", self.header())
+    }
 }
 
 /// A subscriber that checks sequence numbers per publisher.
@@ -289,6 +664,7 @@ pub struct Sub<T: Stream> {
     last: HashMap<u128, Header>,
     /// Statistics.
     pub stats: SubStats,
+    max_seq: Option<u64>,
     _factory: iceoryx2::service::port_factory::publish_subscribe::PortFactory<ipc::Service, T, ()>,
 }
 
@@ -310,10 +686,8 @@ impl<T: Stream> Sub<T> {
             else {
                 return Ok(None);
             };
-            let msg = *sample.payload();
             let origin = sample.header().publisher_id().value();
-            drop(sample);
-            let h = *msg.header();
+            let h = *sample.payload().header();
             let (lost_before, new_publisher) = match self.last.get(&origin) {
                 None => {
                     self.stats.publishers += 1;
@@ -332,13 +706,30 @@ impl<T: Stream> Sub<T> {
                 self.stats.lost += lost_before;
             }
             self.last.insert(origin, h);
+            self.max_seq = Some(self.max_seq.map_or(h.seq, |m| m.max(h.seq)));
             self.stats.delivered += 1;
             return Ok(Some(Received {
-                msg,
+                sample,
                 lost_before,
                 new_publisher,
             }));
         }
+    }
+
+    /// The highest sequence number received from any publisher (a stream's numbers go on
+    /// across a restarted source, see [`Pub::skip`]).
+    pub fn max_seq(&self) -> Option<u64> {
+        self.max_seq
+    }
+
+    /// Receive and drop everything waiting (a subscriber must keep up even with what it does
+    /// not need: a lossless publisher would wait for it).
+    pub fn drain(&mut self) -> Result<u64> {
+        let mut n = 0;
+        while self.receive()?.is_some() {
+            n += 1;
+        }
+        Ok(n)
     }
 }
 
@@ -361,11 +752,14 @@ impl Waker {
     }
 }
 
-/// This process's wait: on its wake-up event (WaitSet) or busy polling.
+/// This process's wait: on its wake-up event (WaitSet), with an adaptive spin before the next
+/// expected input, or busy polling.
 pub struct Waiter {
     listener: Listener<ipc::Service>,
     waitset: WaitSet<ipc::Service>,
     busy: bool,
+    window: Duration,
+    expect: Option<Instant>,
     _factory: iceoryx2::service::port_factory::event::PortFactory<ipc::Service>,
 }
 
@@ -376,13 +770,35 @@ impl std::fmt::Debug for Waiter {
 }
 
 impl Waiter {
-    /// Wait until woken or `timeout` passed (busy polling: return at once). Pending
-    /// notifications are drained, so that the next wait sleeps again.
+    /// The next input is expected at `at`: the waits from `at - window` on poll instead of
+    /// sleeping (the sleeping thread is already awake when the input comes), until an input
+    /// arrives and the next expectation is set (or `at + window` passed).
+    pub fn expect(&mut self, at: Option<Instant>) {
+        self.expect = at;
+    }
+
+    /// Wait until woken or `timeout` passed (busy polling or inside the spin window: return
+    /// at once). Pending notifications are drained, so that the next wait sleeps again.
     pub fn wait(&self, timeout: Duration) {
         if self.busy {
             std::hint::spin_loop();
             let _ = self.listener.try_wait(|_| {});
             return;
+        }
+        let mut timeout = timeout;
+        if let Some(at) = self.expect
+            && !self.window.is_zero()
+        {
+            let now = Instant::now();
+            let open = at.checked_sub(self.window).unwrap_or(at);
+            if now >= open && now <= at + self.window {
+                std::hint::spin_loop();
+                let _ = self.listener.try_wait(|_| {});
+                return;
+            }
+            if now < open {
+                timeout = timeout.min(open - now);
+            }
         }
         let Ok(guard) = self.waitset.attach_notification(&self.listener) else {
             let _ = self.listener.timed_wait(|_| {}, timeout);
@@ -398,5 +814,36 @@ impl Waiter {
             timeout,
         );
         drop(guard);
+    }
+}
+
+/// When the next sample of a periodic input is due, from the arrival times of the last ones
+/// (a running mean of the interval): what the adaptive spin of [`Waiter::expect`] needs.
+#[derive(Clone, Copy, Debug, Default)]
+pub struct Cadence {
+    last: Option<Instant>,
+    interval_s: Option<f64>,
+}
+
+impl Cadence {
+    /// An input arrived now.
+    pub fn arrived(&mut self, now: Instant) {
+        if let Some(prev) = self.last {
+            let dt = (now - prev).as_secs_f64();
+            // Bursts (several samples in one wake-up) do not shorten the estimate below the
+            // period; a long gap (a stall) is not taken as the period either.
+            if dt > 1e-4 && dt < 1.0 {
+                self.interval_s = Some(match self.interval_s {
+                    None => dt,
+                    Some(m) => 0.9 * m + 0.1 * dt,
+                });
+            }
+        }
+        self.last = Some(now);
+    }
+
+    /// The expected arrival of the next input.
+    pub fn next(&self) -> Option<Instant> {
+        Some(self.last? + Duration::from_secs_f64(self.interval_s?))
     }
 }

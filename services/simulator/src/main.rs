@@ -3,15 +3,18 @@
 use clap::Parser;
 
 #[derive(Debug, Parser)]
-#[command(about = "aidnav simulator process: synthetic IMU, aiding and truth streams")]
+#[command(about = "aidnav simulator process (see aidnav service simulator --help)")]
 struct Cli {
     #[command(flatten)]
     args: aidnav_service_simulator::Args,
+    /// Log filter (a tracing filter: info, debug, ...); default RUST_LOG, else info.
+    #[arg(long)]
+    log: Option<String>,
 }
 
-fn main() -> anyhow::Result<()> {
-    let stop = aidnav_service_common::install_signal_flag()?;
+fn main() -> std::process::ExitCode {
     let cli = Cli::parse();
-    aidnav_service_simulator::run(&cli.args, stop)?;
-    Ok(())
+    aidnav_service_common::service_main("simulator", &cli.args.common, cli.log.as_deref(), |stop| {
+        aidnav_service_simulator::run(&cli.args, stop)
+    })
 }

@@ -1,26 +1,28 @@
 //! The smoother process: archives every stream of the run to the MCAP dataset format and,
 //! when the mission ends, runs the filter and the RTS smoother over the archive.
 //!
-//! The archiver cannot block the IMU stream: every stream overwrites the oldest sample of a
-//! full subscriber buffer rather than make its publisher wait (ten seconds of buffer at
-//! 100 Hz, emptied every 20 ms), and a lost sample shows as a jump of the stream's sequence
-//! numbers, which is recorded in `archive/gaps.csv` with the segment, stream and size. Each
-//! archiver process writes its own segment (`archive/segment-NNN.mcap`, small chunks so that
-//! a killed archiver leaves a readable file); a restarted archiver continues in the next
-//! segment. IMU, measurements and truth are dataset records (with the stream's sequence number
-//! as the MCAP sequence), the service's own messages are raw bytes on `/live/...` topics. After
-//! the mission the segments are read in order (samples seen twice across a restart are taken
-//! once), the IMU sequence is checked for gaps once more, and `filter.csv`, `smoothed.csv`,
-//! `innovations.csv`, `summary.txt` and `truth.csv` are written as `aidnav estimate` writes
-//! them.
+//! Archiving: every message is read in place from the shared memory and written to this
+//! process's segment (`archive/segment-NNN.mcap`, small chunks so that a killed archiver leaves
+//! a readable file); a restarted archiver continues in the next segment. IMU, measurements and
+//! truth are dataset records (with the stream's sequence number as the MCAP sequence), the
+//! service's own messages are raw bytes on `/live/...` topics. In fast and lock-step modes the
+//! streams are lossless (the source waits for this process); in real time a full buffer loses
+//! samples, and every loss shows as a jump of the stream's sequence numbers, recorded in
+//! `archive/gaps.csv` with the segment, stream and size.
+//!
+//! After the mission: the archive is read as streams, one cursor per record stream (the IMU,
+//! the truth, each sensor) running through the segments in order, and the cursors are merged
+//! k-way by time, then stream, then sequence number (a sample seen twice across a restart is
+//! taken once), straight into the core's streaming estimator, so memory does not grow with
+//! the mission's length. `filter.csv`, `smoothed.csv`, `innovations.csv`, `summary.txt` and
+//! `truth.csv` are written as `aidnav estimate` writes them.
 
-use std::collections::HashMap;
 use std::fs::{self, File, OpenOptions};
 use std::io::{BufReader, BufWriter, Write};
 use std::path::{Path, PathBuf};
 use std::sync::Arc;
 use std::sync::atomic::AtomicBool;
-use std::time::{Duration, Instant};
+use std::time::Instant;
 
 use aidnav_core::dataset::csv::{TRUTH_HEADER, write_truth_row};
 use aidnav_core::dataset::records::Record;
@@ -28,8 +30,9 @@ use aidnav_core::dataset::{DatasetError, DatasetHeader, DatasetReader, DatasetWr
 use aidnav_core::offline;
 use aidnav_ipc as m;
 use aidnav_service_common::convert::{self, Bad};
+use aidnav_service_common::mission::{self, Ending, MissionEnd};
 use aidnav_service_common::{CommonArgs, Ctx, Received, Sub};
-use anyhow::{Context, Result};
+use anyhow::{Context, Result, bail};
 
 /// Options of the smoother process.
 #[derive(Clone, Debug, clap::Args)]
@@ -46,10 +49,40 @@ pub struct Args {
     /// Archive only (no after-mission filter and smoother).
     #[arg(long)]
     pub no_post: bool,
+    /// Do not archive: run only the after-mission pass over the archive already in
+    /// OUTPUT/archive (again, or on an archive made elsewhere).
+    #[arg(long, conflicts_with = "no_post")]
+    pub post_only: bool,
+}
+
+impl Args {
+    /// Check every value (and load the scenario) without starting anything.
+    pub fn check(&self) -> Result<(offline::Loaded, offline::Setup)> {
+        self.common.check()?;
+        let loaded = offline::load(&self.scenario)?;
+        let setup = offline::setup(Some(&loaded.text), None)?;
+        Ok((loaded, setup))
+    }
+
+    /// The options as command-line arguments.
+    pub fn to_argv(&self) -> Vec<String> {
+        let mut v = self.common.to_argv();
+        v.extend([
+            format!("--scenario={}", self.scenario),
+            format!("--output={}", self.output.display()),
+        ]);
+        if self.no_post {
+            v.push("--no-post".into());
+        }
+        if self.post_only {
+            v.push("--post-only".into());
+        }
+        v
+    }
 }
 
 /// What the process did.
-#[derive(Clone, Debug, Default, PartialEq)]
+#[derive(Clone, Debug, Default, PartialEq, serde::Serialize)]
 pub struct Summary {
     /// This process's segment number.
     pub segment: usize,
@@ -57,18 +90,22 @@ pub struct Summary {
     pub archived: u64,
     /// Gaps detected while archiving (all streams).
     pub live_gaps: u64,
-    /// Messages those gaps lost.
+    /// Messages those gaps lost, and announced ones that never came.
     pub live_lost: u64,
     /// Messages refused (bad values).
     pub refused: u64,
+    /// Messages refused by their sequence number (repeated, out of order), all streams.
+    pub out_of_order: u64,
     /// After the mission: IMU gaps found in the archive (within and across segments).
     pub archive_imu_gaps: u64,
     /// IMU samples those gaps lost.
     pub archive_imu_lost: u64,
     /// IMU samples in the archive (each once).
     pub archive_imu: u64,
-    /// Samples found twice (across segments) and taken once.
+    /// Records found twice (across segments) and taken once.
     pub duplicates: u64,
+    /// Records of the archive given to the estimator.
+    pub merged: u64,
     /// Smoothed rows written.
     pub smoothed_rows: u64,
 }
@@ -101,7 +138,7 @@ impl Archive {
         if r.lost_before > 0 {
             self.summary.live_gaps += 1;
             self.summary.live_lost += r.lost_before;
-            let h = r.msg.header();
+            let h = r.header();
             writeln!(
                 self.gaps,
                 "{},{},{},{},{:.6}",
@@ -121,12 +158,12 @@ impl Archive {
         match rec {
             Ok(rec) => {
                 self.writer
-                    .write_with_sequence(&rec, r.msg.header().seq as u32)?;
+                    .write_with_sequence(&rec, r.header().seq as u32)?;
                 self.summary.archived += 1;
             }
             Err(e) => {
                 self.summary.refused += 1;
-                eprintln!("aidnav smoother: {} message refused: {e}", T::SERVICE);
+                tracing::warn!("{} message refused: {e}", T::SERVICE);
             }
         }
         Ok(())
@@ -134,13 +171,14 @@ impl Archive {
 
     fn raw<T: m::Stream>(&mut self, r: &Received<T>, topic: &str) -> Result<()> {
         self.gap(r)?;
-        let h = r.msg.header();
+        let h = r.header();
+        // The bytes straight from the shared memory.
         self.writer.write_raw(
             topic,
             m::type_name::<T>(),
             h.seq as u32,
             h.t_ns.max(0) as u64,
-            m::as_bytes(&r.msg),
+            m::as_bytes::<T>(r),
         )?;
         self.summary.archived += 1;
         Ok(())
@@ -161,8 +199,12 @@ fn drain<T: m::Stream>(
 
 /// Run the smoother process: archive until the mission ends, then smooth.
 pub fn run(args: &Args, stop: Arc<AtomicBool>) -> Result<Summary> {
-    let loaded = offline::load(&args.scenario)?;
-    let setup = offline::setup(Some(&loaded.text), None)?;
+    let (loaded, setup) = args.check()?;
+    if args.post_only {
+        let mut summary = Summary::default();
+        post_mission(&args.output, &loaded, &setup, &mut summary)?;
+        return Ok(summary);
+    }
     let ctx = Ctx::new("smoother", &args.common, stop)?;
     let mut imu = ctx.subscriber::<m::ImuSample>()?;
     let mut pos = ctx.subscriber::<m::PositionFix>()?;
@@ -172,7 +214,7 @@ pub fn run(args: &Args, stop: Arc<AtomicBool>) -> Result<Summary> {
     let mut nav = ctx.subscriber::<m::NavigationState>()?;
     let mut corr = ctx.subscriber::<m::FilterCorrection>()?;
     let mut status = ctx.subscriber::<m::FilterStatus>()?;
-    let mut mission = ctx.subscriber::<m::MissionControl>()?;
+    let mut mission_sub = ctx.subscriber::<m::MissionControl>()?;
     let waiter = ctx.waiter(m::Wake::Smoother)?;
 
     let dir = args.output.join("archive");
@@ -207,187 +249,368 @@ pub fn run(args: &Args, stop: Arc<AtomicBool>) -> Result<Summary> {
             ..Default::default()
         },
     };
-    let mut end: Option<u64> = None;
-    let mut finished = false;
-    let mut imu_last: Option<u64> = None;
-    let mut idle_since = Instant::now();
+    let mut end = MissionEnd::new();
+    let mut finished: Option<Instant> = None;
+    let mut imu_next = 0u64;
+    let mut meas_next = [0u64; 3];
     let mut last_flush = Instant::now();
+    let mut ending = None;
     while !ctx.stopping() {
-        waiter.wait(Duration::from_millis(20));
+        waiter.wait(mission::IDLE_WAIT);
         let mut n = 0;
         n += drain(&mut imu, |r| {
-            imu_last = Some(r.msg.header.seq);
-            a.record(r, convert::imu_sample(&r.msg).map(Record::Imu))
+            imu_next = imu_next.max(r.header.seq + 1);
+            a.record(r, convert::imu_sample(r).map(Record::Imu))
         })?;
         n += drain(&mut pos, |r| {
-            a.record(r, convert::position(&r.msg).map(Record::Measurement))
+            meas_next[0] = meas_next[0].max(r.header.seq + 1);
+            a.record(r, convert::position(r).map(Record::Measurement))
         })?;
         n += drain(&mut scalar, |r| {
-            a.record(r, convert::scalar(&r.msg).map(Record::Measurement))
+            meas_next[1] = meas_next[1].max(r.header.seq + 1);
+            a.record(r, convert::scalar(r).map(Record::Measurement))
         })?;
         n += drain(&mut dvl, |r| {
-            a.record(r, convert::dvl(&r.msg).map(Record::Measurement))
+            meas_next[2] = meas_next[2].max(r.header.seq + 1);
+            a.record(r, convert::dvl(r).map(Record::Measurement))
         })?;
         n += drain(&mut truth, |r| {
-            a.record(r, convert::truth(&r.msg).map(Record::Truth))
+            a.record(r, convert::truth(r).map(Record::Truth))
         })?;
         n += drain(&mut nav, |r| a.raw(r, "/live/nav"))?;
         n += drain(&mut corr, |r| a.raw(r, "/live/correction"))?;
         n += drain(&mut status, |r| {
-            if r.msg.flags & m::STATUS_FINISHED != 0 {
-                finished = true;
+            if r.flags & m::STATUS_FINISHED != 0 {
+                finished.get_or_insert_with(Instant::now);
             }
             a.raw(r, "/live/status")
         })?;
-        n += drain(&mut mission, |r| {
-            match r.msg.command {
-                m::MISSION_END => end = Some(r.msg.imu_published),
-                m::MISSION_SHUTDOWN => end = Some(0),
-                _ => {}
-            }
+        n += drain(&mut mission_sub, |r| {
+            end.take(r);
             a.raw(r, "/live/mission")
         })?;
         if n > 0 {
-            idle_since = Instant::now();
+            end.input();
         }
-        if last_flush.elapsed() > Duration::from_millis(500) {
+        if last_flush.elapsed() > std::time::Duration::from_millis(500) {
             a.writer.flush()?;
             last_flush = Instant::now();
         }
-        if let Some(total) = end {
-            let all = imu_last.is_some_and(|s| s + 1 >= total);
-            if total == 0 || (all && finished) || idle_since.elapsed() > Duration::from_secs(3) {
+        match end.ending(imu_next, Some(meas_next.iter().sum())) {
+            // Everything announced is here: wait for the filter's last status (it comes after
+            // the filter has taken the last sample), or for silence.
+            Some(Ending::Complete) => {
+                if finished.is_some() || end.silent() {
+                    ending = Some(Ending::Complete);
+                    break;
+                }
+            }
+            Some(e) => {
+                ending = Some(e);
                 break;
             }
+            None => {}
         }
     }
+    // The streams' last messages (the filter's FINISHED status may trail the END).
+    if let Some(Ending::Complete) = ending {
+        drain(&mut status, |r| a.raw(r, "/live/status"))?;
+        drain(&mut corr, |r| a.raw(r, "/live/correction"))?;
+        drain(&mut nav, |r| a.raw(r, "/live/nav"))?;
+    }
+    let out_of_order = [
+        imu.stats.out_of_order,
+        pos.stats.out_of_order,
+        scalar.stats.out_of_order,
+        dvl.stats.out_of_order,
+        truth.stats.out_of_order,
+        nav.stats.out_of_order,
+        corr.stats.out_of_order,
+        status.stats.out_of_order,
+        mission_sub.stats.out_of_order,
+    ]
+    .iter()
+    .sum();
     let Archive {
         writer,
         mut gaps,
         mut summary,
         ..
     } = a;
+    summary.out_of_order = out_of_order;
+    if let Some(Ending::Silent {
+        imu_missing,
+        measurements_missing,
+    }) = ending
+    {
+        tracing::warn!(
+            "the mission ended without {imu_missing} announced IMU samples and {measurements_missing} measurements"
+        );
+        summary.live_lost += imu_missing + measurements_missing;
+        writeln!(
+            gaps,
+            "{segment},imu+aiding (announced at the end, never received),,{},",
+            imu_missing + measurements_missing
+        )?;
+    }
     writer.finish()?.flush()?;
     gaps.flush()?;
-    eprintln!(
-        "aidnav smoother: segment {segment}: {} messages archived, {} gaps ({} lost) while archiving, {} refused",
-        summary.archived, summary.live_gaps, summary.live_lost, summary.refused
+    if ctx.stopping() {
+        tracing::info!("stopped by a signal; segment {segment} is complete up to here");
+    }
+    tracing::info!(
+        "segment {segment}: {} messages archived, {} gaps ({} lost) while archiving, {} refused, {} out of order",
+        summary.archived,
+        summary.live_gaps,
+        summary.live_lost,
+        summary.refused,
+        summary.out_of_order
     );
-    if end.is_some_and(|e| e > 0) && !args.no_post {
+    if !ctx.stopping()
+        && !args.no_post
+        && matches!(ending, Some(Ending::Complete | Ending::Silent { .. }))
+    {
         post_mission(&args.output, &loaded, &setup, &mut summary)?;
     }
+    tracing::info!(
+        "summary: segment {segment}: {} messages archived, {} gaps ({} lost) while archiving, {} refused, {} out of order; after the mission: {} records merged, {} duplicates, {} IMU gaps in the archive, {} smoothed rows",
+        summary.archived,
+        summary.live_gaps,
+        summary.live_lost,
+        summary.refused,
+        summary.out_of_order,
+        summary.merged,
+        summary.duplicates,
+        summary.archive_imu_gaps,
+        summary.smoothed_rows
+    );
     Ok(summary)
 }
 
-/// The records of all segments in order, each sample once; IMU gaps counted.
-fn read_archive(dir: &Path, summary: &mut Summary) -> Result<(DatasetHeader, Vec<Record>)> {
-    let mut out = Vec::new();
-    let mut header = None;
-    let mut last: HashMap<(u8, u16), u32> = HashMap::new();
-    let mut found = Vec::new();
-    for (index, seg) in segments(dir)?.into_iter().enumerate() {
-        let file = File::open(&seg).with_context(|| format!("opening {}", seg.display()))?;
-        let mut r = match DatasetReader::new(BufReader::new(file)) {
-            Ok(r) => r,
-            // A segment killed before its first chunk holds nothing.
-            Err(e) => {
-                eprintln!("aidnav smoother: {}: {e}; skipped", seg.display());
-                continue;
-            }
-        };
-        header.get_or_insert_with(|| r.header().clone());
-        while let Some(rec) = r.next_record() {
-            let rec = match rec {
-                Ok(x) => x,
-                Err(DatasetError::Truncated { .. }) => break,
-                Err(e) => return Err(e).with_context(|| format!("reading {}", seg.display())),
-            };
-            let key = match &rec {
-                Record::Imu(_) => (0, 0),
-                Record::Truth(_) => (1, 0),
-                Record::Measurement(mm) => (2, mm.sensor),
-            };
-            let seq = r.last_sequence();
-            if let Some(prev) = last.get(&key) {
-                if seq <= *prev {
-                    summary.duplicates += 1;
-                    continue;
-                }
-                if key.0 == 0 && seq > prev + 1 {
-                    summary.archive_imu_gaps += 1;
-                    summary.archive_imu_lost += u64::from(seq - prev - 1);
-                    found.push(format!(
-                        "{index},{} (in the archive),{},{},{:.6}",
-                        <m::ImuSample as m::Stream>::SERVICE,
-                        prev + 1,
-                        seq - prev - 1,
-                        rec.t()
-                    ));
-                }
-            }
-            last.insert(key, seq);
-            if key.0 == 0 {
-                summary.archive_imu += 1;
-            }
-            out.push(rec);
-        }
-    }
-    let header = header.context("the archive holds no readable segment")?;
-    if !found.is_empty() {
-        let mut g = OpenOptions::new().append(true).open(dir.join("gaps.csv"))?;
-        for line in found {
-            writeln!(g, "{line}")?;
-        }
-    }
-    // The archiver drains its streams one after the other, so the records are in time order
-    // per stream only; put them back in the simulator's order: by time, at equal times the IMU
-    // sample, then the truth, then the measurements by sensor (what `aidnav estimate` reads).
-    let key = |r: &Record| match r {
-        Record::Imu(s) => (s.t, 0u8, 0u16),
-        Record::Truth(t) => (t.t, 1, 0),
-        Record::Measurement(mm) => (mm.t, 2, mm.sensor),
-    };
-    out.sort_by(|a, b| {
-        let (ka, kb) = (key(a), key(b));
-        ka.0.total_cmp(&kb.0)
-            .then(ka.1.cmp(&kb.1))
-            .then(ka.2.cmp(&kb.2))
-    });
-    Ok((header, out))
+/// Which record stream of the archive: the merge order at equal times (IMU, truth, then the
+/// sensors by index), as `aidnav simulate` writes a dataset.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, PartialOrd, Ord)]
+enum Stream {
+    Imu,
+    Truth,
+    Sensor(u16),
 }
 
-/// Filter and smoother over the archive into `output`, plus `truth.csv`.
+fn stream_of(r: &Record) -> Stream {
+    match r {
+        Record::Imu(_) => Stream::Imu,
+        Record::Truth(_) => Stream::Truth,
+        Record::Measurement(mm) => Stream::Sensor(mm.sensor),
+    }
+}
+
+/// One record stream across the archive's segments, in order, each sequence number once.
+struct Cursor {
+    stream: Stream,
+    segments: Arc<Vec<PathBuf>>,
+    next_segment: usize,
+    reader: Option<(usize, DatasetReader<BufReader<File>>)>,
+    last_seq: Option<u32>,
+    head: Option<(Record, usize)>,
+}
+
+/// What the cursors counted.
+#[derive(Default)]
+struct MergeCounts {
+    duplicates: u64,
+    imu: u64,
+    imu_gaps: Vec<(usize, u32, u32, f64)>,
+}
+
+impl Cursor {
+    fn new(stream: Stream, segments: Arc<Vec<PathBuf>>) -> Self {
+        Self {
+            stream,
+            segments,
+            next_segment: 0,
+            reader: None,
+            last_seq: None,
+            head: None,
+        }
+    }
+
+    /// Move to the next record of this stream (duplicates skipped); `head` is `None` at the
+    /// end.
+    fn advance(&mut self, counts: &mut MergeCounts) -> Result<()> {
+        self.head = None;
+        loop {
+            if self.reader.is_none() {
+                let Some(seg) = self.segments.get(self.next_segment) else {
+                    return Ok(());
+                };
+                let index = self.next_segment;
+                self.next_segment += 1;
+                let file =
+                    File::open(seg).with_context(|| format!("opening {}", seg.display()))?;
+                match DatasetReader::new(BufReader::new(file)) {
+                    Ok(r) => self.reader = Some((index, r)),
+                    // A segment killed before its first chunk holds nothing.
+                    Err(e) => {
+                        if self.stream == Stream::Imu {
+                            tracing::warn!("{}: {e}; skipped", seg.display());
+                        }
+                        continue;
+                    }
+                }
+            }
+            let (index, r) = self.reader.as_mut().unwrap();
+            let index = *index;
+            let rec = match r.next_record() {
+                None => {
+                    self.reader = None;
+                    continue;
+                }
+                Some(Ok(rec)) => rec,
+                // A killed archiver's segment ends at its last complete chunk.
+                Some(Err(DatasetError::Truncated { .. })) => {
+                    self.reader = None;
+                    continue;
+                }
+                Some(Err(e)) => {
+                    return Err(e)
+                        .with_context(|| format!("reading {}", self.segments[index].display()));
+                }
+            };
+            if stream_of(&rec) != self.stream {
+                continue;
+            }
+            let seq = r.last_sequence();
+            if let Some(prev) = self.last_seq {
+                if seq <= prev {
+                    counts.duplicates += 1;
+                    continue;
+                }
+                if self.stream == Stream::Imu && seq > prev + 1 {
+                    counts.imu_gaps.push((index, prev + 1, seq - prev - 1, rec.t()));
+                }
+            }
+            self.last_seq = Some(seq);
+            if self.stream == Stream::Imu {
+                counts.imu += 1;
+            }
+            self.head = Some((rec, index));
+            return Ok(());
+        }
+    }
+}
+
+/// The k-way merge of the archive's streams: records by time, then stream, then sequence
+/// number (within a stream the cursor gives them in sequence order).
+struct Merge {
+    cursors: Vec<Cursor>,
+    counts: MergeCounts,
+}
+
+impl Merge {
+    fn open(dir: &Path) -> Result<(Self, DatasetHeader)> {
+        let segs = segments(dir)?;
+        let mut header = None;
+        for s in &segs {
+            let file = File::open(s).with_context(|| format!("opening {}", s.display()))?;
+            if let Ok(r) = DatasetReader::new(BufReader::new(file)) {
+                header = Some(r.header().clone());
+                break;
+            }
+        }
+        let header = header.with_context(|| {
+            format!(
+                "{} holds no readable segment (segment-NNN.mcap)",
+                dir.display()
+            )
+        })?;
+        let segs = Arc::new(segs);
+        let mut streams = vec![Stream::Imu, Stream::Truth];
+        streams.extend((0..header.sensors.len() as u16).map(Stream::Sensor));
+        let mut me = Self {
+            cursors: streams
+                .into_iter()
+                .map(|s| Cursor::new(s, Arc::clone(&segs)))
+                .collect(),
+            counts: MergeCounts::default(),
+        };
+        for c in &mut me.cursors {
+            c.advance(&mut me.counts)?;
+        }
+        Ok((me, header))
+    }
+
+    fn next(&mut self) -> Result<Option<Record>> {
+        let mut best: Option<usize> = None;
+        for (i, c) in self.cursors.iter().enumerate() {
+            let Some((r, _)) = &c.head else { continue };
+            let better = match best {
+                None => true,
+                Some(b) => {
+                    let (rb, _) = self.cursors[b].head.as_ref().unwrap();
+                    r.t()
+                        .total_cmp(&rb.t())
+                        .then(c.stream.cmp(&self.cursors[b].stream))
+                        .is_lt()
+                }
+            };
+            if better {
+                best = Some(i);
+            }
+        }
+        let Some(b) = best else { return Ok(None) };
+        let (rec, _) = self.cursors[b].head.take().unwrap();
+        self.cursors[b].advance(&mut self.counts)?;
+        Ok(Some(rec))
+    }
+}
+
+/// Filter and smoother over the archive into `output`, plus `truth.csv`, in memory bounded by
+/// the number of streams (not the mission's length).
 pub fn post_mission(
     output: &Path,
     loaded: &offline::Loaded,
     setup: &offline::Setup,
     summary: &mut Summary,
 ) -> Result<()> {
-    let (header, records) = read_archive(&output.join("archive"), summary)?;
-    // truth.csv at the scenario's truth rate.
+    let dir = output.join("archive");
+    let (mut merge, header) = Merge::open(&dir)?;
+    // truth.csv at the scenario's truth rate, written as the records pass.
     let tmp = output.join("truth.csv.partial");
-    let mut csv =
+    let mut truth_csv =
         BufWriter::new(File::create(&tmp).with_context(|| format!("creating {}", tmp.display()))?);
-    writeln!(csv, "{TRUTH_HEADER}")?;
+    writeln!(truth_csv, "{TRUTH_HEADER}")?;
     let dt = 1.0 / loaded.scenario.truth_csv_rate_hz;
-    let mut next = 0.0;
-    for r in &records {
-        if let Record::Truth(t) = r
-            && t.t >= next - 1e-9
-        {
-            write_truth_row(&mut csv, &t.nav_state())?;
-            next += dt;
+    let mut next_truth = 0.0;
+    let mut failure: Option<anyhow::Error> = None;
+    let mut merged = 0u64;
+    let mut next_rec = || -> Option<Result<Record, DatasetError>> {
+        if failure.is_some() {
+            return None;
         }
-    }
-    csv.flush()?;
-    drop(csv);
-    fs::rename(&tmp, output.join("truth.csv"))?;
-    let mut it = records.into_iter();
-    let mut next_rec = || it.next().map(Ok);
+        let rec = match merge.next() {
+            Ok(Some(r)) => r,
+            Ok(None) => return None,
+            Err(e) => {
+                failure = Some(e);
+                return None;
+            }
+        };
+        if let Record::Truth(t) = &rec
+            && t.t >= next_truth - 1e-9
+        {
+            if let Err(e) = write_truth_row(&mut truth_csv, &t.nav_state()) {
+                failure = Some(e.into());
+                return None;
+            }
+            next_truth += dt;
+        }
+        merged += 1;
+        Some(Ok(rec))
+    };
     let mut progress = |_: &str, _: f64| {};
     let out = offline::estimate(
         offline::Input {
-            name: output.join("archive").display().to_string(),
+            name: dir.display().to_string(),
             sensors: &header.sensors,
             next: &mut next_rec,
             progress: &mut progress,
@@ -395,8 +618,36 @@ pub fn post_mission(
         setup,
         output,
         true,
-    )?;
+    );
+    if let Some(e) = failure {
+        return Err(e.context("reading the archive"));
+    }
+    let out = out?;
+    truth_csv.flush()?;
+    drop(truth_csv);
+    fs::rename(&tmp, output.join("truth.csv"))?;
+    let counts = &merge.counts;
+    summary.merged = merged;
+    summary.duplicates = counts.duplicates;
+    summary.archive_imu = counts.imu;
+    summary.archive_imu_gaps = counts.imu_gaps.len() as u64;
+    summary.archive_imu_lost = counts.imu_gaps.iter().map(|g| u64::from(g.2)).sum();
     summary.smoothed_rows = out.smoothed_rows;
+    if !counts.imu_gaps.is_empty() {
+        let path = dir.join("gaps.csv");
+        let new = !path.exists();
+        let mut g = OpenOptions::new().create(true).append(true).open(&path)?;
+        if new {
+            writeln!(g, "segment,stream,first_missing_seq,lost,t_s")?;
+        }
+        for (index, first, lost, t) in &counts.imu_gaps {
+            writeln!(
+                g,
+                "{index},{} (in the archive),{first},{lost},{t:.6}",
+                <m::ImuSample as m::Stream>::SERVICE
+            )?;
+        }
+    }
     let text = format!(
         "{}archive            {} IMU samples, {} IMU gaps ({} samples lost), {} duplicates across segments; {} gaps while archiving\n",
         out.summary,
@@ -407,9 +658,15 @@ pub fn post_mission(
         summary.live_gaps
     );
     fs::write(output.join("summary.txt"), &text)?;
-    eprintln!(
-        "aidnav smoother: after the mission: {} smoothed rows; archive {} IMU samples, {} gaps",
-        out.smoothed_rows, summary.archive_imu, summary.archive_imu_gaps
+    if out.rows == 0 {
+        bail!("the archive gave no filter output");
+    }
+    tracing::info!(
+        "after the mission: {} records merged from the archive, {} smoothed rows; {} IMU samples, {} gaps",
+        merged,
+        out.smoothed_rows,
+        summary.archive_imu,
+        summary.archive_imu_gaps
     );
     Ok(())
 }

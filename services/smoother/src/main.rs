@@ -1,17 +1,20 @@
-//! `aidnav-smoother`: the archiver and after-mission smoother (also `aidnav service smoother`).
+//! `aidnav-smoother`: the smoother process (also `aidnav service smoother`).
 
 use clap::Parser;
 
 #[derive(Debug, Parser)]
-#[command(about = "aidnav smoother process: archive every stream, smooth after the mission")]
+#[command(about = "aidnav smoother process (see aidnav service smoother --help)")]
 struct Cli {
     #[command(flatten)]
     args: aidnav_service_smoother::Args,
+    /// Log filter (a tracing filter: info, debug, ...); default RUST_LOG, else info.
+    #[arg(long)]
+    log: Option<String>,
 }
 
-fn main() -> anyhow::Result<()> {
-    let stop = aidnav_service_common::install_signal_flag()?;
+fn main() -> std::process::ExitCode {
     let cli = Cli::parse();
-    aidnav_service_smoother::run(&cli.args, stop)?;
-    Ok(())
+    aidnav_service_common::service_main("smoother", &cli.args.common, cli.log.as_deref(), |stop| {
+        aidnav_service_smoother::run(&cli.args, stop)
+    })
 }

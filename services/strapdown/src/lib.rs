@@ -6,10 +6,15 @@
 //! process goes back to that epoch, takes the corrected state, and integrates the kept samples
 //! again with the new compensation, publishing those epochs again (flagged
 //! [`aidnav_ipc::NAV_REINTEGRATED`]); so the result is the same as if the correction had been
-//! on time. A restarted strapdown process takes the filter's latest correction (the stream keeps
-//! it) and the IMU samples after it (the IMU stream keeps the last 512). A stalled IMU stream
-//! is noticed with a deadline: the process then publishes its last state flagged
-//! [`aidnav_ipc::NAV_DEGRADED`] once per deadline.
+//! on time. A correction is checked and its epoch located before anything changes: a refused
+//! one (bad values, stale id, an epoch no longer kept, an INITIAL state while integrating)
+//! leaves the state, the compensation and the correction id as they were.
+//!
+//! Until it has its initial state the process publishes [`aidnav_ipc::NAV_WAITING`] states, so
+//! that a starting filter process knows the mission has not begun. A restarted strapdown process
+//! takes the filter's latest correction (the stream keeps it) and the IMU samples after it (the
+//! IMU stream keeps the last 512). A stalled IMU stream is noticed with a deadline: the process
+//! then publishes its last state flagged [`aidnav_ipc::NAV_DEGRADED`] once per deadline.
 
 use std::collections::VecDeque;
 use std::sync::Arc;
@@ -22,7 +27,8 @@ use aidnav_core::filter::estimator::{gap_increment, imu_in_order};
 use aidnav_core::strapdown::{ImuIncrement, NavState, Strapdown};
 use aidnav_ipc as m;
 use aidnav_service_common::convert::{self, Bad};
-use aidnav_service_common::{CommonArgs, Ctx, Pub, Waker, monotonic_ns};
+use aidnav_service_common::mission::{self, Ending, MissionEnd};
+use aidnav_service_common::{Cadence, CommonArgs, Ctx, Pub, Waker, monotonic_ns, seconds};
 use anyhow::Result;
 
 /// Options of the strapdown process.
@@ -36,8 +42,24 @@ pub struct Args {
     pub imu_deadline_ms: f64,
 }
 
+impl Args {
+    /// Check every value without starting anything.
+    pub fn check(&self) -> Result<()> {
+        self.common.check()?;
+        seconds("--imu-deadline-ms (in seconds)", self.imu_deadline_ms / 1e3)?;
+        Ok(())
+    }
+
+    /// The options as command-line arguments.
+    pub fn to_argv(&self) -> Vec<String> {
+        let mut v = self.common.to_argv();
+        v.push(format!("--imu-deadline-ms={}", self.imu_deadline_ms));
+        v
+    }
+}
+
 /// What the process did.
-#[derive(Clone, Copy, Debug, Default, PartialEq, Eq)]
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, serde::Serialize)]
 pub struct Summary {
     /// IMU samples integrated (first time).
     pub integrated: u64,
@@ -48,11 +70,13 @@ pub struct Summary {
     pub imu_before_start: u64,
     /// IMU samples refused by their sequence number (repeated, out of order).
     pub imu_out_of_order: u64,
-    /// IMU samples missing in the stream.
+    /// IMU samples missing in the stream (sequence gaps, and what END announced but never came).
     pub imu_lost: u64,
+    /// Navigation states a full subscriber could not take (without back-pressure) or gave up on.
+    pub nav_dropped: u64,
     /// Corrections applied.
     pub corrections: u64,
-    /// Corrections refused (bad values, stale, unknown epoch).
+    /// Corrections refused (bad values, stale, unknown epoch, INITIAL while integrating).
     pub corrections_refused: u64,
     /// Epochs integrated again after late corrections.
     pub reintegrated: u64,
@@ -61,18 +85,53 @@ pub struct Summary {
 }
 
 /// An integrated epoch, kept so that a late correction can go back to it.
+#[derive(Clone, Debug)]
 struct Kept {
     seq: u64,
     raw: ImuSample,
     received_ns: u64,
+    sent_ns: u64,
     /// The integrator after this epoch.
     after: Strapdown,
 }
 
 /// How many epochs are kept for late corrections (5.12 s at 100 Hz).
-const KEPT: usize = 512;
+pub const KEPT: usize = 512;
 
-struct State {
+/// One epoch to publish.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct Epoch {
+    /// IMU sequence number.
+    pub seq: u64,
+    /// The state after it.
+    pub state: NavState,
+    /// The compensated increment integrated.
+    pub inc: ImuIncrement,
+    /// When the IMU sample came [ns].
+    pub received_ns: u64,
+    /// When its source sent it [ns].
+    pub sent_ns: u64,
+    /// `NAV_*` flags.
+    pub flags: u64,
+}
+
+/// An IMU sample as received.
+#[derive(Clone, Copy, Debug)]
+pub struct Input {
+    /// Sequence number.
+    pub seq: u64,
+    /// The checked sample.
+    pub raw: ImuSample,
+    /// When it came [ns].
+    pub received_ns: u64,
+    /// When its source sent it [ns].
+    pub sent_ns: u64,
+}
+
+/// The integrator, its kept epochs and its corrections: the process's state without any IPC,
+/// so that its rules can be tested directly.
+#[derive(Debug)]
+pub struct Core {
     sd: Option<Strapdown>,
     comp: Compensation,
     /// (run id, correction id) of the last correction taken.
@@ -80,110 +139,123 @@ struct State {
     correction_applied_ns: u64,
     kept: VecDeque<Kept>,
     /// Samples received before the first state is known.
-    pending: VecDeque<(u64, ImuSample, u64)>,
+    pending: VecDeque<Input>,
     /// The IMU epoch a restart started from: samples up to it are covered.
     started_after: Option<u64>,
-    summary: Summary,
-    nav: Pub<m::NavigationState>,
-    wake_aiding: Waker,
+    /// Counts.
+    pub summary: Summary,
 }
 
-impl State {
-    fn publish(
-        &mut self,
-        seq: u64,
-        s: &NavState,
-        inc: &ImuIncrement,
-        received_ns: u64,
-        flags: u64,
-    ) {
-        let msg = m::NavigationState {
-            header: m::Header {
-                seq: 0,
-                t_ns: m::t_ns(s.t),
-            },
-            imu_seq: seq,
-            correction_id: self.correction.map_or(0, |c| c.1),
-            flags,
-            nav: convert::nav_fields(s),
-            dtheta_ib_b: inc.dtheta_ib_b.into_vector().into(),
-            dv_ib_b: inc.dv_ib_b.into_vector().into(),
-            dt_s: inc.dt,
-            compensation: convert::compensation_fields(&self.comp),
-            imu_received_ns: received_ns,
-            correction_applied_ns: self.correction_applied_ns,
-        };
-        if let Err(e) = self.nav.send(msg) {
-            eprintln!("aidnav strapdown: {e:#}");
+impl Default for Core {
+    fn default() -> Self {
+        Self::new()
+    }
+}
+
+impl Core {
+    /// Waiting for the initial state.
+    pub fn new() -> Self {
+        Self {
+            sd: None,
+            comp: Compensation::default(),
+            correction: None,
+            correction_applied_ns: 0,
+            kept: VecDeque::new(),
+            pending: VecDeque::new(),
+            started_after: None,
+            summary: Summary::default(),
         }
-        self.wake_aiding.wake();
     }
 
-    /// Integrate one sample on the current integrator; `false` if it was refused.
-    fn integrate(&mut self, seq: u64, raw: ImuSample, received_ns: u64, flags: u64) -> bool {
-        let Some(sd) = self.sd.as_mut() else {
-            return false;
-        };
+    /// The current state (none before the initial state).
+    pub fn state(&self) -> Option<&NavState> {
+        self.sd.as_ref().map(Strapdown::state)
+    }
+    /// The compensation in use.
+    pub fn compensation(&self) -> &Compensation {
+        &self.comp
+    }
+    /// Id of the last correction taken (0 before any).
+    pub fn correction_id(&self) -> u64 {
+        self.correction.map_or(0, |c| c.1)
+    }
+    /// When that correction was applied [ns].
+    pub fn correction_applied_ns(&self) -> u64 {
+        self.correction_applied_ns
+    }
+    /// Whether samples were integrated since the state was set (the mission runs).
+    pub fn integrating(&self) -> bool {
+        self.sd.as_ref().is_some_and(|sd| sd.steps() > 0)
+    }
+    /// The newest kept epoch: sequence number, receive and send times.
+    pub fn newest(&self) -> Option<(u64, u64, u64)> {
+        self.kept.back().map(|k| (k.seq, k.received_ns, k.sent_ns))
+    }
+
+    /// Integrate one sample on the current integrator; `None` if it was refused.
+    fn integrate(&mut self, i: Input, flags: u64) -> Option<Epoch> {
+        let sd = self.sd.as_mut()?;
         let t_now = sd.state().t;
-        if !imu_in_order(&raw.inc, raw.t, t_now) {
+        if !imu_in_order(&i.raw.inc, i.raw.t, t_now) {
             self.summary.imu_refused += 1;
-            return false;
+            return None;
         }
         let first = self.kept.is_empty() && sd.steps() == 0;
         let inc = self
             .comp
-            .apply(&gap_increment(&raw.inc, raw.t, t_now, first));
+            .apply(&gap_increment(&i.raw.inc, i.raw.t, t_now, first));
         if sd.step(&inc).is_err() {
             self.summary.imu_refused += 1;
-            return false;
+            return None;
         }
-        let s = *sd.state();
+        let state = *sd.state();
         self.kept.push_back(Kept {
-            seq,
-            raw,
-            received_ns,
+            seq: i.seq,
+            raw: i.raw,
+            received_ns: i.received_ns,
+            sent_ns: i.sent_ns,
             after: sd.clone(),
         });
         while self.kept.len() > KEPT {
             self.kept.pop_front();
         }
-        self.publish(seq, &s, &inc, received_ns, flags);
-        true
+        Some(Epoch {
+            seq: i.seq,
+            state,
+            inc,
+            received_ns: i.received_ns,
+            sent_ns: i.sent_ns,
+            flags,
+        })
     }
 
-    fn take_imu(&mut self, seq: u64, raw: ImuSample, received_ns: u64) {
+    /// Take one IMU sample; returns the epochs to publish.
+    pub fn take_imu(&mut self, i: Input) -> Vec<Epoch> {
         if self.sd.is_none() {
-            self.pending.push_back((seq, raw, received_ns));
+            self.pending.push_back(i);
             while self.pending.len() > KEPT {
                 self.pending.pop_front();
             }
-            return;
+            return Vec::new();
         }
-        if self.started_after.is_some_and(|a| seq <= a) {
+        if self.started_after.is_some_and(|a| i.seq <= a) {
             self.summary.imu_before_start += 1;
-            return;
+            return Vec::new();
         }
-        if self.integrate(seq, raw, received_ns, 0) {
-            self.summary.integrated += 1;
-        }
-    }
-
-    /// Start from `nav` (a fresh or a restarted process) and integrate the waiting samples
-    /// after `after_seq`.
-    fn start(&mut self, nav: NavState, after_seq: Option<u64>) {
-        self.sd = Some(Strapdown::new(nav));
-        self.kept.clear();
-        self.started_after = after_seq;
-        let pending = std::mem::take(&mut self.pending);
-        for (seq, raw, ns) in pending {
-            // Covered samples are counted as such (in take_imu); others must be later.
-            if raw.t > nav.t || self.started_after.is_some_and(|a| seq <= a) {
-                self.take_imu(seq, raw, ns);
+        match self.integrate(i, 0) {
+            Some(e) => {
+                self.summary.integrated += 1;
+                vec![e]
             }
+            None => Vec::new(),
         }
     }
 
-    fn apply(&mut self, c: &m::FilterCorrection) -> Result<(), Bad> {
+    /// Apply a correction; returns the epochs to publish (the waiting samples after a start,
+    /// the kept ones integrated again after a late correction). Every check comes first: on
+    /// `Err` nothing has changed.
+    pub fn apply(&mut self, c: &m::FilterCorrection, now_ns: u64) -> Result<Vec<Epoch>, Bad> {
+        // 1. Validate.
         let nav = convert::nav_state(&c.nav)?;
         let comp = convert::compensation(&c.compensation)?;
         if let Some((run, id)) = self.correction
@@ -193,15 +265,33 @@ impl State {
             return Err(Bad::OutOfRange("correction id (stale)", c.id as f64));
         }
         let initial = c.epoch_imu_seq == m::EPOCH_INITIAL;
+        if initial != (c.kind == m::CORRECTION_INITIAL) {
+            return Err(Bad::UnknownKind(c.kind));
+        }
+        if initial && self.integrating() {
+            return Err(Bad::OutOfRange(
+                "INITIAL correction while integrating (mission running)",
+                c.id as f64,
+            ));
+        }
+        // 2. Locate.
         let at = if initial {
             None
         } else {
             self.kept.iter().position(|k| k.seq == c.epoch_imu_seq)
         };
+        if at.is_none() && !initial && self.sd.is_some() {
+            return Err(Bad::OutOfRange(
+                "correction epoch (not kept)",
+                c.epoch_imu_seq as f64,
+            ));
+        }
+        // 3. Change.
         self.correction = Some((c.run_id, c.id));
-        self.correction_applied_ns = monotonic_ns();
+        self.correction_applied_ns = now_ns;
         self.comp = comp;
-        match at {
+        self.summary.corrections += 1;
+        let out = match at {
             Some(i) => {
                 // Back to epoch i, corrected; integrate the later kept samples again.
                 let mut sd = self.kept[i].after.clone();
@@ -209,138 +299,403 @@ impl State {
                 self.kept[i].after = sd.clone();
                 let later: Vec<Kept> = self.kept.drain(i + 1..).collect();
                 self.sd = Some(sd);
+                let mut out = Vec::with_capacity(later.len());
                 for k in later {
-                    if self.integrate(k.seq, k.raw, k.received_ns, m::NAV_REINTEGRATED) {
+                    let input = Input {
+                        seq: k.seq,
+                        raw: k.raw,
+                        received_ns: k.received_ns,
+                        sent_ns: k.sent_ns,
+                    };
+                    if let Some(e) = self.integrate(input, m::NAV_REINTEGRATED) {
                         self.summary.reintegrated += 1;
+                        out.push(e);
                     }
                 }
-            }
-            None if initial || self.sd.is_none() => {
-                if !initial {
-                    eprintln!(
-                        "aidnav strapdown: starting from the filter's correction {} at IMU epoch {} (t = {:.2} s)",
-                        c.id, c.epoch_imu_seq, nav.t
-                    );
-                }
-                self.start(nav, (!initial).then_some(c.epoch_imu_seq));
+                out
             }
             None => {
-                return Err(Bad::OutOfRange(
-                    "correction epoch (not kept)",
-                    c.epoch_imu_seq as f64,
-                ));
+                if !initial {
+                    tracing::info!(
+                        "starting from the filter's correction {} at IMU epoch {} (t = {:.2} s)",
+                        c.id,
+                        c.epoch_imu_seq,
+                        nav.t
+                    );
+                }
+                self.start(nav, (!initial).then_some(c.epoch_imu_seq))
+            }
+        };
+        Ok(out)
+    }
+
+    /// Start from `nav` (a fresh or a restarted process) and integrate the waiting samples
+    /// after `after_seq`.
+    fn start(&mut self, nav: NavState, after_seq: Option<u64>) -> Vec<Epoch> {
+        self.sd = Some(Strapdown::new(nav));
+        self.kept.clear();
+        self.started_after = after_seq;
+        let pending = std::mem::take(&mut self.pending);
+        let mut out = Vec::new();
+        for i in pending {
+            // Covered samples are counted as such (in take_imu); others must be later.
+            if i.raw.t > nav.t || self.started_after.is_some_and(|a| i.seq <= a) {
+                out.extend(self.take_imu(i));
             }
         }
-        self.summary.corrections += 1;
+        out
+    }
+}
+
+struct Io {
+    nav: Pub<m::NavigationState>,
+    wake_aiding: Waker,
+}
+
+impl Io {
+    fn publish(&mut self, core: &Core, e: &Epoch) -> Result<()> {
+        let correction_id = core.correction_id();
+        let applied = core.correction_applied_ns();
+        let comp = convert::compensation_fields(core.compensation());
+        self.nav.send_with(|msg| {
+            msg.header.t_ns = m::t_ns(e.state.t);
+            msg.imu_seq = e.seq;
+            msg.correction_id = correction_id;
+            msg.flags = e.flags;
+            convert::write_nav_fields(&mut msg.nav, &e.state);
+            msg.dtheta_ib_b = e.inc.dtheta_ib_b.into_vector().into();
+            msg.dv_ib_b = e.inc.dv_ib_b.into_vector().into();
+            msg.dt_s = e.inc.dt;
+            msg.compensation = comp;
+            msg.imu_received_ns = e.received_ns;
+            msg.correction_applied_ns = applied;
+            msg.imu_sent_ns = e.sent_ns;
+            msg.published_ns = monotonic_ns();
+        })?;
+        self.wake_aiding.wake();
+        Ok(())
+    }
+
+    fn publish_all(&mut self, core: &Core, epochs: &[Epoch]) -> Result<()> {
+        for e in epochs {
+            self.publish(core, e)?;
+        }
         Ok(())
     }
 }
 
 /// Run the strapdown process until the mission ends, SHUTDOWN, or SIGINT/SIGTERM.
 pub fn run(args: &Args, stop: Arc<AtomicBool>) -> Result<Summary> {
+    args.check()?;
     let ctx = Ctx::new("strapdown", &args.common, stop)?;
+    ctx.realtime();
     let mut imu = ctx.subscriber::<m::ImuSample>()?;
     let mut corrections = ctx.subscriber::<m::FilterCorrection>()?;
     let mut mission = ctx.subscriber::<m::MissionControl>()?;
-    let waiter = ctx.waiter(m::Wake::Strapdown)?;
-    let mut st = State {
-        sd: None,
-        comp: Compensation::default(),
-        correction: None,
-        correction_applied_ns: 0,
-        kept: VecDeque::new(),
-        pending: VecDeque::new(),
-        started_after: None,
-        summary: Summary::default(),
+    let mut waiter = ctx.waiter(m::Wake::Strapdown)?;
+    let mut io = Io {
         nav: ctx.publisher::<m::NavigationState>()?,
         wake_aiding: ctx.waker(m::Wake::Aiding)?,
     };
-    let deadline = Duration::from_secs_f64(args.imu_deadline_ms.max(1.0) / 1e3);
+    let mut core = Core::new();
+    let deadline = Duration::from_secs_f64(args.imu_deadline_ms / 1e3);
     let mut last_imu = Instant::now();
     let mut last_degraded = Instant::now();
-    let mut end: Option<u64> = None;
-    let mut mission_id = None;
-    let mut last_seq: Option<u64> = None;
+    let mut last_waiting: Option<Instant> = None;
+    let mut end = MissionEnd::new();
+    let mut next_seq = 0u64;
+    let mut cadence = Cadence::default();
+    let mut ending = None;
     while !ctx.stopping() {
-        waiter.wait(deadline.min(Duration::from_millis(20)));
-        st.nav.update_connections();
+        waiter.wait(deadline.min(mission::IDLE_WAIT));
+        io.nav.update_connections();
         while let Some(r) = mission.receive()? {
-            let c = r.msg;
-            if mission_id.is_some_and(|id| id != c.mission_id) {
-                // Another simulator (a new mission, or one resuming this one): its END counts.
-                end = None;
-            }
-            mission_id = Some(c.mission_id);
-            match c.command {
-                m::MISSION_END => end = Some(c.imu_published),
-                m::MISSION_SHUTDOWN => return Ok(finish(st.summary, &imu)),
-                _ => {}
-            }
+            end.take(&r);
         }
-        while let Some(r) = corrections.receive()? {
-            if let Err(e) = st.apply(&r.msg) {
-                st.summary.corrections_refused += 1;
-                eprintln!("aidnav strapdown: correction {} refused: {e}", r.msg.id);
-            }
+        drain_corrections(&mut corrections, &mut core, &mut io)?;
+        if core.state().is_none() && last_waiting.is_none_or(|t| t.elapsed() > mission::WAITING_PERIOD)
+        {
+            io.nav.send_with(|msg| msg.flags = m::NAV_WAITING)?;
+            io.wake_aiding.wake();
+            last_waiting = Some(Instant::now());
         }
         while let Some(r) = imu.receive()? {
             let received_ns = monotonic_ns();
-            last_imu = Instant::now();
-            match convert::imu_sample(&r.msg) {
+            let now = Instant::now();
+            last_imu = now;
+            cadence.arrived(now);
+            end.input();
+            let seq = r.header.seq;
+            next_seq = next_seq.max(seq + 1);
+            let checked = convert::imu_sample(&r);
+            let sent_ns = r.sent_ns;
+            drop(r);
+            match checked {
                 Ok(raw) => {
-                    last_seq = Some(r.msg.header.seq);
-                    st.take_imu(r.msg.header.seq, raw, received_ns);
+                    let epochs = core.take_imu(Input {
+                        seq,
+                        raw,
+                        received_ns,
+                        sent_ns,
+                    });
+                    io.publish_all(&core, &epochs)?;
                 }
                 Err(e) => {
-                    st.summary.imu_refused += 1;
-                    eprintln!(
-                        "aidnav strapdown: IMU sample {} refused: {e}",
-                        r.msg.header.seq
-                    );
+                    core.summary.imu_refused += 1;
+                    tracing::warn!("IMU sample {seq} refused: {e}");
                 }
             }
+            // Corrections between samples: the filter never waits long for room.
+            drain_corrections(&mut corrections, &mut core, &mut io)?;
         }
-        if let Some(total) = end
-            && (last_seq.is_some_and(|s| s + 1 >= total)
-                || last_imu.elapsed() > Duration::from_secs(1))
-        {
+        waiter.expect(cadence.next());
+        if let Some(e) = end.ending(next_seq, None) {
+            ending = Some(e);
             break;
         }
-        if end.is_none()
+        if end.announced().is_none()
             && last_imu.elapsed() > deadline
             && last_degraded.elapsed() > deadline
-            && let Some(sd) = &st.sd
-            && let Some(k) = st.kept.back()
+            && let Some(&s) = core.state()
+            && let Some((seq, received_ns, sent_ns)) = core.newest()
         {
-            let s = *sd.state();
-            let (seq, ns) = (k.seq, k.received_ns);
             let zero = ImuIncrement {
                 dtheta_ib_b: Default::default(),
                 dv_ib_b: Default::default(),
                 dt: 0.0,
             };
-            st.publish(seq, &s, &zero, ns, m::NAV_DEGRADED);
-            st.summary.degraded += 1;
+            io.publish(
+                &core,
+                &Epoch {
+                    seq,
+                    state: s,
+                    inc: zero,
+                    received_ns,
+                    sent_ns,
+                    flags: m::NAV_DEGRADED,
+                },
+            )?;
+            core.summary.degraded += 1;
             last_degraded = Instant::now();
         }
     }
-    Ok(finish(st.summary, &imu))
-}
-
-fn finish(mut s: Summary, imu: &aidnav_service_common::Sub<m::ImuSample>) -> Summary {
+    let mut s = core.summary;
     s.imu_out_of_order = imu.stats.out_of_order;
     s.imu_lost = imu.stats.lost;
-    eprintln!(
-        "aidnav strapdown: {} samples integrated, {} refused, {} out of order, {} lost, {} from before the start state skipped; {} corrections ({} refused), {} epochs integrated again, {} deadline misses",
+    if let Some(Ending::Silent { imu_missing, .. }) = ending {
+        tracing::warn!("the mission ended without {imu_missing} announced IMU samples");
+        s.imu_lost += imu_missing;
+    }
+    s.nav_dropped = io.nav.dropped();
+    if ctx.stopping() {
+        tracing::info!("stopped by a signal");
+    }
+    tracing::info!(
+        "summary: {} samples integrated, {} refused, {} out of order, {} lost, {} from before the start state skipped; {} navigation states dropped; {} corrections ({} refused), {} epochs integrated again, {} deadline misses",
         s.integrated,
         s.imu_refused,
         s.imu_out_of_order,
         s.imu_lost,
         s.imu_before_start,
+        s.nav_dropped,
         s.corrections,
         s.corrections_refused,
         s.reintegrated,
         s.degraded
     );
-    s
+    Ok(s)
+}
+
+fn drain_corrections(
+    sub: &mut aidnav_service_common::Sub<m::FilterCorrection>,
+    core: &mut Core,
+    io: &mut Io,
+) -> Result<()> {
+    while let Some(r) = sub.receive()? {
+        match core.apply(&r, monotonic_ns()) {
+            Ok(epochs) => io.publish_all(core, &epochs)?,
+            Err(e) => {
+                core.summary.corrections_refused += 1;
+                tracing::warn!("correction {} refused: {e}", r.id);
+            }
+        }
+    }
+    Ok(())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use aidnav_core::frames::Vec3;
+    use aidnav_core::nvector::Position;
+    use aidnav_core::rotation::Euler;
+
+    fn start_state() -> NavState {
+        NavState::new(
+            0.0,
+            Position::from_lat_lon(89.9f64.to_radians(), 179.9f64.to_radians(), -30.0).unwrap(),
+            Vec3::new(1.5, 0.2, 0.0),
+            Euler {
+                roll: 0.01,
+                pitch: -0.02,
+                yaw: 2.0,
+            },
+            0.3,
+        )
+    }
+
+    fn sample(seq: u64) -> Input {
+        let t = (seq + 1) as f64 * 0.01;
+        Input {
+            seq,
+            raw: ImuSample {
+                t,
+                inc: ImuIncrement {
+                    dtheta_ib_b: Vec3::new(1e-5, -2e-5, 3e-4),
+                    dv_ib_b: Vec3::new(0.01, 0.0, -0.0981),
+                    dt: 0.01,
+                },
+            },
+            received_ns: seq,
+            sent_ns: seq,
+        }
+    }
+
+    fn correction(kind: u64, id: u64, epoch: u64, nav: &NavState) -> m::FilterCorrection {
+        m::FilterCorrection {
+            id,
+            epoch_imu_seq: epoch,
+            kind,
+            run_id: 7,
+            nav: convert::nav_fields(nav),
+            compensation: convert::compensation_fields(&Compensation::default()),
+            ..Default::default()
+        }
+    }
+
+    /// A strapdown started, 20 samples integrated, and a correction at epoch 10 applied.
+    fn running() -> Core {
+        let mut c = Core::new();
+        c.apply(&correction(m::CORRECTION_INITIAL, 0, m::EPOCH_INITIAL, &start_state()), 1)
+            .unwrap();
+        for k in 0..20 {
+            assert_eq!(c.take_imu(sample(k)).len(), 1);
+        }
+        let mut at10 = c.kept[10].after.state().to_owned();
+        at10.h += 1.0;
+        let re = c
+            .apply(&correction(m::CORRECTION_UPDATE, 1, 10, &at10), 2)
+            .unwrap();
+        assert_eq!(re.len(), 9, "epochs 11-19 integrated again");
+        c
+    }
+
+    #[derive(Debug, PartialEq)]
+    struct Snapshot {
+        state: Option<NavState>,
+        comp: Compensation,
+        correction: Option<(u64, u64)>,
+        applied_ns: u64,
+        kept: Vec<(u64, NavState)>,
+        started_after: Option<u64>,
+    }
+
+    fn snapshot(c: &Core) -> Snapshot {
+        Snapshot {
+            state: c.state().copied(),
+            comp: c.comp.clone(),
+            correction: c.correction,
+            applied_ns: c.correction_applied_ns,
+            kept: c.kept.iter().map(|k| (k.seq, *k.after.state())).collect(),
+            started_after: c.started_after,
+        }
+    }
+
+    #[test]
+    fn a_refused_correction_changes_nothing() {
+        let base = running();
+        let good_state = *base.state().unwrap();
+        let mut big_bias = convert::compensation_fields(&Compensation::default());
+        big_bias.gyro_bias = [0.5, 0.0, 0.0];
+        let cases: Vec<(&str, m::FilterCorrection)> = vec![
+            ("epoch not kept", {
+                let mut c = correction(m::CORRECTION_UPDATE, 2, 1000, &good_state);
+                c.compensation = big_bias;
+                c
+            }),
+            ("stale id", {
+                let mut c = correction(m::CORRECTION_UPDATE, 1, 15, &good_state);
+                c.compensation = big_bias;
+                c
+            }),
+            ("NaN attitude", {
+                let mut c = correction(m::CORRECTION_UPDATE, 2, 15, &good_state);
+                c.nav.c_lb[0] = f64::NAN;
+                c.compensation = big_bias;
+                c
+            }),
+            ("bias out of range", {
+                let mut c = correction(m::CORRECTION_UPDATE, 2, 15, &good_state);
+                c.compensation.accel_bias = [1e3, 0.0, 0.0];
+                c
+            }),
+            ("INITIAL while integrating", {
+                let mut c = correction(m::CORRECTION_INITIAL, 2, m::EPOCH_INITIAL, &start_state());
+                c.compensation = big_bias;
+                c
+            }),
+            ("kind and epoch disagree", {
+                let mut c = correction(m::CORRECTION_INITIAL, 2, 15, &good_state);
+                c.compensation = big_bias;
+                c
+            }),
+        ];
+        for (name, c) in cases {
+            let mut core = running();
+            let before = snapshot(&core);
+            assert!(core.apply(&c, 99).is_err(), "{name}: accepted");
+            assert_eq!(snapshot(&core), before, "{name}: state changed");
+            // And the next sample goes on from the unchanged state with the old compensation.
+            let mut twin = running();
+            assert_eq!(core.take_imu(sample(20)), twin.take_imu(sample(20)), "{name}");
+        }
+    }
+
+    #[test]
+    fn an_accepted_late_correction_equals_an_on_time_one() {
+        // Late: integrated to 19, corrected at 10 (in `running`), then 20.
+        let mut late = running();
+        late.take_imu(sample(20));
+        // On time: the same correction applied right after epoch 10.
+        let mut on_time = Core::new();
+        on_time
+            .apply(&correction(m::CORRECTION_INITIAL, 0, m::EPOCH_INITIAL, &start_state()), 1)
+            .unwrap();
+        for k in 0..=10 {
+            on_time.take_imu(sample(k));
+        }
+        let mut at10 = *on_time.state().unwrap();
+        at10.h += 1.0;
+        on_time
+            .apply(&correction(m::CORRECTION_UPDATE, 1, 10, &at10), 2)
+            .unwrap();
+        for k in 11..=20 {
+            on_time.take_imu(sample(k));
+        }
+        assert_eq!(late.state(), on_time.state());
+        assert_eq!(late.correction_id(), 1);
+    }
+
+    #[test]
+    fn an_initial_state_before_the_first_sample_may_be_replaced() {
+        let mut c = Core::new();
+        c.apply(&correction(m::CORRECTION_INITIAL, 0, m::EPOCH_INITIAL, &start_state()), 1)
+            .unwrap();
+        let mut other = start_state();
+        other.h = 5.0;
+        let mut second = correction(m::CORRECTION_INITIAL, 0, m::EPOCH_INITIAL, &other);
+        second.run_id = 8;
+        c.apply(&second, 2).unwrap();
+        assert_eq!(c.state().unwrap().h, 5.0);
+    }
 }
