@@ -435,6 +435,7 @@ fn losses(json: &[serde_json::Value]) -> Vec<String> {
                 ("imu_refused", "IMU samples refused"),
                 ("imu_out_of_order", "IMU samples out of order"),
                 ("nav_dropped", "navigation states a subscriber could not take"),
+                ("corrections_refused", "filter corrections refused"),
             ],
         ),
         (

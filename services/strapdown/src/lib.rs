@@ -142,8 +142,27 @@ pub struct Core {
     pending: VecDeque<Input>,
     /// The IMU epoch a restart started from: samples up to it are covered.
     started_after: Option<u64>,
+    /// Checked corrections for epochs not integrated yet, in id order.
+    parked: VecDeque<Checked>,
     /// Counts.
     pub summary: Summary,
+}
+
+/// Where a checked correction applies.
+#[derive(Clone, Copy, Debug, PartialEq)]
+enum Epoch_ {
+    Initial,
+    At(u64),
+}
+
+/// A correction that passed every check.
+#[derive(Clone, Debug, PartialEq)]
+struct Checked {
+    nav: NavState,
+    comp: Compensation,
+    run_id: u64,
+    id: u64,
+    epoch: Epoch_,
 }
 
 impl Default for Core {
@@ -163,6 +182,7 @@ impl Core {
             kept: VecDeque::new(),
             pending: VecDeque::new(),
             started_after: None,
+            parked: VecDeque::new(),
             summary: Summary::default(),
         }
     }
@@ -245,57 +265,100 @@ impl Core {
         match self.integrate(i, 0) {
             Some(e) => {
                 self.summary.integrated += 1;
-                vec![e]
+                let mut out = vec![e];
+                out.extend(self.unpark(i.seq, monotonic_ns()));
+                out
             }
             None => Vec::new(),
         }
     }
 
-    /// Apply a correction; returns the epochs to publish (the waiting samples after a start,
+    /// Take a correction; returns the epochs to publish (the waiting samples after a start,
     /// the kept ones integrated again after a late correction). Every check comes first: on
-    /// `Err` nothing has changed.
+    /// `Err` nothing has changed. A correction for an epoch not integrated yet (the filter
+    /// took the IMU sample before this process) is checked and parked, and applied when that
+    /// epoch is integrated.
     pub fn apply(&mut self, c: &m::FilterCorrection, now_ns: u64) -> Result<Vec<Epoch>, Bad> {
-        // 1. Validate.
+        let checked = self.check(c)?;
+        let newest = self.kept.back().map(|k| k.seq);
+        if let Epoch_::At(seq) = checked.epoch
+            && self.sd.is_some()
+            && newest.is_none_or(|n| seq > n)
+            && self.started_after.is_none_or(|a| seq > a)
+        {
+            self.parked.push_back(checked);
+            return Ok(Vec::new());
+        }
+        Ok(self.commit(checked, now_ns))
+    }
+
+    /// Validate and locate a correction (no change).
+    fn check(&self, c: &m::FilterCorrection) -> Result<Checked, Bad> {
         let nav = convert::nav_state(&c.nav)?;
         let comp = convert::compensation(&c.compensation)?;
-        if let Some((run, id)) = self.correction
+        let latest = self.parked.back().map(|p| (p.run_id, p.id)).or(self.correction);
+        if let Some((run, id)) = latest
             && run == c.run_id
             && c.id <= id
         {
             return Err(Bad::OutOfRange("correction id (stale)", c.id as f64));
         }
         let initial = c.epoch_imu_seq == m::EPOCH_INITIAL;
-        if initial != (c.kind == m::CORRECTION_INITIAL) {
+        let kind_ok = match c.kind {
+            m::CORRECTION_INITIAL => initial,
+            m::CORRECTION_UPDATE => true,
+            m::CORRECTION_RESTART | m::CORRECTION_RESYNC => !initial,
+            _ => false,
+        };
+        if !kind_ok {
             return Err(Bad::UnknownKind(c.kind));
         }
         if initial && self.integrating() {
             return Err(Bad::OutOfRange(
-                "INITIAL correction while integrating (mission running)",
+                "correction of the initial state while integrating (mission running)",
                 c.id as f64,
             ));
         }
-        // 2. Locate.
-        let at = if initial {
-            None
+        let epoch = if initial {
+            Epoch_::Initial
         } else {
-            self.kept.iter().position(|k| k.seq == c.epoch_imu_seq)
+            let newest = self.kept.back().map(|k| k.seq);
+            let future = newest.is_none_or(|n| c.epoch_imu_seq > n);
+            if self.sd.is_some()
+                && !future
+                && !self.kept.iter().any(|k| k.seq == c.epoch_imu_seq)
+            {
+                return Err(Bad::OutOfRange(
+                    "correction epoch (not kept)",
+                    c.epoch_imu_seq as f64,
+                ));
+            }
+            Epoch_::At(c.epoch_imu_seq)
         };
-        if at.is_none() && !initial && self.sd.is_some() {
-            return Err(Bad::OutOfRange(
-                "correction epoch (not kept)",
-                c.epoch_imu_seq as f64,
-            ));
-        }
-        // 3. Change.
+        Ok(Checked {
+            nav,
+            comp,
+            run_id: c.run_id,
+            id: c.id,
+            epoch,
+        })
+    }
+
+    /// Apply a checked correction: the only place that changes state for one.
+    fn commit(&mut self, c: Checked, now_ns: u64) -> Vec<Epoch> {
+        let at = match c.epoch {
+            Epoch_::Initial => None,
+            Epoch_::At(seq) => self.kept.iter().position(|k| k.seq == seq),
+        };
         self.correction = Some((c.run_id, c.id));
         self.correction_applied_ns = now_ns;
-        self.comp = comp;
+        self.comp = c.comp;
         self.summary.corrections += 1;
-        let out = match at {
+        match at {
             Some(i) => {
                 // Back to epoch i, corrected; integrate the later kept samples again.
                 let mut sd = self.kept[i].after.clone();
-                sd.set_state(nav);
+                sd.set_state(c.nav);
                 self.kept[i].after = sd.clone();
                 let later: Vec<Kept> = self.kept.drain(i + 1..).collect();
                 self.sd = Some(sd);
@@ -315,18 +378,40 @@ impl Core {
                 out
             }
             None => {
-                if !initial {
-                    tracing::info!(
-                        "starting from the filter's correction {} at IMU epoch {} (t = {:.2} s)",
-                        c.id,
-                        c.epoch_imu_seq,
-                        nav.t
-                    );
-                }
-                self.start(nav, (!initial).then_some(c.epoch_imu_seq))
+                let after = match c.epoch {
+                    Epoch_::Initial => None,
+                    Epoch_::At(seq) => {
+                        tracing::info!(
+                            "starting from the filter's correction {} at IMU epoch {seq} (t = {:.2} s)",
+                            c.id,
+                            c.nav.t
+                        );
+                        Some(seq)
+                    }
+                };
+                self.start(c.nav, after)
             }
-        };
-        Ok(out)
+        }
+    }
+
+    /// After epoch `seq` was integrated: the parked corrections for it are applied now (on
+    /// time), those for epochs that were skipped are refused.
+    fn unpark(&mut self, seq: u64, now_ns: u64) -> Vec<Epoch> {
+        let mut out = Vec::new();
+        while let Some(p) = self.parked.front() {
+            let Epoch_::At(at) = p.epoch else { break };
+            if at > seq {
+                break;
+            }
+            let p = self.parked.pop_front().unwrap();
+            if at == seq {
+                out.extend(self.commit(p, now_ns));
+            } else {
+                self.summary.corrections_refused += 1;
+                tracing::warn!("correction {} refused: its epoch {at} never came", p.id);
+            }
+        }
+        out
     }
 
     /// Start from `nav` (a fresh or a restarted process) and integrate the waiting samples
@@ -598,6 +683,7 @@ mod tests {
         applied_ns: u64,
         kept: Vec<(u64, NavState)>,
         started_after: Option<u64>,
+        parked: usize,
     }
 
     fn snapshot(c: &Core) -> Snapshot {
@@ -608,6 +694,7 @@ mod tests {
             applied_ns: c.correction_applied_ns,
             kept: c.kept.iter().map(|k| (k.seq, *k.after.state())).collect(),
             started_after: c.started_after,
+            parked: c.parked.len(),
         }
     }
 
@@ -684,6 +771,40 @@ mod tests {
         }
         assert_eq!(late.state(), on_time.state());
         assert_eq!(late.correction_id(), 1);
+    }
+
+    #[test]
+    fn a_correction_ahead_of_the_integration_waits_for_its_epoch() {
+        // The filter took IMU sample 10 before this process did: its correction at epoch 10
+        // is parked, then applied as sample 10 is integrated, as if on time.
+        let mut early = Core::new();
+        early
+            .apply(&correction(m::CORRECTION_INITIAL, 0, m::EPOCH_INITIAL, &start_state()), 1)
+            .unwrap();
+        for k in 0..5 {
+            early.take_imu(sample(k));
+        }
+        let mut reference = Core::new();
+        reference
+            .apply(&correction(m::CORRECTION_INITIAL, 0, m::EPOCH_INITIAL, &start_state()), 1)
+            .unwrap();
+        for k in 0..=10 {
+            reference.take_imu(sample(k));
+        }
+        let mut at10 = *reference.state().unwrap();
+        at10.h += 2.0;
+        let c = correction(m::CORRECTION_UPDATE, 1, 10, &at10);
+        reference.apply(&c, 2).unwrap();
+        assert!(early.apply(&c, 2).unwrap().is_empty());
+        assert_eq!(early.correction_id(), 0, "not applied before its epoch");
+        for k in 5..=12 {
+            early.take_imu(sample(k));
+        }
+        for k in 11..=12 {
+            reference.take_imu(sample(k));
+        }
+        assert_eq!(early.state(), reference.state());
+        assert_eq!(early.correction_id(), 1);
     }
 
     #[test]
