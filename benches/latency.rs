@@ -7,8 +7,14 @@
 //!   the difference (the strapdown's own share);
 //! - filter correction published -> applied by the strapdown (its `correction_applied_ns`);
 //! - baselines: a crossbeam channel between two threads and a Unix domain socket;
-//! - at 100 Hz, paced with absolute deadlines: the jitter of the navigation-state output and
-//!   the CPU use of the strapdown process.
+//! - at 100 Hz, paced with absolute deadlines, for the strapdown waiting on pure events, with
+//!   the adaptive spin (sleep until shortly before the next expected sample, poll only then),
+//!   and busy-polling: IMU -> nav state latency from the moment the sample was actually sent
+//!   (so the source's own sleep overshoot is not counted), the source's pacing lateness behind
+//!   its deadlines reported apart, and the strapdown process's CPU time (getrusage of the
+//!   waited-for child) as a share of one core;
+//! - zero-copy: publishing a navigation state written in place into the loaned sample against
+//!   one built on the stack and copied in.
 //!
 //! The benchmark process publishes and busy-polls for the answer, one sample in flight.
 //! `AIDNAV_LATENCY_SAMPLES` sets the count (default 100 000); `cargo bench --bench latency`.
@@ -49,7 +55,7 @@ impl Stats {
     }
 }
 
-struct Peer(Child);
+struct Peer(Child, Instant);
 impl Drop for Peer {
     fn drop(&mut self) {
         let _ = Command::new("kill")
@@ -60,17 +66,45 @@ impl Drop for Peer {
     }
 }
 
-fn peer(kind: &str, run: &str, prefix: &str, busy: bool) -> Peer {
+/// How the peer waits for its input.
+#[derive(Clone, Copy, Debug, PartialEq)]
+enum Wait {
+    /// Pure events (WaitSet), no spin.
+    Event,
+    /// Events with the adaptive spin before the next expected sample.
+    Spin,
+    /// Busy polling.
+    Busy,
+}
+
+impl Wait {
+    fn name(self) -> &'static str {
+        match self {
+            Wait::Event => "event (WaitSet)",
+            Wait::Spin => "adaptive spin",
+            Wait::Busy => "busy-poll",
+        }
+    }
+}
+
+fn peer(kind: &str, run: &str, prefix: &str, wait: Wait) -> Peer {
     let mut c = Command::new(exe());
     c.args(["service", kind, "--run", run, "--ipc-prefix", prefix]);
-    if busy {
-        c.arg("--busy-poll");
+    match wait {
+        Wait::Event => {
+            c.arg("--spin-window-us=0");
+        }
+        Wait::Spin => {}
+        Wait::Busy => {
+            c.arg("--busy-poll");
+        }
     }
     Peer(
         c.stdout(Stdio::null())
             .stderr(Stdio::null())
             .spawn()
             .unwrap(),
+        Instant::now(),
     )
 }
 
@@ -89,17 +123,18 @@ fn initial() -> NavState {
 }
 
 /// One hop measured `n` times against a peer (strapdown or echo); returns the IMU->nav
-/// latencies and, for the strapdown, the correction->applied ones.
-fn hop(kind: &str, busy: bool, n: usize, pace: Option<Duration>) -> (Stats, Stats, Stats, f64) {
-    let run = format!("bench-{kind}-{busy}-{}", std::process::id());
+/// latencies, for the strapdown the correction->applied ones, the source's pacing lateness,
+/// and the peer's CPU share of one core [%].
+fn hop(kind: &str, wait: Wait, n: usize, pace: Option<Duration>) -> (Stats, Stats, Stats, f64) {
+    let run = format!("bench-{kind}-{wait:?}-{}", std::process::id());
     let prefix = format!("aidnav_bench_{}_", std::process::id());
     let ctx = Ctx::new(
         "bench",
         &CommonArgs {
             run: run.clone(),
             ipc_prefix: Some(prefix.clone()),
-            iceoryx2_config: None,
             busy_poll: true,
+            ..Default::default()
         },
         Arc::new(AtomicBool::new(false)),
     )
@@ -108,7 +143,10 @@ fn hop(kind: &str, busy: bool, n: usize, pace: Option<Duration>) -> (Stats, Stat
     let mut corr = ctx.publisher::<m::FilterCorrection>().unwrap();
     let mut nav = ctx.subscriber::<m::NavigationState>().unwrap();
     let wake = ctx.waker(m::Wake::Strapdown).unwrap();
-    let p = peer(kind, &run, &prefix, busy);
+    let cpu_before = aidnav_ipc::os::cpu_and_peak_rss(aidnav_ipc::os::Usage::Children)
+        .unwrap()
+        .0;
+    let p = peer(kind, &run, &prefix, wait);
     let s0 = initial();
     let mut c = m::FilterCorrection {
         id: 0,
@@ -130,11 +168,9 @@ fn hop(kind: &str, busy: bool, n: usize, pace: Option<Duration>) -> (Stats, Stat
     let f = 9.80665;
     let mut lat = Stats(Vec::with_capacity(n));
     let mut applied = Stats(Vec::new());
-    let mut jitter = Stats(Vec::new());
+    let mut lateness = Stats(Vec::new());
     let mut pending_corr: Option<(u64, u64)> = None;
     let start = Instant::now();
-    let mut last_rx: Option<u64> = None;
-    let cpu0 = cpu_ticks(p.0.id());
     let warm = 1000.min(n / 10);
     for k in 0..(n + warm) as u64 {
         if let Some(dt) = pace {
@@ -145,41 +181,40 @@ fn hop(kind: &str, busy: bool, n: usize, pace: Option<Duration>) -> (Stats, Stat
                     std::thread::sleep(left - Duration::from_micros(300));
                 }
             }
+            if k as usize >= warm {
+                lateness
+                    .0
+                    .push(Instant::now().duration_since(deadline).as_nanos() as u64);
+            }
         }
         let t = (k + 1) as f64 * 0.01;
-        let sample = m::ImuSample {
-            header: m::Header {
-                seq: 0,
-                t_ns: m::t_ns(t),
-            },
-            t_s: t,
-            dtheta_ib_b: [0.0, 0.0, 7.29e-7],
-            dv_ib_b: [0.0, 0.0, -f * 0.01],
-            dt_s: 0.01,
-        };
-        let t0 = monotonic_ns();
-        let seq = imu.send(sample).unwrap();
+        let mut t0 = 0;
+        let seq = imu
+            .send_with(|s| {
+                s.header.t_ns = m::t_ns(t);
+                s.t_s = t;
+                s.dtheta_ib_b = [0.0, 0.0, 7.29e-7];
+                s.dv_ib_b = [0.0, 0.0, -f * 0.01];
+                s.dt_s = 0.01;
+                s.meas_next_seq = [m::ORDER_UNKNOWN; 3];
+                t0 = monotonic_ns();
+                s.sent_ns = t0;
+            })
+            .unwrap();
         wake.wake();
         let got = loop {
             if let Some(r) = nav.receive().unwrap()
-                && r.msg.imu_seq == seq
-                && r.msg.flags & m::NAV_REINTEGRATED == 0
+                && r.imu_seq == seq
+                && r.flags & (m::NAV_REINTEGRATED | m::NAV_WAITING) == 0
             {
-                break r.msg;
+                break *r;
             }
             std::hint::spin_loop();
         };
         let t1 = monotonic_ns();
         if k as usize >= warm {
             lat.0.push(t1 - t0);
-            if let Some(prev) = last_rx
-                && pace.is_some()
-            {
-                let dt = (t1 - prev) as i64 - 10_000_000;
-                jitter.0.push(dt.unsigned_abs());
-            }
         }
-        last_rx = Some(t1);
         if let Some((id, sent)) = pending_corr
             && got.correction_id == id
         {
@@ -200,30 +235,71 @@ fn hop(kind: &str, busy: bool, n: usize, pace: Option<Duration>) -> (Stats, Stat
             pending_corr = Some((c.id, sent));
         }
     }
-    let secs = start.elapsed().as_secs_f64();
-    let cpu = (cpu_ticks(p.0.id()) - cpu0) as f64 / ticks_per_s() / secs * 100.0;
+    // The peer's CPU time: getrusage of the children once it has ended and been waited for,
+    // over the wall time from its start to its end.
+    let started = p.1;
     drop(p);
-    (lat, applied, jitter, cpu)
+    let secs = started.elapsed().as_secs_f64();
+    let cpu_after = aidnav_ipc::os::cpu_and_peak_rss(aidnav_ipc::os::Usage::Children)
+        .unwrap()
+        .0;
+    let cpu = (cpu_after - cpu_before) as f64 * 1e-9 / secs * 100.0;
+    (lat, applied, lateness, cpu)
 }
 
-fn cpu_ticks(pid: u32) -> u64 {
-    let s = std::fs::read_to_string(format!("/proc/{pid}/stat")).unwrap_or_default();
-    let after = s.rsplit(')').next().unwrap_or("");
-    let f: Vec<&str> = after.split_whitespace().collect();
-    // utime and stime are fields 14 and 15 of the line, 12 and 13 after the name.
-    f.get(11).and_then(|x| x.parse::<u64>().ok()).unwrap_or(0)
-        + f.get(12).and_then(|x| x.parse::<u64>().ok()).unwrap_or(0)
-}
-
-/// Clock ticks per second of /proc's CPU times (`getconf CLK_TCK`).
-fn ticks_per_s() -> f64 {
-    Command::new("getconf")
-        .arg("CLK_TCK")
-        .output()
-        .ok()
-        .and_then(|o| String::from_utf8(o.stdout).ok())
-        .and_then(|s| s.trim().parse().ok())
-        .expect("getconf CLK_TCK")
+/// Publish + receive of a navigation state in one process: written in place into the loan
+/// against built on the stack and copied in (median per message [ns]).
+fn zero_copy(n: usize) -> (f64, f64) {
+    let ctx = Ctx::new(
+        "bench-zc",
+        &CommonArgs {
+            run: format!("bench-zc-{}", std::process::id()),
+            ipc_prefix: Some(format!("aidnav_bench_{}_", std::process::id())),
+            ..Default::default()
+        },
+        Arc::new(AtomicBool::new(false)),
+    )
+    .unwrap();
+    let mut p = ctx.publisher::<m::NavigationState>().unwrap();
+    let mut s = ctx.subscriber::<m::NavigationState>().unwrap();
+    let state = convert::nav_fields(&initial());
+    let mut run = |in_place: bool| {
+        let mut v = Vec::with_capacity(n);
+        for k in 0..n {
+            let t0 = monotonic_ns();
+            if in_place {
+                p.send_with(|msg| {
+                    msg.imu_seq = k as u64;
+                    msg.nav = state;
+                    msg.published_ns = t0;
+                })
+                .unwrap();
+            } else {
+                let msg = m::NavigationState {
+                    imu_seq: k as u64,
+                    nav: state,
+                    published_ns: t0,
+                    ..Default::default()
+                };
+                p.send(msg).unwrap();
+            }
+            let r = s.receive().unwrap().unwrap();
+            std::hint::black_box(r.nav.c_lb[0]);
+            drop(r);
+            v.push(monotonic_ns() - t0);
+        }
+        v.sort_unstable();
+        v[n / 2] as f64
+    };
+    // Alternate to share the machine's noise.
+    let (mut a, mut b) = (Vec::new(), Vec::new());
+    for _ in 0..5 {
+        a.push(run(true));
+        b.push(run(false));
+    }
+    a.sort_by(f64::total_cmp);
+    b.sort_by(f64::total_cmp);
+    (a[2], b[2])
 }
 
 fn crossbeam(n: usize) -> Stats {
@@ -278,9 +354,9 @@ fn main() {
         .unwrap_or(100_000);
     println!("aidnav latency benchmark, {n} samples per line, one sample in flight");
     let mut med = std::collections::BTreeMap::new();
-    for busy in [false, true] {
-        let mode = if busy { "busy-poll" } else { "event (WaitSet)" };
-        let (mut l, mut a, _, _) = hop("strapdown", busy, n, None);
+    for wait in [Wait::Event, Wait::Busy] {
+        let mode = wait.name();
+        let (mut l, mut a, _, _) = hop("strapdown", wait, n, None);
         med.insert(
             format!("strapdown {mode}"),
             l.line(&format!("IMU -> nav state, strapdown, {mode}")).0,
@@ -288,13 +364,14 @@ fn main() {
         if !a.0.is_empty() {
             a.line(&format!("correction -> applied, strapdown, {mode}"));
         }
-        let (mut e, _, _, _) = hop("echo", busy, n, None);
+        let (mut e, _, _, _) = hop("echo", wait, n, None);
         med.insert(
             format!("echo {mode}"),
             e.line(&format!("IMU -> nav state, raw echo, {mode}")).0,
         );
     }
-    for mode in ["event (WaitSet)", "busy-poll"] {
+    for wait in [Wait::Event, Wait::Busy] {
+        let mode = wait.name();
         println!(
             "strapdown share beyond the raw hop, {mode}: median {:.2} us",
             med[&format!("strapdown {mode}")] - med[&format!("echo {mode}")]
@@ -302,14 +379,20 @@ fn main() {
     }
     crossbeam(n).line("crossbeam channel, one way (half round trip)");
     uds(n).line("Unix domain socket, one way (half round trip)");
+    let (in_place, copied) = zero_copy((n / 10).max(1000));
+    println!(
+        "navigation state publish + receive, one process: written in place {:.0} ns, built and copied {:.0} ns (medians)",
+        in_place, copied
+    );
     let paced = (n / 20).clamp(1000, 6000);
-    for busy in [false, true] {
-        let mode = if busy { "busy-poll" } else { "event" };
-        let (mut l, _, mut j, cpu) = hop("strapdown", busy, paced, Some(Duration::from_millis(10)));
-        l.line(&format!("100 Hz paced: IMU -> nav state, {mode}"));
-        j.line(&format!(
-            "100 Hz paced: |nav output interval - 10 ms|, {mode}"
+    for wait in [Wait::Event, Wait::Spin, Wait::Busy] {
+        let mode = wait.name();
+        let (mut l, _, mut late, cpu) =
+            hop("strapdown", wait, paced, Some(Duration::from_millis(10)));
+        l.line(&format!("100 Hz paced: IMU sent -> nav state, {mode}"));
+        late.line(&format!(
+            "100 Hz paced: source lateness behind its deadline, {mode}"
         ));
-        println!("100 Hz paced: strapdown process CPU {cpu:.2} % of one core, {mode}");
+        println!("100 Hz paced: strapdown process CPU {cpu:.2} % of one core (getrusage), {mode}");
     }
 }

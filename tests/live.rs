@@ -127,107 +127,435 @@ fn error_against_truth(est: &Table, truth: &Table) -> f64 {
     worst
 }
 
+/// `aidnav simulate` + `aidnav estimate` of the AUV survey over `duration` s into `dir`.
+fn offline(dir: &Path, duration: &str) {
+    let s = aidnav()
+        .args(["simulate", "auv-survey", "--duration-s", duration, "-o"])
+        .arg(dir)
+        .output()
+        .unwrap();
+    assert!(s.status.success(), "{}", String::from_utf8_lossy(&s.stderr));
+    let e = aidnav()
+        .arg("estimate")
+        .arg(dir.join("dataset.mcap"))
+        .arg("-o")
+        .arg(dir)
+        .output()
+        .unwrap();
+    assert!(e.status.success(), "{}", String::from_utf8_lossy(&e.stderr));
+}
+
+/// `aidnav live` on the AUV survey; returns the output and the stderr text.
+fn live(dir: &Path, p: &str, extra: &[&str]) -> (std::process::Output, String) {
+    let out = aidnav()
+        .args(["live", "auv-survey", "--quiet"])
+        .args(extra)
+        .arg("-o")
+        .arg(dir)
+        .args(["--ipc-prefix", p])
+        .output()
+        .unwrap();
+    let err = String::from_utf8_lossy(&out.stderr).into_owned();
+    (out, err)
+}
+
+/// Same bytes, or the first differing line.
+fn assert_same_file(a: &Path, b: &Path) {
+    let (x, y) = (
+        fs::read_to_string(a).unwrap(),
+        fs::read_to_string(b).unwrap(),
+    );
+    if x != y {
+        let (lx, ly) = (x.lines().count(), y.lines().count());
+        let first = x
+            .lines()
+            .zip(y.lines())
+            .enumerate()
+            .find(|(_, (p, q))| p != q);
+        panic!(
+            "{} and {} differ ({lx} and {ly} lines; first difference: {first:?})",
+            a.display(),
+            b.display()
+        );
+    }
+}
+
+/// A lock-step (or fast) run: every stream complete, `live-filter.csv` and the after-mission
+/// `filter.csv`/`smoothed.csv` equal, byte for byte, to `aidnav estimate` on the same records.
+fn check_lossless_run(live_dir: &Path, off: &Path, err: &str, imu: u64) {
+    assert_same_file(&live_dir.join("live-filter.csv"), &off.join("filter.csv"));
+    assert_same_file(&live_dir.join("filter.csv"), &off.join("filter.csv"));
+    assert_same_file(&live_dir.join("smoothed.csv"), &off.join("smoothed.csv"));
+    // Every message archived: no gap in any stream, every IMU sample.
+    let gaps = fs::read_to_string(live_dir.join("archive/gaps.csv")).unwrap();
+    assert_eq!(gaps.lines().count(), 1, "{gaps}");
+    let summary = fs::read_to_string(live_dir.join("summary.txt")).unwrap();
+    assert!(
+        summary.contains(&format!("{imu} IMU samples, 0 IMU gaps (0 samples lost)")),
+        "{summary}"
+    );
+    assert!(
+        err.contains("0 gaps (0 lost) while archiving, 0 refused, 0 out of order"),
+        "{err}"
+    );
+    assert!(
+        err.contains(&format!(
+            "{imu} samples integrated, 0 refused, 0 out of order, 0 lost"
+        )),
+        "{err}"
+    );
+    assert!(
+        err.contains(&format!(
+            "{imu} epochs (0 IMU refused, 0 out of order, 0 lost"
+        )),
+        "{err}"
+    );
+    assert!(err.contains("; 0 navigation states dropped; "), "{err}");
+    assert!(err.contains(" (0 refused), "), "corrections refused: {err}");
+    assert!(err.contains(" 0 order timeouts, 0 dropped"), "{err}");
+    assert!(err.contains(" (0 dropped; "), "simulator drops: {err}");
+    let failures = fs::read_to_string(live_dir.join("live-failures.txt")).unwrap();
+    assert!(failures.is_empty(), "{failures}");
+    assert!(live_dir.join("report.html").exists());
+}
+
 #[test]
 fn lock_step_live_run_equals_the_offline_estimator() {
     let dir = tempfile::tempdir().unwrap();
     let p = prefix("lock");
-    let live = dir.path().join("live");
-    let out = aidnav()
+    let live_dir = dir.path().join("live");
+    let (out, err) = live(
+        &live_dir,
+        &p,
+        &["--mode", "lock-step", "--duration-s", "60"],
+    );
+    assert!(out.status.success(), "{err}");
+    let off = dir.path().join("off");
+    offline(&off, "60");
+    check_lossless_run(&live_dir, &off, &err, 6000);
+    assert!(leftovers(&p).is_empty(), "{:?}", leftovers(&p));
+}
+
+/// 20 lock-step runs of 60 s beside a CPU hog on each core: every one complete and equal to
+/// the offline estimator. `cargo test --release --test live -- --ignored twenty`.
+#[test]
+#[ignore]
+fn lock_step_twenty_runs_on_a_loaded_machine() {
+    let dir = tempfile::tempdir().unwrap();
+    let off = dir.path().join("off");
+    offline(&off, "60");
+    let hogs: Vec<Child> = (0..2)
+        .map(|_| Command::new("yes").stdout(Stdio::null()).spawn().unwrap())
+        .collect();
+    struct Hogs(Vec<Child>);
+    impl Drop for Hogs {
+        fn drop(&mut self) {
+            for h in &mut self.0 {
+                let _ = h.kill();
+                let _ = h.wait();
+            }
+        }
+    }
+    let _hogs = Hogs(hogs);
+    for run in 0..20 {
+        let p = prefix("lock20");
+        let live_dir = dir.path().join(format!("live{run}"));
+        let t0 = Instant::now();
+        let (out, err) = live(
+            &live_dir,
+            &p,
+            &["--mode", "lock-step", "--duration-s", "60"],
+        );
+        assert!(out.status.success(), "run {run}: {err}");
+        check_lossless_run(&live_dir, &off, &err, 6000);
+        println!(
+            "run {run}: complete and equal in {:.1} s",
+            t0.elapsed().as_secs_f64()
+        );
+        let _ = fs::remove_dir_all(&live_dir);
+    }
+}
+
+#[test]
+fn fast_mode_at_the_highest_speed_loses_nothing_and_equals_the_offline_estimator() {
+    let dir = tempfile::tempdir().unwrap();
+    let p = prefix("fast");
+    let live_dir = dir.path().join("live");
+    let t0 = Instant::now();
+    let (out, err) = live(
+        &live_dir,
+        &p,
+        &["--mode", "fast", "--speed", "1000", "--duration-s", "60"],
+    );
+    println!(
+        "fast mode, speed 1000, 60 s: {:.1} s",
+        t0.elapsed().as_secs_f64()
+    );
+    assert!(out.status.success(), "{err}");
+    let off = dir.path().join("off");
+    offline(&off, "60");
+    check_lossless_run(&live_dir, &off, &err, 6000);
+}
+
+#[test]
+fn a_stalled_subscriber_makes_the_run_red_and_the_exit_code_non_zero() {
+    let dir = tempfile::tempdir().unwrap();
+    let p = prefix("stall");
+    let run = format!("stall{}", std::process::id());
+    let mut child = aidnav()
         .args([
             "live",
             "auv-survey",
+            "--quiet",
             "--mode",
-            "lock-step",
+            "fast",
+            "--speed",
+            "20",
             "--duration-s",
             "60",
-            "--quiet",
+            "--stall-timeout-s",
+            "1",
+            "--run",
+            &run,
+            "--ipc-prefix",
+            &p,
         ])
         .arg("-o")
-        .arg(&live)
-        .args(["--ipc-prefix", &p])
-        .output()
+        .arg(dir.path())
+        .stderr(Stdio::piped())
+        .spawn()
         .unwrap();
-    let err = String::from_utf8_lossy(&out.stderr);
-    assert!(out.status.success(), "{err}");
-    let off = dir.path().join("off");
-    let s = aidnav()
-        .args(["simulate", "auv-survey", "--duration-s", "60", "-o"])
-        .arg(&off)
-        .output()
-        .unwrap();
-    assert!(s.status.success());
-    let e = aidnav()
-        .arg("estimate")
-        .arg(off.join("dataset.mcap"))
-        .arg("-o")
-        .arg(&off)
-        .output()
-        .unwrap();
-    assert!(e.status.success(), "{}", String::from_utf8_lossy(&e.stderr));
-
-    // The real-time filter, epoch by epoch, against the offline filter.
-    let (dp, dh, datt) = differences(
-        &Table::read(&live.join("live-filter.csv")),
-        &Table::read(&off.join("filter.csv")),
-    );
-    println!("live filter - offline filter: {dp:e} m horizontal, {dh:e} m vertical, {datt:e} rad");
+    // A subscriber of the IMU stream that never takes anything.
+    let ctx = Ctx::new(
+        "stalled",
+        &CommonArgs {
+            run: run.clone(),
+            ipc_prefix: Some(p.clone()),
+            ..Default::default()
+        },
+        Arc::new(AtomicBool::new(false)),
+    )
+    .unwrap();
+    let mut stalled = ctx.subscriber::<m::ImuSample>().unwrap();
+    // It takes the first sample (a connected, working reader), then stalls. (A reader that
+    // never takes anything is never connected as a receiver: iceoryx2 drops what does not
+    // fit its buffer without telling the publisher; see services/README.md.)
+    let t0 = Instant::now();
+    while stalled.receive().unwrap().is_none() {
+        assert!(t0.elapsed() < Duration::from_secs(60), "no IMU sample");
+        std::thread::sleep(Duration::from_millis(1));
+    }
+    let status = child.wait().unwrap();
+    let mut err = String::new();
+    std::io::Read::read_to_string(&mut child.stderr.take().unwrap(), &mut err).unwrap();
+    drop(stalled);
+    assert_eq!(status.code(), Some(3), "{err}");
+    assert!(err.contains("RED: simulator: "), "{err}");
     assert!(
-        dp < 1e-3 && dh < 1e-3 && datt < 1e-6,
-        "{dp} m, {dh} m, {datt} rad"
+        err.contains("messages a subscriber could not take"),
+        "{err}"
     );
-    // The after-mission smoother over the archive against the offline smoother.
-    let (dp, dh, datt) = differences(
-        &Table::read(&live.join("smoothed.csv")),
-        &Table::read(&off.join("smoothed.csv")),
-    );
-    println!("after-mission smoother - offline smoother: {dp:e} m, {dh:e} m, {datt:e} rad");
+    let failures = fs::read_to_string(dir.path().join("live-failures.txt")).unwrap();
+    assert!(failures.starts_with("simulator: "), "{failures}");
+    let report = fs::read_to_string(dir.path().join("report.html")).unwrap();
+    assert!(report.contains("class=\"verdict red\""), "report not red");
     assert!(
-        dp < 1e-3 && dh < 1e-3 && datt < 1e-6,
-        "{dp} m, {dh} m, {datt} rad"
+        report.contains("could not take"),
+        "report does not name the loss"
     );
-    // Every message archived: no gap in any stream, all 6000 IMU samples.
-    let gaps = fs::read_to_string(live.join("archive/gaps.csv")).unwrap();
-    assert_eq!(gaps.lines().count(), 1, "{gaps}");
-    let summary = fs::read_to_string(live.join("summary.txt")).unwrap();
-    assert!(
-        summary.contains("6000 IMU samples, 0 IMU gaps (0 samples lost)"),
-        "{summary}"
-    );
-    assert!(err.contains("0 gaps (0 lost) while archiving"), "{err}");
+    // The pipeline's own consumers lost nothing: only the stalled reader did.
     assert!(
         err.contains("6000 samples integrated, 0 refused, 0 out of order, 0 lost"),
         "{err}"
     );
-    assert!(live.join("report.html").exists());
+}
+
+/// Process ids of the children of `pid`.
+fn children_of(pid: u32) -> Vec<u32> {
+    fs::read_to_string(format!("/proc/{pid}/task/{pid}/children"))
+        .unwrap_or_default()
+        .split_whitespace()
+        .filter_map(|x| x.parse().ok())
+        .collect()
+}
+
+fn alive(pid: u32) -> bool {
+    fs::read_to_string(format!("/proc/{pid}/stat"))
+        .map(|s| {
+            // A zombie (state Z) has ended.
+            let state = s.rsplit(')').next().unwrap_or("").split_whitespace().next();
+            state != Some("Z")
+        })
+        .unwrap_or(false)
+}
+
+#[test]
+fn killing_the_parent_ends_every_child_and_the_next_start_leaves_nothing() {
+    let dir = tempfile::tempdir().unwrap();
+    let p = prefix("orphan");
+    let mut parent = aidnav()
+        .args([
+            "live",
+            "auv-survey",
+            "--quiet",
+            "--mode",
+            "real-time",
+            "--duration-s",
+            "600",
+        ])
+        .arg("-o")
+        .arg(dir.path().join("a"))
+        .args(["--ipc-prefix", &p])
+        .stderr(Stdio::null())
+        .spawn()
+        .unwrap();
+    let t0 = Instant::now();
+    let kids = loop {
+        let k = children_of(parent.id());
+        if k.len() >= 4 {
+            break k;
+        }
+        assert!(t0.elapsed() < Duration::from_secs(30), "children: {k:?}");
+        std::thread::sleep(Duration::from_millis(50));
+    };
+    // Mid-mission.
+    std::thread::sleep(Duration::from_secs(4));
+    assert!(kids.iter().all(|&k| alive(k)), "a child ended early");
+    let killed = Instant::now();
+    parent.kill().unwrap();
+    parent.wait().unwrap();
+    while kids.iter().any(|&k| alive(k)) {
+        assert!(
+            killed.elapsed() < Duration::from_secs(20),
+            "children still running 20 s after the parent died: {:?}",
+            kids.iter().filter(|&&k| alive(k)).collect::<Vec<_>>()
+        );
+        std::thread::sleep(Duration::from_millis(10));
+    }
+    println!(
+        "all {} children gone {:.0} ms after kill -9 of the parent",
+        kids.len(),
+        killed.elapsed().as_secs_f64() * 1e3
+    );
+    // The next start on the same prefix cleans what the killed parent left.
+    let (out, err) = live(
+        &dir.path().join("b"),
+        &p,
+        &["--mode", "lock-step", "--duration-s", "5"],
+    );
+    assert!(out.status.success(), "{err}");
     assert!(leftovers(&p).is_empty(), "{:?}", leftovers(&p));
+}
+
+#[test]
+fn bad_arguments_are_refused_before_any_child_starts_in_one_line() {
+    let dir = tempfile::tempdir().unwrap();
+    let cases: &[(&[&str], &str)] = &[
+        (
+            &["live", "auv-survey", "--mode", "fast", "--speed=-1"],
+            "--speed",
+        ),
+        (
+            &["live", "auv-survey", "--mode", "fast", "--speed", "1e9"],
+            "--speed",
+        ),
+        (
+            &["live", "auv-survey", "--duration-s", "1e12"],
+            "--duration-s",
+        ),
+        (
+            &["live", "auv-survey", "--duration-s", "nan"],
+            "--duration-s",
+        ),
+        (
+            &["live", "auv-survey", "--stall-timeout-s", "inf"],
+            "--stall-timeout-s",
+        ),
+        (&["live", "no-such-scenario"], "no-such-scenario"),
+        (
+            &["live", "auv-survey", "--ipc-prefix", "a/b"],
+            "--ipc-prefix",
+        ),
+        (
+            &[
+                "service",
+                "simulator",
+                "--scenario",
+                "auv-survey",
+                "--startup-timeout-s",
+                "nan",
+            ],
+            "--startup-timeout-s",
+        ),
+        (
+            &[
+                "service",
+                "simulator",
+                "--scenario",
+                "auv-survey",
+                "--ack-timeout-s",
+                "inf",
+            ],
+            "--ack-timeout-s",
+        ),
+        (
+            &["service", "strapdown", "--imu-deadline-ms=-5"],
+            "--imu-deadline-ms",
+        ),
+        (
+            &[
+                "service",
+                "aiding",
+                "--scenario",
+                "auv-survey",
+                "-o",
+                "x",
+                "--restart-inflation",
+                "nan",
+            ],
+            "--restart-inflation",
+        ),
+    ];
+    for (args, what) in cases {
+        let t0 = Instant::now();
+        let out = aidnav()
+            .args(*args)
+            .current_dir(dir.path())
+            .output()
+            .unwrap();
+        let err = String::from_utf8_lossy(&out.stderr);
+        assert_eq!(out.status.code(), Some(2), "{args:?}: {err}");
+        assert_eq!(err.lines().count(), 1, "{args:?}: not one line:\n{err}");
+        assert!(err.contains(what), "{args:?}: {err}");
+        assert!(!err.contains("Interrupt"), "{args:?}: {err}");
+        assert!(
+            t0.elapsed() < Duration::from_secs(10),
+            "{args:?} took {:?}",
+            t0.elapsed()
+        );
+    }
+    // Nothing was started: no output directory, no archive.
+    assert!(!dir.path().join("out-live").exists());
 }
 
 #[test]
 fn real_time_run_of_two_minutes_loses_no_imu_sample() {
     let dir = tempfile::tempdir().unwrap();
     let p = prefix("rt");
-    let out = aidnav()
-        .args([
-            "live",
-            "auv-survey",
-            "--mode",
-            "real-time",
-            "--duration-s",
-            "120",
-            "--quiet",
-        ])
-        .arg("-o")
-        .arg(dir.path())
-        .args(["--ipc-prefix", &p])
-        .output()
-        .unwrap();
-    let err = String::from_utf8_lossy(&out.stderr);
+    let (out, err) = live(
+        dir.path(),
+        &p,
+        &["--mode", "real-time", "--duration-s", "120"],
+    );
     assert!(out.status.success(), "{err}");
     assert!(
         err.contains("12000 samples integrated, 0 refused, 0 out of order, 0 lost"),
         "{err}"
     );
-    assert!(err.contains("12000 epochs (0 refused, "), "{err}");
+    assert!(
+        err.contains("12000 epochs (0 IMU refused, 0 out of order, 0 lost"),
+        "{err}"
+    );
     let summary = fs::read_to_string(dir.path().join("summary.txt")).unwrap();
     assert!(
         summary.contains("12000 IMU samples, 0 IMU gaps (0 samples lost)"),
@@ -235,6 +563,53 @@ fn real_time_run_of_two_minutes_loses_no_imu_sample() {
     );
     let gaps = fs::read_to_string(dir.path().join("archive/gaps.csv")).unwrap();
     assert_eq!(gaps.lines().count(), 1, "{gaps}");
+}
+
+#[test]
+fn a_one_hour_archive_smoothed_after_the_mission_equals_aidnav_estimate() {
+    let dir = tempfile::tempdir().unwrap();
+    let off = dir.path().join("off");
+    offline(&off, "3600");
+    let post = dir.path().join("post");
+    // Three segments, each later one starting with 300 records of every stream again, written
+    // in batches stream by stream as the archiver drains them.
+    let written = aidnav_service_smoother::synthesize_archive(
+        &off.join("dataset.mcap"),
+        &post.join("archive"),
+        3,
+        300,
+        64,
+    )
+    .unwrap();
+    let t0 = Instant::now();
+    let out = aidnav()
+        .args([
+            "service",
+            "smoother",
+            "--scenario",
+            "auv-survey",
+            "--post-only",
+            "-o",
+        ])
+        .arg(&post)
+        .output()
+        .unwrap();
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert!(out.status.success(), "{err}");
+    println!(
+        "1 h archive ({written} records in 3 segments): smoothed in {:.1} s",
+        t0.elapsed().as_secs_f64()
+    );
+    let json = String::from_utf8_lossy(&out.stdout);
+    let v: serde_json::Value = serde_json::from_str(json.trim()).unwrap();
+    // Every stream's overlap was dropped once per later segment, nothing else.
+    let streams = 2 + 4;
+    assert_eq!(v["summary"]["duplicates"], 2 * 300 * streams, "{json}");
+    assert_eq!(v["summary"]["archive_imu"], 360_000, "{json}");
+    assert_eq!(v["summary"]["archive_imu_gaps"], 0, "{json}");
+    assert_same_file(&post.join("filter.csv"), &off.join("filter.csv"));
+    assert_same_file(&post.join("smoothed.csv"), &off.join("smoothed.csv"));
+    assert_same_file(&post.join("innovations.csv"), &off.join("innovations.csv"));
 }
 
 /// One service process with its stderr in a file.
@@ -467,8 +842,7 @@ fn bad_messages_are_refused_and_counted_and_never_reach_the_state() {
         &CommonArgs {
             run: run.clone(),
             ipc_prefix: Some(p.clone()),
-            iceoryx2_config: None,
-            busy_poll: false,
+            ..Default::default()
         },
         Arc::new(AtomicBool::new(false)),
     )
@@ -584,13 +958,107 @@ fn bad_messages_are_refused_and_counted_and_never_reach_the_state() {
     assert!(ad.contains("depth_m is not finite"), "{ad}");
     assert!(ad.contains("|n_e|"), "{ad}");
     assert!(ad.contains("c_lb is not finite"), "{ad}");
-    assert!(count(&ad, " refused, ") >= 1, "{ad}");
-    // Four measurements refused by value or sequence (the NaN sigma, the repeat, the NaN and
-    // the absurd depth), the fix with |n| = 3 and the depth out of time order.
-    assert!(count(&ad, " refused; ") >= 6, "{ad}");
+    assert!(count(&ad, " navigation states refused") >= 1, "{ad}");
+    // Malformed: the NaN sigma, the NaN and the absurd depth, the fix with |n| = 3; out of
+    // order: the repeated sequence number and the depth out of time order.
+    assert!(count(&ad, " malformed") >= 4, "{ad}");
+    assert!(count(&ad, " out of order, ") >= 1, "{ad}");
+    let i = ad.find(" malformed").unwrap();
+    assert!(count(&ad[i..], " out of order, ") >= 2, "{ad}");
+    // The filter, fed the raw IMU too, refused the bad samples and the one from the past.
+    assert!(count(&ad, " IMU refused") >= 4, "{ad}");
     // Nothing reached the state: the filter stays on the truth with finite numbers.
     let live = Table::read(&dir.path().join("live-filter.csv"));
     let truth = Table::read(&dir.path().join("truth.csv"));
     let e = error_against_truth(&live, &truth);
     assert!(e < 5.0, "live filter horizontal error {e} m");
+}
+
+#[test]
+fn a_strapdown_that_keeps_an_old_correction_id_is_resynchronised() {
+    let dir = tempfile::tempdir().unwrap();
+    let p = prefix("resync");
+    let run = format!("resync{}", std::process::id());
+    let mut procs = pipeline(&run, &p, dir.path(), "20");
+    let ctx = Ctx::new(
+        "test",
+        &CommonArgs {
+            run: run.clone(),
+            ipc_prefix: Some(p.clone()),
+            ..Default::default()
+        },
+        Arc::new(AtomicBool::new(false)),
+    )
+    .unwrap();
+    let mut status = ctx.subscriber::<m::FilterStatus>().unwrap();
+    let mut nav = ctx.subscriber::<m::NavigationState>().unwrap();
+    let mut corr = ctx.publisher::<m::FilterCorrection>().unwrap();
+    // Mid-mission: the filter's run id and latest id, the strapdown's latest state.
+    let t0 = Instant::now();
+    let (mut st, mut n) = (None, None);
+    while t0.elapsed() < Duration::from_secs(30) {
+        while let Some(r) = status.receive().unwrap() {
+            st = Some(*r);
+        }
+        while let Some(r) = nav.receive().unwrap() {
+            if r.flags == 0 {
+                n = Some(*r);
+            }
+        }
+        if let (Some(s), Some(v)) = (&st, &n)
+            && v.nav.t_s > 5.0
+            && s.last_correction_id > 3
+        {
+            break;
+        }
+        std::thread::sleep(Duration::from_millis(5));
+    }
+    let (st, n) = (st.unwrap(), n.unwrap());
+    // A correction the strapdown takes (valid, of the filter's run, its own latest state) but
+    // with an id far ahead: from then on it refuses the filter's corrections as stale, and its
+    // states keep that id: the filter must notice and resynchronise.
+    let ahead = st.last_correction_id + 1000;
+    corr.update_connections();
+    std::thread::sleep(Duration::from_millis(100));
+    corr.send(m::FilterCorrection {
+        id: ahead,
+        epoch_imu_seq: n.imu_seq,
+        kind: m::CORRECTION_UPDATE,
+        run_id: st.run_id,
+        nav: n.nav,
+        compensation: n.compensation,
+        ..Default::default()
+    })
+    .unwrap();
+    ctx.waker(m::Wake::Strapdown).unwrap().wake();
+    drop(status);
+    drop(nav);
+    for pr in &mut procs {
+        let s = wait_exit(pr, Duration::from_secs(60));
+        assert!(
+            s.is_some_and(|s| s.success()),
+            "{}: {:?}\n{}",
+            pr.name,
+            s,
+            pr.log()
+        );
+    }
+    let sd = procs[2].log();
+    assert!(sd.contains("refused: correction id (stale)"), "{sd}");
+    let ad = procs[1].log();
+    assert!(ad.contains("sending the current state again"), "{ad}");
+    let resyncs: u64 = ad
+        .split(" corrections, ")
+        .nth(1)
+        .and_then(|t| t.split(' ').next())
+        .and_then(|x| x.parse().ok())
+        .unwrap_or_else(|| panic!("{ad}"));
+    assert!(resyncs >= 1, "{ad}");
+    // After the resynchronisation the filter (and so the strapdown it corrects) stays on the
+    // truth.
+    let live = Table::read(&dir.path().join("live-filter.csv"));
+    let truth = Table::read(&dir.path().join("truth.csv"));
+    let e = error_against_truth(&live, &truth);
+    assert!(e < 5.0, "live filter horizontal error {e} m");
+    println!("{resyncs} resynchronisations; live filter within {e:.2} m of the truth");
 }

@@ -419,7 +419,9 @@ mod sealed {
 /// A message stream: its payload type, service name and QoS. Implemented only by this
 /// crate's messages, each `#[repr(C)]` and made only of `u64`, `i64` and `f64` fields and
 /// arrays of them (no padding; every bit pattern, all zeros included, is a valid value).
-pub trait Stream: sealed::Sealed + ZeroCopySend + Copy + Default + core::fmt::Debug + 'static {
+pub trait Stream:
+    sealed::Sealed + ZeroCopySend + Copy + Default + core::fmt::Debug + 'static
+{
     /// Service name, below the run's prefix (`<prefix>/<SERVICE>`).
     const SERVICE: &'static str;
     /// The one QoS of this stream.

@@ -226,9 +226,7 @@ pub fn run(args: &Args, log: Option<&str>) -> Result<ExitCode> {
         })
     };
     let mut children = Children(Vec::new());
-    children
-        .0
-        .push(spawn("smoother", plan.smoother.to_argv())?);
+    children.0.push(spawn("smoother", plan.smoother.to_argv())?);
     children.0.push(spawn("aiding", plan.aiding.to_argv())?);
     children
         .0
@@ -427,14 +425,20 @@ pub fn run(args: &Args, log: Option<&str>) -> Result<ExitCode> {
 /// What the children's summaries say was lost or refused, one reason per process and kind.
 fn losses(json: &[serde_json::Value]) -> Vec<String> {
     let fields: &[(&str, &[(&str, &str)])] = &[
-        ("simulator", &[("dropped", "messages a subscriber could not take")]),
+        (
+            "simulator",
+            &[("dropped", "messages a subscriber could not take")],
+        ),
         (
             "strapdown",
             &[
                 ("imu_lost", "IMU samples lost"),
                 ("imu_refused", "IMU samples refused"),
                 ("imu_out_of_order", "IMU samples out of order"),
-                ("nav_dropped", "navigation states a subscriber could not take"),
+                (
+                    "nav_dropped",
+                    "navigation states a subscriber could not take",
+                ),
                 ("corrections_refused", "filter corrections refused"),
             ],
         ),
@@ -448,8 +452,14 @@ fn losses(json: &[serde_json::Value]) -> Vec<String> {
                 ("meas_malformed", "measurements refused as malformed"),
                 ("meas_out_of_order", "measurements out of order"),
                 ("nav_refused", "navigation states refused"),
-                ("order_timeouts", "IMU samples taken before their measurements"),
-                ("dropped", "corrections or status messages a subscriber could not take"),
+                (
+                    "order_timeouts",
+                    "IMU samples taken before their measurements",
+                ),
+                (
+                    "dropped",
+                    "corrections or status messages a subscriber could not take",
+                ),
             ],
         ),
         (

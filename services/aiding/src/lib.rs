@@ -73,8 +73,7 @@ impl Args {
     pub fn check(&self) -> Result<offline::Setup> {
         self.common.check()?;
         seconds("--startup-timeout-s", self.startup_timeout_s)?;
-        if !(self.restart_inflation.is_finite() && (1.0..=1e3).contains(&self.restart_inflation))
-        {
+        if !(self.restart_inflation.is_finite() && (1.0..=1e3).contains(&self.restart_inflation)) {
             bail!(
                 "--restart-inflation must be between 1 and 1000, got {}",
                 self.restart_inflation
@@ -764,12 +763,13 @@ pub fn run(args: &Args, stop: Arc<AtomicBool>) -> Result<Summary> {
     }
     let s = summary;
     tracing::info!(
-        "summary: {} epochs ({} IMU refused, {} out of order, {} lost, {} before the start), {} measurements used, {} gated, {} malformed, {} out of order, {} unusable, {} lost; {} corrections, {} resynchronisations, {} order timeouts, {} dropped",
+        "summary: {} epochs ({} IMU refused, {} out of order, {} lost, {} before the start), {} navigation states refused, {} measurements used, {} gated, {} malformed, {} out of order, {} unusable, {} lost; {} corrections, {} resynchronisations, {} order timeouts, {} dropped",
         s.epochs,
         s.imu_refused,
         s.imu_out_of_order,
         s.imu_lost,
         s.imu_before_start,
+        s.nav_refused,
         s.used,
         s.gated,
         s.meas_malformed,
@@ -811,8 +811,7 @@ fn watch_nav(sub: &mut Sub<m::NavigationState>, live: &mut Live, after: u64) -> 
         }
         let (id, published) = (r.correction_id, r.published_ns);
         drop(r);
-        if live.last_imu_seq.is_some()
-            && live.resync.observe(id, published, live.last_id(), after)
+        if live.last_imu_seq.is_some() && live.resync.observe(id, published, live.last_id(), after)
         {
             // Past whatever id the strapdown holds, so that it takes this one.
             live.next_id = live.next_id.max(id.saturating_add(1));

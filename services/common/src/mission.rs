@@ -161,7 +161,11 @@ mod tests {
         e.take(&control(m::MISSION_END, 1, 100, 7));
         e.input();
         assert_eq!(e.ending(99, Some(7)), None, "one IMU sample still to come");
-        assert_eq!(e.ending(100, Some(6)), None, "one measurement still to come");
+        assert_eq!(
+            e.ending(100, Some(6)),
+            None,
+            "one measurement still to come"
+        );
         assert_eq!(e.ending(100, Some(7)), Some(Ending::Complete));
         assert_eq!(e.ending(100, None), Some(Ending::Complete));
     }

@@ -461,7 +461,13 @@ pub fn run(args: &Args, stop: Arc<AtomicBool>) -> Result<Summary> {
                         out.wake_smoother.wake();
                     }
                     if lock_step {
-                        go(out.wait_ack(&ctx, Some(seq), sum.measurements, &mut run_id, ack_timeout))?;
+                        go(out.wait_ack(
+                            &ctx,
+                            Some(seq),
+                            sum.measurements,
+                            &mut run_id,
+                            ack_timeout,
+                        ))?;
                     } else {
                         go(out.poll_ack())?;
                         if ctx.stopping() {
@@ -482,7 +488,10 @@ pub fn run(args: &Args, stop: Arc<AtomicBool>) -> Result<Summary> {
                     }
                 }
                 Record::Truth(t) => {
-                    go(out.truth.send_with(|msg| convert::write_truth(msg, t)).map(|_| ()))?;
+                    go(out
+                        .truth
+                        .send_with(|msg| convert::write_truth(msg, t))
+                        .map(|_| ()))?;
                     sum.truth += 1;
                 }
             }

@@ -445,8 +445,7 @@ impl Cursor {
                 };
                 let index = self.next_segment;
                 self.next_segment += 1;
-                let file =
-                    File::open(seg).with_context(|| format!("opening {}", seg.display()))?;
+                let file = File::open(seg).with_context(|| format!("opening {}", seg.display()))?;
                 match DatasetReader::new(BufReader::new(file)) {
                     Ok(r) => self.reader = Some((index, r)),
                     // A segment killed before its first chunk holds nothing.
@@ -486,7 +485,9 @@ impl Cursor {
                     continue;
                 }
                 if self.stream == Stream::Imu && seq > prev + 1 {
-                    counts.imu_gaps.push((index, prev + 1, seq - prev - 1, rec.t()));
+                    counts
+                        .imu_gaps
+                        .push((index, prev + 1, seq - prev - 1, rec.t()));
                 }
             }
             self.last_seq = Some(seq);
@@ -669,4 +670,92 @@ pub fn post_mission(
         summary.archive_imu_gaps
     );
     Ok(())
+}
+
+/// An archive as restarted archivers leave it, made from a dataset's records (for the tests
+/// and benchmarks of the after-mission pass): `segments` segment files, each stream numbered
+/// as the live streams are (the IMU and the truth on their own, the measurements per sensor),
+/// every later segment starting with the last `overlap` records of each stream of the one
+/// before (the history a restarted archiver receives again), and within a segment the
+/// records of a stream written in batches of `batch`, stream after stream, as the archiver
+/// drains its subscribers (so the file is not in time order). Returns the records written
+/// (duplicates included).
+pub fn synthesize_archive(
+    dataset: &Path,
+    dir: &Path,
+    segments: usize,
+    overlap: usize,
+    batch: usize,
+) -> Result<u64> {
+    use std::collections::{BTreeMap, VecDeque};
+    if segments == 0 || batch == 0 {
+        bail!("synthesize_archive: at least one segment and a batch of one");
+    }
+    let open = || -> Result<DatasetReader<BufReader<File>>> {
+        let f = File::open(dataset).with_context(|| format!("opening {}", dataset.display()))?;
+        Ok(DatasetReader::new(BufReader::new(f))?)
+    };
+    // First pass: the number of records, for the segment boundaries.
+    let mut total = 0u64;
+    let header = {
+        let mut r = open()?;
+        for rec in r.by_ref() {
+            rec?;
+            total += 1;
+        }
+        r.header().clone()
+    };
+    fs::create_dir_all(dir).with_context(|| format!("creating {}", dir.display()))?;
+    let per_segment = total.div_ceil(segments as u64).max(1);
+    let mut reader = open()?;
+    let mut seq: BTreeMap<Stream, u32> = BTreeMap::new();
+    let mut recent: BTreeMap<Stream, VecDeque<(Record, u32)>> = BTreeMap::new();
+    let mut written = 0u64;
+    for s in 0..segments {
+        let path = dir.join(format!("segment-{s:03}.mcap"));
+        let file = File::create(&path).with_context(|| format!("creating {}", path.display()))?;
+        let mut w = DatasetWriter::with_chunk_size(BufWriter::new(file), &header, 16 * 1024)?;
+        let mut pending: BTreeMap<Stream, Vec<(Record, u32)>> = BTreeMap::new();
+        // The history again.
+        for (k, q) in &recent {
+            pending.entry(*k).or_default().extend(q.iter().cloned());
+        }
+        let flush = |pending: &mut BTreeMap<Stream, Vec<(Record, u32)>>,
+                     w: &mut DatasetWriter<BufWriter<File>>|
+         -> Result<u64> {
+            let mut n = 0;
+            for v in pending.values_mut() {
+                for (r, q) in v.drain(..) {
+                    w.write_with_sequence(&r, q)?;
+                    n += 1;
+                }
+            }
+            Ok(n)
+        };
+        let mut taken = 0u64;
+        while taken < per_segment {
+            let Some(rec) = reader.next_record() else {
+                break;
+            };
+            let rec = rec?;
+            let k = stream_of(&rec);
+            let q = seq.entry(k).or_insert(0);
+            let n = *q;
+            *q += 1;
+            let h = recent.entry(k).or_default();
+            h.push_back((rec.clone(), n));
+            while h.len() > overlap {
+                h.pop_front();
+            }
+            let p = pending.entry(k).or_default();
+            p.push((rec, n));
+            if p.len() >= batch {
+                written += flush(&mut pending, &mut w)?;
+            }
+            taken += 1;
+        }
+        written += flush(&mut pending, &mut w)?;
+        w.finish()?.flush()?;
+    }
+    Ok(written)
 }

@@ -144,6 +144,8 @@ pub struct Core {
     started_after: Option<u64>,
     /// Checked corrections for epochs not integrated yet, in id order.
     parked: VecDeque<Checked>,
+    /// Every epoch since a fresh start is kept (so the initial state can still be corrected).
+    start_kept: bool,
     /// Counts.
     pub summary: Summary,
 }
@@ -183,6 +185,7 @@ impl Core {
             pending: VecDeque::new(),
             started_after: None,
             parked: VecDeque::new(),
+            start_kept: false,
             summary: Summary::default(),
         }
     }
@@ -238,6 +241,7 @@ impl Core {
         });
         while self.kept.len() > KEPT {
             self.kept.pop_front();
+            self.start_kept = false;
         }
         Some(Epoch {
             seq: i.seq,
@@ -296,7 +300,11 @@ impl Core {
     fn check(&self, c: &m::FilterCorrection) -> Result<Checked, Bad> {
         let nav = convert::nav_state(&c.nav)?;
         let comp = convert::compensation(&c.compensation)?;
-        let latest = self.parked.back().map(|p| (p.run_id, p.id)).or(self.correction);
+        let latest = self
+            .parked
+            .back()
+            .map(|p| (p.run_id, p.id))
+            .or(self.correction);
         if let Some((run, id)) = latest
             && run == c.run_id
             && c.id <= id
@@ -314,20 +322,29 @@ impl Core {
             return Err(Bad::UnknownKind(c.kind));
         }
         if initial && self.integrating() {
-            return Err(Bad::OutOfRange(
-                "correction of the initial state while integrating (mission running)",
-                c.id as f64,
-            ));
+            // A new mission's initial state while this one runs: refused. An update of the
+            // initial state (a measurement taken before the first IMU sample, which the
+            // filter took before this process integrated on) goes back to the start, if every
+            // epoch since is still kept.
+            if c.kind == m::CORRECTION_INITIAL {
+                return Err(Bad::OutOfRange(
+                    "INITIAL correction while integrating (mission running)",
+                    c.id as f64,
+                ));
+            }
+            if !self.start_kept {
+                return Err(Bad::OutOfRange(
+                    "correction epoch (the initial state, not kept)",
+                    c.id as f64,
+                ));
+            }
         }
         let epoch = if initial {
             Epoch_::Initial
         } else {
             let newest = self.kept.back().map(|k| k.seq);
             let future = newest.is_none_or(|n| c.epoch_imu_seq > n);
-            if self.sd.is_some()
-                && !future
-                && !self.kept.iter().any(|k| k.seq == c.epoch_imu_seq)
-            {
+            if self.sd.is_some() && !future && !self.kept.iter().any(|k| k.seq == c.epoch_imu_seq) {
                 return Err(Bad::OutOfRange(
                     "correction epoch (not kept)",
                     c.epoch_imu_seq as f64,
@@ -350,47 +367,54 @@ impl Core {
             Epoch_::Initial => None,
             Epoch_::At(seq) => self.kept.iter().position(|k| k.seq == seq),
         };
+        let restart_from_initial = c.epoch == Epoch_::Initial && self.integrating();
         self.correction = Some((c.run_id, c.id));
         self.correction_applied_ns = now_ns;
         self.comp = c.comp;
         self.summary.corrections += 1;
-        match at {
-            Some(i) => {
-                // Back to epoch i, corrected; integrate the later kept samples again.
-                let mut sd = self.kept[i].after.clone();
-                sd.set_state(c.nav);
-                self.kept[i].after = sd.clone();
-                let later: Vec<Kept> = self.kept.drain(i + 1..).collect();
-                self.sd = Some(sd);
-                let mut out = Vec::with_capacity(later.len());
-                for k in later {
-                    let input = Input {
-                        seq: k.seq,
-                        raw: k.raw,
-                        received_ns: k.received_ns,
-                        sent_ns: k.sent_ns,
-                    };
-                    if let Some(e) = self.integrate(input, m::NAV_REINTEGRATED) {
-                        self.summary.reintegrated += 1;
-                        out.push(e);
-                    }
+        if restart_from_initial || at.is_some() {
+            let later: Vec<Kept> = match at {
+                Some(i) => {
+                    // Back to epoch i, corrected; integrate the later kept samples again.
+                    let mut sd = self.kept[i].after.clone();
+                    sd.set_state(c.nav);
+                    self.kept[i].after = sd.clone();
+                    self.sd = Some(sd);
+                    self.kept.drain(i + 1..).collect()
                 }
-                out
-            }
-            None => {
-                let after = match c.epoch {
-                    Epoch_::Initial => None,
-                    Epoch_::At(seq) => {
-                        tracing::info!(
-                            "starting from the filter's correction {} at IMU epoch {seq} (t = {:.2} s)",
-                            c.id,
-                            c.nav.t
-                        );
-                        Some(seq)
-                    }
+                None => {
+                    // Back to the start, corrected; every kept sample again.
+                    self.sd = Some(Strapdown::new(c.nav));
+                    self.kept.drain(..).collect()
+                }
+            };
+            let mut out = Vec::with_capacity(later.len());
+            for k in later {
+                let input = Input {
+                    seq: k.seq,
+                    raw: k.raw,
+                    received_ns: k.received_ns,
+                    sent_ns: k.sent_ns,
                 };
-                self.start(c.nav, after)
+                if let Some(e) = self.integrate(input, m::NAV_REINTEGRATED) {
+                    self.summary.reintegrated += 1;
+                    out.push(e);
+                }
             }
+            out
+        } else {
+            let after = match c.epoch {
+                Epoch_::Initial => None,
+                Epoch_::At(seq) => {
+                    tracing::info!(
+                        "starting from the filter's correction {} at IMU epoch {seq} (t = {:.2} s)",
+                        c.id,
+                        c.nav.t
+                    );
+                    Some(seq)
+                }
+            };
+            self.start(c.nav, after)
         }
     }
 
@@ -420,6 +444,7 @@ impl Core {
         self.sd = Some(Strapdown::new(nav));
         self.kept.clear();
         self.started_after = after_seq;
+        self.start_kept = after_seq.is_none();
         let pending = std::mem::take(&mut self.pending);
         let mut out = Vec::new();
         for i in pending {
@@ -498,7 +523,8 @@ pub fn run(args: &Args, stop: Arc<AtomicBool>) -> Result<Summary> {
             end.take(&r);
         }
         drain_corrections(&mut corrections, &mut core, &mut io)?;
-        if core.state().is_none() && last_waiting.is_none_or(|t| t.elapsed() > mission::WAITING_PERIOD)
+        if core.state().is_none()
+            && last_waiting.is_none_or(|t| t.elapsed() > mission::WAITING_PERIOD)
         {
             io.nav.send_with(|msg| msg.flags = m::NAV_WAITING)?;
             io.wake_aiding.wake();
@@ -658,22 +684,35 @@ mod tests {
         }
     }
 
-    /// A strapdown started, 20 samples integrated, and a correction at epoch 10 applied.
+    /// A strapdown started, N samples integrated, and a correction at epoch C applied.
     fn running() -> Core {
         let mut c = Core::new();
-        c.apply(&correction(m::CORRECTION_INITIAL, 0, m::EPOCH_INITIAL, &start_state()), 1)
-            .unwrap();
-        for k in 0..20 {
+        c.apply(
+            &correction(m::CORRECTION_INITIAL, 0, m::EPOCH_INITIAL, &start_state()),
+            1,
+        )
+        .unwrap();
+        for k in 0..N {
             assert_eq!(c.take_imu(sample(k)).len(), 1);
         }
-        let mut at10 = c.kept[10].after.state().to_owned();
-        at10.h += 1.0;
+        let i = c.kept.iter().position(|k| k.seq == C).unwrap();
+        let mut at_c = c.kept[i].after.state().to_owned();
+        at_c.h += 1.0;
         let re = c
-            .apply(&correction(m::CORRECTION_UPDATE, 1, 10, &at10), 2)
+            .apply(&correction(m::CORRECTION_UPDATE, 1, C, &at_c), 2)
             .unwrap();
-        assert_eq!(re.len(), 9, "epochs 11-19 integrated again");
+        assert_eq!(
+            re.len() as u64,
+            N - C - 1,
+            "the later epochs integrated again"
+        );
         c
     }
+
+    /// Samples `running` integrates (more than are kept, so the first ones are gone).
+    const N: u64 = KEPT as u64 + 20;
+    /// Its correction's epoch.
+    const C: u64 = N - 10;
 
     #[derive(Debug, PartialEq)]
     struct Snapshot {
@@ -706,23 +745,23 @@ mod tests {
         big_bias.gyro_bias = [0.5, 0.0, 0.0];
         let cases: Vec<(&str, m::FilterCorrection)> = vec![
             ("epoch not kept", {
-                let mut c = correction(m::CORRECTION_UPDATE, 2, 1000, &good_state);
+                let mut c = correction(m::CORRECTION_UPDATE, 2, 5, &good_state);
                 c.compensation = big_bias;
                 c
             }),
             ("stale id", {
-                let mut c = correction(m::CORRECTION_UPDATE, 1, 15, &good_state);
+                let mut c = correction(m::CORRECTION_UPDATE, 1, N - 5, &good_state);
                 c.compensation = big_bias;
                 c
             }),
             ("NaN attitude", {
-                let mut c = correction(m::CORRECTION_UPDATE, 2, 15, &good_state);
+                let mut c = correction(m::CORRECTION_UPDATE, 2, N - 5, &good_state);
                 c.nav.c_lb[0] = f64::NAN;
                 c.compensation = big_bias;
                 c
             }),
             ("bias out of range", {
-                let mut c = correction(m::CORRECTION_UPDATE, 2, 15, &good_state);
+                let mut c = correction(m::CORRECTION_UPDATE, 2, N - 5, &good_state);
                 c.compensation.accel_bias = [1e3, 0.0, 0.0];
                 c
             }),
@@ -731,8 +770,13 @@ mod tests {
                 c.compensation = big_bias;
                 c
             }),
+            ("update of an initial state no longer kept", {
+                let mut c = correction(m::CORRECTION_UPDATE, 2, m::EPOCH_INITIAL, &good_state);
+                c.compensation = big_bias;
+                c
+            }),
             ("kind and epoch disagree", {
-                let mut c = correction(m::CORRECTION_INITIAL, 2, 15, &good_state);
+                let mut c = correction(m::CORRECTION_INITIAL, 2, N - 5, &good_state);
                 c.compensation = big_bias;
                 c
             }),
@@ -744,29 +788,32 @@ mod tests {
             assert_eq!(snapshot(&core), before, "{name}: state changed");
             // And the next sample goes on from the unchanged state with the old compensation.
             let mut twin = running();
-            assert_eq!(core.take_imu(sample(20)), twin.take_imu(sample(20)), "{name}");
+            assert_eq!(core.take_imu(sample(N)), twin.take_imu(sample(N)), "{name}");
         }
     }
 
     #[test]
     fn an_accepted_late_correction_equals_an_on_time_one() {
-        // Late: integrated to 19, corrected at 10 (in `running`), then 20.
+        // Late: integrated to N - 1, corrected at C (in `running`), then N.
         let mut late = running();
-        late.take_imu(sample(20));
+        late.take_imu(sample(N));
         // On time: the same correction applied right after epoch 10.
         let mut on_time = Core::new();
         on_time
-            .apply(&correction(m::CORRECTION_INITIAL, 0, m::EPOCH_INITIAL, &start_state()), 1)
+            .apply(
+                &correction(m::CORRECTION_INITIAL, 0, m::EPOCH_INITIAL, &start_state()),
+                1,
+            )
             .unwrap();
-        for k in 0..=10 {
+        for k in 0..=C {
             on_time.take_imu(sample(k));
         }
-        let mut at10 = *on_time.state().unwrap();
-        at10.h += 1.0;
+        let mut at_c = *on_time.state().unwrap();
+        at_c.h += 1.0;
         on_time
-            .apply(&correction(m::CORRECTION_UPDATE, 1, 10, &at10), 2)
+            .apply(&correction(m::CORRECTION_UPDATE, 1, C, &at_c), 2)
             .unwrap();
-        for k in 11..=20 {
+        for k in C + 1..=N {
             on_time.take_imu(sample(k));
         }
         assert_eq!(late.state(), on_time.state());
@@ -779,14 +826,20 @@ mod tests {
         // is parked, then applied as sample 10 is integrated, as if on time.
         let mut early = Core::new();
         early
-            .apply(&correction(m::CORRECTION_INITIAL, 0, m::EPOCH_INITIAL, &start_state()), 1)
+            .apply(
+                &correction(m::CORRECTION_INITIAL, 0, m::EPOCH_INITIAL, &start_state()),
+                1,
+            )
             .unwrap();
         for k in 0..5 {
             early.take_imu(sample(k));
         }
         let mut reference = Core::new();
         reference
-            .apply(&correction(m::CORRECTION_INITIAL, 0, m::EPOCH_INITIAL, &start_state()), 1)
+            .apply(
+                &correction(m::CORRECTION_INITIAL, 0, m::EPOCH_INITIAL, &start_state()),
+                1,
+            )
             .unwrap();
         for k in 0..=10 {
             reference.take_imu(sample(k));
@@ -808,10 +861,48 @@ mod tests {
     }
 
     #[test]
+    fn an_update_of_the_initial_state_after_integrating_goes_back_to_the_start() {
+        // A measurement before the first IMU sample corrects the initial state; the filter
+        // took it before this process integrated on.
+        let mut late = Core::new();
+        late.apply(
+            &correction(m::CORRECTION_INITIAL, 0, m::EPOCH_INITIAL, &start_state()),
+            1,
+        )
+        .unwrap();
+        for k in 0..8 {
+            late.take_imu(sample(k));
+        }
+        let mut moved = start_state();
+        moved.h += 3.0;
+        let re = late
+            .apply(
+                &correction(m::CORRECTION_UPDATE, 1, m::EPOCH_INITIAL, &moved),
+                2,
+            )
+            .unwrap();
+        assert_eq!(re.len(), 8);
+        let mut on_time = Core::new();
+        on_time
+            .apply(
+                &correction(m::CORRECTION_INITIAL, 0, m::EPOCH_INITIAL, &moved),
+                1,
+            )
+            .unwrap();
+        for k in 0..8 {
+            on_time.take_imu(sample(k));
+        }
+        assert_eq!(late.state(), on_time.state());
+    }
+
+    #[test]
     fn an_initial_state_before_the_first_sample_may_be_replaced() {
         let mut c = Core::new();
-        c.apply(&correction(m::CORRECTION_INITIAL, 0, m::EPOCH_INITIAL, &start_state()), 1)
-            .unwrap();
+        c.apply(
+            &correction(m::CORRECTION_INITIAL, 0, m::EPOCH_INITIAL, &start_state()),
+            1,
+        )
+        .unwrap();
         let mut other = start_state();
         other.h = 5.0;
         let mut second = correction(m::CORRECTION_INITIAL, 0, m::EPOCH_INITIAL, &other);
