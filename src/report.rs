@@ -548,6 +548,15 @@ pub fn write_report(dir: &Path, o: &Options) -> Result<Verdict> {
         }
     }
 
+    // What a live run (`aidnav live`) lost or refused, one reason per line.
+    if let Ok(text) = fs::read_to_string(dir.join("live-failures.txt")) {
+        reasons.extend(
+            text.lines()
+                .filter(|l| !l.trim().is_empty())
+                .map(|l| format!("live run: {l}")),
+        );
+    }
+
     let ok = reasons.is_empty();
     let mut html = String::new();
     let _ = write!(

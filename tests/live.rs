@@ -573,7 +573,7 @@ fn a_one_hour_archive_smoothed_after_the_mission_equals_aidnav_estimate() {
     let post = dir.path().join("post");
     // Three segments, each later one starting with 300 records of every stream again, written
     // in batches stream by stream as the archiver drains them.
-    let written = aidnav_service_smoother::synthesize_archive(
+    let (written, unique) = aidnav_service_smoother::synthesize_archive(
         &off.join("dataset.mcap"),
         &post.join("archive"),
         3,
@@ -602,9 +602,10 @@ fn a_one_hour_archive_smoothed_after_the_mission_equals_aidnav_estimate() {
     );
     let json = String::from_utf8_lossy(&out.stdout);
     let v: serde_json::Value = serde_json::from_str(json.trim()).unwrap();
-    // Every stream's overlap was dropped once per later segment, nothing else.
-    let streams = 2 + 4;
-    assert_eq!(v["summary"]["duplicates"], 2 * 300 * streams, "{json}");
+    // Every record repeated across segments was dropped once, nothing else.
+    assert!(written > unique + 1000, "{written} {unique}");
+    assert_eq!(v["summary"]["duplicates"], written - unique, "{json}");
+    assert_eq!(v["summary"]["merged"], unique, "{json}");
     assert_eq!(v["summary"]["archive_imu"], 360_000, "{json}");
     assert_eq!(v["summary"]["archive_imu_gaps"], 0, "{json}");
     assert_same_file(&post.join("filter.csv"), &off.join("filter.csv"));

@@ -186,31 +186,39 @@ struct WaitingImu {
     since: Instant,
 }
 
-/// Watches the strapdown's correction ids.
-#[derive(Clone, Copy, Debug, Default)]
+/// Watches the strapdown's correction ids: a state published at time P should carry at least
+/// the id of the last correction sent before P - [`RESYNC_GRACE`] (and never one this filter
+/// did not send); `after` such stale states in a row call for a resynchronisation.
+#[derive(Clone, Debug, Default)]
 pub struct Resync {
-    /// When the latest correction was sent [ns].
-    sent_ns: u64,
+    /// Recent corrections: (sent [ns], id), oldest first.
+    sent: VecDeque<(u64, u64)>,
     /// Consecutive stale states.
     run: u64,
 }
 
 impl Resync {
-    /// A correction was sent at `now_ns`.
-    pub fn sent(&mut self, now_ns: u64) {
-        self.sent_ns = now_ns;
-        self.run = 0;
+    /// Correction `id` was sent at `now_ns`.
+    pub fn sent(&mut self, now_ns: u64, id: u64) {
+        self.sent.push_back((now_ns, id));
+        while self.sent.len() > 256 {
+            self.sent.pop_front();
+        }
     }
 
-    /// A strapdown state carrying `id`, published at `published_ns`, while `latest` is the id
-    /// last sent: whether to resynchronise now (after `after` stale states in a row).
-    pub fn observe(&mut self, id: u64, published_ns: u64, latest: u64, after: u64) -> bool {
+    /// A strapdown state carrying `id`, published at `published_ns`: whether to
+    /// resynchronise now.
+    pub fn observe(&mut self, id: u64, published_ns: u64, after: u64) -> bool {
         let grace = RESYNC_GRACE.as_nanos() as u64;
-        if id == latest {
-            self.run = 0;
-        } else if published_ns > self.sent_ns + grace {
-            self.run += 1;
-        }
+        let latest = self.sent.back().map_or(0, |s| s.1);
+        let due = self
+            .sent
+            .iter()
+            .rev()
+            .find(|(t, _)| t.saturating_add(grace) < published_ns)
+            .map(|s| s.1);
+        let stale = id > latest || due.is_some_and(|d| id < d);
+        self.run = if stale { self.run + 1 } else { 0 };
         if self.run >= after {
             self.run = 0;
             return true;
@@ -265,7 +273,7 @@ impl Live {
             c.compensation = comp;
             c.nav_received_ns = nav_received_ns;
         })?;
-        self.resync.sent(monotonic_ns());
+        self.resync.sent(monotonic_ns(), id);
         self.next_id += 1;
         self.summary.corrections += u64::from(kind == m::CORRECTION_UPDATE);
         self.wake_strapdown.wake();
@@ -811,8 +819,7 @@ fn watch_nav(sub: &mut Sub<m::NavigationState>, live: &mut Live, after: u64) -> 
         }
         let (id, published) = (r.correction_id, r.published_ns);
         drop(r);
-        if live.last_imu_seq.is_some() && live.resync.observe(id, published, live.last_id(), after)
-        {
+        if live.last_imu_seq.is_some() && live.resync.observe(id, published, after) {
             // Past whatever id the strapdown holds, so that it takes this one.
             live.next_id = live.next_id.max(id.saturating_add(1));
             resync(live)?;
@@ -841,22 +848,34 @@ mod tests {
 
     #[test]
     fn stale_ids_trigger_a_resync_only_after_the_grace_and_the_count() {
-        let mut r = Resync::default();
         let ms = 1_000_000u64;
-        r.sent(1000 * ms);
-        // States published within the grace carry the old id legitimately.
-        for k in 0..200 {
-            assert!(!r.observe(4, 1000 * ms + k * ms / 10, 5, 3));
+        let mut r = Resync::default();
+        r.sent(1000 * ms, 4);
+        r.sent(1050 * ms, 5);
+        // Within the grace of correction 5, id 4 is current enough; 3 is not once 4 is due.
+        for k in 0..10 {
+            assert!(!r.observe(4, 1100 * ms + k * ms, 3));
         }
-        // After it, three in a row.
-        assert!(!r.observe(4, 1200 * ms, 5, 3));
-        assert!(!r.observe(4, 1210 * ms, 5, 3));
-        assert!(r.observe(4, 1220 * ms, 5, 3));
-        // A state with the latest id breaks the run.
-        assert!(!r.observe(4, 1230 * ms, 5, 3));
-        assert!(!r.observe(5, 1240 * ms, 5, 3));
-        assert!(!r.observe(4, 1250 * ms, 5, 3));
-        assert!(!r.observe(4, 1260 * ms, 5, 3));
-        assert!(r.observe(4, 1270 * ms, 5, 3));
+        assert!(!r.observe(3, 1120 * ms, 3));
+        assert!(!r.observe(3, 1121 * ms, 3));
+        assert!(r.observe(3, 1122 * ms, 3), "three stale states in a row");
+        // After 5's grace, 4 is stale too; a current state breaks the run.
+        assert!(!r.observe(4, 1200 * ms, 3));
+        assert!(!r.observe(5, 1201 * ms, 3));
+        assert!(!r.observe(4, 1202 * ms, 3));
+        assert!(!r.observe(4, 1203 * ms, 3));
+        assert!(r.observe(4, 1204 * ms, 3));
+        // An id this filter never sent is stale at once, grace or not.
+        assert!(!r.observe(900, 1051 * ms, 2));
+        assert!(r.observe(900, 1052 * ms, 2));
+        // Corrections sent faster than they come back do not look stale: each state carries
+        // one that was due.
+        let mut f = Resync::default();
+        for k in 0..100u64 {
+            f.sent(k * 50 * ms, k);
+            if k >= 3 {
+                assert!(!f.observe(k - 2, k * 50 * ms, 1), "k = {k}");
+            }
+        }
     }
 }

@@ -679,14 +679,14 @@ pub fn post_mission(
 /// before (the history a restarted archiver receives again), and within a segment the
 /// records of a stream written in batches of `batch`, stream after stream, as the archiver
 /// drains its subscribers (so the file is not in time order). Returns the records written
-/// (duplicates included).
+/// (duplicates included) and the dataset's records (each once).
 pub fn synthesize_archive(
     dataset: &Path,
     dir: &Path,
     segments: usize,
     overlap: usize,
     batch: usize,
-) -> Result<u64> {
+) -> Result<(u64, u64)> {
     use std::collections::{BTreeMap, VecDeque};
     if segments == 0 || batch == 0 {
         bail!("synthesize_archive: at least one segment and a batch of one");
@@ -757,5 +757,5 @@ pub fn synthesize_archive(
         written += flush(&mut pending, &mut w)?;
         w.finish()?.flush()?;
     }
-    Ok(written)
+    Ok((written, total))
 }
