@@ -23,13 +23,23 @@ fn main() {
     if args.len() == 3 && args[1] == "post" {
         let t0 = Instant::now();
         let out = Command::new(exe())
-            .args(["service", "smoother", "--scenario", "auv-24h", "--post-only", "-o"])
+            .args([
+                "service",
+                "smoother",
+                "--scenario",
+                "auv-24h",
+                "--post-only",
+                "-o",
+            ])
             .arg(&args[2])
             .output()
             .unwrap();
-        assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
-        let (_, rss) =
-            aidnav_ipc::os::cpu_and_peak_rss(aidnav_ipc::os::Usage::Children).unwrap();
+        assert!(
+            out.status.success(),
+            "{}",
+            String::from_utf8_lossy(&out.stderr)
+        );
+        let (_, rss) = aidnav_ipc::os::cpu_and_peak_rss(aidnav_ipc::os::Usage::Children).unwrap();
         println!(
             "after-mission pass: {:.1} s wall, peak resident memory {:.1} MB (bar: < 256 MB)",
             t0.elapsed().as_secs_f64(),

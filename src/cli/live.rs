@@ -72,7 +72,8 @@ pub struct Args {
 struct Child_ {
     name: &'static str,
     child: Child,
-    summary: mpsc::Receiver<String>,
+    /// Its stdout (the JSON summary line), read to the end.
+    summary: Option<std::thread::JoinHandle<Vec<String>>>,
 }
 
 struct Children(Vec<Child_>);
@@ -213,16 +214,16 @@ pub fn run(args: &Args, log: Option<&str>) -> Result<ExitCode> {
             }
         });
         let out = child.stdout.take().unwrap();
-        let (stx, srx) = mpsc::channel();
-        std::thread::spawn(move || {
-            for l in BufReader::new(out).lines().map_while(Result::ok) {
-                let _ = stx.send(l);
-            }
+        let srx = std::thread::spawn(move || {
+            BufReader::new(out)
+                .lines()
+                .map_while(Result::ok)
+                .collect::<Vec<_>>()
         });
         Ok(Child_ {
             name,
             child,
-            summary: srx,
+            summary: Some(srx),
         })
     };
     let mut children = Children(Vec::new());
@@ -361,8 +362,10 @@ pub fn run(args: &Args, log: Option<&str>) -> Result<ExitCode> {
         }
     }
     let mut json = Vec::new();
-    for c in &children.0 {
-        for l in c.summary.try_iter() {
+    for c in &mut children.0 {
+        // The child has ended: its stdout reaches its end (a reader joined, not polled).
+        let lines = c.summary.take().map(|h| h.join().unwrap_or_default());
+        for l in lines.unwrap_or_default() {
             if let Ok(v) = serde_json::from_str::<serde_json::Value>(&l) {
                 json.push(v);
             }

@@ -740,6 +740,11 @@ pub fn run(args: &Args, stop: Arc<AtomicBool>) -> Result<Summary> {
     // What is left (measurements after the last IMU sample) goes to the estimator as
     // `aidnav estimate` gives it the records after the last IMU record.
     q.feed(&mut live, true)?;
+    // Done: every correction is sent; the strapdown and the archiver wait for this.
+    live.flags |= m::STATUS_FINISHED;
+    live.status()?;
+    live.wake_strapdown.wake();
+    wake_sim.wake();
     live.summary.dropped = live.correction_pub.dropped() + live.status_pub.dropped();
     let Live {
         est,

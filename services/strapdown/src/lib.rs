@@ -502,6 +502,9 @@ pub fn run(args: &Args, stop: Arc<AtomicBool>) -> Result<Summary> {
     let mut imu = ctx.subscriber::<m::ImuSample>()?;
     let mut corrections = ctx.subscriber::<m::FilterCorrection>()?;
     let mut mission = ctx.subscriber::<m::MissionControl>()?;
+    // The filter's acknowledgement: at the end, its FINISHED says every correction was sent.
+    let mut ack = ctx.subscriber::<m::FilterAck>()?;
+    let mut filter_finished = false;
     let mut waiter = ctx.waiter(m::Wake::Strapdown)?;
     let mut io = Io {
         nav: ctx.publisher::<m::NavigationState>()?,
@@ -560,9 +563,19 @@ pub fn run(args: &Args, stop: Arc<AtomicBool>) -> Result<Summary> {
             drain_corrections(&mut corrections, &mut core, &mut io)?;
         }
         waiter.expect(cadence.next());
-        if let Some(e) = end.ending(next_seq, None) {
-            ending = Some(e);
-            break;
+        while let Some(a) = ack.receive()? {
+            filter_finished |= a.flags & m::STATUS_FINISHED != 0;
+        }
+        match end.ending(next_seq, None) {
+            // Every sample is here; the filter's last corrections follow its last sample:
+            // wait for its FINISHED (or silence).
+            Some(Ending::Complete) if !filter_finished && !end.silent() => {}
+            Some(e) => {
+                drain_corrections(&mut corrections, &mut core, &mut io)?;
+                ending = Some(e);
+                break;
+            }
+            None => {}
         }
         if end.announced().is_none()
             && last_imu.elapsed() > deadline
@@ -591,6 +604,13 @@ pub fn run(args: &Args, stop: Arc<AtomicBool>) -> Result<Summary> {
         }
     }
     let mut s = core.summary;
+    if !core.parked.is_empty() {
+        tracing::warn!(
+            "{} corrections for epochs never integrated",
+            core.parked.len()
+        );
+        s.corrections_refused += core.parked.len() as u64;
+    }
     s.imu_out_of_order = imu.stats.out_of_order;
     s.imu_lost = imu.stats.lost;
     if let Some(Ending::Silent { imu_missing, .. }) = ending {
