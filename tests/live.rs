@@ -77,30 +77,6 @@ impl Table {
     }
 }
 
-/// Largest horizontal position [m], height [m] and attitude [rad] difference, row by row.
-fn differences(a: &Table, b: &Table) -> (f64, f64, f64) {
-    assert_eq!(a.rows.len(), b.rows.len(), "row counts");
-    let (lat, lon, h) = (a.col("lat_deg"), a.col("lon_deg"), a.col("h"));
-    let att = [a.col("roll_deg"), a.col("pitch_deg"), a.col("heading_deg")];
-    let mut worst = (0.0f64, 0.0f64, 0.0f64);
-    for (x, y) in a.rows.iter().zip(&b.rows) {
-        assert_eq!(x[0], y[0], "times");
-        let r = 6.4e6;
-        let dn = (x[lat] - y[lat]).to_radians() * r;
-        let de = (x[lon] - y[lon]).to_radians() * r * x[lat].to_radians().cos();
-        worst.0 = worst.0.max(dn.hypot(de));
-        worst.1 = worst.1.max((x[h] - y[h]).abs());
-        for &k in &att {
-            let mut d = (x[k] - y[k]).to_radians().abs();
-            if d > std::f64::consts::PI {
-                d = 2.0 * std::f64::consts::PI - d;
-            }
-            worst.2 = worst.2.max(d);
-        }
-    }
-    worst
-}
-
 /// Largest horizontal error of `est` against `truth` at the rows of equal time [m].
 fn error_against_truth(est: &Table, truth: &Table) -> f64 {
     let (lat, lon) = (est.col("lat_deg"), est.col("lon_deg"));

@@ -449,8 +449,7 @@ impl Queue {
     /// `all` (the end): everything left.
     fn feed(&mut self, live: &mut Live, all: bool) -> Result<u64> {
         let mut fed = 0;
-        loop {
-            let Some(head) = self.imu.front() else { break };
+        while let Some(head) = self.imu.front() {
             let ordered = head.next_seq.iter().all(|&s| s != m::ORDER_UNKNOWN);
             if ordered && !self.covered(&head.next_seq) {
                 if !all && head.since.elapsed() < mission::ORDER_WAIT {

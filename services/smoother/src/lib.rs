@@ -299,12 +299,11 @@ pub fn run(args: &Args, stop: Arc<AtomicBool>) -> Result<Summary> {
         match end.ending(imu_next, Some(meas_next.iter().sum())) {
             // Everything announced is here: wait for the filter's last status (it comes after
             // the filter has taken the last sample), or for silence.
-            Some(Ending::Complete) => {
-                if finished.is_some() || end.silent() {
-                    ending = Some(Ending::Complete);
-                    break;
-                }
+            Some(Ending::Complete) if finished.is_some() || end.silent() => {
+                ending = Some(Ending::Complete);
+                break;
             }
+            Some(Ending::Complete) => {}
             Some(e) => {
                 ending = Some(e);
                 break;

@@ -748,7 +748,7 @@ mod tests {
     fn snapshot(c: &Core) -> Snapshot {
         Snapshot {
             state: c.state().copied(),
-            comp: c.comp.clone(),
+            comp: c.comp,
             correction: c.correction,
             applied_ns: c.correction_applied_ns,
             kept: c.kept.iter().map(|k| (k.seq, *k.after.state())).collect(),
