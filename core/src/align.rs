@@ -712,7 +712,7 @@ fn fit_window(
     let roll = (-f.y).atan2(-f.z);
     let pitch = f.x.atan2(f.y.hypot(f.z));
     let course = v0.y.atan2(v0.x);
-    let mut best: Option<(f64, [f64; NX], Matrix3<f64>, DMatrix<f64>)> = None;
+    let mut best: Option<GnFit> = None;
     for k in 0..6 {
         let heading = course + k as f64 * std::f64::consts::FRAC_PI_3;
         let c0 = crate::rotation::Euler {
@@ -774,13 +774,12 @@ fn fit_window(
     })
 }
 
+/// A converged fit: cost (sum of squared whitened residuals), state, attitude and `J^T J`.
+type GnFit = (f64, [f64; NX], Matrix3<f64>, DMatrix<f64>);
+
 /// Gauss-Newton from `x` (attitude `c0`, re-linearised multiplicatively): the final cost (sum
 /// of squared whitened residuals), state, attitude and `J^T J`. `None` if it diverges.
-fn gauss_newton(
-    pb: &Problem,
-    mut x: [f64; NX],
-    mut c0: Matrix3<f64>,
-) -> Option<(f64, [f64; NX], Matrix3<f64>, DMatrix<f64>)> {
+fn gauss_newton(pb: &Problem, mut x: [f64; NX], mut c0: Matrix3<f64>) -> Option<GnFit> {
     let steps = [
         1e-2, 1e-2, 1e-2, 1e-3, 1e-3, 1e-3, 1e-5, 1e-5, 1e-5, 1e-5, 1e-5, 1e-5, 1e-7, 1e-7, 1e-7,
     ];

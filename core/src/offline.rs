@@ -317,7 +317,6 @@ pub fn estimate(input: Input<'_>, s: &Setup, output: &Path, smooth: bool) -> Res
     }
     let events = est.finish().context("estimating at the end")?;
     handle(&mut est, events, &mut smoother, &mut rows)?;
-    drop(handle);
     if let Some(t) = &truncated {
         eprintln!("aidnav: warning: {name}: {t}; estimated up to the cut");
     }

@@ -268,7 +268,6 @@ fn estimate(
     }
     let evs = est.finish().unwrap();
     take(evs, &mut est, &mut rows);
-    drop(take);
     let mut points = Vec::new();
     sm.finish(est.filter(), |p| {
         points.push(p);
@@ -391,7 +390,6 @@ fn a_fix_older_than_the_window_is_refused_and_counted() {
     // the IMU stream): too late when older than 5 s then, so t < 295 s.
     assert_eq!(*st.refused.get(&Refusal::TooLate).unwrap_or(&0), 295);
     assert_eq!((st.used, st.late), (6, 6));
-    let mut cfg = cfg;
     cfg.timing.replay_window_s = 8.0;
     let (_, _, est) = estimate(&s, &cfg, &recs);
     assert_eq!((est.stats[0].used, est.stats[0].late), (301, 301));
