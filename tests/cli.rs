@@ -41,6 +41,27 @@ fn rover() -> (
 }
 
 /// The first IMU record of a dataset.
+/// From an `estimate` summary: the GNSS fixes used, and those refused as before the start (the
+/// only refusal allowed).
+fn fixes_used(summary: &str) -> (usize, usize) {
+    let line = summary
+        .lines()
+        .find(|l| l.starts_with("gnss "))
+        .unwrap_or_else(|| panic!("no gnss line in {summary}"));
+    let f: Vec<&str> = line.split_whitespace().collect();
+    let used: usize = f[2].parse().unwrap();
+    let refused: usize = f[3].parse().unwrap();
+    let before = line
+        .split("before the start: ")
+        .nth(1)
+        .map_or(0, |x| x.trim().parse().unwrap());
+    assert_eq!(
+        refused, before,
+        "refusals other than before the start: {line}"
+    );
+    (used, before)
+}
+
 fn first_imu(path: &std::path::Path) -> aidnav_core::dataset::records::ImuSample {
     let reader =
         aidnav_core::dataset::DatasetReader::new(std::fs::File::open(path).unwrap()).unwrap();
@@ -942,7 +963,10 @@ mod kf_gins {
             "{}",
             String::from_utf8_lossy(&out.stderr)
         );
-        assert!(text.contains("gnss               position   3"), "{text}");
+        // Every fix after the alignment's epoch is used; the ones before it are counted.
+        let (used, before) = super::fixes_used(&text);
+        assert_eq!(used + before, n_fix - 1, "{text}");
+        assert!(used > 200, "{text}");
     }
 
     #[test]
@@ -1105,11 +1129,9 @@ lever_arm_b_m = [-0.156, 0.511, 0.004]
             "{}",
             String::from_utf8_lossy(&out.stderr)
         );
-        assert!(
-            String::from_utf8(out.stdout)
-                .unwrap()
-                .contains("gnss               position   3")
-        );
+        let text = String::from_utf8(out.stdout).unwrap();
+        let (used, _) = super::fixes_used(&text);
+        assert!(used > 200, "{text}");
     }
 
     #[test]

@@ -80,6 +80,10 @@ pub fn check_name(name: &str) -> Result<(), String> {
     Ok(())
 }
 
+/// Fastest velocity a state or measurement may have [m/s] (above orbital speed; beyond it a
+/// unit mistake such as mm/s is likely).
+pub const MAX_SPEED_MPS: f64 = 12_000.0;
+
 /// Whether a lever arm is finite and within [`MAX_LEVER_ARM_M`].
 pub fn lever_arm_ok(l: &[f64; 3]) -> bool {
     l.iter().all(|x| x.is_finite())

@@ -193,15 +193,15 @@ fn unit_factor(unit: &str, kind: SensorKind, field: &str) -> Result<f64, Preproc
     };
     let f = match kind {
         SensorKind::Depth | SensorKind::Height | SensorKind::Range | SensorKind::Position => length,
-        SensorKind::Dvl => speed,
+        SensorKind::Dvl | SensorKind::Velocity | SensorKind::Nhc | SensorKind::Odometer => speed,
         SensorKind::Heading => angle,
-        SensorKind::Zupt => None,
+        SensorKind::Zupt | SensorKind::Zaru => None,
     };
     f.ok_or_else(|| {
         bad(
             field,
             format!(
-                "unit `{unit}` does not apply to a {} sensor (lengths: m, ft, cm, mm, km; DVL: m/s, knot, ft/s, cm/s; heading: rad, deg)",
+                "unit `{unit}` does not apply to a {} sensor (lengths: m, ft, cm, mm, km; DVL, velocity, NHC, odometer: m/s, knot, ft/s, cm/s; heading: rad, deg)",
                 kind.name()
             ),
         )
@@ -512,7 +512,32 @@ fn scale_value(v: &mut MeasValue, f: f64) {
             *heading_rad = wrap_pi(*heading_rad * f);
             *sigma_rad *= f;
         }
-        MeasValue::Zupt { .. } => {}
+        MeasValue::Velocity {
+            v_n,
+            sigma_horizontal_mps,
+            sigma_vertical_mps,
+        } => {
+            *v_n *= f;
+            *sigma_horizontal_mps *= f;
+            *sigma_vertical_mps *= f;
+        }
+        MeasValue::Nhc {
+            lateral_mps,
+            vertical_mps,
+            sigma_mps,
+        } => {
+            *lateral_mps *= f;
+            *vertical_mps *= f;
+            *sigma_mps *= f;
+        }
+        MeasValue::Odometer {
+            speed_mps,
+            sigma_mps,
+        } => {
+            *speed_mps *= f;
+            *sigma_mps *= f;
+        }
+        MeasValue::Zupt { .. } | MeasValue::Zaru { .. } => {}
     }
 }
 
@@ -637,18 +662,50 @@ fn wild_measurements(records: &[Record], i: usize, w: &WildPoints) -> Vec<(usize
             }
             comps.push(("heading", v, s));
         }
-        MeasValue::Depth { .. } | MeasValue::Height { .. } | MeasValue::Range { .. } => {
+        MeasValue::Velocity { .. } => {
+            for (a, name) in ["north", "east", "down"].into_iter().enumerate() {
+                let (v, s): (Vec<f64>, Vec<f64>) = (0..idx.len())
+                    .map(|k| match meas(k).value {
+                        MeasValue::Velocity {
+                            v_n,
+                            sigma_horizontal_mps,
+                            sigma_vertical_mps,
+                        } => (
+                            v_n[a],
+                            if a < 2 {
+                                sigma_horizontal_mps
+                            } else {
+                                sigma_vertical_mps
+                            },
+                        ),
+                        _ => unreachable!("one kind per sensor"),
+                    })
+                    .unzip();
+                comps.push((name, v, s));
+            }
+        }
+        MeasValue::Depth { .. }
+        | MeasValue::Height { .. }
+        | MeasValue::Range { .. }
+        | MeasValue::Odometer { .. } => {
             let (v, s): (Vec<f64>, Vec<f64>) = (0..idx.len())
                 .map(|k| match meas(k).value {
                     MeasValue::Depth { depth_m, sigma_m } => (depth_m, sigma_m),
                     MeasValue::Height { h_m, sigma_m } => (h_m, sigma_m),
                     MeasValue::Range { range_m, sigma_m } => (range_m, sigma_m),
+                    MeasValue::Odometer {
+                        speed_mps,
+                        sigma_mps,
+                    } => (speed_mps, sigma_mps),
                     _ => unreachable!("one kind per sensor"),
                 })
                 .unzip();
             comps.push(("value", v, s));
         }
-        MeasValue::Zupt { .. } => return Vec::new(),
+        // Constraints: nothing to compare with a neighbour.
+        MeasValue::Zupt { .. } | MeasValue::Nhc { .. } | MeasValue::Zaru { .. } => {
+            return Vec::new();
+        }
     }
     let mut out = Vec::new();
     for k in 0..idx.len() {

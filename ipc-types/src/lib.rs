@@ -121,7 +121,7 @@ pub struct ScalarMeasurement {
     pub sensor: u64,
     /// Which kind: one of the `SCALAR_*` constants.
     pub kind: u64,
-    /// Depth [m], height [m], heading [rad], range [m]; unused for a ZUPT.
+    /// Depth [m], height [m], heading [rad], range [m], speed [m/s]; unused for a ZUPT.
     pub value: f64,
     /// Sigma in the value's unit (m/s for a ZUPT).
     pub sigma: f64,
@@ -138,24 +138,39 @@ pub const SCALAR_HEADING: u64 = 3;
 pub const SCALAR_ZUPT: u64 = 4;
 /// [`ScalarMeasurement::kind`]: range to a transponder [m].
 pub const SCALAR_RANGE: u64 = 5;
+/// [`ScalarMeasurement::kind`]: odometer forward speed [m/s].
+pub const SCALAR_ODOMETER: u64 = 6;
 
-/// Doppler velocity log: velocity over ground in the body frame.
+/// A three-component measurement with its kind: DVL velocity over ground in the sensor axes,
+/// GNSS velocity in north-east-down, the non-holonomic constraint (sideways, vertical, unused)
+/// or a zero-angular-rate update (rate relative to E in the body axes).
 #[repr(C)]
 #[derive(Clone, Copy, Debug, Default, PartialEq, ZeroCopySend)]
-#[type_name("aidnav.DvlVelocity.v1")]
-pub struct DvlVelocity {
+#[type_name("aidnav.VectorMeasurement.v1")]
+pub struct VectorMeasurement {
     /// Header.
     pub header: Header,
     /// Time of validity [s].
     pub t_s: f64,
     /// Sensor index (as in the scenario).
     pub sensor: u64,
-    /// Velocity, body (instrument) frame [m/s].
-    pub v_b: [f64; 3],
-    /// Sigma per axis [m/s].
-    pub sigma_mps: f64,
+    /// Which kind: one of the `VECTOR_*` constants.
+    pub kind: u64,
+    /// The value [m/s, rad/s by kind].
+    pub value: [f64; 3],
+    /// Sigma per component in the value's unit (unused components 0).
+    pub sigma: [f64; 3],
 }
-const _: () = assert!(core::mem::size_of::<DvlVelocity>() == 64);
+const _: () = assert!(core::mem::size_of::<VectorMeasurement>() == 88);
+
+/// [`VectorMeasurement::kind`]: DVL velocity over ground in the sensor axes [m/s].
+pub const VECTOR_DVL: u64 = 1;
+/// [`VectorMeasurement::kind`]: GNSS velocity in north, east, down [m/s].
+pub const VECTOR_VELOCITY: u64 = 2;
+/// [`VectorMeasurement::kind`]: non-holonomic constraint, sideways and vertical [m/s].
+pub const VECTOR_NHC: u64 = 3;
+/// [`VectorMeasurement::kind`]: zero angular rate relative to E, body axes [rad/s].
+pub const VECTOR_ZARU: u64 = 4;
 
 /// A navigation state: position as `c_el` + height, velocity in L, attitude `c_lb`.
 #[repr(C)]
@@ -488,7 +503,7 @@ macro_rules! stream {
 stream!(ImuSample, "imu", FAST);
 stream!(PositionFix, "aiding/position", SPARSE);
 stream!(ScalarMeasurement, "aiding/scalar", SPARSE);
-stream!(DvlVelocity, "aiding/dvl", SPARSE);
+stream!(VectorMeasurement, "aiding/vector", SPARSE);
 stream!(NavigationState, "nav/state", LATEST);
 stream!(FilterCorrection, "filter/correction", LATEST);
 stream!(FilterStatus, "filter/status", LATEST);
@@ -642,7 +657,7 @@ mod tests {
             type_name::<ImuSample>(),
             type_name::<PositionFix>(),
             type_name::<ScalarMeasurement>(),
-            type_name::<DvlVelocity>(),
+            type_name::<VectorMeasurement>(),
             type_name::<NavigationState>(),
             type_name::<FilterCorrection>(),
             type_name::<FilterStatus>(),

@@ -57,6 +57,27 @@ pub mod schema {
         "float64 t\nfloat64 range_m\nfloat64 sigma_m\n",
     );
 
+    /// Velocity (GNSS).
+    pub const VELOCITY: (&str, &str) = (
+        "aidnav_msgs/msg/Velocity",
+        "float64 t\n# Velocity of the sensor relative to E, north east down [m/s]\nfloat64[3] v_n\nfloat64 sigma_horizontal_mps\nfloat64 sigma_vertical_mps\n",
+    );
+    /// Non-holonomic constraint.
+    pub const NHC: (&str, &str) = (
+        "aidnav_msgs/msg/NonHolonomic",
+        "float64 t\n# Sideways and vertical velocity of the point in the vehicle's axes [m/s] (0: the constraint)\nfloat64 lateral_mps\nfloat64 vertical_mps\nfloat64 sigma_mps\n",
+    );
+    /// Odometer.
+    pub const ODOMETER: (&str, &str) = (
+        "aidnav_msgs/msg/Odometer",
+        "float64 t\n# Forward speed of the point in the vehicle's axes [m/s]\nfloat64 speed_mps\nfloat64 sigma_mps\n",
+    );
+    /// Zero angular rate.
+    pub const ZARU: (&str, &str) = (
+        "aidnav_msgs/msg/ZeroAngularRate",
+        "float64 t\n# Angular rate relative to E, in B [rad/s] (0: at rest)\nfloat64[3] omega_eb_b\nfloat64 sigma_rad_s\n",
+    );
+
     /// Schema of a sensor kind's measurements.
     pub fn of(kind: crate::dataset::records::SensorKind) -> (&'static str, &'static str) {
         use crate::dataset::records::SensorKind as K;
@@ -68,6 +89,10 @@ pub mod schema {
             K::Heading => HEADING,
             K::Zupt => ZUPT,
             K::Range => RANGE,
+            K::Velocity => VELOCITY,
+            K::Nhc => NHC,
+            K::Odometer => ODOMETER,
+            K::Zaru => ZARU,
         }
     }
 }
@@ -351,6 +376,34 @@ pub fn encode_measurement(t: f64, v: &MeasValue) -> Vec<u8> {
         MeasValue::Range { range_m, sigma_m } => {
             w.f64(*range_m).f64(*sigma_m);
         }
+        MeasValue::Velocity {
+            v_n,
+            sigma_horizontal_mps,
+            sigma_vertical_mps,
+        } => {
+            w.f64s(v_n.as_slice())
+                .f64(*sigma_horizontal_mps)
+                .f64(*sigma_vertical_mps);
+        }
+        MeasValue::Nhc {
+            lateral_mps,
+            vertical_mps,
+            sigma_mps,
+        } => {
+            w.f64(*lateral_mps).f64(*vertical_mps).f64(*sigma_mps);
+        }
+        MeasValue::Odometer {
+            speed_mps,
+            sigma_mps,
+        } => {
+            w.f64(*speed_mps).f64(*sigma_mps);
+        }
+        MeasValue::Zaru {
+            omega_eb_b,
+            sigma_rad_s,
+        } => {
+            w.f64s(omega_eb_b.as_slice()).f64(*sigma_rad_s);
+        }
     }
     w.finish()
 }
@@ -395,6 +448,24 @@ pub fn decode_measurement(kind: SensorKind, data: &[u8]) -> Result<(f64, MeasVal
         SensorKind::Range => MeasValue::Range {
             range_m: r.f64()?,
             sigma_m: r.f64()?,
+        },
+        SensorKind::Velocity => MeasValue::Velocity {
+            v_n: Vector3::from(r.f64s::<3>()?),
+            sigma_horizontal_mps: r.f64()?,
+            sigma_vertical_mps: r.f64()?,
+        },
+        SensorKind::Nhc => MeasValue::Nhc {
+            lateral_mps: r.f64()?,
+            vertical_mps: r.f64()?,
+            sigma_mps: r.f64()?,
+        },
+        SensorKind::Odometer => MeasValue::Odometer {
+            speed_mps: r.f64()?,
+            sigma_mps: r.f64()?,
+        },
+        SensorKind::Zaru => MeasValue::Zaru {
+            omega_eb_b: Vector3::from(r.f64s::<3>()?),
+            sigma_rad_s: r.f64()?,
         },
     };
     r.end()?;

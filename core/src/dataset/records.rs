@@ -24,6 +24,15 @@ pub enum SensorKind {
     Zupt,
     /// Range to a transponder at a known position.
     Range,
+    /// Velocity of the sensor (a GNSS antenna) relative to E, in north, east, down.
+    Velocity,
+    /// Non-holonomic constraint of a land vehicle: no sideways and no vertical velocity of a
+    /// body point (the sensor's reference point), in the vehicle's axes.
+    Nhc,
+    /// Odometer or wheel speed: the forward speed of a body point in the vehicle's axes.
+    Odometer,
+    /// Zero angular rate update: the vehicle does not turn relative to the Earth (at rest).
+    Zaru,
 }
 
 impl SensorKind {
@@ -37,6 +46,10 @@ impl SensorKind {
             SensorKind::Heading => "heading",
             SensorKind::Zupt => "zupt",
             SensorKind::Range => "range",
+            SensorKind::Velocity => "velocity",
+            SensorKind::Nhc => "nhc",
+            SensorKind::Odometer => "odometer",
+            SensorKind::Zaru => "zaru",
         }
     }
     /// Parse a name written by [`SensorKind::name`].
@@ -49,11 +62,15 @@ impl SensorKind {
             "heading" => SensorKind::Heading,
             "zupt" => SensorKind::Zupt,
             "range" => SensorKind::Range,
+            "velocity" => SensorKind::Velocity,
+            "nhc" => SensorKind::Nhc,
+            "odometer" => SensorKind::Odometer,
+            "zaru" => SensorKind::Zaru,
             _ => return None,
         })
     }
     /// All kinds.
-    pub const ALL: [SensorKind; 7] = [
+    pub const ALL: [SensorKind; 11] = [
         SensorKind::Position,
         SensorKind::Depth,
         SensorKind::Height,
@@ -61,6 +78,10 @@ impl SensorKind {
         SensorKind::Heading,
         SensorKind::Zupt,
         SensorKind::Range,
+        SensorKind::Velocity,
+        SensorKind::Nhc,
+        SensorKind::Odometer,
+        SensorKind::Zaru,
     ];
 }
 
@@ -143,6 +164,41 @@ pub enum MeasValue {
         /// Sigma [m].
         sigma_m: f64,
     },
+    /// Velocity of the sensor relative to E in north, east, down [m/s].
+    Velocity {
+        /// Velocity [m/s].
+        v_n: Vector3<f64>,
+        /// Sigma of north and of east [m/s].
+        sigma_horizontal_mps: f64,
+        /// Sigma of down [m/s].
+        sigma_vertical_mps: f64,
+    },
+    /// The non-holonomic constraint: the measured sideways and vertical velocity of the
+    /// sensor's point in the vehicle's axes (zero for real data: the constraint itself; a
+    /// simulator draws them from `sigma_mps`) [m/s].
+    Nhc {
+        /// Sideways velocity [m/s].
+        lateral_mps: f64,
+        /// Vertical (down) velocity [m/s].
+        vertical_mps: f64,
+        /// Sigma of each [m/s].
+        sigma_mps: f64,
+    },
+    /// Forward speed of the sensor's point in the vehicle's axes [m/s].
+    Odometer {
+        /// Speed [m/s] (negative when reversing).
+        speed_mps: f64,
+        /// Sigma [m/s].
+        sigma_mps: f64,
+    },
+    /// The measured angular rate of the body relative to E, in B, while it does not turn
+    /// (zero for real data; a simulator draws it from `sigma_rad_s`) [rad/s].
+    Zaru {
+        /// Angular rate [rad/s].
+        omega_eb_b: Vector3<f64>,
+        /// Sigma per axis [rad/s].
+        sigma_rad_s: f64,
+    },
 }
 
 impl MeasValue {
@@ -156,6 +212,10 @@ impl MeasValue {
             MeasValue::Heading { .. } => SensorKind::Heading,
             MeasValue::Zupt { .. } => SensorKind::Zupt,
             MeasValue::Range { .. } => SensorKind::Range,
+            MeasValue::Velocity { .. } => SensorKind::Velocity,
+            MeasValue::Nhc { .. } => SensorKind::Nhc,
+            MeasValue::Odometer { .. } => SensorKind::Odometer,
+            MeasValue::Zaru { .. } => SensorKind::Zaru,
         }
     }
 }

@@ -44,11 +44,19 @@ pub struct SensorModel {
     pub lever_arm_sigma_m: f64,
     /// If set, this sigma replaces the one each measurement carries [m, m/s, rad by kind].
     pub sigma_override: Option<f64>,
+    /// Non-holonomic constraint: the slip velocity allowed per lateral acceleration, widening
+    /// the sigma in turns (see [`crate::filter::models::Nhc`]) [s].
+    pub slip_s: f64,
 }
+
+/// Default [`SensorModel::slip_s`]: a car's body slip angle grows about 1 deg per 0.1 g of
+/// lateral acceleration at 10-20 m/s, a slip velocity of about 0.1 s times the acceleration.
+pub const DEFAULT_SLIP_S: f64 = 0.1;
 
 impl SensorModel {
     /// A sensor with no error states and its measurements' own sigmas.
     pub fn plain(info: SensorInfo) -> Self {
+        let kind = info.kind;
         Self {
             info,
             bias_sigma: 0.0,
@@ -56,6 +64,11 @@ impl SensorModel {
             mounting_sigma_rad: 0.0,
             lever_arm_sigma_m: 0.0,
             sigma_override: None,
+            slip_s: if kind == SensorKind::Nhc {
+                DEFAULT_SLIP_S
+            } else {
+                0.0
+            },
         }
     }
 }
@@ -179,11 +192,15 @@ impl FilterConfig {
                     AidingModel::Dvl {
                         scale, bias_mps, ..
                     } => (bias_mps.amax(), scale.abs()),
+                    AidingModel::Odometer { scale, .. } => (0.0, scale.abs()),
                     _ => (0.0, 0.0),
                 };
+                // The simulated constraint holds exactly up to its noise (a skid is in the
+                // truth, which the constraint does not know): no widening in the matching model.
                 SensorModel {
                     bias_sigma,
                     scale_sigma,
+                    slip_s: 0.0,
                     ..SensorModel::plain(x.info.clone())
                 }
             })
@@ -215,18 +232,26 @@ impl SensorKind {
     }
     /// Whether a scale-factor state is defined for this kind.
     pub fn has_scale_state(&self) -> bool {
-        matches!(self, SensorKind::Dvl)
+        matches!(self, SensorKind::Dvl | SensorKind::Odometer)
     }
     /// Whether a mounting-misalignment state is defined for this kind (sensors that measure
     /// a direction in their own axes).
     pub fn has_mounting_state(&self) -> bool {
-        matches!(self, SensorKind::Dvl)
+        matches!(
+            self,
+            SensorKind::Dvl | SensorKind::Nhc | SensorKind::Odometer
+        )
     }
     /// Whether the sensor has a lever arm whose error can be estimated.
     pub fn has_lever_arm(&self) -> bool {
         matches!(
             self,
-            SensorKind::Position | SensorKind::Dvl | SensorKind::Range
+            SensorKind::Position
+                | SensorKind::Dvl
+                | SensorKind::Range
+                | SensorKind::Velocity
+                | SensorKind::Nhc
+                | SensorKind::Odometer
         )
     }
 }

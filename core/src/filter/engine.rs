@@ -188,6 +188,11 @@ pub struct Filter {
     t_cov: f64,
     /// Last compensated rates (for the DVL lever arm) [rad/s].
     omega_ib_b: Vector3<f64>,
+    /// Length of the last IMU step (0 before the first) [s].
+    step_dt: f64,
+    /// Raw gyro increments summed since the last zero-angular-rate update, and their span
+    /// ([rad], [s]).
+    rate_window: (Vector3<f64>, f64),
     /// What the smoother needs, when recording (drained by the owner).
     log: Option<Vec<LogEntry>>,
 }
@@ -248,6 +253,8 @@ impl Filter {
             layout,
             cfg,
             omega_ib_b: Vector3::zeros(),
+            step_dt: 0.0,
+            rate_window: (Vector3::zeros(), 0.0),
             log: None,
         }
     }
@@ -293,6 +300,16 @@ impl Filter {
     /// Last compensated angular rate [rad/s].
     pub fn omega_ib_b(&self) -> Vector3<f64> {
         self.omega_ib_b
+    }
+    /// Length of the last IMU step, over which [`Filter::omega_ib_b`] is the mean (0 before
+    /// the first step) [s].
+    pub fn step_dt(&self) -> f64 {
+        self.step_dt
+    }
+    /// The raw (uncompensated) gyro increments summed since the last zero-angular-rate update,
+    /// and the time they span ([rad], [s]).
+    pub fn rate_window(&self) -> (Vector3<f64>, f64) {
+        self.rate_window
     }
 
     /// Estimated total gyro bias [rad/s].
@@ -350,6 +367,8 @@ impl Filter {
         extra: ExtraNoise,
     ) -> Result<(), FilterError> {
         let compensated = self.compensation().apply(inc);
+        self.rate_window.0 += inc.dtheta_ib_b.vector();
+        self.rate_window.1 += inc.dt;
         let t0 = self.nav().t;
         self.strapdown
             .step_to(&compensated, t_end)
@@ -358,6 +377,7 @@ impl Filter {
         let omega = compensated.dtheta_ib_b.into_vector() / dt;
         let f_b = compensated.dv_ib_b.into_vector() / dt;
         self.omega_ib_b = omega;
+        self.step_dt = dt;
         self.add_system_matrix(&omega, &f_b);
         self.f_count += 1;
         self.extra_var.0 += extra.attitude * dt;
@@ -544,6 +564,9 @@ impl Filter {
     ) -> Result<UpdateOutcome, FilterError> {
         let t = self.nav().t;
         self.flush_covariance()?;
+        if model.takes_rate_window() {
+            self.rate_window = (Vector3::zeros(), 0.0);
+        }
         let n = self.layout.n();
         let m = model.dim();
         let r = model.noise();

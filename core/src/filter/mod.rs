@@ -30,7 +30,9 @@ pub mod models;
 pub mod output;
 pub mod settings;
 
-pub use config::{FilterConfig, ImuErrorModel, InitialSigmas, SensorModel, TimingOptions};
+pub use config::{
+    DEFAULT_SLIP_S, FilterConfig, ImuErrorModel, InitialSigmas, SensorModel, TimingOptions,
+};
 pub use engine::{Compensation, Filter, FilterError, Gate, LogEntry, UpdateOutcome};
 pub use error_state::{NavError, inject, nav_error, with_error};
 pub use layout::StateLayout;

@@ -7,8 +7,16 @@
 //! `r + C_eb l_b`; with `C_lb_true = (I + [psi x]) C_lb` its position error is
 //! `dp - [(C_lb l_b) x] psi + C_lb dl_b`.
 //!
-//! Mounting misalignment (DVL): the sensor's axes S are B turned by the small rotation `mu`,
-//! so a vector in B reads `(I - [mu x]) v_b` in S, and `d/d mu ((I - [mu x]) v) = [v x]`.
+//! Mounting misalignment (DVL, non-holonomic constraint, odometer): the sensor's axes S are B
+//! turned by the small rotation `mu`, so a vector in B reads `(I - [mu x]) v_b` in S, and
+//! `d/d mu ((I - [mu x]) v) = [v x]`. This is the one misalignment/lever-arm state of the
+//! filter ([`super::layout::SensorStates`]); calibration reuses it.
+//!
+//! Velocity of a body point (DVL, non-holonomic constraint, odometer): the point at `l_b` moves
+//! with `v_b = C_bl v + omega_eb_b x l_b`; with `C_bl_true = C_bl (I - [psi x])` its error is
+//! `C_bl dv + C_bl ([v x] + C_lb [l_b x] C_bl [omega_ie x]) psi + [omega_eb_b x] dl_b` (the
+//! second attitude term: the Earth's rate that `omega_eb_b` subtracts turns with the attitude;
+//! the gyro error's effect through the lever arm is below the velocity noise and left out).
 
 use std::borrow::Cow;
 
@@ -47,6 +55,10 @@ pub enum Refusal {
     UnknownSensor,
     /// A heading where heading is undefined (within 10 m of a pole).
     HeadingAtPole,
+    /// A north-east-down velocity where north is undefined (within 10 m of a pole).
+    NorthAtPole,
+    /// A zero-angular-rate update before the first IMU step (no rate to compare with).
+    NoRateYet,
     /// Rejected by the innovation gate.
     Gated,
 }
@@ -66,6 +78,8 @@ impl Refusal {
             Refusal::UnknownTransponder => "unknown transponder",
             Refusal::UnknownSensor => "unknown sensor",
             Refusal::HeadingAtPole => "heading at a pole",
+            Refusal::NorthAtPole => "north velocity at a pole",
+            Refusal::NoRateYet => "no IMU rate yet",
             Refusal::Gated => "wild point (gate)",
         }
     }
@@ -103,6 +117,11 @@ pub trait MeasurementModel: std::fmt::Debug {
     fn noise(&self) -> DMatrix<f64>;
     /// Innovation and Jacobian at `at`.
     fn linearize(&self, at: &LinPoint<'_>) -> Linearized;
+    /// Whether the update consumes the filter's gyro window
+    /// ([`Filter::rate_window`], restarted by the update).
+    fn takes_rate_window(&self) -> bool {
+        false
+    }
 }
 
 fn bias_scalar(states: &SensorStates, est: &DVector<f64>) -> f64 {
@@ -114,6 +133,48 @@ fn bias_scalar(states: &SensorStates, est: &DVector<f64>) -> f64 {
 
 fn lever_of(lever_b: &Vector3<f64>, states: &SensorStates, est: &DVector<f64>) -> Vector3<f64> {
     lever_b + states.lever.map_or_else(Vector3::zeros, |b| b.get(est))
+}
+
+/// Angular rate of B relative to E in B at a linearisation point [rad/s].
+fn omega_eb_b(at: &LinPoint<'_>) -> Vector3<f64> {
+    let c_bl = at.nav.c_lb.matrix().transpose();
+    at.omega_ib_b - c_bl * crate::earth::earth_rate_l(&at.nav.c_el).into_vector()
+}
+
+/// The velocity of the body point at `lever` in the sensor axes (turned by the estimated
+/// mounting misalignment) and its Jacobian rows, before any scale factor: `(v_sensor, v_body,
+/// m, H)` with `m = I - [mu x]`.
+fn point_velocity(
+    at: &LinPoint<'_>,
+    lever_b: &Vector3<f64>,
+    st: &SensorStates,
+) -> (Vector3<f64>, Vector3<f64>, Matrix3<f64>, Jacobian) {
+    let nav = &at.nav;
+    let est = &at.est;
+    let c_bl = nav.c_lb.matrix().transpose();
+    let v = nav.v_eb_l.into_vector();
+    let w = omega_eb_b(at);
+    let lever = lever_of(lever_b, st, est);
+    let v_body = c_bl * v + w.cross(&lever);
+    let mu = st.mounting.map_or_else(Vector3::zeros, |b| b.get(est));
+    let m = Matrix3::identity() - skew(&mu);
+    let omega_ie_l = crate::earth::earth_rate_l(&nav.c_el).into_vector();
+    let mut h = Jacobian::zeros(3, at.layout);
+    h.set3(0, at.layout.vel, &(m * c_bl), 3);
+    // The attitude turns the velocity into B, and the Earth's rate that omega_eb_b subtracts.
+    h.set3(
+        0,
+        at.layout.att,
+        &(m * (c_bl * skew(&v) + skew(&lever) * c_bl * skew(&omega_ie_l))),
+        3,
+    );
+    if let Some(mb) = st.mounting {
+        h.set3(0, mb, &skew(&v_body), 3);
+    }
+    if let Some(lb) = st.lever {
+        h.set3(0, lb, &(m * skew(&w)), 3);
+    }
+    (m * v_body, v_body, m, h)
 }
 
 /// The sensor's ECEF position for a lever arm [m].
@@ -236,41 +297,219 @@ impl MeasurementModel for Dvl {
         DMatrix::identity(3, 3) * self.sigma_mps.powi(2)
     }
     fn linearize(&self, at: &LinPoint<'_>) -> Linearized {
-        let nav = &at.nav;
-        let est = &at.est;
         let st = &self.states;
-        let c_bl = nav.c_lb.matrix().transpose();
-        let v = nav.v_eb_l.into_vector();
-        let omega_ie_b = c_bl * crate::earth::earth_rate_l(&nav.c_el).into_vector();
-        let omega_eb_b = at.omega_ib_b - omega_ie_b;
-        let lever = lever_of(&self.lever_b, st, est);
-        let v_body = c_bl * v + omega_eb_b.cross(&lever);
-        let mu = st.mounting.map_or_else(Vector3::zeros, |b| b.get(est));
-        let m = Matrix3::identity() - skew(&mu);
-        let v_sensor = m * v_body;
+        let est = &at.est;
+        let (v_sensor, _, _, hp) = point_velocity(at, &self.lever_b, st);
         let k = st.scale.map_or(0.0, |s| s.get(est));
         let b = match st.bias {
             Some(BiasStates::Vector(b)) => b.get(est),
             _ => Vector3::zeros(),
         };
         let pred = v_sensor * (1.0 + k) + b;
-        let mut h = Jacobian::zeros(3, at.layout);
-        h.set3(0, at.layout.vel, &(m * c_bl * (1.0 + k)), 3);
-        h.set3(0, at.layout.att, &(m * c_bl * skew(&v) * (1.0 + k)), 3);
+        let mut h = hp.into_matrix() * (1.0 + k);
         if let Some(s) = st.scale {
-            h.set_col(0, s, v_sensor.as_slice());
+            h.column_mut(s.index()).copy_from(&v_sensor);
         }
         if let Some(BiasStates::Vector(bb)) = st.bias {
-            h.set3(0, bb, &Matrix3::identity(), 3);
-        }
-        if let Some(mb) = st.mounting {
-            h.set3(0, mb, &(skew(&v_body) * (1.0 + k)), 3);
-        }
-        if let Some(lb) = st.lever {
-            h.set3(0, lb, &(m * skew(&omega_eb_b) * (1.0 + k)), 3);
+            h.fixed_view_mut::<3, 3>(0, bb.range().start)
+                .copy_from(&Matrix3::identity());
         }
         Linearized {
             innovation: DVector::from_column_slice((self.v - pred).as_slice()),
+            h,
+        }
+    }
+}
+
+/// Velocity of the sensor (a GNSS antenna at the lever arm) relative to E, measured in
+/// north, east, down and compared in L (the horizontal sigma is the same for north and east,
+/// so the noise is unchanged by the wander rotation about the vertical).
+#[derive(Clone, Debug)]
+pub struct VelocityNed {
+    /// Measured velocity [m/s] (N, E, D).
+    pub v_n: Vector3<f64>,
+    /// Horizontal sigma per axis [m/s].
+    pub sigma_horizontal_mps: f64,
+    /// Vertical sigma [m/s].
+    pub sigma_vertical_mps: f64,
+    /// Configured lever arm [m].
+    pub lever_b: Vector3<f64>,
+    /// The sensor's error states.
+    pub states: SensorStates,
+}
+
+impl MeasurementModel for VelocityNed {
+    fn dim(&self) -> usize {
+        3
+    }
+    fn noise(&self) -> DMatrix<f64> {
+        let h = self.sigma_horizontal_mps.powi(2);
+        DMatrix::from_diagonal(&DVector::from_column_slice(&[
+            h,
+            h,
+            self.sigma_vertical_mps.powi(2),
+        ]))
+    }
+    fn linearize(&self, at: &LinPoint<'_>) -> Linearized {
+        let nav = &at.nav;
+        let st = &self.states;
+        let c_lb = *nav.c_lb.matrix();
+        let w = omega_eb_b(at);
+        let lever = lever_of(&self.lever_b, st, &at.est);
+        let rot = c_lb * w.cross(&lever);
+        let pred_l = nav.v_eb_l.into_vector() + rot;
+        let z_l = nav.c_nl().matrix().transpose() * self.v_n;
+        // rot = C_lb (omega_ib_b x l) - omega_ie_l x (C_lb l): the first turns with the attitude
+        // error, the second through the lever arm alone.
+        let omega_ie_l = crate::earth::earth_rate_l(&nav.c_el).into_vector();
+        let ib = c_lb * at.omega_ib_b.cross(&lever);
+        let mut h = Jacobian::zeros(3, at.layout);
+        h.set3(0, at.layout.vel, &Matrix3::identity(), 3);
+        h.set3(
+            0,
+            at.layout.att,
+            &(-skew(&ib) + skew(&omega_ie_l) * skew(&(c_lb * lever))),
+            3,
+        );
+        if let Some(lb) = st.lever {
+            h.set3(0, lb, &(c_lb * skew(&w)), 3);
+        }
+        Linearized {
+            innovation: DVector::from_column_slice((z_l - pred_l).as_slice()),
+            h: h.into_matrix(),
+        }
+    }
+}
+
+/// The non-holonomic constraint of a land vehicle: the body point at the lever arm (a rear
+/// axle's centre) has no sideways and no vertical velocity in the vehicle's axes (B turned by
+/// the mounting misalignment). The constraint breaks in skids; the sigma is widened with the
+/// lateral acceleration, `sigma^2 + (slip_s * |omega_z v_x|)^2` (a tyre's slip velocity grows
+/// with the lateral acceleration it carries), and the gate rejects what is left.
+#[derive(Clone, Debug)]
+pub struct Nhc {
+    /// Measured sideways and vertical velocity (zero on real data) [m/s].
+    pub z: [f64; 2],
+    /// Sigma of each [m/s].
+    pub sigma_mps: f64,
+    /// Slip velocity per lateral acceleration [s] (0: no widening).
+    pub slip_s: f64,
+    /// Lateral acceleration at the linearisation point where the model was built [m/s^2].
+    pub lateral_accel: f64,
+    /// Configured lever arm [m].
+    pub lever_b: Vector3<f64>,
+    /// The sensor's error states.
+    pub states: SensorStates,
+}
+
+impl MeasurementModel for Nhc {
+    fn dim(&self) -> usize {
+        2
+    }
+    fn noise(&self) -> DMatrix<f64> {
+        let v = self.sigma_mps.powi(2) + (self.slip_s * self.lateral_accel).powi(2);
+        DMatrix::identity(2, 2) * v
+    }
+    fn linearize(&self, at: &LinPoint<'_>) -> Linearized {
+        let (v_sensor, _, _, hp) = point_velocity(at, &self.lever_b, &self.states);
+        let h = hp.into_matrix().rows(1, 2).into_owned();
+        Linearized {
+            innovation: DVector::from_column_slice(&[
+                self.z[0] - v_sensor.y,
+                self.z[1] - v_sensor.z,
+            ]),
+            h,
+        }
+    }
+}
+
+/// Odometer or wheel speed: the forward speed of the body point at the lever arm (the wheel)
+/// in the vehicle's axes, times `1 + k` with `k` the scale-factor error state.
+#[derive(Clone, Debug)]
+pub struct Odometer {
+    /// Measured speed [m/s].
+    pub speed_mps: f64,
+    /// Sigma [m/s].
+    pub sigma_mps: f64,
+    /// Configured lever arm [m].
+    pub lever_b: Vector3<f64>,
+    /// The sensor's error states.
+    pub states: SensorStates,
+}
+
+impl MeasurementModel for Odometer {
+    fn dim(&self) -> usize {
+        1
+    }
+    fn noise(&self) -> DMatrix<f64> {
+        DMatrix::from_element(1, 1, self.sigma_mps.powi(2))
+    }
+    fn linearize(&self, at: &LinPoint<'_>) -> Linearized {
+        let st = &self.states;
+        let (v_sensor, _, _, hp) = point_velocity(at, &self.lever_b, st);
+        let k = st.scale.map_or(0.0, |s| s.get(&at.est));
+        let mut h = hp.into_matrix().rows(0, 1).into_owned() * (1.0 + k);
+        if let Some(s) = st.scale {
+            h[(0, s.index())] = v_sensor.x;
+        }
+        Linearized {
+            innovation: DVector::from_element(1, self.speed_mps - (1.0 + k) * v_sensor.x),
+            h,
+        }
+    }
+}
+
+/// Zero angular rate (at rest): the body does not turn relative to E, so the compensated gyro
+/// rate minus the Earth's rate is the gyro error. The rate compared is the raw mean gyro rate
+/// since the previous zero-angular-rate update ([`Filter::rate_window`]; each update uses its
+/// own samples, so their noises are independent), or over the last IMU step alone when that
+/// window is longer than [`ZARU_MAX_WINDOW_S`] (it may hold motion from before the stop). It is
+/// compensated at the linearisation point's estimates (so that iterations see their own bias
+/// estimates); its white noise `N^2 / T` (`N` the configured angle random walk, `T` the window)
+/// is added to the sigma.
+#[derive(Clone, Debug)]
+pub struct Zaru {
+    /// Measured angular rate relative to E (zero on real data) [rad/s].
+    pub omega: Vector3<f64>,
+    /// Sigma per axis [rad/s].
+    pub sigma_rad_s: f64,
+    /// The gyro white noise variance over the last step [rad^2/s^2].
+    pub step_noise_var: f64,
+    /// The raw (uncompensated) mean gyro rate over the last step [rad/s].
+    pub raw_rate: Vector3<f64>,
+}
+
+/// Longest gyro window a zero-angular-rate update averages [s].
+pub const ZARU_MAX_WINDOW_S: f64 = 1.0;
+
+impl MeasurementModel for Zaru {
+    fn dim(&self) -> usize {
+        3
+    }
+    fn takes_rate_window(&self) -> bool {
+        true
+    }
+    fn noise(&self) -> DMatrix<f64> {
+        DMatrix::identity(3, 3) * (self.sigma_rad_s.powi(2) + self.step_noise_var)
+    }
+    fn linearize(&self, at: &LinPoint<'_>) -> Linearized {
+        let l = at.layout;
+        let c_bl = at.nav.c_lb.matrix().transpose();
+        let omega_ie_l = crate::earth::earth_rate_l(&at.nav.c_el).into_vector();
+        let scale = l.get_or_zero(l.gyro_scale, &at.est);
+        let omega_ib = (Vector3::repeat(1.0) - scale).component_mul(&self.raw_rate)
+            - l.gyro_bias_total(&at.est);
+        let pred = omega_ib - c_bl * omega_ie_l;
+        let mut h = Jacobian::zeros(3, l);
+        h.set3(0, l.att, &(-c_bl * skew(&omega_ie_l)), 3);
+        for b in [l.gyro_bias, l.gyro_gm].into_iter().flatten() {
+            h.set3(0, b, &(-Matrix3::identity()), 3);
+        }
+        if let Some(b) = l.gyro_scale {
+            h.set3(0, b, &(-Matrix3::from_diagonal(&self.raw_rate)), 3);
+        }
+        Linearized {
+            innovation: DVector::from_column_slice((self.omega - pred).as_slice()),
             h: h.into_matrix(),
         }
     }
@@ -495,6 +734,102 @@ pub fn prepare(
         MeasValue::Zupt { sigma_mps } => Box::new(Zupt {
             sigma_mps: sigma(sigma_mps)?,
         }),
+        MeasValue::Velocity {
+            v_n,
+            sigma_horizontal_mps,
+            sigma_vertical_mps,
+        } => {
+            if !finite(v_n.as_slice()) {
+                return Err(Refusal::NotFinite);
+            }
+            if v_n.norm() > crate::policy::MAX_SPEED_MPS {
+                return Err(Refusal::Absurd);
+            }
+            let (sh, sv) = (sigma(sigma_horizontal_mps)?, sigma(sigma_vertical_mps)?);
+            let nz = crate::nvector::n_from_c_el(&filter.nav().c_el).get(2);
+            if (1.0 - nz.abs()) * 6.4e6 < 10.0 {
+                return Err(Refusal::NorthAtPole);
+            }
+            Box::new(VelocityNed {
+                v_n,
+                sigma_horizontal_mps: sh,
+                sigma_vertical_mps: sv,
+                lever_b,
+                states,
+            })
+        }
+        MeasValue::Nhc {
+            lateral_mps,
+            vertical_mps,
+            sigma_mps,
+        } => {
+            if !(lateral_mps.is_finite() && vertical_mps.is_finite()) {
+                return Err(Refusal::NotFinite);
+            }
+            if lateral_mps.abs().max(vertical_mps.abs()) > crate::policy::MAX_SPEED_MPS {
+                return Err(Refusal::Absurd);
+            }
+            let nav = filter.nav();
+            let v_b = nav.c_lb.matrix().transpose() * nav.v_eb_l.into_vector();
+            Box::new(Nhc {
+                z: [lateral_mps, vertical_mps],
+                sigma_mps: sigma(sigma_mps)?,
+                slip_s: sm.slip_s,
+                lateral_accel: filter.omega_ib_b().z * v_b.x,
+                lever_b,
+                states,
+            })
+        }
+        MeasValue::Odometer {
+            speed_mps,
+            sigma_mps,
+        } => {
+            if !speed_mps.is_finite() {
+                return Err(Refusal::NotFinite);
+            }
+            if speed_mps.abs() > crate::policy::MAX_SPEED_MPS {
+                return Err(Refusal::Absurd);
+            }
+            Box::new(Odometer {
+                speed_mps,
+                sigma_mps: sigma(sigma_mps)?,
+                lever_b,
+                states,
+            })
+        }
+        MeasValue::Zaru {
+            omega_eb_b,
+            sigma_rad_s,
+        } => {
+            if !finite(omega_eb_b.as_slice()) {
+                return Err(Refusal::NotFinite);
+            }
+            if omega_eb_b.amax() > 10.0 {
+                return Err(Refusal::Absurd);
+            }
+            let s = sigma(sigma_rad_s)?;
+            let l = filter.layout();
+            let est = filter.estimates();
+            let scale = l.get_or_zero(l.gyro_scale, est);
+            let (window, span) = filter.rate_window();
+            let (raw_rate, dt) = if span > 0.0 && span <= ZARU_MAX_WINDOW_S {
+                (window / span, span)
+            } else {
+                let dt = filter.step_dt();
+                if dt <= 0.0 {
+                    return Err(Refusal::NoRateYet);
+                }
+                let raw = (filter.omega_ib_b() + l.gyro_bias_total(est))
+                    .component_div(&(Vector3::repeat(1.0) - scale));
+                (raw, dt)
+            };
+            Box::new(Zaru {
+                omega: omega_eb_b,
+                sigma_rad_s: s,
+                step_noise_var: cfg.imu.gyro_arw.powi(2) / dt,
+                raw_rate,
+            })
+        }
         MeasValue::Range { range_m, sigma_m } => {
             if !range_m.is_finite() {
                 return Err(Refusal::NotFinite);

@@ -31,9 +31,11 @@
 //! [estimator.sensors.usbl]             # per sensor, by name
 //! sigma = 3.0                          # replaces each measurement's sigma (m, m/s, or deg)
 //! bias_sigma = 0.0                     # bias state sigma (same unit; 0 = no state)
-//! scale_factor_sigma_ppm = 0.0         # DVL scale factor state
-//! mounting_sigma_deg = 0.0             # mounting-misalignment states (DVL)
-//! lever_arm_sigma_m = 0.0              # lever-arm error states (position, DVL, range)
+//! scale_factor_sigma_ppm = 0.0         # scale factor state (DVL, odometer)
+//! mounting_sigma_deg = 0.0             # mounting-misalignment states (DVL, NHC, odometer)
+//! lever_arm_sigma_m = 0.0              # lever-arm error states (position, DVL, range,
+//!                                      # velocity, NHC, odometer)
+//! slip_s = 0.1                         # NHC: sigma widened by slip_s * lateral accel.
 //! ignore = false                       # leave the sensor out
 //! ```
 
@@ -128,6 +130,7 @@ struct RawSensorModel {
     scale_factor_sigma_ppm: Option<Spanned<f64>>,
     mounting_sigma_deg: Option<Spanned<f64>>,
     lever_arm_sigma_m: Option<Spanned<f64>>,
+    slip_s: Option<Spanned<f64>>,
     #[serde(default)]
     ignore: bool,
 }
@@ -525,6 +528,20 @@ impl EstimatorSettings {
                     ));
                 }
                 m.lever_arm_sigma_m = x;
+            }
+            if let Some(x) = value(&sm_in.slip_s, &src, &format!("{key}.slip_s"), true, 1.0)? {
+                if m.info.kind != SensorKind::Nhc {
+                    return Err(err(
+                        &src,
+                        sm.span(),
+                        &format!("{key}.slip_s"),
+                        format!(
+                            "applies to a non-holonomic constraint, not a {} sensor",
+                            m.info.kind.name()
+                        ),
+                    ));
+                }
+                m.slip_s = x;
             }
             ignored[idx] = sm_in.ignore;
         }

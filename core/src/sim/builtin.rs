@@ -43,6 +43,10 @@ pub const SCENARIOS: &[(&str, &str)] = &[
         "usbl-wild-points",
         include_str!("../../../config/scenarios/usbl-wild-points.toml"),
     ),
+    (
+        "car-gnss",
+        include_str!("../../../config/scenarios/car-gnss.toml"),
+    ),
 ];
 
 /// `(name, text)` of every ready-made sensor specification.

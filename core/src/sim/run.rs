@@ -134,7 +134,10 @@ pub fn simulate<E: std::error::Error + 'static>(
         }
     };
 
-    emit(Record::Truth(TruthRecord::from(&traj.truth()))).map_err(SimError::Sink)?;
+    // The first truth carries the IMU's biases at the start too (as every later one does).
+    let mut truth0 = TruthRecord::from(&traj.truth());
+    (truth0.gyro_bias_b, truth0.accel_bias_b) = imu.total_biases();
+    emit(Record::Truth(truth0)).map_err(SimError::Sink)?;
     summary.truth_records += 1;
     measure_until(&mut traj, 0.0, true, &mut summary, &mut delayed, &mut emit)?;
     for k in 1..=n_imu {

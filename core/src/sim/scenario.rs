@@ -354,6 +354,8 @@ mergeable!(RawSensor, Sensor {
     sigma_m: RawParam,
     sigma_mps: RawParam,
     sigma_deg: RawParam,
+    sigma_deg_per_s: RawParam,
+    vertical_sigma_mps: RawParam,
     bias_m: RawParam,
     bias_deg: RawParam,
     bias_mps: [f64; 3],
@@ -1045,6 +1047,10 @@ fn validate_sensor(
         SensorKind::Heading => &["sigma_deg", "bias_deg"],
         SensorKind::Zupt => &["sigma_mps"],
         SensorKind::Range => &["lever_arm_b_m", "sigma_m", "bias_m", "transponder"],
+        SensorKind::Velocity => &["lever_arm_b_m", "sigma_mps", "vertical_sigma_mps"],
+        SensorKind::Nhc => &["lever_arm_b_m", "sigma_mps"],
+        SensorKind::Odometer => &["lever_arm_b_m", "sigma_mps", "scale_factor_ppm"],
+        SensorKind::Zaru => &["sigma_deg_per_s"],
     };
     for (k, loc) in s.set_keys() {
         if ![
@@ -1210,6 +1216,39 @@ fn validate_sensor(
         },
         SensorKind::Zupt => AidingModel::Zupt {
             sigma_mps: need(&s.sigma_mps, "sigma_mps", 1.0)?,
+        },
+        SensorKind::Velocity => {
+            let sigma_mps = need(&s.sigma_mps, "sigma_mps", 1.0)?;
+            AidingModel::Velocity {
+                vertical_sigma_mps: p(
+                    &s.vertical_sigma_mps,
+                    "vertical_sigma_mps",
+                    1.0,
+                    Sign::Positive,
+                )?
+                .unwrap_or_else(|| sigma_mps.clone()),
+                sigma_mps,
+            }
+        }
+        SensorKind::Nhc => AidingModel::Nhc {
+            sigma_mps: need(&s.sigma_mps, "sigma_mps", 1.0)?,
+        },
+        SensorKind::Odometer => AidingModel::Odometer {
+            sigma_mps: need(&s.sigma_mps, "sigma_mps", 1.0)?,
+            scale: s
+                .scale_factor_ppm
+                .as_ref()
+                .map(|v| finite(v, &key("scale_factor_ppm")))
+                .transpose()?
+                .unwrap_or(0.0)
+                * 1e-6,
+        },
+        SensorKind::Zaru => AidingModel::Zaru {
+            sigma_rad_s: need(
+                &s.sigma_deg_per_s,
+                "sigma_deg_per_s",
+                core::f64::consts::PI / 180.0,
+            )?,
         },
         SensorKind::Range => {
             let t = required(&s.transponder, &key("transponder"), at, &what)?;

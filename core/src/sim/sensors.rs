@@ -321,6 +321,34 @@ pub enum AidingModel {
         /// Bias [m].
         bias_m: Param,
     },
+    /// GNSS velocity of the antenna (at the lever arm) in north, east, down: white noise.
+    Velocity {
+        /// White noise of north and of east [m/s].
+        sigma_mps: Param,
+        /// White noise of down [m/s].
+        vertical_sigma_mps: Param,
+    },
+    /// Non-holonomic constraint: emits the constraint (zero sideways and vertical velocity)
+    /// plus white noise of `sigma_mps`, whatever the truth does. The simulated vehicle obeys it
+    /// at the IMU's point while `vdot_eb_b` has no sideways or vertical part; a sideways
+    /// `vdot_eb_b` makes a skid that the constraint does not know about, as on a real car.
+    Nhc {
+        /// White noise [m/s].
+        sigma_mps: Param,
+    },
+    /// Odometer: `(1 + scale)` times the forward velocity of the wheel's point, plus white
+    /// noise.
+    Odometer {
+        /// White noise [m/s].
+        sigma_mps: Param,
+        /// Scale factor error [-].
+        scale: f64,
+    },
+    /// Zero angular rate: emitted only while the truth is at rest, white noise per axis.
+    Zaru {
+        /// White noise per axis [rad/s].
+        sigma_rad_s: Param,
+    },
 }
 
 impl AidingModel {
@@ -334,6 +362,10 @@ impl AidingModel {
             AidingModel::Heading { .. } => SensorKind::Heading,
             AidingModel::Zupt { .. } => SensorKind::Zupt,
             AidingModel::Range { .. } => SensorKind::Range,
+            AidingModel::Velocity { .. } => SensorKind::Velocity,
+            AidingModel::Nhc { .. } => SensorKind::Nhc,
+            AidingModel::Odometer { .. } => SensorKind::Odometer,
+            AidingModel::Zaru { .. } => SensorKind::Zaru,
         }
     }
 }
@@ -489,6 +521,53 @@ impl AidingSimulator {
                 }
                 MeasValue::Zupt {
                     sigma_mps: sigma_mps.at(t),
+                }
+            }
+            AidingModel::Velocity {
+                sigma_mps,
+                vertical_sigma_mps,
+            } => {
+                let nav = truth.nav_state();
+                let nz = nav.position().n_eb_e.get(2);
+                if (1.0 - nz.abs()) * 6.4e6 < 10.0 {
+                    return None;
+                }
+                let v_b = truth.v_eb_b + truth.omega_eb_b().cross(&lever);
+                let v_n = nav.c_nb() * v_b;
+                let (sh, sv) = (sigma_mps.at(t), vertical_sigma_mps.at(t));
+                let noise = Vector3::new(sh * normal(rng), sh * normal(rng), sv * normal(rng));
+                MeasValue::Velocity {
+                    v_n: v_n.into_vector() + noise,
+                    sigma_horizontal_mps: sh,
+                    sigma_vertical_mps: sv,
+                }
+            }
+            AidingModel::Nhc { sigma_mps } => {
+                let s = sigma_mps.at(t);
+                MeasValue::Nhc {
+                    lateral_mps: s * normal(rng),
+                    vertical_mps: s * normal(rng),
+                    sigma_mps: s,
+                }
+            }
+            AidingModel::Odometer { sigma_mps, scale } => {
+                let v = truth.v_eb_b + truth.omega_eb_b().cross(&lever);
+                let s = sigma_mps.at(t);
+                MeasValue::Odometer {
+                    speed_mps: (1.0 + scale) * v.get(0) + s * normal(rng),
+                    sigma_mps: s,
+                }
+            }
+            AidingModel::Zaru { sigma_rad_s } => {
+                if truth.v_eb_b.norm() > REST_SPEED_MPS
+                    || truth.omega_eb_b().norm() > REST_RATE_RAD_S
+                {
+                    return None;
+                }
+                let s = sigma_rad_s.at(t);
+                MeasValue::Zaru {
+                    omega_eb_b: normal3(rng) * s,
+                    sigma_rad_s: s,
                 }
             }
             AidingModel::Range { sigma_m, bias_m } => {

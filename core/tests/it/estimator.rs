@@ -487,8 +487,9 @@ fn perturbed_independently(
 }
 
 /// Every measurement model's Jacobian against finite differences of its prediction, at a
-/// tilted, turning, moving state, with every kind of sensor error state (biases, DVL scale
-/// factor and mounting misalignment, lever-arm errors). The perturbed states come from
+/// tilted, turning, moving state, with every kind of sensor error state (biases, DVL and
+/// odometer scale factors, mounting misalignments of the DVL, the non-holonomic constraint and
+/// the odometer, lever-arm errors, gyro bias and scale for the zero-angular-rate update). The perturbed states come from
 /// [`perturbed_independently`], not from the filter's own correction, so a wrong convention
 /// in `inject` or a wrong Jacobian both fail.
 #[test]
@@ -508,16 +509,25 @@ fn measurement_jacobians_match_finite_differences() {
          [[sensor]]\nname = \"dvl\"\nkind = \"dvl\"\nsigma_mps = 0.01\nscale_factor_ppm = 3000.0\nbias_mps = [0.01, 0.0, 0.0]\nlever_arm_b_m = [0.5, 0.2, 0.3]\ntiming = { rate_hz = 1.0 }\n\
          [[sensor]]\nname = \"compass\"\nkind = \"heading\"\nsigma_deg = 1.0\nbias_deg = 2.0\ntiming = { rate_hz = 1.0 }\n\
          [[sensor]]\nname = \"zupt\"\nkind = \"zupt\"\nsigma_mps = 0.01\ntiming = { rate_hz = 1.0 }\n\
-         [[sensor]]\nname = \"lbl\"\nkind = \"range\"\nsigma_m = 0.3\nbias_m = 0.2\nlever_arm_b_m = [0.3, 0.4, 1.5]\ntransponder = { lat_deg = 63.002, lon_deg = 10.004, h_m = -80.0 }\ntiming = { rate_hz = 1.0 }\n",
+         [[sensor]]\nname = \"lbl\"\nkind = \"range\"\nsigma_m = 0.3\nbias_m = 0.2\nlever_arm_b_m = [0.3, 0.4, 1.5]\ntransponder = { lat_deg = 63.002, lon_deg = 10.004, h_m = -80.0 }\ntiming = { rate_hz = 1.0 }\n\
+         [[sensor]]\nname = \"gnss-vel\"\nkind = \"velocity\"\nsigma_mps = 0.05\nvertical_sigma_mps = 0.1\nlever_arm_b_m = [0.4, -0.3, -1.2]\ntiming = { rate_hz = 1.0 }\n\
+         [[sensor]]\nname = \"nhc\"\nkind = \"nhc\"\nsigma_mps = 0.1\nlever_arm_b_m = [-1.5, 0.2, 0.6]\ntiming = { rate_hz = 1.0 }\n\
+         [[sensor]]\nname = \"odo\"\nkind = \"odometer\"\nsigma_mps = 0.02\nscale_factor_ppm = 5000.0\nlever_arm_b_m = [-1.4, 0.8, 0.5]\ntiming = { rate_hz = 1.0 }\n\
+         [[sensor]]\nname = \"zaru\"\nkind = \"zaru\"\nsigma_deg_per_s = 0.01\ntiming = { rate_hz = 1.0 }\n",
         true,
     );
     let mut cfg = FilterConfig::matching(&s, sigmas());
+    // Gyro bias and scale states for the zero-angular-rate model's columns.
+    cfg.imu.gyro_bias_sigma = cfg.imu.gyro_bias_sigma.max(1e-4);
+    cfg.imu.gyro_scale_sigma = cfg.imu.gyro_scale_sigma.max(1e-3);
     // Every optional sensor state: lever-arm errors of the fix, the DVL and the range
     // sensor, the DVL's mounting misalignment.
-    for i in [0, 3, 6] {
+    for i in [0, 3, 6, 7, 8, 9] {
         cfg.sensors[i].lever_arm_sigma_m = 0.1;
     }
-    cfg.sensors[3].mounting_sigma_rad = 0.01;
+    for i in [3, 8, 9] {
+        cfg.sensors[i].mounting_sigma_rad = 0.01;
+    }
     let nav = NavState::new(
         0.0,
         s.trajectory.position,
@@ -569,6 +579,24 @@ fn measurement_jacobians_match_finite_differences() {
             range_m: 300.0,
             sigma_m: 0.3,
         },
+        MeasValue::Velocity {
+            v_n: Vector3::new(1.0, -0.5, 0.1),
+            sigma_horizontal_mps: 0.05,
+            sigma_vertical_mps: 0.1,
+        },
+        MeasValue::Nhc {
+            lateral_mps: 0.0,
+            vertical_mps: 0.0,
+            sigma_mps: 0.1,
+        },
+        MeasValue::Odometer {
+            speed_mps: 1.3,
+            sigma_mps: 0.02,
+        },
+        MeasValue::Zaru {
+            omega_eb_b: Vector3::zeros(),
+            sigma_rad_s: 1e-4,
+        },
     ];
     let nav = *f.nav();
     let at = |nav: NavState, est: DVector<f64>| LinPoint {
@@ -605,9 +633,7 @@ fn measurement_jacobians_match_finite_differences() {
             for r in 0..nu_p.len() {
                 let numeric = -aidnav_core::sim::sensors::wrap_pi(nu_p[r] - nu_m[r]) / (2.0 * eps);
                 let analytic = lin.h[(r, j)];
-                // ECEF rounding (~1e-9 m) over 2 eps sets the floor of the numeric derivative;
-                // the DVL model leaves out the attitude dependence of the Earth-rate part of
-                // its lever-arm velocity, omega_ie |l| ~ 4e-5 m/s per rad.
+                // ECEF rounding (~1e-9 m) over 2 eps sets the floor of the numeric derivative.
                 let tol = 5e-5 + 1e-4 * numeric.abs().max(analytic.abs());
                 worst = worst.max((numeric - analytic).abs() / tol);
                 assert!(

@@ -11,6 +11,7 @@ mod geodesy;
 mod gravity;
 mod hostile_dataset;
 mod hostile_readers;
+mod land;
 mod preproc;
 mod simulator;
 mod smoother;

@@ -579,7 +579,7 @@ pub fn run(args: &Args, stop: Arc<AtomicBool>) -> Result<Summary> {
     let mut imu_sub = ctx.subscriber::<m::ImuSample>()?;
     let mut pos_sub = ctx.subscriber::<m::PositionFix>()?;
     let mut scalar_sub = ctx.subscriber::<m::ScalarMeasurement>()?;
-    let mut dvl_sub = ctx.subscriber::<m::DvlVelocity>()?;
+    let mut dvl_sub = ctx.subscriber::<m::VectorMeasurement>()?;
     let mut mission_sub = ctx.subscriber::<m::MissionControl>()?;
     let wake_strapdown = ctx.waker(m::Wake::Strapdown)?;
     let wake_sim = ctx.waker(m::Wake::Simulator)?;
@@ -722,7 +722,7 @@ pub fn run(args: &Args, stop: Arc<AtomicBool>) -> Result<Summary> {
         }
         any += receive_measurements(&mut pos_sub, 0, &mut q, &mut live, convert::position)?;
         any += receive_measurements(&mut scalar_sub, 1, &mut q, &mut live, convert::scalar)?;
-        any += receive_measurements(&mut dvl_sub, 2, &mut q, &mut live, convert::dvl)?;
+        any += receive_measurements(&mut dvl_sub, 2, &mut q, &mut live, convert::vector)?;
         live.lost_seen =
             imu_sub.stats.lost + pos_sub.stats.lost + scalar_sub.stats.lost + dvl_sub.stats.lost;
         if any > 0 {

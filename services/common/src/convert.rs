@@ -6,6 +6,7 @@
 use aidnav_core::dataset::records::{ImuSample, MeasValue, Measurement, TruthRecord};
 use aidnav_core::filter::Compensation;
 use aidnav_core::frames::{Rot, Vec3};
+pub use aidnav_core::policy::MAX_SPEED_MPS;
 use aidnav_core::strapdown::{ImuIncrement, NavState};
 use aidnav_ipc as m;
 use nalgebra::{Matrix3, Vector3};
@@ -32,8 +33,6 @@ pub enum Bad {
 
 /// Lowest and highest accepted height [m] (the deepest ocean; beyond geostationary orbit).
 pub const HEIGHT_RANGE_M: (f64, f64) = (-12_000.0, 40_000_000.0);
-/// Largest accepted speed [m/s] (orbital speeds included).
-pub const MAX_SPEED_MPS: f64 = 12_000.0;
 /// Largest accepted sigma of a measurement (in its unit).
 pub const MAX_SIGMA: f64 = 1.0e7;
 
@@ -210,8 +209,8 @@ pub enum MeasMsg {
     Position(m::PositionFix),
     /// Scalar measurement.
     Scalar(m::ScalarMeasurement),
-    /// DVL.
-    Dvl(m::DvlVelocity),
+    /// Vector measurement (DVL, GNSS velocity, NHC, ZARU).
+    Vector(m::VectorMeasurement),
 }
 
 /// A measurement record as a message.
@@ -223,6 +222,16 @@ pub fn meas_msg(r: &Measurement) -> MeasMsg {
     let sensor = u64::from(r.sensor);
     let scalar = |kind, value, sigma| {
         MeasMsg::Scalar(m::ScalarMeasurement {
+            header,
+            t_s: r.t,
+            sensor,
+            kind,
+            value,
+            sigma,
+        })
+    };
+    let vector = |kind, value, sigma| {
+        MeasMsg::Vector(m::VectorMeasurement {
             header,
             t_s: r.t,
             sensor,
@@ -254,13 +263,29 @@ pub fn meas_msg(r: &Measurement) -> MeasMsg {
         } => scalar(m::SCALAR_HEADING, heading_rad, sigma_rad),
         MeasValue::Zupt { sigma_mps } => scalar(m::SCALAR_ZUPT, 0.0, sigma_mps),
         MeasValue::Range { range_m, sigma_m } => scalar(m::SCALAR_RANGE, range_m, sigma_m),
-        MeasValue::Dvl { v_b, sigma_mps } => MeasMsg::Dvl(m::DvlVelocity {
-            header,
-            t_s: r.t,
-            sensor,
-            v_b: arr(&v_b),
+        MeasValue::Odometer {
+            speed_mps,
             sigma_mps,
-        }),
+        } => scalar(m::SCALAR_ODOMETER, speed_mps, sigma_mps),
+        MeasValue::Dvl { v_b, sigma_mps } => vector(m::VECTOR_DVL, arr(&v_b), [sigma_mps; 3]),
+        MeasValue::Velocity {
+            v_n,
+            sigma_horizontal_mps: h,
+            sigma_vertical_mps: v,
+        } => vector(m::VECTOR_VELOCITY, arr(&v_n), [h, h, v]),
+        MeasValue::Nhc {
+            lateral_mps,
+            vertical_mps,
+            sigma_mps,
+        } => vector(
+            m::VECTOR_NHC,
+            [lateral_mps, vertical_mps, 0.0],
+            [sigma_mps, sigma_mps, 0.0],
+        ),
+        MeasValue::Zaru {
+            omega_eb_b,
+            sigma_rad_s,
+        } => vector(m::VECTOR_ZARU, arr(&omega_eb_b), [sigma_rad_s; 3]),
     }
 }
 
@@ -318,6 +343,10 @@ pub fn scalar(msg: &m::ScalarMeasurement) -> Result<Measurement, Bad> {
             range_m: within("range_m", v, 0.0, 1.0e8)?,
             sigma_m: s,
         },
+        m::SCALAR_ODOMETER => MeasValue::Odometer {
+            speed_mps: within("speed_mps", v, -MAX_SPEED_MPS, MAX_SPEED_MPS)?,
+            sigma_mps: s,
+        },
         k => return Err(Bad::UnknownKind(k)),
     };
     Ok(Measurement {
@@ -327,19 +356,46 @@ pub fn scalar(msg: &m::ScalarMeasurement) -> Result<Measurement, Bad> {
     })
 }
 
-/// A DVL measurement from its message, checked (speed at most 100 m/s).
-pub fn dvl(msg: &m::DvlVelocity) -> Result<Measurement, Bad> {
-    let v_b = vec3("v_b", &msg.v_b)?;
-    if v_b.norm() > 100.0 {
-        return Err(Bad::OutOfRange("|v_b|", v_b.norm()));
-    }
+/// A vector measurement from its message, checked (a DVL speed at most 100 m/s, any other
+/// velocity at most [`MAX_SPEED_MPS`], an angular rate at most 10 rad/s).
+pub fn vector(msg: &m::VectorMeasurement) -> Result<Measurement, Bad> {
+    let v = vec3("value", &msg.value)?;
+    let sig = |k: usize| sigma("sigma", msg.sigma[k]);
+    let speed = |max: f64| {
+        if v.norm() > max {
+            Err(Bad::OutOfRange("|value|", v.norm()))
+        } else {
+            Ok(v)
+        }
+    };
+    let value = match msg.kind {
+        m::VECTOR_DVL => MeasValue::Dvl {
+            v_b: speed(100.0)?,
+            sigma_mps: sig(0)?,
+        },
+        m::VECTOR_VELOCITY => MeasValue::Velocity {
+            v_n: speed(MAX_SPEED_MPS)?,
+            sigma_horizontal_mps: sig(0)?,
+            sigma_vertical_mps: sig(2)?,
+        },
+        m::VECTOR_NHC => {
+            let v = speed(MAX_SPEED_MPS)?;
+            MeasValue::Nhc {
+                lateral_mps: v.x,
+                vertical_mps: v.y,
+                sigma_mps: sig(0)?,
+            }
+        }
+        m::VECTOR_ZARU => MeasValue::Zaru {
+            omega_eb_b: speed(10.0)?,
+            sigma_rad_s: sig(0)?,
+        },
+        k => return Err(Bad::UnknownKind(k)),
+    };
     Ok(Measurement {
         sensor: sensor_index(msg.sensor)?,
         t: finite("t_s", msg.t_s)?,
-        value: MeasValue::Dvl {
-            v_b,
-            sigma_mps: sigma("sigma_mps", msg.sigma_mps)?,
-        },
+        value,
     })
 }
 
@@ -452,13 +508,18 @@ mod tests {
             ..Default::default()
         };
         assert!(matches!(position(&p), Err(Bad::OutOfRange("|n_e|", _))));
-        let d = m::DvlVelocity {
+        let d = m::VectorMeasurement {
             t_s: 1.0,
-            v_b: [f64::INFINITY, 0.0, 0.0],
-            sigma_mps: 0.01,
+            kind: m::VECTOR_DVL,
+            value: [f64::INFINITY, 0.0, 0.0],
+            sigma: [0.01; 3],
             ..Default::default()
         };
-        assert_eq!(dvl(&d), Err(Bad::NotFinite("v_b")));
+        assert_eq!(vector(&d), Err(Bad::NotFinite("value")));
+        let mut d = d;
+        d.value = [0.0; 3];
+        d.kind = 77;
+        assert_eq!(vector(&d), Err(Bad::UnknownKind(77)));
     }
 
     #[test]

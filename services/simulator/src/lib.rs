@@ -183,7 +183,7 @@ struct Out {
     imu: Pub<m::ImuSample>,
     pos: Pub<m::PositionFix>,
     scalar: Pub<m::ScalarMeasurement>,
-    dvl: Pub<m::DvlVelocity>,
+    dvl: Pub<m::VectorMeasurement>,
     truth: Pub<m::Truth>,
     mission: Pub<m::MissionControl>,
     wake_strapdown: Waker,
@@ -420,7 +420,7 @@ pub fn run(args: &Args, stop: Arc<AtomicBool>) -> Result<Summary> {
                         match convert::meas_msg(meas) {
                             MeasMsg::Position(_) => out.pos.skip(),
                             MeasMsg::Scalar(_) => out.scalar.skip(),
-                            MeasMsg::Dvl(_) => out.dvl.skip(),
+                            MeasMsg::Vector(_) => out.dvl.skip(),
                         }
                         sum.measurements += 1;
                     }
@@ -479,7 +479,7 @@ pub fn run(args: &Args, stop: Arc<AtomicBool>) -> Result<Summary> {
                     go(match convert::meas_msg(meas) {
                         MeasMsg::Position(p) => out.pos.send(p).map(|_| ()),
                         MeasMsg::Scalar(p) => out.scalar.send(p).map(|_| ()),
-                        MeasMsg::Dvl(p) => out.dvl.send(p).map(|_| ()),
+                        MeasMsg::Vector(p) => out.dvl.send(p).map(|_| ()),
                     })?;
                     out.wake_aiding.wake();
                     sum.measurements += 1;

@@ -209,7 +209,7 @@ pub fn run(args: &Args, stop: Arc<AtomicBool>) -> Result<Summary> {
     let mut imu = ctx.subscriber::<m::ImuSample>()?;
     let mut pos = ctx.subscriber::<m::PositionFix>()?;
     let mut scalar = ctx.subscriber::<m::ScalarMeasurement>()?;
-    let mut dvl = ctx.subscriber::<m::DvlVelocity>()?;
+    let mut dvl = ctx.subscriber::<m::VectorMeasurement>()?;
     let mut truth = ctx.subscriber::<m::Truth>()?;
     let mut nav = ctx.subscriber::<m::NavigationState>()?;
     let mut corr = ctx.subscriber::<m::FilterCorrection>()?;
@@ -272,7 +272,7 @@ pub fn run(args: &Args, stop: Arc<AtomicBool>) -> Result<Summary> {
         })?;
         n += drain(&mut dvl, |r| {
             meas_next[2] = meas_next[2].max(r.header.seq + 1);
-            a.record(r, convert::dvl(r).map(Record::Measurement))
+            a.record(r, convert::vector(r).map(Record::Measurement))
         })?;
         n += drain(&mut truth, |r| {
             a.record(r, convert::truth(r).map(Record::Truth))
