@@ -884,8 +884,10 @@ fn bad_messages_are_refused_and_counted_and_never_reach_the_state() {
     })
     .unwrap();
     // Valid values with timestamps out of order: an IMU sample from 4 s in the past (the
-    // mission is at about 5 s), refused as not later than the state, and a depth earlier
-    // than the depths the filter already took, refused as not monotonic.
+    // mission is at about 5 s), refused as not later than the state, and a depth stamped
+    // before the mission start, refused as out of order (a depth a few seconds late is no
+    // longer refused: the estimator replays it within its 5 s window, and the gate takes a
+    // wrong one).
     imu.send(m::ImuSample {
         t_s: 1.0,
         ..good_imu
@@ -893,7 +895,7 @@ fn bad_messages_are_refused_and_counted_and_never_reach_the_state() {
     .unwrap();
     scalar
         .send(m::ScalarMeasurement {
-            t_s: 0.5,
+            t_s: -10.0,
             value: 30.0,
             ..depth
         })
