@@ -504,13 +504,24 @@ impl Filter {
     /// cross-covariances with the rest) scaled as by `lambda` (`S P S`, `S = sqrt(lambda)` on
     /// the navigation states).
     fn nav_scaled(&self, lambda: f64) -> DMatrix<f64> {
+        // P + (lambda - 1) P_nn, P_nn the navigation block of P (position, velocity,
+        // attitude with their cross-covariances) and zero elsewhere: the navigation variances
+        // grow by lambda and their cross-covariances with the sensor states stay. The added
+        // term is positive semi-definite (a principal block of P), so the inflation is a
+        // process noise the smoother can take: scaling the whole rows and columns instead
+        // (S P S) is not a positive increment, and the smoother's covariance then went
+        // negative on a real MEMS set.
         let n = self.layout.n();
-        let mut s = DVector::from_element(n, 1.0);
-        let k = lambda.sqrt();
+        let mut nav = vec![false; n];
         for b in [self.layout.pos, self.layout.vel, self.layout.att] {
-            b.set(&mut s, &Vector3::repeat(k));
+            for i in b.range() {
+                nav[i] = true;
+            }
         }
-        DMatrix::from_fn(n, n, |i, j| self.p[(i, j)] * s[i] * s[j])
+        let k = lambda - 1.0;
+        DMatrix::from_fn(n, n, |i, j| {
+            self.p[(i, j)] * if nav[i] && nav[j] { 1.0 + k } else { 1.0 }
+        })
     }
 
     /// Scale the navigation block of the covariance as by `lambda` (see [`Filter::update`]'s
@@ -599,10 +610,10 @@ impl Filter {
             }
             Gate::Recover(limit) => {
                 if first_nis > limit {
-                    // The navigation block is scaled by lambda (P <- S P S, S = sqrt(lambda)
-                    // on position, velocity and attitude, 1 elsewhere: still a covariance);
-                    // NIS(lambda) falls monotonically in lambda: find lambda with NIS = m by
-                    // bisection in log(lambda), at most MAX_INFLATION.
+                    // The navigation block is inflated by lambda (P <- P + (lambda - 1) P_nn,
+                    // see nav_scaled: still a covariance); NIS(lambda) falls monotonically in
+                    // lambda: find lambda with NIS = m by bisection in log(lambda), at most
+                    // MAX_INFLATION.
                     let nis_at = |lam: f64| {
                         let p = self.nav_scaled(lam);
                         let s = &lin0.h * &p * lin0.h.transpose() + &r;
