@@ -798,33 +798,57 @@ fn gauss_newton(pb: &Problem, mut x: [f64; NX], mut c0: Matrix3<f64>) -> Option<
         }
         j
     };
-    let mut prev_cost = f64::INFINITY;
-    for _ in 0..40 {
-        let e0 = DVector::from_vec(pb.residuals(&x, &c0));
-        let cost = e0.norm_squared();
+    // Gauss-Newton with a backtracking line search: a step that does not lower the cost is
+    // halved (up to 20 times), so the fit cannot oscillate or diverge from a start far from the
+    // minimum (a land vehicle's constraint makes the problem strongly non-linear in heading).
+    let apply = |x: &[f64; NX], c0: &Matrix3<f64>, step: &DVector<f64>, scale: f64| {
+        let mut x = *x;
+        for k in 0..NX {
+            x[k] += scale * step[k];
+        }
+        // Fold the attitude step into c0.
+        let c = exp_so3(&Vector3::new(x[6], x[7], x[8])) * c0;
+        x[6] = 0.0;
+        x[7] = 0.0;
+        x[8] = 0.0;
+        (x, c)
+    };
+    let mut e0 = DVector::from_vec(pb.residuals(&x, &c0));
+    let mut cost = e0.norm_squared();
+    for _ in 0..60 {
         if !cost.is_finite() {
             return None;
         }
         let j = jacobian(&x, &c0, e0.len());
         let jtj = j.transpose() * &j;
-        // Converged: the cost (a chi-square) no longer falls by a statistically meaningful
-        // amount.
-        if (prev_cost - cost).abs() <= 1e-3 {
-            return Some((cost, x, c0, jtj));
-        }
-        prev_cost = cost;
         let step = jtj.clone().lu().solve(&(-(j.transpose() * &e0)))?;
         if !step.iter().all(|v| v.is_finite()) {
             return None;
         }
-        for k in 0..NX {
-            x[k] += step[k];
+        let mut scale = 1.0;
+        let mut next = None;
+        for _ in 0..20 {
+            let (xn, cn) = apply(&x, &c0, &step, scale);
+            let en = DVector::from_vec(pb.residuals(&xn, &cn));
+            let costn = en.norm_squared();
+            if costn.is_finite() && costn <= cost {
+                next = Some((xn, cn, en, costn));
+                break;
+            }
+            scale *= 0.5;
         }
-        // Fold the attitude step into c0.
-        c0 = exp_so3(&Vector3::new(x[6], x[7], x[8])) * c0;
-        x[6] = 0.0;
-        x[7] = 0.0;
-        x[8] = 0.0;
+        let Some((xn, cn, en, costn)) = next else {
+            // No step lowers the cost: a minimum.
+            return Some((cost, x, c0, jtj));
+        };
+        // Converged: the cost (a chi-square) no longer falls by a statistically meaningful
+        // amount.
+        let done = cost - costn <= 1e-3;
+        (x, c0, e0, cost) = (xn, cn, en, costn);
+        if done {
+            let j = jacobian(&x, &c0, e0.len());
+            return Some((cost, x, c0, j.transpose() * &j));
+        }
     }
     None
 }
