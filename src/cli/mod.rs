@@ -58,7 +58,12 @@ enum Command {
     /// Estimate position, velocity, attitude and sensor errors from a dataset with the aided
     /// INS error-state Kalman filter (wild-point gating, iterated updates). Writes
     /// DIR/filter.csv and DIR/summary.txt. The sensor and error models come from the scenario
-    /// stored in the dataset, or from -c (a scenario or an [estimator] file).
+    /// stored in the dataset, or from -c (a scenario or an [estimator] file). The initial
+    /// state is the scenario's `[initial]` table (lat_deg, lon_deg, h_m, roll_deg, pitch_deg,
+    /// heading_deg, v_n_mps) with the `[estimator]` keys start_s and initial_horizontal_sigma_m,
+    /// initial_vertical_sigma_m, initial_velocity_sigma_mps, initial_level_sigma_deg,
+    /// initial_heading_sigma_deg; `aidnav import` writes them from the alignment or from its
+    /// --initial-* flags into DIR/estimator.toml.
     Estimate(estimate::Args),
     /// Export a trajectory (an estimate directory's smoothed.csv, or any trajectory CSV) as
     /// Applanix SBET + SMRMSG, KML, GeoJSON or CSV; the record layouts and units are in the
@@ -67,7 +72,7 @@ enum Command {
     /// Import recorded data into DIR/dataset.mcap, with the reference track as DIR/truth.csv
     /// and the estimator's settings (alignment found in the data, IMU model) as
     /// DIR/estimator.toml, also stored in the dataset.
-    Import(import::Args),
+    Import(Box<import::Args>),
     /// Preprocess a dataset before estimation: unit conversion, time offsets between sensors,
     /// IMU and DVL misalignment, lever arms, robust wild-point removal and decimation, as a
     /// TOML file configures (see `aidnav_core::preproc`). Writes DIR/dataset.mcap (the steps

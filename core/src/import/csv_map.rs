@@ -10,7 +10,7 @@
 //! gyro_unit = "deg_per_s"              # rate: rad_per_s, deg_per_s; increment: rad, deg
 //! accel_columns = ["ax", "ay", "az"]
 //! accel_unit = "g"                     # rate: mps2, g; increment: mps
-//! axes = "flu"                         # the sensor axes: frd, flu (z up), rfu
+//! axes = "flu"                         # the sensor axes: frd, flu (z up), rfu, or x,-y,-z
 //!
 //! [gnss]
 //! file = "gnss.csv"
@@ -84,6 +84,8 @@ pub struct Mapped {
     pub lever_arm_b: Vector3<f64>,
     /// The data files read (role, path), for the run manifest.
     pub files: Vec<(String, std::path::PathBuf)>,
+    /// The mapping's `imu.axes` as written.
+    pub axes: String,
 }
 
 struct Ctx<'a> {
@@ -222,22 +224,10 @@ impl Csv {
     }
 }
 
-/// The sensor axes' rotation to forward-right-down.
+/// The sensor axes' rotation to forward-right-down ([`super::common::parse_axes`]: a name or a
+/// mapping, the same spelling as the other importers' `--axes`).
 fn axes(ctx: &Ctx<'_>, a: &Spanned<String>) -> Result<Matrix3<f64>, ImportError> {
-    Ok(match a.get_ref().as_str() {
-        "frd" => Matrix3::identity(),
-        // x forward, y left, z up -> forward, right, down.
-        "flu" => Matrix3::new(1.0, 0.0, 0.0, 0.0, -1.0, 0.0, 0.0, 0.0, -1.0),
-        // x right, y forward, z up -> forward = y, right = x, down = -z.
-        "rfu" => Matrix3::new(0.0, 1.0, 0.0, 1.0, 0.0, 0.0, 0.0, 0.0, -1.0),
-        other => {
-            return Err(ctx.err(
-                a,
-                "imu.axes",
-                format!("unknown axes `{other}` (frd, flu, rfu)"),
-            ));
-        }
-    })
+    super::common::parse_axes(a.get_ref()).map_err(|e| ctx.err(a, "imu.axes", e))
 }
 
 /// Import by mapping: `mapping_file` names the mapping (for errors and relative paths).
@@ -426,5 +416,6 @@ pub fn import(mapping_text: &str, mapping_file: &std::path::Path) -> Result<Mapp
             ("imu".into(), dir.join(&i.file)),
             ("gnss".into(), dir.join(&g.file)),
         ],
+        axes: i.axes.get_ref().clone(),
     })
 }

@@ -59,6 +59,8 @@ pub struct NavegoGnss {
     pub larm: Vector3<f64>,
     /// Nominal position sigma [m].
     pub stdm: f64,
+    /// Nominal velocity sigma [m/s] (`stdv`, when the file has it).
+    pub stdv: Option<f64>,
 }
 
 fn struct_of<'a>(vars: &'a [(String, MatValue)], file: &str) -> Result<&'a MatValue, ImportError> {
@@ -262,12 +264,34 @@ pub fn read_gnss(vars: &[(String, MatValue)], file: &str) -> Result<NavegoGnss, 
     if stdm <= 0.0 {
         return Err(bad(format!("field `stdm` {stdm} is not a positive sigma")));
     }
+    let stdv = match s.field("stdv") {
+        None => None,
+        Some(_) => {
+            let v = field(s, "stdv", file, None, 3)?[0][0];
+            if !(v > 0.0 && v <= crate::policy::MAX_SPEED_MPS) {
+                return Err(bad(format!(
+                    "field `stdv` {v} is not a positive sigma [m/s]"
+                )));
+            }
+            Some(v)
+        }
+    };
+    if let Some(k) = vel
+        .iter()
+        .position(|r| r.iter().map(|x| x * x).sum::<f64>().sqrt() > crate::policy::MAX_SPEED_MPS)
+    {
+        return Err(bad(format!(
+            "field `vel` sample {k}: a speed beyond {} m/s",
+            crate::policy::MAX_SPEED_MPS
+        )));
+    }
     Ok(NavegoGnss {
         t,
         llh: (0..n).map(|i| [lat[i], lon[i], h[i]]).collect(),
         vel: vel.iter().map(|r| [r[0], r[1], r[2]]).collect(),
         larm: Vector3::new(larm[0], larm[1], larm[2]),
         stdm,
+        stdv,
     })
 }
 
@@ -280,6 +304,9 @@ pub struct FixPlan {
     pub sigma_m: f64,
     /// Outages: `(period, length)` [s]: no fixes in `[k period + period - length, (k+1) period)`.
     pub outage: Option<(f64, f64)>,
+    /// GNSS velocity (the track's `vel`, NED) as a second sensor with this sigma [m/s], at the
+    /// fixes' epochs; `None`: positions only.
+    pub velocity_sigma_mps: Option<f64>,
 }
 
 impl FixPlan {
@@ -290,25 +317,39 @@ impl FixPlan {
 }
 
 /// The dataset records (IMU increments and fixes in time order) and the sensor list.
+///
+/// Fixes are taken from the track at most `rate_hz`: a sample is taken when at least one
+/// period has passed since the last one taken, so after a gap in the track the first sample
+/// after it is taken and the period restarts there (a 20 Hz track gives 1 Hz fixes on both
+/// sides of a gap, not a burst of every sample).
 pub fn records(
     imu: &NavegoImu,
     gnss: &NavegoGnss,
     plan: &FixPlan,
 ) -> (Vec<SensorInfo>, Vec<Record>) {
-    let sensors = vec![SensorInfo {
+    let mut sensors = vec![SensorInfo {
         name: "gnss".into(),
         kind: SensorKind::Position,
         lever_arm_b: gnss.larm,
         transponder_e: None,
     }];
+    if plan.velocity_sigma_mps.is_some() {
+        sensors.push(SensorInfo {
+            name: "gnss-velocity".into(),
+            kind: SensorKind::Velocity,
+            lever_arm_b: gnss.larm,
+            transponder_e: None,
+        });
+    }
     let mut fixes: Vec<Measurement> = Vec::new();
     let step = 1.0 / plan.rate_hz;
-    let mut next = gnss.t[0];
+    let mut last = f64::NEG_INFINITY;
     for (i, &t) in gnss.t.iter().enumerate() {
-        if t + 1e-6 < next {
+        // A tolerance of 1e-6 s for a track whose stamps are multiples of the period in f64.
+        if t - last < step - 1e-6 {
             continue;
         }
-        next += step;
+        last = t;
         if plan.in_outage(t) {
             continue;
         }
@@ -323,6 +364,17 @@ pub fn records(
                 sigma_height_m: Some(plan.sigma_m),
             },
         });
+        if let Some(sv) = plan.velocity_sigma_mps {
+            fixes.push(Measurement {
+                sensor: 1,
+                t,
+                value: MeasValue::Velocity {
+                    v_n: Vector3::new(gnss.vel[i][0], gnss.vel[i][1], gnss.vel[i][2]),
+                    sigma_horizontal_mps: sv,
+                    sigma_vertical_mps: sv,
+                },
+            });
+        }
     }
     let mut out = Vec::with_capacity(imu.t.len() + fixes.len());
     let mut fi = fixes.into_iter().peekable();
@@ -342,5 +394,15 @@ pub fn records(
             out.push(Record::Measurement(fi.next().expect("peeked")));
         }
     }
+    // Fixes after the last IMU sample stay in the dataset (the caller counts and reports
+    // them; the estimator refuses them as beyond its data).
+    out.extend(fi.map(Record::Measurement));
     (sensors, out)
+}
+
+/// Add `offset_s` to every time of the track (a GNSS clock that differs from the IMU's).
+pub fn shift_times(gnss: &mut NavegoGnss, offset_s: f64) {
+    for t in &mut gnss.t {
+        *t += offset_s;
+    }
 }

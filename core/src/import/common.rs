@@ -1,0 +1,251 @@
+//! What every importer shares: the IMU's axes (named or as a mapping) and the check that the
+//! data agree with them, the fixes inside the IMU's time span, and the land-vehicle
+//! constraint's pseudo-measurements.
+
+use nalgebra::{Matrix3, Vector3};
+
+use crate::dataset::records::{MeasValue, Measurement, Record};
+
+/// The rotation from a file's sensor axes to forward-right-down, from a name or a mapping.
+///
+/// Names: `frd` (x forward, y right, z down), `flu` (x forward, y left, z up), `rfu` (x right,
+/// y forward, z up). A mapping gives the body's forward, right and down axes as signed file
+/// axes, comma separated: `x,-y,-z` is `flu`, `y,x,-z` is `rfu`. The mapping must be a
+/// rotation: a mirror image (a left-handed set, such as `x,y,-z`) is refused, since no
+/// mounting turns a right-handed IMU into it.
+pub fn parse_axes(s: &str) -> Result<Matrix3<f64>, String> {
+    let mapping = match s.trim() {
+        "frd" => "x,y,z",
+        "flu" => "x,-y,-z",
+        "rfu" => "y,x,-z",
+        m => m,
+    };
+    let parts: Vec<&str> = mapping.split(',').map(str::trim).collect();
+    let usage =
+        "frd, flu, rfu, or the body's forward,right,down axes as signed file axes such as x,-y,-z";
+    if parts.len() != 3 {
+        return Err(format!(
+            "axes `{}`: expected {usage}",
+            crate::policy::clip(s)
+        ));
+    }
+    let mut r: Matrix3<f64> = Matrix3::zeros();
+    for (row, p) in parts.iter().enumerate() {
+        let (sign, axis) = match p.strip_prefix('-') {
+            Some(a) => (-1.0, a),
+            None => (1.0, p.strip_prefix('+').unwrap_or(p)),
+        };
+        let col = match axis {
+            "x" => 0,
+            "y" => 1,
+            "z" => 2,
+            _ => {
+                return Err(format!(
+                    "axes `{}`: `{}` is not a signed axis (x, -x, y, ...); expected {usage}",
+                    crate::policy::clip(s),
+                    crate::policy::clip(p)
+                ));
+            }
+        };
+        r[(row, col)] = sign;
+    }
+    let det = r.determinant();
+    if (det - 1.0).abs() > 1e-9 {
+        return Err(format!(
+            "axes `{}`: {}",
+            crate::policy::clip(s),
+            if det.abs() < 0.5 {
+                "a file axis is used twice".to_owned()
+            } else {
+                "a mirror image (left-handed), not a rotation of the sensor".to_owned()
+            }
+        ));
+    }
+    Ok(r)
+}
+
+/// What the accelerometers say of the stated axes at the start of the data.
+#[derive(Clone, Debug, PartialEq)]
+pub struct LevelCheck {
+    /// Mean specific force over the first second, body forward-right-down [m/s^2].
+    pub f_b: Vector3<f64>,
+    /// Roll and pitch that specific force implies [rad].
+    pub roll: f64,
+    /// Pitch [rad].
+    pub pitch: f64,
+    /// A warning (an unusual but possible start), if any.
+    pub warning: Option<String>,
+}
+
+/// Largest tilt of the vehicle at the start accepted without an error [deg]: a land vehicle,
+/// a ship or an AUV starts within a few tens of degrees of level; 60 deg or more is a wrong
+/// axis option (an upside-down or sideways IMU), not a vehicle.
+pub const MAX_START_TILT_DEG: f64 = 60.0;
+
+/// Check at import that the accelerometers over the first second (in body axes, after the axis
+/// option) agree with a vehicle near level: the specific force points up, about 1 g. An error
+/// (naming `what`, the file, what was found and the likely option) when the implied tilt is
+/// [`MAX_START_TILT_DEG`] or more, for instance a z-up IMU imported as forward-right-down; a
+/// warning when the magnitude is far from 1 g or the tilt is above 30 deg. `option` names
+/// the axis option and its value (`--axes frd`), for the hint.
+pub fn check_level(
+    recs: &[Record],
+    what: &str,
+    option: (&str, &str),
+) -> Result<LevelCheck, super::navego::ImportError> {
+    let mut dv = Vector3::zeros();
+    let (mut dt, mut t0) = (0.0, None);
+    for r in recs {
+        if let Record::Imu(s) = r {
+            let t0 = *t0.get_or_insert(s.t - s.inc.dt);
+            if s.t - t0 > 1.0 && dt > 0.0 {
+                break;
+            }
+            dv += s.inc.dv_ib_b.vector();
+            dt += s.inc.dt;
+        }
+    }
+    let err = |w: String| super::navego::ImportError {
+        file: what.into(),
+        what: w,
+    };
+    if dt <= 0.0 {
+        return Err(err("no IMU samples".into()));
+    }
+    let f = dv / dt;
+    let g = 9.81;
+    let tilt = (-f.z / f.norm()).clamp(-1.0, 1.0).acos().to_degrees();
+    let roll = (-f.y).atan2(-f.z);
+    let pitch = f.x.atan2(f.y.hypot(f.z));
+    let found = format!(
+        "over the first second the accelerometers read ({:.2}, {:.2}, {:.2}) m/s^2 in body forward-right-down axes",
+        f.x, f.y, f.z
+    );
+    if !f.norm().is_finite() || f.norm() < 1e-6 {
+        return Err(err(format!(
+            "{found}: no gravity at all (free fall, or no accelerometer data?)"
+        )));
+    }
+    if tilt >= MAX_START_TILT_DEG {
+        let (flag, given) = option;
+        let hint = if f.z > 0.5 * g {
+            let other = if given == "flu" { "frd" } else { "flu" };
+            format!(
+                "+1 g on the down axis: the vehicle would be upside down; the IMU's z axis points the other way than `{flag} {given}` says (try `{flag} {other}`)"
+            )
+        } else {
+            format!(
+                "gravity along a horizontal axis: the vehicle would be on its side or nose; `{flag} {given}` is likely wrong"
+            )
+        };
+        return Err(err(format!(
+            "{found}, a tilt of {tilt:.0} deg (roll {:.0} deg, pitch {:.0} deg) for the stated axes; {hint}",
+            roll.to_degrees(),
+            pitch.to_degrees()
+        )));
+    }
+    let warning = if !(0.5 * g..=1.5 * g).contains(&f.norm()) {
+        Some(format!(
+            "{found}, |f| = {:.2} m/s^2, far from 1 g: not at rest, or not m/s^2",
+            f.norm()
+        ))
+    } else if tilt > 30.0 {
+        Some(format!(
+            "{found}, a tilt of {tilt:.0} deg: an unusual start; check the axes"
+        ))
+    } else {
+        None
+    };
+    Ok(LevelCheck {
+        f_b: f,
+        roll,
+        pitch,
+        warning,
+    })
+}
+
+/// The time span of the IMU samples and how many measurements fall outside it.
+pub fn outside_imu_span(recs: &[Record]) -> ((f64, f64), usize, usize) {
+    let mut span = (f64::INFINITY, f64::NEG_INFINITY);
+    for r in recs {
+        if let Record::Imu(s) = r {
+            span.0 = span.0.min(s.t - s.inc.dt);
+            span.1 = span.1.max(s.t);
+        }
+    }
+    let (mut inside, mut outside) = (0, 0);
+    for r in recs {
+        if let Record::Measurement(m) = r {
+            if m.t < span.0 || m.t > span.1 {
+                outside += 1;
+            } else {
+                inside += 1;
+            }
+        }
+    }
+    (span, inside, outside)
+}
+
+/// Insert the non-holonomic constraint's pseudo-measurements (zero lateral and vertical
+/// velocity of the sensor's body point, 1 sigma `sigma_mps`) for sensor `sensor` at `rate_hz`,
+/// on the IMU epochs, in time order. Returns the count.
+pub fn add_nhc(recs: &mut Vec<Record>, sensor: u16, rate_hz: f64, sigma_mps: f64) -> usize {
+    let step = 1.0 / rate_hz;
+    let mut out = Vec::with_capacity(recs.len() + recs.len() / 10);
+    let mut next = f64::NEG_INFINITY;
+    let mut n = 0;
+    for r in recs.drain(..) {
+        let t = match &r {
+            Record::Imu(s) => Some(s.t),
+            _ => None,
+        };
+        out.push(r);
+        if let Some(t) = t
+            && t + 1e-9 >= next
+        {
+            next = if next.is_finite() && t < next + step {
+                next + step
+            } else {
+                t + step
+            };
+            out.push(Record::Measurement(Measurement {
+                sensor,
+                t,
+                value: MeasValue::Nhc {
+                    lateral_mps: 0.0,
+                    vertical_mps: 0.0,
+                    sigma_mps,
+                },
+            }));
+            n += 1;
+        }
+    }
+    *recs = out;
+    n
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn named_axes_equal_their_mappings_and_mirrors_are_refused() {
+        let flu = parse_axes("flu").unwrap();
+        assert_eq!(flu, parse_axes("x,-y,-z").unwrap());
+        // A z-up sensor's +z reading (gravity reaction up) is -z in forward-right-down.
+        assert_eq!(
+            flu * Vector3::new(0.0, 0.0, 9.8),
+            Vector3::new(0.0, 0.0, -9.8)
+        );
+        // rfu: the file's y is forward.
+        assert_eq!(
+            parse_axes("rfu").unwrap() * Vector3::new(0.0, 1.0, 0.0),
+            Vector3::new(1.0, 0.0, 0.0)
+        );
+        assert_eq!(parse_axes("frd").unwrap(), Matrix3::identity());
+        assert!(parse_axes("x,y,-z").unwrap_err().contains("mirror"));
+        assert!(parse_axes("x,x,z").unwrap_err().contains("twice"));
+        assert!(parse_axes("fru").unwrap_err().contains("expected"));
+        assert!(parse_axes("x,w,z").unwrap_err().contains("`w`"));
+    }
+}
