@@ -54,7 +54,7 @@ pub struct Args {
     /// samples are lost, loudly) [s].
     #[arg(long, default_value_t = 10.0)]
     stall_timeout_s: f64,
-    /// Name of the run (default live-<pid>): other tools attach to aidnav/<RUN>/...
+    /// Name of the run (default `live-PID`): other tools attach to `aidnav/RUN/...`
     #[arg(long)]
     run: Option<String>,
     /// iceoryx2 file prefix (default: the configuration's).
