@@ -105,8 +105,12 @@ fn error_against_truth(est: &Table, truth: &Table) -> f64 {
 
 /// `aidnav simulate` + `aidnav estimate` of the AUV survey over `duration` s into `dir`.
 fn offline(dir: &Path, duration: &str) {
+    offline_scenario(dir, "auv-survey", duration);
+}
+
+fn offline_scenario(dir: &Path, scenario: &str, duration: &str) {
     let s = aidnav()
-        .args(["simulate", "auv-survey", "--duration-s", duration, "-o"])
+        .args(["simulate", scenario, "--duration-s", duration, "-o"])
         .arg(dir)
         .output()
         .unwrap();
@@ -123,8 +127,17 @@ fn offline(dir: &Path, duration: &str) {
 
 /// `aidnav live` on the AUV survey; returns the output and the stderr text.
 fn live(dir: &Path, p: &str, extra: &[&str]) -> (std::process::Output, String) {
+    live_scenario(dir, p, "auv-survey", extra)
+}
+
+fn live_scenario(
+    dir: &Path,
+    p: &str,
+    scenario: &str,
+    extra: &[&str],
+) -> (std::process::Output, String) {
     let out = aidnav()
-        .args(["live", "auv-survey", "--quiet"])
+        .args(["live", scenario, "--quiet"])
         .args(extra)
         .arg("-o")
         .arg(dir)
@@ -209,6 +222,43 @@ fn lock_step_live_run_equals_the_offline_estimator() {
     let off = dir.path().join("off");
     offline(&off, "60");
     check_lossless_run(&live_dir, &off, &err, 6000);
+    assert!(leftovers(&p).is_empty(), "{:?}", leftovers(&p));
+}
+
+/// The land vehicle's aids (GNSS position and velocity, the constraint, the odometer, ZARU)
+/// through the service: the simulator streams them as `VectorMeasurement` and
+/// `ScalarMeasurement` messages, the aiding process and the after-mission smoother use them,
+/// and the lock-step result equals the offline estimator's byte for byte.
+#[test]
+fn the_car_aids_run_live_in_lock_step() {
+    let dir = tempfile::tempdir().unwrap();
+    let p = prefix("car");
+    let live_dir = dir.path().join("live");
+    let (out, err) = live_scenario(
+        &live_dir,
+        &p,
+        "car-gnss",
+        &["--mode", "lock-step", "--duration-s", "60"],
+    );
+    assert!(out.status.success(), "{err}");
+    let off = dir.path().join("off");
+    offline_scenario(&off, "car-gnss", "60");
+    check_lossless_run(&live_dir, &off, &err, 6000);
+    let summary = fs::read_to_string(live_dir.join("live-summary.txt")).unwrap();
+    for (name, kind) in [
+        ("gnss-velocity", "velocity"),
+        ("nhc", "nhc"),
+        ("odometer", "odometer"),
+        ("zaru", "zaru"),
+    ] {
+        let line = summary
+            .lines()
+            .find(|l| l.starts_with(&format!("{name} ")))
+            .unwrap_or_else(|| panic!("no {name} in {summary}"));
+        let f: Vec<&str> = line.split_whitespace().collect();
+        assert_eq!(f[1], kind, "{line}");
+        assert!(f[2].parse::<u64>().unwrap() > 50, "{line}");
+    }
     assert!(leftovers(&p).is_empty(), "{:?}", leftovers(&p));
 }
 
