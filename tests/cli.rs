@@ -1290,6 +1290,44 @@ mod kf_gins {
         assert!(dp < 0.01 && da < 0.1, "{dp} m, {da} deg");
     }
 
+    /// One IMU sample above 1000 g in a recorded file (a dv of 100 m/s in 5 ms, 2000 g): an
+    /// outlier in a stream, so the import keeps it, the estimator refuses and counts it and
+    /// bridges the gap, and the estimate completes.
+    #[test]
+    fn a_single_sample_over_1000_g_is_refused_counted_and_bridged() {
+        let dir = tempfile::tempdir().unwrap();
+        write_fixture(dir.path());
+        let imu = std::fs::read_to_string(dir.path().join("imu.txt")).unwrap();
+        let mut lines: Vec<String> = imu.lines().map(str::to_owned).collect();
+        let mut f: Vec<String> = lines[30_000]
+            .split_whitespace()
+            .map(str::to_owned)
+            .collect();
+        f[4] = "100.0".into();
+        lines[30_000] = f.join(" ");
+        std::fs::write(dir.path().join("imu.txt"), lines.join("\n") + "\n").unwrap();
+        let out = import(dir.path(), "gnss.txt");
+        assert!(
+            out.status.success(),
+            "{}",
+            String::from_utf8_lossy(&out.stderr)
+        );
+        let out = aidnav(&[
+            "estimate",
+            dir.path().join("dataset.mcap").to_str().unwrap(),
+            "-o",
+            dir.path().to_str().unwrap(),
+        ]);
+        let text = String::from_utf8(out.stdout).unwrap();
+        assert!(
+            out.status.success(),
+            "{}",
+            String::from_utf8_lossy(&out.stderr)
+        );
+        assert!(text.contains("(1 refused as bad values"), "{text}");
+        assert!(dir.path().join("smoothed.csv").exists());
+    }
+
     /// GNSS times on another clock (1e4 s later than every IMU sample): refused, naming the
     /// file and the spans, with the option that fixes it; with the offset the import works.
     #[test]

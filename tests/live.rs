@@ -262,6 +262,65 @@ fn the_car_aids_run_live_in_lock_step() {
     assert!(leftovers(&p).is_empty(), "{:?}", leftovers(&p));
 }
 
+/// The USBL delivered 2 s late (records in arrival order, the simulator's
+/// `delivery_delay_s`) through the service in lock-step: the aiding process replays each late
+/// fix, so `live-filter.csv` equals the offline estimator on the same late records (which
+/// `core/tests/it/timing.rs` checks against the on-time dataset) in every value; only the last
+/// row's flags differ: offline, the fix delivered after the last IMU sample marks that row
+/// LATE_MEASUREMENT, live the row was already written. The after-mission `filter.csv` and
+/// `smoothed.csv` (the archive merged in time order) equal the on-time dataset's byte for byte.
+#[test]
+fn a_late_usbl_in_lock_step_equals_the_offline_estimator() {
+    let dir = tempfile::tempdir().unwrap();
+    let text = aidnav_core::sim::builtin::scenario("auv-survey").unwrap().1;
+    let late = text.replacen(
+        "name = \"usbl\"\nspec = \"usbl\"\n",
+        "name = \"usbl\"\nspec = \"usbl\"\ndelivery_delay_s = 2.0\n",
+        1,
+    );
+    assert_ne!(late, text);
+    let scenario = dir.path().join("late.toml");
+    fs::write(&scenario, late).unwrap();
+    let p = prefix("late");
+    let live_dir = dir.path().join("live");
+    let (out, err) = live_scenario(
+        &live_dir,
+        &p,
+        scenario.to_str().unwrap(),
+        &["--mode", "lock-step", "--duration-s", "60"],
+    );
+    assert!(out.status.success(), "{err}");
+    let off = dir.path().join("off");
+    offline_scenario(&off, scenario.to_str().unwrap(), "60");
+    let on_time = dir.path().join("on-time");
+    offline_scenario(&on_time, "auv-survey", "60");
+    assert_same_file(&live_dir.join("filter.csv"), &on_time.join("filter.csv"));
+    assert_same_file(
+        &live_dir.join("smoothed.csv"),
+        &on_time.join("smoothed.csv"),
+    );
+    let (a, b) = (
+        fs::read_to_string(live_dir.join("live-filter.csv")).unwrap(),
+        fs::read_to_string(off.join("filter.csv")).unwrap(),
+    );
+    let (a, b): (Vec<&str>, Vec<&str>) = (a.lines().collect(), b.lines().collect());
+    assert_eq!(a.len(), b.len());
+    let flags = a[0].split(',').position(|c| c == "flags").unwrap();
+    for (k, (x, y)) in a.iter().zip(&b).enumerate() {
+        let (x, y): (Vec<&str>, Vec<&str>) = (x.split(',').collect(), y.split(',').collect());
+        for (i, (p, q)) in x.iter().zip(&y).enumerate() {
+            if !(k == a.len() - 1 && i == flags) {
+                assert_eq!(p, q, "live-filter.csv line {}, column {i}", k + 1);
+            }
+        }
+    }
+    let summary = fs::read_to_string(live_dir.join("live-summary.txt")).unwrap();
+    let usbl = summary.lines().find(|l| l.starts_with("usbl ")).unwrap();
+    let used: u64 = usbl.split_whitespace().nth(2).unwrap().parse().unwrap();
+    assert!(used >= 5 && usbl.contains("late, replayed: "), "{usbl}");
+    assert!(leftovers(&p).is_empty(), "{:?}", leftovers(&p));
+}
+
 /// 20 lock-step runs of 60 s beside a CPU hog on each core: every one complete and equal to
 /// the offline estimator. `cargo test --release --test live -- --ignored twenty`.
 #[test]

@@ -169,23 +169,31 @@ pub fn read_imu(vars: &[(String, MatValue)], file: &str) -> Result<NavegoImu, Im
     let n = t.len();
     let fb = vec3(&field(s, "fb", file, Some(n), 3)?);
     let wb = vec3(&field(s, "wb", file, Some(n), 3)?);
-    if let Some(k) = wb.iter().position(|w| w.norm() > MAX_RATE_RAD_S) {
+    // A column in the wrong unit (deg/s where NaveGo has rad/s, g where it has m/s^2) is
+    // structural and fatal; a few absurd samples in a stream are outliers, kept for the
+    // estimator to refuse, count and bridge (the one bad-value policy, `crate::policy`).
+    let structural = |bad: usize| bad > 0 && bad * 100 > n;
+    let bad_w: Vec<usize> = (0..n).filter(|&k| wb[k].norm() > MAX_RATE_RAD_S).collect();
+    if structural(bad_w.len()) {
+        let k = bad_w[0];
         return Err(ImportError {
             file: file.into(),
             what: format!(
-                "field `wb` sample {k}: {:.1} rad/s is beyond any gyro (deg/s where NaveGo has rad/s?)",
+                "field `wb`: {} of {n} samples beyond {MAX_RATE_RAD_S} rad/s, the first {k} at {:.1} rad/s (deg/s where NaveGo has rad/s?)",
+                bad_w.len(),
                 wb[k].norm()
             ),
         });
     }
-    if let Some(k) = fb
-        .iter()
-        .position(|f| f.norm() > crate::strapdown::MAX_SPECIFIC_FORCE)
-    {
+    let max_f = crate::strapdown::MAX_SPECIFIC_FORCE;
+    let bad_f: Vec<usize> = (0..n).filter(|&k| fb[k].norm() > max_f).collect();
+    if structural(bad_f.len()) {
+        let k = bad_f[0];
         return Err(ImportError {
             file: file.into(),
             what: format!(
-                "field `fb` sample {k}: {:.1} m/s^2 is beyond 1000 g",
+                "field `fb`: {} of {n} samples beyond 1000 g, the first {k} at {:.1} m/s^2",
+                bad_f.len(),
                 fb[k].norm()
             ),
         });
