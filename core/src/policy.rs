@@ -15,10 +15,12 @@
 //! or absurd IMU sample or measurement inside an otherwise good dataset is passed through by
 //! the dataset reader (its chunk's CRC says the bytes are what was written), and the
 //! estimator refuses it with a counted reason (`summary.txt`, `innovations.csv`); an IMU
-//! sample refused is bridged over its real interval by the next one. Importers refuse such a
-//! row at import (the text formats have no CRC, so a NaN row there is taken as a structural
-//! error in that file, named by its line), because a dataset written from it would carry the
-//! bad value on.
+//! sample refused is bridged over its real interval by the next one. Importers refuse a
+//! non-finite row at import (the text formats have no CRC, so a NaN row there is taken as a
+//! structural error in that file, named by its line), because a dataset written from it would
+//! carry the bad value on. A finite but absurd IMU sample (above 1000 g, or a rate above 40
+//! rad/s) is kept when it is isolated, for the estimator to refuse, count and bridge; in more
+//! than 1 % of the samples it is a unit mistake in the file, and fatal.
 //!
 //! **Damage to an index or a copy is a warning**: a damaged MCAP summary, footer, message
 //! index or chunk time range does not change any record read; the readers report it (naming
