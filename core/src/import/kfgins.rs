@@ -90,18 +90,22 @@ pub fn parse_table(
 /// IMU rows: time, dtheta (3), dv (3).
 pub fn read_imu(text: &str, file: &str) -> Result<Vec<Vec<f64>>, ImportError> {
     let rows = parse_table(text, file, 7, 0)?;
-    if let Some((i, r)) = rows
-        .iter()
-        .enumerate()
-        .skip(1)
-        .find(|(_, r)| r[1..4].iter().any(|x| x.abs() > std::f64::consts::PI))
-    {
+    // Rates where increments belong is a unit mistake of the file (fatal); an isolated absurd
+    // row (at most 1 % of them) is an outlier the estimator refuses, counts and bridges
+    // (`crate::policy`).
+    let bad: Vec<usize> = (1..rows.len())
+        .filter(|&i| rows[i][1..4].iter().any(|x| x.abs() > std::f64::consts::PI))
+        .collect();
+    if !bad.is_empty() && bad.len() * 100 > rows.len() {
+        let i = bad[0];
         return Err(ImportError {
             file: file.into(),
             what: format!(
-                "data line {}: an angle increment above pi rad (rates instead of increments?) at t = {}",
+                "{} of {} data lines have an angle increment above pi rad (rates instead of increments?), the first data line {} at t = {}",
+                bad.len(),
+                rows.len(),
                 i + 1,
-                r[0]
+                rows[i][0]
             ),
         });
     }
