@@ -972,6 +972,155 @@ mod rover {
         );
     }
 
+    /// The rover as KF-GINS text (the RTK track at 1 Hz, 1 m sigmas), imported with no
+    /// initial-state flags: the alignment's start and its sigmas against the track at that
+    /// epoch, and the filter's horizontal RMS against the track, beside the same filter
+    /// started from the track (its position and velocity at the alignment epoch, the IMU point
+    /// found with the alignment's attitude, sigmas 0.1 m and 0.02 m/s; the attitude stays the
+    /// alignment's: the track has none). The alignment's position must lie within 3 of its
+    /// sigmas of the track.
+    #[test]
+    fn the_rover_from_kf_gins_text_against_a_start_from_the_track() {
+        let nav = tempfile::tempdir().unwrap();
+        run(nav.path(), "gnss_planetary_r.mat", &SETTINGS);
+        let truth = read_trajectory_csv(
+            std::io::BufReader::new(std::fs::File::open(nav.path().join("truth.csv")).unwrap()),
+            "truth.csv",
+        )
+        .unwrap();
+        let import = |dir: &std::path::Path, extra: &[String]| {
+            super::kf_gins::write_fixture(dir);
+            let d = dir.to_str().unwrap().to_owned();
+            let mut args: Vec<String> = [
+                "import",
+                "kf-gins",
+                "--imu",
+                &format!("{d}/imu.txt"),
+                "--gnss",
+                &format!("{d}/gnss.txt"),
+                "-o",
+                &d,
+                "--lever-arm-b-m",
+                "-0.511",
+                "-0.156",
+                "0.004",
+            ]
+            .iter()
+            .map(|x| x.to_string())
+            .collect();
+            args.extend(SETTINGS.iter().map(|x| x.to_string()));
+            args.extend(super::MODEL_FLAGS.iter().map(|x| x.to_string()));
+            args.extend(extra.iter().cloned());
+            let a: Vec<&str> = args.iter().map(String::as_str).collect();
+            let out = aidnav(&a);
+            assert!(
+                out.status.success(),
+                "{}",
+                String::from_utf8_lossy(&out.stderr)
+            );
+            std::fs::copy(nav.path().join("truth.csv"), dir.join("truth.csv")).unwrap();
+            let out = aidnav(&[
+                "estimate",
+                &format!("{d}/dataset.mcap"),
+                "-o",
+                &d,
+                "--no-smooth",
+            ]);
+            assert!(
+                out.status.success(),
+                "{}",
+                String::from_utf8_lossy(&out.stderr)
+            );
+            score(dir, "filter.csv", LARM_B)
+        };
+        let get = |dir: &std::path::Path, key: &str| -> f64 {
+            let t = std::fs::read_to_string(dir.join("estimator.toml")).unwrap();
+            let l = t
+                .lines()
+                .find(|l| l.starts_with(&format!("{key} ")))
+                .unwrap();
+            l.split('=')
+                .nth(1)
+                .unwrap()
+                .trim()
+                .trim_matches(['[', ']'])
+                .parse()
+                .unwrap_or(f64::NAN)
+        };
+        let a = tempfile::tempdir().unwrap();
+        let own = import(a.path(), &[]);
+        let t0 = get(a.path(), "start_s");
+        let (lat, lon, h) = (
+            get(a.path(), "lat_deg"),
+            get(a.path(), "lon_deg"),
+            get(a.path(), "h_m"),
+        );
+        let rph = [
+            get(a.path(), "roll_deg"),
+            get(a.path(), "pitch_deg"),
+            get(a.path(), "heading_deg"),
+        ];
+        let (hs, vs) = (
+            get(a.path(), "initial_horizontal_sigma_m"),
+            get(a.path(), "initial_vertical_sigma_m"),
+        );
+        let i = truth.partition_point(|r| r.t < t0 - 0.03);
+        let tr = &truth[i];
+        // The track is the antenna's: the IMU is at the antenna minus C_nb larm.
+        let c = nalgebra::Rotation3::from_euler_angles(
+            rph[0].to_radians(),
+            rph[1].to_radians(),
+            rph[2].to_radians(),
+        );
+        let arm = c * nalgebra::Vector3::from(LARM_B);
+        let re = 6.371e6;
+        let imu_lat = tr.lat - arm.x / re;
+        let imu_lon = tr.lon - arm.y / (re * tr.lat.cos());
+        let imu_h = tr.h + arm.z;
+        let dn = (lat.to_radians() - imu_lat) * re;
+        let de = (lon.to_radians() - imu_lon) * re * imu_lat.cos();
+        let dh = h - imu_h;
+        let track = tempfile::tempdir().unwrap();
+        let from_track = import(
+            track.path(),
+            &[
+                "--initial-t-s".into(),
+                format!("{t0}"),
+                "--initial-llh-deg-m".into(),
+                format!("{}", imu_lat.to_degrees()),
+                format!("{}", imu_lon.to_degrees()),
+                format!("{imu_h}"),
+                "--initial-v-n-mps".into(),
+                format!("{}", tr.v_ned[0]),
+                format!("{}", tr.v_ned[1]),
+                format!("{}", tr.v_ned[2]),
+                "--initial-rph-deg".into(),
+                format!("{}", rph[0]),
+                format!("{}", rph[1]),
+                format!("{}", rph[2]),
+                "--initial-horizontal-sigma-m".into(),
+                "0.1".into(),
+                "--initial-vertical-sigma-m".into(),
+                "0.1".into(),
+                "--initial-velocity-sigma-mps".into(),
+                "0.02".into(),
+                "--initial-level-sigma-deg".into(),
+                format!("{}", get(a.path(), "initial_level_sigma_deg")),
+                "--initial-heading-sigma-deg".into(),
+                format!("{}", get(a.path(), "initial_heading_sigma_deg")),
+            ],
+        );
+        println!(
+            "rover from KF-GINS text: alignment at {t0:.3} s, position error against the track north {dn:.3} m, east {de:.3} m, down {:.3} m (sigmas {hs:.3} / {vs:.3} m); filter horizontal RMS {:.3} m from its own alignment, {:.3} m started from the track",
+            -dh, own.h_rms, from_track.h_rms
+        );
+        assert!(
+            dn.hypot(de) < 3.0 * hs * std::f64::consts::SQRT_2,
+            "{dn} {de} vs {hs}"
+        );
+        assert!(dh.abs() < 3.0 * vs, "{dh} vs {vs}");
+    }
+
     /// The noisy GNSS file (5 m position noise, velocity with it), position and velocity at
     /// 1 Hz with the file's own sigmas (stdm 5 m, stdv 0.05 m/s), scored against the RTK track
     /// at the antenna. Bars (the issue's): smoother RMS at most a third of the fixes' own RMS
@@ -1087,7 +1236,7 @@ mod kf_gins {
     use super::aidnav;
     use std::fmt::Write as _;
 
-    fn write_fixture(dir: &std::path::Path) -> (usize, usize) {
+    pub(super) fn write_fixture(dir: &std::path::Path) -> (usize, usize) {
         write_fixture_axes(dir, &nalgebra::Matrix3::identity())
     }
 
