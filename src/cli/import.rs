@@ -124,24 +124,26 @@ pub struct ModelFlags {
     accel_scale_factor_sigma_ppm: Option<f64>,
 }
 
-/// The initial state and its sigmas. Each flag replaces the alignment's value; with the time,
-/// position, velocity and attitude all given the alignment is not run. The same values are
+/// The initial state and its sigmas. The time, position, velocity and attitude come together
+/// (one epoch), and the alignment is then not run; the heading alone and each sigma replace
+/// the alignment's value at its own epoch. The same values are
 /// the `[initial]` table (lat_deg, lon_deg, h_m, roll_deg, pitch_deg, heading_deg, v_n_mps)
 /// and `[estimator]` keys (start_s, initial_*_sigma_*) of the estimator.toml that import
 /// writes.
 #[derive(Debug, clap::Args)]
 pub struct InitialFlags {
-    /// Epoch of the initial state, on the IMU's clock [s].
-    #[arg(long)]
+    /// Epoch of the initial state, on the IMU's clock [s] (with --initial-llh-deg-m,
+    /// --initial-v-n-mps and --initial-rph-deg).
+    #[arg(long, requires_all = ["initial_llh_deg_m", "initial_v_n_mps", "initial_rph_deg"])]
     initial_t_s: Option<f64>,
     /// Initial latitude, longitude [deg] and height [m] (of the IMU).
-    #[arg(long, num_args = 3, value_names = ["LAT", "LON", "H"], allow_hyphen_values = true)]
+    #[arg(long, num_args = 3, value_names = ["LAT", "LON", "H"], allow_hyphen_values = true, requires = "initial_t_s")]
     initial_llh_deg_m: Option<Vec<f64>>,
     /// Initial velocity north, east, down [m/s].
-    #[arg(long, num_args = 3, value_names = ["VN", "VE", "VD"], allow_hyphen_values = true)]
+    #[arg(long, num_args = 3, value_names = ["VN", "VE", "VD"], allow_hyphen_values = true, requires = "initial_t_s")]
     initial_v_n_mps: Option<Vec<f64>>,
     /// Initial roll, pitch, heading [deg].
-    #[arg(long, num_args = 3, value_names = ["ROLL", "PITCH", "HEADING"], allow_hyphen_values = true, conflicts_with = "initial_heading_deg")]
+    #[arg(long, num_args = 3, value_names = ["ROLL", "PITCH", "HEADING"], allow_hyphen_values = true, conflicts_with = "initial_heading_deg", requires = "initial_t_s")]
     initial_rph_deg: Option<Vec<f64>>,
     /// Initial heading alone [deg] (roll and pitch from the alignment).
     #[arg(long, allow_hyphen_values = true)]
@@ -171,18 +173,18 @@ pub struct LandFlags {
     #[arg(long)]
     nhc_sigma_mps: Option<f64>,
     /// Rate of the constraint's pseudo-measurements [Hz].
-    #[arg(long, default_value_t = 10.0)]
+    #[arg(long, default_value_t = 10.0, requires = "nhc_sigma_mps")]
     nhc_rate_hz: f64,
     /// The body point the constraint holds at (forward, right, down from the IMU) [m].
-    #[arg(long, num_args = 3, value_names = ["X", "Y", "Z"], allow_hyphen_values = true)]
+    #[arg(long, num_args = 3, value_names = ["X", "Y", "Z"], allow_hyphen_values = true, requires = "nhc_sigma_mps")]
     nhc_lever_arm_b_m: Option<Vec<f64>>,
     /// The sigma is widened in turns by this time times |yaw rate x forward speed| (wheel
     /// slip grows with the lateral acceleration) [s].
-    #[arg(long, default_value_t = aidnav_core::filter::DEFAULT_SLIP_S)]
+    #[arg(long, default_value_t = aidnav_core::filter::DEFAULT_SLIP_S, requires = "nhc_sigma_mps")]
     nhc_slip_s: f64,
     /// Estimate the mounting misalignment of the constraint's axes, with this sigma [deg]
     /// (0: not estimated).
-    #[arg(long, default_value_t = 0.0)]
+    #[arg(long, default_value_t = 0.0, requires = "nhc_sigma_mps")]
     nhc_mounting_sigma_deg: f64,
 }
 
@@ -372,7 +374,7 @@ fn navego(a: &NavegoArgs) -> Result<ExitCode> {
     }
     let sigma = a.fix_sigma_m.unwrap_or(gnss.stdm);
     if !(sigma > 0.0 && sigma.is_finite() && sigma <= 1.0e7) {
-        bail!("the fix sigma must be positive (got {sigma} m)");
+        bail!("--fix-sigma-m (or the file's stdm) must be in (0, 1e7] m (got {sigma:e})");
     }
     let velocity_sigma_mps = if a.gnss_velocity {
         let v = a.velocity_sigma_mps.or(gnss.stdv).ok_or_else(|| {
@@ -382,7 +384,7 @@ fn navego(a: &NavegoArgs) -> Result<ExitCode> {
             )
         })?;
         if !(v > 0.0 && v.is_finite() && v <= 100.0) {
-            bail!("the velocity sigma must be in (0, 100] m/s (got {v})");
+            bail!("--velocity-sigma-mps (or the file's stdv) must be in (0, 100] m/s (got {v:e})");
         }
         Some(v)
     } else {
@@ -543,9 +545,12 @@ impl ModelFlags {
             return Ok(out);
         };
         let text = fs::read_to_string(p).with_context(|| format!("reading {}", p.display()))?;
-        let doc: toml::Table = text
-            .parse()
-            .map_err(|e: toml::de::Error| anyhow::anyhow!("{}: {}", p.display(), e.message()))?;
+        let doc: toml::Table = text.parse().map_err(|e: toml::de::Error| {
+            let line = e.span().map_or(0, |r| {
+                text[..r.start.min(text.len())].matches('\n').count() + 1
+            });
+            anyhow::anyhow!("{}:{line}: {}", p.display(), e.message())
+        })?;
         for k in doc.keys() {
             if k != "imu" {
                 bail!(
@@ -619,6 +624,16 @@ impl ModelFlags {
                     "{} is given without a correlation time {}",
                     MODEL_KEYS[sigma].0,
                     MODEL_KEYS[tau].0
+                );
+            }
+            // A bias that decorrelates within a second is sensor noise, not a bias; and a
+            // Gauss-Markov process much faster than the IMU interval makes the discrete model
+            // meaningless (the estimator then refused the increments it predicted).
+            if v[sigma] > 0.0 && v[tau] < 1.0 {
+                bail!(
+                    "{} = {} s: a Gauss-Markov bias needs a correlation time of at least 1 s",
+                    MODEL_KEYS[tau].0,
+                    v[tau]
                 );
             }
         }
@@ -741,15 +756,17 @@ impl InitialFlags {
             given.push("velocity");
         }
         if let Some(v) = &self.initial_rph_deg {
-            if !(v.iter().all(|x| x.is_finite()) && v[1].abs() <= 90.0) {
-                bail!("--initial-rph-deg must be finite, the pitch within 90 deg (got {v:?})");
+            if !(v[0].abs() <= 180.0 && v[1].abs() <= 90.0 && v[2].abs() <= 360.0) {
+                bail!(
+                    "--initial-rph-deg: roll within 180 deg, pitch within 90 deg, heading within 360 deg (got {v:?})"
+                );
             }
             st.rph = [v[0], v[1], v[2]];
             given.push("attitude");
         }
         if let Some(h) = self.initial_heading_deg {
-            if !h.is_finite() {
-                bail!("--initial-heading-deg must be finite (got {h})");
+            if h.is_nan() || h.abs() > 360.0 {
+                bail!("--initial-heading-deg must be within 360 deg (got {h:e})");
             }
             st.rph[2] = h;
             given.push("heading");
@@ -918,6 +935,18 @@ fn build(mut imp: Imported<'_>, c: &CommonFlags) -> Result<Built> {
         )
     };
     let start = c.initial.start(al.as_ref(), span)?;
+    let after = imp
+        .recs
+        .iter()
+        .filter(|r| matches!(r, Record::Measurement(m) if m.t > start.t && matches!(m.value, MeasValue::Position { .. })))
+        .count();
+    if after == 0 {
+        bail!(
+            "{}: no fix after the start at {:.3} s: the estimate would have no position aiding",
+            imp.gnss_file,
+            start.t
+        );
+    }
     let duration = span.1 - span.0;
     let n_imu = imp
         .recs
@@ -1002,6 +1031,12 @@ fn estimator_toml(
     m: &ImuModelFigures,
     sensor_toml: &str,
 ) -> String {
+    // The paths go into a comment: no line breaks or control characters, clipped.
+    let source: String = aidnav_core::policy::clip(source)
+        .chars()
+        .map(|c| if c.is_control() { ' ' } else { c })
+        .collect();
+    let source = source.as_str();
     let gm = |key: &str, unit: &str, (s, tau): (f64, f64)| {
         if s > 0.0 && tau > 0.0 {
             format!("{key}_gm_sigma_{unit} = {s}\n{key}_gm_tau_s = {tau}\n")
@@ -1019,8 +1054,8 @@ fn estimator_toml(
     format!(
         "# Estimator settings for data imported from {source} by `aidnav import`.\n\
 # The initial state is the alignment found in the data (level from the accelerometers,\n\
-# heading from the GNSS track) or the one given; edit [initial], [estimator] or [imu] to\n\
-# change it or the assumed models.\n\
+# heading from the GNSS track) or the one given. `aidnav estimate` uses the copy stored in\n\
+# the dataset; to change the start or the models, edit this file and pass it with -c.\n\
 name = \"import\"\nseed = 1\nduration_s = {duration}\n\n[initial]\nlat_deg = {lat}\nlon_deg = {lon}\nh_m = {h}\nroll_deg = {roll}\npitch_deg = {pitch}\nheading_deg = {heading}\nv_n_mps = [{vn}, {ve}, {vd}]\n\n\
 [imu]\nrate_hz = {rate}\ngyro_arw_deg_per_sqrt_h = {arw}\naccel_vrw_mps_per_sqrt_h = {vrw}\n{gb}{gg}{gs}{ab}{ag}{as_}\n\
 {sensor_toml}\

@@ -327,9 +327,10 @@ impl FixPlan {
 /// The dataset records (IMU increments and fixes in time order) and the sensor list.
 ///
 /// Fixes are taken from the track at most `rate_hz`: a sample is taken when at least one
-/// period has passed since the last one taken, so after a gap in the track the first sample
-/// after it is taken and the period restarts there (a 20 Hz track gives 1 Hz fixes on both
-/// sides of a gap, not a burst of every sample).
+/// period (less half the track's median interval, for stamps that jitter) has passed since
+/// the last one taken, so after a gap in the track the first sample after it is taken and
+/// the period restarts there (a 20 Hz track gives 1 Hz fixes on both sides of a gap, not a
+/// burst of every sample).
 pub fn records(
     imu: &NavegoImu,
     gnss: &NavegoGnss,
@@ -351,10 +352,16 @@ pub fn records(
     }
     let mut fixes: Vec<Measurement> = Vec::new();
     let step = 1.0 / plan.rate_hz;
+    // Half the track's median interval (at most half a period): a track whose stamps jitter
+    // by less than that keeps one fix per period.
+    let mut dts: Vec<f64> = gnss.t.windows(2).map(|w| w[1] - w[0]).collect();
+    dts.sort_by(f64::total_cmp);
+    let tol = dts
+        .get(dts.len() / 2)
+        .map_or(1e-6, |d| (0.5 * d).min(0.5 * step).max(1e-6));
     let mut last = f64::NEG_INFINITY;
     for (i, &t) in gnss.t.iter().enumerate() {
-        // A tolerance of 1e-6 s for a track whose stamps are multiples of the period in f64.
-        if t - last < step - 1e-6 {
+        if t - last < step - tol {
             continue;
         }
         last = t;
