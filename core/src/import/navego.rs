@@ -421,3 +421,67 @@ pub fn shift_times(gnss: &mut NavegoGnss, offset_s: f64) {
         *t += offset_s;
     }
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn track(t: Vec<f64>) -> NavegoGnss {
+        let n = t.len();
+        NavegoGnss {
+            t,
+            llh: vec![[0.8, -1.3, 20.0]; n],
+            vel: vec![[0.0; 3]; n],
+            larm: Vector3::zeros(),
+            stdm: 1.0,
+            stdv: None,
+        }
+    }
+
+    fn fix_times(g: &NavegoGnss) -> Vec<f64> {
+        let imu = NavegoImu {
+            t: vec![-1.0, 100.0],
+            fb: vec![Vector3::new(0.0, 0.0, -9.8); 2],
+            wb: vec![Vector3::zeros(); 2],
+            arw: 0.0,
+            vrw: 0.0,
+            gb_sta: 0.0,
+            ab_sta: 0.0,
+            gb_dyn: (0.0, 0.0),
+            ab_dyn: (0.0, 0.0),
+        };
+        let plan = FixPlan {
+            rate_hz: 1.0,
+            sigma_m: 1.0,
+            outage: None,
+            velocity_sigma_mps: None,
+        };
+        records(&imu, g, &plan)
+            .1
+            .iter()
+            .filter_map(|r| match r {
+                Record::Measurement(m) => Some(m.t),
+                _ => None,
+            })
+            .collect()
+    }
+
+    #[test]
+    fn one_fix_per_period_after_a_gap_and_with_jittering_stamps() {
+        // 20 Hz, 0-10 s and 20-30 s: 11 + 11 fixes at 1 Hz, the second run from 20 s.
+        let t: Vec<f64> = (0..=200)
+            .chain(400..=600)
+            .map(|k| k as f64 * 0.05)
+            .collect();
+        let f = fix_times(&track(t));
+        assert_eq!(f.len(), 22, "{f:?}");
+        assert_eq!(f[11], 20.0);
+        // The same track with +-3 ms of jitter on every stamp: still one fix per second.
+        let t: Vec<f64> = (0..=600)
+            .map(|k| k as f64 * 0.05 + ((k * 37) % 7) as f64 * 1e-3 - 3e-3)
+            .collect();
+        let f = fix_times(&track(t));
+        assert_eq!(f.len(), 31, "{f:?}");
+        assert!(f.windows(2).all(|w| w[1] - w[0] > 0.9), "{f:?}");
+    }
+}
