@@ -342,6 +342,67 @@ fn axes(a: &AxesFlag) -> Result<nalgebra::Matrix3<f64>> {
     aidnav_core::import::common::parse_axes(&a.axes).map_err(|e| anyhow::anyhow!("--axes: {e}"))
 }
 
+impl CommonFlags {
+    /// Every import setting given, for the run manifest.
+    fn record(&self, run: &mut Run) {
+        run.setting("gnss_time_offset_s", self.gnss_time_offset_s);
+        let m = &self.model;
+        if let Some(p) = &m.imu_model {
+            run.setting("imu_model", p.display());
+        }
+        for ((key, _), v) in MODEL_KEYS.iter().zip(m.flags()) {
+            if let Some(v) = v {
+                run.setting(key, v);
+            }
+        }
+        let l = &self.land;
+        if let Some(s) = l.nhc_sigma_mps {
+            run.setting("nhc_sigma_mps", s);
+            run.setting("nhc_rate_hz", l.nhc_rate_hz);
+            run.setting("nhc_slip_s", l.nhc_slip_s);
+            run.setting("nhc_mounting_sigma_deg", l.nhc_mounting_sigma_deg);
+            if let Some(v) = &l.nhc_lever_arm_b_m {
+                run.setting("nhc_lever_arm_b_m", format!("{v:?}"));
+            }
+        }
+        let i = &self.initial;
+        for (key, v) in [
+            ("initial_t_s", i.initial_t_s.map(|x| vec![x])),
+            ("initial_llh_deg_m", i.initial_llh_deg_m.clone()),
+            ("initial_v_n_mps", i.initial_v_n_mps.clone()),
+            ("initial_rph_deg", i.initial_rph_deg.clone()),
+            (
+                "initial_heading_deg",
+                i.initial_heading_deg.map(|x| vec![x]),
+            ),
+            (
+                "initial_horizontal_sigma_m",
+                i.initial_horizontal_sigma_m.map(|x| vec![x]),
+            ),
+            (
+                "initial_vertical_sigma_m",
+                i.initial_vertical_sigma_m.map(|x| vec![x]),
+            ),
+            (
+                "initial_velocity_sigma_mps",
+                i.initial_velocity_sigma_mps.map(|x| vec![x]),
+            ),
+            (
+                "initial_level_sigma_deg",
+                i.initial_level_sigma_deg.map(|x| vec![x]),
+            ),
+            (
+                "initial_heading_sigma_deg",
+                i.initial_heading_sigma_deg.map(|x| vec![x]),
+            ),
+        ] {
+            if let Some(v) = v {
+                run.setting(key, format!("{v:?}"));
+            }
+        }
+    }
+}
+
 fn time_offset(c: &CommonFlags) -> Result<f64> {
     let o = c.gnss_time_offset_s;
     if !(o.is_finite() && o.abs() <= 1.0e7) {
@@ -472,7 +533,14 @@ fn navego(a: &NavegoArgs) -> Result<ExitCode> {
     run.setting("axes", &a.axes.axes);
     run.setting("fix_rate_hz", a.fix_rate_hz);
     run.setting("fix_sigma_m", sigma);
-    run.setting("gnss_time_offset_s", offset);
+    if let Some((p, l)) = outage {
+        run.setting("outage_period_s", p);
+        run.setting("outage_length_s", l);
+    }
+    if let Some(v) = velocity_sigma_mps {
+        run.setting("velocity_sigma_mps", v);
+    }
+    a.common.record(&mut run);
     commit(&a.output, run, true)?;
     outln!(
         "imported {} (fix sigma {sigma} m{}); alignment: {}",
@@ -922,6 +990,8 @@ fn build(mut imp: Imported<'_>, c: &CommonFlags) -> Result<Built> {
         ));
     }
     let model = c.model.resolve(imp.data_model)?;
+    // Checked even when the whole start is given and the alignment does not run.
+    c.align.settings(model.align_base())?;
     let al = if c.initial.full() {
         None
     } else {
@@ -1143,6 +1213,7 @@ fn kfgins(a: &KfGinsArgs) -> Result<ExitCode> {
     }
     run.setting("format", "kf-gins");
     run.setting("axes", &a.axes.axes);
+    a.common.record(&mut run);
     finish_rows(
         run,
         &imu,
@@ -1192,6 +1263,7 @@ fn csv(a: &CsvArgs) -> Result<ExitCode> {
         run.input(role, p)?;
     }
     run.setting("format", "csv");
+    a.common.record(&mut run);
     let imu_file = m
         .files
         .iter()

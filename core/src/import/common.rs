@@ -129,9 +129,13 @@ pub fn check_level(
     if tilt >= MAX_START_TILT_DEG {
         let (flag, given) = option;
         let hint = if f.z > 0.5 * g {
-            let other = if given == "flu" { "frd" } else { "flu" };
+            let other = match given {
+                "frd" => format!("try `{flag} flu`"),
+                "flu" => format!("try `{flag} frd`"),
+                _ => "negate its down axis and one horizontal axis".to_owned(),
+            };
             format!(
-                "+1 g on the down axis: the vehicle would be upside down; the IMU's z axis points the other way than `{flag} {given}` says (try `{flag} {other}`)"
+                "+1 g on the down axis: the vehicle would be upside down; the IMU's z axis points the other way than `{flag} {given}` says ({other})"
             )
         } else {
             format!(
