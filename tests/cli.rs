@@ -909,8 +909,8 @@ mod rover {
     /// gyros (rate about the measured gravity direction) differs from the RTK course by a
     /// constant (the initial heading plus the mounting) when both are on one clock; the
     /// offset that makes that difference most constant (largest mean resultant length) is the
-    /// clock offset. Measured: 4.0 s (resultant 0.974 against 0.927 at 0 s); the cross-
-    /// correlation of yaw rate and course rate peaks at 4.2 s.
+    /// clock offset. Measured: 4.0 s (mean resultant length 0.976 against 0.929 at 0 s); an
+    /// exploratory cross-correlation of yaw rate and course rate (not kept) peaked at 4.2 s.
     #[test]
     fn the_gnss_clock_is_4_s_early() {
         let (imu, g) = super::rover();
@@ -920,7 +920,7 @@ mod rover {
             psi[k] = psi[k - 1] + imu.wb[k].dot(&up) * (imu.t[k] - imu.t[k - 1]);
         }
         let resultant = |offset: f64| {
-            let (mut c, mut s) = (0.0, 0.0);
+            let (mut c, mut s, mut n) = (0.0, 0.0, 0.0);
             for i in 0..g.t.len() {
                 let t = g.t[i] + offset;
                 if g.vel[i][0].hypot(g.vel[i][1]) < 0.2 || !(0.0..=360.0).contains(&t) {
@@ -930,8 +930,9 @@ mod rover {
                 let d = g.vel[i][1].atan2(g.vel[i][0]) - psi[k];
                 c += d.cos();
                 s += d.sin();
+                n += 1.0;
             }
-            c.hypot(s)
+            c.hypot(s) / n
         };
         let offsets: Vec<f64> = (-40..=80).map(|k| k as f64 * 0.1).collect();
         let best = offsets
@@ -940,7 +941,7 @@ mod rover {
             .max_by(|a, b| resultant(*a).total_cmp(&resultant(*b)))
             .unwrap();
         println!(
-            "rover GNSS clock: best offset {best:.1} s (resultant {:.1} against {:.1} at 0 s)",
+            "rover GNSS clock: best offset {best:.1} s (mean resultant length {:.3} against {:.3} at 0 s)",
             resultant(best),
             resultant(0.0)
         );
