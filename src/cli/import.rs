@@ -1183,6 +1183,13 @@ fn commit(out: &Path, run: Run, truth: bool) -> Result<()> {
     if truth {
         names.push("truth.csv");
     }
+    // Every target checked before the first rename: a directory in a target's place fails the
+    // import with nothing replaced (not two new files beside an old one).
+    for n in &names {
+        if out.join(n).is_dir() {
+            bail!("{} is a directory: nothing replaced", out.join(n).display());
+        }
+    }
     for n in &names {
         fs::rename(out.join(format!("{n}.partial")), out.join(n))
             .with_context(|| format!("renaming {}.partial", out.join(n).display()))?;

@@ -28,19 +28,27 @@ fn run(m: &AnalyticMotion) -> (NavState, NavErrors) {
     (end, m.errors(&end))
 }
 
+/// The bars are an f64 rounding budget, not today's output: 360 000 steps, each rounding a
+/// position of 6.4e6 m to about 1.1e-16 relative, accumulate at worst linearly to
+/// 360 000 * 1.1e-16 * 6.4e6 m = 2.5e-4 m horizontally; the vertical channel is unstable
+/// (time constant sqrt(R / 2g) = 570 s) and grows what it is given, so it gets 1e-3 m; the
+/// attitude, a unit quaternion or DCM rounded to 1.1e-16 per step, 360 000 * 1.1e-16 = 4e-11
+/// rad. Measured (printed): horizontal 6.6e-6 to 3.6e-5 m, vertical 1.8e-7 to 2.5e-4 m,
+/// attitude 1.7e-12 to 6.4e-12 rad. A wrong term of the navigation equations (a missing
+/// transport rate or Coriolis term, a gravity error of 1e-6 g) gives metres in an hour.
 fn check(e: &NavErrors, what: &str) {
     println!(
         "{what}: horizontal {:.3e} m, vertical {:.3e} m, attitude {:.3e} rad",
         e.horizontal_m, e.vertical_m, e.attitude_rad
     );
     assert!(
-        e.horizontal_m < 0.01,
+        e.horizontal_m < 2.5e-4,
         "{what}: horizontal {} m",
         e.horizontal_m
     );
-    assert!(e.vertical_m < 0.01, "{what}: vertical {} m", e.vertical_m);
+    assert!(e.vertical_m < 1e-3, "{what}: vertical {} m", e.vertical_m);
     assert!(
-        e.attitude_rad < 1e-6,
+        e.attitude_rad < 4e-11,
         "{what}: attitude {} rad",
         e.attitude_rad
     );
