@@ -237,7 +237,13 @@ mod each_sensor_alone {
             true,
         );
         let h = r.epochs.last().unwrap().heading_sigma.to_degrees();
-        assert!(h < 1.0 && h > 0.02, "heading sigma {h} deg");
+        // Budget: at most 301 independent 1 deg fixes and a 2 deg prior carry the information
+        // 1/sigma^2 <= 301 + 1/4, so the heading sigma cannot be below 0.0576 deg (a filter
+        // that takes a fix as more than one fix, or a mis-scaled noise, goes below); the
+        // gyro's random walk between fixes (0.1 deg/sqrt(h), a steady state of
+        // sqrt(1 deg * 0.0017 deg) = 0.04 deg) and its bias keep it above that, at most 0.1 deg.
+        // Measured 0.076 deg.
+        assert!(h < 0.1 && h >= 0.0576, "heading sigma {h} deg");
     }
 
     #[test]
