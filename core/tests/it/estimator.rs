@@ -243,7 +243,7 @@ mod each_sensor_alone {
         // gyro's random walk between fixes (0.1 deg/sqrt(h), a steady state of
         // sqrt(1 deg * 0.0017 deg) = 0.04 deg) and its bias keep it above that, at most 0.1 deg.
         // Measured 0.076 deg.
-        assert!(h < 0.1 && h >= 0.0576, "heading sigma {h} deg");
+        assert!((0.0576..0.1).contains(&h), "heading sigma {h} deg");
     }
 
     #[test]
