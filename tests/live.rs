@@ -435,13 +435,29 @@ fn a_stalled_subscriber_makes_the_run_red_and_the_exit_code_non_zero() {
     std::io::Read::read_to_string(&mut child.stderr.take().unwrap(), &mut err).unwrap();
     drop(stalled);
     assert_eq!(status.code(), Some(3), "{err}");
-    assert!(err.contains("RED: simulator: "), "{err}");
+    // The RED line names the simulator's loss; on a loaded machine other failures may come
+    // with it (the strapdown, delayed by the stalled reader's pressure, has refused
+    // corrections for epochs it no longer kept), in any order.
+    let red = err
+        .lines()
+        .find(|l| l.contains("RED: "))
+        .unwrap_or_else(|| panic!("no RED line: {err}"));
+    let sim = red
+        .split("RED: ")
+        .nth(1)
+        .unwrap()
+        .split("; ")
+        .find(|f| f.starts_with("simulator: "))
+        .unwrap_or_else(|| panic!("no simulator failure in {red}"));
     assert!(
-        err.contains("messages a subscriber could not take"),
-        "{err}"
+        sim.contains("messages a subscriber could not take"),
+        "{red}"
     );
     let failures = fs::read_to_string(dir.path().join("live-failures.txt")).unwrap();
-    assert!(failures.starts_with("simulator: "), "{failures}");
+    assert!(
+        failures.lines().any(|l| l.starts_with("simulator: ")),
+        "{failures}"
+    );
     let report = fs::read_to_string(dir.path().join("report.html")).unwrap();
     assert!(report.contains("class=\"verdict red\""), "report not red");
     assert!(
