@@ -354,16 +354,7 @@ pub fn rts_step(
     // A = P+ Phi^T P-^-1, computed as (P-^-1 Phi P+)^T (P's symmetric).
     let a = chol.solve(&(phi * p_plus)).transpose();
     let ds = &a * ahead;
-    // P_s = P+ + A (P_s,next - P-) A^T, computed in the algebraically equal form
-    // (I - A Phi) P+ (I - A Phi)^T + A (Q + P_s,next) A^T with Q = P- - Phi P+ Phi^T: a sum of
-    // positive semi-definite terms, so the rounding of a wide dynamic range (variances of
-    // 1e-12 beside 1e4) cannot make a variance negative, as the subtraction form did on a
-    // real MEMS set (NaN sigmas in smoothed.csv).
-    let n = p_plus.nrows();
-    let i_a_phi = DMatrix::<f64>::identity(n, n) - &a * phi;
-    let mut q = p_minus - phi * p_plus * phi.transpose();
-    q = (&q + q.transpose()) * 0.5;
-    let mut ps = &i_a_phi * p_plus * i_a_phi.transpose() + &a * (&q + ps_next) * a.transpose();
+    let mut ps = p_plus + &a * (ps_next - p_minus) * a.transpose();
     let t = ps.transpose();
     ps = (&ps + t) * 0.5;
     Some((ds, ps))
