@@ -361,8 +361,7 @@ pub fn align(
         if !(9.0..=10.6).contains(&f.norm()) {
             return Err(AlignError::NotGravity(f.norm()));
         }
-        let roll = (-f.y).atan2(-f.z);
-        let pitch = f.x.atan2(f.y.hypot(f.z));
+        let (roll, pitch) = level_from_specific_force(&f);
         let level_sigma =
             (s.accel_bias_sigma_mps2.powi(2) + s.accel_vrw_mps_per_sqrt_s.powi(2) / tr).sqrt()
                 / f.norm();
@@ -637,6 +636,12 @@ impl Problem {
     }
 }
 
+/// Roll and pitch [rad] of a vehicle at rest whose accelerometers read the specific force `f`
+/// (body forward-right-down; the reaction to gravity points up, so level is `f = (0, 0, -g)`).
+pub fn level_from_specific_force(f: &Vector3<f64>) -> (f64, f64) {
+    ((-f.y).atan2(-f.z), f.x.atan2(f.y.hypot(f.z)))
+}
+
 /// Fit the state at the first IMU epoch at or after the last fix of `fixes`.
 fn fit_window(
     imu: &[ImuSample],
@@ -709,8 +714,7 @@ fn fit_window(
     if !(7.0..=12.6).contains(&f.norm()) {
         return Err(AlignError::NotGravity(f.norm()));
     }
-    let roll = (-f.y).atan2(-f.z);
-    let pitch = f.x.atan2(f.y.hypot(f.z));
+    let (roll, pitch) = level_from_specific_force(&f);
     let course = v0.y.atan2(v0.x);
     let mut best: Option<GnFit> = None;
     for k in 0..6 {

@@ -115,8 +115,7 @@ pub fn check_level(
     let f = dv / dt;
     let g = 9.81;
     let tilt = (-f.z / f.norm()).clamp(-1.0, 1.0).acos().to_degrees();
-    let roll = (-f.y).atan2(-f.z);
-    let pitch = f.x.atan2(f.y.hypot(f.z));
+    let (roll, pitch) = crate::align::level_from_specific_force(&f);
     let found = format!(
         "over the first second the accelerometers read ({:.2}, {:.2}, {:.2}) m/s^2 in body forward-right-down axes",
         f.x, f.y, f.z
