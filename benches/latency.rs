@@ -42,11 +42,17 @@ fn exe() -> std::path::PathBuf {
 struct Stats(Vec<u64>);
 
 impl Stats {
-    fn line(&mut self, what: &str) -> (f64, f64, f64, f64) {
+    /// p50, p99, p99.9 and max [us], without printing.
+    fn line_quiet(&mut self) -> (f64, f64, f64, f64) {
         self.0.sort_unstable();
         let n = self.0.len();
         let q = |p: f64| self.0[((n as f64 * p) as usize).min(n - 1)] as f64 / 1e3;
-        let r = (q(0.5), q(0.99), q(0.999), self.0[n - 1] as f64 / 1e3);
+        (q(0.5), q(0.99), q(0.999), self.0[n - 1] as f64 / 1e3)
+    }
+
+    fn line(&mut self, what: &str) -> (f64, f64, f64, f64) {
+        let r = self.line_quiet();
+        let n = self.0.len();
         println!(
             "{what:<48} n {n:>7}  p50 {:>8.2} us  p99 {:>8.2} us  p99.9 {:>9.2} us  max {:>9.1} us",
             r.0, r.1, r.2, r.3
@@ -107,6 +113,9 @@ fn peer(kind: &str, run: &str, prefix: &str, wait: Wait) -> Peer {
         Instant::now(),
     )
 }
+
+/// How long before each deadline the paced source stops sleeping and spins.
+const SOURCE_SPIN: Duration = Duration::from_millis(2);
 
 fn initial() -> NavState {
     NavState::new(
@@ -177,8 +186,12 @@ fn hop(kind: &str, wait: Wait, n: usize, pace: Option<Duration>) -> (Stats, Stat
             let deadline = start + dt * (k as u32 + 1);
             while Instant::now() < deadline {
                 let left = deadline - Instant::now();
-                if left > Duration::from_micros(300) {
-                    std::thread::sleep(left - Duration::from_micros(300));
+                // Sleep until 2 ms before the deadline, then spin: the source's own
+                // wake-up jitter (an idle virtual CPU wakes late) is not the pipeline's.
+                if left > SOURCE_SPIN {
+                    std::thread::sleep(left - SOURCE_SPIN);
+                } else {
+                    std::thread::yield_now();
                 }
             }
             if k as usize >= warm {
@@ -209,7 +222,9 @@ fn hop(kind: &str, wait: Wait, n: usize, pace: Option<Duration>) -> (Stats, Stat
             {
                 break *r;
             }
-            std::hint::spin_loop();
+            // Yield, not spin: on a CPU shared with the peer, a spinning benchmark would
+            // hold the peer off (and measure itself).
+            std::thread::yield_now();
         };
         let t1 = monotonic_ns();
         if k as usize >= warm {
@@ -394,5 +409,13 @@ fn main() {
             "100 Hz paced: source lateness behind its deadline, {mode}"
         ));
         println!("100 Hz paced: strapdown process CPU {cpu:.2} % of one core (getrusage), {mode}");
+        if wait != Wait::Busy {
+            let p99_us = l.line_quiet().1;
+            let met = p99_us < 1000.0 && cpu <= 25.0;
+            println!(
+                "100 Hz paced, {mode}: issue 15 bar (p99 < 1 ms at <= 25 % of a core): {} (p99 {p99_us:.1} us, {cpu:.2} %)",
+                if met { "MET" } else { "NOT MET" }
+            );
+        }
     }
 }

@@ -792,7 +792,10 @@ impl Waiter {
             let now = Instant::now();
             let open = at.checked_sub(self.window).unwrap_or(at);
             if now >= open && now <= at + self.window {
-                std::hint::spin_loop();
+                // Yield rather than spin: a spinning process that shares its CPU with the
+                // one about to send (the scheduler may put both there) would hold the sender
+                // off until the load balancer moves one of them, a millisecond or more.
+                std::thread::yield_now();
                 let _ = self.listener.try_wait(|_| {});
                 return;
             }
