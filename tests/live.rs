@@ -574,6 +574,38 @@ fn bad_arguments_are_refused_before_any_child_starts_in_one_line() {
         ),
         (&["live", "no-such-scenario"], "no-such-scenario"),
         (
+            &["live", "auv-survey", "--foxglove", "localhost"],
+            "--addr must be HOST:PORT",
+        ),
+        (
+            &["live", "auv-survey", "--foxglove", "127.0.0.1:99999"],
+            "not a port number",
+        ),
+        (
+            &["live", "auv-survey", "--foxglove-wait-client-s", "5"],
+            "need --foxglove",
+        ),
+        (
+            &[
+                "live",
+                "auv-survey",
+                "--foxglove",
+                "--foxglove-wait-client-s",
+                "nan",
+            ],
+            "--foxglove-wait-client-s",
+        ),
+        (
+            &[
+                "live",
+                "auv-survey",
+                "--foxglove",
+                "--foxglove-backlog",
+                "0",
+            ],
+            "--foxglove-backlog",
+        ),
+        (
             &["live", "auv-survey", "--ipc-prefix", "a/b"],
             "--ipc-prefix",
         ),
@@ -1165,4 +1197,225 @@ fn a_strapdown_that_keeps_an_old_correction_id_is_resynchronised() {
     let e = error_against_truth(&live, &truth);
     assert!(e < 5.0, "live filter horizontal error {e} m");
     println!("{resyncs} resynchronisations; live filter within {e:.2} m of the truth");
+}
+
+/// The Foxglove live view through `aidnav live --foxglove`: a WebSocket client of the
+/// Foxglove protocol (the `foxglove.sdk.v1` subprotocol, its JSON advertisements and binary
+/// message frames) subscribes before the mission starts (`--foxglove-wait-client-s`), and
+/// receives every navigation state the strapdown published from then on, with contiguous
+/// sequence numbers, every IMU epoch of the mission once, every innovation the filter made,
+/// and decodes them with the archive's schemas.
+#[test]
+fn the_foxglove_live_view_serves_every_navigation_state() {
+    use std::io::{BufRead, BufReader};
+    use tungstenite::Message;
+    use tungstenite::client::IntoClientRequest;
+
+    let dir = tempfile::tempdir().unwrap();
+    let p = prefix("fox");
+    let out = dir.path().join("live");
+    let mut child = aidnav()
+        .args([
+            "live",
+            "auv-survey",
+            "--quiet",
+            "--mode",
+            "fast",
+            "--speed",
+            "20",
+        ])
+        .args(["--duration-s", "20", "--foxglove", "127.0.0.1:0"])
+        .args(["--foxglove-wait-client-s", "60", "--ipc-prefix", &p, "-o"])
+        .arg(&out)
+        .stderr(Stdio::piped())
+        .stdout(Stdio::null())
+        .spawn()
+        .unwrap();
+    let (tx, rx) = std::sync::mpsc::channel::<String>();
+    let err = child.stderr.take().unwrap();
+    let reader = std::thread::spawn(move || {
+        let mut all = String::new();
+        for l in BufReader::new(err).lines().map_while(Result::ok) {
+            let _ = tx.send(l.clone());
+            all.push_str(&l);
+            all.push('\n');
+        }
+        all
+    });
+    // The bridge says where it serves.
+    let deadline = Instant::now() + Duration::from_secs(60);
+    let port: u16 = loop {
+        let l = rx
+            .recv_timeout(deadline.saturating_duration_since(Instant::now()))
+            .expect("no `serving on` line from the Foxglove process");
+        if let Some(rest) = l.split("serving on ws://127.0.0.1:").nth(1) {
+            break rest.trim().parse().unwrap();
+        }
+    };
+    let mut req = format!("ws://127.0.0.1:{port}")
+        .into_client_request()
+        .unwrap();
+    req.headers_mut()
+        .insert("Sec-WebSocket-Protocol", "foxglove.sdk.v1".parse().unwrap());
+    let (mut ws, resp) = tungstenite::connect(req).unwrap();
+    assert_eq!(
+        resp.headers()["Sec-WebSocket-Protocol"].to_str().unwrap(),
+        "foxglove.sdk.v1"
+    );
+    // Advertisements: every channel with its schema.
+    let mut channels: Vec<serde_json::Value> = Vec::new();
+    while channels.len() < 4 {
+        if let Message::Text(t) = ws.read().unwrap() {
+            let v: serde_json::Value = serde_json::from_str(&t).unwrap();
+            if v["op"] == "advertise" {
+                channels.extend(v["channels"].as_array().unwrap().iter().cloned());
+            }
+        }
+    }
+    let find = |topic: &str| {
+        channels
+            .iter()
+            .find(|c| c["topic"] == topic)
+            .unwrap_or_else(|| panic!("{topic} not advertised: {channels:?}"))
+            .clone()
+    };
+    let nav_ch = find("/live/nav");
+    assert_eq!(nav_ch["encoding"], "cdr");
+    assert_eq!(nav_ch["schemaEncoding"], "ros2msg");
+    assert_eq!(
+        nav_ch["schema"].as_str().unwrap(),
+        aidnav_service_common::live_cdr::schema::NAV_STATE.1
+    );
+    let topics = [
+        "/live/nav",
+        "/live/status",
+        "/live/innovation",
+        "/live/location",
+    ];
+    let subs: Vec<serde_json::Value> = topics
+        .iter()
+        .enumerate()
+        .map(|(k, t)| serde_json::json!({ "id": k, "channelId": find(t)["id"] }))
+        .collect();
+    ws.send(Message::text(
+        serde_json::json!({ "op": "subscribe", "subscriptions": subs }).to_string(),
+    ))
+    .unwrap();
+    // Every message until the server closes at the mission's end.
+    let mut navs = Vec::new();
+    let mut nav_bytes = Vec::new();
+    let mut statuses = 0usize;
+    let mut innovations = Vec::new();
+    let mut locations = 0usize;
+    loop {
+        let msg = match ws.read() {
+            Ok(m) => m,
+            Err(_) => break,
+        };
+        let Message::Binary(b) = msg else {
+            if matches!(msg, Message::Close(_)) {
+                break;
+            }
+            continue;
+        };
+        assert_eq!(b[0], 1, "not a message-data frame");
+        let sub = u32::from_le_bytes(b[1..5].try_into().unwrap()) as usize;
+        let payload = &b[13..];
+        match topics[sub] {
+            "/live/nav" => {
+                navs.push(aidnav_service_common::live_cdr::decode_nav(payload).unwrap());
+                nav_bytes.push(payload.to_vec());
+            }
+            "/live/status" => {
+                aidnav_service_common::live_cdr::decode_status(payload).unwrap();
+                statuses += 1;
+            }
+            "/live/innovation" => innovations
+                .push(aidnav_service_common::live_cdr::decode_innovation(payload).unwrap()),
+            _ => locations += 1,
+        }
+    }
+    let status = child.wait().unwrap();
+    let err = reader.join().unwrap();
+    assert!(status.success(), "{err}");
+    println!(
+        "foxglove: {} navigation states, {statuses} status, {} innovations, {locations} locations",
+        navs.len(),
+        innovations.len()
+    );
+    // Contiguous stream numbers, and the mission whole: the first state the client got was
+    // still a waiting one, and every IMU epoch 0..1999 came once as a first integration.
+    assert!(!navs.is_empty());
+    for w in navs.windows(2) {
+        assert_eq!(w[1].seq, w[0].seq + 1, "a navigation state was missed");
+    }
+    assert!(
+        navs[0].flags & m::NAV_WAITING != 0,
+        "the client missed the start"
+    );
+    let mut first: Vec<u64> = navs
+        .iter()
+        .filter(|v| v.flags & (m::NAV_WAITING | m::NAV_REINTEGRATED | m::NAV_DEGRADED) == 0)
+        .map(|v| v.imu_seq)
+        .collect();
+    first.sort_unstable();
+    assert_eq!(first, (0..2000).collect::<Vec<u64>>());
+    // Decoded with the archive's schema: the survey's area and the filter's corrections.
+    let last = navs.last().unwrap();
+    assert!(
+        (last.readable[0] - 63.4).abs() < 0.1 && (last.readable[1] - 10.4).abs() < 0.1,
+        "{:?}",
+        last.readable
+    );
+    assert!(last.correction_id > 0);
+    assert!(statuses > 0 && locations > 0);
+    // Every innovation of the live filter, numbered from its first, and as many as the
+    // after-mission pass over the archive has rows in innovations.csv.
+    for (k, i) in innovations.iter().enumerate() {
+        assert_eq!(i.header.seq, k as u64);
+        assert!(i.outcome <= m::INNOVATION_REFUSED);
+    }
+    // The archive holds the same messages in the same schema: from the client's first state
+    // on, the archive's /live/nav payloads are the client's, byte for byte, to the last.
+    let seg = fs::read(out.join("archive/segment-000.mcap")).unwrap();
+    let mut archived: Vec<(u32, Vec<u8>)> = Vec::new();
+    let mut schema_ok = false;
+    for msg in mcap::MessageStream::new(&seg).unwrap() {
+        let msg = msg.unwrap();
+        if msg.channel.topic == "/live/nav" {
+            let sch = msg.channel.schema.as_ref().unwrap();
+            schema_ok = sch.encoding == "ros2msg"
+                && msg.channel.message_encoding == "cdr"
+                && *sch.data
+                    == *aidnav_service_common::live_cdr::schema::NAV_STATE
+                        .1
+                        .as_bytes();
+            archived.push((msg.sequence, msg.data.into_owned()));
+        }
+    }
+    assert!(schema_ok, "the archive's /live/nav schema differs");
+    let from = archived
+        .iter()
+        .position(|(seq, _)| u64::from(*seq) == navs[0].seq)
+        .expect("the client's first state is not in the archive");
+    let tail: Vec<&Vec<u8>> = archived[from..].iter().map(|(_, b)| b).collect();
+    assert_eq!(
+        tail.len(),
+        nav_bytes.len(),
+        "archive and client differ in count"
+    );
+    assert!(tail.iter().zip(&nav_bytes).all(|(a, b)| *a == b));
+    let rows = fs::read_to_string(out.join("innovations.csv"))
+        .unwrap()
+        .lines()
+        .filter(|l| !l.starts_with('#'))
+        .count()
+        - 1;
+    assert_eq!(innovations.len(), rows);
+    assert!(
+        innovations
+            .iter()
+            .any(|i| i.outcome == m::INNOVATION_USED && i.nis.is_finite()),
+        "no used measurement"
+    );
 }

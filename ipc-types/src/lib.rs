@@ -327,6 +327,39 @@ pub struct FilterStatus {
 }
 const _: () = assert!(core::mem::size_of::<FilterStatus>() == 184);
 
+/// One measurement's outcome in the filter: used, rejected by the innovation gate, or refused
+/// before it (the live counterpart of a row of `innovations.csv`), published by the aiding
+/// process for every measurement it consumes (also those of a replay after a late one).
+#[repr(C)]
+#[derive(Clone, Copy, Debug, Default, PartialEq, ZeroCopySend)]
+#[type_name("aidnav.FilterInnovation.v1")]
+pub struct FilterInnovation {
+    /// Header (its `t_ns` is the measurement's time).
+    pub header: Header,
+    /// Measurement time [s].
+    pub t_s: f64,
+    /// Sensor index (in the scenario's sensor list).
+    pub sensor: u64,
+    /// `INNOVATION_*` outcome.
+    pub outcome: u64,
+    /// Measurement dimension (0 when refused before the filter).
+    pub dim: u64,
+    /// Normalised innovation squared of the first iteration (NaN when refused).
+    pub nis: f64,
+    /// The refusal's code (the core's `Refusal` in declaration order, from 1; 0: not refused).
+    pub refusal: u64,
+    /// Covariance inflation of a gate recovery this update started (0: none).
+    pub inflation: f64,
+}
+const _: () = assert!(core::mem::size_of::<FilterInnovation>() == 72);
+
+/// [`FilterInnovation::outcome`]: used.
+pub const INNOVATION_USED: u64 = 0;
+/// [`FilterInnovation::outcome`]: rejected by the innovation gate.
+pub const INNOVATION_GATED: u64 = 1;
+/// [`FilterInnovation::outcome`]: refused before the filter (bad value or bad timing).
+pub const INNOVATION_REFUSED: u64 = 2;
+
 /// The filter's acknowledgement of what it consumed: what a lock-step source waits for, and
 /// how it learns that the filter is ready. Only the newest matters, so this stream overwrites
 /// (it never holds its publisher back, which keeps the lossless streams free of a cycle
@@ -508,6 +541,7 @@ stream!(NavigationState, "nav/state", LATEST);
 stream!(FilterCorrection, "filter/correction", LATEST);
 stream!(FilterStatus, "filter/status", LATEST);
 stream!(FilterAck, "filter/ack", OVERWRITE);
+stream!(FilterInnovation, "filter/innovation", SPARSE);
 stream!(Truth, "truth", SPARSE);
 stream!(
     MissionControl,
@@ -664,6 +698,7 @@ mod tests {
             type_name::<Truth>(),
             type_name::<MissionControl>(),
             type_name::<FilterAck>(),
+            type_name::<FilterInnovation>(),
         ];
         for n in names {
             assert!(n.starts_with("aidnav.") && n.contains(".v"), "{n}");

@@ -66,6 +66,17 @@ pub struct Args {
     /// Do not print the live status line.
     #[arg(long)]
     quiet: bool,
+    /// Serve the live view to Foxglove over its WebSocket protocol on HOST:PORT (a fifth
+    /// process; default address 127.0.0.1:8765, port 0 for any free port, printed).
+    #[arg(long, num_args = 0..=1, default_missing_value = "127.0.0.1:8765", value_name = "ADDR")]
+    foxglove: Option<String>,
+    /// With --foxglove: start the mission only once a Foxglove client has subscribed to the
+    /// navigation state, waiting at most this long [s] (0: start at once).
+    #[arg(long, default_value_t = 0.0)]
+    foxglove_wait_client_s: f64,
+    /// With --foxglove: messages queued per Foxglove client before its oldest are dropped.
+    #[arg(long, default_value_t = 100_000)]
+    foxglove_backlog: usize,
 }
 
 /// A child process with its output readers.
@@ -108,6 +119,7 @@ struct Plan {
     aiding: aidnav_service_aiding::Args,
     strapdown: aidnav_service_strapdown::Args,
     simulator: aidnav_service_simulator::Args,
+    foxglove: Option<aidnav_service_foxglove::Args>,
 }
 
 fn plan(args: &Args, run: &str) -> Result<Plan> {
@@ -128,6 +140,29 @@ fn plan(args: &Args, run: &str) -> Result<Plan> {
         rt_priority: args.rt_priority,
         ..common.clone()
     };
+    if args.foxglove.is_none()
+        && (args.foxglove_wait_client_s != 0.0 || args.foxglove_backlog != 100_000)
+    {
+        bail!("--foxglove-wait-client-s and --foxglove-backlog need --foxglove");
+    }
+    if args.foxglove_wait_client_s != 0.0 {
+        seconds("--foxglove-wait-client-s", args.foxglove_wait_client_s)?;
+    }
+    if !(1..=10_000_000).contains(&args.foxglove_backlog) {
+        bail!(
+            "--foxglove-backlog must be between 1 and 10 000 000 messages, got {}",
+            args.foxglove_backlog
+        );
+    }
+    let foxglove = args
+        .foxglove
+        .as_ref()
+        .map(|addr| aidnav_service_foxglove::Args {
+            common: common.clone(),
+            addr: addr.clone(),
+            backlog: args.foxglove_backlog,
+            wait_client_s: args.foxglove_wait_client_s,
+        });
     let p = Plan {
         smoother: aidnav_service_smoother::Args {
             common: common.clone(),
@@ -158,11 +193,21 @@ fn plan(args: &Args, run: &str) -> Result<Plan> {
             startup_timeout_s: 60.0,
             ack_timeout_s: 10.0,
         },
+        foxglove,
     };
     p.smoother.check()?;
     p.aiding.check()?;
     p.strapdown.check()?;
     p.simulator.check()?;
+    if let Some(f) = &p.foxglove {
+        let (host, port) = f.check()?;
+        // An address already taken is said once, before any child starts (the process would
+        // find it too, but then the others are stopped around it).
+        if port != 0 {
+            std::net::TcpListener::bind((host.as_str(), port))
+                .with_context(|| format!("--foxglove {}: cannot serve there", f.addr))?;
+        }
+    }
     Ok(p)
 }
 
@@ -232,6 +277,12 @@ pub fn run(args: &Args, log: Option<&str>) -> Result<ExitCode> {
     children
         .0
         .push(spawn("strapdown", plan.strapdown.to_argv())?);
+    if let Some(f) = &plan.foxglove {
+        children.0.push(spawn("foxglove", f.to_argv())?);
+        if f.wait_client_s > 0.0 {
+            wait_for_foxglove_client(&mut children, &line_rx, f.wait_client_s, &stop)?;
+        }
+    }
     children
         .0
         .push(spawn("simulator", plan.simulator.to_argv())?);
@@ -395,7 +446,11 @@ pub fn run(args: &Args, log: Option<&str>) -> Result<ExitCode> {
             "live watcher: {watcher_lost} status/navigation messages lost"
         ));
     }
-    for want in ["smoother", "aiding", "strapdown", "simulator"] {
+    let fox = args.foxglove.is_some().then_some("foxglove");
+    for want in ["smoother", "aiding", "strapdown", "simulator"]
+        .into_iter()
+        .chain(fox)
+    {
         if !json.iter().any(|v| v["process"] == want) {
             losses.push(format!("{want}: no summary (its counts are unknown)"));
         }
@@ -439,6 +494,51 @@ pub fn run(args: &Args, log: Option<&str>) -> Result<ExitCode> {
         return Ok(ExitCode::from(3));
     }
     Ok(ExitCode::SUCCESS)
+}
+
+/// Before the simulator starts: pass the children's lines on until the Foxglove process says
+/// a client subscribed; fail if it ends first, or a signal or the wait's end comes first.
+fn wait_for_foxglove_client(
+    children: &mut Children,
+    lines: &mpsc::Receiver<Line>,
+    wait_s: f64,
+    stop: &std::sync::atomic::AtomicBool,
+) -> Result<()> {
+    // The process's own timeout ends the wait; a margin for its start.
+    let until = Instant::now() + Duration::from_secs_f64(wait_s + 30.0);
+    let mut err = std::io::stderr();
+    loop {
+        match lines.recv_timeout(Duration::from_millis(20)) {
+            Ok(l) => {
+                let _ = writeln!(err, "{}", l.text);
+                if l.name == "foxglove"
+                    && l.text.contains(aidnav_service_foxglove::CLIENT_SUBSCRIBED)
+                {
+                    return Ok(());
+                }
+            }
+            Err(mpsc::RecvTimeoutError::Timeout) => {}
+            Err(mpsc::RecvTimeoutError::Disconnected) => bail!("the children's output ended"),
+        }
+        for c in &mut children.0 {
+            if let Some(s) = c.child.try_wait()? {
+                // What it said last explains why.
+                for l in lines.try_iter() {
+                    let _ = writeln!(err, "{}", l.text);
+                }
+                bail!(
+                    "the {} process ended ({s}) before a Foxglove client subscribed",
+                    c.name
+                );
+            }
+        }
+        if stop.load(std::sync::atomic::Ordering::Relaxed) {
+            bail!("stopped by a signal while waiting for a Foxglove client");
+        }
+        if Instant::now() > until {
+            bail!("no Foxglove client subscribed within {wait_s} s");
+        }
+    }
 }
 
 /// What the children's summaries say was lost or refused, one reason per process and kind.
@@ -490,7 +590,13 @@ fn losses(json: &[serde_json::Value]) -> Vec<String> {
                 ("archive_imu_lost", "IMU samples missing in the archive"),
             ],
         ),
-        ("foxglove", &[("lost", "messages lost")]),
+        (
+            "foxglove",
+            &[
+                ("lost", "messages lost"),
+                ("out_of_order", "messages out of order"),
+            ],
+        ),
     ];
     let mut out = Vec::new();
     for v in json {

@@ -26,6 +26,9 @@ enum Which {
     /// Archive every stream to MCAP segments; after the mission run the filter and the RTS
     /// smoother over the archive.
     Smoother(aidnav_service_smoother::Args),
+    /// Serve the navigation state, sigmas, innovations and status to Foxglove over its
+    /// WebSocket protocol (the live view).
+    Foxglove(aidnav_service_foxglove::Args),
     /// Benchmark peer: answer every IMU sample with a navigation state at once, without any
     /// navigation math (the raw iceoryx2 hop the strapdown's latency is compared with).
     #[command(hide = true)]
@@ -45,6 +48,9 @@ pub fn run(args: &Args, log: Option<&str>) -> ExitCode {
         }),
         Which::Smoother(a) => service_main("smoother", &a.common, log, |stop| {
             aidnav_service_smoother::run(a, stop)
+        }),
+        Which::Foxglove(a) => service_main("foxglove", &a.common, log, |stop| {
+            aidnav_service_foxglove::run(a, stop)
         }),
         Which::Echo(a) => service_main("echo", a, log, |stop| echo(a, stop)),
     }

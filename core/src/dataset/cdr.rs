@@ -156,6 +156,12 @@ impl CdrWriter {
         self.buf.extend_from_slice(&x.to_le_bytes());
         self
     }
+    /// uint64.
+    pub fn u64(&mut self, x: u64) -> &mut Self {
+        self.align(8);
+        self.buf.extend_from_slice(&x.to_le_bytes());
+        self
+    }
     /// float64[N].
     pub fn f64s(&mut self, xs: &[f64]) -> &mut Self {
         for &x in xs {
@@ -225,6 +231,11 @@ impl<'a> CdrReader<'a> {
     pub fn f64(&mut self) -> Result<f64, CdrError> {
         let b = self.take(8, 8)?;
         Ok(f64::from_le_bytes(b.try_into().expect("8 bytes")))
+    }
+    /// uint64.
+    pub fn u64(&mut self) -> Result<u64, CdrError> {
+        let b = self.take(8, 8)?;
+        Ok(u64::from_le_bytes(b.try_into().expect("8 bytes")))
     }
     /// float64[N].
     pub fn f64s<const N: usize>(&mut self) -> Result<[f64; N], CdrError> {

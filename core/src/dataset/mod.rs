@@ -333,13 +333,42 @@ impl<W: Write + Seek> DatasetWriter<W> {
         t_ns: u64,
         data: &[u8],
     ) -> Result<(), DatasetError> {
+        let enc = "aidnav-ipc-repr-c";
+        self.write_topic(topic, (schema, enc, &[]), enc, sequence, t_ns, data)
+    }
+
+    /// Append a CDR message on a [`LIVE_TOPIC_PREFIX`] topic (created on first use with the
+    /// `ros2msg` schema `(name, text)`): the live streams in a form Foxglove decodes.
+    pub fn write_live(
+        &mut self,
+        topic: &str,
+        (name, text): (&str, &str),
+        sequence: u32,
+        t_ns: u64,
+        data: &[u8],
+    ) -> Result<(), DatasetError> {
+        let schema = (name, "ros2msg", text.as_bytes());
+        self.write_topic(topic, schema, "cdr", sequence, t_ns, data)
+    }
+
+    /// A message on a topic of its own, the channel made on first use with the schema
+    /// `(name, encoding, data)` and the message encoding `encoding`.
+    fn write_topic(
+        &mut self,
+        topic: &str,
+        (name, schema_encoding, schema): (&str, &str, &[u8]),
+        encoding: &str,
+        sequence: u32,
+        t_ns: u64,
+        data: &[u8],
+    ) -> Result<(), DatasetError> {
         let channel = match self.raw.get(topic) {
             Some(c) => *c,
             None => {
-                let sid = self.mcap.add_schema(schema, "aidnav-ipc-repr-c", &[])?;
+                let sid = self.mcap.add_schema(name, schema_encoding, schema)?;
                 let c = self
                     .mcap
-                    .add_channel(sid, topic, "aidnav-ipc-repr-c", &BTreeMap::new())?;
+                    .add_channel(sid, topic, encoding, &BTreeMap::new())?;
                 self.raw.insert(topic.to_owned(), c);
                 c
             }

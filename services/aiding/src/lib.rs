@@ -240,6 +240,7 @@ struct Live {
     out: Output,
     correction_pub: Pub<m::FilterCorrection>,
     status_pub: Pub<m::FilterStatus>,
+    innovation_pub: Pub<m::FilterInnovation>,
     ack_pub: Pub<m::FilterAck>,
     wake_strapdown: Waker,
     run_id: u64,
@@ -326,9 +327,10 @@ impl Live {
     }
 
     /// Count what happened; `true` when the state was corrected.
-    fn events(&mut self, events: &[Event]) -> bool {
+    fn events(&mut self, events: &[Event]) -> Result<bool> {
         let mut corrected = false;
         for e in events {
+            self.innovation(e)?;
             match e {
                 Event::Update { outcome, .. } if outcome.rejected => self.summary.gated += 1,
                 Event::Update { .. } => {
@@ -351,7 +353,47 @@ impl Live {
                 Event::Row(_) => {}
             }
         }
-        corrected
+        Ok(corrected)
+    }
+
+    /// Publish a measurement's outcome (the live view's innovations).
+    fn innovation(&mut self, e: &Event) -> Result<()> {
+        let (sensor, t, outcome, dim, nis, refusal, inflation) = match e {
+            Event::Update { sensor, t, outcome } => (
+                *sensor,
+                *t,
+                if outcome.rejected {
+                    m::INNOVATION_GATED
+                } else {
+                    m::INNOVATION_USED
+                },
+                outcome.dim as u64,
+                outcome.nis,
+                0,
+                outcome.inflation.unwrap_or(0.0),
+            ),
+            Event::Refused { sensor, t, reason } => (
+                *sensor,
+                *t,
+                m::INNOVATION_REFUSED,
+                0,
+                f64::NAN,
+                *reason as u64 + 1,
+                0.0,
+            ),
+            Event::Replayed { .. } | Event::Row(_) => return Ok(()),
+        };
+        self.innovation_pub.send_with(|i| {
+            i.header.t_ns = m::t_ns(t);
+            i.t_s = t;
+            i.sensor = u64::from(sensor);
+            i.outcome = outcome;
+            i.dim = dim;
+            i.nis = nis;
+            i.refusal = refusal;
+            i.inflation = inflation;
+        })?;
+        Ok(())
     }
 
     /// The one place where records reach the estimator (as in `aidnav estimate`'s loop):
@@ -371,7 +413,7 @@ impl Live {
             .est
             .feed(rec)
             .with_context(|| format!("estimating at t = {} s", rec.t()))?;
-        if self.events(&events) {
+        if self.events(&events)? {
             let epoch = self.last_imu_seq.unwrap_or(m::EPOCH_INITIAL);
             self.correct(m::CORRECTION_UPDATE, epoch)?;
         }
@@ -586,6 +628,7 @@ pub fn run(args: &Args, stop: Arc<AtomicBool>) -> Result<Summary> {
     let mut waiter = ctx.waiter(m::Wake::Aiding)?;
     let correction_pub = ctx.publisher::<m::FilterCorrection>()?;
     let status_pub = ctx.publisher::<m::FilterStatus>()?;
+    let innovation_pub = ctx.publisher::<m::FilterInnovation>()?;
     let ack_pub = ctx.publisher::<m::FilterAck>()?;
     let run_id = monotonic_ns() ^ (u64::from(std::process::id()) << 40);
 
@@ -644,6 +687,7 @@ pub fn run(args: &Args, stop: Arc<AtomicBool>) -> Result<Summary> {
         },
         correction_pub,
         status_pub,
+        innovation_pub,
         ack_pub,
         wake_strapdown,
         run_id,
@@ -694,6 +738,7 @@ pub fn run(args: &Args, stop: Arc<AtomicBool>) -> Result<Summary> {
         waiter.wait(mission::IDLE_WAIT);
         live.correction_pub.update_connections();
         live.status_pub.update_connections();
+        live.innovation_pub.update_connections();
         while let Some(r) = mission_sub.receive()? {
             end.take(&r);
         }
@@ -759,7 +804,8 @@ pub fn run(args: &Args, stop: Arc<AtomicBool>) -> Result<Summary> {
     live.status()?;
     live.wake_strapdown.wake();
     wake_sim.wake();
-    live.summary.dropped = live.correction_pub.dropped() + live.status_pub.dropped();
+    live.summary.dropped =
+        live.correction_pub.dropped() + live.status_pub.dropped() + live.innovation_pub.dropped();
     let last = live.est.finish()?;
     live.out.rows(&last)?;
     live.est.take_final().for_each(drop);

@@ -6,6 +6,7 @@
 //! `aidnav-core` types and `aidnav-ipc` messages with the checks that keep bad values out.
 
 pub mod convert;
+pub mod live_cdr;
 pub mod mission;
 
 use std::collections::HashMap;

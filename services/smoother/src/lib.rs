@@ -30,6 +30,8 @@ use aidnav_core::dataset::{DatasetError, DatasetHeader, DatasetReader, DatasetWr
 use aidnav_core::offline;
 use aidnav_ipc as m;
 use aidnav_service_common::convert::{self, Bad};
+use aidnav_service_common::live_cdr::schema::{FILTER_STATUS, INNOVATION, NAV_STATE};
+use aidnav_service_common::live_cdr::{encode_innovation, encode_nav, encode_status};
 use aidnav_service_common::mission::{self, Ending, MissionEnd};
 use aidnav_service_common::{CommonArgs, Ctx, Received, Sub};
 use anyhow::{Context, Result, bail};
@@ -169,6 +171,27 @@ impl Archive {
         Ok(())
     }
 
+    /// A live stream in its CDR form (the schema Foxglove's live view serves too).
+    fn live<T: m::Stream>(
+        &mut self,
+        r: &Received<T>,
+        topic: &str,
+        schema: (&str, &str),
+        encode: fn(&T) -> Vec<u8>,
+    ) -> Result<()> {
+        self.gap(r)?;
+        let h = r.header();
+        self.writer.write_live(
+            topic,
+            schema,
+            h.seq as u32,
+            h.t_ns.max(0) as u64,
+            &encode(r),
+        )?;
+        self.summary.archived += 1;
+        Ok(())
+    }
+
     fn raw<T: m::Stream>(&mut self, r: &Received<T>, topic: &str) -> Result<()> {
         self.gap(r)?;
         let h = r.header();
@@ -214,6 +237,7 @@ pub fn run(args: &Args, stop: Arc<AtomicBool>) -> Result<Summary> {
     let mut nav = ctx.subscriber::<m::NavigationState>()?;
     let mut corr = ctx.subscriber::<m::FilterCorrection>()?;
     let mut status = ctx.subscriber::<m::FilterStatus>()?;
+    let mut innovation = ctx.subscriber::<m::FilterInnovation>()?;
     let mut mission_sub = ctx.subscriber::<m::MissionControl>()?;
     let waiter = ctx.waiter(m::Wake::Smoother)?;
 
@@ -277,13 +301,16 @@ pub fn run(args: &Args, stop: Arc<AtomicBool>) -> Result<Summary> {
         n += drain(&mut truth, |r| {
             a.record(r, convert::truth(r).map(Record::Truth))
         })?;
-        n += drain(&mut nav, |r| a.raw(r, "/live/nav"))?;
+        n += drain(&mut nav, |r| a.live(r, "/live/nav", NAV_STATE, encode_nav))?;
+        n += drain(&mut innovation, |r| {
+            a.live(r, "/live/innovation", INNOVATION, encode_innovation)
+        })?;
         n += drain(&mut corr, |r| a.raw(r, "/live/correction"))?;
         n += drain(&mut status, |r| {
             if r.flags & m::STATUS_FINISHED != 0 {
                 finished.get_or_insert_with(Instant::now);
             }
-            a.raw(r, "/live/status")
+            a.live(r, "/live/status", FILTER_STATUS, encode_status)
         })?;
         n += drain(&mut mission_sub, |r| {
             end.take(r);
@@ -313,9 +340,14 @@ pub fn run(args: &Args, stop: Arc<AtomicBool>) -> Result<Summary> {
     }
     // The streams' last messages (the filter's FINISHED status may trail the END).
     if let Some(Ending::Complete) = ending {
-        drain(&mut status, |r| a.raw(r, "/live/status"))?;
+        drain(&mut status, |r| {
+            a.live(r, "/live/status", FILTER_STATUS, encode_status)
+        })?;
+        drain(&mut innovation, |r| {
+            a.live(r, "/live/innovation", INNOVATION, encode_innovation)
+        })?;
         drain(&mut corr, |r| a.raw(r, "/live/correction"))?;
-        drain(&mut nav, |r| a.raw(r, "/live/nav"))?;
+        drain(&mut nav, |r| a.live(r, "/live/nav", NAV_STATE, encode_nav))?;
     }
     let out_of_order = [
         imu.stats.out_of_order,
@@ -326,6 +358,7 @@ pub fn run(args: &Args, stop: Arc<AtomicBool>) -> Result<Summary> {
         nav.stats.out_of_order,
         corr.stats.out_of_order,
         status.stats.out_of_order,
+        innovation.stats.out_of_order,
         mission_sub.stats.out_of_order,
     ]
     .iter()

@@ -1,0 +1,283 @@
+//! The Foxglove live view: a fifth, optional process of the real-time service that serves the
+//! navigation state, the filter's sigmas and status, and every measurement's innovation over
+//! the Foxglove WebSocket protocol (the Foxglove SDK's server), so that a user watches the
+//! vehicle in Foxglove while it runs.
+//!
+//! Channels (schemas `ros2msg`, messages CDR, the same as the archive's `/live/...` topics, so
+//! that one Foxglove layout opens both; see [`aidnav_service_common::live_cdr`]):
+//! - `/live/nav`: every navigation state of the strapdown process (100 Hz);
+//! - `/live/status`: the filter's status and 1-sigma;
+//! - `/live/innovation`: every measurement's outcome (NIS, used, gated or refused);
+//! - `/live/location`: `foxglove.LocationFix` of each navigation state, with the filter's
+//!   latest horizontal and vertical sigma as covariance, for Foxglove's Map panel.
+//!
+//! The process only reads the shared-memory streams and never holds the pipeline back: it
+//! drains them every millisecond into the server's per-client queues (`--backlog` messages
+//! each; a client that falls further behind loses the oldest, which the SDK decides and this
+//! process cannot count). Messages lost on its own subscriptions are counted (`lost`) and make
+//! `aidnav live` RED like any other loss. With `--wait-client-s`, it waits for a client to
+//! subscribe to `/live/nav` before the mission starts (`aidnav live` starts the simulator only
+//! then), so that the client sees the whole mission.
+
+use std::sync::Arc;
+use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
+use std::time::{Duration, Instant, SystemTime, UNIX_EPOCH};
+
+use aidnav_ipc as m;
+use aidnav_service_common::live_cdr::{self, schema};
+use aidnav_service_common::{CommonArgs, Ctx, seconds};
+use anyhow::{Context, Result, anyhow, bail};
+use foxglove::websocket::{ChannelView, Client, ServerListener};
+use foxglove::{ChannelBuilder, PartialMetadata, RawChannel, Schema};
+
+/// Arguments of the Foxglove process.
+#[derive(Clone, Debug, clap::Args)]
+pub struct Args {
+    #[command(flatten)]
+    pub common: CommonArgs,
+    /// Address to serve on, HOST:PORT (port 0: any free port, printed at the start).
+    #[arg(long, default_value = "127.0.0.1:8765")]
+    pub addr: String,
+    /// Messages queued per client before the oldest are dropped (the SDK's backlog).
+    #[arg(long, default_value_t = 100_000)]
+    pub backlog: usize,
+    /// Before the mission: wait this long for a client to subscribe to /live/nav (0: do not
+    /// wait) [s]. No client by then is an error.
+    #[arg(long, default_value_t = 0.0)]
+    pub wait_client_s: f64,
+}
+
+impl Args {
+    /// The address split and every value checked.
+    pub fn check(&self) -> Result<(String, u16)> {
+        let (host, port) = self
+            .addr
+            .rsplit_once(':')
+            .ok_or_else(|| anyhow!("--addr must be HOST:PORT, got `{}`", self.addr))?;
+        let port: u16 = port
+            .parse()
+            .map_err(|_| anyhow!("--addr: `{port}` is not a port number (0-65535)"))?;
+        let host = host.trim_start_matches('[').trim_end_matches(']');
+        if host.is_empty() {
+            bail!("--addr must be HOST:PORT, got `{}`", self.addr);
+        }
+        if !(1..=10_000_000).contains(&self.backlog) {
+            bail!(
+                "--backlog must be between 1 and 10 000 000 messages, got {}",
+                self.backlog
+            );
+        }
+        if self.wait_client_s != 0.0 {
+            seconds("--wait-client-s", self.wait_client_s)?;
+        }
+        Ok((host.to_owned(), port))
+    }
+
+    /// The arguments as `--name=value` (how `aidnav live` hands them over intact).
+    pub fn to_argv(&self) -> Vec<String> {
+        let mut v = self.common.to_argv();
+        v.push(format!("--addr={}", self.addr));
+        v.push(format!("--backlog={}", self.backlog));
+        v.push(format!("--wait-client-s={}", self.wait_client_s));
+        v
+    }
+}
+
+/// What the process served.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, serde::Serialize)]
+pub struct Summary {
+    /// Navigation states served.
+    pub nav: u64,
+    /// Status messages served.
+    pub status: u64,
+    /// Innovations served.
+    pub innovations: u64,
+    /// Messages lost on this process's subscriptions (sequence gaps).
+    pub lost: u64,
+    /// Messages refused by their sequence number (repeated, out of order).
+    pub out_of_order: u64,
+    /// Subscriptions by clients over the run.
+    pub subscriptions: u64,
+}
+
+/// The line `aidnav live` waits for before it starts the simulator.
+pub const CLIENT_SUBSCRIBED: &str = "a Foxglove client subscribed to /live/nav";
+
+/// Counts the clients' subscriptions to the navigation channel.
+#[derive(Default)]
+struct Listener {
+    nav_subscriptions: AtomicU64,
+    subscriptions: AtomicU64,
+}
+
+impl ServerListener for Listener {
+    fn on_subscribe(&self, client: Client, channel: ChannelView) {
+        self.subscriptions.fetch_add(1, Ordering::Relaxed);
+        if channel.topic() == "/live/nav" {
+            self.nav_subscriptions.fetch_add(1, Ordering::Relaxed);
+        }
+        tracing::info!("client {:?} subscribed to {}", client.id(), channel.topic());
+    }
+}
+
+fn channel(
+    ctx: &Arc<foxglove::Context>,
+    topic: &str,
+    (name, text): (&str, &str),
+) -> Result<Arc<RawChannel>> {
+    ChannelBuilder::new(topic)
+        .context(ctx)
+        .message_encoding("cdr")
+        .schema(Schema::new(name, "ros2msg", text.as_bytes().to_vec()))
+        .build_raw()
+        .map_err(|e| anyhow!("creating the Foxglove channel {topic}: {e}"))
+}
+
+fn now_ns() -> u64 {
+    SystemTime::now()
+        .duration_since(UNIX_EPOCH)
+        .map_or(0, |d| d.as_nanos() as u64)
+}
+
+/// Run the Foxglove process until the mission ends (the filter's FINISHED status, then a
+/// second without any message) or a signal.
+pub fn run(args: &Args, stop: Arc<AtomicBool>) -> Result<Summary> {
+    let (host, port) = args.check()?;
+    let ctx = Ctx::new("foxglove", &args.common, stop)?;
+    let mut nav = ctx.subscriber::<m::NavigationState>()?;
+    let mut status = ctx.subscriber::<m::FilterStatus>()?;
+    let mut innovation = ctx.subscriber::<m::FilterInnovation>()?;
+
+    let fctx = foxglove::Context::new();
+    let nav_ch = channel(&fctx, "/live/nav", schema::NAV_STATE)?;
+    let status_ch = channel(&fctx, "/live/status", schema::FILTER_STATUS)?;
+    let innov_ch = channel(&fctx, "/live/innovation", schema::INNOVATION)?;
+    let location_ch = ChannelBuilder::new("/live/location")
+        .context(&fctx)
+        .build::<foxglove::messages::LocationFix>();
+    let listener = Arc::new(Listener::default());
+    let server = foxglove::WebSocketServer::new()
+        .name(format!("aidnav {}", args.common.run))
+        .bind(host.clone(), port)
+        .context(&fctx)
+        .message_backlog_size(args.backlog)
+        .listener(listener.clone())
+        .start_blocking()
+        .with_context(|| format!("starting the Foxglove server on {}", args.addr))?;
+    tracing::info!("serving on ws://{host}:{}", server.port());
+
+    if args.wait_client_s > 0.0 {
+        let until = Instant::now() + Duration::from_secs_f64(args.wait_client_s);
+        while listener.nav_subscriptions.load(Ordering::Relaxed) == 0 {
+            if ctx.stopping() {
+                bail!("stopped by a signal while waiting for a Foxglove client");
+            }
+            if Instant::now() > until {
+                bail!(
+                    "no Foxglove client subscribed to /live/nav within {} s (--wait-client-s)",
+                    args.wait_client_s
+                );
+            }
+            // Keep the streams drained meanwhile (nothing flows before the mission).
+            nav.drain()?;
+            status.drain()?;
+            innovation.drain()?;
+            std::thread::sleep(Duration::from_millis(5));
+        }
+        tracing::info!("{CLIENT_SUBSCRIBED}");
+    }
+
+    let mut s = Summary::default();
+    let mut sigma = (f64::NAN, f64::NAN);
+    let mut finished = false;
+    let mut last_input = Instant::now();
+    while !ctx.stopping() {
+        std::thread::sleep(Duration::from_millis(1));
+        let mut n = 0;
+        while let Some(r) = status.receive()? {
+            finished |= r.flags & m::STATUS_FINISHED != 0;
+            let sg = r.sigmas;
+            sigma = (sg[0].hypot(sg[1]) / std::f64::consts::SQRT_2, sg[2]);
+            status_ch.log_with_meta(&live_cdr::encode_status(&r), meta());
+            s.status += 1;
+            n += 1;
+        }
+        while let Some(r) = innovation.receive()? {
+            innov_ch.log_with_meta(&live_cdr::encode_innovation(&r), meta());
+            s.innovations += 1;
+            n += 1;
+        }
+        while let Some(r) = nav.receive()? {
+            let bytes = live_cdr::encode_nav(&r);
+            nav_ch.log_with_meta(&bytes, meta());
+            s.nav += 1;
+            n += 1;
+            if location_ch.has_sinks()
+                && let Ok(v) = live_cdr::decode_nav(&bytes)
+                && v.readable[0].is_finite()
+            {
+                location_ch.log(&location(&v, sigma));
+            }
+        }
+        if n > 0 {
+            last_input = Instant::now();
+        } else if finished && last_input.elapsed() > Duration::from_secs(1) {
+            break;
+        }
+    }
+    s.lost = nav.stats.lost + status.stats.lost + innovation.stats.lost;
+    s.out_of_order =
+        nav.stats.out_of_order + status.stats.out_of_order + innovation.stats.out_of_order;
+    s.subscriptions = listener.subscriptions.load(Ordering::Relaxed);
+    // Let the clients' queues empty before the server goes (a client that keeps up gets
+    // every message).
+    let until = Instant::now() + Duration::from_secs(2);
+    while server.client_count() > 0 && Instant::now() < until {
+        std::thread::sleep(Duration::from_millis(50));
+    }
+    server.stop().wait_blocking();
+    tracing::info!(
+        "summary: {} navigation states, {} status, {} innovations served to {} subscriptions; {} lost, {} out of order",
+        s.nav,
+        s.status,
+        s.innovations,
+        s.subscriptions,
+        s.lost,
+        s.out_of_order
+    );
+    Ok(s)
+}
+
+fn meta() -> PartialMetadata {
+    PartialMetadata {
+        log_time: Some(now_ns()),
+    }
+}
+
+/// A `foxglove.LocationFix` of a navigation state, with the filter's latest sigmas (horizontal
+/// per axis, vertical) as a diagonal covariance.
+fn location(v: &live_cdr::NavView, (sh, sv): (f64, f64)) -> foxglove::messages::LocationFix {
+    let r = v.readable;
+    let (cov, kind) = if sh.is_finite() && sv.is_finite() {
+        (
+            vec![sh * sh, 0.0, 0.0, 0.0, sh * sh, 0.0, 0.0, 0.0, sv * sv],
+            2, // diagonal known
+        )
+    } else {
+        (vec![0.0; 9], 0)
+    };
+    let ns = (v.t.max(0.0) * 1e9) as u64;
+    foxglove::messages::LocationFix {
+        timestamp: Some(foxglove::messages::Timestamp::new(
+            (ns / 1_000_000_000) as u32,
+            (ns % 1_000_000_000) as u32,
+        )),
+        frame_id: "vehicle".to_owned(),
+        latitude: r[0],
+        longitude: r[1],
+        altitude: r[2],
+        position_covariance: cov,
+        position_covariance_type: kind,
+        ..Default::default()
+    }
+}
