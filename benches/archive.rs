@@ -46,6 +46,11 @@ fn main() {
             rss as f64 / 1e6
         );
         println!("{}", String::from_utf8_lossy(&out.stdout).trim());
+        // The bar fails the benchmark loudly, not only in its printout.
+        if rss as f64 > 256e6 {
+            eprintln!("peak resident memory above the 256 MB bar");
+            std::process::exit(1);
+        }
         return;
     }
     let hours: f64 = std::env::var("AIDNAV_ARCHIVE_HOURS")

@@ -400,6 +400,7 @@ fn main() {
         in_place, copied
     );
     let paced = (n / 20).clamp(1000, 6000);
+    let mut missed = Vec::new();
     for wait in [Wait::Event, Wait::Spin, Wait::Busy] {
         let mode = wait.name();
         let (mut l, _, mut late, cpu) =
@@ -416,6 +417,14 @@ fn main() {
                 "100 Hz paced, {mode}: issue 15 bar (p99 < 1 ms at <= 25 % of a core): {} (p99 {p99_us:.1} us, {cpu:.2} %)",
                 if met { "MET" } else { "NOT MET" }
             );
+            if !met {
+                missed.push(mode);
+            }
         }
+    }
+    // A missed bar fails the benchmark (exit 1), not only its printout.
+    if !missed.is_empty() {
+        eprintln!("issue 15's latency bar not met: {}", missed.join(", "));
+        std::process::exit(1);
     }
 }

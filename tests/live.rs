@@ -318,7 +318,39 @@ fn a_late_usbl_in_lock_step_equals_the_offline_estimator() {
     let usbl = summary.lines().find(|l| l.starts_with("usbl ")).unwrap();
     let used: u64 = usbl.split_whitespace().nth(2).unwrap().parse().unwrap();
     assert!(used >= 5 && usbl.contains("late, replayed: "), "{usbl}");
+    // The live filter's innovations (archived): the measurements applied again in the
+    // replays are marked, and the first-time ones are exactly the after-mission pass's rows.
+    let innov = archived_innovations(&live_dir);
+    let replayed = innov.iter().filter(|i| i.replayed == 1).count();
+    let first = innov.len() - replayed;
+    println!(
+        "late USBL: {} innovations, {replayed} of them replays",
+        innov.len()
+    );
+    assert!(replayed > 0, "no replayed update marked");
+    assert_eq!(first, rows_of(&live_dir.join("innovations.csv")));
     assert!(leftovers(&p).is_empty(), "{:?}", leftovers(&p));
+}
+
+/// The data rows of a CSV file (without `#` comments and the header).
+fn rows_of(path: &Path) -> usize {
+    fs::read_to_string(path)
+        .unwrap()
+        .lines()
+        .filter(|l| !l.starts_with('#'))
+        .count()
+        - 1
+}
+
+/// The innovations the live filter published, as archived on `/live/innovation` (CDR).
+fn archived_innovations(dir: &Path) -> Vec<m::FilterInnovation> {
+    let seg = fs::read(dir.join("archive/segment-000.mcap")).unwrap();
+    mcap::MessageStream::new(&seg)
+        .unwrap()
+        .map(|msg| msg.unwrap())
+        .filter(|msg| msg.channel.topic == "/live/innovation")
+        .map(|msg| aidnav_service_common::live_cdr::decode_innovation(&msg.data).unwrap())
+        .collect()
 }
 
 /// 20 lock-step runs of 60 s beside a CPU hog on each core: every one complete and equal to
@@ -1369,8 +1401,8 @@ fn the_foxglove_live_view_serves_every_navigation_state() {
     );
     assert!(last.correction_id > 0);
     assert!(statuses > 0 && locations > 0);
-    // Every innovation of the live filter, numbered from its first, and as many as the
-    // after-mission pass over the archive has rows in innovations.csv.
+    // Every innovation of the live filter, numbered from its first, the same as archived,
+    // and the first-time ones as many as the after-mission pass has rows in innovations.csv.
     for (k, i) in innovations.iter().enumerate() {
         assert_eq!(i.header.seq, k as u64);
         assert!(i.outcome <= m::INNOVATION_REFUSED);
@@ -1405,13 +1437,14 @@ fn the_foxglove_live_view_serves_every_navigation_state() {
         "archive and client differ in count"
     );
     assert!(tail.iter().zip(&nav_bytes).all(|(a, b)| *a == b));
-    let rows = fs::read_to_string(out.join("innovations.csv"))
-        .unwrap()
-        .lines()
-        .filter(|l| !l.starts_with('#'))
-        .count()
-        - 1;
-    assert_eq!(innovations.len(), rows);
+    // (compared as bytes: a refused measurement's NIS is NaN)
+    let bytes = |v: &[m::FilterInnovation]| -> Vec<Vec<u8>> {
+        v.iter().map(|i| m::as_bytes(i).to_vec()).collect()
+    };
+    assert_eq!(bytes(&innovations), bytes(&archived_innovations(&out)));
+    let rows = rows_of(&out.join("innovations.csv"));
+    let first_time = innovations.iter().filter(|i| i.replayed == 0).count();
+    assert_eq!(first_time, rows);
     assert!(
         innovations
             .iter()

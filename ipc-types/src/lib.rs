@@ -350,8 +350,11 @@ pub struct FilterInnovation {
     pub refusal: u64,
     /// Covariance inflation of a gate recovery this update started (0: none).
     pub inflation: f64,
+    /// 1: a measurement applied again in the replay after a late one (its first outcome was
+    /// published before); 0: the first time.
+    pub replayed: u64,
 }
-const _: () = assert!(core::mem::size_of::<FilterInnovation>() == 72);
+const _: () = assert!(core::mem::size_of::<FilterInnovation>() == 80);
 
 /// [`FilterInnovation::outcome`]: used.
 pub const INNOVATION_USED: u64 = 0;

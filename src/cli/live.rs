@@ -101,7 +101,15 @@ impl Drop for Children {
                     .status();
             }
         }
+        // A child that does not end within 5 s of its SIGTERM is killed.
+        let until = Instant::now() + Duration::from_secs(5);
         for c in &mut self.0 {
+            while matches!(c.child.try_wait(), Ok(None)) && Instant::now() < until {
+                std::thread::sleep(Duration::from_millis(10));
+            }
+            if matches!(c.child.try_wait(), Ok(None)) {
+                let _ = c.child.kill();
+            }
             let _ = c.child.wait();
         }
     }
@@ -307,6 +315,7 @@ pub fn run(args: &Args, log: Option<&str>) -> Result<ExitCode> {
     let mut last_print = Instant::now();
     let mut status_shown = false;
     let mut failed: Option<String> = None;
+    let mut viewer_failed = false;
     let mut summaries: Vec<(&'static str, String)> = Vec::new();
     let mut err = std::io::stderr();
     loop {
@@ -337,6 +346,14 @@ pub fn run(args: &Args, log: Option<&str>) -> Result<ExitCode> {
         for c in &mut children.0 {
             match c.child.try_wait()? {
                 None => all_done = false,
+                // The live view is optional: the navigation goes on without it (reported RED
+                // at the end: its summary is missing).
+                Some(s) if !s.success() && c.name == "foxglove" => {
+                    if !viewer_failed {
+                        tracing::error!("the Foxglove live view failed ({s}); the mission goes on");
+                        viewer_failed = true;
+                    }
+                }
                 Some(s) if !s.success() => {
                     failed.get_or_insert(format!("the {} process failed ({s})", c.name));
                 }

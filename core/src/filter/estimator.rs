@@ -182,6 +182,9 @@ pub enum Event {
         from_t: f64,
         /// The late measurement's time [s].
         late_t: f64,
+        /// The late measurement's sensor (its update in the replay is its first; the others'
+        /// are applied again).
+        late_sensor: u16,
     },
     /// A real-time output row (emitted once per output epoch, the first time it is reached).
     Row(Box<Snapshot>),
@@ -687,6 +690,7 @@ impl Estimator {
         events.push(Event::Replayed {
             from_t,
             late_t: m.t,
+            late_sensor: m.sensor,
         });
         self.core.flags |= flags::LATE_MEASUREMENT;
         // The measurements of the checkpoint's epoch, then the kept samples after it.

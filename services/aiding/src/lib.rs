@@ -329,8 +329,18 @@ impl Live {
     /// Count what happened; `true` when the state was corrected.
     fn events(&mut self, events: &[Event]) -> Result<bool> {
         let mut corrected = false;
+        // After a replay's marker, the measurements applied again (all but the late one).
+        let mut late = None;
         for e in events {
-            self.innovation(e)?;
+            if let Event::Replayed {
+                late_t,
+                late_sensor,
+                ..
+            } = e
+            {
+                late = Some((*late_t, *late_sensor));
+            }
+            self.innovation(e, late)?;
             match e {
                 Event::Update { outcome, .. } if outcome.rejected => self.summary.gated += 1,
                 Event::Update { .. } => {
@@ -356,8 +366,9 @@ impl Live {
         Ok(corrected)
     }
 
-    /// Publish a measurement's outcome (the live view's innovations).
-    fn innovation(&mut self, e: &Event) -> Result<()> {
+    /// Publish a measurement's outcome (the live view's innovations); `late`: inside a
+    /// replay for the late measurement of that time and sensor.
+    fn innovation(&mut self, e: &Event, late: Option<(f64, u16)>) -> Result<()> {
         let (sensor, t, outcome, dim, nis, refusal, inflation) = match e {
             Event::Update { sensor, t, outcome } => (
                 *sensor,
@@ -392,6 +403,7 @@ impl Live {
             i.nis = nis;
             i.refusal = refusal;
             i.inflation = inflation;
+            i.replayed = u64::from(late.is_some_and(|l| l != (t, sensor)));
         })?;
         Ok(())
     }

@@ -717,6 +717,11 @@ impl<T: Stream> Sub<T> {
         }
     }
 
+    /// Publishers connected to the stream now (any process, this one's own too).
+    pub fn publishers(&self) -> usize {
+        self._factory.dynamic_config().number_of_publishers()
+    }
+
     /// The highest sequence number received from any publisher (a stream's numbers go on
     /// across a restarted source, see [`Pub::skip`]).
     pub fn max_seq(&self) -> Option<u64> {

@@ -46,7 +46,8 @@ float64[9] sigmas\n",
         "aidnav_msgs/msg/FilterInnovation",
         "float64 t\nuint64 seq\nuint64 sensor\n# 0 used, 1 rejected by the gate, 2 refused before the filter\n\
 uint64 outcome\nuint64 dim\n# Normalised innovation squared (NaN when refused)\nfloat64 nis\n\
-# Refusal code (0: not refused)\nuint64 refusal\n# Gate-recovery inflation started here (0: none)\nfloat64 inflation\n",
+# Refusal code (0: not refused)\nuint64 refusal\n# Gate-recovery inflation started here (0: none)\nfloat64 inflation\n\
+# 1: applied again in the replay after a late measurement (published before), 0: first time\nuint64 replayed\n",
     );
 }
 
@@ -217,7 +218,8 @@ pub fn encode_innovation(i: &m::FilterInnovation) -> Vec<u8> {
         .u64(i.dim)
         .f64(i.nis)
         .u64(i.refusal)
-        .f64(i.inflation);
+        .f64(i.inflation)
+        .u64(i.replayed);
     w.finish()
 }
 
@@ -236,6 +238,7 @@ pub fn decode_innovation(data: &[u8]) -> Result<m::FilterInnovation, CdrError> {
     i.nis = r.f64()?;
     i.refusal = r.u64()?;
     i.inflation = r.f64()?;
+    i.replayed = r.u64()?;
     r.end()?;
     Ok(i)
 }
@@ -358,6 +361,7 @@ mod tests {
             nis: 41.5,
             refusal: 0,
             inflation: 2.0,
+            replayed: 1,
             ..Default::default()
         };
         i.header.seq = 99;

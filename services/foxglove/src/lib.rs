@@ -11,13 +11,20 @@
 //! - `/live/location`: `foxglove.LocationFix` of each navigation state, with the filter's
 //!   latest horizontal and vertical sigma as covariance, for Foxglove's Map panel.
 //!
-//! The process only reads the shared-memory streams and never holds the pipeline back: it
-//! drains them every millisecond into the server's per-client queues (`--backlog` messages
-//! each; a client that falls further behind loses the oldest, which the SDK decides and this
-//! process cannot count). Messages lost on its own subscriptions are counted (`lost`) and make
-//! `aidnav live` RED like any other loss. With `--wait-client-s`, it waits for a client to
-//! subscribe to `/live/nav` before the mission starts (`aidnav live` starts the simulator only
-//! then), so that the client sees the whole mission.
+//! The process only reads the shared-memory streams, a lossless consumer like the archiver:
+//! it drains them every millisecond into the server's per-client queues (`--backlog`
+//! messages each; a client that falls further behind loses its oldest, which the SDK decides
+//! and this process cannot count), so it keeps up at any speed the pipeline runs. A bridge
+//! that stops taking (stopped by SIGSTOP, say) holds the lossless modes back like any stalled
+//! consumer until `--stall-timeout-s` gives it up, and what it then misses is counted by the
+//! publishers and makes the run RED; in real time its losses are counted the same way.
+//! Messages lost on its own subscriptions are counted (`lost`). A bridge that fails during the
+//! mission does not stop the navigation: `aidnav live` goes on without it and reports the
+//! failure (RED). With `--wait-client-s`, it waits for a client to subscribe to `/live/nav`
+//! before the mission starts (`aidnav live` starts the simulator only then), so that the
+//! client sees the whole mission; without it, a client sees the mission from when it
+//! subscribes. Log times are the wall clock (Foxglove's timeline shows when it happened); the
+//! archive's are the mission clock; the mission time is in every message.
 
 use std::sync::Arc;
 use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
@@ -25,7 +32,7 @@ use std::time::{Duration, Instant, SystemTime, UNIX_EPOCH};
 
 use aidnav_ipc as m;
 use aidnav_service_common::live_cdr::{self, schema};
-use aidnav_service_common::{CommonArgs, Ctx, seconds};
+use aidnav_service_common::{CommonArgs, Ctx, mission, seconds};
 use anyhow::{Context, Result, anyhow, bail};
 use foxglove::websocket::{ChannelView, Client, ServerListener};
 use foxglove::{ChannelBuilder, PartialMetadata, RawChannel, Schema};
@@ -103,10 +110,10 @@ pub struct Summary {
 /// The line `aidnav live` waits for before it starts the simulator.
 pub const CLIENT_SUBSCRIBED: &str = "a Foxglove client subscribed to /live/nav";
 
-/// Counts the clients' subscriptions to the navigation channel.
+/// Counts the clients' subscriptions: over the run, and to the navigation channel now.
 #[derive(Default)]
 struct Listener {
-    nav_subscriptions: AtomicU64,
+    nav_subscribed: AtomicU64,
     subscriptions: AtomicU64,
 }
 
@@ -114,10 +121,30 @@ impl ServerListener for Listener {
     fn on_subscribe(&self, client: Client, channel: ChannelView) {
         self.subscriptions.fetch_add(1, Ordering::Relaxed);
         if channel.topic() == "/live/nav" {
-            self.nav_subscriptions.fetch_add(1, Ordering::Relaxed);
+            self.nav_subscribed.fetch_add(1, Ordering::Relaxed);
         }
         tracing::info!("client {:?} subscribed to {}", client.id(), channel.topic());
     }
+
+    fn on_unsubscribe(&self, client: Client, channel: ChannelView) {
+        if channel.topic() == "/live/nav" {
+            let _ = self
+                .nav_subscribed
+                .fetch_update(Ordering::Relaxed, Ordering::Relaxed, |n| n.checked_sub(1));
+        }
+        tracing::info!(
+            "client {:?} unsubscribed from {}",
+            client.id(),
+            channel.topic()
+        );
+    }
+}
+
+/// A line of this process's interface on stderr, whatever the log filter: the address it
+/// serves on and the client's subscription are what `aidnav live` and scripts wait for.
+fn interface_line(text: &str) {
+    use std::io::Write as _;
+    let _ = writeln!(std::io::stderr(), "aidnav foxglove: {text}");
 }
 
 fn channel(
@@ -139,8 +166,9 @@ fn now_ns() -> u64 {
         .map_or(0, |d| d.as_nanos() as u64)
 }
 
-/// Run the Foxglove process until the mission ends (the filter's FINISHED status, then a
-/// second without any message) or a signal.
+/// Run the Foxglove process until the mission ends (the filter's FINISHED status, then every
+/// publisher of the served streams gone and their last messages served, or
+/// [`mission::END_SILENCE`] without any message), or a signal.
 pub fn run(args: &Args, stop: Arc<AtomicBool>) -> Result<Summary> {
     let (host, port) = args.check()?;
     let ctx = Ctx::new("foxglove", &args.common, stop)?;
@@ -164,11 +192,11 @@ pub fn run(args: &Args, stop: Arc<AtomicBool>) -> Result<Summary> {
         .listener(listener.clone())
         .start_blocking()
         .with_context(|| format!("starting the Foxglove server on {}", args.addr))?;
-    tracing::info!("serving on ws://{host}:{}", server.port());
+    interface_line(&format!("serving on ws://{host}:{}", server.port()));
 
     if args.wait_client_s > 0.0 {
         let until = Instant::now() + Duration::from_secs_f64(args.wait_client_s);
-        while listener.nav_subscriptions.load(Ordering::Relaxed) == 0 {
+        while listener.nav_subscribed.load(Ordering::Relaxed) == 0 {
             if ctx.stopping() {
                 bail!("stopped by a signal while waiting for a Foxglove client");
             }
@@ -184,7 +212,7 @@ pub fn run(args: &Args, stop: Arc<AtomicBool>) -> Result<Summary> {
             innovation.drain()?;
             std::thread::sleep(Duration::from_millis(5));
         }
-        tracing::info!("{CLIENT_SUBSCRIBED}");
+        interface_line(CLIENT_SUBSCRIBED);
     }
 
     let mut s = Summary::default();
@@ -209,19 +237,33 @@ pub fn run(args: &Args, stop: Arc<AtomicBool>) -> Result<Summary> {
         }
         while let Some(r) = nav.receive()? {
             let bytes = live_cdr::encode_nav(&r);
-            nav_ch.log_with_meta(&bytes, meta());
+            let now = now_ns();
+            nav_ch.log_with_meta(
+                &bytes,
+                PartialMetadata {
+                    log_time: Some(now),
+                },
+            );
             s.nav += 1;
             n += 1;
             if location_ch.has_sinks()
                 && let Ok(v) = live_cdr::decode_nav(&bytes)
                 && v.readable[0].is_finite()
             {
-                location_ch.log(&location(&v, sigma));
+                location_ch.log_with_meta(
+                    &location(&v, sigma, now),
+                    PartialMetadata {
+                        log_time: Some(now),
+                    },
+                );
             }
         }
         if n > 0 {
             last_input = Instant::now();
-        } else if finished && last_input.elapsed() > Duration::from_secs(1) {
+        } else if finished
+            && ((nav.publishers() == 0 && status.publishers() == 0 && innovation.publishers() == 0)
+                || last_input.elapsed() > mission::END_SILENCE)
+        {
             break;
         }
     }
@@ -255,8 +297,14 @@ fn meta() -> PartialMetadata {
 }
 
 /// A `foxglove.LocationFix` of a navigation state, with the filter's latest sigmas (horizontal
-/// per axis, vertical) as a diagonal covariance.
-fn location(v: &live_cdr::NavView, (sh, sv): (f64, f64)) -> foxglove::messages::LocationFix {
+/// per axis, vertical) as a diagonal covariance, stamped `ns` (wall clock, as every message of
+/// the live view: Foxglove's timeline shows when it happened; the mission time is in the
+/// navigation state).
+fn location(
+    v: &live_cdr::NavView,
+    (sh, sv): (f64, f64),
+    ns: u64,
+) -> foxglove::messages::LocationFix {
     let r = v.readable;
     let (cov, kind) = if sh.is_finite() && sv.is_finite() {
         (
@@ -266,7 +314,6 @@ fn location(v: &live_cdr::NavView, (sh, sv): (f64, f64)) -> foxglove::messages::
     } else {
         (vec![0.0; 9], 0)
     };
-    let ns = (v.t.max(0.0) * 1e9) as u64;
     foxglove::messages::LocationFix {
         timestamp: Some(foxglove::messages::Timestamp::new(
             (ns / 1_000_000_000) as u32,
