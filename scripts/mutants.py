@@ -118,13 +118,43 @@ MUTANTS = [
         ["estimator", "error_state"],
     ),
     (
-        "n-vector: delta north-east-down with c_en instead of its transpose",
+        "n-vector: delta north-east-down from B to A instead of A to B",
         "core/src/nvector.rs",
         "c_en_from_n(n_ea_e).transpose() * delta_e(n_ea_e, h_a, n_eb_e, h_b, ell)",
-        "c_en_from_n(n_ea_e) * delta_e(n_ea_e, h_a, n_eb_e, h_b, ell)",
+        "c_en_from_n(n_ea_e).transpose() * delta_e(n_eb_e, h_b, n_ea_e, h_a, ell)",
         ["gade_examples", "align"],
     ),
+    (
+        "position model: lever-arm attitude column -[l x] with the wrong sign",
+        "core/src/filter/models.rs",
+        "h.set3(0, at.layout.att, &(-skew(&cl)), dim);",
+        "h.set3(0, at.layout.att, &skew(&cl), dim);",
+        ["estimator"],
+    ),
+    (
+        "smoother: the smoothed correction with the wrong sign",
+        "core/src/smoother/mod.rs",
+        "let ds = &a * ahead;",
+        "let ds = -(&a * ahead);",
+        ["smoother"],
+    ),
+    (
+        "error model: position rotation by the transport rate with the wrong sign",
+        "core/src/filter/engine.rs",
+        "f.add(pos, pos, &(-skew(&omega_el)));",
+        "f.add(pos, pos, &skew(&omega_el));",
+        ["error_state", "estimator"],
+    ),
+    (
+        "error model: Coriolis in the velocity error with 1x instead of 2x the Earth rate",
+        "core/src/filter/engine.rs",
+        "f.add(vel, vel, &(-skew(&(omega_ie * 2.0 + omega_el))));",
+        "f.add(vel, vel, &(-skew(&(omega_ie * 1.0 + omega_el))));",
+        ["error_state", "estimator"],
+    ),
 ]
+# The first form of mutant 14 (c_en instead of its transpose) does not compile: the frame
+# types (Rot<E, N> times a Vec3<E> gives no Vec3<N>) reject it, which is what they are for.
 
 
 def run(cmd, log):

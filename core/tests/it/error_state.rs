@@ -149,3 +149,140 @@ fn with_error_gives_exactly_the_error_asked_for() {
         }
     }
 }
+
+/// The filter's error model against the navigation equations themselves, through an
+/// independent perturbation: the covariance the filter propagates from a diagonal `P0` (no
+/// noise, no sensor or IMU error states) must equal `sum_i dx_i(T) dx_i(T)^T`, where `dx_i(T)`
+/// is the error at `T` of a strapdown run started from `with_error(x0, eps_i e_i)` (central
+/// differences, the error read with `nav_error`), never the filter's own correction or system
+/// matrix. A wrong or missing term of the system matrix (a sign of the specific-force
+/// coupling, the vertical gravity gradient, a transport-rate term) changes `P(T)`.
+///
+/// Two motions: at rest at 60 deg N, and 250 m/s east along the equator (the transport-rate
+/// and Coriolis terms with speed), each 300 s from a tilted, turned body.
+///
+/// Bar, from an error budget: the filter's transition matrix is a truncated series over its
+/// 0.1 s propagation steps with the system matrix averaged over each (relative error of order
+/// |F| dt ~ 1e-4 per step, a few 1e-3 over 300 s for these slow modes), and the central
+/// differences leave a third-order remainder (eps = 1 m, 0.01 m/s, 1e-4 rad: relative ~ 1e-6).
+/// Bar: every element within 1 % of `sqrt(P_ii P_jj)` (measured: 2.5e-3 at rest, 6.9e-4
+/// moving). The mutation check (`scripts/mutants.py`) shows it fails without the vertical
+/// gravity gradient, with the transport-rate rotation of the position error reversed, and
+/// with half the Coriolis term in the velocity error, which no other test caught.
+#[test]
+fn the_error_model_matches_the_navigation_equations_by_finite_differences() {
+    use aidnav_core::analytic::AnalyticMotion;
+    use aidnav_core::filter::config::{ImuErrorModel, InitialSigmas, TimingOptions};
+    use aidnav_core::filter::{Filter, FilterConfig};
+    use aidnav_core::strapdown::Strapdown;
+    use nalgebra::DMatrix;
+
+    let eps = [1.0, 1.0, 1.0, 0.01, 0.01, 0.01, 1e-4, 1e-4, 1e-4];
+    let motions = [
+        (
+            "at rest, 60 deg N",
+            AnalyticMotion::stationary(
+                60f64.to_radians(),
+                10f64.to_radians(),
+                -30.0,
+                Euler::from_deg(3.0, -2.0, 40.0),
+                0.3,
+            )
+            .unwrap(),
+        ),
+        (
+            "250 m/s east on the equator",
+            AnalyticMotion::east_along_equator(
+                179.9f64.to_radians(),
+                250.0,
+                Euler::from_deg(-2.0, 4.0, 90.0),
+                -0.6,
+            )
+            .unwrap(),
+        ),
+    ];
+    let (dt, steps) = (0.01, 30_000);
+    for (what, motion) in motions {
+        let x0 = motion.initial;
+        let inc = motion.increment(dt);
+        let run = |start: NavState| -> NavState {
+            let mut s = Strapdown::new(start);
+            for _ in 0..steps {
+                s.step(&inc).unwrap();
+            }
+            *s.state()
+        };
+        let nominal = run(x0);
+        // The filter: no noise, only the nine navigation states, P0 = diag(eps^2).
+        let cfg = FilterConfig {
+            imu: ImuErrorModel {
+                gyro_arw: 0.0,
+                accel_vrw: 0.0,
+                gyro_bias_sigma: 0.0,
+                gyro_gm: (0.0, 100.0),
+                accel_bias_sigma: 0.0,
+                accel_gm: (0.0, 100.0),
+                gyro_scale_sigma: 0.0,
+                accel_scale_sigma: 0.0,
+            },
+            sensors: Vec::new(),
+            initial: InitialSigmas {
+                horizontal_m: eps[0],
+                vertical_m: eps[2],
+                velocity_mps: eps[3],
+                level_rad: eps[6],
+                heading_rad: eps[8],
+            },
+            gate_probability: None,
+            gate_recover_after: 0,
+            iterations: 1,
+            propagation_interval_s: 0.1,
+            timing: TimingOptions::default(),
+        };
+        let mut f = Filter::new(x0, cfg);
+        assert_eq!(f.layout().n(), 9);
+        for _ in 0..steps {
+            f.propagate(&inc).unwrap();
+        }
+        f.flush_covariance().unwrap();
+        let pf = f.covariance().clone();
+        // The same from the navigation equations, one error component at a time.
+        let mut pd = DMatrix::<f64>::zeros(9, 9);
+        for i in 0..9 {
+            let dx = |s: f64| {
+                let mut v = [Vector3::zeros(); 3];
+                v[i / 3][i % 3] = s * eps[i];
+                NavError::new(v[0], v[1], v[2])
+            };
+            let e = |s: f64| {
+                let b = nav_error(&run(with_error(&x0, &dx(s))), &nominal).blocks();
+                nalgebra::DVector::from_iterator(9, b.iter().flat_map(|v| v.iter().copied()))
+            };
+            let col = (e(1.0) - e(-1.0)) * 0.5;
+            pd += &col * col.transpose();
+        }
+        let mut worst = (0.0f64, 0, 0);
+        for i in 0..9 {
+            for j in 0..9 {
+                let r = (pf[(i, j)] - pd[(i, j)]).abs() / (pd[(i, i)] * pd[(j, j)]).sqrt();
+                if r > worst.0 {
+                    worst = (r, i, j);
+                }
+            }
+        }
+        println!(
+            "{what}: worst element {:?} off by {:.2e} of sqrt(P_ii P_jj); height sigma {:.4} m (filter) vs {:.4} m (navigation equations)",
+            (worst.1, worst.2),
+            worst.0,
+            pf[(2, 2)].sqrt(),
+            pd[(2, 2)].sqrt()
+        );
+        assert!(
+            worst.0 < 0.01,
+            "{what}: P({}, {}) off by {:.3e} of sqrt(P_ii P_jj)",
+            worst.1,
+            worst.2,
+            worst.0
+        );
+    }
+}
