@@ -183,6 +183,9 @@ pub struct Filter {
     p: DMatrix<f64>,
     f_sum: DMatrix<f64>,
     f_count: usize,
+    /// The largest asymmetry the covariance had before it was symmetrised, relative to its
+    /// largest element (what rounding, or a wrong product, left in it).
+    asym_removed: f64,
     /// Extra noise variance accumulated over the interval (attitude, velocity).
     extra_var: (f64, f64),
     t_cov: f64,
@@ -246,6 +249,7 @@ impl Filter {
             est: DVector::zeros(n),
             f_sum: DMatrix::zeros(n, n),
             f_count: 0,
+            asym_removed: 0.0,
             extra_var: (0.0, 0.0),
             t_cov: initial.t,
             strapdown: Strapdown::new(initial),
@@ -485,7 +489,7 @@ impl Filter {
             d.add3(self.layout.vel, self.extra_var.1);
         }
         self.p = &phi * &self.p * phi.transpose() + qd;
-        symmetrize(&mut self.p);
+        self.asym_removed = self.asym_removed.max(symmetrize(&mut self.p));
         if let Some(log) = &mut self.log {
             log.push(LogEntry::Propagated {
                 t: t_now,
@@ -674,7 +678,7 @@ impl Filter {
         // Joseph form: P = (I - K H) P (I - K H)^T + K R K^T.
         let ikh = DMatrix::identity(n, n) - &k * &hm;
         self.p = &ikh * &self.p * ikh.transpose() + &k * &r * k.transpose();
-        symmetrize(&mut self.p);
+        self.asym_removed = self.asym_removed.max(symmetrize(&mut self.p));
         if self.p.clone().cholesky().is_none() {
             return Err(FilterError::NotPositiveDefinite {
                 t_s: t,
@@ -706,12 +710,12 @@ impl Filter {
         state_nav_sigmas(&self.layout, self.nav(), &self.p)
     }
 
-    /// Symmetry and positive definiteness of the covariance: (largest |P - P^T|, smallest
-    /// eigenvalue).
+    /// Symmetry and positive definiteness of the covariance: (the largest asymmetry the
+    /// propagations and updates left before symmetrisation, relative to the covariance's
+    /// largest element; the smallest eigenvalue now).
     pub fn covariance_health(&self) -> (f64, f64) {
-        let asym = (&self.p - self.p.transpose()).amax();
         let eig = self.p.clone().symmetric_eigen().eigenvalues.min();
-        (asym, eig)
+        (self.asym_removed, eig)
     }
 }
 
@@ -741,7 +745,10 @@ pub fn state_nav_sigmas(layout: &StateLayout, s: &NavState, p: &DMatrix<f64>) ->
     )
 }
 
-fn symmetrize(p: &mut DMatrix<f64>) {
+/// Make `p` symmetric; returns the asymmetry removed, `max |P - P^T| / max |P|`.
+fn symmetrize(p: &mut DMatrix<f64>) -> f64 {
     let t = p.transpose();
+    let asym = (&*p - &t).amax() / p.amax().max(f64::MIN_POSITIVE);
     *p = (&*p + t) * 0.5;
+    asym
 }

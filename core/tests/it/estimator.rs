@@ -435,11 +435,14 @@ fn a_24_hour_mission_keeps_the_covariance_and_attitude_healthy() {
     let r = run(&s, &cfg, 24, true, 600.0, false).unwrap();
     let (asym, min_eig) = r.covariance_health;
     println!(
-        "24 h: |P - P^T| max {asym:e}, smallest eigenvalue {min_eig:e}, orthonormality {:e}, {:.2} % within 3 sigma",
+        "24 h: largest |P - P^T| / max |P| before symmetrisation {asym:e}, smallest eigenvalue {min_eig:e}, orthonormality {:e}, {:.2} % within 3 sigma",
         r.orthonormality,
         within_3_sigma(&r) * 100.0
     );
-    assert!(asym < 1e-15, "asymmetry {asym}");
+    // The asymmetry the products left before each symmetrisation (a tautology if measured
+    // after it): rounding of n-by-n products is ~ n eps of the largest element (27 states:
+    // ~6e-15); a wrong product (Phi P Phi, a one-sided gain term) leaves orders more.
+    assert!(asym < 1e-13, "relative asymmetry before symmetrisation {asym:e}");
     assert!(min_eig > 0.0, "smallest eigenvalue {min_eig}");
     assert!(
         r.orthonormality < 1e-12,
