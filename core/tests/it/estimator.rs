@@ -442,7 +442,10 @@ fn a_24_hour_mission_keeps_the_covariance_and_attitude_healthy() {
     // The asymmetry the products left before each symmetrisation (a tautology if measured
     // after it): rounding of n-by-n products is ~ n eps of the largest element (27 states:
     // ~6e-15); a wrong product (Phi P Phi, a one-sided gain term) leaves orders more.
-    assert!(asym < 1e-13, "relative asymmetry before symmetrisation {asym:e}");
+    assert!(
+        asym < 1e-13,
+        "relative asymmetry before symmetrisation {asym:e}"
+    );
     assert!(min_eig > 0.0, "smallest eigenvalue {min_eig}");
     assert!(
         r.orthonormality < 1e-12,
