@@ -340,7 +340,11 @@ fn zaru_observes_the_vertical_gyro_bias_at_rest() {
 /// list the epochs outside.
 fn car_monte_carlo(runs: usize) -> Vec<(String, f64, f64)> {
     let s = builtin::load("car-gnss").unwrap().unwrap();
-    let cfg = FilterConfig::matching(&s, sigmas());
+    let mut cfg = FilterConfig::matching(&s, sigmas());
+    // A diagnostic may set the initial heading sigma (the scenario's is 5 deg).
+    if let Ok(h) = std::env::var("AIDNAV_MC_HEADING_SIGMA_DEG") {
+        cfg.initial.heading_rad = h.parse::<f64>().unwrap().to_radians();
+    }
     let mc = monte_carlo(
         &s,
         &cfg,
@@ -405,11 +409,14 @@ fn car_monte_carlo(runs: usize) -> Vec<(String, f64, f64)> {
 /// 89.5 %, every other group 90.5 % or more; the statistic swings with the seeds (1300..1329
 /// and 5000..5029 fail in different groups: velocity, accelerometer bias), since the constant
 /// biases make the epochs of a run share one draw. Not met; `cargo test -p aidnav-core --test
-/// it -- --ignored land::car_monte_carlo_30_runs --nocapture`.
+/// it -- --ignored land::car_monte_carlo_30_runs --nocapture` (`AIDNAV_MC_RUNS`,
+/// `AIDNAV_MC_HEADING_SIGMA_DEG`, `AIDNAV_MC_SEED0`, `AIDNAV_MC_DEBUG` for diagnosis: see the
+/// README's land-vehicle section).
 #[test]
 #[ignore = "the issue's 90 % bar, not met (89.5 % filter velocity); CI runs car_monte_carlo_short"]
 fn car_monte_carlo_30_runs() {
-    for (name, inside, _) in car_monte_carlo(30) {
+    let runs = std::env::var("AIDNAV_MC_RUNS").map_or(30, |x| x.parse().unwrap());
+    for (name, inside, _) in car_monte_carlo(runs) {
         assert!(inside >= 0.9, "{name}: {inside:.3} inside");
     }
 }
