@@ -161,6 +161,9 @@ pub struct Input<'a> {
     pub next: &'a mut dyn FnMut() -> Option<Result<Record, DatasetError>>,
     /// Called with the stage ("filtering", "smoothing") and the fraction done.
     pub progress: &'a mut dyn FnMut(&str, f64),
+    /// Called with each warning, when it arises (the library prints nothing: a command-line
+    /// caller prints it, a service logs it).
+    pub warn: &'a mut dyn FnMut(String),
 }
 
 /// What [`estimate`] wrote and found.
@@ -183,12 +186,13 @@ pub fn estimate(input: Input<'_>, s: &Setup, output: &Path, smooth: bool) -> Res
         sensors,
         next,
         progress,
+        warn,
     } = input;
     if !s.settings.from_file {
-        eprintln!(
-            "aidnav: warning: {} has no [estimator] table; using the default initial uncertainty (2 m, 0.5 m, 0.05 m/s, 0.5 deg, 2 deg)",
+        warn(format!(
+            "{} has no [estimator] table; using the default initial uncertainty (2 m, 0.5 m, 0.05 m/s, 0.5 deg, 2 deg)",
             s.config_file
-        );
+        ));
     }
     if sensors.len() != s.settings.filter.sensors.len()
         || sensors
@@ -318,7 +322,7 @@ pub fn estimate(input: Input<'_>, s: &Setup, output: &Path, smooth: bool) -> Res
     let events = est.finish().context("estimating at the end")?;
     handle(&mut est, events, &mut smoother, &mut rows)?;
     if let Some(t) = &truncated {
-        eprintln!("aidnav: warning: {name}: {t}; estimated up to the cut");
+        warn(format!("{name}: {t}; estimated up to the cut"));
     }
     if est.imu.samples == 0 {
         drop(csv);

@@ -91,6 +91,7 @@ pub fn estimate(dataset: &Path, config: Option<&Path>, output: &Path, smooth: bo
             sensors: &sensors,
             next: &mut next,
             progress: &mut progress,
+            warn: &mut |w| eprintln!("aidnav: warning: {w}"),
         },
         &s,
         output,

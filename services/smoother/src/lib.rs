@@ -647,6 +647,7 @@ pub fn post_mission(
             sensors: &header.sensors,
             next: &mut next_rec,
             progress: &mut progress,
+            warn: &mut |w| tracing::warn!("{w}"),
         },
         setup,
         output,
