@@ -607,11 +607,25 @@ fn bad_arguments_are_refused_before_any_child_starts_in_one_line() {
         (&["live", "no-such-scenario"], "no-such-scenario"),
         (
             &["live", "auv-survey", "--foxglove", "localhost"],
-            "--addr must be HOST:PORT",
+            "--foxglove: the address must be HOST:PORT",
         ),
         (
             &["live", "auv-survey", "--foxglove", "127.0.0.1:99999"],
             "not a port number",
+        ),
+        (
+            &["live", "auv-survey", "--foxglove", "1.2.3.4:0"],
+            "--foxglove 1.2.3.4:0: cannot serve there",
+        ),
+        (
+            &[
+                "live",
+                "auv-survey",
+                "--foxglove",
+                "--foxglove-wait-client-s",
+                "-1",
+            ],
+            "--foxglove-wait-client-s must be 0",
         ),
         (
             &["live", "auv-survey", "--foxglove-wait-client-s", "5"],
@@ -1451,4 +1465,89 @@ fn the_foxglove_live_view_serves_every_navigation_state() {
             .any(|i| i.outcome == m::INNOVATION_USED && i.nis.is_finite()),
         "no used measurement"
     );
+}
+
+/// A live view that stalls past `--stall-timeout-s` in a lossless mode: the publishers give it
+/// up (their FINISHED status may be among what it loses), and the run still ends, RED, with
+/// the losses named and exit code 3 (it used to wait for a FINISHED that never came, forever).
+#[test]
+fn a_stalled_live_view_is_given_up_and_the_run_still_ends_red() {
+    use std::io::{BufRead, BufReader};
+    let dir = tempfile::tempdir().unwrap();
+    let p = prefix("foxstall");
+    let mut child = aidnav()
+        .args([
+            "live",
+            "auv-survey",
+            "--quiet",
+            "--mode",
+            "fast",
+            "--speed",
+            "10",
+        ])
+        .args(["--duration-s", "20", "--foxglove", "127.0.0.1:0"])
+        .args(["--stall-timeout-s", "2", "--ipc-prefix", &p, "-o"])
+        .arg(dir.path().join("live"))
+        .stderr(Stdio::piped())
+        .stdout(Stdio::null())
+        .spawn()
+        .unwrap();
+    let parent = child.id();
+    let (tx, rx) = std::sync::mpsc::channel::<String>();
+    let err = child.stderr.take().unwrap();
+    let reader = std::thread::spawn(move || {
+        let mut all = String::new();
+        for l in BufReader::new(err).lines().map_while(Result::ok) {
+            let _ = tx.send(l.clone());
+            all.push_str(&l);
+            all.push('\n');
+        }
+        all
+    });
+    let deadline = Instant::now() + Duration::from_secs(60);
+    while !rx
+        .recv_timeout(deadline.saturating_duration_since(Instant::now()))
+        .expect("no `serving on` line")
+        .contains("serving on ws://")
+    {}
+    let bridge = children_of(parent)
+        .into_iter()
+        .find(|c| {
+            fs::read_to_string(format!("/proc/{c}/cmdline"))
+                .is_ok_and(|s| s.contains("foxglove\0--run"))
+        })
+        .expect("the foxglove child");
+    std::thread::sleep(Duration::from_millis(500));
+    signal_pid(bridge, "STOP");
+    std::thread::sleep(Duration::from_secs(4));
+    signal_pid(bridge, "CONT");
+    // The run ends by itself (the test's own deadline is generous).
+    let t0 = Instant::now();
+    let status = loop {
+        if let Some(s) = child.try_wait().unwrap() {
+            break s;
+        }
+        if t0.elapsed() > Duration::from_secs(120) {
+            let _ = child.kill();
+            panic!("the run did not end within 120 s of the stall");
+        }
+        std::thread::sleep(Duration::from_millis(50));
+    };
+    let err = reader.join().unwrap();
+    println!("ended {:.1} s after the stall", t0.elapsed().as_secs_f64());
+    assert_eq!(status.code(), Some(3), "{err}");
+    assert!(
+        err.contains("RED") && err.contains("could not take"),
+        "{err}"
+    );
+    assert!(leftovers(&p).is_empty(), "{:?}", leftovers(&p));
+}
+
+fn signal_pid(pid: u32, sig: &str) {
+    let s = Command::new("kill")
+        .arg(format!("-{sig}"))
+        .arg(pid.to_string())
+        .status()
+        .unwrap();
+    assert!(s.success());
 }

@@ -72,7 +72,7 @@ pub struct Args {
     foxglove: Option<String>,
     /// With --foxglove: start the mission only once a Foxglove client has subscribed to the
     /// navigation state, waiting at most this long [s] (0: start at once).
-    #[arg(long, default_value_t = 0.0)]
+    #[arg(long, default_value_t = 0.0, allow_negative_numbers = true)]
     foxglove_wait_client_s: f64,
     /// With --foxglove: messages queued per Foxglove client before its oldest are dropped.
     #[arg(long, default_value_t = 100_000)]
@@ -153,8 +153,11 @@ fn plan(args: &Args, run: &str) -> Result<Plan> {
     {
         bail!("--foxglove-wait-client-s and --foxglove-backlog need --foxglove");
     }
-    if args.foxglove_wait_client_s != 0.0 {
-        seconds("--foxglove-wait-client-s", args.foxglove_wait_client_s)?;
+    if args.foxglove_wait_client_s != 0.0 && seconds("", args.foxglove_wait_client_s).is_err() {
+        bail!(
+            "--foxglove-wait-client-s must be 0 (do not wait) or a positive finite number of seconds up to 1e9, got {}",
+            args.foxglove_wait_client_s
+        );
     }
     if !(1..=10_000_000).contains(&args.foxglove_backlog) {
         bail!(
@@ -208,13 +211,12 @@ fn plan(args: &Args, run: &str) -> Result<Plan> {
     p.strapdown.check()?;
     p.simulator.check()?;
     if let Some(f) = &p.foxglove {
-        let (host, port) = f.check()?;
-        // An address already taken is said once, before any child starts (the process would
-        // find it too, but then the others are stopped around it).
-        if port != 0 {
-            std::net::TcpListener::bind((host.as_str(), port))
-                .with_context(|| format!("--foxglove {}: cannot serve there", f.addr))?;
-        }
+        let (host, port) = f.check().map_err(|e| anyhow::anyhow!("--foxglove: {e}"))?;
+        // An address already taken, or a host this machine cannot serve on, is said once
+        // before any child starts (the process would find it too, but then the others run
+        // their mission around it). Port 0 is checked too: it binds any free port.
+        std::net::TcpListener::bind((host.as_str(), port))
+            .with_context(|| format!("--foxglove {}: cannot serve there", f.addr))?;
     }
     Ok(p)
 }

@@ -50,7 +50,7 @@ pub struct Args {
     pub backlog: usize,
     /// Before the mission: wait this long for a client to subscribe to /live/nav (0: do not
     /// wait) [s]. No client by then is an error.
-    #[arg(long, default_value_t = 0.0)]
+    #[arg(long, default_value_t = 0.0, allow_negative_numbers = true)]
     pub wait_client_s: f64,
 }
 
@@ -60,13 +60,16 @@ impl Args {
         let (host, port) = self
             .addr
             .rsplit_once(':')
-            .ok_or_else(|| anyhow!("--addr must be HOST:PORT, got `{}`", self.addr))?;
-        let port: u16 = port
-            .parse()
-            .map_err(|_| anyhow!("--addr: `{port}` is not a port number (0-65535)"))?;
+            .ok_or_else(|| anyhow!("the address must be HOST:PORT, got `{}`", self.addr))?;
+        let port: u16 = port.parse().map_err(|_| {
+            anyhow!(
+                "the address `{}`: `{port}` is not a port number (0-65535)",
+                self.addr
+            )
+        })?;
         let host = host.trim_start_matches('[').trim_end_matches(']');
-        if host.is_empty() {
-            bail!("--addr must be HOST:PORT, got `{}`", self.addr);
+        if host.is_empty() || host.contains(char::is_whitespace) {
+            bail!("the address must be HOST:PORT, got `{}`", self.addr);
         }
         if !(1..=10_000_000).contains(&self.backlog) {
             bail!(
@@ -166,8 +169,8 @@ fn now_ns() -> u64 {
         .map_or(0, |d| d.as_nanos() as u64)
 }
 
-/// Run the Foxglove process until the mission ends (the filter's FINISHED status, then every
-/// publisher of the served streams gone and their last messages served, or
+/// Run the Foxglove process until the mission ends (every publisher of the served streams gone
+/// and their last messages served, or the filter's FINISHED status and then
 /// [`mission::END_SILENCE`] without any message), or a signal.
 pub fn run(args: &Args, stop: Arc<AtomicBool>) -> Result<Summary> {
     let (host, port) = args.check()?;
@@ -192,7 +195,12 @@ pub fn run(args: &Args, stop: Arc<AtomicBool>) -> Result<Summary> {
         .listener(listener.clone())
         .start_blocking()
         .with_context(|| format!("starting the Foxglove server on {}", args.addr))?;
-    interface_line(&format!("serving on ws://{host}:{}", server.port()));
+    let shown = if host.contains(':') {
+        format!("[{host}]")
+    } else {
+        host.clone()
+    };
+    interface_line(&format!("serving on ws://{shown}:{}", server.port()));
 
     if args.wait_client_s > 0.0 {
         let until = Instant::now() + Duration::from_secs_f64(args.wait_client_s);
@@ -202,7 +210,7 @@ pub fn run(args: &Args, stop: Arc<AtomicBool>) -> Result<Summary> {
             }
             if Instant::now() > until {
                 bail!(
-                    "no Foxglove client subscribed to /live/nav within {} s (--wait-client-s)",
+                    "no Foxglove client subscribed to /live/nav within {} s",
                     args.wait_client_s
                 );
             }
@@ -218,6 +226,7 @@ pub fn run(args: &Args, stop: Arc<AtomicBool>) -> Result<Summary> {
     let mut s = Summary::default();
     let mut sigma = (f64::NAN, f64::NAN);
     let mut finished = false;
+    let mut seen_publishers = false;
     let mut last_input = Instant::now();
     while !ctx.stopping() {
         std::thread::sleep(Duration::from_millis(1));
@@ -258,12 +267,16 @@ pub fn run(args: &Args, stop: Arc<AtomicBool>) -> Result<Summary> {
                 );
             }
         }
+        let publishers = nav.publishers() + status.publishers() + innovation.publishers();
+        seen_publishers |= publishers > 0;
         if n > 0 {
             last_input = Instant::now();
-        } else if finished
-            && ((nav.publishers() == 0 && status.publishers() == 0 && innovation.publishers() == 0)
-                || last_input.elapsed() > mission::END_SILENCE)
+        } else if (seen_publishers && publishers == 0)
+            || (finished && last_input.elapsed() > mission::END_SILENCE)
         {
+            // The strapdown and the aiding process are gone and everything they sent is
+            // served (also when the filter's FINISHED never reached this process, lost to a
+            // stall), or the filter finished and the streams stayed silent.
             break;
         }
     }
