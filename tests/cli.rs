@@ -292,6 +292,45 @@ mod estimate {
         dir.join("dataset.mcap")
     }
 
+    /// A dataset whose scenario has no `[estimator]` table: the estimate runs with the default
+    /// initial uncertainty and says so (a warning the library hands to the command, which
+    /// prints it).
+    #[test]
+    fn a_scenario_without_estimator_settings_is_estimated_with_a_warning() {
+        let dir = tempfile::tempdir().unwrap();
+        let text = aidnav_core::sim::builtin::scenario("auv-survey").unwrap().1;
+        let mut kept = Vec::new();
+        let mut skipping = false;
+        for l in text.lines() {
+            if l.starts_with('[') {
+                skipping = l.trim() == "[estimator]";
+            }
+            if !skipping {
+                kept.push(l);
+            }
+        }
+        assert!(
+            kept.len() < text.lines().count(),
+            "no [estimator] table removed"
+        );
+        let scenario = dir.path().join("plain.toml");
+        std::fs::write(&scenario, kept.join("\n")).unwrap();
+        let data = simulated(dir.path(), scenario.to_str().unwrap(), "20");
+        let out = aidnav(&[
+            "estimate",
+            data.to_str().unwrap(),
+            "-o",
+            dir.path().join("est").to_str().unwrap(),
+        ]);
+        let err = String::from_utf8_lossy(&out.stderr);
+        assert!(out.status.success(), "{err}");
+        assert!(
+            err.contains("aidnav: warning: ")
+                && err.contains("has no [estimator] table; using the default initial uncertainty"),
+            "{err}"
+        );
+    }
+
     #[test]
     fn writes_filter_csv_and_summary() {
         let dir = tempfile::tempdir().unwrap();
