@@ -745,10 +745,21 @@ pub fn state_nav_sigmas(layout: &StateLayout, s: &NavState, p: &DMatrix<f64>) ->
     )
 }
 
-/// Make `p` symmetric; returns the asymmetry removed, `max |P - P^T| / max |P|`.
+/// Make `p` symmetric in place (each pair replaced by its mean); returns the asymmetry
+/// removed, `max |P - P^T| / max |P|`.
 fn symmetrize(p: &mut DMatrix<f64>) -> f64 {
-    let t = p.transpose();
-    let asym = (&*p - &t).amax() / p.amax().max(f64::MIN_POSITIVE);
-    *p = (&*p + t) * 0.5;
-    asym
+    let n = p.nrows();
+    let (mut asym, mut largest) = (0.0f64, 0.0f64);
+    for i in 0..n {
+        largest = largest.max(p[(i, i)].abs());
+        for j in i + 1..n {
+            let (a, b) = (p[(i, j)], p[(j, i)]);
+            asym = asym.max((a - b).abs());
+            largest = largest.max(a.abs()).max(b.abs());
+            let m = (a + b) * 0.5;
+            p[(i, j)] = m;
+            p[(j, i)] = m;
+        }
+    }
+    asym / largest.max(f64::MIN_POSITIVE)
 }
