@@ -71,12 +71,13 @@ pub struct Args {
     #[arg(long, num_args = 0..=1, default_missing_value = "127.0.0.1:8765", value_name = "ADDR")]
     foxglove: Option<String>,
     /// With --foxglove: start the mission only once a Foxglove client has subscribed to the
-    /// navigation state, waiting at most this long [s] (0: start at once).
-    #[arg(long, default_value_t = 0.0, allow_negative_numbers = true)]
-    foxglove_wait_client_s: f64,
-    /// With --foxglove: messages queued per Foxglove client before its oldest are dropped.
-    #[arg(long, default_value_t = 100_000)]
-    foxglove_backlog: usize,
+    /// navigation state, waiting at most this long [s] (default 0: start at once).
+    #[arg(long, allow_negative_numbers = true)]
+    foxglove_wait_client_s: Option<f64>,
+    /// With --foxglove: messages queued per Foxglove client before its oldest are dropped
+    /// (default 100 000).
+    #[arg(long)]
+    foxglove_backlog: Option<usize>,
 }
 
 /// A child process with its output readers.
@@ -149,30 +150,25 @@ fn plan(args: &Args, run: &str) -> Result<Plan> {
         ..common.clone()
     };
     if args.foxglove.is_none()
-        && (args.foxglove_wait_client_s != 0.0 || args.foxglove_backlog != 100_000)
+        && (args.foxglove_wait_client_s.is_some() || args.foxglove_backlog.is_some())
     {
         bail!("--foxglove-wait-client-s and --foxglove-backlog need --foxglove");
     }
-    if args.foxglove_wait_client_s != 0.0 && seconds("", args.foxglove_wait_client_s).is_err() {
-        bail!(
-            "--foxglove-wait-client-s must be 0 (do not wait) or a positive finite number of seconds up to 1e9, got {}",
-            args.foxglove_wait_client_s
-        );
-    }
-    if !(1..=10_000_000).contains(&args.foxglove_backlog) {
-        bail!(
-            "--foxglove-backlog must be between 1 and 10 000 000 messages, got {}",
-            args.foxglove_backlog
-        );
-    }
+    let backlog = args
+        .foxglove_backlog
+        .unwrap_or(aidnav_service_foxglove::DEFAULT_BACKLOG);
+    let wait_client_s = args.foxglove_wait_client_s.unwrap_or(0.0);
+    // Checked under this command's names (the bridge checks them again under its own).
+    aidnav_service_foxglove::check_backlog("--foxglove-backlog", backlog)?;
+    aidnav_service_foxglove::check_wait_client("--foxglove-wait-client-s", wait_client_s)?;
     let foxglove = args
         .foxglove
         .as_ref()
         .map(|addr| aidnav_service_foxglove::Args {
             common: common.clone(),
             addr: addr.clone(),
-            backlog: args.foxglove_backlog,
-            wait_client_s: args.foxglove_wait_client_s,
+            backlog,
+            wait_client_s,
         });
     let p = Plan {
         smoother: aidnav_service_smoother::Args {

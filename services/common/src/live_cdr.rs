@@ -54,7 +54,7 @@ uint64 outcome\nuint64 dim\n# Normalised innovation squared (NaN when refused)\n
 /// The readable part of a navigation state: latitude, longitude [deg], height [m], velocity
 /// north-east-down [m/s], roll, pitch, heading [deg]; NaN where the state cannot be read (the
 /// height is the message's own, always).
-fn readable(f: &m::NavFields) -> [f64; 9] {
+pub fn readable(f: &m::NavFields) -> [f64; 9] {
     match convert::nav_state(f) {
         Ok(s) => {
             let (lat, lon) = s.position().lat_lon();
@@ -82,7 +82,12 @@ fn readable(f: &m::NavFields) -> [f64; 9] {
 
 /// CDR of a navigation state ([`schema::NAV_STATE`]).
 pub fn encode_nav(n: &m::NavigationState) -> Vec<u8> {
-    let r = readable(&n.nav);
+    encode_nav_with(n, &readable(&n.nav))
+}
+
+/// [`encode_nav`] with the state's [`readable`] fields already computed (a caller that needs
+/// them too computes them once).
+pub fn encode_nav_with(n: &m::NavigationState, r: &[f64; 9]) -> Vec<u8> {
     let mut w = CdrWriter::new();
     w.f64(n.nav.t_s)
         .u64(n.header.seq)

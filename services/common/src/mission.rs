@@ -108,6 +108,11 @@ impl MissionEnd {
         self.last_input.elapsed() > END_SILENCE
     }
 
+    /// Whether a MISSION_SHUTDOWN was seen.
+    pub fn shutdown(&self) -> bool {
+        self.shutdown
+    }
+
     /// Whether a MISSION_START was seen.
     pub fn started(&self) -> bool {
         self.started

@@ -32,7 +32,8 @@ use std::time::{Duration, Instant, SystemTime, UNIX_EPOCH};
 
 use aidnav_ipc as m;
 use aidnav_service_common::live_cdr::{self, schema};
-use aidnav_service_common::{CommonArgs, Ctx, mission, seconds};
+use aidnav_service_common::mission::MissionEnd;
+use aidnav_service_common::{CommonArgs, Ctx, seconds};
 use anyhow::{Context, Result, anyhow, bail};
 use foxglove::websocket::{ChannelView, Client, ServerListener};
 use foxglove::{ChannelBuilder, PartialMetadata, RawChannel, Schema};
@@ -46,7 +47,7 @@ pub struct Args {
     #[arg(long, default_value = "127.0.0.1:8765")]
     pub addr: String,
     /// Messages queued per client before the oldest are dropped (the SDK's backlog).
-    #[arg(long, default_value_t = 100_000)]
+    #[arg(long, default_value_t = DEFAULT_BACKLOG)]
     pub backlog: usize,
     /// Before the mission: wait this long for a client to subscribe to /live/nav (0: do not
     /// wait) [s]. No client by then is an error.
@@ -71,15 +72,8 @@ impl Args {
         if host.is_empty() || host.contains(char::is_whitespace) {
             bail!("the address must be HOST:PORT, got `{}`", self.addr);
         }
-        if !(1..=10_000_000).contains(&self.backlog) {
-            bail!(
-                "--backlog must be between 1 and 10 000 000 messages, got {}",
-                self.backlog
-            );
-        }
-        if self.wait_client_s != 0.0 {
-            seconds("--wait-client-s", self.wait_client_s)?;
-        }
+        check_backlog("--backlog", self.backlog)?;
+        check_wait_client("--wait-client-s", self.wait_client_s)?;
         Ok((host.to_owned(), port))
     }
 
@@ -91,6 +85,27 @@ impl Args {
         v.push(format!("--wait-client-s={}", self.wait_client_s));
         v
     }
+}
+
+/// Default of `--backlog`: messages queued per client.
+pub const DEFAULT_BACKLOG: usize = 100_000;
+
+/// The per-client backlog `n` given as `option`: 1 to 10 million messages.
+pub fn check_backlog(option: &str, n: usize) -> Result<()> {
+    if !(1..=10_000_000).contains(&n) {
+        bail!("{option} must be between 1 and 10 000 000 messages, got {n}");
+    }
+    Ok(())
+}
+
+/// The wait for a client `s` given as `option`: 0 (do not wait) or a positive duration.
+pub fn check_wait_client(option: &str, s: f64) -> Result<()> {
+    if s != 0.0 && seconds(option, s).is_err() {
+        bail!(
+            "{option} must be 0 (do not wait) or a positive finite number of seconds up to 1e9, got {s}"
+        );
+    }
+    Ok(())
 }
 
 /// What the process served.
@@ -170,14 +185,16 @@ fn now_ns() -> u64 {
 }
 
 /// Run the Foxglove process until the mission ends (every publisher of the served streams gone
-/// and their last messages served, or the filter's FINISHED status and then
-/// [`mission::END_SILENCE`] without any message), or a signal.
+/// and their last messages served; or the filter's FINISHED status or the source's END, then
+/// [`aidnav_service_common::mission::END_SILENCE`] without any message; or
+/// MISSION_SHUTDOWN), or a signal.
 pub fn run(args: &Args, stop: Arc<AtomicBool>) -> Result<Summary> {
     let (host, port) = args.check()?;
     let ctx = Ctx::new("foxglove", &args.common, stop)?;
     let mut nav = ctx.subscriber::<m::NavigationState>()?;
     let mut status = ctx.subscriber::<m::FilterStatus>()?;
     let mut innovation = ctx.subscriber::<m::FilterInnovation>()?;
+    let mut mission_sub = ctx.subscriber::<m::MissionControl>()?;
 
     let fctx = foxglove::Context::new();
     let nav_ch = channel(&fctx, "/live/nav", schema::NAV_STATE)?;
@@ -218,6 +235,7 @@ pub fn run(args: &Args, stop: Arc<AtomicBool>) -> Result<Summary> {
             nav.drain()?;
             status.drain()?;
             innovation.drain()?;
+            mission_sub.drain()?;
             std::thread::sleep(Duration::from_millis(5));
         }
         interface_line(CLIENT_SUBSCRIBED);
@@ -227,9 +245,12 @@ pub fn run(args: &Args, stop: Arc<AtomicBool>) -> Result<Summary> {
     let mut sigma = (f64::NAN, f64::NAN);
     let mut finished = false;
     let mut seen_publishers = false;
-    let mut last_input = Instant::now();
+    let mut end = MissionEnd::new();
     while !ctx.stopping() {
         std::thread::sleep(Duration::from_millis(1));
+        while let Some(r) = mission_sub.receive()? {
+            end.take(&r);
+        }
         let mut n = 0;
         while let Some(r) = status.receive()? {
             finished |= r.flags & m::STATUS_FINISHED != 0;
@@ -245,38 +266,30 @@ pub fn run(args: &Args, stop: Arc<AtomicBool>) -> Result<Summary> {
             n += 1;
         }
         while let Some(r) = nav.receive()? {
-            let bytes = live_cdr::encode_nav(&r);
+            let readable = live_cdr::readable(&r.nav);
             let now = now_ns();
-            nav_ch.log_with_meta(
-                &bytes,
-                PartialMetadata {
-                    log_time: Some(now),
-                },
-            );
+            let meta = PartialMetadata {
+                log_time: Some(now),
+            };
+            nav_ch.log_with_meta(&live_cdr::encode_nav_with(&r, &readable), meta);
             s.nav += 1;
             n += 1;
-            if location_ch.has_sinks()
-                && let Ok(v) = live_cdr::decode_nav(&bytes)
-                && v.readable[0].is_finite()
-            {
-                location_ch.log_with_meta(
-                    &location(&v, sigma, now),
-                    PartialMetadata {
-                        log_time: Some(now),
-                    },
-                );
+            if location_ch.has_sinks() && readable[0].is_finite() {
+                location_ch.log_with_meta(&location(&readable, sigma, now), meta);
             }
         }
         let publishers = nav.publishers() + status.publishers() + innovation.publishers();
         seen_publishers |= publishers > 0;
         if n > 0 {
-            last_input = Instant::now();
-        } else if (seen_publishers && publishers == 0)
-            || (finished && last_input.elapsed() > mission::END_SILENCE)
+            end.input();
+        } else if end.shutdown()
+            || (seen_publishers && publishers == 0)
+            || ((finished || end.announced().is_some()) && end.silent())
         {
-            // The strapdown and the aiding process are gone and everything they sent is
-            // served (also when the filter's FINISHED never reached this process, lost to a
-            // stall), or the filter finished and the streams stayed silent.
+            // MISSION_SHUTDOWN; or the strapdown and the aiding process are gone and
+            // everything they sent is served (also when the filter's FINISHED never reached
+            // this process, lost to a stall); or the mission ended (FINISHED or END seen) and
+            // the streams stayed silent (a publisher that died without leaving).
             break;
         }
     }
@@ -309,16 +322,12 @@ fn meta() -> PartialMetadata {
     }
 }
 
-/// A `foxglove.LocationFix` of a navigation state, with the filter's latest sigmas (horizontal
+/// A `foxglove.LocationFix` of a navigation state's readable fields
+/// ([`live_cdr::readable`]), with the filter's latest sigmas (horizontal
 /// per axis, vertical) as a diagonal covariance, stamped `ns` (wall clock, as every message of
 /// the live view: Foxglove's timeline shows when it happened; the mission time is in the
 /// navigation state).
-fn location(
-    v: &live_cdr::NavView,
-    (sh, sv): (f64, f64),
-    ns: u64,
-) -> foxglove::messages::LocationFix {
-    let r = v.readable;
+fn location(r: &[f64; 9], (sh, sv): (f64, f64), ns: u64) -> foxglove::messages::LocationFix {
     let (cov, kind) = if sh.is_finite() && sv.is_finite() {
         (
             vec![sh * sh, 0.0, 0.0, 0.0, sh * sh, 0.0, 0.0, 0.0, sv * sv],
