@@ -1253,51 +1253,21 @@ fn a_strapdown_that_keeps_an_old_correction_id_is_resynchronised() {
 /// and decodes them with the archive's schemas.
 #[test]
 fn the_foxglove_live_view_serves_every_navigation_state() {
-    use std::io::{BufRead, BufReader};
     use tungstenite::Message;
     use tungstenite::client::IntoClientRequest;
 
     let dir = tempfile::tempdir().unwrap();
     let p = prefix("fox");
     let out = dir.path().join("live");
-    let mut child = aidnav()
-        .args([
-            "live",
-            "auv-survey",
-            "--quiet",
-            "--mode",
-            "fast",
-            "--speed",
-            "20",
-        ])
-        .args(["--duration-s", "20", "--foxglove", "127.0.0.1:0"])
-        .args(["--foxglove-wait-client-s", "60", "--ipc-prefix", &p, "-o"])
-        .arg(&out)
-        .stderr(Stdio::piped())
-        .stdout(Stdio::null())
-        .spawn()
-        .unwrap();
-    let (tx, rx) = std::sync::mpsc::channel::<String>();
-    let err = child.stderr.take().unwrap();
-    let reader = std::thread::spawn(move || {
-        let mut all = String::new();
-        for l in BufReader::new(err).lines().map_while(Result::ok) {
-            let _ = tx.send(l.clone());
-            all.push_str(&l);
-            all.push('\n');
-        }
-        all
-    });
-    // The bridge says where it serves.
-    let deadline = Instant::now() + Duration::from_secs(60);
-    let port: u16 = loop {
-        let l = rx
-            .recv_timeout(deadline.saturating_duration_since(Instant::now()))
-            .expect("no `serving on` line from the Foxglove process");
-        if let Some(rest) = l.split("serving on ws://127.0.0.1:").nth(1) {
-            break rest.trim().parse().unwrap();
-        }
-    };
+    let FoxRun {
+        mut child,
+        reader,
+        port,
+    } = live_with_foxglove(
+        &p,
+        &out,
+        &["--speed", "20", "--foxglove-wait-client-s", "60"],
+    );
     let mut req = format!("ws://127.0.0.1:{port}")
         .into_client_request()
         .unwrap();
@@ -1472,44 +1442,16 @@ fn the_foxglove_live_view_serves_every_navigation_state() {
 /// the losses named and exit code 3 (it used to wait for a FINISHED that never came, forever).
 #[test]
 fn a_stalled_live_view_is_given_up_and_the_run_still_ends_red() {
-    use std::io::{BufRead, BufReader};
     let dir = tempfile::tempdir().unwrap();
     let p = prefix("foxstall");
-    let mut child = aidnav()
-        .args([
-            "live",
-            "auv-survey",
-            "--quiet",
-            "--mode",
-            "fast",
-            "--speed",
-            "10",
-        ])
-        .args(["--duration-s", "20", "--foxglove", "127.0.0.1:0"])
-        .args(["--stall-timeout-s", "2", "--ipc-prefix", &p, "-o"])
-        .arg(dir.path().join("live"))
-        .stderr(Stdio::piped())
-        .stdout(Stdio::null())
-        .spawn()
-        .unwrap();
+    let FoxRun {
+        mut child, reader, ..
+    } = live_with_foxglove(
+        &p,
+        &dir.path().join("live"),
+        &["--speed", "10", "--stall-timeout-s", "2"],
+    );
     let parent = child.id();
-    let (tx, rx) = std::sync::mpsc::channel::<String>();
-    let err = child.stderr.take().unwrap();
-    let reader = std::thread::spawn(move || {
-        let mut all = String::new();
-        for l in BufReader::new(err).lines().map_while(Result::ok) {
-            let _ = tx.send(l.clone());
-            all.push_str(&l);
-            all.push('\n');
-        }
-        all
-    });
-    let deadline = Instant::now() + Duration::from_secs(60);
-    while !rx
-        .recv_timeout(deadline.saturating_duration_since(Instant::now()))
-        .expect("no `serving on` line")
-        .contains("serving on ws://")
-    {}
     let bridge = children_of(parent)
         .into_iter()
         .find(|c| {
@@ -1541,6 +1483,55 @@ fn a_stalled_live_view_is_given_up_and_the_run_still_ends_red() {
         "{err}"
     );
     assert!(leftovers(&p).is_empty(), "{:?}", leftovers(&p));
+}
+
+/// A running `aidnav live --mode fast --duration-s 20 --foxglove 127.0.0.1:0` of the AUV
+/// survey, once its bridge has said where it serves.
+struct FoxRun {
+    child: Child,
+    /// The whole stderr, when the run has ended.
+    reader: std::thread::JoinHandle<String>,
+    /// The bridge's port.
+    port: u16,
+}
+
+fn live_with_foxglove(p: &str, out: &Path, extra: &[&str]) -> FoxRun {
+    use std::io::{BufRead, BufReader};
+    let mut child = aidnav()
+        .args(["live", "auv-survey", "--quiet", "--mode", "fast"])
+        .args(["--duration-s", "20", "--foxglove", "127.0.0.1:0"])
+        .args(extra)
+        .args(["--ipc-prefix", p, "-o"])
+        .arg(out)
+        .stderr(Stdio::piped())
+        .stdout(Stdio::null())
+        .spawn()
+        .unwrap();
+    let (tx, rx) = std::sync::mpsc::channel::<String>();
+    let err = child.stderr.take().unwrap();
+    let reader = std::thread::spawn(move || {
+        let mut all = String::new();
+        for l in BufReader::new(err).lines().map_while(Result::ok) {
+            let _ = tx.send(l.clone());
+            all.push_str(&l);
+            all.push('\n');
+        }
+        all
+    });
+    let deadline = Instant::now() + Duration::from_secs(60);
+    let port = loop {
+        let l = rx
+            .recv_timeout(deadline.saturating_duration_since(Instant::now()))
+            .expect("no `serving on` line from the Foxglove process");
+        if let Some(rest) = l.split("serving on ws://127.0.0.1:").nth(1) {
+            break rest.trim().parse().unwrap();
+        }
+    };
+    FoxRun {
+        child,
+        reader,
+        port,
+    }
 }
 
 fn signal_pid(pid: u32, sig: &str) {
