@@ -1,0 +1,189 @@
+//! What the estimator reports: per-sensor and IMU statistics, output flags, snapshots, the
+//! real-time events and the final (replayed) stream, and the driver's options.
+
+use super::*;
+
+/// Per-sensor statistics (of the final, replayed stream).
+#[derive(Clone, Debug, Default, PartialEq)]
+pub struct SensorStats {
+    /// Measurements used.
+    pub used: u64,
+    /// Refused, by reason.
+    pub refused: BTreeMap<Refusal, u64>,
+    /// Sum of NIS of used measurements.
+    pub nis_sum: f64,
+    /// Sum of their dimensions (the expected NIS sum).
+    pub dim_sum: u64,
+    /// Times of the measurements the gate rejected [s].
+    pub gated_times: Vec<f64>,
+    /// Times of the gate recoveries (covariance inflations after consecutive rejections) [s].
+    pub recoveries: Vec<f64>,
+    /// Updates preceded by a recovery's continued fading.
+    pub fading_updates: u64,
+    /// Measurements that arrived after the newest IMU epoch had passed their time and were
+    /// replayed.
+    pub late: u64,
+}
+
+impl SensorStats {
+    /// Mean NIS divided by the mean dimension (1 for a consistent filter).
+    pub fn normalized_nis(&self) -> f64 {
+        if self.dim_sum == 0 {
+            f64::NAN
+        } else {
+            self.nis_sum / self.dim_sum as f64
+        }
+    }
+    /// Total refused.
+    pub fn refused_total(&self) -> u64 {
+        self.refused.values().sum()
+    }
+    pub(super) fn refuse(&mut self, r: Refusal) {
+        *self.refused.entry(r).or_insert(0) += 1;
+    }
+}
+
+/// IMU statistics (of the final stream).
+#[derive(Clone, Copy, Debug, Default, PartialEq)]
+pub struct ImuStats {
+    /// Samples integrated.
+    pub samples: u64,
+    /// Samples refused as out of order or repeated (not later than the newest epoch).
+    pub refused_order: u64,
+    /// Samples refused as bad values (non-finite, above 1000 g, rotation above pi, dt <= 0)
+    /// and bridged like lost ones.
+    pub refused_bad: u64,
+    /// Samples at or before the estimator's start (skipped).
+    pub before_start: u64,
+    /// Gaps bridged.
+    pub gaps: u64,
+    /// Sample intervals bridged in them (about the samples lost).
+    pub bridged_steps: u64,
+    /// Gaps longer than [`MAX_DT`] (degraded intervals).
+    pub degraded_gaps: u64,
+    /// Total time bridged [s].
+    pub bridged_s: f64,
+}
+
+impl ImuStats {
+    /// Every sample refused, for any reason.
+    pub fn refused(&self) -> u64 {
+        self.refused_order + self.refused_bad
+    }
+}
+
+/// Bits of the `flags` column of `filter.csv` and `smoothed.csv`: what happened since the
+/// previous row.
+pub mod flags {
+    /// An IMU gap was bridged.
+    pub const IMU_GAP: u32 = 1;
+    /// A bridged gap was longer than `MAX_DT` (1 s): a degraded interval.
+    pub const DEGRADED: u32 = 2;
+    /// An IMU sample was refused as a bad value (and bridged).
+    pub const IMU_REFUSED: u32 = 4;
+    /// A late measurement was applied by replay.
+    pub const LATE_MEASUREMENT: u32 = 8;
+    /// A gate recovery inflated the covariance.
+    pub const GATE_RECOVERY: u32 = 16;
+    /// A measurement was rejected by the gate.
+    pub const GATED: u32 = 32;
+}
+
+/// The state at an output epoch.
+#[derive(Clone, Debug, PartialEq)]
+pub struct Snapshot {
+    /// Navigation state.
+    pub nav: NavState,
+    /// IMU and sensor error estimates.
+    pub est: DVector<f64>,
+    /// Error covariance, propagated to the epoch.
+    pub p: DMatrix<f64>,
+    /// [`flags`] since the previous output.
+    pub flags: u32,
+}
+
+/// What the estimator reports as it goes.
+#[derive(Clone, Debug, PartialEq)]
+pub enum Event {
+    /// A measurement was used or rejected by the gate (also inside a replay).
+    Update {
+        /// Sensor index.
+        sensor: u16,
+        /// Time [s].
+        t: f64,
+        /// Outcome.
+        outcome: UpdateOutcome,
+    },
+    /// A measurement was refused before the filter (bad input or bad timing).
+    Refused {
+        /// Sensor index.
+        sensor: u16,
+        /// Time [s].
+        t: f64,
+        /// Why.
+        reason: Refusal,
+    },
+    /// The filter was re-run from `from_t` for a late measurement.
+    Replayed {
+        /// Time of the checkpoint it started from [s].
+        from_t: f64,
+        /// The late measurement's time [s].
+        late_t: f64,
+        /// The late measurement's sensor (its update in the replay is its first; the others'
+        /// are applied again).
+        late_sensor: u16,
+    },
+    /// A real-time output row (emitted once per output epoch, the first time it is reached).
+    Row(Box<Snapshot>),
+}
+
+/// The final stream: what the smoother and the innovation record take, in time order, once no
+/// replay can change it any more.
+#[derive(Clone, Debug, PartialEq)]
+pub enum Final {
+    /// A covariance propagation or a correction.
+    Log(LogEntry),
+    /// An output point (what the smoother stores for it).
+    Output {
+        /// Navigation state.
+        nav: NavState,
+        /// Estimates.
+        est: DVector<f64>,
+        /// Diagonal of the covariance.
+        p_diag: DVector<f64>,
+        /// Flags since the previous output.
+        flags: u32,
+    },
+    /// A measurement update.
+    Update {
+        /// Sensor index.
+        sensor: u16,
+        /// Time [s].
+        t: f64,
+        /// Outcome.
+        outcome: UpdateOutcome,
+    },
+    /// A measurement refused (bad value at the update, or bad timing on arrival).
+    Refused {
+        /// Sensor index.
+        sensor: u16,
+        /// Time [s].
+        t: f64,
+        /// Why.
+        reason: Refusal,
+    },
+}
+
+/// Options of the record-stream driver.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct EstimatorOptions {
+    /// Innovation gating.
+    pub gate: bool,
+    /// Output rows per second (0: none).
+    pub output_rate_hz: f64,
+    /// Keep the output points in the final stream (for the smoother).
+    pub smoother_outputs: bool,
+    /// Measurements at the start time were used by the alignment: refuse them as before the
+    /// start (otherwise those at the start time are applied there).
+    pub start_exclusive: bool,
+}

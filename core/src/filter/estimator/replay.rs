@@ -1,0 +1,150 @@
+//! Late measurements by replay: checkpoints of the whole state, the re-run from the last one
+//! at or before a late measurement, and the held-back final stream that a replay replaces.
+
+use super::*;
+
+impl Estimator {
+    /// Re-run from the last checkpoint at or before the late measurement's time.
+    pub(super) fn replay(
+        &mut self,
+        m: &Measurement,
+        events: &mut Vec<Event>,
+    ) -> Result<(), FilterError> {
+        let Some(c) = self
+            .checkpoints
+            .iter()
+            .rposition(|c| c.core.filter.nav().t <= m.t)
+        else {
+            self.meas.remove(&Key(m.t, m.sensor));
+            let i = m.sensor as usize;
+            self.stats[i].late -= 1;
+            self.stats[i].refuse(Refusal::TooLate);
+            self.finals.push_back(Final::Refused {
+                sensor: m.sensor,
+                t: m.t,
+                reason: Refusal::TooLate,
+            });
+            events.push(Event::Refused {
+                sensor: m.sensor,
+                t: m.t,
+                reason: Refusal::TooLate,
+            });
+            return Ok(());
+        };
+        self.checkpoints.truncate(c + 1);
+        let cp = &self.checkpoints[c];
+        let from_t = cp.core.filter.nav().t;
+        self.core = cp.core.clone();
+        let keep = (cp.produced - self.produced_base) as usize;
+        self.produced.truncate(keep);
+        let imu_next = cp.imu_next;
+        events.push(Event::Replayed {
+            from_t,
+            late_t: m.t,
+            late_sensor: m.sensor,
+        });
+        self.core.flags |= flags::LATE_MEASUREMENT;
+        // The measurements of the checkpoint's epoch, then the kept samples after it.
+        self.apply_all_at(from_t, events)?;
+        let start = (imu_next - self.imu_base) as usize;
+        let samples: Vec<ImuSample> = self.imu_buf.iter().skip(start).copied().collect();
+        for s in &samples {
+            self.advance(s, events)?;
+        }
+        Ok(())
+    }
+
+    pub(super) fn drain_log(&mut self) {
+        if self.core.filter.logging() {
+            for e in self.core.filter.take_log() {
+                self.produced.push_back(Final::Log(e));
+            }
+        }
+    }
+
+    pub(super) fn checkpoint(&mut self) {
+        let imu_next = self.imu_base + self.imu_buf.len() as u64;
+        self.checkpoint_after(imu_next);
+    }
+
+    pub(super) fn checkpoint_after(&mut self, imu_next: u64) {
+        if self.timing.replay_window_s <= 0.0 {
+            return;
+        }
+        self.checkpoints.push_back(Checkpoint {
+            core: self.core.clone(),
+            imu_next,
+            produced: self.produced_base + self.produced.len() as u64,
+        });
+    }
+
+    /// Drop what no replay can need any more and commit what it can no longer change.
+    pub(super) fn trim(&mut self) {
+        let now = self.now();
+        let horizon = now - self.timing.replay_window_s;
+        while self.checkpoints.len() >= 2 && self.checkpoints[1].core.filter.nav().t <= horizon {
+            self.checkpoints.pop_front();
+        }
+        let (imu_keep, t_keep, produced_keep) = match self.checkpoints.front() {
+            Some(c) => (c.imu_next, c.core.filter.nav().t, c.produced),
+            None => (
+                self.imu_base + self.imu_buf.len() as u64,
+                now,
+                self.produced_base + self.produced.len() as u64,
+            ),
+        };
+        while self.imu_base < imu_keep && !self.imu_buf.is_empty() {
+            self.imu_buf.pop_front();
+            self.imu_base += 1;
+        }
+        while let Some((k, _)) = self.meas.first_key_value() {
+            if k.0 < t_keep {
+                self.meas.pop_first();
+            } else {
+                break;
+            }
+        }
+        while self.produced_base < produced_keep {
+            let Some(item) = self.produced.pop_front() else {
+                break;
+            };
+            self.produced_base += 1;
+            self.commit(item);
+        }
+    }
+
+    pub(super) fn commit_all(&mut self) {
+        while let Some(item) = self.produced.pop_front() {
+            self.produced_base += 1;
+            self.commit(item);
+        }
+    }
+
+    pub(super) fn commit(&mut self, item: Final) {
+        match &item {
+            Final::Update { sensor, t, outcome } => {
+                let st = &mut self.stats[*sensor as usize];
+                if outcome.inflation.is_some() {
+                    st.recoveries.push(*t);
+                }
+                if outcome.fading.is_some() {
+                    st.fading_updates += 1;
+                }
+                if outcome.rejected {
+                    st.refuse(Refusal::Gated);
+                    st.gated_times.push(*t);
+                } else {
+                    st.used += 1;
+                    st.nis_sum += outcome.nis;
+                    st.dim_sum += outcome.dim as u64;
+                }
+            }
+            Final::Refused { sensor, reason, .. } => {
+                self.stats[*sensor as usize].refuse(*reason);
+            }
+            _ => {}
+        }
+        self.imu = self.core.imu;
+        self.finals.push_back(item);
+    }
+}
