@@ -4,7 +4,7 @@
 
 use std::io::Cursor;
 
-use aidnav_core::dataset::{DatasetHeader, DatasetWriter};
+use aidnav_core::dataset::DatasetWriter;
 use aidnav_core::sim::builtin;
 use aidnav_core::sim::run::simulate;
 use divan::Bencher;
@@ -42,7 +42,7 @@ fn auv_60s_records(bencher: Bencher) {
 #[divan::bench(sample_count = 20)]
 fn auv_60s_to_mcap(bencher: Bencher) {
     let s = scenario();
-    let header = DatasetHeader::for_scenario(&s, None);
+    let header = s.dataset_header(None);
     bencher.bench(|| {
         let mut w = DatasetWriter::new(Cursor::new(Vec::with_capacity(4 << 20)), &header).unwrap();
         simulate(&s, |r| w.write(&r), |_| {}).unwrap();

@@ -305,7 +305,7 @@ fn errors(est: &[TrajectoryRow], truth: &[TrajectoryRow]) -> Vec<(f64, [f64; 9])
             continue;
         };
         let dn = pt.delta_n_to(&pe);
-        let wrap = aidnav_core::sim::sensors::wrap_pi;
+        let wrap = aidnav_core::rotation::wrap_pi;
         out.push((
             e.t,
             [

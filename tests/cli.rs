@@ -420,13 +420,13 @@ mod estimate {
     #[test]
     fn a_dataset_without_imu_data_is_an_error() {
         use aidnav_core::dataset::records::{MeasValue, Measurement, Record};
-        use aidnav_core::dataset::{DatasetHeader, DatasetWriter};
+        use aidnav_core::dataset::DatasetWriter;
         let dir = tempfile::tempdir().unwrap();
         let s = aidnav_core::sim::builtin::load("auv-survey")
             .unwrap()
             .unwrap();
         let text = aidnav_core::sim::builtin::scenario("auv-survey").unwrap().1;
-        let header = DatasetHeader::for_scenario(&s, Some(text));
+        let header = s.dataset_header(Some(text));
         let path = dir.path().join("noimu.mcap");
         let mut w = DatasetWriter::new(
             std::io::BufWriter::new(std::fs::File::create(&path).unwrap()),

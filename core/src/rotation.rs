@@ -295,6 +295,17 @@ pub fn rot_z(angle: f64) -> Matrix3<f64> {
     Matrix3::new(c, -s, 0.0, s, c, 0.0, 0.0, 0.0, 1.0)
 }
 
+/// Wrap an angle to (-pi, pi].
+pub fn wrap_pi(a: f64) -> f64 {
+    let two_pi = 2.0 * core::f64::consts::PI;
+    let r = a.rem_euclid(two_pi);
+    if r > core::f64::consts::PI {
+        r - two_pi
+    } else {
+        r
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;

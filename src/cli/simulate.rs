@@ -10,7 +10,7 @@ use indicatif::{ProgressBar, ProgressStyle};
 
 use aidnav_core::dataset::csv::{TRUTH_HEADER, write_truth_row};
 use aidnav_core::dataset::records::Record;
-use aidnav_core::dataset::{DatasetError, DatasetHeader, DatasetWriter};
+use aidnav_core::dataset::{DatasetError, DatasetWriter};
 use aidnav_core::frames::Rot;
 use aidnav_core::manifest::Run;
 use aidnav_core::sim::builtin;
@@ -143,7 +143,7 @@ pub fn write_dataset(
     fs::create_dir_all(dir).with_context(|| format!("creating {}", dir.display()))?;
     let mcap_tmp = dir.join("dataset.mcap.partial");
     let csv_tmp = dir.join("truth.csv.partial");
-    let header = DatasetHeader::for_scenario(s, Some(&loaded.text));
+    let header = s.dataset_header(Some(&loaded.text));
     let file =
         File::create(&mcap_tmp).with_context(|| format!("creating {}", mcap_tmp.display()))?;
     let mut writer = DatasetWriter::new(BufWriter::new(file), &header)?;

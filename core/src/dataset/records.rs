@@ -4,7 +4,6 @@
 use nalgebra::Vector3;
 
 use crate::frames::{B, E, L, Rot, Vec3};
-use crate::sim::trajectory::Truth;
 use crate::strapdown::ImuIncrement;
 
 /// Kinds of aiding sensor.
@@ -229,7 +228,7 @@ pub struct ImuSample {
     pub inc: ImuIncrement,
 }
 
-/// The stored truth (what a dataset keeps of [`Truth`]).
+/// The stored truth (what a dataset keeps of the simulator's `Truth`).
 #[derive(Clone, Copy, Debug, PartialEq)]
 pub struct TruthRecord {
     /// Time [s].
@@ -261,22 +260,6 @@ impl TruthRecord {
             h: self.h,
             v_eb_l: self.v_eb_l,
             c_lb: self.c_lb,
-        }
-    }
-}
-
-impl From<&Truth> for TruthRecord {
-    fn from(t: &Truth) -> Self {
-        Self {
-            t: t.t,
-            c_el: t.c_el,
-            h: t.h,
-            c_lb: t.c_lb,
-            v_eb_l: t.v_eb_l,
-            omega_ib_b: t.omega_ib_b,
-            f_ib_b: t.f_ib_b,
-            gyro_bias_b: Vector3::zeros(),
-            accel_bias_b: Vector3::zeros(),
         }
     }
 }

@@ -142,7 +142,7 @@ pub fn nav_sigmas(
         d[k] = eps;
         let plus = Euler::from_dcm(&(c_nl * exp_so3(&d) * s.c_lb.matrix()));
         let minus = Euler::from_dcm(&(c_nl * exp_so3(&-d) * s.c_lb.matrix()));
-        let diff = |a: f64, b: f64| crate::sim::sensors::wrap_pi(a - b) / (2.0 * eps);
+        let diff = |a: f64, b: f64| crate::rotation::wrap_pi(a - b) / (2.0 * eps);
         j[(0, k)] = diff(plus.roll, minus.roll);
         j[(1, k)] = diff(plus.pitch, minus.pitch);
         j[(2, k)] = diff(plus.yaw, minus.yaw);

@@ -36,7 +36,7 @@ use crate::earth::Ellipsoid;
 use crate::frames::Vec3;
 use crate::nvector::delta_n;
 use crate::rotation::Euler;
-use crate::sim::sensors::wrap_pi;
+use crate::rotation::wrap_pi;
 use nalgebra::{Matrix3, Vector3};
 use serde::Deserialize;
 

@@ -16,7 +16,7 @@ use crate::dataset::records::{MeasValue, SensorInfo, SensorKind};
 use crate::earth::Ellipsoid;
 use crate::frames::{B, E, N, Vec3};
 use crate::nvector::{Position, c_en_from_n, ecef_to_n_and_h};
-use crate::rotation::{Euler, exp_so3};
+use crate::rotation::{Euler, exp_so3, wrap_pi};
 use crate::sim::timing::Timing;
 use crate::sim::trajectory::Truth;
 use crate::strapdown::ImuIncrement;
@@ -579,16 +579,5 @@ impl AidingSimulator {
                 }
             }
         })
-    }
-}
-
-/// Wrap an angle to (-pi, pi].
-pub fn wrap_pi(a: f64) -> f64 {
-    let two_pi = 2.0 * core::f64::consts::PI;
-    let r = a.rem_euclid(two_pi);
-    if r > core::f64::consts::PI {
-        r - two_pi
-    } else {
-        r
     }
 }

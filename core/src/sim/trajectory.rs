@@ -19,6 +19,7 @@
 
 use nalgebra::{Matrix3, SVector, Vector3};
 
+use crate::dataset::records::TruthRecord;
 use crate::earth::{OMEGA_IE, earth_rate_l, gravity_l, transport_rate_l};
 use crate::frames::{B, E, I, L, Rot, Vec3};
 use crate::nvector::{Position, c_el_from_n_and_wander, c_nl_from_c_el};
@@ -180,6 +181,23 @@ pub struct Truth {
     pub f_ib_b: Vec3<B>,
     /// Acceleration of B relative to E as seen in L, `d v_eb_l / dt` [m/s^2].
     pub vdot_eb_l: Vec3<L>,
+}
+
+/// What a dataset keeps of the truth (the simulator adds the bias truths it knows).
+impl From<&Truth> for TruthRecord {
+    fn from(t: &Truth) -> Self {
+        Self {
+            t: t.t,
+            c_el: t.c_el,
+            h: t.h,
+            c_lb: t.c_lb,
+            v_eb_l: t.v_eb_l,
+            omega_ib_b: t.omega_ib_b,
+            f_ib_b: t.f_ib_b,
+            gyro_bias_b: Vector3::zeros(),
+            accel_bias_b: Vector3::zeros(),
+        }
+    }
 }
 
 impl Truth {

@@ -63,7 +63,7 @@ fn simulated(name: &str, seconds: f64) -> (DatasetHeader, Vec<Record>) {
         |_| {},
     )
     .unwrap();
-    let header = DatasetHeader::for_scenario(&s, Some(text));
+    let header = s.dataset_header(Some(text));
     (header, out)
 }
 

@@ -643,7 +643,7 @@ fn measurement_jacobians_match_finite_differences() {
             let nu_p = model.linearize(&at(xp, ep)).innovation;
             let nu_m = model.linearize(&at(xm, em)).innovation;
             for r in 0..nu_p.len() {
-                let numeric = -aidnav_core::sim::sensors::wrap_pi(nu_p[r] - nu_m[r]) / (2.0 * eps);
+                let numeric = -aidnav_core::rotation::wrap_pi(nu_p[r] - nu_m[r]) / (2.0 * eps);
                 let analytic = lin.h[(r, j)];
                 // ECEF rounding (~1e-9 m) over 2 eps sets the floor of the numeric derivative.
                 let tol = 5e-5 + 1e-4 * numeric.abs().max(analytic.abs());

@@ -20,7 +20,7 @@ fn dataset(seconds: f64) -> Vec<u8> {
     let mut s = builtin::load("auv-survey").unwrap().unwrap();
     s.trajectory.duration = seconds;
     let text = builtin::scenario("auv-survey").unwrap().1;
-    let header = DatasetHeader::for_scenario(&s, Some(text));
+    let header = s.dataset_header(Some(text));
     let mut w =
         DatasetWriter::with_chunk_size(Cursor::new(Vec::new()), &header, 16 * 1024).unwrap();
     simulate::<aidnav_core::dataset::DatasetError>(&s, |r| w.write(&r), |_| {}).unwrap();

@@ -13,7 +13,7 @@ fn data() -> (DatasetHeader, Vec<Record>) {
         .1;
     let sc = parse(text).unwrap();
     let recs = simulate(&sc);
-    let header = DatasetHeader::for_scenario(&sc, Some(text));
+    let header = sc.dataset_header(Some(text));
     (header, recs)
 }
 

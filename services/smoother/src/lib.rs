@@ -248,7 +248,7 @@ pub fn run(args: &Args, stop: Arc<AtomicBool>) -> Result<Summary> {
     let file = File::create(&path).with_context(|| format!("creating {}", path.display()))?;
     let writer = DatasetWriter::with_chunk_size(
         BufWriter::new(file),
-        &DatasetHeader::for_scenario(&loaded.scenario, Some(&loaded.text)),
+        &loaded.scenario.dataset_header(Some(&loaded.text)),
         16 * 1024,
     )?;
     let gaps_path = dir.join("gaps.csv");

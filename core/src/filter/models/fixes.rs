@@ -126,17 +126,14 @@ impl MeasurementModel for Heading {
         for j in 0..3 {
             let mut d = Vector3::zeros();
             d[j] = eps;
-            row[j] = crate::sim::sensors::wrap_pi(yaw(&d) - yaw(&-d)) / (2.0 * eps);
+            row[j] = crate::rotation::wrap_pi(yaw(&d) - yaw(&-d)) / (2.0 * eps);
         }
         h.set_row3(0, at.layout.att, &row);
         if let Some(BiasStates::Scalar(b)) = self.states.bias {
             h.set1(0, b, 1.0);
         }
         Linearized {
-            innovation: DVector::from_element(
-                1,
-                crate::sim::sensors::wrap_pi(self.heading_rad - pred),
-            ),
+            innovation: DVector::from_element(1, crate::rotation::wrap_pi(self.heading_rad - pred)),
             h: h.into_matrix(),
         }
     }

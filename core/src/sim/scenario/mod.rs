@@ -14,6 +14,7 @@ use nalgebra::Vector3;
 use serde::Deserialize;
 use toml::Spanned;
 
+use crate::dataset::DatasetHeader;
 use crate::dataset::records::{SensorInfo, SensorKind};
 use crate::earth::{MAX_HEIGHT, MIN_HEIGHT};
 use crate::nvector::Position;
@@ -131,6 +132,16 @@ impl Source<'_> {
 pub type SpecResolver<'r> = dyn Fn(&str) -> Option<(String, String)> + 'r;
 
 impl Scenario {
+    /// The header of data simulated from this scenario (whose text, if given, is stored).
+    pub fn dataset_header(&self, text: Option<&str>) -> DatasetHeader {
+        DatasetHeader {
+            imu_rate_hz: self.imu_rate_hz,
+            sensors: self.sensors.iter().map(|x| x.info.clone()).collect(),
+            scenario_toml: text.map(str::to_owned),
+            preprocessing: Vec::new(),
+        }
+    }
+
     /// Parse and validate a scenario. `resolve` finds the sensor specifications it names.
     pub fn parse(src: Source<'_>, resolve: &SpecResolver<'_>) -> Result<Scenario, ScenarioError> {
         let raw: RawScenario = parse_toml(&src)?;
