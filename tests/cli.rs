@@ -419,8 +419,8 @@ mod estimate {
 
     #[test]
     fn a_dataset_without_imu_data_is_an_error() {
-        use aidnav_core::dataset::records::{MeasValue, Measurement, Record};
         use aidnav_core::dataset::DatasetWriter;
+        use aidnav_core::dataset::records::{MeasValue, Measurement, Record};
         let dir = tempfile::tempdir().unwrap();
         let s = aidnav_core::sim::builtin::load("auv-survey")
             .unwrap()

@@ -1,0 +1,176 @@
+//! Measurement update: the linearisation point, the iterated update with gating and recovery,
+//! the correction fed back.
+
+use super::*;
+
+impl Filter {
+    /// The navigation state and estimates after applying a correction `dx` (not committed):
+    /// [`inject`] for the navigation states, addition for the others.
+    pub fn corrected(
+        &self,
+        nav: &NavState,
+        est: &DVector<f64>,
+        dx: &DVector<f64>,
+    ) -> (NavState, DVector<f64>) {
+        corrected(&self.layout, nav, est, dx)
+    }
+
+    /// The point at which a model is linearised: the current state.
+    pub fn lin_point(&self) -> LinPoint<'_> {
+        LinPoint {
+            nav: *self.nav(),
+            est: std::borrow::Cow::Borrowed(&self.est),
+            omega_ib_b: self.omega_ib_b,
+            layout: &self.layout,
+        }
+    }
+
+    /// Measurement update with `model`, gated as `gate` says.
+    pub fn update(
+        &mut self,
+        model: &dyn MeasurementModel,
+        gate: Gate,
+    ) -> Result<UpdateOutcome, FilterError> {
+        let t = self.nav().t;
+        self.flush_covariance()?;
+        if model.takes_rate_window() {
+            self.rate_window = (Vector3::zeros(), 0.0);
+        }
+        let n = self.layout.n();
+        let m = model.dim();
+        let r = model.noise();
+        let nav0 = *self.nav();
+        let est0 = self.est.clone();
+        let lin0 = model.linearize(&self.lin_point());
+        let nis = |p: &DMatrix<f64>, nu: &DVector<f64>, h: &DMatrix<f64>| {
+            let s = h * p * h.transpose() + &r;
+            s.cholesky().map(|c| nu.dot(&c.solve(nu)))
+        };
+        let Some(first_nis) = nis(&self.p, &lin0.innovation, &lin0.h) else {
+            return Err(FilterError::NotPositiveDefinite {
+                t_s: t,
+                during: "innovation covariance",
+            });
+        };
+        let mut inflation = None;
+        match gate {
+            Gate::Off => {}
+            Gate::On(limit) => {
+                if first_nis > limit {
+                    return Ok(UpdateOutcome {
+                        nis: first_nis,
+                        dim: m,
+                        rejected: true,
+                        inflation: None,
+                        fading: None,
+                    });
+                }
+            }
+            Gate::Recover(limit) => {
+                if first_nis > limit {
+                    // The navigation block is inflated by lambda (P <- P + (lambda - 1) P_nn,
+                    // see nav_scaled: still a covariance); NIS(lambda) falls monotonically in
+                    // lambda: find lambda with NIS = m by bisection in log(lambda), at most
+                    // MAX_INFLATION.
+                    let nis_at = |lam: f64| {
+                        let p = self.nav_scaled(lam);
+                        let s = &lin0.h * &p * lin0.h.transpose() + &r;
+                        s.cholesky().map_or(f64::INFINITY, |c| {
+                            lin0.innovation.dot(&c.solve(&lin0.innovation))
+                        })
+                    };
+                    let target = m as f64;
+                    let (mut lo, mut hi) = (0.0f64, MAX_INFLATION.ln());
+                    if nis_at(hi.exp()) <= target {
+                        for _ in 0..50 {
+                            let mid = 0.5 * (lo + hi);
+                            if nis_at(mid.exp()) > target {
+                                lo = mid;
+                            } else {
+                                hi = mid;
+                            }
+                        }
+                    }
+                    let lambda = hi.exp();
+                    self.p = self.nav_scaled(lambda);
+                    self.log_inflation();
+                    inflation = Some(lambda);
+                }
+            }
+        }
+        let mut dx = DVector::zeros(n);
+        let mut kh = None;
+        for it in 0..self.cfg.iterations.max(1) {
+            let lin = if it == 0 {
+                lin0.clone()
+            } else {
+                let (nav_i, est_i) = corrected(&self.layout, &nav0, &est0, &dx);
+                model.linearize(&LinPoint {
+                    nav: nav_i,
+                    est: std::borrow::Cow::Owned(est_i),
+                    omega_ib_b: self.omega_ib_b,
+                    layout: &self.layout,
+                })
+            };
+            let hm = &lin.h;
+            let s = hm * &self.p * hm.transpose() + &r;
+            let Some(chol) = s.cholesky() else {
+                return Err(FilterError::NotPositiveDefinite {
+                    t_s: t,
+                    during: "innovation covariance",
+                });
+            };
+            // K = P H^T S^-1
+            let pht = &self.p * hm.transpose();
+            let k = chol.solve(&pht.transpose()).transpose();
+            // IEKF: dx_{i+1} = K (nu_i + H_i dx_i)
+            let innov = &lin.innovation + hm * &dx;
+            dx = &k * innov;
+            kh = Some((k, lin.h));
+        }
+        let (k, hm) = kh.expect("at least one iteration");
+        // Joseph form: P = (I - K H) P (I - K H)^T + K R K^T.
+        let ikh = DMatrix::identity(n, n) - &k * &hm;
+        self.p = &ikh * &self.p * ikh.transpose() + &k * &r * k.transpose();
+        self.asym_removed = self.asym_removed.max(symmetrize(&mut self.p));
+        if self.p.clone().cholesky().is_none() {
+            return Err(FilterError::NotPositiveDefinite {
+                t_s: t,
+                during: "measurement update",
+            });
+        }
+        let (nav, est) = corrected(&self.layout, &nav0, &est0, &dx);
+        self.strapdown.set_state(nav);
+        self.est = est;
+        if let Some(log) = &mut self.log {
+            log.push(LogEntry::Corrected {
+                t,
+                dx,
+                p_plus: self.p.clone(),
+            });
+        }
+        Ok(UpdateOutcome {
+            nis: first_nis,
+            dim: m,
+            rejected: false,
+            inflation,
+            fading: None,
+        })
+    }
+}
+
+/// The navigation state and estimates after a correction `dx` of the whole error state.
+pub fn corrected(
+    layout: &StateLayout,
+    nav: &NavState,
+    est: &DVector<f64>,
+    dx: &DVector<f64>,
+) -> (NavState, DVector<f64>) {
+    let e = NavError::new(layout.pos.get(dx), layout.vel.get(dx), layout.att.get(dx));
+    let s = inject(nav, &e);
+    let mut out = est.clone();
+    for i in layout.additive() {
+        out[i] += dx[i];
+    }
+    (s, out)
+}
