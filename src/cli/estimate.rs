@@ -1,27 +1,17 @@
 //! `aidnav estimate`: dataset -> `filter.csv` + `summary.txt`.
 
-use std::fs::File;
-use std::io::BufReader;
-use std::path::{Path, PathBuf};
+use std::path::Path;
 use std::process::ExitCode;
 
-use anyhow::{Context, Result};
+use anyhow::Result;
 use indicatif::{ProgressBar, ProgressStyle};
 
-use aidnav_core::dataset::DatasetReader;
 use aidnav_core::manifest::Run;
 
 #[derive(Debug, clap::Args)]
 pub struct Args {
-    /// Dataset (MCAP, as written by `aidnav simulate`).
-    dataset: PathBuf,
-    /// Estimator settings: a scenario file (its [estimator] table and, with [imu], its model)
-    /// or a file with only an [estimator] table. Default: the scenario stored in the dataset.
-    #[arg(short, long)]
-    config: Option<PathBuf>,
-    /// Output directory: filter.csv, smoothed.csv and summary.txt.
-    #[arg(short, long)]
-    output: PathBuf,
+    #[command(flatten)]
+    job: super::DatasetJob,
     /// Run the filter only (no smoothed.csv).
     #[arg(long)]
     no_smooth: bool,
@@ -31,9 +21,9 @@ use aidnav_core::offline::setup;
 
 pub fn run(args: &Args) -> Result<ExitCode> {
     estimate(
-        &args.dataset,
-        args.config.as_deref(),
-        &args.output,
+        &args.job.dataset,
+        args.job.config.as_deref(),
+        &args.job.output,
         !args.no_smooth,
     )?;
     Ok(ExitCode::SUCCESS)
@@ -56,9 +46,7 @@ pub fn estimate(dataset: &Path, config: Option<&Path>, output: &Path, smooth: bo
         run.input("config", c)?;
     }
     run.setting("smooth", smooth);
-    let file = File::open(dataset).with_context(|| format!("opening {}", dataset.display()))?;
-    let mut reader = DatasetReader::new(BufReader::new(file))
-        .with_context(|| format!("reading {}", dataset.display()))?;
+    let mut reader = super::open_dataset(dataset)?;
     let s = setup(reader.header().scenario_toml.as_deref(), config)?;
     let sensors = reader.header().sensors.clone();
     let long = s.scenario.trajectory.duration > 600.0;
@@ -91,7 +79,7 @@ pub fn estimate(dataset: &Path, config: Option<&Path>, output: &Path, smooth: bo
             sensors: &sensors,
             next: &mut next,
             progress: &mut progress,
-            warn: &mut |w| eprintln!("aidnav: warning: {w}"),
+            warn: &mut |w| tracing::warn!("{w}"),
         },
         &s,
         output,
@@ -100,9 +88,7 @@ pub fn estimate(dataset: &Path, config: Option<&Path>, output: &Path, smooth: bo
     if let Some((_, b)) = &bars {
         b.finish_and_clear();
     }
-    for w in reader.warnings() {
-        eprintln!("aidnav: warning: {}: {w}", dataset.display());
-    }
+    super::warn_dataset(dataset, &reader);
     let mut written = vec!["filter.csv", "innovations.csv", "summary.txt"];
     if out.smoothed_rows > 0 {
         written.push("smoothed.csv");

@@ -921,7 +921,7 @@ fn build(mut imp: Imported<'_>, c: &CommonFlags) -> Result<Built> {
     use aidnav_core::import::common::{add_nhc, check_level, outside_imu_span};
     let level = check_level(&imp.recs, imp.imu_file, imp.axes)?;
     if let Some(w) = &level.warning {
-        eprintln!("aidnav: warning: {}: {w}", imp.imu_file);
+        tracing::warn!("{}: {w}", imp.imu_file);
     }
     let (span, inside, outside) = outside_imu_span(&imp.recs);
     let outside = outside + imp.dropped;
@@ -935,8 +935,8 @@ fn build(mut imp: Imported<'_>, c: &CommonFlags) -> Result<Built> {
         );
     }
     if outside > 0 {
-        eprintln!(
-            "aidnav: warning: {}: {outside} of {} measurements fall outside the IMU's time span [{:.3}, {:.3}] s and are left out",
+        tracing::warn!(
+            "{}: {outside} of {} measurements fall outside the IMU's time span [{:.3}, {:.3}] s and are left out",
             imp.gnss_file,
             inside + outside,
             span.0,

@@ -57,8 +57,9 @@ enum Command {
     Simulate(simulate::Args),
     /// Estimate position, velocity, attitude and sensor errors from a dataset with the aided
     /// INS error-state Kalman filter (wild-point gating, iterated updates). Writes
-    /// DIR/filter.csv and DIR/summary.txt. The sensor and error models come from the scenario
-    /// stored in the dataset, or from -c (a scenario or an [estimator] file). The initial
+    /// DIR/filter.csv, DIR/smoothed.csv, DIR/innovations.csv and DIR/summary.txt. The sensor and error models come from the scenario
+    /// stored in the dataset, or from -c (a scenario file: its [estimator] table and, with
+    /// [imu], its model; or a file with only an [estimator] table). The initial
     /// state is the scenario's `[initial]` table (lat_deg, lon_deg, h_m, roll_deg, pitch_deg,
     /// heading_deg, v_n_mps) with the `[estimator]` keys start_s and initial_horizontal_sigma_m,
     /// initial_vertical_sigma_m, initial_velocity_sigma_mps, initial_level_sigma_deg,
@@ -75,9 +76,11 @@ enum Command {
     Import(Box<import::Args>),
     /// Preprocess a dataset before estimation: unit conversion, time offsets between sensors,
     /// IMU and DVL misalignment, lever arms, robust wild-point removal and decimation, as a
-    /// TOML file configures (see `aidnav_core::preproc`). Writes DIR/dataset.mcap (the steps
-    /// in its header), DIR/estimator.toml, DIR/preproc-log.txt and DIR/changes.csv (every
-    /// record removed or replaced, and why).
+    /// TOML file configures (-c; see `aidnav_core::preproc`; without it the dataset is copied
+    /// unchanged, and the log says so). Writes DIR/dataset.mcap (the steps in its header),
+    /// DIR/estimator.toml (the stored scenario, updated), DIR/preproc-log.txt and
+    /// DIR/changes.csv (every record removed or replaced, and why); DIR must differ from the
+    /// input's directory.
     Preproc(preproc::Args),
     /// Write DIR/report.html from an estimate directory: track, errors against +-sigma
     /// (when truth.csv is there), filter versus smoother sigma, innovations with gates and
@@ -124,7 +127,15 @@ pub fn main() -> ExitCode {
     }));
     let cli = Cli::parse();
     let log = cli.log.clone();
-    if let Err(e) = aidnav_service_common::init_logging(log.as_deref()) {
+    // The live service and its processes log with time stamps and process names; the
+    // one-shot commands as `aidnav: warning: ...` lines.
+    let logging = match cli.command {
+        Command::Live(_) | Command::Service(_) => aidnav_service_common::init_logging,
+        _ => aidnav_service_common::init_cli_logging,
+    };
+    // The final error goes to stderr directly, not through the log: `--log off` must not hide
+    // why a command failed.
+    if let Err(e) = logging(log.as_deref()) {
         eprintln!("aidnav: error: {e:#}");
         return ExitCode::from(2);
     }
@@ -184,6 +195,41 @@ pub fn one_line(err: &anyhow::Error) -> String {
         format!("{short}... ({} bytes in all)", line.len())
     } else {
         line
+    }
+}
+
+/// The arguments of a command that turns a dataset into an output directory under an optional
+/// configuration file (`estimate`, `preproc`); what the file holds and what the directory
+/// receives are in each command's description.
+#[derive(Debug, clap::Args)]
+pub struct DatasetJob {
+    /// The dataset (dataset.mcap, as `aidnav simulate`, `import` or `preproc` write it).
+    pub dataset: std::path::PathBuf,
+    /// The configuration file (see the command's description).
+    #[arg(short, long)]
+    pub config: Option<std::path::PathBuf>,
+    /// Output directory (the files: see the command's description).
+    #[arg(short, long)]
+    pub output: std::path::PathBuf,
+}
+
+/// A dataset opened for reading; errors name the file.
+pub fn open_dataset(
+    path: &std::path::Path,
+) -> anyhow::Result<aidnav_core::dataset::DatasetReader<std::io::BufReader<std::fs::File>>> {
+    use anyhow::Context as _;
+    let file = std::fs::File::open(path).with_context(|| format!("opening {}", path.display()))?;
+    aidnav_core::dataset::DatasetReader::new(std::io::BufReader::new(file))
+        .with_context(|| format!("reading {}", path.display()))
+}
+
+/// The warnings a finished read collected (damage to indexes and copies), each naming the file.
+pub fn warn_dataset<R: std::io::Read>(
+    path: &std::path::Path,
+    reader: &aidnav_core::dataset::DatasetReader<R>,
+) {
+    for w in reader.warnings() {
+        tracing::warn!("{}: {w}", path.display());
     }
 }
 

@@ -2,28 +2,16 @@
 //! the steps in its header, a log and a list of every record dropped or changed.
 
 use std::fs::{self, File};
-use std::io::{BufReader, BufWriter, Write};
-use std::path::PathBuf;
+use std::io::{BufWriter, Write};
 use std::process::ExitCode;
 
 use anyhow::{Context, Result, bail};
 
-use aidnav_core::dataset::{DatasetReader, DatasetWriter};
+use aidnav_core::dataset::DatasetWriter;
 use aidnav_core::preproc::{PreprocConfig, parse_config, preprocess};
 
-#[derive(Debug, clap::Args)]
-pub struct Args {
-    /// The dataset to preprocess (dataset.mcap).
-    dataset: PathBuf,
-    /// The steps (TOML; see `aidnav_core::preproc` for the fields). Without it the dataset is
-    /// copied unchanged (and the log says so).
-    #[arg(short, long)]
-    config: Option<PathBuf>,
-    /// Output directory: dataset.mcap, estimator.toml (the stored scenario, updated),
-    /// preproc-log.txt and changes.csv. Must differ from the input's directory.
-    #[arg(short, long)]
-    output: PathBuf,
-}
+/// The dataset, the steps file and the output directory.
+pub type Args = super::DatasetJob;
 
 pub fn run(a: &Args) -> Result<ExitCode> {
     let cfg = match &a.config {
@@ -42,18 +30,13 @@ pub fn run(a: &Args) -> Result<ExitCode> {
             out_path.display()
         );
     }
-    let file =
-        File::open(&a.dataset).with_context(|| format!("opening {}", a.dataset.display()))?;
-    let mut reader = DatasetReader::new(BufReader::new(file))
-        .with_context(|| format!("reading {}", a.dataset.display()))?;
+    let mut reader = super::open_dataset(&a.dataset)?;
     let header = reader.header().clone();
     let mut records = Vec::new();
     while let Some(r) = reader.next_record() {
         records.push(r.with_context(|| format!("reading {}", a.dataset.display()))?);
     }
-    for w in reader.warnings() {
-        eprintln!("aidnav: warning: {}: {w}", a.dataset.display());
-    }
+    super::warn_dataset(&a.dataset, &reader);
     let n_in = records.len();
     let (mut header, records, report) = preprocess(&header, records, &cfg).with_context(|| {
         format!(

@@ -36,7 +36,7 @@ pub fn run(args: &Args) -> Result<ExitCode> {
     };
     let v = write_report(&args.dir, &o)?;
     for n in &v.notes {
-        eprintln!("aidnav: warning: {n}");
+        tracing::warn!("{n}");
     }
     super::moved_aside(&v.moved)?;
     outln!(

@@ -179,16 +179,7 @@ pub const DEFAULT_LOG: &str = "info,iceoryx2_bb_loggers=off";
 /// `aidnav_service_aiding=debug`), else `RUST_LOG`, else [`DEFAULT_LOG`]. Every line goes to
 /// stderr whole, under the process's span (see [`process_span`]).
 pub fn init_logging(level: Option<&str>) -> Result<()> {
-    use tracing_subscriber::EnvFilter;
-    let filter = match level {
-        Some(l) => EnvFilter::try_new(l).map_err(|e| anyhow!("--log {l:?}: {e}"))?,
-        None => match std::env::var("RUST_LOG") {
-            Ok(v) if !v.is_empty() => {
-                EnvFilter::try_new(&v).map_err(|e| anyhow!("RUST_LOG={v:?}: {e}"))?
-            }
-            _ => EnvFilter::new(DEFAULT_LOG),
-        },
-    };
+    let filter = log_filter(level)?;
     let _ = tracing_subscriber::fmt()
         .with_env_filter(filter)
         .with_writer(std::io::stderr)
@@ -196,6 +187,61 @@ pub fn init_logging(level: Option<&str>) -> Result<()> {
         .with_ansi(false)
         .try_init();
     Ok(())
+}
+
+/// The filter of `--log`, else `RUST_LOG`, else [`DEFAULT_LOG`]; a bad one is an error naming
+/// where it came from.
+fn log_filter(level: Option<&str>) -> Result<tracing_subscriber::EnvFilter> {
+    use tracing_subscriber::EnvFilter;
+    Ok(match level {
+        Some(l) => EnvFilter::try_new(l).map_err(|e| anyhow!("--log {l:?}: {e}"))?,
+        None => match std::env::var("RUST_LOG") {
+            Ok(v) if !v.is_empty() => {
+                EnvFilter::try_new(&v).map_err(|e| anyhow!("RUST_LOG={v:?}: {e}"))?
+            }
+            _ => EnvFilter::new(DEFAULT_LOG),
+        },
+    })
+}
+
+/// Logging for the one-shot commands (`aidnav estimate`, `import`, ...): each event one line
+/// `aidnav: <level>: <message>` on stderr, without time stamps (a person reads these, and
+/// tests compare them); the same filter rules as [`init_logging`].
+pub fn init_cli_logging(level: Option<&str>) -> Result<()> {
+    let filter = log_filter(level)?;
+    let _ = tracing_subscriber::fmt()
+        .with_env_filter(filter)
+        .with_writer(std::io::stderr)
+        .event_format(CliFormat)
+        .try_init();
+    Ok(())
+}
+
+/// The one-line format of [`init_cli_logging`].
+struct CliFormat;
+
+impl<S, N> tracing_subscriber::fmt::FormatEvent<S, N> for CliFormat
+where
+    S: tracing::Subscriber + for<'a> tracing_subscriber::registry::LookupSpan<'a>,
+    N: for<'a> tracing_subscriber::fmt::FormatFields<'a> + 'static,
+{
+    fn format_event(
+        &self,
+        ctx: &tracing_subscriber::fmt::FmtContext<'_, S, N>,
+        mut w: tracing_subscriber::fmt::format::Writer<'_>,
+        event: &tracing::Event<'_>,
+    ) -> std::fmt::Result {
+        let level = match *event.metadata().level() {
+            tracing::Level::ERROR => "error",
+            tracing::Level::WARN => "warning",
+            tracing::Level::INFO => "info",
+            tracing::Level::DEBUG => "debug",
+            tracing::Level::TRACE => "trace",
+        };
+        write!(w, "aidnav: {level}: ")?;
+        tracing_subscriber::fmt::FormatFields::format_fields(ctx, w.by_ref(), event)?;
+        writeln!(w)
+    }
 }
 
 /// The span every line of a service carries: `aidnav <name>`.
@@ -209,6 +255,31 @@ pub fn process_span(name: &'static str) -> tracing::Span {
         "live" => tracing::info_span!("live"),
         _ => tracing::info_span!("service"),
     }
+}
+
+/// The `main` of an `aidnav-<name>` binary: the process's own arguments (`$krate::Args`, with
+/// its `common` options), `--log`, then [`service_main`] around `$krate::run`. One definition,
+/// so that the five binaries cannot drift apart.
+#[macro_export]
+macro_rules! service_binary {
+    ($name:literal, $krate:ident) => {
+        #[derive(Debug, clap::Parser)]
+        #[command(about = concat!("aidnav ", $name, " process (see aidnav service ", $name, " --help)"))]
+        struct Cli {
+            #[command(flatten)]
+            args: $krate::Args,
+            /// Log filter (a tracing filter: info, debug, ...); default RUST_LOG, else info.
+            #[arg(long)]
+            log: Option<String>,
+        }
+
+        fn main() -> std::process::ExitCode {
+            let cli = <Cli as clap::Parser>::parse();
+            $crate::service_main($name, &cli.args.common, cli.log.as_deref(), |stop| {
+                $krate::run(&cli.args, stop)
+            })
+        }
+    };
 }
 
 /// The frame of every service process (`aidnav service <name>` and the `aidnav-<name>`
