@@ -4,7 +4,7 @@
 //! (RMS of error / sigma near 1), and that a filter started from the alignment does as well
 //! as one started from the truth.
 
-use crate::simulator::{parse, simulate};
+use crate::common::{simulate, try_parse as parse};
 use aidnav_core::align::{AlignError, AlignSettings, Alignment, HeadingSource, LevelSource, align};
 use aidnav_core::dataset::records::Record;
 use aidnav_core::filter::estimator::{Estimator, EstimatorOptions, Event};

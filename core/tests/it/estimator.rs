@@ -1,33 +1,13 @@
 //! The estimator: Monte Carlo consistency, each sensor alone, gyrocompassing, wild points,
 //! iterated updates, numerical health, bad input.
 
+use super::common::{parse, sigmas, within_3_sigma};
 use aidnav_core::filter::{FilterConfig, InitialSigmas, NavError};
 use aidnav_core::montecarlo::harness::{RunResult, run, run_with};
 use aidnav_core::montecarlo::{McOptions, monte_carlo};
 use aidnav_core::sim::builtin;
-use aidnav_core::sim::scenario::{Scenario, Source};
+use aidnav_core::sim::scenario::Scenario;
 use nalgebra::Vector3;
-
-fn parse(text: &str) -> Scenario {
-    Scenario::parse(
-        Source {
-            file: "test.toml",
-            text,
-        },
-        &builtin::sensor_spec,
-    )
-    .unwrap_or_else(|e| panic!("{e}"))
-}
-
-fn sigmas() -> InitialSigmas {
-    InitialSigmas {
-        horizontal_m: 2.0,
-        vertical_m: 0.5,
-        velocity_mps: 0.05,
-        level_rad: 0.5f64.to_radians(),
-        heading_rad: 2f64.to_radians(),
-    }
-}
 
 mod consistency {
     use super::*;
@@ -122,23 +102,6 @@ fn alone(sensor: &str, moving: bool) -> Scenario {
     ))
 }
 
-/// Fraction of component errors (position, velocity, attitude) within 3 sigma over the run.
-fn within_3_sigma(r: &RunResult) -> f64 {
-    let mut n = 0;
-    let mut inside = 0;
-    for e in &r.epochs {
-        for g in 0..3 {
-            for k in 0..3 {
-                n += 1;
-                if e.error[g][k].abs() <= 3.0 * e.sigma[g][k] {
-                    inside += 1;
-                }
-            }
-        }
-    }
-    inside as f64 / n as f64
-}
-
 /// Three transponders 150-250 m around the start, ranged in turn at 1 Hz.
 const LBL: &str = "[[sensor]]\nname = \"t1\"\nkind = \"range\"\nsigma_m = 0.3\ntransponder = { lat_deg = 63.002, lon_deg = 10.004, h_m = -80.0 }\ntiming = { rate_hz = 1.0 }\n[[sensor]]\nname = \"t2\"\nkind = \"range\"\nsigma_m = 0.3\ntransponder = { lat_deg = 62.999, lon_deg = 10.003, h_m = -70.0 }\ntiming = { rate_hz = 1.0, start_s = 0.33 }\n[[sensor]]\nname = \"t3\"\nkind = \"range\"\nsigma_m = 0.3\ntransponder = { lat_deg = 63.001, lon_deg = 9.996, h_m = -90.0 }\ntiming = { rate_hz = 1.0, start_s = 0.66 }\n";
 
@@ -149,7 +112,7 @@ mod each_sensor_alone {
         let s = alone(sensor, moving);
         let cfg = FilterConfig::matching(&s, sigmas());
         let r = run(&s, &cfg, 5, true, 1.0, false).unwrap();
-        let f = within_3_sigma(&r);
+        let f = within_3_sigma(&r.epochs);
         let last = r.epochs.last().unwrap();
         println!(
             "{}: {:.2} % of errors within 3 sigma; final sigma pos {:.3?} vel {:.4?} att(deg) {:.4?}",
@@ -437,7 +400,7 @@ fn a_24_hour_mission_keeps_the_covariance_and_attitude_healthy() {
     println!(
         "24 h: largest |P - P^T| / max |P| before symmetrisation {asym:e}, smallest eigenvalue {min_eig:e}, orthonormality {:e}, {:.2} % within 3 sigma",
         r.orthonormality,
-        within_3_sigma(&r) * 100.0
+        within_3_sigma(&r.epochs) * 100.0
     );
     // The asymmetry the products left before each symmetrisation (a tautology if measured
     // after it): rounding of n-by-n products is ~ n eps of the largest element (27 states:
@@ -452,7 +415,7 @@ fn a_24_hour_mission_keeps_the_covariance_and_attitude_healthy() {
         "orthonormality {}",
         r.orthonormality
     );
-    assert!(within_3_sigma(&r) >= 0.98);
+    assert!(within_3_sigma(&r.epochs) >= 0.98);
 }
 
 /// An independent construction of the state `x = x^ (+) dx` for the Jacobian test, sharing no

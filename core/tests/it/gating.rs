@@ -2,6 +2,7 @@
 //! outage; a wild point is still rejected; a filter that has diverged (and so rejects every
 //! fix) recovers by inflating its covariance, and says so.
 
+use super::common::parse;
 use aidnav_core::filter::settings::{DEFAULT_INITIAL, EstimatorSettings};
 use aidnav_core::filter::{FilterConfig, InitialSigmas};
 use aidnav_core::montecarlo::harness::{Epoch, RunOptions, RunResult, run_opts};
@@ -9,17 +10,6 @@ use aidnav_core::montecarlo::{McOptions, monte_carlo};
 use aidnav_core::sim::builtin;
 use aidnav_core::sim::scenario::{Scenario, Source};
 use aidnav_core::stats::averaged_chi2_bounds;
-
-fn parse(text: &str) -> Scenario {
-    Scenario::parse(
-        Source {
-            file: "test.toml",
-            text,
-        },
-        &builtin::sensor_spec,
-    )
-    .unwrap_or_else(|e| panic!("{e}"))
-}
 
 /// 600 s of a land vehicle at 10 m/s with turns, tactical IMU, 1 Hz GNSS (1.5 m) with 60 s
 /// outages from 120 s, 300 s and 480 s.

@@ -3,6 +3,7 @@
 //! Carlo consistency of filter and smoother, and a car that skids in its turns scored against
 //! its true heading.
 
+use super::common::within_3_sigma;
 use aidnav_core::dataset::records::Record;
 use aidnav_core::filter::estimator::{Estimator, EstimatorOptions, Event, Snapshot};
 use aidnav_core::filter::{Filter, FilterConfig, InitialSigmas, with_error};
@@ -77,20 +78,6 @@ fn scored(s: &Scenario, cfg: &FilterConfig, seed: u64, smooth: bool) -> RunResul
         },
     )
     .unwrap()
-}
-
-/// Fraction of component errors (position, velocity, attitude) within 3 sigma.
-fn within_3_sigma(epochs: &[Epoch]) -> f64 {
-    let (mut n, mut inside) = (0, 0);
-    for e in epochs {
-        for g in 0..3 {
-            for k in 0..3 {
-                n += 1;
-                inside += usize::from(e.error[g][k].abs() <= 3.0 * e.sigma[g][k]);
-            }
-        }
-    }
-    inside as f64 / n as f64
 }
 
 fn at(epochs: &[Epoch], t: f64) -> &Epoch {

@@ -1,6 +1,7 @@
 //! Integration tests of aidnav-core: one binary, one module per topic.
 
 mod align;
+mod common;
 mod dataset;
 mod error_state;
 mod estimator;

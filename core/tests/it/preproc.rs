@@ -1,6 +1,6 @@
 //! Preprocessing on simulated data whose wild points, units and timing are known exactly.
 
-use crate::simulator::{parse, simulate};
+use crate::common::{simulate, try_parse as parse};
 use aidnav_core::dataset::DatasetHeader;
 use aidnav_core::dataset::records::{MeasValue, Record};
 use aidnav_core::preproc::{PreprocConfig, parse_config, preprocess};

@@ -1,5 +1,6 @@
 //! The simulator: scenarios, trajectory truth, sensors, timing, datasets.
 
+use crate::common::{simulate, try_parse as parse};
 use aidnav_core::sim::builtin;
 
 #[test]
@@ -369,36 +370,6 @@ mod statistics {
             "Gauss-Markov correlation time [s]",
         );
     }
-}
-
-/// Parse a scenario text (named `test.toml`) with the ready-made sensor specifications.
-pub fn parse(
-    text: &str,
-) -> Result<aidnav_core::sim::scenario::Scenario, aidnav_core::sim::scenario::ScenarioError> {
-    aidnav_core::sim::scenario::Scenario::parse(
-        aidnav_core::sim::scenario::Source {
-            file: "test.toml",
-            text,
-        },
-        &builtin::sensor_spec,
-    )
-}
-
-/// Simulate into memory.
-pub fn simulate(
-    s: &aidnav_core::sim::scenario::Scenario,
-) -> Vec<aidnav_core::dataset::records::Record> {
-    let mut out = Vec::new();
-    aidnav_core::sim::run::simulate::<std::io::Error>(
-        s,
-        |r| {
-            out.push(r);
-            Ok(())
-        },
-        |_| {},
-    )
-    .unwrap();
-    out
 }
 
 const BASE: &str = r#"

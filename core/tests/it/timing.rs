@@ -1,39 +1,18 @@
 //! Real timing: IMU gaps bridged over their real interval, late and out-of-order measurements
 //! processed exactly as if on time (replay), measurements older than the window refused.
 
+use super::common::{parse, sigmas, simulate, within_3_sigma};
 use aidnav_core::dataset::records::Record;
 use aidnav_core::filter::estimator::{Estimator, EstimatorOptions, Event, Snapshot};
 use aidnav_core::filter::models::Refusal;
-use aidnav_core::filter::{Filter, FilterConfig, InitialSigmas, nav_error, with_error};
-use aidnav_core::montecarlo::harness::{Epoch, RunOptions, draw_initial_error, run_opts};
+use aidnav_core::filter::{Filter, FilterConfig, nav_error, with_error};
+use aidnav_core::montecarlo::harness::{RunOptions, draw_initial_error, run_opts};
 use aidnav_core::montecarlo::{McOptions, monte_carlo};
 use aidnav_core::sim::builtin;
-use aidnav_core::sim::run::simulate;
-use aidnav_core::sim::scenario::{Scenario, Source};
+use aidnav_core::sim::scenario::Scenario;
 use aidnav_core::sim::trajectory::TrajectorySimulator;
 use aidnav_core::smoother::{SmoothedPoint, Smoother};
 use aidnav_core::stats::chi2_quantile;
-
-fn parse(text: &str) -> Scenario {
-    Scenario::parse(
-        Source {
-            file: "test.toml",
-            text,
-        },
-        &builtin::sensor_spec,
-    )
-    .unwrap_or_else(|e| panic!("{e}"))
-}
-
-fn sigmas() -> InitialSigmas {
-    InitialSigmas {
-        horizontal_m: 2.0,
-        vertical_m: 0.5,
-        velocity_mps: 0.05,
-        level_rad: 0.5f64.to_radians(),
-        heading_rad: 2f64.to_radians(),
-    }
-}
 
 /// 300 s at 63 N, 1.5 m/s, a 90-degree turn at 3 deg/s from 100 s to 130 s, tactical IMU,
 /// 1 Hz position fixes (2 m), depth and a 5 Hz DVL; `imu_extra` goes into `[imu]`.
@@ -48,20 +27,6 @@ fn turning_mission(imu_extra: &str) -> Scenario {
     ))
 }
 
-/// Fraction of component errors (position, velocity, attitude) within 3 sigma.
-fn within_3_sigma(epochs: &[Epoch]) -> f64 {
-    let (mut n, mut inside) = (0, 0);
-    for e in epochs {
-        for g in 0..3 {
-            for k in 0..3 {
-                n += 1;
-                inside += usize::from(e.error[g][k].abs() <= 3.0 * e.sigma[g][k]);
-            }
-        }
-    }
-    inside as f64 / n as f64
-}
-
 /// Dropouts of 1, 4, 50 and 200 consecutive samples (the 50 across the start of the turn, the
 /// 200 across its end) and 1 % of the other samples lost at random: every gap bridged and
 /// counted, the clock on the stamps, the errors within their sigmas.
@@ -72,7 +37,7 @@ fn imu_dropouts_and_random_loss_are_bridged_consistently() {
     );
     let cfg = FilterConfig::matching(&s, sigmas());
     let mut lost = 0;
-    simulate::<std::convert::Infallible>(&s, |_| Ok(()), |_| {})
+    aidnav_core::sim::run::simulate::<std::convert::Infallible>(&s, |_| Ok(()), |_| {})
         .map(|sum| lost = sum.imu_lost)
         .unwrap();
     let r = run_opts(
@@ -278,20 +243,6 @@ fn estimate(
     (rows, points, est)
 }
 
-fn records(s: &Scenario) -> Vec<Record> {
-    let mut out = Vec::new();
-    simulate::<std::convert::Infallible>(
-        s,
-        |r| {
-            out.push(r);
-            Ok(())
-        },
-        |_| {},
-    )
-    .unwrap();
-    out
-}
-
 /// Position [m] and attitude [rad] difference of two states.
 fn difference(
     a: &aidnav_core::strapdown::NavState,
@@ -308,7 +259,7 @@ fn difference(
 fn usbl_two_seconds_late_gives_the_on_time_result() {
     let s = builtin::load("auv-survey").unwrap().unwrap();
     let cfg = FilterConfig::matching(&s, sigmas());
-    let on_time = records(&s);
+    let on_time = simulate(&s);
     let mut late_s = s.clone();
     let usbl = late_s
         .sensors
@@ -316,7 +267,7 @@ fn usbl_two_seconds_late_gives_the_on_time_result() {
         .position(|x| x.info.name == "usbl")
         .unwrap();
     late_s.sensors[usbl].delivery_delay_s = 2.0;
-    let late = records(&late_s);
+    let late = simulate(&late_s);
     assert_eq!(on_time.len(), late.len());
     assert_ne!(
         on_time, late,
@@ -379,7 +330,7 @@ fn a_fix_older_than_the_window_is_refused_and_counted() {
     s.sensors[0].delivery_delay_s = 7.0;
     let mut cfg = FilterConfig::matching(&s, sigmas());
     cfg.timing.replay_window_s = 5.0;
-    let recs = records(&s);
+    let recs = simulate(&s);
     let (_, _, est) = estimate(&s, &cfg, &recs);
     let st = &est.stats[0];
     println!(

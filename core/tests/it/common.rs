@@ -1,0 +1,65 @@
+//! Helpers the test modules share: a scenario from text, simulation into memory, the 3-sigma
+//! score of a run, the usual initial sigmas.
+
+use aidnav_core::dataset::records::Record;
+use aidnav_core::filter::InitialSigmas;
+use aidnav_core::montecarlo::harness::Epoch;
+use aidnav_core::sim::builtin;
+use aidnav_core::sim::scenario::{Scenario, ScenarioError, Source};
+
+/// A scenario from its text (named `test.toml` in errors), with the built-in specifications.
+pub fn try_parse(text: &str) -> Result<Scenario, ScenarioError> {
+    Scenario::parse(
+        Source {
+            file: "test.toml",
+            text,
+        },
+        &builtin::sensor_spec,
+    )
+}
+
+/// [`try_parse`] of a scenario the test expects to be valid.
+pub fn parse(text: &str) -> Scenario {
+    try_parse(text).unwrap_or_else(|e| panic!("{e}"))
+}
+
+/// Simulate into memory.
+pub fn simulate(s: &Scenario) -> Vec<Record> {
+    let mut out = Vec::new();
+    aidnav_core::sim::run::simulate::<std::convert::Infallible>(
+        s,
+        |r| {
+            out.push(r);
+            Ok(())
+        },
+        |_| {},
+    )
+    .unwrap();
+    out
+}
+
+/// Fraction of component errors (position, velocity, attitude) within 3 sigma.
+pub fn within_3_sigma(epochs: &[Epoch]) -> f64 {
+    let (mut n, mut inside) = (0, 0);
+    for e in epochs {
+        for g in 0..3 {
+            for k in 0..3 {
+                n += 1;
+                inside += usize::from(e.error[g][k].abs() <= 3.0 * e.sigma[g][k]);
+            }
+        }
+    }
+    inside as f64 / n as f64
+}
+
+/// Initial sigmas of a filter started near the truth: 2 m horizontal, 0.5 m vertical,
+/// 0.05 m/s, 0.5 deg level, 2 deg heading.
+pub fn sigmas() -> InitialSigmas {
+    InitialSigmas {
+        horizontal_m: 2.0,
+        vertical_m: 0.5,
+        velocity_mps: 0.05,
+        level_rad: 0.5f64.to_radians(),
+        heading_rad: 2f64.to_radians(),
+    }
+}
