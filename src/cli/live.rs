@@ -170,18 +170,20 @@ fn plan(args: &Args, run: &str) -> Result<Plan> {
             backlog,
             wait_client_s,
         });
+    let files = aidnav_service_common::MissionFiles {
+        scenario: args.scenario.clone(),
+        output: args.output.clone(),
+    };
     let p = Plan {
         smoother: aidnav_service_smoother::Args {
             common: common.clone(),
-            scenario: args.scenario.clone(),
-            output: args.output.clone(),
+            files: files.clone(),
             no_post: false,
             post_only: false,
         },
         aiding: aidnav_service_aiding::Args {
             common: fast.clone(),
-            scenario: args.scenario.clone(),
-            output: args.output.clone(),
+            files,
             restart_inflation: 3.0,
             resync_after_epochs: 50,
             startup_timeout_s: 60.0,

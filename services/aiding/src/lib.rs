@@ -25,7 +25,6 @@
 use std::collections::VecDeque;
 use std::fs::{self, File};
 use std::io::{BufWriter, Write};
-use std::path::PathBuf;
 use std::sync::Arc;
 use std::sync::atomic::AtomicBool;
 use std::time::{Duration, Instant};
@@ -39,7 +38,9 @@ use aidnav_core::offline;
 use aidnav_ipc as m;
 use aidnav_service_common::convert::{self, Bad};
 use aidnav_service_common::mission::{self, Ending, MissionEnd};
-use aidnav_service_common::{CommonArgs, Ctx, Pub, Sub, Waker, monotonic_ns, seconds};
+use aidnav_service_common::{
+    CommonArgs, Ctx, MissionFiles, Pub, Sub, Waker, monotonic_ns, seconds,
+};
 use anyhow::{Context, Result, bail};
 
 /// Options of the aiding process.
@@ -48,13 +49,10 @@ pub struct Args {
     /// Connection to the run.
     #[command(flatten)]
     pub common: CommonArgs,
-    /// Scenario (file or ready-made name): the sensor and error models and the [estimator]
-    /// settings, as `aidnav estimate` takes them from a dataset.
-    #[arg(long)]
-    pub scenario: String,
-    /// Output directory: live-filter.csv (the real-time filter) and live-summary.txt.
-    #[arg(short, long)]
-    pub output: PathBuf,
+    /// The scenario, and the directory for live-filter.csv (the real-time filter) and
+    /// live-summary.txt.
+    #[command(flatten)]
+    pub files: MissionFiles,
     /// After a restart mid-mission, the initial navigation sigmas are the configured ones
     /// times this factor.
     #[arg(long, default_value_t = 3.0)]
@@ -82,16 +80,14 @@ impl Args {
         if self.resync_after_epochs == 0 {
             bail!("--resync-after-epochs must be at least 1");
         }
-        let loaded = offline::load(&self.scenario)?;
-        offline::setup(Some(&loaded.text), None)
+        Ok(self.files.load()?.1)
     }
 
     /// The options as command-line arguments.
     pub fn to_argv(&self) -> Vec<String> {
         let mut v = self.common.to_argv();
+        v.extend(self.files.to_argv());
         v.extend([
-            format!("--scenario={}", self.scenario),
-            format!("--output={}", self.output.display()),
             format!("--restart-inflation={}", self.restart_inflation),
             format!("--resync-after-epochs={}", self.resync_after_epochs),
             format!("--startup-timeout-s={}", self.startup_timeout_s),
@@ -672,9 +668,9 @@ pub fn run(args: &Args, stop: Arc<AtomicBool>) -> Result<Summary> {
         ),
         None => Filter::new(offline::initial_state(&setup), cfg.clone()),
     };
-    fs::create_dir_all(&args.output)
-        .with_context(|| format!("creating {}", args.output.display()))?;
-    let csv_tmp = args.output.join("live-filter.csv.partial");
+    fs::create_dir_all(&args.files.output)
+        .with_context(|| format!("creating {}", args.files.output.display()))?;
+    let csv_tmp = args.files.output.join("live-filter.csv.partial");
     let mut csv = BufWriter::new(
         File::create(&csv_tmp).with_context(|| format!("creating {}", csv_tmp.display()))?,
     );
@@ -843,9 +839,9 @@ pub fn run(args: &Args, stop: Arc<AtomicBool>) -> Result<Summary> {
     out.csv.flush()?;
     let rows = out.rows;
     drop(out);
-    fs::rename(&csv_tmp, args.output.join("live-filter.csv"))?;
+    fs::rename(&csv_tmp, args.files.output.join("live-filter.csv"))?;
     let text = offline::summary_text("live streams", &setup, &est, rows, None);
-    fs::write(args.output.join("live-summary.txt"), &text)?;
+    fs::write(args.files.output.join("live-summary.txt"), &text)?;
     if ctx.stopping() {
         tracing::info!("stopped by a signal");
     }

@@ -189,6 +189,38 @@ pub fn init_logging(level: Option<&str>) -> Result<()> {
     Ok(())
 }
 
+/// The scenario a mission process reads and the directory it writes (the aiding and the
+/// smoother process).
+#[derive(Clone, Debug, clap::Args)]
+pub struct MissionFiles {
+    /// Scenario (file or ready-made name): the sensor and error models and the [estimator]
+    /// settings, as `aidnav estimate` takes them from a dataset (the smoother also writes the
+    /// archive's dataset header from it).
+    #[arg(long)]
+    pub scenario: String,
+    /// Output directory: live-filter.csv and live-summary.txt (aiding); archive/ and the
+    /// after-mission results (smoother).
+    #[arg(short, long)]
+    pub output: PathBuf,
+}
+
+impl MissionFiles {
+    /// The scenario loaded and its estimator setup, checked.
+    pub fn load(&self) -> Result<(aidnav_core::offline::Loaded, aidnav_core::offline::Setup)> {
+        let loaded = aidnav_core::offline::load(&self.scenario)?;
+        let setup = aidnav_core::offline::setup(Some(&loaded.text), None)?;
+        Ok((loaded, setup))
+    }
+
+    /// The options as command-line arguments.
+    pub fn to_argv(&self) -> [String; 2] {
+        [
+            format!("--scenario={}", self.scenario),
+            format!("--output={}", self.output.display()),
+        ]
+    }
+}
+
 /// The filter of `--log`, else `RUST_LOG`, else [`DEFAULT_LOG`]; a bad one is an error naming
 /// where it came from.
 fn log_filter(level: Option<&str>) -> Result<tracing_subscriber::EnvFilter> {

@@ -33,7 +33,7 @@ use aidnav_service_common::convert::{self, Bad};
 use aidnav_service_common::live_cdr::schema::{FILTER_STATUS, INNOVATION, NAV_STATE};
 use aidnav_service_common::live_cdr::{encode_innovation, encode_nav, encode_status};
 use aidnav_service_common::mission::{self, Ending, MissionEnd};
-use aidnav_service_common::{CommonArgs, Ctx, Received, Sub};
+use aidnav_service_common::{CommonArgs, Ctx, MissionFiles, Received, Sub};
 use anyhow::{Context, Result, bail};
 
 /// Options of the smoother process.
@@ -42,12 +42,9 @@ pub struct Args {
     /// Connection to the run.
     #[command(flatten)]
     pub common: CommonArgs,
-    /// Scenario (file or ready-made name): the dataset header and the estimator settings.
-    #[arg(long)]
-    pub scenario: String,
-    /// Output directory: archive/ and the after-mission results.
-    #[arg(short, long)]
-    pub output: PathBuf,
+    /// The scenario, and the directory for archive/ and the after-mission results.
+    #[command(flatten)]
+    pub files: MissionFiles,
     /// Archive only (no after-mission filter and smoother).
     #[arg(long)]
     pub no_post: bool,
@@ -61,18 +58,13 @@ impl Args {
     /// Check every value (and load the scenario) without starting anything.
     pub fn check(&self) -> Result<(offline::Loaded, offline::Setup)> {
         self.common.check()?;
-        let loaded = offline::load(&self.scenario)?;
-        let setup = offline::setup(Some(&loaded.text), None)?;
-        Ok((loaded, setup))
+        self.files.load()
     }
 
     /// The options as command-line arguments.
     pub fn to_argv(&self) -> Vec<String> {
         let mut v = self.common.to_argv();
-        v.extend([
-            format!("--scenario={}", self.scenario),
-            format!("--output={}", self.output.display()),
-        ]);
+        v.extend(self.files.to_argv());
         if self.no_post {
             v.push("--no-post".into());
         }
@@ -225,7 +217,7 @@ pub fn run(args: &Args, stop: Arc<AtomicBool>) -> Result<Summary> {
     let (loaded, setup) = args.check()?;
     if args.post_only {
         let mut summary = Summary::default();
-        post_mission(&args.output, &loaded, &setup, &mut summary)?;
+        post_mission(&args.files.output, &loaded, &setup, &mut summary)?;
         return Ok(summary);
     }
     let ctx = Ctx::new("smoother", &args.common, stop)?;
@@ -241,7 +233,7 @@ pub fn run(args: &Args, stop: Arc<AtomicBool>) -> Result<Summary> {
     let mut mission_sub = ctx.subscriber::<m::MissionControl>()?;
     let waiter = ctx.waiter(m::Wake::Smoother)?;
 
-    let dir = args.output.join("archive");
+    let dir = args.files.output.join("archive");
     fs::create_dir_all(&dir).with_context(|| format!("creating {}", dir.display()))?;
     let segment = segments(&dir)?.len();
     let path = dir.join(format!("segment-{segment:03}.mcap"));
@@ -402,7 +394,7 @@ pub fn run(args: &Args, stop: Arc<AtomicBool>) -> Result<Summary> {
         && !args.no_post
         && matches!(ending, Some(Ending::Complete | Ending::Silent { .. }))
     {
-        post_mission(&args.output, &loaded, &setup, &mut summary)?;
+        post_mission(&args.files.output, &loaded, &setup, &mut summary)?;
     }
     tracing::info!(
         "summary: segment {segment}: {} messages archived, {} gaps ({} lost) while archiving, {} refused, {} out of order; after the mission: {} records merged, {} duplicates, {} IMU gaps in the archive, {} smoothed rows",
