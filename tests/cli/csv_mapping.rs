@@ -1,0 +1,188 @@
+//! CSV import with a column/unit/axis mapping: the rover set written as CSV in FLU axes,
+//! deg/s and g, GPS week seconds, GNSS in radians.
+use super::aidnav;
+use std::fmt::Write as _;
+
+const WEEK: f64 = 2200.0;
+const T0: f64 = 345_600.0;
+
+const MAPPING: &str = r#"[imu]
+file = "imu.csv"
+time_column = "sow"
+week_column = "week"
+kind = "rate"
+gyro_columns = ["wx", "wy", "wz"]
+gyro_unit = "deg_per_s"
+accel_columns = ["ax", "ay", "az"]
+accel_unit = "g"
+axes = "flu"
+
+[gnss]
+file = "gnss.csv"
+time_column = "sow"
+week_column = "week"
+lat_column = "lat"
+lon_column = "lon"
+height_column = "h"
+angle_unit = "rad"
+sigma_horizontal_m = 1.0
+sigma_vertical_m = 1.0
+lever_arm_b_m = [-0.156, 0.511, 0.004]
+"#;
+
+fn fixture(dir: &std::path::Path) -> (f64, f64) {
+    let (imu, g) = super::rover();
+    let mut s = String::from("week,sow,wx,wy,wz,ax,ay,az\n");
+    for k in 0..imu.t.len() {
+        let (w, f) = (
+            imu.wb[k] * (180.0 / std::f64::consts::PI),
+            imu.fb[k] / 9.806_65,
+        );
+        // FRD -> FLU: x stays, y and z change sign.
+        writeln!(
+            s,
+            "{WEEK},{:.9},{:.12e},{:.12e},{:.12e},{:.12e},{:.12e},{:.12e}",
+            T0 + imu.t[k],
+            w.x,
+            -w.y,
+            -w.z,
+            f.x,
+            -f.y,
+            -f.z
+        )
+        .unwrap();
+    }
+    std::fs::write(dir.join("imu.csv"), s).unwrap();
+    let mut s = String::from("week,sow,lat,lon,h\n");
+    for (i, &t) in g.t.iter().enumerate().step_by(20) {
+        let [lat, lon, h] = g.llh[i];
+        writeln!(s, "{WEEK},{:.6},{lat:.14},{lon:.14},{h:.4}", T0 + t).unwrap();
+    }
+    std::fs::write(dir.join("gnss.csv"), s).unwrap();
+    std::fs::write(dir.join("mapping.toml"), MAPPING).unwrap();
+    let dt = imu.t[1] - imu.t[0];
+    (imu.wb[1].y * dt, imu.fb[1].z * dt)
+}
+
+fn import(dir: &std::path::Path, mapping: &str) -> std::process::Output {
+    let d = dir.to_str().unwrap();
+    aidnav(
+        &[
+            "import",
+            "csv",
+            "--mapping",
+            &format!("{d}/{mapping}"),
+            "-o",
+            d,
+        ]
+        .iter()
+        .chain(&super::MODEL_FLAGS)
+        .copied()
+        .collect::<Vec<_>>(),
+    )
+}
+
+#[test]
+fn units_axes_and_week_seconds_are_converted() {
+    let dir = tempfile::tempdir().unwrap();
+    let (dtheta_y, dv_z) = fixture(dir.path());
+    let out = import(dir.path(), "mapping.toml");
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let first = super::first_imu(&dir.path().join("dataset.mcap"));
+    // Back in forward-right-down, rad and m/s, against the source's own values (to the
+    // 1e-7 relative that the CSV's 9-decimal times leave of a 5 ms interval).
+    assert!(
+        (first.inc.dtheta_ib_b.get(1) / dtheta_y - 1.0).abs() < 1e-7,
+        "{} vs {dtheta_y}",
+        first.inc.dtheta_ib_b.get(1)
+    );
+    assert!(
+        (first.inc.dv_ib_b.get(2) / dv_z - 1.0).abs() < 1e-7,
+        "{} vs {dv_z}",
+        first.inc.dv_ib_b.get(2)
+    );
+    // Mission time starts at the first sample (week seconds removed).
+    assert!(first.t > 0.0 && first.t < 0.01, "{}", first.t);
+    let out = aidnav(&[
+        "estimate",
+        dir.path().join("dataset.mcap").to_str().unwrap(),
+        "-o",
+        dir.path().to_str().unwrap(),
+        "--no-smooth",
+    ]);
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let text = String::from_utf8(out.stdout).unwrap();
+    let (used, _) = super::fixes_used(&text);
+    assert!(used > 200, "{text}");
+}
+
+#[test]
+fn mapping_mistakes_are_named() {
+    let dir = tempfile::tempdir().unwrap();
+    fixture(dir.path());
+    let cases = [
+        (
+            MAPPING.replace("\"wz\"", "\"omega_z\""),
+            "mapping.toml:6: `imu.gyro_columns`",
+            "has no column `omega_z` (it has: week, sow, wx",
+        ),
+        (
+            MAPPING.replace("gyro_unit = \"deg_per_s\"", "gyro_unit = \"deg\""),
+            "mapping.toml:7: `imu.gyro_unit`",
+            "does not go with kind = rate",
+        ),
+        (
+            MAPPING.replace("axes = \"flu\"", "axes = \"nwu\""),
+            "mapping.toml:10: `imu.axes`",
+            "axes `nwu`: expected frd, flu, rfu",
+        ),
+        (
+            MAPPING.replace(
+                "time_column = \"sow\"\nweek_column = \"week\"\nkind",
+                "time_column = \"t\"\nweek_column = \"week\"\nkind",
+            ),
+            "mapping.toml:3: `imu.time_column`",
+            "has no column `t`",
+        ),
+        (
+            MAPPING.replace("sigma_vertical_m = 1.0\n", ""),
+            "mapping.toml",
+            "give exactly one of `gnss.sigma_vertical_m`",
+        ),
+        (
+            MAPPING.replace("kind = \"rate\"", "kinds = \"rate\""),
+            "mapping.toml:5",
+            "unknown field `kinds`",
+        ),
+    ];
+    for (i, (text, at, what)) in cases.iter().enumerate() {
+        let name = format!("m{i}.toml");
+        std::fs::write(dir.path().join(&name), text.replace("mapping.toml", &name)).unwrap();
+        let out = import(dir.path(), &name);
+        assert_eq!(out.status.code(), Some(2));
+        let err = String::from_utf8(out.stderr).unwrap();
+        let at = at.replace("mapping.toml", &name);
+        assert!(
+            err.contains(&at) && err.contains(what),
+            "case {i}: got {err}\nwant {at} ... {what}"
+        );
+    }
+    // A truncated last line of the IMU file.
+    let imu = std::fs::read_to_string(dir.path().join("imu.csv")).unwrap();
+    let cut = &imu[..imu.len() - 40];
+    std::fs::write(dir.path().join("imu.csv"), cut).unwrap();
+    let err = String::from_utf8(import(dir.path(), "mapping.toml").stderr).unwrap();
+    let lines = cut.lines().count();
+    assert!(
+        err.contains(&format!("imu.csv:{lines}: ")) && err.contains("truncated"),
+        "{err}"
+    );
+}

@@ -1,0 +1,210 @@
+//! `aidnav estimate`: filter, smoother and summary; warnings, cut-off and empty datasets, bad
+//! settings.
+
+use super::{aidnav, aidnav_ok};
+
+fn simulated(dir: &std::path::Path, name: &str, seconds: &str) -> std::path::PathBuf {
+    aidnav_ok(&[
+        "simulate",
+        name,
+        "-o",
+        dir.to_str().unwrap(),
+        "--duration-s",
+        seconds,
+    ]);
+    dir.join("dataset.mcap")
+}
+
+/// A dataset whose scenario has no `[estimator]` table: the estimate runs with the default
+/// initial uncertainty and says so (a warning the library hands to the command, which
+/// prints it).
+#[test]
+fn a_scenario_without_estimator_settings_is_estimated_with_a_warning() {
+    let dir = tempfile::tempdir().unwrap();
+    let text = aidnav_core::sim::builtin::scenario("auv-survey").unwrap().1;
+    let mut kept = Vec::new();
+    let mut skipping = false;
+    for l in text.lines() {
+        if l.starts_with('[') {
+            skipping = l.trim() == "[estimator]";
+        }
+        if !skipping {
+            kept.push(l);
+        }
+    }
+    assert!(
+        kept.len() < text.lines().count(),
+        "no [estimator] table removed"
+    );
+    let scenario = dir.path().join("plain.toml");
+    std::fs::write(&scenario, kept.join("\n")).unwrap();
+    let data = simulated(dir.path(), scenario.to_str().unwrap(), "20");
+    let out = aidnav(&[
+        "estimate",
+        data.to_str().unwrap(),
+        "-o",
+        dir.path().join("est").to_str().unwrap(),
+    ]);
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert!(out.status.success(), "{err}");
+    assert!(
+        err.contains("aidnav: warning: ")
+            && err.contains("has no [estimator] table; using the default initial uncertainty"),
+        "{err}"
+    );
+}
+
+#[test]
+fn writes_filter_csv_and_summary() {
+    let dir = tempfile::tempdir().unwrap();
+    let data = simulated(dir.path(), "auv-survey", "60");
+    let stdout = aidnav_ok(&[
+        "estimate",
+        data.to_str().unwrap(),
+        "-o",
+        dir.path().to_str().unwrap(),
+    ]);
+    let csv = std::fs::read_to_string(dir.path().join("filter.csv")).unwrap();
+    let header = csv.lines().next().unwrap();
+    assert!(header.starts_with(
+            "t,lat_deg,lon_deg,h,v_n,v_e,v_d,roll_deg,pitch_deg,heading_deg,sigma_n,sigma_e,sigma_d,sigma_v_n,sigma_v_e,sigma_v_d,sigma_roll_deg,sigma_pitch_deg,sigma_heading_deg,flags,gyro_bias_x_deg_per_h"
+        ), "{header}");
+    assert!(header.contains("sigma_accel_scale_factor_z_ppm"));
+    // 10 Hz for 60 s, plus t = 0.
+    assert_eq!(csv.lines().count(), 1 + 601);
+    let cols = header.split(',').count();
+    assert!(csv.lines().skip(1).all(|l| l.split(',').count() == cols));
+    let summary = std::fs::read_to_string(dir.path().join("summary.txt")).unwrap();
+    assert_eq!(
+        summary,
+        stdout
+            .lines()
+            .take_while(|l| !l.starts_with("wrote"))
+            .map(|l| format!("{l}\n"))
+            .collect::<String>()
+    );
+    for s in [
+        "usbl",
+        "dvl",
+        "depth",
+        "compass",
+        "NIS/dim",
+        "smoothed           601 rows",
+    ] {
+        assert!(summary.contains(s), "{summary}");
+    }
+    let smoothed = std::fs::read_to_string(dir.path().join("smoothed.csv")).unwrap();
+    assert_eq!(smoothed.lines().next().unwrap(), header);
+    assert_eq!(smoothed.lines().count(), 1 + 601);
+    // No temporary store is left behind.
+    let left: Vec<_> = std::fs::read_dir(dir.path())
+        .unwrap()
+        .map(|e| e.unwrap().file_name().into_string().unwrap())
+        .filter(|n| n.starts_with("aidnav-") || n.ends_with(".partial"))
+        .collect();
+    assert!(left.is_empty(), "{left:?}");
+}
+
+#[test]
+fn a_cut_off_dataset_is_estimated_up_to_the_cut_with_a_warning() {
+    let dir = tempfile::tempdir().unwrap();
+    let data = simulated(dir.path(), "auv-survey", "120");
+    let bytes = std::fs::read(&data).unwrap();
+    std::fs::write(&data, &bytes[..bytes.len() / 2]).unwrap();
+    let out = aidnav(&[
+        "estimate",
+        data.to_str().unwrap(),
+        "-o",
+        dir.path().to_str().unwrap(),
+    ]);
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let err = String::from_utf8(out.stderr).unwrap();
+    assert!(
+        err.contains("warning") && err.contains("cut off after"),
+        "{err}"
+    );
+    let rows = std::fs::read_to_string(dir.path().join("filter.csv"))
+        .unwrap()
+        .lines()
+        .count();
+    assert!(rows > 100 && rows < 1202, "{rows}");
+}
+
+#[test]
+fn a_dataset_without_imu_data_is_an_error() {
+    use aidnav_core::dataset::DatasetWriter;
+    use aidnav_core::dataset::records::{MeasValue, Measurement, Record};
+    let dir = tempfile::tempdir().unwrap();
+    let s = aidnav_core::sim::builtin::load("auv-survey")
+        .unwrap()
+        .unwrap();
+    let text = aidnav_core::sim::builtin::scenario("auv-survey").unwrap().1;
+    let header = s.dataset_header(Some(text));
+    let path = dir.path().join("noimu.mcap");
+    let mut w = DatasetWriter::new(
+        std::io::BufWriter::new(std::fs::File::create(&path).unwrap()),
+        &header,
+    )
+    .unwrap();
+    w.write(&Record::Measurement(Measurement {
+        sensor: 2,
+        t: 1.0,
+        value: MeasValue::Depth {
+            depth_m: 50.0,
+            sigma_m: 0.1,
+        },
+    }))
+    .unwrap();
+    w.finish().unwrap();
+    let out = aidnav(&[
+        "estimate",
+        path.to_str().unwrap(),
+        "-o",
+        dir.path().to_str().unwrap(),
+    ]);
+    assert_eq!(out.status.code(), Some(2));
+    let err = String::from_utf8(out.stderr).unwrap();
+    assert!(err.contains("has no IMU data"), "{err}");
+    assert!(!dir.path().join("filter.csv").exists());
+}
+
+#[test]
+fn bad_estimator_settings_name_file_line_and_key() {
+    let dir = tempfile::tempdir().unwrap();
+    let data = simulated(dir.path(), "auv-survey", "5");
+    let cfg = dir.path().join("est.toml");
+    std::fs::write(
+        &cfg,
+        "[estimator]\ninitial_horizontal_sigma_m = 1.0\niterations = 0\n",
+    )
+    .unwrap();
+    let out = aidnav(&[
+        "estimate",
+        data.to_str().unwrap(),
+        "-c",
+        cfg.to_str().unwrap(),
+        "-o",
+        dir.path().to_str().unwrap(),
+    ]);
+    assert_eq!(out.status.code(), Some(2));
+    let err = String::from_utf8(out.stderr).unwrap();
+    assert!(
+        err.contains("est.toml:3: `estimator.iterations`: must be in 1..=50"),
+        "{err}"
+    );
+    std::fs::write(&cfg, "[estimator.sensors.sonar]\nsigma = 1.0\n").unwrap();
+    let out = aidnav(&[
+        "estimate",
+        data.to_str().unwrap(),
+        "-c",
+        cfg.to_str().unwrap(),
+        "-o",
+        dir.path().to_str().unwrap(),
+    ]);
+    let err = String::from_utf8(out.stderr).unwrap();
+    assert!(err.contains("no sensor named `sonar`"), "{err}");
+}

@@ -1,0 +1,103 @@
+//! End-to-end tests of the `aidnav` binary: one binary, a module per command (a file each);
+//! the helpers they share are here.
+
+mod csv_mapping;
+mod estimate;
+mod export;
+mod hostile;
+mod kf_gins;
+mod montecarlo;
+mod position;
+mod preproc;
+mod report;
+mod rover;
+mod simulate;
+mod strapdown_check;
+
+use std::process::{Command, Output};
+
+fn aidnav(args: &[&str]) -> Output {
+    Command::new(env!("CARGO_BIN_EXE_aidnav"))
+        .args(args)
+        .output()
+        .expect("run aidnav")
+}
+
+/// Run `aidnav`, which must succeed (else the test fails with its stderr); its stdout.
+fn aidnav_ok(args: &[&str]) -> String {
+    let out = aidnav(args);
+    assert!(
+        out.status.success(),
+        "aidnav {}: {}",
+        args.join(" "),
+        String::from_utf8_lossy(&out.stderr)
+    );
+    String::from_utf8(out.stdout).expect("stdout is UTF-8")
+}
+
+/// The IMU model given to the KF-GINS and CSV importers in the tests.
+const MODEL_FLAGS: [&str; 12] = [
+    "--gyro-arw-deg-per-sqrt-h",
+    "0.8",
+    "--accel-vrw-mps-per-sqrt-h",
+    "0.05",
+    "--gyro-gm-sigma-deg-per-h",
+    "1000",
+    "--gyro-gm-tau-s",
+    "1000",
+    "--accel-gm-sigma-mg",
+    "2",
+    "--accel-gm-tau-s",
+    "1000",
+];
+
+/// The NaveGo rover set copied into the repo.
+const ROVER: &str = concat!(env!("CARGO_MANIFEST_DIR"), "/tests/data/navego-canada");
+
+/// The rover's IMU and its RTK reference track, read from the MAT files.
+fn rover() -> (
+    aidnav_core::import::navego::NavegoImu,
+    aidnav_core::import::navego::NavegoGnss,
+) {
+    use aidnav_core::import::mat::read_mat;
+    use aidnav_core::import::navego::{read_gnss, read_imu};
+    let ip = format!("{ROVER}/imu_planetary.mat");
+    let imu = read_imu(&read_mat(std::fs::File::open(&ip).unwrap()).unwrap(), &ip).unwrap();
+    let gp = format!("{ROVER}/gnss_planetary_r.mat");
+    let g = read_gnss(&read_mat(std::fs::File::open(&gp).unwrap()).unwrap(), &gp).unwrap();
+    (imu, g)
+}
+
+/// From an `estimate` summary: the GNSS fixes used, and those refused as before the start (the
+/// only refusal allowed).
+fn fixes_used(summary: &str) -> (usize, usize) {
+    let line = summary
+        .lines()
+        .find(|l| l.starts_with("gnss "))
+        .unwrap_or_else(|| panic!("no gnss line in {summary}"));
+    let f: Vec<&str> = line.split_whitespace().collect();
+    let used: usize = f[2].parse().unwrap();
+    let refused: usize = f[3].parse().unwrap();
+    let before = line
+        .split("before the start: ")
+        .nth(1)
+        .map_or(0, |x| x.trim().parse().unwrap());
+    assert_eq!(
+        refused, before,
+        "refusals other than before the start: {line}"
+    );
+    (used, before)
+}
+
+/// The first IMU record of a dataset.
+fn first_imu(path: &std::path::Path) -> aidnav_core::dataset::records::ImuSample {
+    let reader =
+        aidnav_core::dataset::DatasetReader::new(std::fs::File::open(path).unwrap()).unwrap();
+    reader
+        .filter_map(|r| match r.unwrap() {
+            aidnav_core::dataset::records::Record::Imu(s) => Some(s),
+            _ => None,
+        })
+        .next()
+        .unwrap()
+}

@@ -1,0 +1,139 @@
+//! `aidnav preproc` on the ready-made `usbl-wild-points` scenario (gating off in its
+//! estimator): wild points removed before the filter, every change listed, and bad input.
+use super::aidnav;
+use aidnav_core::dataset::DatasetReader;
+use aidnav_core::dataset::records::Record;
+use std::path::Path;
+
+fn ok(out: std::process::Output) -> String {
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    String::from_utf8(out.stdout).unwrap()
+}
+
+fn records(p: &Path) -> (aidnav_core::dataset::DatasetHeader, Vec<Record>) {
+    let r = DatasetReader::new(std::fs::File::open(p).unwrap()).unwrap();
+    let h = r.header().clone();
+    (h, r.map(|x| x.unwrap()).collect())
+}
+
+/// The USBL's NIS per dimension from `dir/summary.txt`.
+fn usbl_nis(dir: &Path) -> f64 {
+    let s = std::fs::read_to_string(dir.join("summary.txt")).unwrap();
+    let line = s.lines().find(|l| l.starts_with("usbl ")).unwrap();
+    line.split_whitespace().nth(4).unwrap().parse().unwrap()
+}
+
+#[test]
+fn wild_points_are_removed_before_the_filter_and_every_change_is_listed() {
+    let dir = tempfile::tempdir().unwrap();
+    let d = dir.path();
+    let sim = d.join("sim");
+    ok(aidnav(&[
+        "simulate",
+        "usbl-wild-points",
+        "-o",
+        sim.to_str().unwrap(),
+    ]));
+    let cfg = d.join("preproc.toml");
+    std::fs::write(
+        &cfg,
+        "[[sensor]]\nname = \"usbl\"\nwild_points = { window = 11, threshold = 5.0 }\n\n\
+             [[sensor]]\nname = \"depth\"\nmin_interval_s = 2.0\n",
+    )
+    .unwrap();
+    let pre = d.join("pre");
+    let log = ok(aidnav(&[
+        "preproc",
+        sim.join("dataset.mcap").to_str().unwrap(),
+        "-c",
+        cfg.to_str().unwrap(),
+        "-o",
+        pre.to_str().unwrap(),
+    ]));
+    println!("{log}");
+    // Every record missing from the output is a row of changes.csv.
+    let (_, a) = records(&sim.join("dataset.mcap"));
+    let (h, b) = records(&pre.join("dataset.mcap"));
+    let changes = std::fs::read_to_string(pre.join("changes.csv")).unwrap();
+    let rows: Vec<&str> = changes.lines().skip(1).collect();
+    assert_eq!(a.len() - b.len(), rows.len());
+    assert_eq!(
+        rows.iter()
+            .filter(|r| r.contains(",usbl,wild points,removed,"))
+            .count(),
+        3
+    );
+    // The steps are in the dataset's header and in the log.
+    assert_eq!(h.preprocessing.len(), 2, "{:?}", h.preprocessing);
+    assert!(h.preprocessing[0].contains("usbl") && h.preprocessing[0].contains("3 of 301"));
+    assert!(log.contains("changes 153 removed, 0 replaced"), "{log}");
+    // With gating off the filter takes the wild points; after preprocessing it does not.
+    let raw = d.join("raw-est");
+    let clean = d.join("clean-est");
+    ok(aidnav(&[
+        "estimate",
+        sim.join("dataset.mcap").to_str().unwrap(),
+        "-o",
+        raw.to_str().unwrap(),
+    ]));
+    ok(aidnav(&[
+        "estimate",
+        pre.join("dataset.mcap").to_str().unwrap(),
+        "-o",
+        clean.to_str().unwrap(),
+    ]));
+    // The 1 Hz fixes hold the filter's sigma at 0.2 m, so a taken wild point moves it only
+    // about 0.5 m; the filter's statistics show it: NIS per dimension 2.38 with the wild
+    // points, about 1 without.
+    let (n_raw, n_clean) = (usbl_nis(&raw), usbl_nis(&clean));
+    println!("USBL NIS per dimension: {n_raw:.3} raw, {n_clean:.3} preprocessed");
+    assert!(n_raw > 1.5, "{n_raw}");
+    assert!((0.7..1.3).contains(&n_clean), "{n_clean}");
+}
+
+#[test]
+fn bad_input_names_the_field_and_keeps_earlier_output() {
+    let dir = tempfile::tempdir().unwrap();
+    let d = dir.path();
+    let sim = d.join("sim");
+    ok(aidnav(&[
+        "simulate",
+        "paper-sec321",
+        "-o",
+        sim.to_str().unwrap(),
+    ]));
+    let data = sim.join("dataset.mcap");
+    let before = std::fs::read(&data).unwrap();
+    // The output is the input.
+    let out = aidnav(&[
+        "preproc",
+        data.to_str().unwrap(),
+        "-o",
+        sim.to_str().unwrap(),
+    ]);
+    assert_eq!(out.status.code(), Some(2));
+    assert!(String::from_utf8_lossy(&out.stderr).contains("is the input"));
+    assert_eq!(std::fs::read(&data).unwrap(), before);
+    // An unknown field, with its line.
+    let cfg = d.join("bad.toml");
+    std::fs::write(&cfg, "[imu]\ndecimate = 2\nwildpoints = 3\n").unwrap();
+    let out = aidnav(&[
+        "preproc",
+        data.to_str().unwrap(),
+        "-c",
+        cfg.to_str().unwrap(),
+        "-o",
+        d.join("o").to_str().unwrap(),
+    ]);
+    assert_eq!(out.status.code(), Some(2));
+    let err = String::from_utf8_lossy(&out.stderr).to_string();
+    assert!(
+        err.contains("bad.toml:3") && err.contains("wildpoints"),
+        "{err}"
+    );
+    assert!(!d.join("o").join("dataset.mcap").exists());
+}

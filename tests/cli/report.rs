@@ -1,0 +1,105 @@
+//! `aidnav report`: the verdict and its reasons, the page in headless Chromium.
+
+use super::{aidnav, aidnav_ok};
+
+fn estimated(dir: &std::path::Path, scenario: &str, seconds: &str) {
+    let d = dir.to_str().unwrap();
+    aidnav_ok(&["simulate", scenario, "-o", d, "--duration-s", seconds]);
+    aidnav_ok(&["estimate", &format!("{d}/dataset.mcap"), "-o", d]);
+}
+
+fn plots(html: &str) -> usize {
+    let n = html.matches("<figure class=\"plot\">").count();
+    assert_eq!(html.matches("<svg").count(), n, "one SVG per figure");
+    n
+}
+
+#[test]
+fn a_wild_point_taken_without_gating_turns_the_verdict_red_with_its_reason() {
+    let dir = tempfile::tempdir().unwrap();
+    estimated(dir.path(), "paper-fig6", "1700");
+    let d = dir.path().to_str().unwrap();
+    let text = aidnav_ok(&["report", d, "--max-horizontal-sigma-m", "0.1"]);
+    assert!(text.contains("verdict: RED"), "{text}");
+    assert!(
+        text.contains("usbl: NIS/dim") && text.contains("outside its 99 % bounds"),
+        "{text}"
+    );
+    assert!(text.contains("above the 0.1 m requirement"), "{text}");
+    let html = std::fs::read_to_string(dir.path().join("report.html")).unwrap();
+    assert!(html.contains("class=\"verdict red\""));
+    // Track, 9 error plots (truth is there), sigma, 3 innovation plots, sensor states.
+    assert!(plots(&html) >= 14);
+}
+
+#[test]
+fn a_consistent_run_is_green_and_renders_in_headless_chromium() {
+    let dir = tempfile::tempdir().unwrap();
+    estimated(dir.path(), "auv-survey", "300");
+    let out = aidnav(&["report", dir.path().to_str().unwrap()]);
+    let text = String::from_utf8(out.stdout).unwrap();
+    assert!(text.contains("verdict: GREEN"), "{text}");
+    let html = std::fs::read_to_string(dir.path().join("report.html")).unwrap();
+    let n = plots(&html);
+    assert!(n >= 14, "{n} plots");
+    let chromium = ["/usr/bin/chromium", "/usr/bin/chromium-browser"]
+        .into_iter()
+        .find(|p| std::path::Path::new(p).exists());
+    let Some(chromium) = chromium else {
+        // .ci/run installs chromium; only a developer machine without it skips this part.
+        assert!(
+            std::env::var("CI").is_err(),
+            "chromium is not installed in CI"
+        );
+        eprintln!("chromium not installed: browser check skipped");
+        return;
+    };
+    let url = format!("file://{}", dir.path().join("report.html").display());
+    let user = format!(
+        "--user-data-dir={}",
+        dir.path().join("chromium-profile").display()
+    );
+    let base = [
+        "--headless",
+        "--no-sandbox",
+        "--disable-gpu",
+        "--disable-quic",
+        "--no-first-run",
+        "--disable-background-networking",
+        "--disable-component-update",
+        "--disable-sync",
+    ];
+    // The DOM after rendering holds every figure with its SVG and its plotted lines.
+    let dom = std::process::Command::new(chromium)
+        .args(base)
+        .arg(&user)
+        .arg("--dump-dom")
+        .arg(&url)
+        .output()
+        .unwrap();
+    let dom = String::from_utf8_lossy(&dom.stdout);
+    assert_eq!(
+        plots(&dom),
+        n,
+        "chromium rendered a different number of figures"
+    );
+    assert!(dom.contains("<polyline"), "no plotted lines in the DOM");
+    // And a screenshot: a real PNG of the page.
+    let shot = dir.path().join("report.png");
+    let out = std::process::Command::new(chromium)
+        .args(base)
+        .arg(&user)
+        .arg("--window-size=1000,3000")
+        .arg(format!("--screenshot={}", shot.display()))
+        .arg(&url)
+        .output()
+        .unwrap();
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let png = std::fs::read(&shot).unwrap();
+    assert_eq!(&png[..8], b"\x89PNG\r\n\x1a\n");
+    assert!(png.len() > 50_000, "screenshot of {} bytes", png.len());
+}
