@@ -265,14 +265,10 @@ fn hop(kind: &str, wait: Wait, n: usize, pace: Option<Duration>) -> (Stats, Stat
 /// Publish + receive of a navigation state in one process: written in place into the loan
 /// against built on the stack and copied in (median per message [ns]).
 fn zero_copy(n: usize) -> (f64, f64) {
-    let ctx = Ctx::new(
+    let ctx = Ctx::join(
         "bench-zc",
-        &CommonArgs {
-            run: format!("bench-zc-{}", std::process::id()),
-            ipc_prefix: Some(format!("aidnav_bench_{}_", std::process::id())),
-            ..Default::default()
-        },
-        Arc::new(AtomicBool::new(false)),
+        &format!("bench-zc-{}", std::process::id()),
+        &format!("aidnav_bench_{}_", std::process::id()),
     )
     .unwrap();
     let mut p = ctx.publisher::<m::NavigationState>().unwrap();

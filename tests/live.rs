@@ -5,12 +5,11 @@
 use std::fs::{self, File};
 use std::path::{Path, PathBuf};
 use std::process::{Child, Command, Stdio};
-use std::sync::Arc;
-use std::sync::atomic::{AtomicBool, AtomicUsize, Ordering};
+use std::sync::atomic::{AtomicUsize, Ordering};
 use std::time::{Duration, Instant};
 
 use aidnav_ipc as m;
-use aidnav_service_common::{CommonArgs, Ctx};
+use aidnav_service_common::Ctx;
 
 fn aidnav() -> Command {
     Command::new(env!("CARGO_BIN_EXE_aidnav"))
@@ -77,10 +76,21 @@ impl Table {
     }
 }
 
-/// Largest horizontal error of `est` against `truth` at the rows of equal time [m].
-fn error_against_truth(est: &Table, truth: &Table) -> f64 {
+/// How `est` stays on `truth` at the rows of equal time.
+#[derive(Debug)]
+struct Score {
+    /// Rows compared.
+    rows: usize,
+    /// Largest horizontal error [m].
+    worst_m: f64,
+    /// Share of rows whose north and east errors are both within 3 of the row's own sigmas.
+    within_3_sigma: f64,
+}
+
+fn score_against_truth(est: &Table, truth: &Table) -> Score {
     let (lat, lon) = (est.col("lat_deg"), est.col("lon_deg"));
-    let mut worst = 0.0f64;
+    let (sn, se) = (est.col("sigma_n"), est.col("sigma_e"));
+    let (mut worst_m, mut rows, mut inside) = (0.0f64, 0, 0);
     let mut j = 0;
     for x in &est.rows {
         while j < truth.rows.len() && truth.rows[j][0] < x[0] - 1e-6 {
@@ -98,9 +108,27 @@ fn error_against_truth(est: &Table, truth: &Table) -> f64 {
         let r = 6.4e6;
         let dn = (x[lat] - y[1]).to_radians() * r;
         let de = (x[lon] - y[2]).to_radians() * r * x[lat].to_radians().cos();
-        worst = worst.max(dn.hypot(de));
+        worst_m = worst_m.max(dn.hypot(de));
+        rows += 1;
+        inside += usize::from(dn.abs() <= 3.0 * x[sn] && de.abs() <= 3.0 * x[se]);
     }
-    worst
+    Score {
+        rows,
+        worst_m,
+        within_3_sigma: inside as f64 / rows.max(1) as f64,
+    }
+}
+
+/// `est` is on the truth as its own sigmas say: at least 95 % of its rows with the north and
+/// the east error within 3 sigma (a consistent Gaussian estimate has 99.5 %; the margin is for
+/// the rows' correlation over a short run). Unlike the equality of the live and the offline
+/// result, this fails for a defect the two paths share.
+fn assert_on_truth(what: &str, est: &Table, truth: &Table) -> Score {
+    let s = score_against_truth(est, truth);
+    println!("{what} against the truth: {s:?}");
+    assert!(s.rows > 100, "{what}: {s:?}");
+    assert!(s.within_3_sigma >= 0.95, "{what}: {s:?}");
+    s
 }
 
 /// `aidnav simulate` + `aidnav estimate` of the AUV survey over `duration` s into `dir`.
@@ -206,6 +234,18 @@ fn check_lossless_run(live_dir: &Path, off: &Path, err: &str, imu: u64) {
     let failures = fs::read_to_string(live_dir.join("live-failures.txt")).unwrap();
     assert!(failures.is_empty(), "{failures}");
     assert!(live_dir.join("report.html").exists());
+    // Equal to the offline estimator, and both right: on the truth as their sigmas say.
+    let truth = Table::read(&live_dir.join("truth.csv"));
+    assert_on_truth(
+        "live filter",
+        &Table::read(&live_dir.join("live-filter.csv")),
+        &truth,
+    );
+    assert_on_truth(
+        "smoothed",
+        &Table::read(&live_dir.join("smoothed.csv")),
+        &truth,
+    );
 }
 
 #[test]
@@ -443,16 +483,7 @@ fn a_stalled_subscriber_makes_the_run_red_and_the_exit_code_non_zero() {
         .spawn()
         .unwrap();
     // A subscriber of the IMU stream that never takes anything.
-    let ctx = Ctx::new(
-        "stalled",
-        &CommonArgs {
-            run: run.clone(),
-            ipc_prefix: Some(p.clone()),
-            ..Default::default()
-        },
-        Arc::new(AtomicBool::new(false)),
-    )
-    .unwrap();
+    let ctx = Ctx::join("stalled", &run, &p).unwrap();
     let mut stalled = ctx.subscriber::<m::ImuSample>().unwrap();
     // It takes the first sample (a connected, working reader), then stalls. (A reader that
     // never takes anything is never connected as a receiver: iceoryx2 drops what does not
@@ -879,6 +910,21 @@ fn wait_exit(p: &mut Proc, limit: Duration) -> Option<std::process::ExitStatus> 
     None
 }
 
+/// Wait for every process to end successfully, each given up to `limit`
+/// (else the test fails with its log).
+fn wait_all_ok(procs: &mut [Proc], limit: Duration) {
+    for pr in procs {
+        let s = wait_exit(pr, limit);
+        assert!(
+            s.is_some_and(|s| s.success()),
+            "{}: {:?}\n{}",
+            pr.name,
+            s,
+            pr.log()
+        );
+    }
+}
+
 fn signal(p: &Proc, sig: &str) {
     let ok = Command::new("kill")
         .arg(sig)
@@ -950,16 +996,7 @@ fn killed_processes_restart_and_the_mission_still_ends_smoothed() {
     // The data source: the restarted simulator resumes the running mission where the
     // strapdown stopped integrating, numbering every stream on as one run.
     kill_restart(&mut procs, 3, Duration::from_secs(1), &simulator_args("45"));
-    for pr in &mut procs {
-        let s = wait_exit(pr, Duration::from_secs(90));
-        assert!(
-            s.is_some_and(|s| s.success()),
-            "{}: {:?}\n{}",
-            pr.name,
-            s,
-            pr.log()
-        );
-    }
+    wait_all_ok(&mut procs, Duration::from_secs(90));
     let strapdown = procs[2].log();
     assert!(
         strapdown.contains("starting from the filter's correction"),
@@ -1003,11 +1040,9 @@ fn killed_processes_restart_and_the_mission_still_ends_smoothed() {
     let smoothed = Table::read(&dir.path().join("smoothed.csv"));
     let truth = Table::read(&dir.path().join("truth.csv"));
     assert!(smoothed.rows.len() > 300);
-    let e = error_against_truth(&smoothed, &truth);
-    assert!(e < 10.0, "smoothed horizontal error {e} m");
+    assert_on_truth("smoothed", &smoothed, &truth);
     let live = Table::read(&dir.path().join("live-filter.csv"));
-    let e = error_against_truth(&live, &truth);
-    assert!(e < 10.0, "live filter horizontal error {e} m");
+    assert_on_truth("live filter", &live, &truth);
 }
 
 #[test]
@@ -1017,16 +1052,7 @@ fn bad_messages_are_refused_and_counted_and_never_reach_the_state() {
     let run = format!("bad{}", std::process::id());
     let mut procs = pipeline(&run, &p, dir.path(), "20");
     std::thread::sleep(Duration::from_secs(5));
-    let ctx = Ctx::new(
-        "test",
-        &CommonArgs {
-            run: run.clone(),
-            ipc_prefix: Some(p.clone()),
-            ..Default::default()
-        },
-        Arc::new(AtomicBool::new(false)),
-    )
-    .unwrap();
+    let ctx = Ctx::join("test", &run, &p).unwrap();
     let mut imu = ctx.publisher::<m::ImuSample>().unwrap();
     let mut scalar = ctx.publisher::<m::ScalarMeasurement>().unwrap();
     let mut pos = ctx.publisher::<m::PositionFix>().unwrap();
@@ -1112,16 +1138,7 @@ fn bad_messages_are_refused_and_counted_and_never_reach_the_state() {
     for w in [m::Wake::Strapdown, m::Wake::Aiding] {
         ctx.waker(w).unwrap().wake();
     }
-    for pr in &mut procs {
-        let s = wait_exit(pr, Duration::from_secs(60));
-        assert!(
-            s.is_some_and(|s| s.success()),
-            "{}: {:?}\n{}",
-            pr.name,
-            s,
-            pr.log()
-        );
-    }
+    wait_all_ok(&mut procs, Duration::from_secs(60));
     let sd = procs[2].log();
     let count = |log: &str, what: &str| -> u64 {
         let i = log.find(what).unwrap_or_else(|| panic!("{what} in {log}"));
@@ -1152,8 +1169,7 @@ fn bad_messages_are_refused_and_counted_and_never_reach_the_state() {
     // Nothing reached the state: the filter stays on the truth with finite numbers.
     let live = Table::read(&dir.path().join("live-filter.csv"));
     let truth = Table::read(&dir.path().join("truth.csv"));
-    let e = error_against_truth(&live, &truth);
-    assert!(e < 5.0, "live filter horizontal error {e} m");
+    assert_on_truth("live filter", &live, &truth);
 }
 
 #[test]
@@ -1162,16 +1178,7 @@ fn a_strapdown_that_keeps_an_old_correction_id_is_resynchronised() {
     let p = prefix("resync");
     let run = format!("resync{}", std::process::id());
     let mut procs = pipeline(&run, &p, dir.path(), "20");
-    let ctx = Ctx::new(
-        "test",
-        &CommonArgs {
-            run: run.clone(),
-            ipc_prefix: Some(p.clone()),
-            ..Default::default()
-        },
-        Arc::new(AtomicBool::new(false)),
-    )
-    .unwrap();
+    let ctx = Ctx::join("test", &run, &p).unwrap();
     let mut status = ctx.subscriber::<m::FilterStatus>().unwrap();
     let mut nav = ctx.subscriber::<m::NavigationState>().unwrap();
     let mut corr = ctx.publisher::<m::FilterCorrection>().unwrap();
@@ -1215,16 +1222,7 @@ fn a_strapdown_that_keeps_an_old_correction_id_is_resynchronised() {
     ctx.waker(m::Wake::Strapdown).unwrap().wake();
     drop(status);
     drop(nav);
-    for pr in &mut procs {
-        let s = wait_exit(pr, Duration::from_secs(60));
-        assert!(
-            s.is_some_and(|s| s.success()),
-            "{}: {:?}\n{}",
-            pr.name,
-            s,
-            pr.log()
-        );
-    }
+    wait_all_ok(&mut procs, Duration::from_secs(60));
     let sd = procs[2].log();
     assert!(sd.contains("refused: correction id (stale)"), "{sd}");
     let ad = procs[1].log();
@@ -1240,9 +1238,11 @@ fn a_strapdown_that_keeps_an_old_correction_id_is_resynchronised() {
     // truth.
     let live = Table::read(&dir.path().join("live-filter.csv"));
     let truth = Table::read(&dir.path().join("truth.csv"));
-    let e = error_against_truth(&live, &truth);
-    assert!(e < 5.0, "live filter horizontal error {e} m");
-    println!("{resyncs} resynchronisations; live filter within {e:.2} m of the truth");
+    let score = assert_on_truth("live filter", &live, &truth);
+    println!(
+        "{resyncs} resynchronisations; live filter within {:.2} m of the truth",
+        score.worst_m
+    );
 }
 
 /// The Foxglove live view through `aidnav live --foxglove`: a WebSocket client of the

@@ -50,6 +50,18 @@ pub struct ImuIncrement {
     pub dt: f64,
 }
 
+impl ImuIncrement {
+    /// The part of the increment over a sub-interval of length `dt` that is the fraction
+    /// `frac` of the whole, in proportion to time (constant rates over the interval).
+    pub fn portion(&self, frac: f64, dt: f64) -> Self {
+        Self {
+            dtheta_ib_b: self.dtheta_ib_b * frac,
+            dv_ib_b: self.dv_ib_b * frac,
+            dt,
+        }
+    }
+}
+
 /// Why a strapdown step was refused. The state is unchanged when a step is refused.
 #[derive(Clone, Copy, Debug, PartialEq, thiserror::Error)]
 pub enum StrapdownError {

@@ -1,7 +1,7 @@
 //! `aidnav estimate`: filter, smoother and summary; warnings, cut-off and empty datasets, bad
 //! settings.
 
-use super::{aidnav, aidnav_ok};
+use super::{aidnav, aidnav_err, aidnav_ok};
 
 fn simulated(dir: &std::path::Path, name: &str, seconds: &str) -> std::path::PathBuf {
     aidnav_ok(&[
@@ -160,14 +160,12 @@ fn a_dataset_without_imu_data_is_an_error() {
     }))
     .unwrap();
     w.finish().unwrap();
-    let out = aidnav(&[
+    let err = aidnav_err(&[
         "estimate",
         path.to_str().unwrap(),
         "-o",
         dir.path().to_str().unwrap(),
     ]);
-    assert_eq!(out.status.code(), Some(2));
-    let err = String::from_utf8(out.stderr).unwrap();
     assert!(err.contains("has no IMU data"), "{err}");
     assert!(!dir.path().join("filter.csv").exists());
 }
@@ -182,7 +180,7 @@ fn bad_estimator_settings_name_file_line_and_key() {
         "[estimator]\ninitial_horizontal_sigma_m = 1.0\niterations = 0\n",
     )
     .unwrap();
-    let out = aidnav(&[
+    let err = aidnav_err(&[
         "estimate",
         data.to_str().unwrap(),
         "-c",
@@ -190,8 +188,6 @@ fn bad_estimator_settings_name_file_line_and_key() {
         "-o",
         dir.path().to_str().unwrap(),
     ]);
-    assert_eq!(out.status.code(), Some(2));
-    let err = String::from_utf8(out.stderr).unwrap();
     assert!(
         err.contains("est.toml:3: `estimator.iterations`: must be in 1..=50"),
         "{err}"

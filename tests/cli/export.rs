@@ -1,6 +1,6 @@
 //! `aidnav export`: every format from an estimate directory, a damaged CSV located.
 
-use super::{aidnav, aidnav_ok};
+use super::{aidnav_err, aidnav_ok};
 
 #[test]
 fn exports_every_format_from_an_estimate_directory() {
@@ -34,9 +34,7 @@ fn a_truncated_csv_is_a_located_error() {
     let dir = tempfile::tempdir().unwrap();
     let p = dir.path().join("cut.csv");
     std::fs::write(&p, "t,lat_deg,lon_deg,h,v_n,v_e,v_d,roll_deg,pitch_deg,heading_deg\n0,1,2,3,0,0,0,0,0,0\n1,1,2").unwrap();
-    let out = aidnav(&["export", p.to_str().unwrap()]);
-    assert_eq!(out.status.code(), Some(2));
-    let err = String::from_utf8(out.stderr).unwrap();
+    let err = aidnav_err(&["export", p.to_str().unwrap()]);
     assert!(
         err.contains("cut.csv:3:") && err.contains("truncated"),
         "{err}"

@@ -23,6 +23,20 @@ fn aidnav(args: &[&str]) -> Output {
         .expect("run aidnav")
 }
 
+/// Run `aidnav`, which must fail with exit code 2 (a refused input; else the test fails with
+/// its output); its stderr.
+fn aidnav_err(args: &[&str]) -> String {
+    let out = aidnav(args);
+    assert_eq!(
+        out.status.code(),
+        Some(2),
+        "aidnav {}: {}",
+        args.join(" "),
+        String::from_utf8_lossy(&out.stderr)
+    );
+    String::from_utf8(out.stderr).expect("stderr is UTF-8")
+}
+
 /// Run `aidnav`, which must succeed (else the test fails with its stderr); its stdout.
 fn aidnav_ok(args: &[&str]) -> String {
     let out = aidnav(args);

@@ -1,6 +1,6 @@
 //! `aidnav position`: conversions at the pole and bad arguments.
 
-use super::aidnav;
+use super::{aidnav, aidnav_err};
 
 #[test]
 fn converts_the_north_pole() {
@@ -37,15 +37,13 @@ fn ecef_round_trip_through_the_cli() {
 
 #[test]
 fn bad_input_names_the_argument() {
-    let out = aidnav(&["position", "--ecef-m", "0", "0", "0"]);
-    assert_eq!(out.status.code(), Some(2));
-    let err = String::from_utf8(out.stderr).unwrap();
+    let err = aidnav_err(&["position", "--ecef-m", "0", "0", "0"]);
     assert!(
         err.contains("invalid --ecef-m") && err.contains("Earth's centre"),
         "{err}"
     );
 
-    let out = aidnav(&[
+    let err = aidnav_err(&[
         "position",
         "--lat-deg",
         "10",
@@ -54,8 +52,6 @@ fn bad_input_names_the_argument() {
         "--h-m",
         "-500000",
     ]);
-    assert_eq!(out.status.code(), Some(2));
-    let err = String::from_utf8(out.stderr).unwrap();
     assert!(err.contains("outside the supported range"), "{err}");
 
     let out = aidnav(&["position", "--lat-deg", "10"]);

@@ -1,6 +1,6 @@
 //! The NaveGo Canadian planetary rover set (tests/data/navego-canada): import, alignment
 //! from the data, filter and smoother with the RTK track as position aiding.
-use super::{aidnav, aidnav_ok};
+use super::{aidnav_err, aidnav_ok};
 use aidnav_core::export::read_trajectory_csv;
 
 use super::ROVER as DATA;
@@ -51,7 +51,7 @@ fn the_mat_reader_gives_what_the_dataset_readme_states() {
 #[test]
 fn a_mat_file_without_the_expected_fields_names_the_field() {
     let dir = tempfile::tempdir().unwrap();
-    let out = aidnav(&[
+    let err = aidnav_err(&[
         "import",
         "navego",
         "--imu",
@@ -61,8 +61,6 @@ fn a_mat_file_without_the_expected_fields_names_the_field() {
         "-o",
         dir.path().to_str().unwrap(),
     ]);
-    assert_eq!(out.status.code(), Some(2));
-    let err = String::from_utf8(out.stderr).unwrap();
     assert!(
         err.contains("gnss_planetary_r.mat: field `fb` is missing"),
         "{err}"

@@ -1,7 +1,7 @@
 //! `aidnav simulate`: the list, the dataset and truth written, bad scenarios and failed reruns
 //! writing nothing.
 
-use super::{aidnav, aidnav_ok};
+use super::{aidnav, aidnav_err, aidnav_ok};
 
 #[test]
 fn lists_the_ready_made_scenarios() {
@@ -60,14 +60,12 @@ fn a_bad_scenario_writes_nothing() {
         )
         .unwrap();
     let out_dir = dir.path().join("never");
-    let out = aidnav(&[
+    let err = aidnav_err(&[
         "simulate",
         scenario.to_str().unwrap(),
         "-o",
         out_dir.to_str().unwrap(),
     ]);
-    assert_eq!(out.status.code(), Some(2));
-    let err = String::from_utf8(out.stderr).unwrap();
     assert!(
         err.contains("bad.toml:11: `segment[0].duration_s`: must be > 0"),
         "{err}"

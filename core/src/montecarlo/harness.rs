@@ -137,30 +137,6 @@ pub fn run(
     )
 }
 
-/// As [`run`], with an explicit initial error instead of a drawn one.
-pub fn run_with(
-    scenario: &Scenario,
-    cfg: &FilterConfig,
-    seed: u64,
-    initial_error: Option<NavError>,
-    gate: bool,
-    every_s: f64,
-    keep_events: bool,
-) -> Result<RunResult, HarnessError> {
-    run_opts(
-        scenario,
-        cfg,
-        seed,
-        RunOptions {
-            initial_error,
-            gate,
-            every_s,
-            keep_events,
-            smooth: false,
-        },
-    )
-}
-
 /// Score a state against the truth.
 fn score(
     layout: &crate::filter::StateLayout,

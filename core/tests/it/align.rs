@@ -107,13 +107,34 @@ fn within_3_sigma(a: &Alignment, truth: &NavState) {
     }
 }
 
+/// Simulate [`scenario`]`(lat_deg, lon_deg, heading_deg, imu, rest_s, moving_s)` and align
+/// with that IMU's settings, which must succeed; the records and the alignment (printed).
+fn aligned(
+    lat_deg: f64,
+    lon_deg: f64,
+    heading_deg: f64,
+    imu: &str,
+    rest_s: f64,
+    moving_s: f64,
+) -> (Vec<Record>, aidnav_core::align::Alignment) {
+    let sc = parse(&scenario(
+        lat_deg,
+        lon_deg,
+        heading_deg,
+        imu,
+        rest_s,
+        moving_s,
+    ))
+    .unwrap();
+    let recs = simulate(&sc);
+    let a = align(&recs, &Vector3::zeros(), &settings(imu)).unwrap_or_else(|e| panic!("{e}"));
+    println!("{}", a.describe());
+    (recs, a)
+}
+
 #[test]
 fn navigation_grade_imu_gyrocompasses_at_60_deg_north() {
-    let sc = parse(&scenario(60.0, 5.0, 37.0, "nav-grade-imu", 300.0, 0.0)).unwrap();
-    let recs = simulate(&sc);
-    let a = align(&recs, &Vector3::zeros(), &settings("nav-grade-imu"))
-        .unwrap_or_else(|e| panic!("{e}"));
-    println!("{}", a.describe());
+    let (recs, a) = aligned(60.0, 5.0, 37.0, "nav-grade-imu", 300.0, 0.0);
     assert!(matches!(
         a.heading_source,
         HeadingSource::Gyrocompass { .. }
@@ -137,11 +158,7 @@ fn tactical_imu_at_rest_cannot_gyrocompass_and_says_so() {
 
 #[test]
 fn tactical_imu_takes_the_heading_from_motion_after_a_rest() {
-    let sc = parse(&scenario(60.0, 5.0, 37.0, "tactical-mems-imu", 20.0, 60.0)).unwrap();
-    let recs = simulate(&sc);
-    let a = align(&recs, &Vector3::zeros(), &settings("tactical-mems-imu"))
-        .unwrap_or_else(|e| panic!("{e}"));
-    println!("{}", a.describe());
+    let (recs, a) = aligned(60.0, 5.0, 37.0, "tactical-mems-imu", 20.0, 60.0);
     assert!(matches!(a.heading_source, HeadingSource::Fit { .. }));
     within_3_sigma(&a, &truth_at(&recs, a.t));
 }
@@ -150,11 +167,7 @@ fn tactical_imu_takes_the_heading_from_motion_after_a_rest() {
 /// motion; the errors are measured relative to the Earth (no north there).
 #[test]
 fn at_the_north_pole_gyrocompassing_is_refused_and_motion_gives_the_heading() {
-    let sc = parse(&scenario(90.0, 0.0, 37.0, "nav-grade-imu", 20.0, 60.0)).unwrap();
-    let recs = simulate(&sc);
-    let a = align(&recs, &Vector3::zeros(), &settings("nav-grade-imu"))
-        .unwrap_or_else(|e| panic!("{e}"));
-    println!("{}", a.describe());
+    let (recs, a) = aligned(90.0, 0.0, 37.0, "nav-grade-imu", 20.0, 60.0);
     assert!(matches!(
         a.heading_source,
         HeadingSource::Fit {

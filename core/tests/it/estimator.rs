@@ -3,7 +3,7 @@
 
 use super::common::{parse, sigmas, within_3_sigma};
 use aidnav_core::filter::{FilterConfig, InitialSigmas, NavError};
-use aidnav_core::montecarlo::harness::{RunResult, run, run_with};
+use aidnav_core::montecarlo::harness::{RunOptions, RunResult, run, run_opts};
 use aidnav_core::montecarlo::{McOptions, monte_carlo};
 use aidnav_core::sim::builtin;
 use aidnav_core::sim::scenario::Scenario;
@@ -257,7 +257,18 @@ fn gyrocompassing_finds_north_within_ten_minutes() {
         Vector3::zeros(),
         Vector3::new(0.002, -0.003, 25f64.to_radians()),
     );
-    let r = run_with(&s, &cfg, 45, Some(err), true, 10.0, false).unwrap();
+    let r = run_opts(
+        &s,
+        &cfg,
+        45,
+        RunOptions {
+            initial_error: Some(err),
+            gate: true,
+            every_s: 10.0,
+            ..RunOptions::default()
+        },
+    )
+    .unwrap();
     let at = |t: f64| r.epochs.iter().find(|e| e.t >= t - 1e-6).unwrap();
     for t in [0.0, 60.0, 120.0, 300.0, 600.0, 900.0] {
         let e = at(t);
@@ -362,7 +373,17 @@ fn iterated_updates_beat_a_single_update_for_range_from_a_large_error() {
         let mut cfg = FilterConfig::matching(&s, init);
         cfg.iterations = iterations;
         cfg.gate_probability = None;
-        let r = run_with(&s, &cfg, 3, Some(err), false, 1.0, false).unwrap();
+        let r = run_opts(
+            &s,
+            &cfg,
+            3,
+            RunOptions {
+                initial_error: Some(err),
+                every_s: 1.0,
+                ..RunOptions::default()
+            },
+        )
+        .unwrap();
         let at = |t: f64| {
             let e = r.epochs.iter().find(|e| e.t >= t - 1e-6).unwrap();
             e.error[0].x.hypot(e.error[0].y)

@@ -6,7 +6,7 @@ use aidnav_core::dataset::records::Record;
 use aidnav_core::filter::estimator::{Estimator, EstimatorOptions, Event, Snapshot};
 use aidnav_core::filter::models::Refusal;
 use aidnav_core::filter::{Filter, FilterConfig, nav_error, with_error};
-use aidnav_core::montecarlo::harness::{RunOptions, draw_initial_error, run_opts};
+use aidnav_core::montecarlo::harness::{RunOptions, RunResult, draw_initial_error, run_opts};
 use aidnav_core::montecarlo::{McOptions, monte_carlo};
 use aidnav_core::sim::builtin;
 use aidnav_core::sim::scenario::Scenario;
@@ -30,6 +30,21 @@ fn turning_mission(imu_extra: &str) -> Scenario {
 /// Dropouts of 1, 4, 50 and 200 consecutive samples (the 50 across the start of the turn, the
 /// 200 across its end) and 1 % of the other samples lost at random: every gap bridged and
 /// counted, the clock on the stamps, the errors within their sigmas.
+/// A gated run of `s` with `cfg` from the seed's drawn initial error, scored every second.
+fn scored(s: &Scenario, cfg: &FilterConfig) -> RunResult {
+    run_opts(
+        s,
+        cfg,
+        s.seed,
+        RunOptions {
+            gate: true,
+            every_s: 1.0,
+            ..RunOptions::default()
+        },
+    )
+    .unwrap()
+}
+
 #[test]
 fn imu_dropouts_and_random_loss_are_bridged_consistently() {
     let s = turning_mission(
@@ -40,17 +55,7 @@ fn imu_dropouts_and_random_loss_are_bridged_consistently() {
     aidnav_core::sim::run::simulate::<std::convert::Infallible>(&s, |_| Ok(()), |_| {})
         .map(|sum| lost = sum.imu_lost)
         .unwrap();
-    let r = run_opts(
-        &s,
-        &cfg,
-        s.seed,
-        RunOptions {
-            gate: true,
-            every_s: 1.0,
-            ..RunOptions::default()
-        },
-    )
-    .unwrap();
+    let r = scored(&s, &cfg);
     let f = within_3_sigma(&r.epochs);
     // Each epoch's NEES is chi-square(3) for a consistent filter, however correlated the
     // epochs are: the fraction inside its two-sided 95 % interval should be about 95 %.
@@ -107,17 +112,7 @@ fn a_gap_longer_than_one_second_is_a_flagged_degraded_interval() {
     use aidnav_core::filter::estimator::flags;
     let s = turning_mission("dropouts = [{ t_s = 200.0, samples = 300 }]");
     let cfg = FilterConfig::matching(&s, sigmas());
-    let r = run_opts(
-        &s,
-        &cfg,
-        s.seed,
-        RunOptions {
-            gate: true,
-            every_s: 1.0,
-            ..RunOptions::default()
-        },
-    )
-    .unwrap();
+    let r = scored(&s, &cfg);
     println!("{:?}", r.imu);
     assert_eq!(
         (r.imu.gaps, r.imu.degraded_gaps, r.imu.bridged_steps),

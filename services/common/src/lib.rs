@@ -425,6 +425,17 @@ fn parent_gone(parent: Option<u32>) -> bool {
 impl Ctx {
     /// Connect process `name` to the run of `args`; the node removes the resources of dead
     /// nodes as it is created.
+    /// Join run `run` under the iceoryx2 prefix `prefix` as process `name`, with the default
+    /// options and no stop flag: a test rig, a benchmark or a tool beside a running mission.
+    pub fn join(name: &str, run: &str, prefix: &str) -> Result<Self> {
+        let args = CommonArgs {
+            run: run.to_owned(),
+            ipc_prefix: Some(prefix.to_owned()),
+            ..Default::default()
+        };
+        Self::new(name, &args, Arc::new(AtomicBool::new(false)))
+    }
+
     pub fn new(name: &str, args: &CommonArgs, stop: Arc<AtomicBool>) -> Result<Self> {
         args.check()?;
         let config = load_config(args.iceoryx2_config.as_deref(), args.ipc_prefix.as_deref())?;

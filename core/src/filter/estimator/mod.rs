@@ -299,16 +299,7 @@ impl Estimator {
         };
         if let Some(reason) = reason {
             self.stats[i].refuse(reason);
-            self.finals.push_back(Final::Refused {
-                sensor: m.sensor,
-                t: m.t,
-                reason,
-            });
-            events.push(Event::Refused {
-                sensor: m.sensor,
-                t: m.t,
-                reason,
-            });
+            refused(&mut self.finals, events, m, reason);
             return Ok(());
         }
         self.meas.insert(Key(m.t, m.sensor), *m);
@@ -402,23 +393,13 @@ impl Estimator {
         let total = t_end - t0;
         let mut t_from = t0;
         for tm in times {
-            let frac = (tm - t_from) / total;
-            let part = ImuIncrement {
-                dtheta_ib_b: inc.dtheta_ib_b * frac,
-                dv_ib_b: inc.dv_ib_b * frac,
-                dt: tm - t_from,
-            };
+            let part = inc.portion((tm - t_from) / total, tm - t_from);
             self.core.filter.propagate_to(&part, tm, extra)?;
             self.apply_all_at(tm, events)?;
             self.outputs_due(events)?;
             t_from = tm;
         }
-        let frac = (t_end - t_from) / total;
-        let rest = ImuIncrement {
-            dtheta_ib_b: inc.dtheta_ib_b * frac,
-            dv_ib_b: inc.dv_ib_b * frac,
-            dt: t_end - t_from,
-        };
+        let rest = inc.portion((t_end - t_from) / total, t_end - t_from);
         self.core.filter.propagate_to(&rest, t_end, extra)?;
         self.drain_log();
         if apply_at_end {
@@ -448,16 +429,7 @@ impl Estimator {
         let model = match prepare(&self.core.filter, i, &m.value) {
             Ok(p) => p,
             Err(reason) => {
-                self.produced.push_back(Final::Refused {
-                    sensor: m.sensor,
-                    t: m.t,
-                    reason,
-                });
-                events.push(Event::Refused {
-                    sensor: m.sensor,
-                    t: m.t,
-                    reason,
-                });
+                refused(&mut self.produced, events, m, reason);
                 return Ok(());
             }
         };
@@ -559,4 +531,24 @@ impl Estimator {
         }
         Ok(())
     }
+}
+
+/// A refusal of `m`, into `stream` (the final stream, or the held-back stream a replay can
+/// replace) and as a real-time event.
+fn refused(
+    stream: &mut VecDeque<Final>,
+    events: &mut Vec<Event>,
+    m: &Measurement,
+    reason: Refusal,
+) {
+    stream.push_back(Final::Refused {
+        sensor: m.sensor,
+        t: m.t,
+        reason,
+    });
+    events.push(Event::Refused {
+        sensor: m.sensor,
+        t: m.t,
+        reason,
+    });
 }

@@ -19,16 +19,7 @@ impl Estimator {
             let i = m.sensor as usize;
             self.stats[i].late -= 1;
             self.stats[i].refuse(Refusal::TooLate);
-            self.finals.push_back(Final::Refused {
-                sensor: m.sensor,
-                t: m.t,
-                reason: Refusal::TooLate,
-            });
-            events.push(Event::Refused {
-                sensor: m.sensor,
-                t: m.t,
-                reason: Refusal::TooLate,
-            });
+            refused(&mut self.finals, events, m, Refusal::TooLate);
             return Ok(());
         };
         self.checkpoints.truncate(c + 1);
