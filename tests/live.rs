@@ -1542,3 +1542,56 @@ fn signal_pid(pid: u32, sig: &str) {
         .unwrap();
     assert!(s.success());
 }
+
+/// Loss across a restarted source is counted: a second publisher that numbers on from the
+/// first (as a resuming simulator does) loses nothing; one that skips a number loses one. This
+/// is what makes the kill test's "0 lost" across the simulator's restart a check that can fail.
+#[test]
+fn a_restarted_source_that_skips_a_number_is_counted_as_lost() {
+    let p = prefix("restart-seq");
+    let run = format!("restartseq{}", std::process::id());
+    let ctx = Ctx::join("test", &run, &p).unwrap();
+    let mut sub = ctx.subscriber::<m::ScalarMeasurement>().unwrap();
+    let receive_all = |sub: &mut aidnav_service_common::Sub<m::ScalarMeasurement>| {
+        let mut lost = Vec::new();
+        while let Some(r) = sub.receive().unwrap() {
+            lost.push(r.lost_before);
+        }
+        lost
+    };
+    // The first source sends three messages and stops.
+    let mut first = ctx.publisher::<m::ScalarMeasurement>().unwrap();
+    for _ in 0..3 {
+        first.send(m::ScalarMeasurement::default()).unwrap();
+    }
+    let next = first.next_seq();
+    assert_eq!(receive_all(&mut sub), vec![0, 0, 0]);
+    drop(first);
+    // Its successor numbers on exactly: nothing lost.
+    let mut second = ctx.publisher::<m::ScalarMeasurement>().unwrap();
+    while second.next_seq() < next {
+        second.skip();
+    }
+    second.send(m::ScalarMeasurement::default()).unwrap();
+    assert_eq!(receive_all(&mut sub), vec![0]);
+    assert_eq!(sub.stats.lost, 0);
+    let next = second.next_seq();
+    drop(second);
+    // A successor that resumes one message late: one lost, counted.
+    let mut third = ctx.publisher::<m::ScalarMeasurement>().unwrap();
+    while third.next_seq() < next + 1 {
+        third.skip();
+    }
+    third.send(m::ScalarMeasurement::default()).unwrap();
+    assert_eq!(receive_all(&mut sub), vec![1]);
+    assert_eq!(
+        (sub.stats.lost, sub.stats.gaps, sub.stats.publishers),
+        (1, 1, 3)
+    );
+    // A producer with its own numbering from the start (a test rig beside a running source)
+    // is not loss.
+    let mut rig = ctx.publisher::<m::ScalarMeasurement>().unwrap();
+    rig.send(m::ScalarMeasurement::default()).unwrap();
+    assert_eq!(receive_all(&mut sub), vec![0]);
+    assert_eq!(sub.stats.lost, 1);
+}

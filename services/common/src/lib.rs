@@ -746,7 +746,8 @@ pub struct SubStats {
     pub gaps: u64,
     /// Messages refused: sequence number not after the previous one of the same publisher.
     pub out_of_order: u64,
-    /// Publishers seen (a restarted producer is a new publisher; its numbering starts anew).
+    /// Publishers seen (a restarted producer is a new publisher; a resuming simulator numbers
+    /// on from its predecessor, and a jump across the restart is counted in `lost`).
     pub publishers: u64,
 }
 
@@ -754,7 +755,8 @@ pub struct SubStats {
 /// with what its sequence number says.
 pub struct Received<T: Stream> {
     sample: Sample<ipc::Service, T, ()>,
-    /// Messages lost just before it (from the same publisher).
+    /// Messages lost just before it (from the same publisher, or across a restarted source's
+    /// numbering).
     pub lost_before: u64,
     /// The first message of a publisher this subscriber had not seen.
     pub new_publisher: bool,
@@ -806,7 +808,15 @@ impl<T: Stream> Sub<T> {
             let (lost_before, new_publisher) = match self.last.get(&origin) {
                 None => {
                     self.stats.publishers += 1;
-                    (0, true)
+                    // A source restarted mid-stream numbers on from where its predecessor
+                    // stopped (`Pub::skip`): a first number beyond the next expected one is
+                    // loss across the restart. One at or below the highest seen is a producer
+                    // with its own numbering (a second source, a test rig): not loss.
+                    let lost = match self.max_seq {
+                        Some(m) if h.seq > m + 1 => h.seq - m - 1,
+                        _ => 0,
+                    };
+                    (lost, true)
                 }
                 Some(prev) => match prev.gap_to(&h) {
                     None => {
