@@ -416,7 +416,18 @@ fn a_24_hour_mission_keeps_the_covariance_and_attitude_healthy() {
         "seed = 24\nduration_s = 86400.0\nmax_substep_s = 0.05\n[initial]\nlat_deg = 70.0\nlon_deg = 179.0\nh_m = -100.0\nroll_deg = 0.0\npitch_deg = 0.0\nheading_deg = 80.0\nv_n_mps = [0.3, 1.8, 0.0]\n[[segment]]\nduration_s = 43200.0\n[[segment]]\nduration_s = 120.0\nomega_lb_b_deg_s = [0.0, 0.0, 1.5]\n[imu]\nspec = \"nav-grade-imu\"\nrate_hz = 10.0\n[[sensor]]\nname = \"dvl\"\nspec = \"dvl-600khz\"\n[[sensor]]\nname = \"depth\"\nspec = \"pressure-depth\"\ntiming = { rate_hz = 0.2 }\n[[sensor]]\nname = \"usbl\"\nspec = \"usbl\"\ntiming = { rate_hz = 0.01 }\n",
     );
     let cfg = FilterConfig::matching(&s, sigmas());
-    let r = run(&s, &cfg, 24, true, 600.0, false).unwrap();
+    let r = run_opts(
+        &s,
+        &cfg,
+        24,
+        RunOptions {
+            gate: true,
+            every_s: 600.0,
+            smooth: true,
+            ..RunOptions::default()
+        },
+    )
+    .unwrap();
     let (asym, min_eig) = r.covariance_health;
     println!(
         "24 h: largest |P - P^T| / max |P| before symmetrisation {asym:e}, smallest eigenvalue {min_eig:e}, orthonormality {:e}, {:.2} % within 3 sigma",
@@ -437,6 +448,28 @@ fn a_24_hour_mission_keeps_the_covariance_and_attitude_healthy() {
         r.orthonormality
     );
     assert!(within_3_sigma(&r.epochs) >= 0.98);
+    // The smoother over the whole day: every point positive definite (an error otherwise), no
+    // smoothed sigma above the filter's at the same point, consistent, and no worse than the
+    // filter in horizontal RMS.
+    let rms = |epochs: &[aidnav_core::montecarlo::harness::Epoch]| {
+        (epochs
+            .iter()
+            .map(|e| e.error[0][0].powi(2) + e.error[0][1].powi(2))
+            .sum::<f64>()
+            / epochs.len() as f64)
+            .sqrt()
+    };
+    let (rms_f, rms_s) = (rms(&r.epochs), rms(&r.smoothed));
+    println!(
+        "24 h smoothed: {} points, {:.2} % within 3 sigma, horizontal RMS {rms_s:.2} m (filter {rms_f:.2} m), largest smoothed sigma excess {:e}",
+        r.smoothed.len(),
+        within_3_sigma(&r.smoothed) * 100.0,
+        r.smoothed_excess
+    );
+    assert_eq!(r.smoothed.len(), r.epochs.len());
+    assert!(r.smoothed_excess <= 1e-9, "{}", r.smoothed_excess);
+    assert!(within_3_sigma(&r.smoothed) >= 0.98);
+    assert!(rms_s <= rms_f, "smoothed {rms_s} m, filter {rms_f} m");
 }
 
 /// An independent construction of the state `x = x^ (+) dx` for the Jacobian test, sharing no

@@ -162,3 +162,63 @@ fn bad_positions_are_typed_errors() {
         Err(PositionError::HeightOutOfRange { .. })
     ));
 }
+
+/// The transport rate of the wander-azimuth frame against the textbook north-east-down formula,
+/// written here with its own WGS-84 radii (Titterton & Weston, eq. 3.48 and 3.83):
+/// `omega_en_n = (v_E / (R_E + h), -v_N / (R_N + h), -v_E tan(lat) / (R_E + h))`. L is N turned
+/// by the wander angle about the down axis (`c_el = c_en Rz(wander)`), so the horizontal
+/// components of `omega_el_l` are those of `Rz(wander)^T omega_en_n`, and its vertical one is
+/// zero (that is what a wander-azimuth frame is). The crate forms it without latitude, from
+/// the curvature tensor; a sign, a swapped radius or a missing height fails here. Bar: 1e-12 of
+/// the rate, a rounding budget of a few thousand f64 units in the last place (measured 3e-16).
+#[test]
+fn transport_rate_matches_the_north_east_down_formula() {
+    use aidnav_core::earth::transport_rate_l;
+    use aidnav_core::frames::L;
+    use aidnav_core::nvector::n_from_lat_lon;
+    use nalgebra::{Matrix3, Vector3};
+    let a = 6_378_137.0_f64;
+    let f = 1.0 / 298.257_223_563;
+    let e2 = f * (2.0 - f);
+    let mut worst = 0.0f64;
+    let mut cases = 0;
+    for lat_deg in [-89.0, -60.0, -45.0, -10.0, 0.0, 30.0, 63.0, 85.0] {
+        for lon_deg in [-179.9, 0.0, 100.0] {
+            for wander in [0.0, 0.7, -2.0, 3.1] {
+                for h in [-5_000.0, 0.0, 12_000.0] {
+                    for v_n in [
+                        Vector3::new(10.0, 0.0, 0.0),
+                        Vector3::new(0.0, 10.0, 0.0),
+                        Vector3::new(7.0_f64, -4.0, 1.0),
+                    ] {
+                        let lat = f64::to_radians(lat_deg);
+                        let w = (1.0 - e2 * lat.sin().powi(2)).sqrt();
+                        let r_n = a * (1.0 - e2) / w.powi(3);
+                        let r_e = a / w;
+                        let omega_n = Vector3::new(
+                            v_n.y / (r_e + h),
+                            -v_n.x / (r_n + h),
+                            -v_n.y * lat.tan() / (r_e + h),
+                        );
+                        let (s, c) = f64::sin_cos(wander);
+                        let rz = Matrix3::new(c, -s, 0.0, s, c, 0.0, 0.0, 0.0, 1.0);
+                        let want = rz.transpose() * omega_n;
+                        let n = n_from_lat_lon(lat, f64::to_radians(lon_deg));
+                        let c_el = c_el_from_n_and_wander(&n, wander);
+                        let v_l = Vec3::<L>::from_vector(rz.transpose() * v_n);
+                        let got = transport_rate_l(&c_el, h, &v_l).into_vector();
+                        let scale = 10.0 / (r_n + h);
+                        let err = ((got.x - want.x).hypot(got.y - want.y)) / scale;
+                        assert!(
+                            err < 1e-12 && got.z == 0.0,
+                            "lat {lat_deg} lon {lon_deg} wander {wander} h {h} v_n {v_n:?}: {got:?} against {want:?}"
+                        );
+                        worst = worst.max(err);
+                        cases += 1;
+                    }
+                }
+            }
+        }
+    }
+    println!("transport rate: {cases} cases, worst relative difference {worst:.1e}");
+}
