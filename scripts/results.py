@@ -1,0 +1,243 @@
+#!/usr/bin/env python3
+"""Regenerate the README's results and check that they match (issue 16, item 3).
+
+One command runs, for every subsection of the README's "Results", the tests, commands and
+benchmarks that produce its numbers, and compares every number the subsection quotes with what
+those commands print now:
+
+    python3 scripts/results.py                  # every section except benchmarks and mutants
+    python3 scripts/results.py --benches        # also the benchmarks (timings; long)
+    python3 scripts/results.py --only Smoother  # sections whose heading starts so
+    python3 scripts/results.py --list           # the sections and their commands
+
+Each number in a section's text (outside code spans, which hold commands and names) is
+classified:
+
+- **measured**: a number the section's commands printed in this run, equal at the precision
+  the README quotes it with (`0.50` matches 0.4978; `4.2e-15` matches 4.19e-15). Seeded
+  accuracy numbers must match this way.
+- **timing**: a number with a unit of time, memory or throughput (ns, us, ms, MB, ...) in a
+  benchmark section; compared with the nearest printed value and reported with the ratio, never
+  an error (the machine is shared and noisy).
+- **input**: not printed, but written in the repository's tests, scenarios or sensor files (a
+  setting, a scenario figure or a bar: `2 m`, `30 runs`, `1e-13`).
+- **not reproduced**: none of these. Listed with the line it stands in; the script exits 3
+  when there is any, so a README number without a command shows up loudly.
+
+A command that fails makes the script exit 1 (its output is kept in target/results/). The
+report is printed and written to target/results/report.md. Only the tests' printed lines are
+compared, so a test prints what the README quotes (`cargo test ... -- --nocapture` shows the
+same lines).
+"""
+
+import math
+import re
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parent.parent
+OUT = ROOT / "target" / "results"
+
+
+def it(filters, ignored=False):
+    """The core integration suite with name filters."""
+    cmd = "cargo test -q -p aidnav-core --test it -- " + filters + " --nocapture"
+    return cmd + (" --include-ignored" if ignored else "")
+
+
+def cli(filters, ignored=False):
+    cmd = "cargo test -q --test cli -- " + filters + " --nocapture"
+    return cmd + (" --include-ignored" if ignored else "")
+
+
+def live(filters):
+    return "cargo test -q --test live -- " + filters + " --nocapture"
+
+
+# (README heading prefix, commands, benchmark section?)
+SECTIONS = [
+    ("Strapdown against closed-form truth", ["cargo run -q --release -- strapdown-check"], False),
+    ("Simulator", [it("simulator:: dataset::")], False),
+    ("Estimator", [it("estimator::")], False),
+    ("Smoother", [it("smoother::")], False),
+    ("Export and report", [it("export::"), cli("export:: report::")], False),
+    ("Alignment and preprocessing", [it("align:: preproc::"), cli("preproc:: kf_gins:: csv_mapping::")], False),
+    ("Real timing, late data", [it("timing:: error_state:: gating:: align::")], False),
+    ("Land vehicles in simulation", [it("land::", ignored=True)], False),
+    ("Real data: the NaveGo", [cli("rover::", ignored=True)], False),
+    ("Real-time service", [live("")], False),
+    ("Geodesy", [it("geodesy:: gravity:: gade_examples::")], False),
+    ("Damaged and crafted input", [it("hostile_dataset:: hostile_readers::"), cli("hostile::")], False),
+    ("Benchmarks", ["cargo bench -q --bench core"], True),
+    ("Simulation throughput", ["cargo bench -q --bench sim"], True),
+    ("Filter benchmarks", ["cargo bench -q --bench filter"], True),
+    ("Smoother throughput and memory", ["cargo bench -q --bench filter", "cargo bench -q --bench archive"], True),
+]
+
+NUMBER = re.compile(r"(?<![\w.\-/])[-+]?\d+(?:[ ,]\d{3})*(?:\.\d+)?(?:[eE][-+]?\d+)?(?![\w.]*[a-zA-Z_]\w*\()")
+TIMING_UNIT = re.compile(r"^\s*(ns|us|µs|ms|s|min|MB|GB|KB|kB|%\s+of\s+a\s+core|x|times|samples/s|/s)\b")
+
+
+def sections(readme):
+    """(heading, text) of each subsection of the Results."""
+    start = readme.index("\n## Results")
+    end = readme.index("\n## ", start + 5)
+    body = readme[start:end]
+    parts = re.split(r"\n### ", body)
+    return [(p.split("\n", 1)[0], p.split("\n", 1)[1] if "\n" in p else "") for p in parts[1:]]
+
+
+def strip_code(text):
+    text = re.sub(r"```.*?```", " ", text, flags=re.S)
+    return re.sub(r"`[^`]*`", " ", text)
+
+
+def parse(s):
+    s = s.replace(",", "").replace(" ", "")
+    return float(s)
+
+
+def precision(s):
+    """Half a unit in the last place the README quotes."""
+    s = s.replace(",", "").replace(" ", "")
+    m = re.match(r"[-+]?(\d+)(?:\.(\d+))?(?:[eE]([-+]?\d+))?$", s)
+    decimals = len(m.group(2) or "")
+    exp = int(m.group(3) or 0)
+    return 0.5 * 10.0 ** (exp - decimals)
+
+
+def numbers_in(text):
+    out = []
+    for m in NUMBER.finditer(text):
+        raw = m.group(0).strip()
+        try:
+            v = parse(raw)
+        except ValueError:
+            continue
+        out.append((raw, v, m.start(), m.end()))
+    return out
+
+
+def printed_values(output):
+    vals = []
+    for m in re.finditer(r"[-+]?\d+(?:\.\d+)?(?:[eE][-+]?\d+)?", output):
+        try:
+            vals.append(float(m.group(0)))
+        except ValueError:
+            pass
+    return vals
+
+
+def source_literals():
+    """Every number written in the tests, scenarios, sensor files and benchmarks."""
+    lits = set()
+    globs = ["core/tests/it/*.rs", "tests/*.rs", "tests/cli/*.rs", "config/**/*.toml", "benches/*.rs",
+             "core/src/sim/builtin.rs", "core/src/filter/settings.rs", "core/src/filter/config.rs"]
+    for g in globs:
+        for p in ROOT.glob(g):
+            for m in re.finditer(r"(?<![\w.])\d+(?:_\d+)*(?:\.\d+)?(?:[eE][-+]?\d+)?", p.read_text(errors="replace")):
+                try:
+                    lits.add(float(m.group(0).replace("_", "")))
+                except ValueError:
+                    pass
+    return lits
+
+
+def matches(raw, v, values, percent):
+    tol = precision(raw) * (1 + 1e-9)
+    for y in values:
+        for cand in (y, y * 100.0) if percent else (y,):
+            if abs(cand - v) <= tol or abs(abs(cand) - abs(v)) <= tol:
+                return True
+    return False
+
+
+def run(cmd):
+    OUT.mkdir(parents=True, exist_ok=True)
+    name = re.sub(r"[^\w]+", "_", cmd)[:120]
+    t0 = time.time()
+    p = subprocess.run(cmd, shell=True, cwd=ROOT, capture_output=True, text=True)
+    (OUT / (name + ".log")).write_text(p.stdout + "\n--- stderr ---\n" + p.stderr)
+    return p.returncode, p.stdout + "\n" + p.stderr, time.time() - t0
+
+
+def main():
+    args = sys.argv[1:]
+    benches = "--benches" in args
+    only = args[args.index("--only") + 1] if "--only" in args else None
+    if "--list" in args:
+        for h, cmds, b in SECTIONS:
+            print(f"{h}{' (benchmark)' if b else ''}:")
+            for c in cmds:
+                print(f"    {c}")
+        return 0
+    readme = (ROOT / "README.md").read_text()
+    secs = sections(readme)
+    lits = source_literals()
+    cache = {}
+    failed = []
+    report = ["# README results, regenerated", ""]
+    unreproduced = 0
+    for heading, text in secs:
+        spec = next((s for s in SECTIONS if heading.startswith(s[0])), None)
+        if spec is None:
+            continue
+        _, cmds, is_bench = spec
+        if only and not heading.startswith(only):
+            continue
+        if is_bench and not benches:
+            report.append(f"## {heading}\n\nnot run (benchmarks: --benches)\n")
+            continue
+        output = ""
+        for c in cmds:
+            if c not in cache:
+                print(f"running: {c}", flush=True)
+                cache[c] = run(c)
+                code, _, secs_taken = cache[c]
+                print(f"    exit {code}, {secs_taken:.0f} s", flush=True)
+                if code != 0:
+                    failed.append(c)
+            output += cache[c][1]
+        values = printed_values(output)
+        plain = strip_code(text)
+        counts = {"measured": 0, "timing": 0, "input": 0, "not reproduced": 0}
+        missing = []
+        timings = []
+        for raw, v, a, b in numbers_in(plain):
+            after = plain[b:b + 20]
+            percent = after.lstrip().startswith("%")
+            if matches(raw, v, values, percent):
+                counts["measured"] += 1
+            elif is_bench and TIMING_UNIT.match(after):
+                counts["timing"] += 1
+                near = min(values, key=lambda y: abs(math.log(abs(y) + 1e-300) - math.log(abs(v) + 1e-300)), default=None)
+                timings.append(f"{raw}{after.split()[0] if after.split() else ''} (nearest printed {near})")
+            elif v in lits or abs(v) in lits:
+                counts["input"] += 1
+            else:
+                counts["not reproduced"] += 1
+                line = plain[:a].rsplit("\n", 1)[-1] + plain[a:].split("\n", 1)[0]
+                missing.append(f"- `{raw}` in: {line.strip()[:160]}")
+        unreproduced += counts["not reproduced"]
+        report.append(f"## {heading}\n")
+        report.append("commands: " + "; ".join(f"`{c}`" for c in cmds) + "\n")
+        report.append(", ".join(f"{k} {n}" for k, n in counts.items()) + "\n")
+        if timings:
+            report.append("timings: " + "; ".join(timings) + "\n")
+        if missing:
+            report.append("not reproduced:\n" + "\n".join(missing) + "\n")
+    text = "\n".join(report)
+    OUT.mkdir(parents=True, exist_ok=True)
+    (OUT / "report.md").write_text(text)
+    print(text)
+    if failed:
+        print("failed commands: " + "; ".join(failed))
+        return 1
+    print(f"{unreproduced} numbers not reproduced (target/results/report.md)")
+    return 3 if unreproduced else 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
