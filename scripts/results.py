@@ -7,6 +7,7 @@ those commands print now:
 
     python3 scripts/results.py                  # every section except benchmarks and mutants
     python3 scripts/results.py --benches        # also the benchmarks (timings; long)
+    python3 scripts/results.py --mutants        # also the mutation check (a rebuild per mutant)
     python3 scripts/results.py --only Smoother  # sections whose heading starts so
     python3 scripts/results.py --list           # the sections and their commands
 
@@ -41,39 +42,44 @@ ROOT = Path(__file__).resolve().parent.parent
 OUT = ROOT / "target" / "results"
 
 
-def it(filters, ignored=False):
+# A command whose test asserts a bar that the README states as not met: it must fail (exit
+# non-zero); if it passes, the README is out of date and the script says so and fails.
+NOT_MET = "not-met: "
+
+
+def it(filters):
     """The core integration suite with name filters."""
-    cmd = "cargo test -q -p aidnav-core --test it -- " + filters + " --nocapture"
-    return cmd + (" --include-ignored" if ignored else "")
+    return "cargo test -q -p aidnav-core --test it -- " + filters + " --nocapture"
 
 
-def cli(filters, ignored=False):
-    cmd = "cargo test -q --test cli -- " + filters + " --nocapture"
-    return cmd + (" --include-ignored" if ignored else "")
+def cli(filters):
+    return "cargo test -q --test cli -- " + filters + " --nocapture"
 
 
 def live(filters):
     return "cargo test -q --test live -- " + filters + " --nocapture"
 
 
-# (README heading prefix, commands, benchmark section?)
+# (README heading prefix, commands, kind: "test", "bench" (timings, run with --benches) or
+# "mutants" (run with --mutants))
 SECTIONS = [
-    ("Strapdown against closed-form truth", ["cargo run -q --release -- strapdown-check"], False),
-    ("Simulator", [it("simulator:: dataset::")], False),
-    ("Estimator", [it("estimator::")], False),
-    ("Smoother", [it("smoother::")], False),
-    ("Export and report", [it("export::"), cli("export:: report::")], False),
-    ("Alignment and preprocessing", [it("align:: preproc::"), cli("preproc:: kf_gins:: csv_mapping::")], False),
-    ("Real timing, late data", [it("timing:: error_state:: gating:: align::")], False),
-    ("Land vehicles in simulation", [it("land::", ignored=True)], False),
-    ("Real data: the NaveGo", [cli("rover::", ignored=True)], False),
-    ("Real-time service", [live("")], False),
-    ("Geodesy", [it("geodesy:: gravity:: gade_examples::")], False),
-    ("Damaged and crafted input", [it("hostile_dataset:: hostile_readers::"), cli("hostile::")], False),
-    ("Benchmarks", ["cargo bench -q --bench core"], True),
-    ("Simulation throughput", ["cargo bench -q --bench sim"], True),
-    ("Filter benchmarks", ["cargo bench -q --bench filter"], True),
-    ("Smoother throughput and memory", ["cargo bench -q --bench filter", "cargo bench -q --bench archive"], True),
+    ("Strapdown against closed-form truth", ["cargo run -q --release -- strapdown-check"], "test"),
+    ("Simulator", [it("simulator:: dataset::")], "test"),
+    ("Estimator", [it("estimator::")], "test"),
+    ("Smoother", [it("smoother::")], "test"),
+    ("Export and report", [it("export::"), cli("export:: report::")], "test"),
+    ("Alignment and preprocessing", [it("align:: preproc::"), cli("preproc:: kf_gins:: csv_mapping::")], "test"),
+    ("Real timing, late data", [it("timing:: error_state:: gating:: align::")], "test"),
+    ("Land vehicles in simulation", [it("land::"), NOT_MET + it("--ignored land::car_monte_carlo_30_runs")], "test"),
+    ("Real data: the NaveGo", [cli("rover::"), NOT_MET + cli("--ignored rover::rtk_outages_smoother_bar")], "test"),
+    ("Real-time service", [live(""), live("--ignored lock_step_twenty_runs")], "test"),
+    ("Geodesy", [it("geodesy:: gravity:: gade_examples::")], "test"),
+    ("Damaged and crafted input", [it("hostile_dataset:: hostile_readers::"), cli("hostile::")], "test"),
+    ("Mutation check", ["python3 scripts/mutants.py"], "mutants"),
+    ("Benchmarks", ["cargo bench -q --bench core"], "bench"),
+    ("Simulation throughput", ["cargo bench -q --bench sim"], "bench"),
+    ("Filter benchmarks", ["cargo bench -q --bench filter"], "bench"),
+    ("Smoother throughput and memory", ["cargo bench -q --bench filter", "cargo bench -q --bench archive"], "bench"),
 ]
 
 NUMBER = re.compile(r"(?<![\w.\-/])[-+]?\d+(?:[ ,]\d{3})*(?:\.\d+)?(?:[eE][-+]?\d+)?(?![\w.]*[a-zA-Z_]\w*\()")
@@ -155,21 +161,26 @@ def matches(raw, v, values, percent):
 
 
 def run(cmd):
+    """(exit status as expected?, output, seconds); a NOT_MET command is expected to fail."""
+    expect_fail = cmd.startswith(NOT_MET)
+    cmd = cmd[len(NOT_MET):] if expect_fail else cmd
     OUT.mkdir(parents=True, exist_ok=True)
     name = re.sub(r"[^\w]+", "_", cmd)[:120]
     t0 = time.time()
     p = subprocess.run(cmd, shell=True, cwd=ROOT, capture_output=True, text=True)
     (OUT / (name + ".log")).write_text(p.stdout + "\n--- stderr ---\n" + p.stderr)
-    return p.returncode, p.stdout + "\n" + p.stderr, time.time() - t0
+    ok = (p.returncode != 0) if expect_fail else (p.returncode == 0)
+    return ok, p.returncode, p.stdout + "\n" + p.stderr, time.time() - t0
 
 
 def main():
     args = sys.argv[1:]
     benches = "--benches" in args
+    mutants = "--mutants" in args
     only = args[args.index("--only") + 1] if "--only" in args else None
     if "--list" in args:
-        for h, cmds, b in SECTIONS:
-            print(f"{h}{' (benchmark)' if b else ''}:")
+        for h, cmds, kind in SECTIONS:
+            print(f"{h} ({kind}):")
             for c in cmds:
                 print(f"    {c}")
         return 0
@@ -184,22 +195,23 @@ def main():
         spec = next((s for s in SECTIONS if heading.startswith(s[0])), None)
         if spec is None:
             continue
-        _, cmds, is_bench = spec
+        _, cmds, kind = spec
+        is_bench = kind == "bench"
         if only and not heading.startswith(only):
             continue
-        if is_bench and not benches:
-            report.append(f"## {heading}\n\nnot run (benchmarks: --benches)\n")
+        if (is_bench and not benches) or (kind == "mutants" and not mutants):
+            report.append(f"## {heading}\n\nnot run (--{'benches' if is_bench else 'mutants'})\n")
             continue
         output = ""
         for c in cmds:
             if c not in cache:
                 print(f"running: {c}", flush=True)
                 cache[c] = run(c)
-                code, _, secs_taken = cache[c]
+                ok, code, _, secs_taken = cache[c]
                 print(f"    exit {code}, {secs_taken:.0f} s", flush=True)
-                if code != 0:
-                    failed.append(c)
-            output += cache[c][1]
+                if not ok:
+                    failed.append(c + (" (passed: the bar is met now, update the README)" if c.startswith(NOT_MET) else ""))
+            output += cache[c][2]
         values = printed_values(output)
         plain = strip_code(text)
         counts = {"measured": 0, "timing": 0, "input": 0, "not reproduced": 0}

@@ -170,20 +170,19 @@ fn plan(args: &Args, run: &str) -> Result<Plan> {
             backlog,
             wait_client_s,
         });
-    let files = aidnav_service_common::MissionFiles {
+    let mission = |common: &CommonArgs| aidnav_service_common::MissionArgs {
+        common: common.clone(),
         scenario: args.scenario.clone(),
         output: args.output.clone(),
     };
     let p = Plan {
         smoother: aidnav_service_smoother::Args {
-            common: common.clone(),
-            files: files.clone(),
+            mission: mission(&common),
             no_post: false,
             post_only: false,
         },
         aiding: aidnav_service_aiding::Args {
-            common: fast.clone(),
-            files,
+            mission: mission(&fast),
             restart_inflation: 3.0,
             resync_after_epochs: 50,
             startup_timeout_s: 60.0,
@@ -302,7 +301,7 @@ pub fn run(args: &Args, log: Option<&str>) -> Result<ExitCode> {
         &CommonArgs {
             parent_pid: None,
             rt_priority: None,
-            ..plan.smoother.common.clone()
+            ..plan.smoother.mission.common.clone()
         },
         stop.clone(),
     )?;

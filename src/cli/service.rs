@@ -43,10 +43,10 @@ pub fn run(args: &Args, log: Option<&str>) -> ExitCode {
         Which::Strapdown(a) => service_main("strapdown", &a.common, log, |stop| {
             aidnav_service_strapdown::run(a, stop)
         }),
-        Which::Aiding(a) => service_main("aiding", &a.common, log, |stop| {
+        Which::Aiding(a) => service_main("aiding", &a.mission.common, log, |stop| {
             aidnav_service_aiding::run(a, stop)
         }),
-        Which::Smoother(a) => service_main("smoother", &a.common, log, |stop| {
+        Which::Smoother(a) => service_main("smoother", &a.mission.common, log, |stop| {
             aidnav_service_smoother::run(a, stop)
         }),
         Which::Foxglove(a) => service_main("foxglove", &a.common, log, |stop| {

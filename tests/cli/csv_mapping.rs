@@ -66,7 +66,7 @@ fn fixture(dir: &std::path::Path) -> (f64, f64) {
 
 fn import(dir: &std::path::Path, mapping: &str) -> std::process::Output {
     let d = dir.to_str().unwrap();
-    aidnav(
+    aidnav(&super::with_model(
         &[
             "import",
             "csv",
@@ -74,12 +74,9 @@ fn import(dir: &std::path::Path, mapping: &str) -> std::process::Output {
             &format!("{d}/{mapping}"),
             "-o",
             d,
-        ]
-        .iter()
-        .chain(&super::MODEL_FLAGS)
-        .copied()
-        .collect::<Vec<_>>(),
-    )
+        ],
+        &[],
+    ))
 }
 
 #[test]

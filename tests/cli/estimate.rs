@@ -175,32 +175,22 @@ fn bad_estimator_settings_name_file_line_and_key() {
     let dir = tempfile::tempdir().unwrap();
     let data = simulated(dir.path(), "auv-survey", "5");
     let cfg = dir.path().join("est.toml");
-    std::fs::write(
-        &cfg,
-        "[estimator]\ninitial_horizontal_sigma_m = 1.0\niterations = 0\n",
-    )
-    .unwrap();
-    let err = aidnav_err(&[
-        "estimate",
-        data.to_str().unwrap(),
-        "-c",
-        cfg.to_str().unwrap(),
-        "-o",
-        dir.path().to_str().unwrap(),
-    ]);
+    let refused = |settings: &str| {
+        std::fs::write(&cfg, settings).unwrap();
+        aidnav_err(&[
+            "estimate",
+            data.to_str().unwrap(),
+            "-c",
+            cfg.to_str().unwrap(),
+            "-o",
+            dir.path().to_str().unwrap(),
+        ])
+    };
+    let err = refused("[estimator]\ninitial_horizontal_sigma_m = 1.0\niterations = 0\n");
     assert!(
         err.contains("est.toml:3: `estimator.iterations`: must be in 1..=50"),
         "{err}"
     );
-    std::fs::write(&cfg, "[estimator.sensors.sonar]\nsigma = 1.0\n").unwrap();
-    let out = aidnav(&[
-        "estimate",
-        data.to_str().unwrap(),
-        "-c",
-        cfg.to_str().unwrap(),
-        "-o",
-        dir.path().to_str().unwrap(),
-    ]);
-    let err = String::from_utf8(out.stderr).unwrap();
+    let err = refused("[estimator.sensors.sonar]\nsigma = 1.0\n");
     assert!(err.contains("no sensor named `sonar`"), "{err}");
 }

@@ -46,7 +46,7 @@ fn import(dir: &std::path::Path, gnss: &str) -> std::process::Output {
 
 fn import_with(dir: &std::path::Path, gnss: &str, extra: &[&str]) -> std::process::Output {
     let d = dir.to_str().unwrap();
-    aidnav(
+    aidnav(&super::with_model(
         &[
             "import",
             "kf-gins",
@@ -60,13 +60,9 @@ fn import_with(dir: &std::path::Path, gnss: &str, extra: &[&str]) -> std::proces
             "-0.156",
             "0.511",
             "0.004",
-        ]
-        .iter()
-        .chain(&super::MODEL_FLAGS)
-        .chain(extra)
-        .copied()
-        .collect::<Vec<_>>(),
-    )
+        ],
+        extra,
+    ))
 }
 
 #[test]
@@ -302,7 +298,7 @@ fn a_simulated_z_up_imu_at_rest_is_level() {
     std::fs::write(dir.path().join("imu.txt"), imu).unwrap();
     std::fs::write(dir.path().join("gnss.txt"), gnss).unwrap();
     let o = format!("{d}/import");
-    aidnav_ok(
+    aidnav_ok(&super::with_model(
         &[
             "import",
             "kf-gins",
@@ -318,12 +314,9 @@ fn a_simulated_z_up_imu_at_rest_is_level() {
             "-1.2",
             "--axes",
             "flu",
-        ]
-        .iter()
-        .chain(&super::MODEL_FLAGS)
-        .copied()
-        .collect::<Vec<_>>(),
-    );
+        ],
+        &[],
+    ));
     let t = std::fs::read_to_string(format!("{o}/estimator.toml")).unwrap();
     let get = |key: &str| -> f64 {
         let l = t.lines().find(|l| l.starts_with(key)).unwrap();

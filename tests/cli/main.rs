@@ -16,37 +16,35 @@ mod strapdown_check;
 
 use std::process::{Command, Output};
 
-fn aidnav(args: &[&str]) -> Output {
+fn aidnav<S: AsRef<std::ffi::OsStr>>(args: &[S]) -> Output {
     Command::new(env!("CARGO_BIN_EXE_aidnav"))
         .args(args)
         .output()
         .expect("run aidnav")
 }
 
-/// Run `aidnav`, which must fail with exit code 2 (a refused input; else the test fails with
-/// its output); its stderr.
-fn aidnav_err(args: &[&str]) -> String {
+/// Run `aidnav`, which must end with exit code `code` (else the test fails with its stderr).
+fn aidnav_exits<S: AsRef<str> + AsRef<std::ffi::OsStr>>(args: &[S], code: i32) -> Output {
     let out = aidnav(args);
+    let line: Vec<&str> = args.iter().map(|a| AsRef::<str>::as_ref(a)).collect();
     assert_eq!(
         out.status.code(),
-        Some(2),
+        Some(code),
         "aidnav {}: {}",
-        args.join(" "),
+        line.join(" "),
         String::from_utf8_lossy(&out.stderr)
     );
-    String::from_utf8(out.stderr).expect("stderr is UTF-8")
+    out
 }
 
-/// Run `aidnav`, which must succeed (else the test fails with its stderr); its stdout.
-fn aidnav_ok(args: &[&str]) -> String {
-    let out = aidnav(args);
-    assert!(
-        out.status.success(),
-        "aidnav {}: {}",
-        args.join(" "),
-        String::from_utf8_lossy(&out.stderr)
-    );
-    String::from_utf8(out.stdout).expect("stdout is UTF-8")
+/// Run `aidnav`, which must fail with exit code 2 (a refused input); its stderr.
+fn aidnav_err<S: AsRef<str> + AsRef<std::ffi::OsStr>>(args: &[S]) -> String {
+    String::from_utf8(aidnav_exits(args, 2).stderr).expect("stderr is UTF-8")
+}
+
+/// Run `aidnav`, which must succeed; its stdout.
+fn aidnav_ok<S: AsRef<str> + AsRef<std::ffi::OsStr>>(args: &[S]) -> String {
+    String::from_utf8(aidnav_exits(args, 0).stdout).expect("stdout is UTF-8")
 }
 
 /// The IMU model given to the KF-GINS and CSV importers in the tests.
@@ -64,6 +62,15 @@ const MODEL_FLAGS: [&str; 12] = [
     "--accel-gm-tau-s",
     "1000",
 ];
+
+/// `args`, then `extra`, then the tests' IMU model flags (an import's command line).
+fn with_model(args: &[&str], extra: &[&str]) -> Vec<String> {
+    args.iter()
+        .chain(extra)
+        .chain(&MODEL_FLAGS)
+        .map(|s| s.to_string())
+        .collect()
+}
 
 /// The NaveGo rover set copied into the repo.
 const ROVER: &str = concat!(env!("CARGO_MANIFEST_DIR"), "/tests/data/navego-canada");

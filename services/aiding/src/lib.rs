@@ -38,21 +38,15 @@ use aidnav_core::offline;
 use aidnav_ipc as m;
 use aidnav_service_common::convert::{self, Bad};
 use aidnav_service_common::mission::{self, Ending, MissionEnd};
-use aidnav_service_common::{
-    CommonArgs, Ctx, MissionFiles, Pub, Sub, Waker, monotonic_ns, seconds,
-};
+use aidnav_service_common::{Ctx, MissionArgs, Pub, Sub, Waker, monotonic_ns, seconds};
 use anyhow::{Context, Result, bail};
 
 /// Options of the aiding process.
 #[derive(Clone, Debug, clap::Args)]
 pub struct Args {
-    /// Connection to the run.
+    /// Connection to the run, scenario, output directory.
     #[command(flatten)]
-    pub common: CommonArgs,
-    /// The scenario, and the directory for live-filter.csv (the real-time filter) and
-    /// live-summary.txt.
-    #[command(flatten)]
-    pub files: MissionFiles,
+    pub mission: MissionArgs,
     /// After a restart mid-mission, the initial navigation sigmas are the configured ones
     /// times this factor.
     #[arg(long, default_value_t = 3.0)]
@@ -69,7 +63,7 @@ pub struct Args {
 impl Args {
     /// Check every value (and load the scenario) without starting anything.
     pub fn check(&self) -> Result<offline::Setup> {
-        self.common.check()?;
+        let (_, setup) = self.mission.check()?;
         seconds("--startup-timeout-s", self.startup_timeout_s)?;
         if !(self.restart_inflation.is_finite() && (1.0..=1e3).contains(&self.restart_inflation)) {
             bail!(
@@ -80,13 +74,12 @@ impl Args {
         if self.resync_after_epochs == 0 {
             bail!("--resync-after-epochs must be at least 1");
         }
-        Ok(self.files.load()?.1)
+        Ok(setup)
     }
 
     /// The options as command-line arguments.
     pub fn to_argv(&self) -> Vec<String> {
-        let mut v = self.common.to_argv();
-        v.extend(self.files.to_argv());
+        let mut v = self.mission.to_argv();
         v.extend([
             format!("--restart-inflation={}", self.restart_inflation),
             format!("--resync-after-epochs={}", self.resync_after_epochs),
@@ -593,37 +586,21 @@ fn decide_start(
     nav_sub: &mut Sub<m::NavigationState>,
     timeout: Duration,
 ) -> Result<Option<m::NavigationState>> {
-    let t0 = Instant::now();
-    loop {
-        let mut latest: Option<m::NavigationState> = None;
-        while let Some(r) = nav_sub.receive()? {
-            latest = Some(*r);
+    aidnav_service_common::strapdown_answer(ctx, nav_sub, timeout, |n| {
+        if n.flags & m::NAV_WAITING != 0 {
+            Some(None)
+        } else if n.flags & m::NAV_DEGRADED == 0 || convert::nav_state(&n.nav).is_ok() {
+            Some(Some(*n))
+        } else {
+            None
         }
-        if let Some(n) = latest {
-            if n.flags & m::NAV_WAITING != 0 {
-                return Ok(None);
-            }
-            if n.flags & m::NAV_DEGRADED == 0 || convert::nav_state(&n.nav).is_ok() {
-                return Ok(Some(n));
-            }
-        }
-        if ctx.stopping() {
-            bail!("stopped by a signal before the start");
-        }
-        if t0.elapsed() > timeout {
-            bail!(
-                "no strapdown process answered within {} s (--startup-timeout-s)",
-                timeout.as_secs_f64()
-            );
-        }
-        std::thread::sleep(Duration::from_millis(2));
-    }
+    })
 }
 
 /// Run the aiding process until the mission ends, SHUTDOWN, or SIGINT/SIGTERM.
 pub fn run(args: &Args, stop: Arc<AtomicBool>) -> Result<Summary> {
     let setup = args.check()?;
-    let ctx = Ctx::new("aiding", &args.common, stop)?;
+    let ctx = Ctx::new("aiding", &args.mission.common, stop)?;
     ctx.realtime();
     let mut nav_sub = ctx.subscriber::<m::NavigationState>()?;
     let mut imu_sub = ctx.subscriber::<m::ImuSample>()?;
@@ -668,9 +645,9 @@ pub fn run(args: &Args, stop: Arc<AtomicBool>) -> Result<Summary> {
         ),
         None => Filter::new(offline::initial_state(&setup), cfg.clone()),
     };
-    fs::create_dir_all(&args.files.output)
-        .with_context(|| format!("creating {}", args.files.output.display()))?;
-    let csv_tmp = args.files.output.join("live-filter.csv.partial");
+    fs::create_dir_all(&args.mission.output)
+        .with_context(|| format!("creating {}", args.mission.output.display()))?;
+    let csv_tmp = args.mission.output.join("live-filter.csv.partial");
     let mut csv = BufWriter::new(
         File::create(&csv_tmp).with_context(|| format!("creating {}", csv_tmp.display()))?,
     );
@@ -839,9 +816,9 @@ pub fn run(args: &Args, stop: Arc<AtomicBool>) -> Result<Summary> {
     out.csv.flush()?;
     let rows = out.rows;
     drop(out);
-    fs::rename(&csv_tmp, args.files.output.join("live-filter.csv"))?;
+    fs::rename(&csv_tmp, args.mission.output.join("live-filter.csv"))?;
     let text = offline::summary_text("live streams", &setup, &est, rows, None);
-    fs::write(args.files.output.join("live-summary.txt"), &text)?;
+    fs::write(args.mission.output.join("live-summary.txt"), &text)?;
     if ctx.stopping() {
         tracing::info!("stopped by a signal");
     }

@@ -189,10 +189,45 @@ pub fn init_logging(level: Option<&str>) -> Result<()> {
     Ok(())
 }
 
-/// The scenario a mission process reads and the directory it writes (the aiding and the
-/// smoother process).
+/// How a process starting beside a mission learns the strapdown's state: the newest
+/// navigation state it has published, polled every 2 ms, until `decide` gives an answer for
+/// it. An error when a signal stops the process first, or when no strapdown answered within
+/// `timeout` (`--startup-timeout-s`).
+pub fn strapdown_answer<T>(
+    ctx: &Ctx,
+    nav: &mut Sub<aidnav_ipc::NavigationState>,
+    timeout: Duration,
+    mut decide: impl FnMut(&aidnav_ipc::NavigationState) -> Option<T>,
+) -> Result<T> {
+    let t0 = Instant::now();
+    loop {
+        let mut latest = None;
+        while let Some(r) = nav.receive()? {
+            latest = Some(*r);
+        }
+        if let Some(answer) = latest.as_ref().and_then(&mut decide) {
+            return Ok(answer);
+        }
+        if ctx.stopping() {
+            bail!("stopped by a signal before the start");
+        }
+        if t0.elapsed() > timeout {
+            bail!(
+                "no strapdown process answered within {} s (--startup-timeout-s)",
+                timeout.as_secs_f64()
+            );
+        }
+        std::thread::sleep(Duration::from_millis(2));
+    }
+}
+
+/// The options of a process that reads a mission's scenario and writes into a directory (the
+/// aiding and the smoother process): its connection to the run, the scenario, the directory.
 #[derive(Clone, Debug, clap::Args)]
-pub struct MissionFiles {
+pub struct MissionArgs {
+    /// Connection to the run.
+    #[command(flatten)]
+    pub common: CommonArgs,
     /// Scenario (file or ready-made name): the sensor and error models and the [estimator]
     /// settings, as `aidnav estimate` takes them from a dataset (the smoother also writes the
     /// archive's dataset header from it).
@@ -204,20 +239,23 @@ pub struct MissionFiles {
     pub output: PathBuf,
 }
 
-impl MissionFiles {
-    /// The scenario loaded and its estimator setup, checked.
-    pub fn load(&self) -> Result<(aidnav_core::offline::Loaded, aidnav_core::offline::Setup)> {
+impl MissionArgs {
+    /// Check the connection options and load the scenario and its estimator setup.
+    pub fn check(&self) -> Result<(aidnav_core::offline::Loaded, aidnav_core::offline::Setup)> {
+        self.common.check()?;
         let loaded = aidnav_core::offline::load(&self.scenario)?;
         let setup = aidnav_core::offline::setup(Some(&loaded.text), None)?;
         Ok((loaded, setup))
     }
 
     /// The options as command-line arguments.
-    pub fn to_argv(&self) -> [String; 2] {
-        [
+    pub fn to_argv(&self) -> Vec<String> {
+        let mut v = self.common.to_argv();
+        v.extend([
             format!("--scenario={}", self.scenario),
             format!("--output={}", self.output.display()),
-        ]
+        ]);
+        v
     }
 }
 
@@ -290,11 +328,14 @@ pub fn process_span(name: &'static str) -> tracing::Span {
 }
 
 /// The `main` of an `aidnav-<name>` binary: the process's own arguments (`$krate::Args`, with
-/// its `common` options), `--log`, then [`service_main`] around `$krate::run`. One definition,
+/// its connection options at `common`, or at the path given third), `--log`, then [`service_main`] around `$krate::run`. One definition,
 /// so that the five binaries cannot drift apart.
 #[macro_export]
 macro_rules! service_binary {
     ($name:literal, $krate:ident) => {
+        $crate::service_binary!($name, $krate, common);
+    };
+    ($name:literal, $krate:ident, $($common:ident).+) => {
         #[derive(Debug, clap::Parser)]
         #[command(about = concat!("aidnav ", $name, " process (see aidnav service ", $name, " --help)"))]
         struct Cli {
@@ -307,7 +348,7 @@ macro_rules! service_binary {
 
         fn main() -> std::process::ExitCode {
             let cli = <Cli as clap::Parser>::parse();
-            $crate::service_main($name, &cli.args.common, cli.log.as_deref(), |stop| {
+            $crate::service_main($name, &cli.args.$($common).+, cli.log.as_deref(), |stop| {
                 $krate::run(&cli.args, stop)
             })
         }

@@ -287,28 +287,13 @@ fn strapdown_state(
     nav: &mut Sub<m::NavigationState>,
     timeout: Duration,
 ) -> Result<Option<u64>> {
-    let t0 = Instant::now();
-    loop {
-        let mut latest: Option<(u64, u64)> = None;
-        while let Some(r) = nav.receive()? {
-            latest = Some((r.flags, r.imu_seq));
+    aidnav_service_common::strapdown_answer(ctx, nav, timeout, |n| {
+        if n.flags & m::NAV_WAITING != 0 {
+            Some(None)
+        } else {
+            Some(Some(n.imu_seq))
         }
-        match latest {
-            Some((flags, _)) if flags & m::NAV_WAITING != 0 => return Ok(None),
-            Some((_, seq)) => return Ok(Some(seq)),
-            None => {}
-        }
-        if ctx.stopping() {
-            bail!("stopped by a signal before the start");
-        }
-        if t0.elapsed() > timeout {
-            bail!(
-                "no strapdown process answered within {} s (--startup-timeout-s)",
-                timeout.as_secs_f64()
-            );
-        }
-        std::thread::sleep(Duration::from_millis(2));
-    }
+    })
 }
 
 /// Run the simulator process: wait for the pipeline, stream the mission, end it.

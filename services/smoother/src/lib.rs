@@ -33,18 +33,15 @@ use aidnav_service_common::convert::{self, Bad};
 use aidnav_service_common::live_cdr::schema::{FILTER_STATUS, INNOVATION, NAV_STATE};
 use aidnav_service_common::live_cdr::{encode_innovation, encode_nav, encode_status};
 use aidnav_service_common::mission::{self, Ending, MissionEnd};
-use aidnav_service_common::{CommonArgs, Ctx, MissionFiles, Received, Sub};
+use aidnav_service_common::{Ctx, MissionArgs, Received, Sub};
 use anyhow::{Context, Result, bail};
 
 /// Options of the smoother process.
 #[derive(Clone, Debug, clap::Args)]
 pub struct Args {
-    /// Connection to the run.
+    /// Connection to the run, scenario, output directory.
     #[command(flatten)]
-    pub common: CommonArgs,
-    /// The scenario, and the directory for archive/ and the after-mission results.
-    #[command(flatten)]
-    pub files: MissionFiles,
+    pub mission: MissionArgs,
     /// Archive only (no after-mission filter and smoother).
     #[arg(long)]
     pub no_post: bool,
@@ -57,14 +54,12 @@ pub struct Args {
 impl Args {
     /// Check every value (and load the scenario) without starting anything.
     pub fn check(&self) -> Result<(offline::Loaded, offline::Setup)> {
-        self.common.check()?;
-        self.files.load()
+        self.mission.check()
     }
 
     /// The options as command-line arguments.
     pub fn to_argv(&self) -> Vec<String> {
-        let mut v = self.common.to_argv();
-        v.extend(self.files.to_argv());
+        let mut v = self.mission.to_argv();
         if self.no_post {
             v.push("--no-post".into());
         }
@@ -217,10 +212,10 @@ pub fn run(args: &Args, stop: Arc<AtomicBool>) -> Result<Summary> {
     let (loaded, setup) = args.check()?;
     if args.post_only {
         let mut summary = Summary::default();
-        post_mission(&args.files.output, &loaded, &setup, &mut summary)?;
+        post_mission(&args.mission.output, &loaded, &setup, &mut summary)?;
         return Ok(summary);
     }
-    let ctx = Ctx::new("smoother", &args.common, stop)?;
+    let ctx = Ctx::new("smoother", &args.mission.common, stop)?;
     let mut imu = ctx.subscriber::<m::ImuSample>()?;
     let mut pos = ctx.subscriber::<m::PositionFix>()?;
     let mut scalar = ctx.subscriber::<m::ScalarMeasurement>()?;
@@ -233,7 +228,7 @@ pub fn run(args: &Args, stop: Arc<AtomicBool>) -> Result<Summary> {
     let mut mission_sub = ctx.subscriber::<m::MissionControl>()?;
     let waiter = ctx.waiter(m::Wake::Smoother)?;
 
-    let dir = args.files.output.join("archive");
+    let dir = args.mission.output.join("archive");
     fs::create_dir_all(&dir).with_context(|| format!("creating {}", dir.display()))?;
     let segment = segments(&dir)?.len();
     let path = dir.join(format!("segment-{segment:03}.mcap"));
@@ -394,7 +389,7 @@ pub fn run(args: &Args, stop: Arc<AtomicBool>) -> Result<Summary> {
         && !args.no_post
         && matches!(ending, Some(Ending::Complete | Ending::Silent { .. }))
     {
-        post_mission(&args.files.output, &loaded, &setup, &mut summary)?;
+        post_mission(&args.mission.output, &loaded, &setup, &mut summary)?;
     }
     tracing::info!(
         "summary: segment {segment}: {} messages archived, {} gaps ({} lost) while archiving, {} refused, {} out of order; after the mission: {} records merged, {} duplicates, {} IMU gaps in the archive, {} smoothed rows",

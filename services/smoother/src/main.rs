@@ -1,3 +1,3 @@
 //! `aidnav-smoother`: the smoother process (also `aidnav service smoother`).
 
-aidnav_service_common::service_binary!("smoother", aidnav_service_smoother);
+aidnav_service_common::service_binary!("smoother", aidnav_service_smoother, mission.common);
