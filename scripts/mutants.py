@@ -70,28 +70,28 @@ MUTANTS = [
     ),
     (
         "error model: velocity-attitude coupling -[f x] with the wrong sign",
-        "core/src/filter/engine.rs",
+        "core/src/filter/engine/propagation.rs",
         "f.add(vel, att, &(-skew(&f_l)));",
         "f.add(vel, att, &skew(&f_l));",
         ["error_state", "estimator"],
     ),
     (
         "error model: vertical gravity-gradient term (2 w_s^2 on down) missing",
-        "core/src/filter/engine.rs",
+        "core/src/filter/engine/propagation.rs",
         "&Matrix3::from_diagonal(&Vector3::new(-ws2, -ws2, 2.0 * ws2)),",
         "&Matrix3::from_diagonal(&Vector3::new(-ws2, -ws2, 0.0 * ws2)),",
         ["error_state", "estimator"],
     ),
     (
         "update: Joseph form without the K R K^T term",
-        "core/src/filter/engine.rs",
+        "core/src/filter/engine/update.rs",
         "self.p = &ikh * &self.p * ikh.transpose() + &k * &r * k.transpose();",
         "self.p = &ikh * &self.p * ikh.transpose();",
         ["estimator", "smoother"],
     ),
     (
         "update: Kalman gain halved (a wrong factor in K)",
-        "core/src/filter/engine.rs",
+        "core/src/filter/engine/update.rs",
         "let k = chol.solve(&pht.transpose()).transpose();",
         "let k = chol.solve(&pht.transpose()).transpose() * 0.5;",
         ["estimator"],
@@ -112,7 +112,7 @@ MUTANTS = [
     ),
     (
         "DVL model: lever-arm term omega x l with the wrong sign",
-        "core/src/filter/models.rs",
+        "core/src/filter/models/mod.rs",
         "let v_body = c_bl * v + w.cross(&lever);",
         "let v_body = c_bl * v - w.cross(&lever);",
         ["estimator", "error_state"],
@@ -126,7 +126,7 @@ MUTANTS = [
     ),
     (
         "position model: lever-arm attitude column -[l x] with the wrong sign",
-        "core/src/filter/models.rs",
+        "core/src/filter/models/fixes.rs",
         "h.set3(0, at.layout.att, &(-skew(&cl)), dim);",
         "h.set3(0, at.layout.att, &skew(&cl), dim);",
         ["estimator"],
@@ -140,17 +140,24 @@ MUTANTS = [
     ),
     (
         "error model: position rotation by the transport rate with the wrong sign",
-        "core/src/filter/engine.rs",
+        "core/src/filter/engine/propagation.rs",
         "f.add(pos, pos, &(-skew(&omega_el)));",
         "f.add(pos, pos, &skew(&omega_el));",
         ["error_state", "estimator"],
     ),
     (
         "error model: Coriolis in the velocity error with 1x instead of 2x the Earth rate",
-        "core/src/filter/engine.rs",
+        "core/src/filter/engine/propagation.rs",
         "f.add(vel, vel, &(-skew(&(omega_ie * 2.0 + omega_el))));",
         "f.add(vel, vel, &(-skew(&(omega_ie * 1.0 + omega_el))));",
         ["error_state", "estimator"],
+    ),
+    (
+        "smoother: only the last correction of an epoch kept (bookkeeping of finish)",
+        "core/src/smoother/mod.rs",
+        "bw.c_epoch += dx;",
+        "bw.c_epoch = dx;",
+        ["smoother"],
     ),
 ]
 # The first form of mutant 14 (c_en instead of its transpose) does not compile: the frame

@@ -25,7 +25,7 @@ use std::path::Path;
 use nalgebra::{DMatrix, DVector};
 
 use crate::filter::estimator::Final;
-use crate::filter::{Filter, LogEntry};
+use crate::filter::{Filter, LogEntry, StateLayout};
 use crate::frames::{Rot, Vec3};
 use crate::strapdown::NavState;
 
@@ -224,8 +224,19 @@ impl Smoother {
     /// corrections give the output states). Smoothed points go to `sink` in **reverse** time
     /// order.
     pub fn finish(
-        mut self,
+        self,
         filter: &Filter,
+        sink: impl FnMut(SmoothedPoint) -> Result<(), SmootherError>,
+    ) -> Result<SmootherStats, SmootherError> {
+        self.finish_with(filter.layout(), filter.covariance(), sink)
+    }
+
+    /// [`Smoother::finish`] from what it needs of the filter: the state layout (to apply the
+    /// smoothed corrections) and the covariance after the last correction, `p_end` (`Ps_N`).
+    pub fn finish_with(
+        mut self,
+        layout: &StateLayout,
+        p_end: &DMatrix<f64>,
         mut sink: impl FnMut(SmoothedPoint) -> Result<(), SmootherError>,
     ) -> Result<SmootherStats, SmootherError> {
         self.file.flush()?;
@@ -238,10 +249,10 @@ impl Smoother {
         let file = self.file.get_ref().try_clone()?;
         let mut rd = BackwardReader::new(file)?;
         let mut bw = Backward {
-            filter,
+            layout,
             ds_next: DVector::zeros(n),
             // The filtered covariance at the end has no correction after it: Ps_N = P+_N.
-            ps_next: filter.covariance().clone(),
+            ps_next: p_end.clone(),
             c_epoch: DVector::zeros(n),
             pending: None,
             waiting: Vec::new(),
@@ -260,7 +271,7 @@ impl Smoother {
                         // At an epoch, before some of its corrections: those are still to come.
                         let ds = &bw.ds_next + &bw.c_epoch;
                         let ps = bw.ps_next.clone();
-                        sink(point(filter, t, &nav, &est, &ds, ps, pf, flags))?;
+                        sink(point(layout, t, &nav, &est, &ds, ps, pf, flags))?;
                     }
                 }
                 TAG_CORRECTED => {
@@ -295,7 +306,7 @@ type Waiting = (f64, NavState, DVector<f64>, DVector<f64>, u32);
 
 /// The state of the backward pass.
 struct Backward<'f> {
-    filter: &'f Filter,
+    layout: &'f StateLayout,
     /// Smoothed correction and covariance of the epoch after the one being read.
     ds_next: DVector<f64>,
     ps_next: DMatrix<f64>,
@@ -331,7 +342,7 @@ impl Backward<'_> {
             };
             let ds = &ds_k * (1.0 - w) + &end * w;
             let ps = &ps_k * (1.0 - w) + &self.ps_next * w;
-            sink(point(self.filter, t, &nav, &est, &ds, ps, pf, flags))?;
+            sink(point(self.layout, t, &nav, &est, &ds, ps, pf, flags))?;
         }
         self.ds_next = ds_k;
         self.ps_next = ps_k;
@@ -362,7 +373,7 @@ pub fn rts_step(
 
 #[allow(clippy::too_many_arguments)]
 fn point(
-    filter: &Filter,
+    layout: &StateLayout,
     t: f64,
     nav: &NavState,
     est: &DVector<f64>,
@@ -372,7 +383,7 @@ fn point(
     flags: u32,
 ) -> SmoothedPoint {
     // The smoothed correction applied with the filter's own convention (error_state::inject).
-    let (s_nav, s_est) = filter.corrected(nav, est, ds);
+    let (s_nav, s_est) = crate::filter::engine::corrected(layout, nav, est, ds);
     SmoothedPoint {
         t,
         nav: s_nav,

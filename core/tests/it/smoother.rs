@@ -117,6 +117,209 @@ fn feedback_rts_matches_batch_least_squares() {
     assert!((x_plus[0] - smoothed[0].0).norm() > 1e-3);
 }
 
+/// `Smoother::finish`'s bookkeeping against batch least squares: the log a feedback filter
+/// writes for a linear problem in the full error state of a real layout (21 states with
+/// additive sensor states): epochs without measurements, one to three corrections at one
+/// epoch (the smoother must sum them and take the last one's covariance), a correction at the
+/// start, output points at the epochs and between them. The backward pass read from its store
+/// must give, at every epoch output, the batch solution's mean (as a correction of the
+/// filtered state) and its marginal covariance to 1e-9, and between epochs the documented
+/// interpolation of those.
+#[test]
+fn smoother_finish_matches_batch_least_squares_with_sensor_states_and_several_corrections() {
+    use aidnav_core::filter::engine::corrected;
+    use aidnav_core::filter::{Filter, FilterConfig, LogEntry, nav_error};
+    use aidnav_core::sim::trajectory::TrajectorySimulator;
+    use aidnav_core::smoother::Smoother;
+
+    let s = aidnav_core::sim::builtin::load("auv-survey")
+        .unwrap()
+        .unwrap();
+    let cfg = FilterConfig::matching(&s, crate::common::sigmas());
+    let start = TrajectorySimulator::new(s.trajectory.clone(), s.max_substep_s)
+        .truth()
+        .nav_state();
+    let filter = Filter::new(start, cfg);
+    let layout = filter.layout().clone();
+    let n = layout.n();
+    assert!(layout.additive().len() > 6, "a layout with sensor states");
+    // A fixed pseudo-random stream (xorshift), so the problem is the same every run.
+    let mut seed = 0x9e37_79b9_7f4a_7c15_u64;
+    let mut rnd = move || {
+        seed ^= seed << 13;
+        seed ^= seed >> 7;
+        seed ^= seed << 17;
+        (seed >> 11) as f64 / (1u64 << 53) as f64 - 0.5
+    };
+    let epochs = 10;
+    let meas_per_epoch = [1, 0, 2, 1, 0, 0, 3, 1, 2, 1];
+    let between = [2, 6];
+    let dt = 1.0;
+    let p0 = {
+        let a = DMatrix::from_fn(n, n, |_, _| 0.2 * rnd());
+        &a * a.transpose()
+            + DMatrix::from_fn(
+                n,
+                n,
+                |i, j| if i == j { 1.0 + i as f64 * 0.05 } else { 0.0 },
+            )
+    };
+    let phis: Vec<DMatrix<f64>> = (0..epochs)
+        .map(|_| DMatrix::identity(n, n) + DMatrix::from_fn(n, n, |_, _| 0.06 * rnd()))
+        .collect();
+    let qs: Vec<DMatrix<f64>> = (0..epochs)
+        .map(|_| {
+            DMatrix::from_fn(n, n, |i, j| {
+                if i == j {
+                    0.01 + 0.04 * (rnd() + 0.5)
+                } else {
+                    0.0
+                }
+            })
+        })
+        .collect();
+    // Measurements: (epoch, H, R, z).
+    let mut meas = Vec::new();
+    for (k, &m) in meas_per_epoch.iter().enumerate() {
+        for _ in 0..m {
+            let dim = 1 + ((rnd() + 0.5) * 2.99) as usize;
+            let h = DMatrix::from_fn(dim, n, |_, _| rnd());
+            let r = DMatrix::from_fn(dim, dim, |i, j| {
+                if i == j {
+                    0.1 + 0.4 * (rnd() + 0.5)
+                } else {
+                    0.0
+                }
+            });
+            let z = DVector::from_fn(dim, |_, _| 3.0 * rnd());
+            meas.push((k, h, r, z));
+        }
+    }
+
+    // Forward: the feedback filter on the total state x (prior mean zero), logged as the
+    // estimator logs it; an output point after each epoch's corrections, and between epochs.
+    let t = |k: usize| start.t + k as f64 * dt;
+    let nav_at = |time: f64| {
+        let mut nav = start;
+        nav.t = time;
+        nav
+    };
+    let est0 = DVector::zeros(n);
+    let mut sm = Smoother::new(n, t(0), &p0, None).unwrap();
+    let mut x = DVector::<f64>::zeros(n);
+    let mut p = p0.clone();
+    let mut x_plus = Vec::new();
+    let mut x_minus = Vec::new();
+    for k in 0..epochs {
+        if k > 0 {
+            x = &phis[k - 1] * &x;
+            p = &phis[k - 1] * &p * phis[k - 1].transpose() + &qs[k - 1];
+            sm.record_entry(&LogEntry::Propagated {
+                t: t(k),
+                phi: phis[k - 1].clone(),
+                p_minus: p.clone(),
+            })
+            .unwrap();
+        }
+        x_minus.push(x.clone());
+        for (_, h, r, z) in meas.iter().filter(|m| m.0 == k) {
+            let s_inv = (h * &p * h.transpose() + r).try_inverse().unwrap();
+            let gain = &p * h.transpose() * s_inv;
+            let dx = &gain * (z - h * &x);
+            x += &dx;
+            let ikh = DMatrix::identity(n, n) - &gain * h;
+            p = &ikh * &p * ikh.transpose() + &gain * r * gain.transpose();
+            sm.record_entry(&LogEntry::Corrected {
+                t: t(k),
+                dx,
+                p_plus: p.clone(),
+            })
+            .unwrap();
+        }
+        x_plus.push(x.clone());
+        sm.output_point(&nav_at(t(k)), &est0, &p.diagonal(), 0)
+            .unwrap();
+        if between.contains(&k) {
+            sm.output_point(&nav_at(t(k) + 0.4 * dt), &est0, &p.diagonal(), 0)
+                .unwrap();
+        }
+    }
+    let mut points = Vec::new();
+    sm.finish_with(&layout, &p, |pt| {
+        points.push(pt);
+        Ok(())
+    })
+    .unwrap();
+    points.reverse();
+    assert_eq!(points.len(), epochs + between.len());
+
+    // Batch: minimise |x0|^2_P0 + sum |x_{k+1} - Phi_k x_k|^2_Q_k + sum |z - H x_k|^2_R.
+    let m = n * epochs;
+    let mut info = DMatrix::<f64>::zeros(m, m);
+    let mut b = DVector::<f64>::zeros(m);
+    let mut add = |info: &mut DMatrix<f64>, i: usize, j: usize, blk: &DMatrix<f64>| {
+        let mut v = info.view_mut((i * n, j * n), (n, n));
+        v += blk;
+    };
+    add(&mut info, 0, 0, &p0.clone().try_inverse().unwrap());
+    for k in 0..epochs - 1 {
+        let qi = qs[k].clone().try_inverse().unwrap();
+        let phi = &phis[k];
+        add(&mut info, k, k, &(phi.transpose() * &qi * phi));
+        add(&mut info, k, k + 1, &(-phi.transpose() * &qi));
+        add(&mut info, k + 1, k, &(-&qi * phi));
+        add(&mut info, k + 1, k + 1, &qi);
+    }
+    for (k, h, r, z) in &meas {
+        let ri = r.clone().try_inverse().unwrap();
+        add(&mut info, *k, *k, &(h.transpose() * &ri * h));
+        let mut bk = b.rows_mut(k * n, n);
+        bk += h.transpose() * &ri * z;
+    }
+    let cov = info.try_inverse().unwrap();
+    let sol = &cov * &b;
+    let block = |k: usize| cov.view((k * n, k * n), (n, n)).into_owned();
+    let mean = |k: usize| sol.rows(k * n, n).into_owned();
+
+    let rel = |a: &DMatrix<f64>, b: &DMatrix<f64>| (a - b).amax() / (1.0 + b.amax());
+    let mut worst: (f64, f64) = (0.0, 0.0);
+    let mut check =
+        |pt: &aidnav_core::smoother::SmoothedPoint, ds: &DVector<f64>, ps: &DMatrix<f64>| {
+            let (nav, est) = corrected(&layout, &nav_at(pt.t), &est0, ds);
+            let e = nav_error(&nav, &pt.nav);
+            let nav_diff = e.dp.norm() + e.dv.norm() + e.psi.norm();
+            let est_diff = (&pt.est - &est).amax();
+            worst.0 = worst.0.max(nav_diff.max(est_diff) / (1.0 + ds.amax()));
+            worst.1 = worst.1.max(rel(&pt.p, ps));
+        };
+    let mut i = 0;
+    for k in 0..epochs {
+        let ds_k = mean(k) - &x_plus[k];
+        assert!((points[i].t - t(k)).abs() < 1e-12);
+        check(&points[i], &ds_k, &block(k));
+        i += 1;
+        if between.contains(&k) {
+            // Between epochs: interpolated between ds_k and ds_{k+1} + c_{k+1}, which is the
+            // smoothed state of k+1 relative to the filter's prediction there.
+            let w = 0.4;
+            let ahead = mean(k + 1) - &x_minus[k + 1];
+            let ds = &ds_k * (1.0 - w) + &ahead * w;
+            let ps = block(k) * (1.0 - w) + block(k + 1) * w;
+            check(&points[i], &ds, &ps);
+            i += 1;
+        }
+    }
+    println!(
+        "Smoother::finish vs batch least squares ({n} states, {epochs} epochs, {} corrections): worst mean difference {:.1e}, worst covariance difference {:.1e}",
+        meas.len(),
+        worst.0,
+        worst.1
+    );
+    assert!(worst.0 < 1e-9 && worst.1 < 1e-9, "{worst:?}");
+    // Not a tautology: the smoothed states differ from the filtered ones before the end.
+    assert!((mean(0) - &x_plus[0]).amax() > 1e-3);
+}
+
 mod paper {
     //! The NavLab paper's smoothing results (section 3.2), on the ready-made scenarios
     //! `paper-fig5`, `paper-fig6` and `paper-sec321` with their own [estimator] settings.
