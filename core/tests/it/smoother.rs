@@ -257,7 +257,7 @@ fn smoother_finish_matches_batch_least_squares_with_sensor_states_and_several_co
     let m = n * epochs;
     let mut info = DMatrix::<f64>::zeros(m, m);
     let mut b = DVector::<f64>::zeros(m);
-    let mut add = |info: &mut DMatrix<f64>, i: usize, j: usize, blk: &DMatrix<f64>| {
+    let add = |info: &mut DMatrix<f64>, i: usize, j: usize, blk: &DMatrix<f64>| {
         let mut v = info.view_mut((i * n, j * n), (n, n));
         v += blk;
     };
