@@ -64,7 +64,7 @@ def live(filters):
 # "mutants" (run with --mutants))
 SECTIONS = [
     ("Strapdown against closed-form truth", ["cargo run -q --release -- strapdown-check"], "test"),
-    ("Simulator", [it("simulator:: dataset::")], "test"),
+    ("Simulator", [it("simulator:: dataset::"), "cargo run -q --release -- simulate auv-survey -o target/results/auv-survey"], "test"),
     ("Estimator", [it("estimator::")], "test"),
     ("Smoother", [it("smoother::")], "test"),
     ("Export and report", [it("export::"), cli("export:: report::")], "test"),
@@ -79,7 +79,11 @@ SECTIONS = [
     ("Benchmarks", ["cargo bench -q --bench core"], "bench"),
     ("Simulation throughput", ["cargo bench -q --bench sim"], "bench"),
     ("Filter benchmarks", ["cargo bench -q --bench filter"], "bench"),
-    ("Smoother throughput and memory", ["cargo bench -q --bench filter", "cargo bench -q --bench archive"], "bench"),
+    ("Smoother throughput and memory", [
+        "cargo bench -q --bench filter",
+        "cargo build -q --release && /usr/bin/time -v target/release/aidnav simulate auv-24h -o target/results/auv-24h",
+        "/usr/bin/time -v target/release/aidnav estimate target/results/auv-24h/dataset.mcap -o target/results/auv-24h",
+    ], "bench"),
 ]
 
 NUMBER = re.compile(r"(?<![\w.\-/])[-+]?\d+(?:[ ,]\d{3})*(?:\.\d+)?(?:[eE][-+]?\d+)?(?![\w.]*[a-zA-Z_]\w*\()")
@@ -170,7 +174,22 @@ def run(cmd):
     p = subprocess.run(cmd, shell=True, cwd=ROOT, capture_output=True, text=True)
     (OUT / (name + ".log")).write_text(p.stdout + "\n--- stderr ---\n" + p.stderr)
     ok = (p.returncode != 0) if expect_fail else (p.returncode == 0)
-    return ok, p.returncode, p.stdout + "\n" + p.stderr, time.time() - t0
+    derived = time_v_lines(p.stderr)
+    return ok, p.returncode, p.stdout + "\n" + p.stderr + "\n" + derived, time.time() - t0
+
+
+def time_v_lines(stderr):
+    """`/usr/bin/time -v`'s peak memory in MB and wall time in s, as the README quotes them."""
+    out = []
+    m = re.search(r"Maximum resident set size \(kbytes\): (\d+)", stderr)
+    if m:
+        out.append(f"peak resident memory {int(m.group(1)) / 1024:.1f} MB")
+    m = re.search(r"Elapsed \(wall clock\) time \(h:mm:ss or m:ss\): ([\d:.]+)", stderr)
+    if m:
+        parts = [float(x) for x in m.group(1).split(":")]
+        secs = sum(x * 60 ** i for i, x in enumerate(reversed(parts)))
+        out.append(f"wall {secs:.0f} s")
+    return "\n".join(out)
 
 
 def main():

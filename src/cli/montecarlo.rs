@@ -104,12 +104,7 @@ pub fn run(args: &Args) -> Result<ExitCode> {
         "mean"
     );
     let mut ok = true;
-    let tagged = mc
-        .groups
-        .iter()
-        .map(|g| ("filter", g))
-        .chain(mc.smoother_groups.iter().map(|g| ("smoother", g)));
-    for (which, g) in tagged {
+    for (which, g) in mc.tagged_groups() {
         let mean = g.mean_nees.iter().sum::<f64>() / g.mean_nees.len().max(1) as f64;
         outln!(
             "  {which:<8} {:<11} {:>7.3} {:>7.3} {:>7.1}% {:>6.1}% {:>6.1}% {:>6.3}",

@@ -112,10 +112,14 @@ pub fn run(args: &Args) -> Result<ExitCode> {
             s.info.kind.name()
         );
     }
+    let mb =
+        |name: &str| std::fs::metadata(out.join(name)).map_or(f64::NAN, |m| m.len() as f64 / 1e6);
     outln!(
-        "wrote {} and {}",
+        "wrote {} ({:.1} MB) and {} ({:.1} MB)",
         out.join("dataset.mcap").display(),
-        out.join("truth.csv").display()
+        mb("dataset.mcap"),
+        out.join("truth.csv").display(),
+        mb("truth.csv")
     );
     Ok(ExitCode::SUCCESS)
 }

@@ -165,22 +165,43 @@ fn read_csv(path: &std::path::Path) -> Result<Csv, ImportError> {
 }
 
 impl Csv {
+    /// The index of column `name`; an error located at `at` under `key` when there is none.
+    fn column<T>(
+        &self,
+        ctx: &Ctx<'_>,
+        at: &Spanned<T>,
+        key: &str,
+        name: &str,
+    ) -> Result<usize, ImportError> {
+        self.header.iter().position(|h| h == name).ok_or_else(|| {
+            ctx.err(
+                at,
+                key,
+                format!(
+                    "{} has no column `{}` (it has: {})",
+                    self.file,
+                    clip(name),
+                    clip(&self.header.join(", "))
+                ),
+            )
+        })
+    }
     fn col(&self, ctx: &Ctx<'_>, name: &Spanned<String>, key: &str) -> Result<usize, ImportError> {
-        self.header
+        self.column(ctx, name, key, name.get_ref())
+    }
+    /// The indices of a list of columns (an IMU triad).
+    fn cols<C: AsRef<[String]>>(
+        &self,
+        ctx: &Ctx<'_>,
+        names: &Spanned<C>,
+        key: &str,
+    ) -> Result<Vec<usize>, ImportError> {
+        names
+            .get_ref()
+            .as_ref()
             .iter()
-            .position(|h| h == name.get_ref())
-            .ok_or_else(|| {
-                ctx.err(
-                    name,
-                    key,
-                    format!(
-                        "{} has no column `{}` (it has: {})",
-                        self.file,
-                        clip(name.get_ref()),
-                        clip(&self.header.join(", "))
-                    ),
-                )
-            })
+            .map(|c| self.column(ctx, names, key, c))
+            .collect()
     }
     /// Times relative to `reference` (week, seconds), which is set from the first row when
     /// `None`: GPS week seconds (about 1.3e9 s in all) would otherwise lose the sub-microsecond
@@ -296,44 +317,8 @@ pub fn import(mapping_text: &str, mapping_file: &std::path::Path) -> Result<Mapp
         }
     };
     let rot = axes(&ctx, &i.axes)?;
-    let gc: Vec<usize> = i
-        .gyro_columns
-        .get_ref()
-        .iter()
-        .map(|c| {
-            csv.header.iter().position(|h| h == c).ok_or_else(|| {
-                ctx.err(
-                    &i.gyro_columns,
-                    "imu.gyro_columns",
-                    format!(
-                        "{} has no column `{}` (it has: {})",
-                        csv.file,
-                        clip(c),
-                        clip(&csv.header.join(", "))
-                    ),
-                )
-            })
-        })
-        .collect::<Result<_, _>>()?;
-    let ac: Vec<usize> = i
-        .accel_columns
-        .get_ref()
-        .iter()
-        .map(|c| {
-            csv.header.iter().position(|h| h == c).ok_or_else(|| {
-                ctx.err(
-                    &i.accel_columns,
-                    "imu.accel_columns",
-                    format!(
-                        "{} has no column `{}` (it has: {})",
-                        csv.file,
-                        clip(c),
-                        clip(&csv.header.join(", "))
-                    ),
-                )
-            })
-        })
-        .collect::<Result<_, _>>()?;
+    let gc = csv.cols(&ctx, &i.gyro_columns, "imu.gyro_columns")?;
+    let ac = csv.cols(&ctx, &i.accel_columns, "imu.accel_columns")?;
     let mut imu = Vec::with_capacity(csv.rows.len());
     for (k, r) in csv.rows.iter().enumerate() {
         let dt = if k == 0 { 0.0 } else { t[k] - t[k - 1] };

@@ -45,6 +45,15 @@ pub struct MonteCarlo {
     pub nis: Vec<SensorNis>,
 }
 
+impl MonteCarlo {
+    /// Every group's consistency, the filter's then the smoother's, each tagged `filter` or
+    /// `smoother`.
+    pub fn tagged_groups(&self) -> impl Iterator<Item = (&'static str, &GroupConsistency)> {
+        let filter = self.groups.iter().map(|g| ("filter", g));
+        filter.chain(self.smoother_groups.iter().map(|g| ("smoother", g)))
+    }
+}
+
 /// NIS of one sensor over all runs.
 #[derive(Clone, Debug, PartialEq)]
 pub struct SensorNis {

@@ -24,12 +24,7 @@ mod consistency {
         };
         let mc = monte_carlo(&s, &cfg, o, &|_| {}).unwrap();
         println!("{name}: {} runs, {} epochs", mc.runs, mc.times.len());
-        let tagged = mc
-            .groups
-            .iter()
-            .map(|g| ("filter", g))
-            .chain(mc.smoother_groups.iter().map(|g| ("smoother", g)));
-        for (which, g) in tagged {
+        for (which, g) in mc.tagged_groups() {
             println!(
                 "  {which:<8} {:<11} NEES bounds [{:.2}, {:.2}]: inside {:.1} %, below {:.1} %, above {:.1} %",
                 g.name,
@@ -232,6 +227,28 @@ mod each_sensor_alone {
     /// Range aiding from an LBL array of three transponders, interrogated in turn. (With a
     /// single transponder the EKF is not consistent: the tangential error is unobservable, and
     /// linearising at the drifting estimate gives it false information; see the README.)
+    /// The README's statement that single-transponder range aiding is not consistent in this
+    /// EKF, measured: the same 300 s run with the array's first transponder alone. The bar
+    /// pins the limitation (a consistent filter has about 99 % within 3 sigma, as the array
+    /// run does); if a change makes it consistent, this fails and the README must say so.
+    #[test]
+    fn a_single_transponder_is_not_consistent() {
+        let single: String = LBL
+            .split("[[sensor]]")
+            .nth(1)
+            .map(|t| format!("[[sensor]]{t}"))
+            .unwrap();
+        let s = alone(&single, true);
+        let cfg = FilterConfig::matching(&s, sigmas());
+        let r = run(&s, &cfg, 5, true, 1.0, false).unwrap();
+        let f = within_3_sigma(&r.epochs);
+        println!(
+            "single transponder: {:.1} % of errors within 3 sigma",
+            f * 100.0
+        );
+        assert!(f < 0.9, "{:.1} % within 3 sigma", f * 100.0);
+    }
+
     #[test]
     fn ranges_to_an_lbl_array_bring_position_sigma_below_the_range_sigma() {
         let r = go(LBL, true);
