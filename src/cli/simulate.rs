@@ -68,24 +68,8 @@ pub fn run(args: &Args) -> Result<ExitCode> {
     };
     let mut loaded = load(arg)?;
     if let Some(d) = args.duration_s {
-        if !(d.is_finite() && d > 0.0) {
-            bail!("--duration-s must be a positive number of seconds, got {d}");
-        }
-        let epochs = d * loaded.scenario.imu_rate_hz
-            + loaded
-                .scenario
-                .sensors
-                .iter()
-                .map(|s| s.timing.count(d))
-                .sum::<f64>();
-        if epochs > aidnav_core::sim::scenario::MAX_EPOCHS {
-            bail!(
-                "--duration-s {d} asks for {epochs:.3e} epochs, more than {:e}",
-                aidnav_core::sim::scenario::MAX_EPOCHS
-            );
-        }
-        // Segments beyond the new end are not reached; after the last one the inputs are zero.
-        loaded.scenario.trajectory.duration = d;
+        // The same check as the live simulator's --duration-s.
+        aidnav_service_simulator::set_duration(&mut loaded, d)?;
     }
     if let Some(seed) = args.seed {
         loaded.scenario.seed = seed;
