@@ -3,22 +3,97 @@
 //! over a record stream into the CSV outputs.
 
 use std::fs::{self, File};
-use std::io::{BufWriter, Write};
-use std::path::Path;
-
-use anyhow::{Context, Result, bail};
+use std::io::{self, BufWriter, Write};
+use std::path::{Path, PathBuf};
 
 use crate::dataset::DatasetError;
 use crate::dataset::records::Record;
 use crate::filter::estimator::{Estimator, EstimatorOptions, Event, Final};
 use crate::filter::output::{header, state_columns, write_state_row};
 use crate::filter::settings::EstimatorSettings;
-use crate::filter::{Filter, FilterConfig, with_error};
+use crate::filter::{Filter, FilterConfig, FilterError, with_error};
 use crate::montecarlo::harness::draw_initial_error;
 use crate::sim::builtin;
-use crate::sim::scenario::{Scenario, Source};
+use crate::sim::scenario::{Scenario, ScenarioError, Source};
 use crate::sim::trajectory::TrajectorySimulator;
-use crate::smoother::{ReverseLines, Smoother};
+use crate::smoother::{ReverseLines, Smoother, SmootherError};
+
+/// Why an offline run could not be done. Each names the file or the time it concerns; the
+/// cause's text is part of the message (not also a `source`, so that a chain printed whole says
+/// it once).
+#[derive(Debug, thiserror::Error)]
+pub enum OfflineError {
+    /// A file could not be read.
+    #[error("reading {}: {error}", path.display())]
+    Read {
+        /// The file.
+        path: PathBuf,
+        /// What failed.
+        error: io::Error,
+    },
+    /// An output could not be created or written.
+    #[error("writing into {}: {error}", dir.display())]
+    Output {
+        /// The output directory.
+        dir: PathBuf,
+        /// What failed.
+        error: io::Error,
+    },
+    /// Neither a file nor a ready-made scenario of that name.
+    #[error(
+        "no scenario file `{0}`, and no ready-made scenario of that name (see `aidnav simulate --list`)"
+    )]
+    NoScenario(String),
+    /// A scenario or settings file is invalid (the error names file, line and key).
+    #[error(transparent)]
+    Scenario(#[from] ScenarioError),
+    /// The dataset stores no scenario and no scenario file was given.
+    #[error(
+        "the dataset stores no scenario, so the sensor and error models must come from a scenario file: pass -c SCENARIO.toml"
+    )]
+    NoStoredScenario,
+    /// The scenario stored in the dataset is invalid.
+    #[error("the scenario stored in the dataset: {0}")]
+    StoredScenario(ScenarioError),
+    /// The settings' sensors are not the dataset's.
+    #[error("the scenario's sensors do not match the dataset's ({0} in the dataset)")]
+    SensorMismatch(usize),
+    /// The dataset could not be read.
+    #[error("reading {name}: {error}")]
+    Dataset {
+        /// The dataset's name.
+        name: String,
+        /// What failed.
+        error: DatasetError,
+    },
+    /// The filter broke down on a record.
+    #[error("estimating at t = {t} s: {error}")]
+    Filter {
+        /// The record's time [s].
+        t: f64,
+        /// What failed.
+        error: FilterError,
+    },
+    /// The filter broke down at the end of the records.
+    #[error("estimating at the end: {0}")]
+    FilterEnd(FilterError),
+    /// Nothing to estimate from.
+    #[error("{0} has no IMU data after the estimator's start")]
+    NoImu(String),
+    /// The smoother failed.
+    #[error("{0}")]
+    Smoother(#[from] SmootherError),
+}
+
+/// The result of an offline step.
+pub type Result<T, E = OfflineError> = std::result::Result<T, E>;
+
+fn read(path: &Path) -> Result<String> {
+    fs::read_to_string(path).map_err(|error| OfflineError::Read {
+        path: path.to_path_buf(),
+        error,
+    })
+}
 
 /// A scenario loaded from a file or a ready-made name, with its text.
 #[derive(Clone, Debug)]
@@ -35,8 +110,7 @@ pub struct Loaded {
 pub fn load(arg: &str) -> Result<Loaded> {
     let path = Path::new(arg);
     if path.exists() {
-        let text =
-            fs::read_to_string(path).with_context(|| format!("reading {}", path.display()))?;
+        let text = read(path)?;
         let dir = path.parent().map(Path::to_path_buf).unwrap_or_default();
         let resolve = |name: &str| -> Option<(String, String)> {
             for candidate in [
@@ -67,9 +141,7 @@ pub fn load(arg: &str) -> Result<Loaded> {
                 text: text.to_owned(),
             })
         }
-        None => bail!(
-            "no scenario file `{arg}`, and no ready-made scenario of that name (see `aidnav simulate --list`)"
-        ),
+        None => Err(OfflineError::NoScenario(arg.to_owned())),
     }
 }
 
@@ -87,19 +159,14 @@ pub struct Setup {
 /// Resolve the model and settings for a dataset whose header holds `stored` (a scenario text).
 pub fn setup(stored: Option<&str>, config: Option<&Path>) -> Result<Setup> {
     let config_text = match config {
-        Some(p) => Some((
-            p.display().to_string(),
-            fs::read_to_string(p).with_context(|| format!("reading {}", p.display()))?,
-        )),
+        Some(p) => Some((p.display().to_string(), read(p)?)),
         None => None,
     };
     // The model comes from a full scenario: the config file if it is one, else the dataset's.
     let scenario = match &config_text {
         Some((file, text)) if text.contains("[imu]") => load(file)?.scenario,
         _ => {
-            let text = stored.context(
-                "the dataset stores no scenario, so the sensor and error models must come from a scenario file: pass -c SCENARIO.toml",
-            )?;
+            let text = stored.ok_or(OfflineError::NoStoredScenario)?;
             Scenario::parse(
                 Source {
                     file: "dataset scenario",
@@ -107,7 +174,7 @@ pub fn setup(stored: Option<&str>, config: Option<&Path>) -> Result<Setup> {
                 },
                 &builtin::sensor_spec,
             )
-            .context("the scenario stored in the dataset")?
+            .map_err(OfflineError::StoredScenario)?
         }
     };
     let base = FilterConfig::matching(&scenario, crate::filter::settings::DEFAULT_INITIAL);
@@ -200,16 +267,15 @@ pub fn estimate(input: Input<'_>, s: &Setup, output: &Path, smooth: bool) -> Res
             .zip(&s.settings.filter.sensors)
             .any(|(a, b)| a.name != b.info.name)
     {
-        bail!(
-            "the scenario's sensors do not match the dataset's ({} in the dataset)",
-            sensors.len()
-        );
+        return Err(OfflineError::SensorMismatch(sensors.len()));
     }
-    fs::create_dir_all(output).with_context(|| format!("creating {}", output.display()))?;
+    let out = |error| OfflineError::Output {
+        dir: output.to_path_buf(),
+        error,
+    };
+    fs::create_dir_all(output).map_err(out)?;
     let csv_tmp = output.join("filter.csv.partial");
-    let mut csv = BufWriter::new(
-        File::create(&csv_tmp).with_context(|| format!("creating {}", csv_tmp.display()))?,
-    );
+    let mut csv = BufWriter::new(File::create(&csv_tmp).map_err(out)?);
     let mut filter = Filter::new(initial_state(s), s.settings.filter.clone());
     let mut smoother = if smooth {
         filter.enable_log();
@@ -233,14 +299,12 @@ pub fn estimate(input: Input<'_>, s: &Setup, output: &Path, smooth: bool) -> Res
             start_exclusive: s.settings.start_s.is_some(),
         },
     );
-    writeln!(csv, "{}", header(&columns))?;
+    writeln!(csv, "{}", header(&columns)).map_err(out)?;
     // innovations.csv: every measurement's NIS against its gate, and the refused ones (the
     // final stream: late measurements appear where they belong, once).
     let innov_tmp = output.join("innovations.csv.partial");
-    let mut innov = BufWriter::new(
-        File::create(&innov_tmp).with_context(|| format!("creating {}", innov_tmp.display()))?,
-    );
-    writeln!(innov, "t,sensor,nis,dim,gate,rejected,refused")?;
+    let mut innov = BufWriter::new(File::create(&innov_tmp).map_err(out)?);
+    writeln!(innov, "t,sensor,nis,dim,gate,rejected,refused").map_err(out)?;
     let names: Vec<String> = s
         .settings
         .filter
@@ -263,7 +327,8 @@ pub fn estimate(input: Input<'_>, s: &Setup, output: &Path, smooth: bool) -> Res
             if let Event::Row(snap) = e {
                 write_state_row(
                     &mut csv, &layout, &snap.nav, &snap.est, &snap.p, snap.flags, &columns,
-                )?;
+                )
+                .map_err(out)?;
                 *rows += 1;
                 progress("filtering", snap.nav.t / duration);
             }
@@ -278,13 +343,15 @@ pub fn estimate(input: Input<'_>, s: &Setup, output: &Path, smooth: bool) -> Res
                     outcome.dim,
                     gate_of(outcome.dim),
                     u8::from(outcome.rejected)
-                )?,
+                )
+                .map_err(out)?,
                 Final::Refused { sensor, t, reason } => writeln!(
                     innov,
                     "{t:.6},{},nan,0,nan,0,{}",
                     names[*sensor as usize],
                     reason.name()
-                )?,
+                )
+                .map_err(out)?,
                 _ => {}
             }
             if let Some(sm) = smoother {
@@ -302,7 +369,7 @@ pub fn estimate(input: Input<'_>, s: &Setup, output: &Path, smooth: bool) -> Res
                 break;
             }
             Some(Err(e)) => {
-                return Err(e).with_context(|| format!("reading {name}"));
+                return Err(OfflineError::Dataset { name, error: e });
             }
         };
         if let Record::Measurement(m) = &rec
@@ -316,10 +383,10 @@ pub fn estimate(input: Input<'_>, s: &Setup, output: &Path, smooth: bool) -> Res
         }
         let events = est
             .feed(&rec)
-            .with_context(|| format!("estimating at t = {} s", rec.t()))?;
+            .map_err(|error| OfflineError::Filter { t: rec.t(), error })?;
         handle(&mut est, events, &mut smoother, &mut rows)?;
     }
-    let events = est.finish().context("estimating at the end")?;
+    let events = est.finish().map_err(OfflineError::FilterEnd)?;
     handle(&mut est, events, &mut smoother, &mut rows)?;
     if let Some(t) = &truncated {
         warn(format!("{name}: {t}; estimated up to the cut"));
@@ -329,17 +396,17 @@ pub fn estimate(input: Input<'_>, s: &Setup, output: &Path, smooth: bool) -> Res
         drop(innov);
         let _ = fs::remove_file(&csv_tmp);
         let _ = fs::remove_file(&innov_tmp);
-        bail!("{name} has no IMU data after the estimator's start");
+        return Err(OfflineError::NoImu(name));
     }
-    csv.flush()?;
+    csv.flush().map_err(out)?;
     drop(csv);
-    fs::rename(&csv_tmp, output.join("filter.csv"))?;
-    innov.flush()?;
+    fs::rename(&csv_tmp, output.join("filter.csv")).map_err(out)?;
+    innov.flush().map_err(out)?;
     drop(innov);
-    fs::rename(&innov_tmp, output.join("innovations.csv"))?;
+    fs::rename(&innov_tmp, output.join("innovations.csv")).map_err(out)?;
     let mut smoothed_rows = 0u64;
     if let Some(sm) = smoother {
-        let mut lines = ReverseLines::new(Some(output))?;
+        let mut lines = ReverseLines::new(Some(output)).map_err(out)?;
         let mut line = Vec::new();
         sm.finish(est.filter(), |p| {
             line.clear();
@@ -350,20 +417,18 @@ pub fn estimate(input: Input<'_>, s: &Setup, output: &Path, smooth: bool) -> Res
             Ok(())
         })?;
         let tmp = output.join("smoothed.csv.partial");
-        let mut out = BufWriter::new(
-            File::create(&tmp).with_context(|| format!("creating {}", tmp.display()))?,
-        );
-        writeln!(out, "{}", header(&columns))?;
-        lines.write_forward(&mut out)?;
-        out.flush()?;
-        drop(out);
-        fs::rename(&tmp, output.join("smoothed.csv"))?;
+        let mut file = BufWriter::new(File::create(&tmp).map_err(out)?);
+        writeln!(file, "{}", header(&columns)).map_err(out)?;
+        lines.write_forward(&mut file)?;
+        file.flush().map_err(out)?;
+        drop(file);
+        fs::rename(&tmp, output.join("smoothed.csv")).map_err(out)?;
     }
     let mut summary = summary_text(&name, s, &est, rows, truncated.as_deref());
     if smoothed_rows > 0 {
         summary.push_str(&format!("smoothed           {smoothed_rows} rows\n"));
     }
-    fs::write(output.join("summary.txt"), &summary)?;
+    fs::write(output.join("summary.txt"), &summary).map_err(out)?;
     Ok(Outcome {
         summary,
         rows,
