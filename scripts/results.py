@@ -22,6 +22,12 @@ classified:
   an error (the machine is shared and noisy).
 - **input**: not printed, but written in the repository's tests, scenarios or sensor files (a
   setting, a scenario figure or a bar: `2 m`, `30 runs`, `1e-13`).
+- **derived**: inside `<!-- derived -->` ... `<!-- /derived -->`: arithmetic on measured
+  numbers (a bar of a third of a measured RMS), shown with what it is derived from.
+- **varies**: inside `<!-- varies -->` ... `<!-- /varies -->`: a count of a live run that
+  depends on its timing (messages a late-connecting client received); like a timing.
+- **exploratory**: inside `<!-- exploratory -->` ... `<!-- /exploratory -->` in the README: a
+  statement of what an exploratory run found, marked as not measured by a command.
 - **not reproduced**: none of these. Listed with the line it stands in; the script exits 3
   when there is any, so a README number without a command shows up loudly.
 
@@ -45,6 +51,9 @@ OUT = ROOT / "target" / "results"
 # A command whose test asserts a bar that the README states as not met: it must fail (exit
 # non-zero); if it passes, the README is out of date and the script says so and fails.
 NOT_MET = "not-met: "
+# A benchmark inside a results section: run only with --benches; the section's numbers with a
+# unit of time or memory are then timings.
+BENCH = "bench: "
 
 
 def it(filters):
@@ -66,14 +75,15 @@ SECTIONS = [
     ("Strapdown against closed-form truth", ["cargo run -q --release -- strapdown-check"], "test"),
     ("Simulator", [it("simulator:: dataset::"), "cargo run -q --release -- simulate auv-survey -o target/results/auv-survey"], "test"),
     ("Estimator", [it("estimator::")], "test"),
-    ("Smoother", [it("smoother::")], "test"),
+    ("Smoother", [it("smoother::"), it("estimator::")], "test"),
     ("Export and report", [it("export::"), cli("export:: report::")], "test"),
     ("Alignment and preprocessing", [it("align:: preproc::"), cli("preproc:: kf_gins:: csv_mapping::")], "test"),
-    ("Real timing, late data", [it("timing:: error_state:: gating:: align::")], "test"),
+    ("Real timing, late data", [it("timing:: error_state:: gating:: align::"), cli("rover::the_rover_from_kf_gins_text")], "test"),
     ("Land vehicles in simulation", [it("land::"), NOT_MET + it("--ignored land::car_monte_carlo_30_runs")], "test"),
     ("Real data: the NaveGo", [cli("rover::"), NOT_MET + cli("--ignored rover::rtk_outages_smoother_bar")], "test"),
-    ("Real-time service", [live(""), live("--ignored lock_step_twenty_runs")], "test"),
-    ("Geodesy", [it("geodesy:: gravity:: gade_examples::")], "test"),
+    ("Real-time service", [live(""), live("--ignored lock_step_twenty_runs"),
+                           BENCH + "cargo bench -q --bench latency", BENCH + "cargo bench -q --bench archive"], "test"),
+    ("Geodesy", [it("geodesy:: gravity:: gade_examples::"), "cargo run -q --release -p aidnav-core --example roundtrip_stats"], "test"),
     ("Damaged and crafted input", [it("hostile_dataset:: hostile_readers::"), cli("hostile::")], "test"),
     ("Mutation check", ["python3 scripts/mutants.py"], "mutants"),
     ("Benchmarks", ["cargo bench -q --bench core"], "bench"),
@@ -99,7 +109,15 @@ def sections(readme):
     return [(p.split("\n", 1)[0], p.split("\n", 1)[1] if "\n" in p else "") for p in parts[1:]]
 
 
+EXPLORATORY = re.compile(r"<!-- exploratory -->.*?<!-- /exploratory -->", re.S)
+DERIVED = re.compile(r"<!-- derived -->.*?<!-- /derived -->", re.S)
+VARIES = re.compile(r"<!-- varies -->.*?<!-- /varies -->", re.S)
+
+
 def strip_code(text):
+    text = EXPLORATORY.sub(" ", text)
+    text = DERIVED.sub(" ", text)
+    text = VARIES.sub(" ", text)
     text = re.sub(r"```.*?```", " ", text, flags=re.S)
     return re.sub(r"`[^`]*`", " ", text)
 
@@ -118,10 +136,17 @@ def precision(s):
     return 0.5 * 10.0 ** (exp - decimals)
 
 
+def line_of(text, at):
+    return text[:at].rsplit("\n", 1)[-1] + text[at:].split("\n", 1)[0]
+
+
 def numbers_in(text):
     out = []
     for m in NUMBER.finditer(text):
         raw = m.group(0).strip()
+        # Names, not measurements: RFC 7946, issue 12, stop 18, WGS-84, ISO 8601.
+        if re.search(r"(RFC|[Ii]ssues?|stop|ISO|WGS-|EPSG:?|seeds?)\s*$", text[max(0, m.start() - 8):m.start()]):
+            continue
         try:
             v = parse(raw)
         except ValueError:
@@ -211,7 +236,8 @@ def main():
     report = ["# README results, regenerated", ""]
     unreproduced = 0
     for heading, text in secs:
-        spec = next((s for s in SECTIONS if heading.startswith(s[0])), None)
+        # The longest matching prefix ("Smoother throughput" before "Smoother").
+        spec = max((s for s in SECTIONS if heading.startswith(s[0])), key=lambda s: len(s[0]), default=None)
         if spec is None:
             continue
         _, cmds, kind = spec
@@ -222,7 +248,12 @@ def main():
             report.append(f"## {heading}\n\nnot run (--{'benches' if is_bench else 'mutants'})\n")
             continue
         output = ""
+        has_bench = any(c.startswith(BENCH) for c in cmds)
         for c in cmds:
+            if c.startswith(BENCH):
+                if not benches:
+                    continue
+                c = c[len(BENCH):]
             if c not in cache:
                 print(f"running: {c}", flush=True)
                 cache[c] = run(c)
@@ -233,7 +264,13 @@ def main():
             output += cache[c][2]
         values = printed_values(output)
         plain = strip_code(text)
-        counts = {"measured": 0, "timing": 0, "input": 0, "not reproduced": 0}
+        counts = {"measured": 0, "timing": 0, "input": 0, "derived": 0, "varies": 0, "exploratory": 0, "not reproduced": 0}
+        for block in EXPLORATORY.findall(text):
+            counts["exploratory"] += len(numbers_in(block))
+        for block in DERIVED.findall(text):
+            counts["derived"] += len(numbers_in(block))
+        for block in VARIES.findall(text):
+            counts["varies"] += len(numbers_in(block))
         missing = []
         timings = []
         for raw, v, a, b in numbers_in(plain):
@@ -241,7 +278,7 @@ def main():
             percent = after.lstrip().startswith("%")
             if matches(raw, v, values, percent):
                 counts["measured"] += 1
-            elif is_bench and TIMING_UNIT.match(after):
+            elif (is_bench or has_bench or "wall" in line_of(plain, a).lower()) and TIMING_UNIT.match(after):
                 counts["timing"] += 1
                 near = min(values, key=lambda y: abs(math.log(abs(y) + 1e-300) - math.log(abs(v) + 1e-300)), default=None)
                 timings.append(f"{raw}{after.split()[0] if after.split() else ''} (nearest printed {near})")

@@ -20,6 +20,7 @@ fn a_wild_point_taken_without_gating_turns_the_verdict_red_with_its_reason() {
     estimated(dir.path(), "paper-fig6", "1700");
     let d = dir.path().to_str().unwrap();
     let text = aidnav_ok(&["report", d, "--max-horizontal-sigma-m", "0.1"]);
+    println!("{text}");
     assert!(text.contains("verdict: RED"), "{text}");
     assert!(
         text.contains("usbl: NIS/dim") && text.contains("outside its 99 % bounds"),

@@ -289,6 +289,14 @@ fn a_flip_of_each_field_of_each_record_type_is_reported_or_harmless() {
         }
     }
     println!("field flips per record type [error, identical with warning, identical]: {counts:?}");
+    let total = |i: usize| counts.values().map(|c| c[i]).sum::<usize>();
+    println!(
+        "field flips: {} in all, {} errors, {} identical with a warning, {} identical in silence",
+        total(0) + total(1) + total(2),
+        total(0),
+        total(1),
+        total(2)
+    );
 }
 
 #[test]
