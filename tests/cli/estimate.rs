@@ -83,16 +83,17 @@ fn writes_filter_csv_and_summary() {
             .map(|l| format!("{l}\n"))
             .collect::<String>()
     );
-    for s in [
-        "usbl",
-        "dvl",
-        "depth",
-        "compass",
-        "NIS/dim",
-        "smoothed           601 rows",
-    ] {
-        assert!(summary.contains(s), "{summary}");
-    }
+    super::assert_contains(
+        &summary,
+        &[
+            "usbl",
+            "dvl",
+            "depth",
+            "compass",
+            "NIS/dim",
+            "smoothed           601 rows",
+        ],
+    );
     let smoothed = std::fs::read_to_string(dir.path().join("smoothed.csv")).unwrap();
     assert_eq!(smoothed.lines().next().unwrap(), header);
     assert_eq!(smoothed.lines().count(), 1 + 601);

@@ -47,6 +47,13 @@ fn aidnav_ok<S: AsRef<str> + AsRef<std::ffi::OsStr>>(args: &[S]) -> String {
     String::from_utf8(aidnav_exits(args, 0).stdout).expect("stdout is UTF-8")
 }
 
+/// Every one of `parts` is in `text` (else the test fails naming the missing one).
+fn assert_contains(text: &str, parts: &[&str]) {
+    for p in parts {
+        assert!(text.contains(p), "{p:?} missing from\n{text}");
+    }
+}
+
 /// The IMU model given to the KF-GINS and CSV importers in the tests.
 const MODEL_FLAGS: [&str; 12] = [
     "--gyro-arw-deg-per-sqrt-h",

@@ -15,16 +15,17 @@ fn reports_nees_bounds_and_nis() {
         "-o",
         dir.path().to_str().unwrap(),
     ]);
-    for s in [
-        "position",
-        "velocity",
-        "attitude",
-        "NIS per sensor",
-        "zupt",
-        "verdict",
-    ] {
-        assert!(text.contains(s), "{s} missing from\n{text}");
-    }
+    super::assert_contains(
+        &text,
+        &[
+            "position",
+            "velocity",
+            "attitude",
+            "NIS per sensor",
+            "zupt",
+            "verdict",
+        ],
+    );
     let csv = std::fs::read_to_string(dir.path().join("montecarlo.csv")).unwrap();
     assert!(csv.starts_with("t,nees_position,nees_velocity,nees_attitude"));
     assert_eq!(csv.lines().count(), 1 + 31);

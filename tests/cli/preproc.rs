@@ -1,18 +1,9 @@
 //! `aidnav preproc` on the ready-made `usbl-wild-points` scenario (gating off in its
 //! estimator): wild points removed before the filter, every change listed, and bad input.
-use super::aidnav;
+use super::{aidnav, aidnav_ok};
 use aidnav_core::dataset::DatasetReader;
 use aidnav_core::dataset::records::Record;
 use std::path::Path;
-
-fn ok(out: std::process::Output) -> String {
-    assert!(
-        out.status.success(),
-        "{}",
-        String::from_utf8_lossy(&out.stderr)
-    );
-    String::from_utf8(out.stdout).unwrap()
-}
 
 fn records(p: &Path) -> (aidnav_core::dataset::DatasetHeader, Vec<Record>) {
     let r = DatasetReader::new(std::fs::File::open(p).unwrap()).unwrap();
@@ -32,12 +23,7 @@ fn wild_points_are_removed_before_the_filter_and_every_change_is_listed() {
     let dir = tempfile::tempdir().unwrap();
     let d = dir.path();
     let sim = d.join("sim");
-    ok(aidnav(&[
-        "simulate",
-        "usbl-wild-points",
-        "-o",
-        sim.to_str().unwrap(),
-    ]));
+    aidnav_ok(&["simulate", "usbl-wild-points", "-o", sim.to_str().unwrap()]);
     let cfg = d.join("preproc.toml");
     std::fs::write(
         &cfg,
@@ -46,14 +32,14 @@ fn wild_points_are_removed_before_the_filter_and_every_change_is_listed() {
     )
     .unwrap();
     let pre = d.join("pre");
-    let log = ok(aidnav(&[
+    let log = aidnav_ok(&[
         "preproc",
         sim.join("dataset.mcap").to_str().unwrap(),
         "-c",
         cfg.to_str().unwrap(),
         "-o",
         pre.to_str().unwrap(),
-    ]));
+    ]);
     println!("{log}");
     // Every record missing from the output is a row of changes.csv.
     let (_, a) = records(&sim.join("dataset.mcap"));
@@ -74,18 +60,18 @@ fn wild_points_are_removed_before_the_filter_and_every_change_is_listed() {
     // With gating off the filter takes the wild points; after preprocessing it does not.
     let raw = d.join("raw-est");
     let clean = d.join("clean-est");
-    ok(aidnav(&[
+    aidnav_ok(&[
         "estimate",
         sim.join("dataset.mcap").to_str().unwrap(),
         "-o",
         raw.to_str().unwrap(),
-    ]));
-    ok(aidnav(&[
+    ]);
+    aidnav_ok(&[
         "estimate",
         pre.join("dataset.mcap").to_str().unwrap(),
         "-o",
         clean.to_str().unwrap(),
-    ]));
+    ]);
     // The 1 Hz fixes hold the filter's sigma at 0.2 m, so a taken wild point moves it only
     // about 0.5 m; the filter's statistics show it: NIS per dimension 2.38 with the wild
     // points, about 1 without.
@@ -100,12 +86,7 @@ fn bad_input_names_the_field_and_keeps_earlier_output() {
     let dir = tempfile::tempdir().unwrap();
     let d = dir.path();
     let sim = d.join("sim");
-    ok(aidnav(&[
-        "simulate",
-        "paper-sec321",
-        "-o",
-        sim.to_str().unwrap(),
-    ]));
+    aidnav_ok(&["simulate", "paper-sec321", "-o", sim.to_str().unwrap()]);
     let data = sim.join("dataset.mcap");
     let before = std::fs::read(&data).unwrap();
     // The output is the input.
