@@ -335,6 +335,19 @@ pub(super) fn validate_sensor(
             .map(|v| param(v, &key(k), scale, duration, sign))
             .transpose()
     };
+    // A scale factor [ppm] as a fraction (0 when absent), and a triple (zeros when absent).
+    let scale_factor = || -> Result<f64, ScenarioError> {
+        let ppm = s.scale_factor_ppm.as_ref();
+        Ok(ppm
+            .map(|v| finite(v, &key("scale_factor_ppm")))
+            .transpose()?
+            .unwrap_or(0.0)
+            * 1e-6)
+    };
+    let triple = |v: &Option<Val<[f64; 3]>>, k: &str| -> Result<Vector3<f64>, ScenarioError> {
+        let v = v.as_ref().map(|v| finite3(v, &key(k))).transpose()?;
+        Ok(v.unwrap_or_else(Vector3::zeros))
+    };
     let need = |v: &Option<Val<RawParam>>, k: &str, scale: f64| -> Result<Param, ScenarioError> {
         let v = required(v, &key(k), at, &what)?;
         param(v, &key(k), scale, duration, Sign::Positive)
@@ -408,26 +421,9 @@ pub(super) fn validate_sensor(
             }
             AidingModel::Dvl {
                 sigma_mps: need(&s.sigma_mps, "sigma_mps", 1.0)?,
-                scale: s
-                    .scale_factor_ppm
-                    .as_ref()
-                    .map(|v| finite(v, &key("scale_factor_ppm")))
-                    .transpose()?
-                    .unwrap_or(0.0)
-                    * 1e-6,
-                bias_mps: s
-                    .bias_mps
-                    .as_ref()
-                    .map(|v| finite3(v, &key("bias_mps")))
-                    .transpose()?
-                    .unwrap_or_else(Vector3::zeros),
-                misalignment: s
-                    .misalignment_deg
-                    .as_ref()
-                    .map(|v| finite3(v, &key("misalignment_deg")))
-                    .transpose()?
-                    .unwrap_or_else(Vector3::zeros)
-                    .map(f64::to_radians),
+                scale: scale_factor()?,
+                bias_mps: triple(&s.bias_mps, "bias_mps")?,
+                misalignment: triple(&s.misalignment_deg, "misalignment_deg")?.map(f64::to_radians),
                 lock_loss,
             }
         }
@@ -462,13 +458,7 @@ pub(super) fn validate_sensor(
         },
         SensorKind::Odometer => AidingModel::Odometer {
             sigma_mps: need(&s.sigma_mps, "sigma_mps", 1.0)?,
-            scale: s
-                .scale_factor_ppm
-                .as_ref()
-                .map(|v| finite(v, &key("scale_factor_ppm")))
-                .transpose()?
-                .unwrap_or(0.0)
-                * 1e-6,
+            scale: scale_factor()?,
         },
         SensorKind::Zaru => AidingModel::Zaru {
             sigma_rad_s: need(
