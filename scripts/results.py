@@ -10,6 +10,7 @@ those commands print now:
     python3 scripts/results.py --mutants        # also the mutation check (a rebuild per mutant)
     python3 scripts/results.py --only Smoother  # sections whose heading starts so
     python3 scripts/results.py --list           # the sections and their commands
+    python3 scripts/results.py --reuse          # check against the last run's outputs
 
 Each number in a section's text (outside code spans, which hold commands and names) is
 classified:
@@ -22,12 +23,15 @@ classified:
   an error (the machine is shared and noisy).
 - **input**: not printed, but written in the repository's tests, scenarios or sensor files (a
   setting, a scenario figure or a bar: `2 m`, `30 runs`, `1e-13`).
-- **derived**: inside `<!-- derived -->` ... `<!-- /derived -->`: arithmetic on measured
-  numbers (a bar of a third of a measured RMS), shown with what it is derived from.
+- **derived**: inside `<!-- derived -->` ... `<!-- /derived -->`: arithmetic on measured or
+  given numbers (a bar of a third of a measured RMS, an f64 spacing, a scenario's stop times
+  from its segment lengths) or a figure read from a data file, shown with what it comes from.
 - **varies**: inside `<!-- varies -->` ... `<!-- /varies -->`: a count of a live run that
   depends on its timing (messages a late-connecting client received); like a timing.
 - **exploratory**: inside `<!-- exploratory -->` ... `<!-- /exploratory -->` in the README: a
   statement of what an exploratory run found, marked as not measured by a command.
+- **benchmark, not run**: in a section whose benchmarks run only with `--benches`, a number
+  none of the section's tests printed (checked when they run).
 - **not reproduced**: none of these. Listed with the line it stands in; the script exits 3
   when there is any, so a README number without a command shows up loudly.
 
@@ -46,6 +50,9 @@ from pathlib import Path
 
 ROOT = Path(__file__).resolve().parent.parent
 OUT = ROOT / "target" / "results"
+# --reuse: check against the outputs of the last run (target/results/*.log) instead of
+# running the commands again (for editing the README).
+REUSE = "--reuse" in sys.argv
 
 
 # A command whose test asserts a bar that the README states as not met: it must fail (exit
@@ -168,7 +175,7 @@ def printed_values(output):
 def source_literals():
     """Every number written in the tests, scenarios, sensor files and benchmarks."""
     lits = set()
-    globs = ["core/tests/it/*.rs", "tests/*.rs", "tests/cli/*.rs", "config/**/*.toml", "benches/*.rs",
+    globs = ["core/tests/it/*.rs", "core/examples/*.rs", "tests/*.rs", "tests/cli/*.rs", "config/**/*.toml", "benches/*.rs",
              "core/src/sim/builtin.rs", "core/src/filter/settings.rs", "core/src/filter/config.rs"]
     for g in globs:
         for p in ROOT.glob(g):
@@ -195,9 +202,16 @@ def run(cmd):
     cmd = cmd[len(NOT_MET):] if expect_fail else cmd
     OUT.mkdir(parents=True, exist_ok=True)
     name = re.sub(r"[^\w]+", "_", cmd)[:120]
+    log = OUT / (name + ".log")
+    if REUSE and log.exists():
+        text = log.read_text()
+        m = re.search(r"\n--- exit (-?\d+) ---$", text)
+        code = int(m.group(1)) if m else (101 if "test result: FAILED" in text else 0)
+        ok = (code != 0) if expect_fail else (code == 0)
+        return ok, code, text, 0.0
     t0 = time.time()
     p = subprocess.run(cmd, shell=True, cwd=ROOT, capture_output=True, text=True)
-    (OUT / (name + ".log")).write_text(p.stdout + "\n--- stderr ---\n" + p.stderr)
+    log.write_text(p.stdout + "\n--- stderr ---\n" + p.stderr + f"\n--- exit {p.returncode} ---")
     ok = (p.returncode != 0) if expect_fail else (p.returncode == 0)
     derived = time_v_lines(p.stderr)
     return ok, p.returncode, p.stdout + "\n" + p.stderr + "\n" + derived, time.time() - t0
@@ -264,7 +278,7 @@ def main():
             output += cache[c][2]
         values = printed_values(output)
         plain = strip_code(text)
-        counts = {"measured": 0, "timing": 0, "input": 0, "derived": 0, "varies": 0, "exploratory": 0, "not reproduced": 0}
+        counts = {"measured": 0, "timing": 0, "input": 0, "derived": 0, "varies": 0, "exploratory": 0, "benchmark, not run": 0, "not reproduced": 0}
         for block in EXPLORATORY.findall(text):
             counts["exploratory"] += len(numbers_in(block))
         for block in DERIVED.findall(text):
@@ -284,6 +298,9 @@ def main():
                 timings.append(f"{raw}{after.split()[0] if after.split() else ''} (nearest printed {near})")
             elif v in lits or abs(v) in lits:
                 counts["input"] += 1
+            elif has_bench and not benches:
+                # The section's benchmarks were not run: a number they print cannot be checked.
+                counts["benchmark, not run"] += 1
             else:
                 counts["not reproduced"] += 1
                 line = plain[:a].rsplit("\n", 1)[-1] + plain[a:].split("\n", 1)[0]
