@@ -604,9 +604,7 @@ pub fn run(args: &Args, stop: Arc<AtomicBool>) -> Result<Summary> {
     ctx.realtime();
     let mut nav_sub = ctx.subscriber::<m::NavigationState>()?;
     let mut imu_sub = ctx.subscriber::<m::ImuSample>()?;
-    let mut pos_sub = ctx.subscriber::<m::PositionFix>()?;
-    let mut scalar_sub = ctx.subscriber::<m::ScalarMeasurement>()?;
-    let mut dvl_sub = ctx.subscriber::<m::VectorMeasurement>()?;
+    let mut aiding = ctx.aiding_subscribers()?;
     let mut mission_sub = ctx.subscriber::<m::MissionControl>()?;
     let wake_strapdown = ctx.waker(m::Wake::Strapdown)?;
     let wake_sim = ctx.waker(m::Wake::Simulator)?;
@@ -750,11 +748,10 @@ pub fn run(args: &Args, stop: Arc<AtomicBool>) -> Result<Summary> {
             });
             any += 1;
         }
-        any += receive_measurements(&mut pos_sub, 0, &mut q, &mut live, convert::position)?;
-        any += receive_measurements(&mut scalar_sub, 1, &mut q, &mut live, convert::scalar)?;
-        any += receive_measurements(&mut dvl_sub, 2, &mut q, &mut live, convert::vector)?;
-        live.lost_seen =
-            imu_sub.stats.lost + pos_sub.stats.lost + scalar_sub.stats.lost + dvl_sub.stats.lost;
+        any += receive_measurements(&mut aiding.pos, 0, &mut q, &mut live, convert::position)?;
+        any += receive_measurements(&mut aiding.scalar, 1, &mut q, &mut live, convert::scalar)?;
+        any += receive_measurements(&mut aiding.dvl, 2, &mut q, &mut live, convert::vector)?;
+        live.lost_seen = imu_sub.stats.lost + aiding.lost();
         if any > 0 {
             end.input();
             live.nav_received_ns = monotonic_ns();
@@ -801,15 +798,8 @@ pub fn run(args: &Args, stop: Arc<AtomicBool>) -> Result<Summary> {
         ..
     } = live;
     summary.imu_lost = imu_sub.stats.lost;
-    summary.meas_lost = pos_sub.stats.lost + scalar_sub.stats.lost + dvl_sub.stats.lost;
-    if let Some(Ending::Silent {
-        imu_missing,
-        measurements_missing,
-    }) = ending
-    {
-        tracing::warn!(
-            "the mission ended without {imu_missing} announced IMU samples and {measurements_missing} measurements"
-        );
+    summary.meas_lost = aiding.lost();
+    if let Some((imu_missing, measurements_missing)) = ending.as_ref().and_then(Ending::missing) {
         summary.imu_lost += imu_missing;
         summary.meas_lost += measurements_missing;
     }

@@ -606,6 +606,15 @@ impl Ctx {
         })
     }
 
+    /// Subscribers of the three aiding streams (what the filter and the archive both take).
+    pub fn aiding_subscribers(&self) -> Result<AidingSubs> {
+        Ok(AidingSubs {
+            pos: self.subscriber()?,
+            scalar: self.subscriber()?,
+            dvl: self.subscriber()?,
+        })
+    }
+
     /// A subscriber of stream `T`, asking for the stream's whole history: samples sent before
     /// this subscriber's connection was set up (at the publisher's next send or connection
     /// update) still arrive.
@@ -813,6 +822,29 @@ impl<T: Stream> std::ops::Deref for Received<T> {
 impl<T: Stream> std::fmt::Debug for Received<T> {
     fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
         write!(f, "Received({:?})", self.header())
+    }
+}
+
+/// The aiding streams: position fixes, scalar measurements (depth, height, heading, ZUPT, range,
+/// NHC, odometer, ZARU) and vector measurements (DVL, GNSS velocity).
+#[derive(Debug)]
+pub struct AidingSubs {
+    /// `aiding/position`.
+    pub pos: Sub<aidnav_ipc::PositionFix>,
+    /// `aiding/scalar`.
+    pub scalar: Sub<aidnav_ipc::ScalarMeasurement>,
+    /// `aiding/dvl`.
+    pub dvl: Sub<aidnav_ipc::VectorMeasurement>,
+}
+
+impl AidingSubs {
+    /// Messages lost on the three streams.
+    pub fn lost(&self) -> u64 {
+        self.pos.stats.lost + self.scalar.stats.lost + self.dvl.stats.lost
+    }
+    /// Messages refused as out of order on the three streams.
+    pub fn out_of_order(&self) -> u64 {
+        self.pos.stats.out_of_order + self.scalar.stats.out_of_order + self.dvl.stats.out_of_order
     }
 }
 

@@ -50,6 +50,25 @@ pub enum Ending {
     Shutdown,
 }
 
+impl Ending {
+    /// For a mission that fell silent before everything announced arrived: the IMU samples and
+    /// measurements missing, warned about in the log (a loss the process counts).
+    pub fn missing(&self) -> Option<(u64, u64)> {
+        match *self {
+            Ending::Silent {
+                imu_missing,
+                measurements_missing,
+            } => {
+                tracing::warn!(
+                    "the mission ended without {imu_missing} announced IMU samples and {measurements_missing} measurements"
+                );
+                Some((imu_missing, measurements_missing))
+            }
+            _ => None,
+        }
+    }
+}
+
 /// Tracks the mission-control stream and the process's progress.
 #[derive(Clone, Debug)]
 pub struct MissionEnd {

@@ -217,9 +217,7 @@ pub fn run(args: &Args, stop: Arc<AtomicBool>) -> Result<Summary> {
     }
     let ctx = Ctx::new("smoother", &args.mission.common, stop)?;
     let mut imu = ctx.subscriber::<m::ImuSample>()?;
-    let mut pos = ctx.subscriber::<m::PositionFix>()?;
-    let mut scalar = ctx.subscriber::<m::ScalarMeasurement>()?;
-    let mut dvl = ctx.subscriber::<m::VectorMeasurement>()?;
+    let mut aiding = ctx.aiding_subscribers()?;
     let mut truth = ctx.subscriber::<m::Truth>()?;
     let mut nav = ctx.subscriber::<m::NavigationState>()?;
     let mut corr = ctx.subscriber::<m::FilterCorrection>()?;
@@ -273,15 +271,15 @@ pub fn run(args: &Args, stop: Arc<AtomicBool>) -> Result<Summary> {
             imu_next = imu_next.max(r.header.seq + 1);
             a.record(r, convert::imu_sample(r).map(Record::Imu))
         })?;
-        n += drain(&mut pos, |r| {
+        n += drain(&mut aiding.pos, |r| {
             meas_next[0] = meas_next[0].max(r.header.seq + 1);
             a.record(r, convert::position(r).map(Record::Measurement))
         })?;
-        n += drain(&mut scalar, |r| {
+        n += drain(&mut aiding.scalar, |r| {
             meas_next[1] = meas_next[1].max(r.header.seq + 1);
             a.record(r, convert::scalar(r).map(Record::Measurement))
         })?;
-        n += drain(&mut dvl, |r| {
+        n += drain(&mut aiding.dvl, |r| {
             meas_next[2] = meas_next[2].max(r.header.seq + 1);
             a.record(r, convert::vector(r).map(Record::Measurement))
         })?;
@@ -338,9 +336,7 @@ pub fn run(args: &Args, stop: Arc<AtomicBool>) -> Result<Summary> {
     }
     let out_of_order = [
         imu.stats.out_of_order,
-        pos.stats.out_of_order,
-        scalar.stats.out_of_order,
-        dvl.stats.out_of_order,
+        aiding.out_of_order(),
         truth.stats.out_of_order,
         nav.stats.out_of_order,
         corr.stats.out_of_order,
@@ -357,14 +353,7 @@ pub fn run(args: &Args, stop: Arc<AtomicBool>) -> Result<Summary> {
         ..
     } = a;
     summary.out_of_order = out_of_order;
-    if let Some(Ending::Silent {
-        imu_missing,
-        measurements_missing,
-    }) = ending
-    {
-        tracing::warn!(
-            "the mission ended without {imu_missing} announced IMU samples and {measurements_missing} measurements"
-        );
+    if let Some((imu_missing, measurements_missing)) = ending.as_ref().and_then(Ending::missing) {
         summary.live_lost += imu_missing + measurements_missing;
         writeln!(
             gaps,
