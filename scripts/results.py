@@ -30,8 +30,8 @@ classified:
   depends on its timing (messages a late-connecting client received); like a timing.
 - **exploratory**: inside `<!-- exploratory -->` ... `<!-- /exploratory -->` in the README: a
   statement of what an exploratory run found, marked as not measured by a command.
-- **benchmark, not run**: in a section whose benchmarks run only with `--benches`, a number
-  none of the section's tests printed (checked when they run).
+- **benchmark, not run**: inside `<!-- bench -->` ... `<!-- /bench -->` (a benchmark's
+  output in a section of tests) when `--benches` is not given; checked when it is.
 - **not reproduced**: none of these. Listed with the line it stands in; the script exits 3
   when there is any, so a README number without a command shows up loudly.
 
@@ -119,6 +119,7 @@ def sections(readme):
 EXPLORATORY = re.compile(r"<!-- exploratory -->.*?<!-- /exploratory -->", re.S)
 DERIVED = re.compile(r"<!-- derived -->.*?<!-- /derived -->", re.S)
 VARIES = re.compile(r"<!-- varies -->.*?<!-- /varies -->", re.S)
+BENCH_BLOCK = re.compile(r"<!-- bench -->.*?<!-- /bench -->", re.S)
 
 
 def strip_code(text):
@@ -207,14 +208,19 @@ def run(cmd):
         text = log.read_text()
         m = re.search(r"\n--- exit (-?\d+) ---$", text)
         code = int(m.group(1)) if m else (101 if "test result: FAILED" in text else 0)
-        ok = (code != 0) if expect_fail else (code == 0)
-        return ok, code, text, 0.0
+        ok = expected_failure(text, code) if expect_fail else (code == 0)
+        return ok, code, text + "\n" + time_v_lines(text), 0.0
     t0 = time.time()
     p = subprocess.run(cmd, shell=True, cwd=ROOT, capture_output=True, text=True)
     log.write_text(p.stdout + "\n--- stderr ---\n" + p.stderr + f"\n--- exit {p.returncode} ---")
-    ok = (p.returncode != 0) if expect_fail else (p.returncode == 0)
+    ok = expected_failure(p.stdout + p.stderr, p.returncode) if expect_fail else (p.returncode == 0)
     derived = time_v_lines(p.stderr)
     return ok, p.returncode, p.stdout + "\n" + p.stderr + "\n" + derived, time.time() - t0
+
+
+def expected_failure(output, code):
+    """A bar stated as not met fails as a test (not as a build or a crash)."""
+    return code != 0 and "test result: FAILED" in output
 
 
 def time_v_lines(stderr):
@@ -253,6 +259,10 @@ def main():
         # The longest matching prefix ("Smoother throughput" before "Smoother").
         spec = max((s for s in SECTIONS if heading.startswith(s[0])), key=lambda s: len(s[0]), default=None)
         if spec is None:
+            n = len(numbers_in(strip_code(text)))
+            if n and not only:
+                unreproduced += n
+                report.append(f"## {heading}\n\nno commands for this section in results.py: {n} numbers not reproduced\n")
             continue
         _, cmds, kind = spec
         is_bench = kind == "bench"
@@ -277,8 +287,14 @@ def main():
                     failed.append(c + (" (passed: the bar is met now, update the README)" if c.startswith(NOT_MET) else ""))
             output += cache[c][2]
         values = printed_values(output)
+        bench_text = " ".join(BENCH_BLOCK.findall(text))
+        if not benches:
+            # What only a benchmark prints (marked in the README) cannot be checked without it.
+            text = BENCH_BLOCK.sub(" ", text)
         plain = strip_code(text)
         counts = {"measured": 0, "timing": 0, "input": 0, "derived": 0, "varies": 0, "exploratory": 0, "benchmark, not run": 0, "not reproduced": 0}
+        if not benches:
+            counts["benchmark, not run"] += len(numbers_in(strip_code(bench_text)))
         for block in EXPLORATORY.findall(text):
             counts["exploratory"] += len(numbers_in(block))
         for block in DERIVED.findall(text):
@@ -298,9 +314,6 @@ def main():
                 timings.append(f"{raw}{after.split()[0] if after.split() else ''} (nearest printed {near})")
             elif v in lits or abs(v) in lits:
                 counts["input"] += 1
-            elif has_bench and not benches:
-                # The section's benchmarks were not run: a number they print cannot be checked.
-                counts["benchmark, not run"] += 1
             else:
                 counts["not reproduced"] += 1
                 line = plain[:a].rsplit("\n", 1)[-1] + plain[a:].split("\n", 1)[0]

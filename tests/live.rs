@@ -85,12 +85,15 @@ struct Score {
     worst_m: f64,
     /// Share of rows whose north and east errors are both within 3 of the row's own sigmas.
     within_3_sigma: f64,
+    /// Median horizontal sigma `sqrt(sigma_n^2 + sigma_e^2)` [m].
+    median_sigma_m: f64,
 }
 
 fn score_against_truth(est: &Table, truth: &Table) -> Score {
     let (lat, lon) = (est.col("lat_deg"), est.col("lon_deg"));
     let (sn, se) = (est.col("sigma_n"), est.col("sigma_e"));
     let (mut worst_m, mut rows, mut inside) = (0.0f64, 0, 0);
+    let mut sigmas = Vec::new();
     let mut j = 0;
     for x in &est.rows {
         while j < truth.rows.len() && truth.rows[j][0] < x[0] - 1e-6 {
@@ -111,23 +114,30 @@ fn score_against_truth(est: &Table, truth: &Table) -> Score {
         worst_m = worst_m.max(dn.hypot(de));
         rows += 1;
         inside += usize::from(dn.abs() <= 3.0 * x[sn] && de.abs() <= 3.0 * x[se]);
+        sigmas.push(x[sn].hypot(x[se]));
     }
+    sigmas.sort_by(f64::total_cmp);
     Score {
         rows,
         worst_m,
         within_3_sigma: inside as f64 / rows.max(1) as f64,
+        median_sigma_m: sigmas.get(sigmas.len() / 2).copied().unwrap_or(f64::NAN),
     }
 }
 
 /// `est` is on the truth as its own sigmas say: at least 95 % of its rows with the north and
 /// the east error within 3 sigma (a consistent Gaussian estimate has 99.5 %; the margin is for
 /// the rows' correlation over a short run). Unlike the equality of the live and the offline
-/// result, this fails for a defect the two paths share.
+/// result, this fails for a defect the two paths share. And the sigmas are those of a filter
+/// that uses its fixes: the median horizontal sigma below 2 m, the sigma of one fix of the
+/// scenarios run here (AUV USBL 2 m, car GNSS 1.5 m), so an honest but blown-up covariance
+/// fails too.
 fn assert_on_truth(what: &str, est: &Table, truth: &Table) -> Score {
     let s = score_against_truth(est, truth);
     println!("{what} against the truth: {s:?}");
     assert!(s.rows > 100, "{what}: {s:?}");
     assert!(s.within_3_sigma >= 0.95, "{what}: {s:?}");
+    assert!(s.median_sigma_m < 2.0, "{what}: {s:?}");
     s
 }
 

@@ -32,10 +32,10 @@ pub enum OfflineError {
         error: io::Error,
     },
     /// An output could not be created or written.
-    #[error("writing into {}: {error}", dir.display())]
-    Output {
-        /// The output directory.
-        dir: PathBuf,
+    #[error("writing {}: {error}", path.display())]
+    Write {
+        /// The file or directory.
+        path: PathBuf,
         /// What failed.
         error: io::Error,
     },
@@ -81,7 +81,7 @@ pub enum OfflineError {
     #[error("{0} has no IMU data after the estimator's start")]
     NoImu(String),
     /// The smoother failed.
-    #[error("{0}")]
+    #[error(transparent)]
     Smoother(#[from] SmootherError),
 }
 
@@ -269,13 +269,14 @@ pub fn estimate(input: Input<'_>, s: &Setup, output: &Path, smooth: bool) -> Res
     {
         return Err(OfflineError::SensorMismatch(sensors.len()));
     }
-    let out = |error| OfflineError::Output {
-        dir: output.to_path_buf(),
-        error,
+    // The error of writing `path`.
+    let to = |path: &Path| {
+        let path = path.to_path_buf();
+        move |error| OfflineError::Write { path, error }
     };
-    fs::create_dir_all(output).map_err(out)?;
+    fs::create_dir_all(output).map_err(to(output))?;
     let csv_tmp = output.join("filter.csv.partial");
-    let mut csv = BufWriter::new(File::create(&csv_tmp).map_err(out)?);
+    let mut csv = BufWriter::new(File::create(&csv_tmp).map_err(to(&csv_tmp))?);
     let mut filter = Filter::new(initial_state(s), s.settings.filter.clone());
     let mut smoother = if smooth {
         filter.enable_log();
@@ -299,12 +300,12 @@ pub fn estimate(input: Input<'_>, s: &Setup, output: &Path, smooth: bool) -> Res
             start_exclusive: s.settings.start_s.is_some(),
         },
     );
-    writeln!(csv, "{}", header(&columns)).map_err(out)?;
+    writeln!(csv, "{}", header(&columns)).map_err(to(&csv_tmp))?;
     // innovations.csv: every measurement's NIS against its gate, and the refused ones (the
     // final stream: late measurements appear where they belong, once).
     let innov_tmp = output.join("innovations.csv.partial");
-    let mut innov = BufWriter::new(File::create(&innov_tmp).map_err(out)?);
-    writeln!(innov, "t,sensor,nis,dim,gate,rejected,refused").map_err(out)?;
+    let mut innov = BufWriter::new(File::create(&innov_tmp).map_err(to(&innov_tmp))?);
+    writeln!(innov, "t,sensor,nis,dim,gate,rejected,refused").map_err(to(&innov_tmp))?;
     let names: Vec<String> = s
         .settings
         .filter
@@ -328,7 +329,7 @@ pub fn estimate(input: Input<'_>, s: &Setup, output: &Path, smooth: bool) -> Res
                 write_state_row(
                     &mut csv, &layout, &snap.nav, &snap.est, &snap.p, snap.flags, &columns,
                 )
-                .map_err(out)?;
+                .map_err(to(&csv_tmp))?;
                 *rows += 1;
                 progress("filtering", snap.nav.t / duration);
             }
@@ -344,14 +345,14 @@ pub fn estimate(input: Input<'_>, s: &Setup, output: &Path, smooth: bool) -> Res
                     gate_of(outcome.dim),
                     u8::from(outcome.rejected)
                 )
-                .map_err(out)?,
+                .map_err(to(&innov_tmp))?,
                 Final::Refused { sensor, t, reason } => writeln!(
                     innov,
                     "{t:.6},{},nan,0,nan,0,{}",
                     names[*sensor as usize],
                     reason.name()
                 )
-                .map_err(out)?,
+                .map_err(to(&innov_tmp))?,
                 _ => {}
             }
             if let Some(sm) = smoother {
@@ -398,15 +399,15 @@ pub fn estimate(input: Input<'_>, s: &Setup, output: &Path, smooth: bool) -> Res
         let _ = fs::remove_file(&innov_tmp);
         return Err(OfflineError::NoImu(name));
     }
-    csv.flush().map_err(out)?;
+    csv.flush().map_err(to(&csv_tmp))?;
     drop(csv);
-    fs::rename(&csv_tmp, output.join("filter.csv")).map_err(out)?;
-    innov.flush().map_err(out)?;
+    fs::rename(&csv_tmp, output.join("filter.csv")).map_err(to(&csv_tmp))?;
+    innov.flush().map_err(to(&innov_tmp))?;
     drop(innov);
-    fs::rename(&innov_tmp, output.join("innovations.csv")).map_err(out)?;
+    fs::rename(&innov_tmp, output.join("innovations.csv")).map_err(to(&innov_tmp))?;
     let mut smoothed_rows = 0u64;
     if let Some(sm) = smoother {
-        let mut lines = ReverseLines::new(Some(output)).map_err(out)?;
+        let mut lines = ReverseLines::new(Some(output)).map_err(to(output))?;
         let mut line = Vec::new();
         sm.finish(est.filter(), |p| {
             line.clear();
@@ -417,18 +418,19 @@ pub fn estimate(input: Input<'_>, s: &Setup, output: &Path, smooth: bool) -> Res
             Ok(())
         })?;
         let tmp = output.join("smoothed.csv.partial");
-        let mut file = BufWriter::new(File::create(&tmp).map_err(out)?);
-        writeln!(file, "{}", header(&columns)).map_err(out)?;
+        let mut file = BufWriter::new(File::create(&tmp).map_err(to(&tmp))?);
+        writeln!(file, "{}", header(&columns)).map_err(to(&tmp))?;
         lines.write_forward(&mut file)?;
-        file.flush().map_err(out)?;
+        file.flush().map_err(to(&tmp))?;
         drop(file);
-        fs::rename(&tmp, output.join("smoothed.csv")).map_err(out)?;
+        fs::rename(&tmp, output.join("smoothed.csv")).map_err(to(&tmp))?;
     }
     let mut summary = summary_text(&name, s, &est, rows, truncated.as_deref());
     if smoothed_rows > 0 {
         summary.push_str(&format!("smoothed           {smoothed_rows} rows\n"));
     }
-    fs::write(output.join("summary.txt"), &summary).map_err(out)?;
+    let summary_path = output.join("summary.txt");
+    fs::write(&summary_path, &summary).map_err(to(&summary_path))?;
     Ok(Outcome {
         summary,
         rows,

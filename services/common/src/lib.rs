@@ -277,8 +277,28 @@ fn log_filter(level: Option<&str>) -> Result<tracing_subscriber::EnvFilter> {
 /// Logging for the one-shot commands (`aidnav estimate`, `import`, ...): each event one line
 /// `aidnav: <level>: <message>` on stderr, without time stamps (a person reads these, and
 /// tests compare them); the same filter rules as [`init_logging`].
+///
+/// A filter of target rules only (`RUST_LOG=aidnav_service_aiding=debug`) turns every other
+/// target off; the command's own warnings (about the user's data) are then kept at `warn`
+/// unless the filter names `aidnav` itself or is `off`.
 pub fn init_cli_logging(level: Option<&str>) -> Result<()> {
-    let filter = log_filter(level)?;
+    let text = match level {
+        Some(l) => l.to_owned(),
+        None => std::env::var("RUST_LOG").unwrap_or_default(),
+    };
+    let mut filter = log_filter(level)?;
+    let directives: Vec<&str> = text
+        .split(',')
+        .map(str::trim)
+        .filter(|d| !d.is_empty())
+        .collect();
+    let targets_only = !directives.is_empty() && directives.iter().all(|d| d.contains('='));
+    let names_us = directives
+        .iter()
+        .any(|d| d.starts_with("aidnav=") || d.starts_with("aidnav::"));
+    if targets_only && !names_us {
+        filter = filter.add_directive("aidnav=warn".parse().expect("a valid directive"));
+    }
     let _ = tracing_subscriber::fmt()
         .with_env_filter(filter)
         .with_writer(std::io::stderr)
