@@ -159,6 +159,13 @@ MUTANTS = [
         "bw.c_epoch = dx;",
         ["smoother"],
     ),
+    (
+        "smoother: an output between an epoch's corrections misses the later ones",
+        "core/src/smoother/mod.rs",
+        "let ds = &bw.ds_next + &bw.c_epoch;",
+        "let ds = bw.ds_next.clone();",
+        ["smoother"],
+    ),
 ]
 # The first form of mutant 14 (c_en instead of its transpose) does not compile: the frame
 # types (Rot<E, N> times a Vec3<E> gives no Vec3<N>) reject it, which is what they are for.

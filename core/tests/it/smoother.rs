@@ -154,6 +154,8 @@ fn smoother_finish_matches_batch_least_squares_with_sensor_states_and_several_co
     let epochs = 10;
     let meas_per_epoch = [1, 0, 2, 1, 0, 0, 3, 1, 2, 1];
     let between = [2, 6];
+    let mid_epoch = 6;
+    let mut x_between = Vec::new();
     let dt = 1.0;
     let p0 = {
         let a = DMatrix::from_fn(n, n, |_, _| 0.2 * rnd());
@@ -204,7 +206,20 @@ fn smoother_finish_matches_batch_least_squares_with_sensor_states_and_several_co
         nav.t = time;
         nav
     };
-    let est0 = DVector::zeros(n);
+    // Each output point gets its own estimates (in the additive states), so that a smoother
+    // that pairs a correction with another point's stored state fails.
+    let additive = layout.additive();
+    let est_for = |j: usize| {
+        DVector::from_fn(n, |i, _| {
+            if additive.contains(&i) {
+                0.01 * (j + 1) as f64 + 1e-3 * i as f64
+            } else {
+                0.0
+            }
+        })
+    };
+    // (time, estimates) of every output point, in forward order.
+    let mut outputs: Vec<(f64, DVector<f64>)> = Vec::new();
     let mut sm = Smoother::new(n, t(0), &p0, None).unwrap();
     let mut x = DVector::<f64>::zeros(n);
     let mut p = p0.clone();
@@ -222,7 +237,8 @@ fn smoother_finish_matches_batch_least_squares_with_sensor_states_and_several_co
             .unwrap();
         }
         x_minus.push(x.clone());
-        for (_, h, r, z) in meas.iter().filter(|m| m.0 == k) {
+        let mut x_mid = None;
+        for (j, (_, h, r, z)) in meas.iter().filter(|m| m.0 == k).enumerate() {
             let s_inv = (h * &p * h.transpose() + r).try_inverse().unwrap();
             let gain = &p * h.transpose() * s_inv;
             let dx = &gain * (z - h * &x);
@@ -235,13 +251,28 @@ fn smoother_finish_matches_batch_least_squares_with_sensor_states_and_several_co
                 p_plus: p.clone(),
             })
             .unwrap();
+            // At the epoch with three corrections, an output between the first and the second.
+            if k == mid_epoch && j == 0 {
+                let est = est_for(outputs.len());
+                sm.output_point(&nav_at(t(k)), &est, &p.diagonal(), 0)
+                    .unwrap();
+                outputs.push((t(k), est));
+                x_mid = Some(x.clone());
+            }
         }
         x_plus.push(x.clone());
-        sm.output_point(&nav_at(t(k)), &est0, &p.diagonal(), 0)
+        if let Some(xm) = x_mid {
+            x_between.push(xm);
+        }
+        let est = est_for(outputs.len());
+        sm.output_point(&nav_at(t(k)), &est, &p.diagonal(), 0)
             .unwrap();
+        outputs.push((t(k), est));
         if between.contains(&k) {
-            sm.output_point(&nav_at(t(k) + 0.4 * dt), &est0, &p.diagonal(), 0)
+            let est = est_for(outputs.len());
+            sm.output_point(&nav_at(t(k) + 0.4 * dt), &est, &p.diagonal(), 0)
                 .unwrap();
+            outputs.push((t(k) + 0.4 * dt, est));
         }
     }
     let mut points = Vec::new();
@@ -251,7 +282,8 @@ fn smoother_finish_matches_batch_least_squares_with_sensor_states_and_several_co
     })
     .unwrap();
     points.reverse();
-    assert_eq!(points.len(), epochs + between.len());
+    assert_eq!(points.len(), outputs.len());
+    assert_eq!(points.len(), epochs + between.len() + 1);
 
     // Batch: minimise |x0|^2_P0 + sum |x_{k+1} - Phi_k x_k|^2_Q_k + sum |z - H x_k|^2_R.
     let m = n * epochs;
@@ -283,20 +315,31 @@ fn smoother_finish_matches_batch_least_squares_with_sensor_states_and_several_co
 
     let rel = |a: &DMatrix<f64>, b: &DMatrix<f64>| (a - b).amax() / (1.0 + b.amax());
     let mut worst: (f64, f64) = (0.0, 0.0);
-    let mut check =
-        |pt: &aidnav_core::smoother::SmoothedPoint, ds: &DVector<f64>, ps: &DMatrix<f64>| {
-            let (nav, est) = corrected(&layout, &nav_at(pt.t), &est0, ds);
-            let e = nav_error(&nav, &pt.nav);
-            let nav_diff = e.dp.norm() + e.dv.norm() + e.psi.norm();
-            let est_diff = (&pt.est - &est).amax();
-            worst.0 = worst.0.max(nav_diff.max(est_diff) / (1.0 + ds.amax()));
-            worst.1 = worst.1.max(rel(&pt.p, ps));
-        };
+    let mut check = |i: usize, ds: &DVector<f64>, ps: &DMatrix<f64>| {
+        let pt = &points[i];
+        let (t_want, est_in) = &outputs[i];
+        assert!(
+            (pt.t - t_want).abs() < 1e-12,
+            "point {i} at {} s, not {t_want} s",
+            pt.t
+        );
+        let (nav, est) = corrected(&layout, &nav_at(*t_want), est_in, ds);
+        let e = nav_error(&nav, &pt.nav);
+        let nav_diff = e.dp.norm() + e.dv.norm() + e.psi.norm();
+        let est_diff = (&pt.est - &est).amax();
+        worst.0 = worst.0.max(nav_diff.max(est_diff) / (1.0 + ds.amax()));
+        worst.1 = worst.1.max(rel(&pt.p, ps));
+    };
     let mut i = 0;
     for k in 0..epochs {
         let ds_k = mean(k) - &x_plus[k];
-        assert!((points[i].t - t(k)).abs() < 1e-12);
-        check(&points[i], &ds_k, &block(k));
+        if k == mid_epoch {
+            // Between the epoch's corrections: the smoothed state relative to the filter's
+            // state after the first one; the same smoothed covariance.
+            check(i, &(mean(k) - &x_between[0]), &block(k));
+            i += 1;
+        }
+        check(i, &ds_k, &block(k));
         i += 1;
         if between.contains(&k) {
             // Between epochs: interpolated between ds_k and ds_{k+1} + c_{k+1}, which is the
@@ -305,7 +348,7 @@ fn smoother_finish_matches_batch_least_squares_with_sensor_states_and_several_co
             let ahead = mean(k + 1) - &x_minus[k + 1];
             let ds = &ds_k * (1.0 - w) + &ahead * w;
             let ps = block(k) * (1.0 - w) + block(k + 1) * w;
-            check(&points[i], &ds, &ps);
+            check(i, &ds, &ps);
             i += 1;
         }
     }
