@@ -82,18 +82,29 @@ fn with_model(args: &[&str], extra: &[&str]) -> Vec<String> {
 /// The NaveGo rover set copied into the repo.
 const ROVER: &str = concat!(env!("CARGO_MANIFEST_DIR"), "/tests/data/navego-canada");
 
+/// The rover's IMU file `name` (in the NaveGo set), read as the importer reads it.
+fn rover_imu(name: &str) -> aidnav_core::import::navego::NavegoImu {
+    let p = format!("{ROVER}/{name}");
+    let mat = aidnav_core::import::mat::read_mat(std::fs::File::open(&p).unwrap()).unwrap();
+    aidnav_core::import::navego::read_imu(&mat, &p).unwrap()
+}
+
+/// The rover's GNSS file `name`, read as the importer reads it.
+fn rover_gnss(name: &str) -> aidnav_core::import::navego::NavegoGnss {
+    let p = format!("{ROVER}/{name}");
+    let mat = aidnav_core::import::mat::read_mat(std::fs::File::open(&p).unwrap()).unwrap();
+    aidnav_core::import::navego::read_gnss(&mat, &p).unwrap()
+}
+
 /// The rover's IMU and its RTK reference track, read from the MAT files.
 fn rover() -> (
     aidnav_core::import::navego::NavegoImu,
     aidnav_core::import::navego::NavegoGnss,
 ) {
-    use aidnav_core::import::mat::read_mat;
-    use aidnav_core::import::navego::{read_gnss, read_imu};
-    let ip = format!("{ROVER}/imu_planetary.mat");
-    let imu = read_imu(&read_mat(std::fs::File::open(&ip).unwrap()).unwrap(), &ip).unwrap();
-    let gp = format!("{ROVER}/gnss_planetary_r.mat");
-    let g = read_gnss(&read_mat(std::fs::File::open(&gp).unwrap()).unwrap(), &gp).unwrap();
-    (imu, g)
+    (
+        rover_imu("imu_planetary.mat"),
+        rover_gnss("gnss_planetary_r.mat"),
+    )
 }
 
 /// From an `estimate` summary: the GNSS fixes used, and those refused as before the start (the

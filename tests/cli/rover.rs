@@ -7,37 +7,20 @@ use super::ROVER as DATA;
 
 #[test]
 fn the_mat_reader_gives_what_the_dataset_readme_states() {
-    use aidnav_core::import::mat::read_mat;
-    use aidnav_core::import::navego::{read_gnss, read_imu};
-    let imu_path = format!("{DATA}/imu_planetary.mat");
-    let imu = read_imu(
-        &read_mat(std::fs::File::open(&imu_path).unwrap()).unwrap(),
-        &imu_path,
-    )
-    .unwrap();
+    let imu = super::rover_imu("imu_planetary.mat");
     // README: 73 453 samples, ~200 Hz, 0 to 367.26 s.
     assert_eq!(imu.t.len(), 73_453);
     assert_eq!(imu.t[0], 0.0);
     assert!((imu.t[imu.t.len() - 1] - 367.26).abs() < 0.01);
     // At rest-like start the specific force is about -g along z (forward-right-down).
     assert!((imu.fb[0].z + 9.8).abs() < 0.5, "{:?}", imu.fb[0]);
-    let g_path = format!("{DATA}/gnss_planetary.mat");
-    let g = read_gnss(
-        &read_mat(std::fs::File::open(&g_path).unwrap()).unwrap(),
-        &g_path,
-    )
-    .unwrap();
+    let g = super::rover_gnss("gnss_planetary.mat");
     // README: 7 238 samples at 20 Hz; lever arm (-0.156, 0.511, 0.004); stdm 5 m.
     assert_eq!(g.t.len(), 7_238);
     assert!((g.t[1] - g.t[0] - 0.05).abs() < 1e-9);
     assert_eq!((g.larm.x, g.larm.y, g.larm.z), (-0.156, 0.511, 0.004));
     assert_eq!(g.stdm, 5.0);
-    let r_path = format!("{DATA}/gnss_planetary_r.mat");
-    let r = read_gnss(
-        &read_mat(std::fs::File::open(&r_path).unwrap()).unwrap(),
-        &r_path,
-    )
-    .unwrap();
+    let r = super::rover_gnss("gnss_planetary_r.mat");
     assert_eq!(r.t.len(), 7_238);
     // The noisy track is the reference plus about 5 m of noise.
     let d: f64 = (0..r.t.len())
@@ -442,16 +425,10 @@ fn noisy_gnss_at_1_hz() {
         score(dir.path(), "smoothed.csv", LARM_B),
     );
     // The fixes' own error: the noisy track against the reference at the 1 Hz samples.
-    let read = |name: &str| {
-        use aidnav_core::import::mat::read_mat;
-        let p = format!("{DATA}/{name}");
-        aidnav_core::import::navego::read_gnss(
-            &read_mat(std::fs::File::open(&p).unwrap()).unwrap(),
-            &p,
-        )
-        .unwrap()
-    };
-    let (noisy, rtk) = (read("gnss_planetary.mat"), read("gnss_planetary_r.mat"));
+    let (noisy, rtk) = (
+        super::rover_gnss("gnss_planetary.mat"),
+        super::rover_gnss("gnss_planetary_r.mat"),
+    );
     let re = 6.371e6;
     let e2: Vec<f64> = (0..rtk.t.len())
         .step_by(20)
