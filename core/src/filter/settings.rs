@@ -454,7 +454,10 @@ impl EstimatorSettings {
                     &src,
                     sm.span(),
                     &key,
-                    format!("the data has no sensor named `{name}`"),
+                    format!(
+                        "the data has no sensor named `{}`",
+                        crate::policy::clip(name)
+                    ),
                 ));
             };
             let sm_in = sm.get_ref();

@@ -217,7 +217,7 @@ fn resolve_sensors<'c>(
                     format!("sensor[{k}].name"),
                     format!(
                         "no sensor `{}` in the dataset (it has: {})",
-                        s.name,
+                        crate::policy::clip(&s.name),
                         header
                             .sensors
                             .iter()

@@ -272,7 +272,8 @@ pub(super) fn unit_factor(unit: &str, kind: SensorKind, field: &str) -> Result<f
         bad(
             field,
             format!(
-                "unit `{unit}` does not apply to a {} sensor (lengths: m, ft, cm, mm, km; DVL, velocity, NHC, odometer: m/s, knot, ft/s, cm/s; heading: rad, deg)",
+                "unit `{}` does not apply to a {} sensor (lengths: m, ft, cm, mm, km; DVL, velocity, NHC, odometer: m/s, knot, ft/s, cm/s; heading: rad, deg)",
+                crate::policy::clip(unit),
                 kind.name()
             ),
         )

@@ -267,3 +267,49 @@ fn a_nan_row_in_a_csv_import_is_named() {
         "{e}"
     );
 }
+
+/// The case the property test above found: an edit that turns `kind = "position"` into
+/// `kind = "positi\non"` (a TOML escape for a newline) made the error echo a line break, in
+/// the sensor kind, the IMU kind and a specification's name alike. Each is now one line.
+#[test]
+fn a_string_with_a_newline_escape_gives_a_one_line_error() {
+    let base = builtin::scenario("usbl-wild-points").unwrap().1;
+    let usbl = builtin::sensor_spec("usbl").unwrap().1;
+    let bad_kind = usbl.replace("kind = \"position\"", "kind = \"positi\\non\"");
+    assert_ne!(bad_kind, usbl, "the spec has kind = \"position\"");
+    let resolve = |n: &str| {
+        if n == "usbl" {
+            Some(("usbl.toml".to_owned(), bad_kind.clone()))
+        } else {
+            builtin::sensor_spec(n)
+        }
+    };
+    let e = Scenario::parse(
+        Source {
+            file: "s.toml",
+            text: base,
+        },
+        &resolve,
+    )
+    .unwrap_err();
+    let m = e.to_string();
+    assert!(
+        !m.contains('\n') && m.contains("unknown sensor kind"),
+        "{m}"
+    );
+    let bad_spec = base.replacen("spec = \"usbl\"", "spec = \"us\\nbl\"", 1);
+    assert_ne!(bad_spec, base, "the scenario names the usbl spec");
+    let e = Scenario::parse(
+        Source {
+            file: "s.toml",
+            text: &bad_spec,
+        },
+        &builtin::sensor_spec,
+    )
+    .unwrap_err();
+    let m = e.to_string();
+    assert!(
+        !m.contains('\n') && m.contains("no sensor specification"),
+        "{m}"
+    );
+}

@@ -47,7 +47,10 @@ pub(super) fn load_spec(
     resolve(name).ok_or_else(|| {
         at.err(
             key,
-            format!("no sensor specification named `{name}` (see `aidnav simulate --list`)"),
+            format!(
+                "no sensor specification named `{}` (see `aidnav simulate --list`)",
+                crate::policy::clip(name)
+            ),
         )
     })
 }
@@ -205,7 +208,7 @@ pub(super) fn validate_imu(imu: &Imu, at: &Loc) -> Result<(f64, ImuModel), Scena
             "imu.kind",
             format!(
                 "an IMU specification must have kind = \"imu\", got \"{}\"",
-                k.v
+                crate::policy::clip(&k.v)
             ),
         ));
     }
@@ -246,7 +249,7 @@ pub(super) fn validate_sensor(
             &key("kind"),
             format!(
                 "unknown sensor kind `{}`; one of {}",
-                kind_v.v,
+                crate::policy::clip(&kind_v.v),
                 SensorKind::ALL.map(|k| k.name()).join(", ")
             ),
         )
