@@ -219,9 +219,26 @@ pub fn run(args: &Args, stop: Arc<AtomicBool>) -> Result<Summary> {
     };
     interface_line(&format!("serving on ws://{shown}:{}", server.port()));
 
+    // One navigation state to the clients: /live/nav, and /live/location once it is a fix.
+    let serve_nav = |r: &m::NavigationState, sigma: (f64, f64)| {
+        let readable = live_cdr::readable(&r.nav);
+        let now = now_ns();
+        let meta = PartialMetadata {
+            log_time: Some(now),
+        };
+        nav_ch.log_with_meta(&live_cdr::encode_nav_with(r, &readable), meta);
+        if location_ch.has_sinks() && readable[0].is_finite() {
+            location_ch.log_with_meta(&location(&readable, sigma, now), meta);
+        }
+    };
+    let mut s = Summary::default();
     if args.wait_client_s > 0.0 {
+        // Announce the client only once it has been served a state from before the mission
+        // (the strapdown's waiting state): the mission starts on that line, and a client
+        // subscribed but not yet served could otherwise miss its first states.
         let until = Instant::now() + Duration::from_secs_f64(args.wait_client_s);
-        while listener.nav_subscribed.load(Ordering::Relaxed) == 0 {
+        let mut served = false;
+        while !served {
             if ctx.stopping() {
                 bail!("stopped by a signal while waiting for a Foxglove client");
             }
@@ -232,7 +249,15 @@ pub fn run(args: &Args, stop: Arc<AtomicBool>) -> Result<Summary> {
                 );
             }
             // Keep the streams drained meanwhile (nothing flows before the mission).
-            nav.drain()?;
+            if listener.nav_subscribed.load(Ordering::Relaxed) == 0 {
+                nav.drain()?;
+            } else {
+                while let Some(r) = nav.receive()? {
+                    serve_nav(&r, (f64::NAN, f64::NAN));
+                    s.nav += 1;
+                    served = true;
+                }
+            }
             status.drain()?;
             innovation.drain()?;
             mission_sub.drain()?;
@@ -241,7 +266,6 @@ pub fn run(args: &Args, stop: Arc<AtomicBool>) -> Result<Summary> {
         interface_line(CLIENT_SUBSCRIBED);
     }
 
-    let mut s = Summary::default();
     let mut sigma = (f64::NAN, f64::NAN);
     let mut finished = false;
     let mut seen_publishers = false;
@@ -266,17 +290,9 @@ pub fn run(args: &Args, stop: Arc<AtomicBool>) -> Result<Summary> {
             n += 1;
         }
         while let Some(r) = nav.receive()? {
-            let readable = live_cdr::readable(&r.nav);
-            let now = now_ns();
-            let meta = PartialMetadata {
-                log_time: Some(now),
-            };
-            nav_ch.log_with_meta(&live_cdr::encode_nav_with(&r, &readable), meta);
+            serve_nav(&r, sigma);
             s.nav += 1;
             n += 1;
-            if location_ch.has_sinks() && readable[0].is_finite() {
-                location_ch.log_with_meta(&location(&readable, sigma, now), meta);
-            }
         }
         let publishers = nav.publishers() + status.publishers() + innovation.publishers();
         seen_publishers |= publishers > 0;
