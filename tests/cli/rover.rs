@@ -289,28 +289,28 @@ fn the_rover_from_kf_gins_text_against_a_start_from_the_track() {
     let import = |dir: &std::path::Path, extra: &[String]| {
         super::kf_gins::write_fixture(dir);
         let d = dir.to_str().unwrap().to_owned();
-        let mut args: Vec<String> = [
-            "import",
-            "kf-gins",
-            "--imu",
-            &format!("{d}/imu.txt"),
-            "--gnss",
-            &format!("{d}/gnss.txt"),
-            "-o",
-            &d,
-            "--lever-arm-b-m",
-            "-0.511",
-            "-0.156",
-            "0.004",
-        ]
-        .iter()
-        .map(|x| x.to_string())
-        .collect();
-        args.extend(SETTINGS.iter().map(|x| x.to_string()));
-        args.extend(super::MODEL_FLAGS.iter().map(|x| x.to_string()));
-        args.extend(extra.iter().cloned());
-        let a: Vec<&str> = args.iter().map(String::as_str).collect();
-        aidnav_ok(&a);
+        let rest: Vec<&str> = SETTINGS
+            .iter()
+            .copied()
+            .chain(extra.iter().map(String::as_str))
+            .collect();
+        aidnav_ok(&super::with_model(
+            &[
+                "import",
+                "kf-gins",
+                "--imu",
+                &format!("{d}/imu.txt"),
+                "--gnss",
+                &format!("{d}/gnss.txt"),
+                "-o",
+                &d,
+                "--lever-arm-b-m",
+                "-0.511",
+                "-0.156",
+                "0.004",
+            ],
+            &rest,
+        ));
         std::fs::copy(nav.path().join("truth.csv"), dir.join("truth.csv")).unwrap();
         aidnav_ok(&[
             "estimate",
