@@ -179,7 +179,7 @@ pub const DEFAULT_LOG: &str = "info,iceoryx2_bb_loggers=off";
 /// `aidnav_service_aiding=debug`), else `RUST_LOG`, else [`DEFAULT_LOG`]. Every line goes to
 /// stderr whole, under the process's span (see [`process_span`]).
 pub fn init_logging(level: Option<&str>) -> Result<()> {
-    let filter = log_filter(level)?;
+    let (filter, _) = log_filter(level)?;
     let _ = tracing_subscriber::fmt()
         .with_env_filter(filter)
         .with_writer(std::io::stderr)
@@ -259,17 +259,21 @@ impl MissionArgs {
     }
 }
 
-/// The filter of `--log`, else `RUST_LOG`, else [`DEFAULT_LOG`]; a bad one is an error naming
-/// where it came from.
-fn log_filter(level: Option<&str>) -> Result<tracing_subscriber::EnvFilter> {
+/// The filter of `--log`, else `RUST_LOG`, else [`DEFAULT_LOG`], and the text it was made from;
+/// a bad one is an error naming where it came from.
+fn log_filter(level: Option<&str>) -> Result<(tracing_subscriber::EnvFilter, String)> {
     use tracing_subscriber::EnvFilter;
     Ok(match level {
-        Some(l) => EnvFilter::try_new(l).map_err(|e| anyhow!("--log {l:?}: {e}"))?,
+        Some(l) => (
+            EnvFilter::try_new(l).map_err(|e| anyhow!("--log {l:?}: {e}"))?,
+            l.to_owned(),
+        ),
         None => match std::env::var("RUST_LOG") {
-            Ok(v) if !v.is_empty() => {
-                EnvFilter::try_new(&v).map_err(|e| anyhow!("RUST_LOG={v:?}: {e}"))?
-            }
-            _ => EnvFilter::new(DEFAULT_LOG),
+            Ok(v) if !v.is_empty() => (
+                EnvFilter::try_new(&v).map_err(|e| anyhow!("RUST_LOG={v:?}: {e}"))?,
+                v,
+            ),
+            _ => (EnvFilter::new(DEFAULT_LOG), DEFAULT_LOG.to_owned()),
         },
     })
 }
@@ -282,11 +286,7 @@ fn log_filter(level: Option<&str>) -> Result<tracing_subscriber::EnvFilter> {
 /// target off; the command's own warnings (about the user's data) are then kept at `warn`
 /// unless the filter names `aidnav` itself or is `off`.
 pub fn init_cli_logging(level: Option<&str>) -> Result<()> {
-    let text = match level {
-        Some(l) => l.to_owned(),
-        None => std::env::var("RUST_LOG").unwrap_or_default(),
-    };
-    let mut filter = log_filter(level)?;
+    let (mut filter, text) = log_filter(level)?;
     let directives: Vec<&str> = text
         .split(',')
         .map(str::trim)
