@@ -120,14 +120,12 @@ pub fn imu_steps(
             }),
         ));
     }
-    let mut inc = s.inc;
-    if gap < 0.5 * dt {
+    let inc = if gap < 0.5 * dt {
         // The sample starts before `now`: the part after it, in proportion.
-        let k = gap / dt;
-        inc.dtheta_ib_b = inc.dtheta_ib_b * k;
-        inc.dv_ib_b = inc.dv_ib_b * k;
-    }
-    inc.dt = gap;
+        s.inc.portion(gap / dt, gap)
+    } else {
+        ImuIncrement { dt: gap, ..s.inc }
+    };
     Ok((
         vec![ImuStep {
             inc,
