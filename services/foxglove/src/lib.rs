@@ -243,6 +243,12 @@ pub fn run(args: &Args, stop: Arc<AtomicBool>) -> Result<Summary> {
                 bail!("stopped by a signal while waiting for a Foxglove client");
             }
             if Instant::now() > until {
+                if listener.nav_subscribed.load(Ordering::Relaxed) > 0 {
+                    bail!(
+                        "a Foxglove client subscribed to /live/nav, but no navigation state came to serve it within {} s (is the strapdown running?)",
+                        args.wait_client_s
+                    );
+                }
                 bail!(
                     "no Foxglove client subscribed to /live/nav within {} s",
                     args.wait_client_s
