@@ -316,8 +316,7 @@ def main():
                 counts["input"] += 1
             else:
                 counts["not reproduced"] += 1
-                line = plain[:a].rsplit("\n", 1)[-1] + plain[a:].split("\n", 1)[0]
-                missing.append(f"- `{raw}` in: {line.strip()[:160]}")
+                missing.append(f"- `{raw}` in: {line_of(plain, a).strip()[:160]}")
         unreproduced += counts["not reproduced"]
         report.append(f"## {heading}\n")
         report.append("commands: " + "; ".join(f"`{c}`" for c in cmds) + "\n")
