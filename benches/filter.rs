@@ -8,6 +8,7 @@ use aidnav_core::filter::{Filter, FilterConfig, Gate, InitialSigmas};
 use aidnav_core::sim::builtin;
 use aidnav_core::sim::run::simulate;
 use aidnav_core::sim::trajectory::TrajectorySimulator;
+use aidnav_core::strapdown::NavState;
 use divan::{Bencher, black_box};
 use nalgebra::Vector3;
 
@@ -32,6 +33,19 @@ fn records(s: &aidnav_core::sim::scenario::Scenario) -> Vec<Record> {
     out
 }
 
+/// The AUV survey's start (its truth), the matching filter settings and its records.
+fn auv_mission() -> (NavState, FilterConfig, Vec<Record>) {
+    let s = builtin::load("auv-survey").unwrap().unwrap();
+    let start = truth_start(&s);
+    (start, FilterConfig::matching(&s, init()), records(&s))
+}
+
+fn truth_start(s: &aidnav_core::sim::scenario::Scenario) -> NavState {
+    TrajectorySimulator::new(s.trajectory.clone(), 1e-3)
+        .truth()
+        .nav_state()
+}
+
 fn init() -> InitialSigmas {
     InitialSigmas {
         horizontal_m: 2.0,
@@ -53,9 +67,7 @@ fn filter_epoch_27_states(bencher: Bencher) {
     let incs: Vec<_> = (1..=20)
         .map(|k| sim.imu_interval(k as f64 * 0.01))
         .collect();
-    let start = TrajectorySimulator::new(s.trajectory.clone(), 1e-3)
-        .truth()
-        .nav_state();
+    let start = truth_start(&s);
     let f0 = Filter::new(start, cfg);
     assert_eq!(f0.layout().n(), 27);
     let dvl = MeasValue::Dvl {
@@ -78,12 +90,7 @@ fn filter_epoch_27_states(bencher: Bencher) {
 /// through the estimator, from records in memory. Real time / median = throughput.
 #[divan::bench(sample_count = 10)]
 fn auv_mission_1380s(bencher: Bencher) {
-    let s = builtin::load("auv-survey").unwrap().unwrap();
-    let cfg = FilterConfig::matching(&s, init());
-    let records = records(&s);
-    let start = TrajectorySimulator::new(s.trajectory.clone(), 1e-3)
-        .truth()
-        .nav_state();
+    let (start, cfg, records) = auv_mission();
     bencher.bench_local(|| {
         let mut est = Estimator::new(Filter::new(start, cfg.clone()), true);
         for r in &records {
@@ -100,25 +107,12 @@ fn auv_mission_1380s(bencher: Bencher) {
 #[divan::bench(sample_count = 10)]
 fn auv_mission_1380s_filter_and_smoother(bencher: Bencher) {
     use aidnav_core::smoother::Smoother;
-    let s = builtin::load("auv-survey").unwrap().unwrap();
-    let cfg = FilterConfig::matching(&s, init());
-    let records = records(&s);
-    let start = TrajectorySimulator::new(s.trajectory.clone(), 1e-3)
-        .truth()
-        .nav_state();
+    let (start, cfg, records) = auv_mission();
     bencher.bench_local(|| {
         let mut f = Filter::new(start, cfg.clone());
         f.enable_log();
         let mut sm = Smoother::new(f.layout().n(), 0.0, f.covariance(), None).unwrap();
-        let mut est = Estimator::with_options(
-            f,
-            EstimatorOptions {
-                gate: true,
-                output_rate_hz: 10.0,
-                smoother_outputs: true,
-                start_exclusive: false,
-            },
-        );
+        let mut est = Estimator::with_options(f, EstimatorOptions::smoothing(10.0));
         for r in &records {
             est.feed(r).unwrap();
             for item in est.take_final() {

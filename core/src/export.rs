@@ -300,21 +300,45 @@ pub fn write_smrmsg<W: Write>(
 ) -> io::Result<()> {
     let arcmin = |x: f64| x.to_degrees() * 60.0;
     for r in rows {
-        let rec = [
-            r.t + time_offset_s,
-            r.sigma_ned[0],
-            r.sigma_ned[1],
-            r.sigma_ned[2],
-            r.sigma_v_ned[0],
-            r.sigma_v_ned[1],
-            r.sigma_v_ned[2],
-            arcmin(r.sigma_rph[0]),
-            arcmin(r.sigma_rph[1]),
-            arcmin(r.sigma_rph[2]),
-        ];
+        let rec = std::iter::once(r.t + time_offset_s)
+            .chain(r.sigma_ned)
+            .chain(r.sigma_v_ned)
+            .chain(r.sigma_rph.map(arcmin));
         for x in rec {
             w.write_all(&x.to_le_bytes())?;
         }
+    }
+    Ok(())
+}
+
+/// The header line of [`write_csv`].
+pub const CSV_HEADER: &str = "t,lat_deg,lon_deg,h,v_n,v_e,v_d,roll_deg,pitch_deg,heading_deg,\
+sigma_n,sigma_e,sigma_d,sigma_v_n,sigma_v_e,sigma_v_d,sigma_roll_deg,sigma_pitch_deg,sigma_heading_deg";
+
+/// Write `rows` as plain CSV (angles in degrees; [`CSV_HEADER`] first).
+pub fn write_csv<W: Write>(w: &mut W, rows: &[TrajectoryRow]) -> io::Result<()> {
+    writeln!(w, "{CSV_HEADER}")?;
+    let d = f64::to_degrees;
+    for r in rows {
+        // Each group of columns with its decimals.
+        let groups: [(&[f64], usize); 8] = [
+            (&[r.t], 6),
+            (&[d(r.lat), d(r.lon)], 12),
+            (&[r.h], 6),
+            (&r.v_ned, 6),
+            (&r.rph.map(d), 9),
+            (&r.sigma_ned, 4),
+            (&r.sigma_v_ned, 5),
+            (&r.sigma_rph.map(d), 6),
+        ];
+        let mut sep = "";
+        for (values, decimals) in groups {
+            for x in values {
+                write!(w, "{sep}{x:.decimals$}")?;
+                sep = ",";
+            }
+        }
+        writeln!(w)?;
     }
     Ok(())
 }

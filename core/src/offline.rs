@@ -8,7 +8,9 @@ use std::path::{Path, PathBuf};
 
 use crate::dataset::DatasetError;
 use crate::dataset::records::Record;
-use crate::filter::estimator::{Estimator, EstimatorOptions, Event, Final};
+use crate::filter::estimator::{
+    Estimator, EstimatorOptions, Event, Final, MeasurementVerdict, Verdict,
+};
 use crate::filter::output::{header, state_columns, write_state_row};
 use crate::filter::settings::EstimatorSettings;
 use crate::filter::{Filter, FilterConfig, FilterError, with_error};
@@ -124,13 +126,7 @@ pub fn load(arg: &str) -> Result<Loaded> {
             builtin::sensor_spec(name)
         };
         let file = path.display().to_string();
-        let scenario = Scenario::parse(
-            Source {
-                file: &file,
-                text: &text,
-            },
-            &resolve,
-        )?;
+        let scenario = Scenario::parse(Source::new(&file, &text), &resolve)?;
         return Ok(Loaded { scenario, text });
     }
     match builtin::scenario(arg) {
@@ -167,14 +163,8 @@ pub fn setup(stored: Option<&str>, config: Option<&Path>) -> Result<Setup> {
         Some((file, text)) if text.contains("[imu]") => load(file)?.scenario,
         _ => {
             let text = stored.ok_or(OfflineError::NoStoredScenario)?;
-            Scenario::parse(
-                Source {
-                    file: "dataset scenario",
-                    text,
-                },
-                &builtin::sensor_spec,
-            )
-            .map_err(OfflineError::StoredScenario)?
+            Scenario::parse(Source::new("dataset scenario", text), &builtin::sensor_spec)
+                .map_err(OfflineError::StoredScenario)?
         }
     };
     let base = FilterConfig::matching(&scenario, crate::filter::settings::DEFAULT_INITIAL);
@@ -185,13 +175,7 @@ pub fn setup(stored: Option<&str>, config: Option<&Path>) -> Result<Setup> {
             stored.unwrap_or_default().to_owned(),
         ),
     };
-    let settings = EstimatorSettings::parse(
-        Source {
-            file: &file,
-            text: &text,
-        },
-        &base,
-    )?;
+    let settings = EstimatorSettings::parse(Source::new(&file, &text), &base)?;
     Ok(Setup {
         scenario,
         settings,
@@ -336,7 +320,11 @@ pub fn estimate(input: Input<'_>, s: &Setup, output: &Path, smooth: bool) -> Res
         }
         for item in est.take_final() {
             match &item {
-                Final::Update { sensor, t, outcome } => writeln!(
+                Final::Measurement(MeasurementVerdict {
+                    sensor,
+                    t,
+                    verdict: Verdict::Update(outcome),
+                }) => writeln!(
                     innov,
                     "{t:.6},{},{:.6},{},{:.6},{},",
                     names[*sensor as usize],
@@ -346,7 +334,11 @@ pub fn estimate(input: Input<'_>, s: &Setup, output: &Path, smooth: bool) -> Res
                     u8::from(outcome.rejected)
                 )
                 .map_err(to(&innov_tmp))?,
-                Final::Refused { sensor, t, reason } => writeln!(
+                Final::Measurement(MeasurementVerdict {
+                    sensor,
+                    t,
+                    verdict: Verdict::Refused(reason),
+                }) => writeln!(
                     innov,
                     "{t:.6},{},nan,0,nan,0,{}",
                     names[*sensor as usize],

@@ -384,6 +384,19 @@ pub struct FilterAck {
 }
 const _: () = assert!(core::mem::size_of::<FilterAck>() == 48);
 
+impl From<&FilterStatus> for FilterAck {
+    /// The acknowledgement that goes with a status: the same progress, the same header time.
+    fn from(s: &FilterStatus) -> Self {
+        Self {
+            header: s.header,
+            run_id: s.run_id,
+            last_imu_seq: s.last_imu_seq,
+            measurements_consumed: s.measurements_consumed,
+            flags: s.flags,
+        }
+    }
+}
+
 /// [`FilterStatus::flags`]: the filter is set up and has published its initial state.
 pub const STATUS_READY: u64 = 1;
 /// [`FilterStatus::flags`]: the filter restarted mid-mission (inflated covariance).

@@ -9,7 +9,7 @@ use std::process::ExitCode;
 use anyhow::{Context, Result, bail};
 
 use aidnav_core::export::{
-    read_trajectory_csv, write_geojson, write_kml, write_sbet, write_smrmsg,
+    read_trajectory_csv, write_csv, write_geojson, write_kml, write_sbet, write_smrmsg,
 };
 use aidnav_core::manifest;
 
@@ -172,36 +172,7 @@ pub fn run(args: &Args) -> Result<ExitCode> {
     }
     if all || args.format == Format::Csv {
         let (p, mut w) = create(format!("{stem}_export.csv"))?;
-        writeln!(
-            w,
-            "t,lat_deg,lon_deg,h,v_n,v_e,v_d,roll_deg,pitch_deg,heading_deg,sigma_n,sigma_e,sigma_d,sigma_v_n,sigma_v_e,sigma_v_d,sigma_roll_deg,sigma_pitch_deg,sigma_heading_deg"
-        )?;
-        for r in &rows {
-            let d = f64::to_degrees;
-            writeln!(
-                w,
-                "{:.6},{:.12},{:.12},{:.6},{:.6},{:.6},{:.6},{:.9},{:.9},{:.9},{:.4},{:.4},{:.4},{:.5},{:.5},{:.5},{:.6},{:.6},{:.6}",
-                r.t,
-                d(r.lat),
-                d(r.lon),
-                r.h,
-                r.v_ned[0],
-                r.v_ned[1],
-                r.v_ned[2],
-                d(r.rph[0]),
-                d(r.rph[1]),
-                d(r.rph[2]),
-                r.sigma_ned[0],
-                r.sigma_ned[1],
-                r.sigma_ned[2],
-                r.sigma_v_ned[0],
-                r.sigma_v_ned[1],
-                r.sigma_v_ned[2],
-                d(r.sigma_rph[0]),
-                d(r.sigma_rph[1]),
-                d(r.sigma_rph[2])
-            )?;
-        }
+        write_csv(&mut w, &rows)?;
         w.flush()?;
         written.push(p);
     }

@@ -367,37 +367,26 @@ impl CommonFlags {
         }
         let i = &self.initial;
         for (key, v) in [
-            ("initial_t_s", i.initial_t_s.map(|x| vec![x])),
-            ("initial_llh_deg_m", i.initial_llh_deg_m.clone()),
-            ("initial_v_n_mps", i.initial_v_n_mps.clone()),
-            ("initial_rph_deg", i.initial_rph_deg.clone()),
-            (
-                "initial_heading_deg",
-                i.initial_heading_deg.map(|x| vec![x]),
-            ),
-            (
-                "initial_horizontal_sigma_m",
-                i.initial_horizontal_sigma_m.map(|x| vec![x]),
-            ),
-            (
-                "initial_vertical_sigma_m",
-                i.initial_vertical_sigma_m.map(|x| vec![x]),
-            ),
-            (
-                "initial_velocity_sigma_mps",
-                i.initial_velocity_sigma_mps.map(|x| vec![x]),
-            ),
-            (
-                "initial_level_sigma_deg",
-                i.initial_level_sigma_deg.map(|x| vec![x]),
-            ),
-            (
-                "initial_heading_sigma_deg",
-                i.initial_heading_sigma_deg.map(|x| vec![x]),
-            ),
+            ("initial_llh_deg_m", &i.initial_llh_deg_m),
+            ("initial_v_n_mps", &i.initial_v_n_mps),
+            ("initial_rph_deg", &i.initial_rph_deg),
         ] {
             if let Some(v) = v {
                 run.setting(key, format!("{v:?}"));
+            }
+        }
+        // The one-number flags, written as a list of one like the others.
+        for (key, x) in [
+            ("initial_t_s", i.initial_t_s),
+            ("initial_heading_deg", i.initial_heading_deg),
+            ("initial_horizontal_sigma_m", i.initial_horizontal_sigma_m),
+            ("initial_vertical_sigma_m", i.initial_vertical_sigma_m),
+            ("initial_velocity_sigma_mps", i.initial_velocity_sigma_mps),
+            ("initial_level_sigma_deg", i.initial_level_sigma_deg),
+            ("initial_heading_sigma_deg", i.initial_heading_sigma_deg),
+        ] {
+            if let Some(x) = x {
+                run.setting(key, format!("{:?}", [x]));
             }
         }
     }

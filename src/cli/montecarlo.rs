@@ -59,13 +59,7 @@ pub fn run(args: &Args) -> Result<ExitCode> {
         ),
         None => (args.scenario.clone(), loaded.text.clone()),
     };
-    let settings = EstimatorSettings::parse(
-        Source {
-            file: &file,
-            text: &text,
-        },
-        &base,
-    )?;
+    let settings = EstimatorSettings::parse(Source::new(&file, &text), &base)?;
     let threads = args
         .threads
         .unwrap_or_else(|| std::thread::available_parallelism().map_or(1, |n| n.get()));

@@ -46,23 +46,31 @@ fn import(dir: &std::path::Path, gnss: &str) -> std::process::Output {
 
 fn import_with(dir: &std::path::Path, gnss: &str, extra: &[&str]) -> std::process::Output {
     let d = dir.to_str().unwrap();
-    aidnav(&super::with_model(
-        &[
-            "import",
-            "kf-gins",
-            "--imu",
-            &format!("{d}/imu.txt"),
-            "--gnss",
-            &format!("{d}/{gnss}"),
-            "-o",
-            d,
-            "--lever-arm-b-m",
-            "-0.156",
-            "0.511",
-            "0.004",
-        ],
+    aidnav(&import_args(
+        d,
+        gnss,
+        d,
+        ["-0.156", "0.511", "0.004"],
         extra,
     ))
+}
+
+/// `import kf-gins` of `dir/imu.txt` and `dir/gnss` into `out`, the antenna at `lever_b_m`,
+/// then `extra` and the tests' IMU model flags.
+pub(super) fn import_args(
+    dir: &str,
+    gnss: &str,
+    out: &str,
+    lever_b_m: [&str; 3],
+    extra: &[&str],
+) -> Vec<String> {
+    let (imu, gnss) = (format!("{dir}/imu.txt"), format!("{dir}/{gnss}"));
+    let mut args = vec![
+        "import", "kf-gins", "--imu", &imu, "--gnss", &gnss, "-o", out,
+    ];
+    args.push("--lever-arm-b-m");
+    args.extend(lever_b_m);
+    super::with_model(&args, extra)
 }
 
 #[test]
@@ -298,24 +306,12 @@ fn a_simulated_z_up_imu_at_rest_is_level() {
     std::fs::write(dir.path().join("imu.txt"), imu).unwrap();
     std::fs::write(dir.path().join("gnss.txt"), gnss).unwrap();
     let o = format!("{d}/import");
-    aidnav_ok(&super::with_model(
-        &[
-            "import",
-            "kf-gins",
-            "--imu",
-            &format!("{d}/imu.txt"),
-            "--gnss",
-            &format!("{d}/gnss.txt"),
-            "-o",
-            &o,
-            "--lever-arm-b-m",
-            "0.5",
-            "0",
-            "-1.2",
-            "--axes",
-            "flu",
-        ],
-        &[],
+    aidnav_ok(&import_args(
+        d,
+        "gnss.txt",
+        &o,
+        ["0.5", "0", "-1.2"],
+        &["--axes", "flu"],
     ));
     let t = std::fs::read_to_string(format!("{o}/estimator.toml")).unwrap();
     let get = |key: &str| -> f64 {

@@ -12,6 +12,13 @@ fn records(p: &Path) -> (aidnav_core::dataset::DatasetHeader, Vec<Record>) {
 }
 
 /// The USBL's NIS per dimension from `dir/summary.txt`.
+/// `aidnav simulate scenario` into `dir/sim`.
+fn simulated(dir: &Path, scenario: &str) -> std::path::PathBuf {
+    let sim = dir.join("sim");
+    aidnav_ok(&["simulate", scenario, "-o", sim.to_str().unwrap()]);
+    sim
+}
+
 fn usbl_nis(dir: &Path) -> f64 {
     let s = std::fs::read_to_string(dir.join("summary.txt")).unwrap();
     let line = s.lines().find(|l| l.starts_with("usbl ")).unwrap();
@@ -22,8 +29,7 @@ fn usbl_nis(dir: &Path) -> f64 {
 fn wild_points_are_removed_before_the_filter_and_every_change_is_listed() {
     let dir = tempfile::tempdir().unwrap();
     let d = dir.path();
-    let sim = d.join("sim");
-    aidnav_ok(&["simulate", "usbl-wild-points", "-o", sim.to_str().unwrap()]);
+    let sim = simulated(d, "usbl-wild-points");
     let cfg = d.join("preproc.toml");
     std::fs::write(
         &cfg,
@@ -85,8 +91,7 @@ fn wild_points_are_removed_before_the_filter_and_every_change_is_listed() {
 fn bad_input_names_the_field_and_keeps_earlier_output() {
     let dir = tempfile::tempdir().unwrap();
     let d = dir.path();
-    let sim = d.join("sim");
-    aidnav_ok(&["simulate", "paper-sec321", "-o", sim.to_str().unwrap()]);
+    let sim = simulated(d, "paper-sec321");
     let data = sim.join("dataset.mcap");
     let before = std::fs::read(&data).unwrap();
     // The output is the input.

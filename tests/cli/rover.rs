@@ -117,6 +117,22 @@ struct Score {
 }
 
 impl Score {
+    /// The figures as the README quotes them.
+    fn describe(&self) -> String {
+        let drift: Vec<f64> = self
+            .outage_max
+            .iter()
+            .map(|x| (x * 10.0).round() / 10.0)
+            .collect();
+        format!(
+            "h RMS {:.3} m, v RMS {:.3} m, per-outage largest drift {drift:?} (RMS {:.2} m), heading-course median {:.1} deg",
+            self.h_rms,
+            self.v_rms,
+            self.outage_rms(),
+            self.heading_course
+        )
+    }
+
     fn outage_rms(&self) -> f64 {
         (self.outage_max.iter().map(|x| x * x).sum::<f64>() / self.outage_max.len() as f64).sqrt()
     }
@@ -182,23 +198,9 @@ fn score(dir: &std::path::Path, file: &str, larm_b: [f64; 3]) -> Score {
 
 fn report(case: &str, wall: f64, f: &Score, s: &Score) {
     println!(
-        "rover, {case}: filter h RMS {:.3} m, v RMS {:.3} m, per-outage largest drift {:?} (RMS {:.2} m), heading-course median {:.1} deg; smoother h RMS {:.3} m, v RMS {:.3} m, per-outage largest drift {:?} (RMS {:.2} m), heading-course median {:.1} deg; import + estimate {wall:.2} s",
-        f.h_rms,
-        f.v_rms,
-        f.outage_max
-            .iter()
-            .map(|x| (x * 10.0).round() / 10.0)
-            .collect::<Vec<_>>(),
-        f.outage_rms(),
-        f.heading_course,
-        s.h_rms,
-        s.v_rms,
-        s.outage_max
-            .iter()
-            .map(|x| (x * 10.0).round() / 10.0)
-            .collect::<Vec<_>>(),
-        s.outage_rms(),
-        s.heading_course
+        "rover, {case}: filter {}; smoother {}; import + estimate {wall:.2} s",
+        f.describe(),
+        s.describe()
     );
 }
 
@@ -294,21 +296,11 @@ fn the_rover_from_kf_gins_text_against_a_start_from_the_track() {
             .copied()
             .chain(extra.iter().map(String::as_str))
             .collect();
-        aidnav_ok(&super::with_model(
-            &[
-                "import",
-                "kf-gins",
-                "--imu",
-                &format!("{d}/imu.txt"),
-                "--gnss",
-                &format!("{d}/gnss.txt"),
-                "-o",
-                &d,
-                "--lever-arm-b-m",
-                "-0.511",
-                "-0.156",
-                "0.004",
-            ],
+        aidnav_ok(&super::kf_gins::import_args(
+            &d,
+            "gnss.txt",
+            &d,
+            ["-0.511", "-0.156", "0.004"],
             &rest,
         ));
         std::fs::copy(nav.path().join("truth.csv"), dir.join("truth.csv")).unwrap();

@@ -172,31 +172,26 @@ pub fn read_imu(vars: &[(String, MatValue)], file: &str) -> Result<NavegoImu, Im
     // A column in the wrong unit (deg/s where NaveGo has rad/s, g where it has m/s^2) is
     // structural and fatal; a few absurd samples in a stream are outliers, kept for the
     // estimator to refuse, count and bridge (the one bad-value policy, `crate::policy`).
-    let structural = |bad: usize| bad > 0 && bad * 100 > n;
-    let bad_w: Vec<usize> = (0..n).filter(|&k| wb[k].norm() > MAX_RATE_RAD_S).collect();
-    if structural(bad_w.len()) {
-        let k = bad_w[0];
-        return Err(ImportError {
-            file: file.into(),
-            what: format!(
-                "field `wb`: {} of {n} samples beyond {MAX_RATE_RAD_S} rad/s, the first {k} at {:.1} rad/s (deg/s where NaveGo has rad/s?)",
-                bad_w.len(),
-                wb[k].norm()
-            ),
-        });
+    // How many samples lie beyond `limit` and the first of them, when more than 1 % do.
+    let structural = |v: &[Vector3<f64>], limit: f64| -> Option<(usize, usize)> {
+        let bad: Vec<usize> = (0..n).filter(|&k| v[k].norm() > limit).collect();
+        (!bad.is_empty() && bad.len() * 100 > n).then(|| (bad.len(), bad[0]))
+    };
+    let refuse = |what: String| ImportError {
+        file: file.into(),
+        what,
+    };
+    if let Some((count, k)) = structural(&wb, MAX_RATE_RAD_S) {
+        return Err(refuse(format!(
+            "field `wb`: {count} of {n} samples beyond {MAX_RATE_RAD_S} rad/s, the first {k} at {:.1} rad/s (deg/s where NaveGo has rad/s?)",
+            wb[k].norm()
+        )));
     }
-    let max_f = crate::strapdown::MAX_SPECIFIC_FORCE;
-    let bad_f: Vec<usize> = (0..n).filter(|&k| fb[k].norm() > max_f).collect();
-    if structural(bad_f.len()) {
-        let k = bad_f[0];
-        return Err(ImportError {
-            file: file.into(),
-            what: format!(
-                "field `fb`: {} of {n} samples beyond 1000 g, the first {k} at {:.1} m/s^2",
-                bad_f.len(),
-                fb[k].norm()
-            ),
-        });
+    if let Some((count, k)) = structural(&fb, crate::strapdown::MAX_SPECIFIC_FORCE) {
+        return Err(refuse(format!(
+            "field `fb`: {count} of {n} samples beyond 1000 g, the first {k} at {:.1} m/s^2",
+            fb[k].norm()
+        )));
     }
     let first = |name: &str| -> Result<f64, ImportError> {
         let v = field(s, name, file, None, 3)?;

@@ -197,7 +197,7 @@ impl Smoother {
                 p_diag,
                 flags,
             } => self.output_point(&nav, &est, &p_diag, flags),
-            Final::Update { .. } | Final::Refused { .. } => Ok(()),
+            Final::Measurement(_) => Ok(()),
         }
     }
 

@@ -15,27 +15,22 @@ use nalgebra::Vector3;
 /// A scenario at `lat` with a rest of `rest_s`, then (if `move_s > 0`) a forward acceleration
 /// to 2 m/s and a 6 deg/s turn, on the given IMU, with 1 Hz GNSS fixes.
 fn scenario(lat: f64, lon: f64, heading: f64, imu: &str, rest_s: f64, move_s: f64) -> String {
+    let head = super::common::head(
+        7,
+        rest_s + move_s,
+        [lat, lon, 20.0],
+        [1.5, -2.5, heading],
+        [0.0; 3],
+    );
     let mut s = format!(
-        r#"
-seed = 7
-duration_s = {dur}
-[initial]
-lat_deg = {lat}
-lon_deg = {lon}
-h_m = 20.0
-roll_deg = 1.5
-pitch_deg = -2.5
-heading_deg = {heading}
-v_n_mps = [0.0, 0.0, 0.0]
-[imu]
+        r#"{head}[imu]
 spec = "{imu}"
 [[sensor]]
 name = "gnss"
 spec = "gnss"
 [[segment]]
 duration_s = {rest_s}
-"#,
-        dur = rest_s + move_s,
+"#
     );
     if move_s > 0.0 {
         s.push_str(&format!(

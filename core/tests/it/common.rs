@@ -7,15 +7,26 @@ use aidnav_core::montecarlo::harness::Epoch;
 use aidnav_core::sim::builtin;
 use aidnav_core::sim::scenario::{Scenario, ScenarioError, Source};
 
+/// A scenario's opening: its seed and length, and its `[initial]` table: the start at
+/// latitude, longitude [deg] and height [m] `at`, attitude `rph_deg`, velocity `v_n_mps`.
+pub fn head(
+    seed: u64,
+    duration_s: f64,
+    at: [f64; 3],
+    rph_deg: [f64; 3],
+    v_n_mps: [f64; 3],
+) -> String {
+    let ([lat, lon, h], [roll, pitch, heading]) = (at, rph_deg);
+    format!(
+        "seed = {seed}\nduration_s = {duration_s:?}\n[initial]\nlat_deg = {lat:?}\nlon_deg = {lon:?}\n\
+         h_m = {h:?}\nroll_deg = {roll:?}\npitch_deg = {pitch:?}\nheading_deg = {heading:?}\n\
+         v_n_mps = {v_n_mps:?}\n"
+    )
+}
+
 /// A scenario from its text (named `test.toml` in errors), with the built-in specifications.
 pub fn try_parse(text: &str) -> Result<Scenario, ScenarioError> {
-    Scenario::parse(
-        Source {
-            file: "test.toml",
-            text,
-        },
-        &builtin::sensor_spec,
-    )
+    Scenario::parse(Source::new("test.toml", text), &builtin::sensor_spec)
 }
 
 /// [`try_parse`] of a scenario the test expects to be valid.

@@ -8,18 +8,9 @@ use aidnav_core::dataset::{DatasetError, DatasetHeader, DatasetReader, DatasetWr
 use aidnav_core::sim::builtin;
 use aidnav_core::sim::run::simulate;
 
-/// A scenario with the two kinds the ready-made ones lack: range and height.
+/// A scenario with the two kinds the ready-made ones lack: range and height (after its
+/// [`head`](super::common::head)).
 const RANGE_AND_HEIGHT: &str = r#"
-seed = 4
-duration_s = 60.0
-[initial]
-lat_deg = -89.9
-lon_deg = -179.9
-h_m = 500.0
-roll_deg = 0.0
-pitch_deg = 0.0
-heading_deg = 10.0
-v_n_mps = [30.0, 5.0, 0.0]
 [imu]
 spec = "tactical-mems-imu"
 [[sensor]]
@@ -39,19 +30,14 @@ timing = { times_s = [1.0, 2.5, 30.0] }
 
 fn simulated(name: &str, seconds: f64) -> (DatasetHeader, Vec<Record>) {
     let (s, text) = if name == "range-and-height" {
-        let s = aidnav_core::sim::scenario::Scenario::parse(
-            aidnav_core::sim::scenario::Source {
-                file: "test.toml",
-                text: RANGE_AND_HEIGHT,
-            },
-            &builtin::sensor_spec,
-        )
-        .unwrap();
-        (s, RANGE_AND_HEIGHT)
+        let at = [-89.9, -179.9, 500.0];
+        let head = super::common::head(4, 60.0, at, [0.0, 0.0, 10.0], [30.0, 5.0, 0.0]);
+        let text = format!("{head}{RANGE_AND_HEIGHT}");
+        (super::common::parse(&text), text)
     } else {
         let mut s = builtin::load(name).unwrap().unwrap();
         s.trajectory.duration = seconds;
-        (s, builtin::scenario(name).unwrap().1)
+        (s, builtin::scenario(name).unwrap().1.to_owned())
     };
     let mut out = Vec::new();
     simulate::<std::io::Error>(
@@ -63,7 +49,7 @@ fn simulated(name: &str, seconds: f64) -> (DatasetHeader, Vec<Record>) {
         |_| {},
     )
     .unwrap();
-    let header = s.dataset_header(Some(text));
+    let header = s.dataset_header(Some(&text));
     (header, out)
 }
 

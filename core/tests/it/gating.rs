@@ -3,6 +3,7 @@
 //! fix) recovers by inflating its covariance, and says so.
 
 use super::common::parse;
+use aidnav_core::filter::estimator::{Event, MeasurementVerdict, Verdict};
 use aidnav_core::filter::settings::{DEFAULT_INITIAL, EstimatorSettings};
 use aidnav_core::filter::{FilterConfig, InitialSigmas};
 use aidnav_core::montecarlo::harness::{Epoch, RunOptions, RunResult, run_opts};
@@ -178,11 +179,11 @@ fn a_diverged_gated_filter_recovers_within_60_s() {
         .events
         .iter()
         .filter_map(|e| match e {
-            aidnav_core::filter::estimator::Event::Update {
+            Event::Measurement(MeasurementVerdict {
                 sensor: 2,
                 t,
-                outcome,
-            } if *t > first && *t <= first + 60.0 && !outcome.rejected => {
+                verdict: Verdict::Update(outcome),
+            }) if *t > first && *t <= first + 60.0 && !outcome.rejected => {
                 assert_eq!(outcome.dim, 2);
                 Some(outcome.nis)
             }

@@ -284,14 +284,7 @@ fn a_string_with_a_newline_escape_gives_a_one_line_error() {
             builtin::sensor_spec(n)
         }
     };
-    let e = Scenario::parse(
-        Source {
-            file: "s.toml",
-            text: base,
-        },
-        &resolve,
-    )
-    .unwrap_err();
+    let e = Scenario::parse(Source::new("s.toml", base), &resolve).unwrap_err();
     let m = e.to_string();
     assert!(
         !m.contains('\n') && m.contains("unknown sensor kind"),
@@ -299,14 +292,7 @@ fn a_string_with_a_newline_escape_gives_a_one_line_error() {
     );
     let bad_spec = base.replacen("spec = \"usbl\"", "spec = \"us\\nbl\"", 1);
     assert_ne!(bad_spec, base, "the scenario names the usbl spec");
-    let e = Scenario::parse(
-        Source {
-            file: "s.toml",
-            text: &bad_spec,
-        },
-        &builtin::sensor_spec,
-    )
-    .unwrap_err();
+    let e = Scenario::parse(Source::new("s.toml", &bad_spec), &builtin::sensor_spec).unwrap_err();
     let m = e.to_string();
     assert!(
         !m.contains('\n') && m.contains("no sensor specification"),

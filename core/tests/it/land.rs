@@ -30,14 +30,8 @@ fn sigmas() -> InitialSigmas {
 }
 
 fn parse(text: &str) -> Scenario {
-    Scenario::parse(
-        Source {
-            file: "car.toml",
-            text,
-        },
-        &builtin::sensor_spec,
-    )
-    .unwrap_or_else(|e| panic!("{e}"))
+    Scenario::parse(Source::new("car.toml", text), &builtin::sensor_spec)
+        .unwrap_or_else(|e| panic!("{e}"))
 }
 
 /// The car's trajectory and IMU with only the named sensors of the scenario file.

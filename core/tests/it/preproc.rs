@@ -111,10 +111,7 @@ min_interval_s = 2.0
     // Lever arm in the header and in the stored scenario.
     assert_eq!(h2.sensors[0].lever_arm_b.as_slice(), &[1.0, -0.5, 0.25]);
     let sc = aidnav_core::sim::scenario::Scenario::parse(
-        aidnav_core::sim::scenario::Source {
-            file: "stored",
-            text: h2.scenario_toml.as_deref().unwrap(),
-        },
+        aidnav_core::sim::scenario::Source::new("stored", h2.scenario_toml.as_deref().unwrap()),
         &aidnav_core::sim::builtin::sensor_spec,
     )
     .unwrap();

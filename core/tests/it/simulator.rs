@@ -393,6 +393,13 @@ mod aiding_and_timing {
     use aidnav_core::frames::Vec3;
     use aidnav_core::nvector::{Position, c_en_from_n};
 
+    /// A depth sensor of sigma 0.1 m with the given timing table.
+    fn depth(name: &str, timing: &str) -> String {
+        format!(
+            "[[sensor]]\nname = \"{name}\"\nkind = \"depth\"\nsigma_m = 0.1\ntiming = {timing}\n"
+        )
+    }
+
     fn times_of(records: &[Record], sensor: u16) -> Vec<f64> {
         records
             .iter()
@@ -407,27 +414,19 @@ mod aiding_and_timing {
     fn three_kinds_of_timing_give_exactly_the_requested_times() {
         let text = format!(
             "{BASE}
-[[sensor]]
-name = \"a\"
-kind = \"depth\"
-sigma_m = 0.1
-timing = {{ rate_hz = 3.0, start_s = 0.5 }}
-[[sensor]]
-name = \"b\"
-kind = \"depth\"
-sigma_m = 0.1
-timing = {{ intervals = [{{ start_s = 0.0, end_s = 2.0, rate_hz = 2.0 }}, {{ start_s = 2.0, end_s = 150.0, rate_hz = 0.0 }}, {{ start_s = 150.0, end_s = 151.0, rate_hz = 4.0 }}] }}
-[[sensor]]
-name = \"c\"
-kind = \"depth\"
-sigma_m = 0.1
-timing = {{ times_s = [0.0, 0.05, 12.345678, 199.99, 200.0] }}
-[[sensor]]
-name = \"d\"
-kind = \"depth\"
-sigma_m = 0.1
-timing = {{ intervals = [{{ start_s = 0.0, end_s = 200.0, rate_hz = 0.0 }}] }}
-"
+{}{}{}{}",
+            depth("a", "{ rate_hz = 3.0, start_s = 0.5 }"),
+            depth(
+                "b",
+                "{ intervals = [{ start_s = 0.0, end_s = 2.0, rate_hz = 2.0 }, \
+                 { start_s = 2.0, end_s = 150.0, rate_hz = 0.0 }, \
+                 { start_s = 150.0, end_s = 151.0, rate_hz = 4.0 }] }"
+            ),
+            depth("c", "{ times_s = [0.0, 0.05, 12.345678, 199.99, 200.0] }"),
+            depth(
+                "d",
+                "{ intervals = [{ start_s = 0.0, end_s = 200.0, rate_hz = 0.0 }] }"
+            ),
         );
         let s = parse(&text).unwrap();
         let recs = simulate(&s);

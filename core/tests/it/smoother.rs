@@ -396,6 +396,37 @@ mod paper {
         e.error[0].x.hypot(e.error[0].y)
     }
 
+    /// When Figure 5's north (cross-track: the vehicle heads east) sigma passes 5 m after the
+    /// fixes stop [s], from an error budget that shares no code with the filter: in the gap the
+    /// cross-track error grows with a constant cross-track velocity error `c` (the DVL's
+    /// sideways bias plus the speed times the heading error), known only as well as the fixes
+    /// before the gap determine the slope of the track, plus the random walk of the DVL's
+    /// noise. A two-state least-squares fit (start position, `c`) to the 125 fixes of 2.5 m
+    /// every 4 s in the first 500 s, with the scenario's priors (2 m; 4 mm/s bias and 0.2 deg
+    /// heading at 2 m/s), gives the covariance at the gap's start; the crossing is where
+    /// `var(p) + 2 T cov(p, c) + T^2 var(c) + q T` reaches 25 m^2 (q: 1 cm/s at 1 Hz). What it
+    /// leaves out (the inertial information on heading and on the DVL bias, the gyro drift of
+    /// 0.13 m after 3000 s, the DVL's lever arm) moves the crossing by well under 15 %.
+    fn figure_5_crossing_budget() -> f64 {
+        let (sigma_fix, sigma_p0, speed) = (2.5f64, 2.0f64, 2.0f64);
+        let sigma_c0 = 0.004f64.hypot(speed * 0.2f64.to_radians());
+        let q = 0.01f64.powi(2) * 1.0;
+        let fixes: Vec<f64> = (0..125).map(|k| 4.0 * k as f64).collect();
+        // Information matrix of (p0, c), then its inverse.
+        let w = sigma_fix.powi(-2);
+        let a = sigma_p0.powi(-2) + w * fixes.len() as f64;
+        let b = w * fixes.iter().sum::<f64>();
+        let d = sigma_c0.powi(-2) + w * fixes.iter().map(|t| t * t).sum::<f64>();
+        let det = a * d - b * b;
+        let (p00, p0c, pcc) = (d / det, -b / det, a / det);
+        // At the gap's start, t = 500 s: p = p0 + 500 c.
+        let (pp, pc) = (p00 + 1000.0 * p0c + 250_000.0 * pcc, p0c + 500.0 * pcc);
+        (0..8000)
+            .map(f64::from)
+            .find(|t| pp + 2.0 * t * pc + t * t * pcc + q * t >= 25.0)
+            .expect("the budget passes 5 m")
+    }
+
     /// Figure 5: 2 h without fixes between 500 s and 7700 s; L's x axis is north (wander 0).
     #[test]
     fn figure_5_smoother_sigma_peaks_mid_gap_and_stays_below_5_m() {
@@ -429,9 +460,11 @@ mod paper {
             "smoother above 5 m in the gap"
         );
         let c = filter_crosses.expect("the filter's north sigma passes 5 m in the gap");
+        let budget = figure_5_crossing_budget();
+        println!("Figure 5: the error budget has the north sigma pass 5 m {budget} s into the gap");
         assert!(
-            (1500.0..=4000.0).contains(&c),
-            "the filter passes 5 m {c} s into the gap"
+            (c - budget).abs() <= 0.15 * budget,
+            "the filter passes 5 m {c} s into the gap, the budget {budget} s"
         );
         assert!(
             after < 1.0 && filter_at_end_of_gap > 5.0,

@@ -202,15 +202,7 @@ fn estimate(
     let mut f = Filter::new(start, cfg.clone());
     f.enable_log();
     let mut sm = Smoother::new(f.layout().n(), start.t, f.covariance(), None).unwrap();
-    let mut est = Estimator::with_options(
-        f,
-        EstimatorOptions {
-            gate: true,
-            output_rate_hz: 10.0,
-            smoother_outputs: true,
-            start_exclusive: false,
-        },
-    );
+    let mut est = Estimator::with_options(f, EstimatorOptions::smoothing(10.0));
     let mut rows = Vec::new();
     let mut take = |evs: Vec<Event>, est: &mut Estimator, rows: &mut Vec<Snapshot>| {
         for e in evs {

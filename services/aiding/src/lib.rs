@@ -30,7 +30,9 @@ use std::sync::atomic::AtomicBool;
 use std::time::{Duration, Instant};
 
 use aidnav_core::dataset::records::{ImuSample, Measurement, Record};
-use aidnav_core::filter::estimator::{Estimator, EstimatorOptions, Event};
+use aidnav_core::filter::estimator::{
+    Estimator, EstimatorOptions, Event, MeasurementVerdict, Verdict,
+};
 use aidnav_core::filter::models::Refusal;
 use aidnav_core::filter::output::{Column, header, state_columns, write_state_row};
 use aidnav_core::filter::{Filter, FilterConfig};
@@ -283,35 +285,29 @@ impl Live {
         let t = f.nav().t;
         let sigmas = f.nav_sigmas();
         let s = &self.summary;
-        let (last_imu, consumed) = (self.last_imu_seq.unwrap_or(u64::MAX), self.consumed);
-        let (used, gated) = (s.used, s.gated);
-        let refused = s.meas_malformed + s.meas_out_of_order + s.meas_unusable;
-        let (nav_refused, imu_refused) = (s.nav_refused, s.imu_refused + s.imu_out_of_order);
-        let (lost, resyncs) = (self.lost_seen, s.resyncs);
-        let (last_id, run_id, flags) = (self.last_id(), self.run_id, self.flags);
-        self.status_pub.send_with(|st| {
-            st.header.t_ns = m::t_ns(t);
-            st.last_imu_seq = last_imu;
-            st.measurements_consumed = consumed;
-            st.used = used;
-            st.gated = gated;
-            st.refused = refused;
-            st.nav_refused = nav_refused;
-            st.imu_refused = imu_refused;
-            st.lost = lost;
-            st.resyncs = resyncs;
-            st.last_correction_id = last_id;
-            st.run_id = run_id;
-            st.flags = flags;
-            st.sigmas = sigmas;
-        })?;
-        self.ack_pub.send_with(|a| {
-            a.header.t_ns = m::t_ns(t);
-            a.run_id = run_id;
-            a.last_imu_seq = last_imu;
-            a.measurements_consumed = consumed;
-            a.flags = flags;
-        })?;
+        let status = m::FilterStatus {
+            header: m::Header {
+                seq: 0,
+                t_ns: m::t_ns(t),
+            },
+            last_imu_seq: self.last_imu_seq.unwrap_or(u64::MAX),
+            measurements_consumed: self.consumed,
+            used: s.used,
+            gated: s.gated,
+            refused: s.meas_malformed + s.meas_out_of_order + s.meas_unusable,
+            nav_refused: s.nav_refused,
+            imu_refused: s.imu_refused + s.imu_out_of_order,
+            lost: self.lost_seen,
+            resyncs: s.resyncs,
+            last_correction_id: self.last_id(),
+            run_id: self.run_id,
+            flags: self.flags,
+            sigmas,
+        };
+        // The publisher numbers each message in its header.
+        self.status_pub.send_with(|st| *st = status)?;
+        self.ack_pub
+            .send_with(|a| *a = m::FilterAck::from(&status))?;
         Ok(())
     }
 
@@ -331,12 +327,21 @@ impl Live {
             }
             self.innovation(e, late)?;
             match e {
-                Event::Update { outcome, .. } if outcome.rejected => self.summary.gated += 1,
-                Event::Update { .. } => {
+                Event::Measurement(MeasurementVerdict {
+                    verdict: Verdict::Update(outcome),
+                    ..
+                }) if outcome.rejected => self.summary.gated += 1,
+                Event::Measurement(MeasurementVerdict {
+                    verdict: Verdict::Update(_),
+                    ..
+                }) => {
                     self.summary.used += 1;
                     corrected = true;
                 }
-                Event::Refused { reason, .. } => match reason {
+                Event::Measurement(MeasurementVerdict {
+                    verdict: Verdict::Refused(reason),
+                    ..
+                }) => match reason {
                     Refusal::NotFinite
                     | Refusal::BadSigma
                     | Refusal::Absurd
@@ -358,10 +363,11 @@ impl Live {
     /// Publish a measurement's outcome (the live view's innovations); `late`: inside a
     /// replay for the late measurement of that time and sensor.
     fn innovation(&mut self, e: &Event, late: Option<(f64, u16)>) -> Result<()> {
-        let (sensor, t, outcome, dim, nis, refusal, inflation) = match e {
-            Event::Update { sensor, t, outcome } => (
-                *sensor,
-                *t,
+        let Event::Measurement(MeasurementVerdict { sensor, t, verdict }) = *e else {
+            return Ok(());
+        };
+        let (outcome, dim, nis, refusal, inflation) = match verdict {
+            Verdict::Update(outcome) => (
                 if outcome.rejected {
                     m::INNOVATION_GATED
                 } else {
@@ -372,16 +378,9 @@ impl Live {
                 0,
                 outcome.inflation.unwrap_or(0.0),
             ),
-            Event::Refused { sensor, t, reason } => (
-                *sensor,
-                *t,
-                m::INNOVATION_REFUSED,
-                0,
-                f64::NAN,
-                *reason as u64 + 1,
-                0.0,
-            ),
-            Event::Replayed { .. } | Event::Row(_) => return Ok(()),
+            Verdict::Refused(reason) => {
+                (m::INNOVATION_REFUSED, 0, f64::NAN, reason as u64 + 1, 0.0)
+            }
         };
         self.innovation_pub.send_with(|i| {
             i.header.t_ns = m::t_ns(t);

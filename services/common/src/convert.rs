@@ -220,26 +220,25 @@ pub fn meas_msg(r: &Measurement) -> MeasMsg {
         t_ns: m::t_ns(r.t),
     };
     let sensor = u64::from(r.sensor);
-    let scalar = |kind, value, sigma| {
-        MeasMsg::Scalar(m::ScalarMeasurement {
-            header,
-            t_s: r.t,
-            sensor,
-            kind,
-            value,
-            sigma,
-        })
-    };
-    let vector = |kind, value, sigma| {
-        MeasMsg::Vector(m::VectorMeasurement {
-            header,
-            t_s: r.t,
-            sensor,
-            kind,
-            value,
-            sigma,
-        })
-    };
+    // The scalar and the vector message have the same fields but for the type of the value
+    // and the sigma: one closure for each, from one text.
+    macro_rules! message {
+        ($variant:ident, $ty:ident) => {
+            |kind, value, sigma| {
+                let (t_s, header) = (r.t, header);
+                MeasMsg::$variant(m::$ty {
+                    header,
+                    t_s,
+                    sensor,
+                    kind,
+                    value,
+                    sigma,
+                })
+            }
+        };
+    }
+    let scalar = message!(Scalar, ScalarMeasurement);
+    let vector = message!(Vector, VectorMeasurement);
     match r.value {
         MeasValue::Position {
             n_e,

@@ -102,27 +102,31 @@ pub struct Snapshot {
     pub flags: u32,
 }
 
+/// What became of one measurement.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub enum Verdict {
+    /// Used, or rejected by the innovation gate (`outcome.rejected`).
+    Update(UpdateOutcome),
+    /// Refused before the filter (a bad value at the update, or bad timing on arrival).
+    Refused(Refusal),
+}
+
+/// One measurement's verdict, with the sensor and time it belongs to.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct MeasurementVerdict {
+    /// Sensor index.
+    pub sensor: u16,
+    /// Measurement time [s].
+    pub t: f64,
+    /// What became of it.
+    pub verdict: Verdict,
+}
+
 /// What the estimator reports as it goes.
 #[derive(Clone, Debug, PartialEq)]
 pub enum Event {
-    /// A measurement was used or rejected by the gate (also inside a replay).
-    Update {
-        /// Sensor index.
-        sensor: u16,
-        /// Time [s].
-        t: f64,
-        /// Outcome.
-        outcome: UpdateOutcome,
-    },
-    /// A measurement was refused before the filter (bad input or bad timing).
-    Refused {
-        /// Sensor index.
-        sensor: u16,
-        /// Time [s].
-        t: f64,
-        /// Why.
-        reason: Refusal,
-    },
+    /// A measurement was used, rejected by the gate or refused (also inside a replay).
+    Measurement(MeasurementVerdict),
     /// The filter was re-run from `from_t` for a late measurement.
     Replayed {
         /// Time of the checkpoint it started from [s].
@@ -154,24 +158,8 @@ pub enum Final {
         /// Flags since the previous output.
         flags: u32,
     },
-    /// A measurement update.
-    Update {
-        /// Sensor index.
-        sensor: u16,
-        /// Time [s].
-        t: f64,
-        /// Outcome.
-        outcome: UpdateOutcome,
-    },
-    /// A measurement refused (bad value at the update, or bad timing on arrival).
-    Refused {
-        /// Sensor index.
-        sensor: u16,
-        /// Time [s].
-        t: f64,
-        /// Why.
-        reason: Refusal,
-    },
+    /// A measurement used, rejected by the gate or refused, once no replay can change it.
+    Measurement(MeasurementVerdict),
 }
 
 /// Options of the record-stream driver.
@@ -186,4 +174,17 @@ pub struct EstimatorOptions {
     /// Measurements at the start time were used by the alignment: refuse them as before the
     /// start (otherwise those at the start time are applied there).
     pub start_exclusive: bool,
+}
+
+impl EstimatorOptions {
+    /// Gated, with output points every `1 / output_rate_hz` s kept in the final stream for a
+    /// smoother, and measurements at the start time applied there.
+    pub fn smoothing(output_rate_hz: f64) -> Self {
+        Self {
+            gate: true,
+            output_rate_hz,
+            smoother_outputs: true,
+            start_exclusive: false,
+        }
+    }
 }

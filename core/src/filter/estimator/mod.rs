@@ -478,16 +478,13 @@ impl Estimator {
         if outcome.inflation.is_some() {
             self.core.flags |= flags::GATE_RECOVERY;
         }
-        self.produced.push_back(Final::Update {
+        let v = MeasurementVerdict {
             sensor: m.sensor,
             t: m.t,
-            outcome,
-        });
-        events.push(Event::Update {
-            sensor: m.sensor,
-            t: m.t,
-            outcome,
-        });
+            verdict: Verdict::Update(outcome),
+        };
+        self.produced.push_back(Final::Measurement(v));
+        events.push(Event::Measurement(v));
         Ok(())
     }
 
@@ -541,14 +538,11 @@ fn refused(
     m: &Measurement,
     reason: Refusal,
 ) {
-    stream.push_back(Final::Refused {
+    let v = MeasurementVerdict {
         sensor: m.sensor,
         t: m.t,
-        reason,
-    });
-    events.push(Event::Refused {
-        sensor: m.sensor,
-        t: m.t,
-        reason,
-    });
+        verdict: Verdict::Refused(reason),
+    };
+    stream.push_back(Final::Measurement(v));
+    events.push(Event::Measurement(v));
 }

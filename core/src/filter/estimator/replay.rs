@@ -112,28 +112,27 @@ impl Estimator {
     }
 
     pub(super) fn commit(&mut self, item: Final) {
-        match &item {
-            Final::Update { sensor, t, outcome } => {
-                let st = &mut self.stats[*sensor as usize];
-                if outcome.inflation.is_some() {
-                    st.recoveries.push(*t);
+        if let Final::Measurement(MeasurementVerdict { sensor, t, verdict }) = &item {
+            let st = &mut self.stats[*sensor as usize];
+            match verdict {
+                Verdict::Update(outcome) => {
+                    if outcome.inflation.is_some() {
+                        st.recoveries.push(*t);
+                    }
+                    if outcome.fading.is_some() {
+                        st.fading_updates += 1;
+                    }
+                    if outcome.rejected {
+                        st.refuse(Refusal::Gated);
+                        st.gated_times.push(*t);
+                    } else {
+                        st.used += 1;
+                        st.nis_sum += outcome.nis;
+                        st.dim_sum += outcome.dim as u64;
+                    }
                 }
-                if outcome.fading.is_some() {
-                    st.fading_updates += 1;
-                }
-                if outcome.rejected {
-                    st.refuse(Refusal::Gated);
-                    st.gated_times.push(*t);
-                } else {
-                    st.used += 1;
-                    st.nis_sum += outcome.nis;
-                    st.dim_sum += outcome.dim as u64;
-                }
+                Verdict::Refused(reason) => st.refuse(*reason),
             }
-            Final::Refused { sensor, reason, .. } => {
-                self.stats[*sensor as usize].refuse(*reason);
-            }
-            _ => {}
         }
         self.imu = self.core.imu;
         self.finals.push_back(item);

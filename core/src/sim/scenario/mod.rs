@@ -110,7 +110,12 @@ pub struct Source<'a> {
     pub text: &'a str,
 }
 
-impl Source<'_> {
+impl<'a> Source<'a> {
+    /// The text `text`, named `file` in errors.
+    pub fn new(file: &'a str, text: &'a str) -> Self {
+        Self { file, text }
+    }
+
     pub(crate) fn line(&self, span: core::ops::Range<usize>) -> usize {
         self.text[..span.start.min(self.text.len())]
             .bytes()
