@@ -148,6 +148,22 @@ def line_of(text, at):
     return text[:at].rsplit("\n", 1)[-1] + text[at:].split("\n", 1)[0]
 
 
+def column_header(text, at):
+    """The header of the table column the number at `at` stands in ("" outside a table)."""
+    before = text[:at].rsplit("\n", 1)[-1]
+    if not before.lstrip().startswith("|"):
+        return ""
+    column = before.count("|") - 1
+    lines = text[:at].split("\n")[:-1]
+    header = before
+    for line in reversed(lines):
+        if not line.lstrip().startswith("|"):
+            break
+        header = line
+    cells = header.strip().strip("|").split("|")
+    return cells[column] if 0 <= column < len(cells) else ""
+
+
 def numbers_in(text):
     out = []
     for m in NUMBER.finditer(text):
@@ -308,7 +324,7 @@ def main():
             percent = after.lstrip().startswith("%")
             if matches(raw, v, values, percent):
                 counts["measured"] += 1
-            elif (is_bench or has_bench or "wall" in line_of(plain, a).lower()) and TIMING_UNIT.match(after):
+            elif (is_bench or has_bench or "wall" in line_of(plain, a).lower() or "wall" in column_header(plain, a).lower()) and TIMING_UNIT.match(after):
                 counts["timing"] += 1
                 near = min(values, key=lambda y: abs(math.log(abs(y) + 1e-300) - math.log(abs(v) + 1e-300)), default=None)
                 timings.append(f"{raw}{after.split()[0] if after.split() else ''} (nearest printed {near})")
