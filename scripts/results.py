@@ -192,7 +192,7 @@ def printed_values(output):
 def source_literals():
     """Every number written in the tests, scenarios, sensor files and benchmarks."""
     lits = set()
-    globs = ["core/tests/it/*.rs", "core/examples/*.rs", "tests/*.rs", "tests/cli/*.rs", "config/**/*.toml", "benches/*.rs",
+    globs = ["core/tests/it/*.rs", "ipc-types/src/*.rs", "core/examples/*.rs", "tests/*.rs", "tests/cli/*.rs", "config/**/*.toml", "benches/*.rs",
              "core/src/sim/builtin.rs", "core/src/filter/settings.rs", "core/src/filter/config.rs"]
     for g in globs:
         for p in ROOT.glob(g):
@@ -324,7 +324,10 @@ def main():
             percent = after.lstrip().startswith("%")
             if matches(raw, v, values, percent):
                 counts["measured"] += 1
-            elif (is_bench or has_bench or "wall" in line_of(plain, a).lower() or "wall" in column_header(plain, a).lower()) and TIMING_UNIT.match(after):
+            elif ((is_bench or has_bench or "wall" in line_of(plain, a).lower()) and TIMING_UNIT.match(after)) \
+                    or "wall" in column_header(plain, a).lower():
+                # A number with a time or size unit in a benchmark's section or on a line about
+                # wall time, or any number in a column about wall time (a rate from a timing).
                 counts["timing"] += 1
                 near = min(values, key=lambda y: abs(math.log(abs(y) + 1e-300) - math.log(abs(v) + 1e-300)), default=None)
                 timings.append(f"{raw}{after.split()[0] if after.split() else ''} (nearest printed {near})")

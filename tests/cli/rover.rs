@@ -481,17 +481,21 @@ fn rtk_with_outages(estimator: &[&str]) -> (f64, Score, Score) {
 /// is not met: see `rtk_outages_smoother_bar`.
 #[test]
 fn rtk_outages_with_the_constraint() {
-    let (wall, f, s) = rtk_with_outages(&[]);
-    report(
-        "RTK 1 Hz, 30 s outages every 90 s, constraint",
-        wall,
-        &f,
-        &s,
-    );
+    let (f, s) = outage_case("", &[]);
+    assert!(s.outage_rms() < f.outage_rms());
+}
+
+/// The outage case with `estimator` settings, reported as `case`, and the bars every form of
+/// it meets: four outages scored, the filter below 10 m, the heading within 10 deg of the
+/// course for filter and smoother.
+fn outage_case(case: &str, estimator: &[&str]) -> (Score, Score) {
+    let (wall, f, s) = rtk_with_outages(estimator);
+    let case = format!("RTK 1 Hz, 30 s outages every 90 s, constraint{case}");
+    report(&case, wall, &f, &s);
     assert_eq!(f.outage_max.len(), 4, "{:?}", f.outage_max);
     assert!(f.outage_rms() < 10.0, "filter {}", f.outage_rms());
-    assert!(s.outage_rms() < f.outage_rms());
     assert!(f.heading_course < 10.0 && s.heading_course < 10.0);
+    (f, s)
 }
 
 /// The smoother bar for the outages, 2 m, with the innovation gate on (the default).
@@ -514,17 +518,8 @@ fn rtk_outages_smoother_bar() {
 /// stays in the README beside this one.
 #[test]
 fn rtk_outages_without_the_gate() {
-    let (wall, f, s) = rtk_with_outages(&["gating = false"]);
-    report(
-        "RTK 1 Hz, 30 s outages every 90 s, constraint, gate off",
-        wall,
-        &f,
-        &s,
-    );
-    assert_eq!(f.outage_max.len(), 4, "{:?}", f.outage_max);
-    assert!(f.outage_rms() < 10.0, "filter {}", f.outage_rms());
+    let (_, s) = outage_case(", gate off", &["gating = false"]);
     assert!(s.outage_rms() < 2.0, "smoother {}", s.outage_rms());
-    assert!(f.heading_course < 10.0 && s.heading_course < 10.0);
 }
 
 /// Continuous 1 Hz RTK fixes with the constraint: the table's first row. The smoother is
