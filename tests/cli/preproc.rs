@@ -11,7 +11,6 @@ fn records(p: &Path) -> (aidnav_core::dataset::DatasetHeader, Vec<Record>) {
     (h, r.map(|x| x.unwrap()).collect())
 }
 
-/// The USBL's NIS per dimension from `dir/summary.txt`.
 /// `aidnav simulate scenario` into `dir/sim`.
 fn simulated(dir: &Path, scenario: &str) -> std::path::PathBuf {
     let sim = dir.join("sim");
@@ -19,6 +18,7 @@ fn simulated(dir: &Path, scenario: &str) -> std::path::PathBuf {
     sim
 }
 
+/// The USBL's NIS per dimension from `dir/summary.txt`.
 fn usbl_nis(dir: &Path) -> f64 {
     let s = std::fs::read_to_string(dir.join("summary.txt")).unwrap();
     let line = s.lines().find(|l| l.starts_with("usbl ")).unwrap();

@@ -407,6 +407,12 @@ mod paper {
     /// `var(p) + 2 T cov(p, c) + T^2 var(c) + q T` reaches 25 m^2 (q: 1 cm/s at 1 Hz). What it
     /// leaves out (the inertial information on heading and on the DVL bias, the gyro drift of
     /// 0.13 m after 3000 s, the DVL's lever arm) moves the crossing by well under 15 %.
+    /// What the bar can catch: the 125 fixes set the slope's sigma (1.5 mm/s against a prior of
+    /// 8 mm/s), so the crossing mostly checks that the fixes before the gap are weighted and
+    /// counted right and that the cross-track error then grows linearly (fix sigma 2 m or 3 m
+    /// instead of 2.5 m, or half the fixes lost, move the budget outside the band); it hardly
+    /// sees the DVL's or the heading's priors (the other Figure 5 checks and the Monte Carlo
+    /// tests do).
     fn figure_5_crossing_budget() -> f64 {
         let (sigma_fix, sigma_p0, speed) = (2.5f64, 2.0f64, 2.0f64);
         let sigma_c0 = 0.004f64.hypot(speed * 0.2f64.to_radians());
@@ -421,7 +427,7 @@ mod paper {
         let (p00, p0c, pcc) = (d / det, -b / det, a / det);
         // At the gap's start, t = 500 s: p = p0 + 500 c.
         let (pp, pc) = (p00 + 1000.0 * p0c + 250_000.0 * pcc, p0c + 500.0 * pcc);
-        (0..8000)
+        (0..7200)
             .map(f64::from)
             .find(|t| pp + 2.0 * t * pc + t * t * pcc + q * t >= 25.0)
             .expect("the budget passes 5 m")
