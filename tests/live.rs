@@ -1263,6 +1263,21 @@ fn a_strapdown_that_keeps_an_old_correction_id_is_resynchronised() {
 /// and decodes them with the archive's schemas.
 #[test]
 fn the_foxglove_live_view_serves_every_navigation_state() {
+    foxglove_view(std::time::Duration::ZERO);
+}
+
+/// The same with a client that connects 3 s after the view started: by then the strapdown has
+/// its initial state from the filter and publishes nothing until the first IMU sample, which
+/// waits for the client. The view serves the client the newest state from before the mission
+/// (a waiting one), and the run goes on (before, it waited for a state that could not come
+/// and ended after `--foxglove-wait-client-s`; seen under a CPU hog in 2 of 26 runs).
+#[test]
+fn a_foxglove_client_that_comes_late_still_gets_the_whole_mission() {
+    foxglove_view(std::time::Duration::from_secs(3));
+}
+
+/// Run the live view, connect a client after `delay`, and check what it was served.
+fn foxglove_view(delay: std::time::Duration) {
     use tungstenite::Message;
     use tungstenite::client::IntoClientRequest;
 
@@ -1278,6 +1293,7 @@ fn the_foxglove_live_view_serves_every_navigation_state() {
         &out,
         &["--speed", "20", "--foxglove-wait-client-s", "60"],
     );
+    std::thread::sleep(delay);
     let mut req = format!("ws://127.0.0.1:{port}")
         .into_client_request()
         .unwrap();

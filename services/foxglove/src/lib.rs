@@ -238,6 +238,10 @@ pub fn run(args: &Args, stop: Arc<AtomicBool>) -> Result<Summary> {
         // subscribed but not yet served could otherwise miss its first states.
         let until = Instant::now() + Duration::from_secs_f64(args.wait_client_s);
         let mut served = false;
+        // The newest state before a client came: a strapdown that has its initial state
+        // publishes nothing more until the first IMU sample, which comes only after the client
+        // is announced, so a client slower than the filter's initial state is served this one.
+        let mut newest: Option<m::NavigationState> = None;
         while !served {
             if ctx.stopping() {
                 bail!("stopped by a signal while waiting for a Foxglove client");
@@ -256,8 +260,15 @@ pub fn run(args: &Args, stop: Arc<AtomicBool>) -> Result<Summary> {
             }
             // Keep the streams drained meanwhile (nothing flows before the mission).
             if listener.nav_subscribed.load(Ordering::Relaxed) == 0 {
-                nav.drain()?;
+                while let Some(r) = nav.receive()? {
+                    newest = Some(*r);
+                }
             } else {
+                if let Some(r) = newest.take() {
+                    serve_nav(&r, (f64::NAN, f64::NAN));
+                    s.nav += 1;
+                    served = true;
+                }
                 while let Some(r) = nav.receive()? {
                     serve_nav(&r, (f64::NAN, f64::NAN));
                     s.nav += 1;

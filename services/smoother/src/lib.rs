@@ -331,8 +331,20 @@ pub fn run(args: &Args, stop: Arc<AtomicBool>) -> Result<Summary> {
         drain(&mut innovation, |r| {
             a.live(r, "/live/innovation", INNOVATION, encode_innovation)
         })?;
-        drain(&mut corr, |r| a.raw(r, "/live/correction"))?;
-        drain(&mut nav, |r| a.live(r, "/live/nav", NAV_STATE, encode_nav))?;
+        // The strapdown's last states (integrated again after the filter's last correction)
+        // trail the filter's FINISHED status: take the navigation stream until its publisher,
+        // the strapdown, has gone (it leaves right after its last state), END_SILENCE at the
+        // most (a strapdown that stays, or one killed before its port was cleaned up).
+        let t0 = Instant::now();
+        loop {
+            let gone = nav.publishers() == 0;
+            drain(&mut corr, |r| a.raw(r, "/live/correction"))?;
+            drain(&mut nav, |r| a.live(r, "/live/nav", NAV_STATE, encode_nav))?;
+            if gone || t0.elapsed() > mission::END_SILENCE {
+                break;
+            }
+            waiter.wait(mission::IDLE_WAIT);
+        }
     }
     let out_of_order = [
         imu.stats.out_of_order,
