@@ -131,7 +131,7 @@ pub fn load(arg: &str) -> Result<Loaded> {
     }
     match builtin::scenario(arg) {
         Some((file, text)) => {
-            let scenario = Scenario::parse(Source { file: &file, text }, &builtin::sensor_spec)?;
+            let scenario = Scenario::parse(Source::new(&file, text), &builtin::sensor_spec)?;
             Ok(Loaded {
                 scenario,
                 text: text.to_owned(),
@@ -319,33 +319,22 @@ pub fn estimate(input: Input<'_>, s: &Setup, output: &Path, smooth: bool) -> Res
             }
         }
         for item in est.take_final() {
-            match &item {
-                Final::Measurement(MeasurementVerdict {
-                    sensor,
-                    t,
-                    verdict: Verdict::Update(outcome),
-                }) => writeln!(
-                    innov,
-                    "{t:.6},{},{:.6},{},{:.6},{},",
-                    names[*sensor as usize],
-                    outcome.nis,
-                    outcome.dim,
-                    gate_of(outcome.dim),
-                    u8::from(outcome.rejected)
-                )
-                .map_err(to(&innov_tmp))?,
-                Final::Measurement(MeasurementVerdict {
-                    sensor,
-                    t,
-                    verdict: Verdict::Refused(reason),
-                }) => writeln!(
-                    innov,
-                    "{t:.6},{},nan,0,nan,0,{}",
-                    names[*sensor as usize],
-                    reason.name()
-                )
-                .map_err(to(&innov_tmp))?,
-                _ => {}
+            if let Final::Measurement(MeasurementVerdict { sensor, t, verdict }) = &item {
+                let name = &names[*sensor as usize];
+                match verdict {
+                    Verdict::Update(o) => writeln!(
+                        innov,
+                        "{t:.6},{name},{:.6},{},{:.6},{},",
+                        o.nis,
+                        o.dim,
+                        gate_of(o.dim),
+                        u8::from(o.rejected)
+                    ),
+                    Verdict::Refused(reason) => {
+                        writeln!(innov, "{t:.6},{name},nan,0,nan,0,{}", reason.name())
+                    }
+                }
+                .map_err(to(&innov_tmp))?;
             }
             if let Some(sm) = smoother {
                 sm.push(item)?;

@@ -98,7 +98,7 @@ pub fn load(
 ) -> Option<Result<super::scenario::Scenario, super::scenario::ScenarioError>> {
     let (file, text) = scenario(name)?;
     Some(super::scenario::Scenario::parse(
-        super::scenario::Source { file: &file, text },
+        super::scenario::Source::new(&file, text),
         &sensor_spec,
     ))
 }

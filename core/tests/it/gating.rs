@@ -115,7 +115,7 @@ fn paper_run(name: &str, gating: bool) -> RunResult {
     let s = builtin::load(name).unwrap().unwrap();
     let (file, text) = builtin::scenario(name).unwrap();
     let base = FilterConfig::matching(&s, DEFAULT_INITIAL);
-    let mut st = EstimatorSettings::parse(Source { file: &file, text }, &base).unwrap();
+    let mut st = EstimatorSettings::parse(Source::new(&file, text), &base).unwrap();
     if gating {
         st.filter.gate_probability = Some(0.9999);
     }

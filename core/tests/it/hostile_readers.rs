@@ -190,14 +190,14 @@ proptest! {
             let usbl = builtin::sensor_spec("usbl").unwrap().1;
             let t = text(&apply(usbl.as_bytes(), &edits));
             let resolve = |n: &str| if n == "usbl" { Some(("usbl.toml".to_owned(), t.clone())) } else { builtin::sensor_spec(n) };
-            if let Err(e) = Scenario::parse(Source { file: "s.toml", text: base }, &resolve) {
+            if let Err(e) = Scenario::parse(Source::new("s.toml", base), &resolve) {
                 let m = e.to_string();
                 prop_assert!(!m.contains('\n') && m.len() < 1200, "{}", m);
                 prop_assert!(m.contains("usbl.toml") || m.contains("s.toml"), "{}", m);
             }
         } else {
             let t = text(&apply(base.as_bytes(), &edits));
-            if let Err(e) = Scenario::parse(Source { file: "s.toml", text: &t }, &builtin::sensor_spec) {
+            if let Err(e) = Scenario::parse(Source::new("s.toml", &t), &builtin::sensor_spec) {
                 let m = e.to_string();
                 prop_assert!(!m.contains('\n') && m.len() < 1200, "{}", m);
                 prop_assert!(m.contains("s.toml") || m.contains(".toml"), "{}", m);
@@ -211,7 +211,7 @@ proptest! {
         let s = builtin::load("auv-survey").unwrap().unwrap();
         let cfg = FilterConfig::matching(&s, DEFAULT_INITIAL);
         let t = text(&apply(base.as_bytes(), &edits));
-        match EstimatorSettings::parse(Source { file: "e.toml", text: &t }, &cfg) {
+        match EstimatorSettings::parse(Source::new("e.toml", &t), &cfg) {
             Ok(st) => {
                 let i = &st.filter.initial;
                 prop_assert!(i.horizontal_m > 0.0 && i.heading_rad > 0.0 && st.output_rate_hz > 0.0);

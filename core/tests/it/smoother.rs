@@ -376,7 +376,7 @@ mod paper {
         let s = builtin::load(name).unwrap().unwrap();
         let (file, text) = builtin::scenario(name).unwrap();
         let base = FilterConfig::matching(&s, DEFAULT_INITIAL);
-        let st = EstimatorSettings::parse(Source { file: &file, text }, &base).unwrap();
+        let st = EstimatorSettings::parse(Source::new(&file, text), &base).unwrap();
         let gate = st.filter.gate_probability.is_some();
         run_opts(
             &s,
@@ -416,6 +416,7 @@ mod paper {
     fn figure_5_crossing_budget() -> f64 {
         let (sigma_fix, sigma_p0, speed) = (2.5f64, 2.0f64, 2.0f64);
         let sigma_c0 = 0.004f64.hypot(speed * 0.2f64.to_radians());
+        // The DVL noise integrated into position: (1 cm/s)^2 times the 1 s between pings [m^2/s].
         let q = 0.01f64.powi(2) * 1.0;
         let fixes: Vec<f64> = (0..125).map(|k| 4.0 * k as f64).collect();
         // Information matrix of (p0, c), then its inverse.

@@ -327,30 +327,25 @@ impl Live {
             }
             self.innovation(e, late)?;
             match e {
-                Event::Measurement(MeasurementVerdict {
-                    verdict: Verdict::Update(outcome),
-                    ..
-                }) if outcome.rejected => self.summary.gated += 1,
-                Event::Measurement(MeasurementVerdict {
-                    verdict: Verdict::Update(_),
-                    ..
-                }) => {
-                    self.summary.used += 1;
-                    corrected = true;
-                }
-                Event::Measurement(MeasurementVerdict {
-                    verdict: Verdict::Refused(reason),
-                    ..
-                }) => match reason {
-                    Refusal::NotFinite
-                    | Refusal::BadSigma
-                    | Refusal::Absurd
-                    | Refusal::UnknownSensor => self.summary.meas_malformed += 1,
-                    Refusal::Duplicate
-                    | Refusal::BeforeStart
-                    | Refusal::TooLate
-                    | Refusal::Future => self.summary.meas_out_of_order += 1,
-                    _ => self.summary.meas_unusable += 1,
+                Event::Measurement(v) => match v.verdict {
+                    Verdict::Update(outcome) if outcome.rejected => self.summary.gated += 1,
+                    Verdict::Update(_) => {
+                        self.summary.used += 1;
+                        corrected = true;
+                    }
+                    Verdict::Refused(
+                        Refusal::NotFinite
+                        | Refusal::BadSigma
+                        | Refusal::Absurd
+                        | Refusal::UnknownSensor,
+                    ) => self.summary.meas_malformed += 1,
+                    Verdict::Refused(
+                        Refusal::Duplicate
+                        | Refusal::BeforeStart
+                        | Refusal::TooLate
+                        | Refusal::Future,
+                    ) => self.summary.meas_out_of_order += 1,
+                    Verdict::Refused(_) => self.summary.meas_unusable += 1,
                 },
                 // A late measurement replayed: the state changed.
                 Event::Replayed { .. } => corrected = true,

@@ -225,10 +225,9 @@ pub fn meas_msg(r: &Measurement) -> MeasMsg {
     macro_rules! message {
         ($variant:ident, $ty:ident) => {
             |kind, value, sigma| {
-                let (t_s, header) = (r.t, header);
                 MeasMsg::$variant(m::$ty {
                     header,
-                    t_s,
+                    t_s: r.t,
                     sensor,
                     kind,
                     value,

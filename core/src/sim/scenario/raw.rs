@@ -208,7 +208,7 @@ macro_rules! mergeable {
                 };
                 Ok(match &spec {
                     Some((file, text)) => {
-                        let spec_src = Source { file, text };
+                        let spec_src = Source::new(file, text);
                         Self::merge(top, src, Some((parse_toml(&spec_src)?, &spec_src)))
                     }
                     None => Self::merge(top, src, None),
