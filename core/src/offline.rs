@@ -462,10 +462,12 @@ pub fn summary_text(
             .map(|(r, n)| format!("{}: {n}", r.name()))
             .collect();
         if !st.recoveries.is_empty() {
+            let replays = st.recovery_replays as usize;
             reasons.push(format!(
-                "gate recoveries (covariance inflated after {} rejections): {}",
+                "gate recoveries after {} rejections: {} ({replays} re-run with the gate open, {} covariance inflated)",
                 f.config().gate_recover_after,
-                st.recoveries.len()
+                st.recoveries.len(),
+                st.recoveries.len() - replays
             ));
         }
         if st.late > 0 {

@@ -475,14 +475,17 @@ fn rtk_with_outages(estimator: &[&str]) -> (f64, Score, Score) {
 }
 
 /// The RTK track as 1 Hz fixes (the file's stdm, 1 m) with 30 s outages every 90 s, with the
-/// constraint. Metric: the RMS over the outages of each outage's largest horizontal drift at
-/// the antenna. Bars met here: filter below 10 m (KF-GINS, position only: 28.7 m), heading
-/// within 10 deg of the course (median) for filter and smoother. The smoother's bar (2 m)
-/// is not met: see `rtk_outages_smoother_bar`.
+/// constraint and the default settings (gate on). Metric: the RMS over the outages of each
+/// outage's largest horizontal drift at the antenna. Bars: filter below 10 m (KF-GINS,
+/// position only: 28.7 m), smoother below 2 m, heading within 10 deg of the course (median)
+/// for filter and smoother. The three fixes after the last outage (NIS 92-113 against a gate
+/// of 21.1) are rejected; the recovery runs the filter again from the first of them with the
+/// gate open, so the smoother carries them back into the outage.
 #[test]
 fn rtk_outages_with_the_constraint() {
     let (f, s) = outage_case("", &[]);
     assert!(s.outage_rms() < f.outage_rms());
+    assert!(s.outage_rms() < 2.0, "smoother {} m", s.outage_rms());
 }
 
 /// The outage case with `estimator` settings, reported as `case`, and the bars every form of
@@ -498,28 +501,15 @@ fn outage_case(case: &str, estimator: &[&str]) -> (Score, Score) {
     (f, s)
 }
 
-/// The issue's smoother bar for the outages, 2 m, with the innovation gate on (the default).
-/// Not met: measured 5.64 m, of which the last outage (330-360 s) gives 11.0 m, the others
-/// 0.9-2.3 m. The three fixes after it (NIS 92-113 against a gate of 21.1) are rejected and
-/// the gate's recovery inflates the covariance at the fourth: the smoother takes the
-/// inflation for process noise, so no fix after the outage reaches back into it.
-/// `cargo test --test cli -- --ignored rover::rtk_outages_smoother_bar`.
+/// The same outages with the recovery of before (`recovery_window_s = 0`: the covariance
+/// inflated at the fourth fix after the last outage): the README's row of what the recovery
+/// by replay mends. The smoother takes the inflation for process noise, so no fix after the
+/// outage reaches back into it: measured 5.64 m, the last outage 11.0 m. Asserted: the bars
+/// every form meets, and the smoother worse than with the recovery by replay's 2 m bar.
 #[test]
-#[ignore = "the issue's 2 m smoother bar with the gate on, not met (5.6 m); CI runs rtk_outages_with_the_constraint and rtk_outages_without_the_gate"]
-fn rtk_outages_smoother_bar() {
-    let (_, _, s) = rtk_with_outages(&[]);
-    assert!(s.outage_rms() < 2.0, "smoother {} m", s.outage_rms());
-}
-
-/// The same outages with the innovation gate off: every bar of the issue for this case. The
-/// setting was chosen after the diagnosis above (the gate's recovery cuts the smoother's link
-/// across the last outage), with this reason: the aiding is the RTK reference track, which
-/// has no wild points to reject. A choice made after seeing the gated number; the gated run
-/// stays in the README beside this one.
-#[test]
-fn rtk_outages_without_the_gate() {
-    let (_, s) = outage_case(", gate off", &["gating = false"]);
-    assert!(s.outage_rms() < 2.0, "smoother {}", s.outage_rms());
+fn rtk_outages_with_the_inflating_recovery() {
+    let (_, s) = outage_case(", inflating recovery", &["recovery_window_s = 0.0"]);
+    assert!(s.outage_rms() > 2.0, "smoother {} m", s.outage_rms());
 }
 
 /// Continuous 1 Hz RTK fixes with the constraint: the table's first row. The smoother is

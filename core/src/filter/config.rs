@@ -107,6 +107,12 @@ pub struct TimingOptions {
     /// How far back a late measurement is still processed exactly, by replaying the filter
     /// from the kept state before it [s]; older ones are refused. 0 disables the replay.
     pub replay_window_s: f64,
+    /// How far back a gate recovery may re-run the filter [s]: after `gate_recover_after`
+    /// consecutive rejections of a sensor, the filter is run again from the first of them with
+    /// that sensor's gate open (see the estimator's recovery), when it is at most this old;
+    /// otherwise, or with 0, the recovery inflates the covariance at once. State is kept for
+    /// the longer of this and `replay_window_s`.
+    pub recovery_window_s: f64,
     /// How far ahead of the newest IMU time a measurement may be stamped and still wait for
     /// the IMU [s]; later ones are refused as future-stamped.
     pub lead_tolerance_s: f64,
@@ -126,6 +132,7 @@ impl Default for TimingOptions {
     fn default() -> Self {
         Self {
             replay_window_s: 5.0,
+            recovery_window_s: 60.0,
             lead_tolerance_s: 1.0,
             max_pending: 10_000,
             max_imu_gap_s: 60.0,
@@ -146,9 +153,11 @@ pub struct FilterConfig {
     pub initial: InitialSigmas,
     /// Gating probability (e.g. 0.9999), `None` to disable gating.
     pub gate_probability: Option<f64>,
-    /// After this many consecutive gate rejections of one sensor, the next measurement of that
-    /// sensor inflates the covariance (a fading-memory step) until its NIS equals its
-    /// dimension, and is then used; the recovery is counted. 0 disables the recovery.
+    /// After this many consecutive gate rejections of one sensor, its next measurement starts
+    /// a recovery: the filter is run again from the first rejected one with the sensor's gate
+    /// open (within `timing.recovery_window_s`), or else that measurement inflates the
+    /// covariance (a fading-memory step) until its NIS equals its dimension and is then used;
+    /// the recovery is counted. 0 disables the recovery.
     pub gate_recover_after: usize,
     /// IEKF iterations (1 = plain EKF).
     pub iterations: usize,

@@ -16,9 +16,10 @@
 //! propagation_interval_s = 0.1         # covariance propagation interval
 //! output_rate_hz = 10.0                # rows of filter.csv
 //! start_s = 12.0                       # start here with [initial] (an alignment's epoch)
-//! gate_recover_after = 3               # consecutive rejections before a covariance inflation
-//!                                      # (0: never)
+//! gate_recover_after = 3               # consecutive rejections before a recovery (0: never)
 //! replay_window_s = 5.0                # late measurements are replayed up to this far back
+//! recovery_window_s = 60.0             # a gate recovery re-runs from the first rejection, up
+//!                                      # to this far back (0: it inflates the covariance)
 //! lead_tolerance_s = 1.0               # measurements may be stamped this far ahead of the IMU
 //! max_imu_gap_s = 60.0                 # longest IMU gap bridged (longer: an error)
 //! imu_gap_rate_walk_deg_s_per_sqrt_s = 1.0  # how fast the vehicle's turn rate can change
@@ -98,6 +99,7 @@ struct RawEstimator {
     start_s: Option<Spanned<f64>>,
     gate_recover_after: Option<Spanned<i64>>,
     replay_window_s: Option<Spanned<f64>>,
+    recovery_window_s: Option<Spanned<f64>>,
     lead_tolerance_s: Option<Spanned<f64>>,
     max_imu_gap_s: Option<Spanned<f64>>,
     imu_gap_rate_walk_deg_s_per_sqrt_s: Option<Spanned<f64>>,
@@ -330,6 +332,13 @@ impl EstimatorSettings {
                 &raw.replay_window_s,
                 "replay_window_s",
                 &mut tm.replay_window_s,
+                true,
+                3600.0,
+            ),
+            (
+                &raw.recovery_window_s,
+                "recovery_window_s",
+                &mut tm.recovery_window_s,
                 true,
                 3600.0,
             ),

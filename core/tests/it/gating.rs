@@ -3,14 +3,21 @@
 //! fix) recovers by inflating its covariance, and says so.
 
 use super::common::parse;
-use aidnav_core::filter::estimator::{Event, MeasurementVerdict, Verdict};
+use super::common::simulate;
+use aidnav_core::filter::estimator::{
+    Estimator, EstimatorOptions, Event, Final, MeasurementVerdict, Verdict,
+};
 use aidnav_core::filter::settings::{DEFAULT_INITIAL, EstimatorSettings};
+use aidnav_core::filter::{Filter, with_error};
 use aidnav_core::filter::{FilterConfig, InitialSigmas};
+use aidnav_core::montecarlo::harness::draw_initial_error;
 use aidnav_core::montecarlo::harness::{Epoch, RunOptions, RunResult, run_opts};
 use aidnav_core::montecarlo::{McOptions, monte_carlo};
 use aidnav_core::sim::builtin;
 use aidnav_core::sim::scenario::{Scenario, Source};
+use aidnav_core::sim::trajectory::TrajectorySimulator;
 use aidnav_core::stats::averaged_chi2_bounds;
+use aidnav_core::strapdown::NavState;
 
 /// 600 s of a land vehicle at 10 m/s with turns, tactical IMU, 1 Hz GNSS (1.5 m) with 60 s
 /// outages from 120 s, 300 s and 480 s.
@@ -199,4 +206,167 @@ fn a_diverged_gated_filter_recovers_within_60_s() {
         b.1
     );
     assert!(mean >= b.0 && mean <= b.1);
+}
+
+/// The `outages` scenario with a filter that believes its IMU ten times better than it is
+/// (every noise and bias figure of the model divided by 10): after an outage its covariance
+/// has grown too little, the gate rejects the returning fixes, and the recovery starts.
+fn overconfident(s: &Scenario) -> FilterConfig {
+    let mut cfg = FilterConfig::matching(s, sigmas());
+    let m = &mut cfg.imu;
+    for x in [
+        &mut m.gyro_arw,
+        &mut m.accel_vrw,
+        &mut m.gyro_bias_sigma,
+        &mut m.gyro_gm.0,
+        &mut m.accel_bias_sigma,
+        &mut m.accel_gm.0,
+        &mut m.gyro_scale_sigma,
+        &mut m.accel_scale_sigma,
+    ] {
+        *x /= 10.0;
+    }
+    cfg
+}
+
+fn horizontal_error(e: &Epoch) -> f64 {
+    e.error[0].x.hypot(e.error[0].y)
+}
+
+/// The `outages` scenario with `seed`, estimated by the overconfident filter: the final
+/// stream's output points (1 Hz) and the estimator.
+fn final_outputs(s: &Scenario, seed: u64, gate: bool) -> (Vec<(f64, NavState)>, Estimator) {
+    let mut s = s.clone();
+    s.seed = seed;
+    let cfg = overconfident(&s);
+    let truth0 = TrajectorySimulator::new(s.trajectory.clone(), s.max_substep_s)
+        .truth()
+        .nav_state();
+    let start = with_error(&truth0, &draw_initial_error(seed, &cfg.initial));
+    let mut f = Filter::new(start, cfg);
+    f.enable_log();
+    let mut est = Estimator::with_options(
+        f,
+        EstimatorOptions {
+            gate,
+            ..EstimatorOptions::smoothing(1.0)
+        },
+    );
+    let mut out = Vec::new();
+    let mut take = |est: &mut Estimator| {
+        for it in est.take_final() {
+            if let Final::Output { nav, .. } = it {
+                out.push((nav.t, nav));
+            }
+        }
+    };
+    for r in simulate(&s) {
+        est.feed(&r).unwrap();
+        take(&mut est);
+    }
+    est.finish().unwrap();
+    take(&mut est);
+    (out, est)
+}
+
+/// A recovery by replay runs the filter again from the first rejected fix with the gate
+/// open. Its first three updates are plain ones, so up to the fourth (where the recovery's
+/// fading may start) the final stream equals, bit for bit, that of a run that took every fix
+/// on time with no gate at all, the re-weighed fixes included. Fails if the re-run starts from
+/// the wrong checkpoint, if a rejected fix is left out or applied twice, or if anything of
+/// the rejected first pass leaks into the re-run.
+#[test]
+fn a_recovery_by_replay_takes_the_rejected_fixes_as_if_on_time() {
+    let s = outages();
+    // The comparison with the ungated run holds only for a run whose every rejection was
+    // re-weighed by a recovery: the first such seed from 1 (a fix rejected as a wild point
+    // elsewhere, as seed 7's at 97 s, makes the two runs differ from there on).
+    let (seed, (gated, est)) = (1..=10)
+        .map(|seed| (seed, final_outputs(&s, seed, true)))
+        .find(|(_, (_, e))| e.stats[0].gated_times.is_empty() && !e.stats[0].recoveries.is_empty())
+        .expect("a seed among 1..=10 whose only rejections are recovered");
+    let (open, est_open) = final_outputs(&s, seed, false);
+    let st = &est.stats[0];
+    println!(
+        "overconfident filter, seed {seed}, gated: {} fixes used, none rejected in the end, recoveries by replay from {:?} ({} of {})",
+        st.used,
+        st.recoveries,
+        st.recovery_replays,
+        st.recoveries.len()
+    );
+    assert_eq!(st.recovery_replays as usize, st.recoveries.len());
+    assert_eq!(st.used, est_open.stats[0].used, "every fix used in the end");
+    let first = st.recoveries[0];
+    assert!([180.0, 360.0, 540.0].contains(&first), "{first}");
+    // Plain updates at first, first + 1, first + 2 (1 Hz fixes); the outputs before the fix
+    // at first + 3 hold them.
+    let mut compared = 0;
+    for ((ta, a), (tb, b)) in gated.iter().zip(&open) {
+        assert_eq!(ta, tb);
+        if *ta >= first + 3.0 - 1e-9 {
+            break;
+        }
+        assert_eq!(a, b, "at {ta} s");
+        compared += 1;
+    }
+    assert!(compared as f64 >= first + 2.0, "{compared} points compared");
+}
+
+/// The same overconfident filter, smoothed: with the recovery by replay the smoother carries
+/// the fixes after each outage back into it; with the old recovery (the covariance inflated
+/// at the fix that ends the rejections, `recovery_window_s = 0`) the inflation cuts that link.
+/// Bar: the RMS over the recovered outages of each one's largest smoothed horizontal error at
+/// most half the inflation's.
+#[test]
+fn a_recovery_by_replay_keeps_the_smoothers_link_across_the_outage() {
+    let s = outages();
+    let run = |window: f64| {
+        let mut cfg = overconfident(&s);
+        cfg.timing.recovery_window_s = window;
+        run_opts(
+            &s,
+            &cfg,
+            7,
+            RunOptions {
+                gate: true,
+                every_s: 1.0,
+                smooth: true,
+                ..RunOptions::default()
+            },
+        )
+        .unwrap()
+    };
+    let (replay, inflate) = (run(60.0), run(0.0));
+    let returns: Vec<f64> = inflate.stats[0]
+        .recoveries
+        .iter()
+        .map(|t| {
+            [180.0, 360.0, 540.0]
+                .into_iter()
+                .filter(|r| r <= t)
+                .fold(0.0, f64::max)
+        })
+        .collect();
+    assert!(!returns.is_empty(), "no recovery: the case tests nothing");
+    let drift = |r: &RunResult| {
+        let worst: Vec<f64> = returns
+            .iter()
+            .map(|ret| {
+                r.smoothed
+                    .iter()
+                    .filter(|e| e.t > ret - 60.0 && e.t < *ret)
+                    .map(horizontal_error)
+                    .fold(0.0, f64::max)
+            })
+            .collect();
+        let rms = (worst.iter().map(|x| x * x).sum::<f64>() / worst.len() as f64).sqrt();
+        (worst, rms)
+    };
+    let (a, b) = (drift(&replay), drift(&inflate));
+    println!(
+        "overconfident filter, smoothed, outages ending at {returns:?}: largest horizontal error by replay {:?} (RMS {:.2} m), by inflation {:?} (RMS {:.2} m)",
+        a.0, a.1, b.0, b.1
+    );
+    assert_eq!(replay.stats[0].recovery_replays as usize, returns.len());
+    assert!(a.1 <= 0.5 * b.1, "{} m against {} m", a.1, b.1);
 }

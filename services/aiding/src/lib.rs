@@ -347,8 +347,8 @@ impl Live {
                     ) => self.summary.meas_out_of_order += 1,
                     Verdict::Refused(_) => self.summary.meas_unusable += 1,
                 },
-                // A late measurement replayed: the state changed.
-                Event::Replayed { .. } => corrected = true,
+                // A late measurement replayed, or a gate recovery's re-run: the state changed.
+                Event::Replayed { .. } | Event::Recovered { .. } => corrected = true,
                 Event::Row(_) => {}
             }
         }

@@ -136,6 +136,9 @@ pub struct UpdateOutcome {
     /// The inflation applied before this update while a recovery continues (fading to match
     /// the recent innovations), if any.
     pub fading: Option<f64>,
+    /// Whether a recovery by replay opened the gate at this measurement (set by the
+    /// estimator, which ran the filter again from here with the sensor's gate open).
+    pub reopened: bool,
 }
 
 /// The IMU error estimates applied to raw increments: total biases and scale-factor errors.

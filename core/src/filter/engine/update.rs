@@ -63,6 +63,7 @@ impl Filter {
                         rejected: true,
                         inflation: None,
                         fading: None,
+                        reopened: false,
                     });
                 }
             }
@@ -155,6 +156,7 @@ impl Filter {
             rejected: false,
             inflation,
             fading: None,
+            reopened: false,
         })
     }
 }

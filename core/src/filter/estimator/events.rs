@@ -16,8 +16,11 @@ pub struct SensorStats {
     pub dim_sum: u64,
     /// Times of the measurements the gate rejected [s].
     pub gated_times: Vec<f64>,
-    /// Times of the gate recoveries (covariance inflations after consecutive rejections) [s].
+    /// Times of the gate recoveries (after consecutive rejections: a covariance inflation, or
+    /// a re-run from the first rejected measurement with the gate open) [s].
     pub recoveries: Vec<f64>,
+    /// How many of them were re-runs (recoveries by replay).
+    pub recovery_replays: u64,
     /// Updates preceded by a recovery's continued fading.
     pub fading_updates: u64,
     /// Measurements that arrived after the newest IMU epoch had passed their time and were
@@ -83,7 +86,7 @@ pub mod flags {
     pub const IMU_REFUSED: u32 = 4;
     /// A late measurement was applied by replay.
     pub const LATE_MEASUREMENT: u32 = 8;
-    /// A gate recovery inflated the covariance.
+    /// A gate recovery inflated the covariance, or re-ran the filter with the gate open.
     pub const GATE_RECOVERY: u32 = 16;
     /// A measurement was rejected by the gate.
     pub const GATED: u32 = 32;
@@ -136,6 +139,17 @@ pub enum Event {
         /// The late measurement's sensor (its update in the replay is its first; the others'
         /// are applied again).
         late_sensor: u16,
+    },
+    /// A gate recovery of `sensor` re-ran the filter from its first rejected measurement
+    /// `from_t` with its gate open; the measurements before `to_t` were used this time (their
+    /// new verdicts are in the final stream, not repeated here).
+    Recovered {
+        /// The sensor [index].
+        sensor: u16,
+        /// Its first rejected measurement of the run [s].
+        from_t: f64,
+        /// The measurement that asked for the recovery [s].
+        to_t: f64,
     },
     /// A real-time output row (emitted once per output epoch, the first time it is reached).
     Row(Box<Snapshot>),

@@ -55,10 +55,12 @@ use crate::strapdown::{ImuIncrement, MAX_DT, NavState, validate};
 
 mod events;
 mod imu_gaps;
+mod recovery;
 mod replay;
 
 pub use events::*;
 pub use imu_gaps::*;
+pub use recovery::Reopening;
 
 /// Updates over which a recovery's fading compares the innovations with their covariance.
 pub const RECOVERY_WINDOW: usize = 20;
@@ -88,8 +90,13 @@ struct Core {
     flags: u32,
     /// Consecutive gate rejections per sensor.
     consecutive: Vec<usize>,
-    /// Per sensor in recovery: the normalised NIS (NIS / dimension) of its recent updates.
-    recovering: Vec<Option<VecDeque<f64>>>,
+    /// Per sensor in recovery: the normalised NIS (NIS / dimension) of its recent updates,
+    /// and how many the fading needs before it starts.
+    recovering: Vec<Option<(VecDeque<f64>, usize)>>,
+    /// Per sensor: the time of the first rejection of its current run of rejections [s].
+    first_rejected: Vec<Option<f64>>,
+    /// Per sensor: a recovery by replay holds its gate open.
+    gate_open: Vec<bool>,
     /// The epoch of the measurements applied last and the highest sensor index among them.
     applied_at: Option<(f64, u16)>,
     imu: ImuStats,
@@ -119,6 +126,11 @@ pub struct Estimator {
     produced: VecDeque<Final>,
     produced_base: u64,
     finals: VecDeque<Final>,
+    /// Recoveries by replay whose intervals the kept state still reaches.
+    reopenings: Vec<Reopening>,
+    /// A recovery asked for while feeding the current record: the sensor and the start of
+    /// its reopening.
+    recovery: Option<(u16, f64)>,
     /// Output rows emitted (the index of the next one to emit live).
     rows_emitted: u64,
     /// Per-sensor statistics of the final stream and of the refusals on arrival.
@@ -161,6 +173,8 @@ impl Estimator {
             flags: 0,
             consecutive: vec![0; n],
             recovering: vec![None; n],
+            first_rejected: vec![None; n],
+            gate_open: vec![false; n],
             applied_at: None,
             imu: ImuStats::default(),
         };
@@ -182,6 +196,8 @@ impl Estimator {
             produced: VecDeque::new(),
             produced_base: 0,
             finals: VecDeque::new(),
+            reopenings: Vec::new(),
+            recovery: None,
             rows_emitted: 0,
             stats: vec![SensorStats::default(); n],
             imu: ImuStats::default(),
@@ -224,6 +240,7 @@ impl Estimator {
             Record::Measurement(m) => self.feed_measurement(m, &mut events)?,
             Record::Truth(_) => {}
         }
+        self.run_recoveries(&mut events)?;
         self.trim();
         Ok(events)
     }
@@ -263,7 +280,7 @@ impl Estimator {
             self.core.flags |= flags::IMU_REFUSED;
             return Ok(());
         }
-        if self.timing.replay_window_s > 0.0 {
+        if self.keeps_state() {
             self.imu_buf.push_back(*s);
         }
         self.advance(s, events)?;
@@ -354,7 +371,7 @@ impl Estimator {
         self.core.last = Some(LastRates::of(s));
         // Checkpoint at the sample's end, before the measurements of this epoch.
         let t = self.now();
-        if self.timing.replay_window_s > 0.0
+        if self.keeps_state()
             && self.checkpoints.back().is_none_or(|c| {
                 t - c.core.filter.nav().t >= self.core.filter.config().propagation_interval_s - 1e-9
             })
@@ -434,23 +451,19 @@ impl Estimator {
             }
         };
         let limit = self.gate_limits[model.dim().min(6)];
-        let recover = self.core.filter.config().gate_recover_after;
-        let gate = if !self.opts.gate || limit.is_infinite() {
-            Gate::Off
-        } else if recover > 0 && self.core.consecutive[i] >= recover {
-            Gate::Recover(limit)
-        } else {
-            Gate::On(limit)
+        let Some(gate) = self.gate_for(m, limit) else {
+            return Ok(());
         };
         // A recovery goes on as fading memory: the filter has shown that its model misses
         // something, so from then on, whenever the recent innovations of the sensor are larger
         // than their covariance says (mean NIS per dimension above 1 over its last
-        // RECOVERY_WINDOW updates), the navigation block is inflated by that ratio before the
-        // next update (innovation-based adaptive fading).
+        // RECOVERY_WINDOW updates; after a recovery by replay, from its gate_recover_after-th
+        // plain update on, see `recovery`), the navigation block is inflated by that ratio
+        // before the next update (innovation-based adaptive fading).
         let mut fading = None;
-        if let Some(w) = &self.core.recovering[i] {
+        if let Some((w, needed)) = &self.core.recovering[i] {
             let mean = w.iter().sum::<f64>() / w.len().max(1) as f64;
-            if w.len() >= RECOVERY_WINDOW && mean > 1.0 {
+            if w.len() >= *needed && mean > 1.0 {
                 self.core.filter.inflate_nav(mean)?;
                 fading = Some(mean);
                 self.core.flags |= flags::GATE_RECOVERY;
@@ -458,11 +471,17 @@ impl Estimator {
         }
         let mut outcome = self.core.filter.update(model.as_ref(), gate)?;
         outcome.fading = fading;
-        if outcome.inflation.is_some() {
-            self.core.recovering[i] = Some(VecDeque::with_capacity(RECOVERY_WINDOW + 1));
+        self.after_update(m, gate, limit, &mut outcome);
+        if outcome.inflation.is_some() || outcome.reopened {
+            let needed = if outcome.reopened {
+                self.core.filter.config().gate_recover_after.max(1)
+            } else {
+                RECOVERY_WINDOW
+            };
+            self.core.recovering[i] = Some((VecDeque::with_capacity(RECOVERY_WINDOW + 1), needed));
         }
         if !outcome.rejected
-            && let Some(w) = &mut self.core.recovering[i]
+            && let Some((w, _)) = &mut self.core.recovering[i]
         {
             w.push_back(outcome.nis / outcome.dim as f64);
             while w.len() > RECOVERY_WINDOW {
@@ -475,7 +494,7 @@ impl Estimator {
         } else {
             self.core.consecutive[i] = 0;
         }
-        if outcome.inflation.is_some() {
+        if outcome.inflation.is_some() || outcome.reopened {
             self.core.flags |= flags::GATE_RECOVERY;
         }
         let v = MeasurementVerdict {

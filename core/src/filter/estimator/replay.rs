@@ -22,20 +22,31 @@ impl Estimator {
             refused(&mut self.finals, events, m, Refusal::TooLate);
             return Ok(());
         };
-        self.checkpoints.truncate(c + 1);
-        let cp = &self.checkpoints[c];
-        let from_t = cp.core.filter.nav().t;
-        self.core = cp.core.clone();
-        let keep = (cp.produced - self.produced_base) as usize;
-        self.produced.truncate(keep);
-        let imu_next = cp.imu_next;
+        let from_t = self.checkpoints[c].core.filter.nav().t;
         events.push(Event::Replayed {
             from_t,
             late_t: m.t,
             late_sensor: m.sensor,
         });
-        self.core.flags |= flags::LATE_MEASUREMENT;
-        // The measurements of the checkpoint's epoch, then the kept samples after it.
+        self.rerun_from(c, flags::LATE_MEASUREMENT, events)
+    }
+
+    /// Restore checkpoint `c`, add `flags` to the next row's, and run again, in time order,
+    /// the kept samples and measurements after it (those of its own epoch first).
+    pub(super) fn rerun_from(
+        &mut self,
+        c: usize,
+        flags: u32,
+        events: &mut Vec<Event>,
+    ) -> Result<(), FilterError> {
+        self.checkpoints.truncate(c + 1);
+        let cp = &self.checkpoints[c];
+        let from_t = cp.core.filter.nav().t;
+        self.core = cp.core.clone();
+        self.core.flags |= flags;
+        let keep = (cp.produced - self.produced_base) as usize;
+        self.produced.truncate(keep);
+        let imu_next = cp.imu_next;
         self.apply_all_at(from_t, events)?;
         let start = (imu_next - self.imu_base) as usize;
         let samples: Vec<ImuSample> = self.imu_buf.iter().skip(start).copied().collect();
@@ -59,7 +70,7 @@ impl Estimator {
     }
 
     pub(super) fn checkpoint_after(&mut self, imu_next: u64) {
-        if self.timing.replay_window_s <= 0.0 {
+        if !self.keeps_state() {
             return;
         }
         self.checkpoints.push_back(Checkpoint {
@@ -72,9 +83,14 @@ impl Estimator {
     /// Drop what no replay can need any more and commit what it can no longer change.
     pub(super) fn trim(&mut self) {
         let now = self.now();
-        let horizon = now - self.timing.replay_window_s;
+        let horizon = now - self.keep_s();
         while self.checkpoints.len() >= 2 && self.checkpoints[1].core.filter.nav().t <= horizon {
             self.checkpoints.pop_front();
+        }
+        if let Some(c) = self.checkpoints.front() {
+            // A reopening before the oldest checkpoint can touch no re-run any more.
+            let t = c.core.filter.nav().t;
+            self.reopenings.retain(|r| r.from_t >= t);
         }
         let (imu_keep, t_keep, produced_keep) = match self.checkpoints.front() {
             Some(c) => (c.imu_next, c.core.filter.nav().t, c.produced),
@@ -116,8 +132,11 @@ impl Estimator {
             let st = &mut self.stats[*sensor as usize];
             match verdict {
                 Verdict::Update(outcome) => {
-                    if outcome.inflation.is_some() {
+                    if outcome.inflation.is_some() || outcome.reopened {
                         st.recoveries.push(*t);
+                    }
+                    if outcome.reopened {
+                        st.recovery_replays += 1;
                     }
                     if outcome.fading.is_some() {
                         st.fading_updates += 1;
