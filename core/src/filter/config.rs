@@ -105,13 +105,17 @@ impl InitialSigmas {
 #[derive(Clone, Copy, Debug, PartialEq)]
 pub struct TimingOptions {
     /// How far back a late measurement is still processed exactly, by replaying the filter
-    /// from the kept state before it [s]; older ones are refused. 0 disables the replay.
+    /// from the kept state before it [s]; older ones are refused. 0 disables the replay of
+    /// late measurements (state is still kept for `recovery_window_s`).
     pub replay_window_s: f64,
     /// How far back a gate recovery may re-run the filter [s]: after `gate_recover_after`
     /// consecutive rejections of a sensor, the filter is run again from the first of them with
     /// that sensor's gate open (see the estimator's recovery), when it is at most this old;
     /// otherwise, or with 0, the recovery inflates the covariance at once. State is kept for
-    /// the longer of this and `replay_window_s`.
+    /// the longer of this and `replay_window_s` (memory: a checkpoint of the whole filter every
+    /// propagation interval, and the final stream held back as long), and a recovery re-runs
+    /// the IMU samples since its first rejected measurement inside one `feed` (about 0.07 ms
+    /// per 100 Hz sample for 27 states). At most 600 s.
     pub recovery_window_s: f64,
     /// How far ahead of the newest IMU time a measurement may be stamped and still wait for
     /// the IMU [s]; later ones are refused as future-stamped.

@@ -340,7 +340,7 @@ impl EstimatorSettings {
                 "recovery_window_s",
                 &mut tm.recovery_window_s,
                 true,
-                3600.0,
+                600.0,
             ),
             (
                 &raw.lead_tolerance_s,

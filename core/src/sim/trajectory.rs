@@ -139,6 +139,19 @@ impl TrajectorySpec {
         None
     }
 
+    /// The segment that contains `t` with boundaries belonging to the earlier one (the left
+    /// limit of the inputs; at 0 the first segment, after the end none).
+    fn segment_ending_at(&self, t: f64) -> Option<(usize, f64)> {
+        let mut start = 0.0;
+        for (i, seg) in self.segments.iter().enumerate() {
+            if t <= start + seg.duration {
+                return Some((i, start));
+            }
+            start += seg.duration;
+        }
+        None
+    }
+
     /// All times where an input has a kink or a jump (segment boundaries and profile knots),
     /// sorted.
     pub fn breakpoints(&self) -> Vec<f64> {
@@ -330,9 +343,12 @@ impl TrajectorySimulator {
         self.t
     }
 
-    /// The truth at the current time.
+    /// The truth at the current time. Where an input jumps (a segment boundary), the rates
+    /// and the specific force are its left limit: what the IMU increment ending here measured,
+    /// so that a sensor sampled at the boundary (a lever arm's `omega x l`, a zero-rate update)
+    /// agrees with the IMU up to it instead of with the interval after it.
     pub fn truth(&self) -> Truth {
-        let seg = self.spec.segment_at(self.t);
+        let seg = self.spec.segment_ending_at(self.t);
         let (omega_lb_b, vdot_eb_b) = self.spec.inputs_in(seg, self.t);
         let (_, [omega_ib_b, f_b, vdot_l, v_l]) = derivative(&self.state, &omega_lb_b, &vdot_eb_b);
         Truth {

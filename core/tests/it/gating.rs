@@ -1,9 +1,12 @@
 //! Gating that recovers: a filter whose covariance is honest accepts the first fix after an
-//! outage; a wild point is still rejected; a filter that has diverged (and so rejects every
-//! fix) recovers by inflating its covariance, and says so.
+//! outage; a wild point is still rejected, and so are three in a row; a filter that has
+//! diverged (and so rejects every fix) recovers, by replay with the gate open and fading, and
+//! says so; a recovery by replay equals the ungated run where it should and keeps the
+//! smoother's link across an outage.
 
 use super::common::parse;
 use super::common::simulate;
+use aidnav_core::dataset::records::{MeasValue, Record};
 use aidnav_core::filter::estimator::{
     Estimator, EstimatorOptions, Event, Final, MeasurementVerdict, Verdict,
 };
@@ -21,13 +24,13 @@ use aidnav_core::strapdown::NavState;
 
 /// 600 s of a land vehicle at 10 m/s with turns, tactical IMU, 1 Hz GNSS (1.5 m) with 60 s
 /// outages from 120 s, 300 s and 480 s.
-fn outages() -> Scenario {
-    parse(
-        "seed = 60\nduration_s = 600.0\n[initial]\nlat_deg = 45.0\nlon_deg = 7.0\nh_m = 300.0\nroll_deg = 0.0\npitch_deg = 0.0\nheading_deg = 20.0\nv_n_mps = [9.397, 3.420, 0.0]\n\
+const OUTAGES: &str = "seed = 60\nduration_s = 600.0\n[initial]\nlat_deg = 45.0\nlon_deg = 7.0\nh_m = 300.0\nroll_deg = 0.0\npitch_deg = 0.0\nheading_deg = 20.0\nv_n_mps = [9.397, 3.420, 0.0]\n\
          [[segment]]\nduration_s = 100.0\n[[segment]]\nduration_s = 30.0\nomega_lb_b_deg_s = [0.0, 0.0, 3.0]\n[[segment]]\nduration_s = 150.0\n[[segment]]\nduration_s = 40.0\nomega_lb_b_deg_s = [0.0, 0.0, -3.0]\n[[segment]]\nduration_s = 280.0\n\
          [imu]\nspec = \"tactical-mems-imu\"\n\
-         [[sensor]]\nname = \"gnss\"\nspec = \"gnss\"\ntiming = { intervals = [\n  { start_s = 0.0, end_s = 120.0, rate_hz = 1.0 },\n  { start_s = 120.0, end_s = 180.0, rate_hz = 0.0 },\n  { start_s = 180.0, end_s = 300.0, rate_hz = 1.0 },\n  { start_s = 300.0, end_s = 360.0, rate_hz = 0.0 },\n  { start_s = 360.0, end_s = 480.0, rate_hz = 1.0 },\n  { start_s = 480.0, end_s = 540.0, rate_hz = 0.0 },\n  { start_s = 540.0, end_s = 600.001, rate_hz = 1.0 },\n] }\n",
-    )
+         [[sensor]]\nname = \"gnss\"\nspec = \"gnss\"\ntiming = { intervals = [\n  { start_s = 0.0, end_s = 120.0, rate_hz = 1.0 },\n  { start_s = 120.0, end_s = 180.0, rate_hz = 0.0 },\n  { start_s = 180.0, end_s = 300.0, rate_hz = 1.0 },\n  { start_s = 300.0, end_s = 360.0, rate_hz = 0.0 },\n  { start_s = 360.0, end_s = 480.0, rate_hz = 1.0 },\n  { start_s = 480.0, end_s = 540.0, rate_hz = 0.0 },\n  { start_s = 540.0, end_s = 600.001, rate_hz = 1.0 },\n] }\n";
+
+fn outages() -> Scenario {
+    parse(OUTAGES)
 }
 
 fn sigmas() -> InitialSigmas {
@@ -162,14 +165,23 @@ fn horizontal(e: &Epoch) -> (f64, f64) {
 }
 
 /// The paper's section 3.2.1 case (an unmodelled 8-sigma DVL bias) with gating on: the filter
-/// drifts from the fixes until the gate rejects them; after three rejections it inflates its
-/// covariance and takes the fixes again. Within 60 s of the first recovery the horizontal
-/// error is inside 3 sigma and the fixes' NIS inside its 95 % bounds; every recovery counted.
+/// drifts from the fixes until the gate rejects them; at the fourth fix still above the gate
+/// the recovery runs the filter again from the first rejected one with the gate open, and
+/// that fourth fix, still above the gate after the three plain updates, inflates the
+/// covariance; the fading follows. Within 60 s of the first recovery (the fix that asked for
+/// it) the horizontal error is inside 3 sigma and the NIS of the fixes after it inside its
+/// 95 % bounds; every recovery counted, and by replay.
 #[test]
 fn a_diverged_gated_filter_recovers_within_60_s() {
     let r = paper_run("paper-sec321", true);
     let st = &r.stats[2];
     let first = *st.recoveries.first().expect("a recovery");
+    assert_eq!(st.recovery_replays as usize, st.recoveries.len());
+    assert!(
+        r.events
+            .iter()
+            .any(|e| matches!(e, Event::Recovered { sensor: 2, to_t, .. } if *to_t == first))
+    );
     let at = |t: f64| r.epochs.iter().find(|e| e.t >= t - 1e-9).unwrap();
     let (err, sig) = horizontal(at(first + 60.0));
     println!(
@@ -233,17 +245,19 @@ fn horizontal_error(e: &Epoch) -> f64 {
     e.error[0].x.hypot(e.error[0].y)
 }
 
-/// The `outages` scenario with `seed`, estimated by the overconfident filter: the final
-/// stream's output points (1 Hz) and the estimator.
-fn final_outputs(s: &Scenario, seed: u64, gate: bool) -> (Vec<(f64, NavState)>, Estimator) {
-    let mut s = s.clone();
-    s.seed = seed;
-    let cfg = overconfident(&s);
+/// `records` of scenario `s` estimated by `cfg` from the initial error of `s.seed`: the final
+/// stream's output points (1 Hz), the estimator and its real-time events.
+fn drive(
+    s: &Scenario,
+    cfg: &FilterConfig,
+    records: &[Record],
+    gate: bool,
+) -> (Vec<(f64, NavState)>, Estimator, Vec<Event>) {
     let truth0 = TrajectorySimulator::new(s.trajectory.clone(), s.max_substep_s)
         .truth()
         .nav_state();
-    let start = with_error(&truth0, &draw_initial_error(seed, &cfg.initial));
-    let mut f = Filter::new(start, cfg);
+    let start = with_error(&truth0, &draw_initial_error(s.seed, &cfg.initial));
+    let mut f = Filter::new(start, cfg.clone());
     f.enable_log();
     let mut est = Estimator::with_options(
         f,
@@ -260,21 +274,64 @@ fn final_outputs(s: &Scenario, seed: u64, gate: bool) -> (Vec<(f64, NavState)>, 
             }
         }
     };
-    for r in simulate(&s) {
-        est.feed(&r).unwrap();
+    let mut events = Vec::new();
+    for r in records {
+        events.extend(est.feed(r).unwrap());
         take(&mut est);
     }
-    est.finish().unwrap();
+    events.extend(est.finish().unwrap());
     take(&mut est);
+    (out, est, events)
+}
+
+/// The `outages` scenario with `seed`, estimated by the overconfident filter.
+fn final_outputs(s: &Scenario, seed: u64, gate: bool) -> (Vec<(f64, NavState)>, Estimator) {
+    let mut s = s.clone();
+    s.seed = seed;
+    let cfg = overconfident(&s);
+    let (out, est, _) = drive(&s, &cfg, &simulate(&s), gate);
     (out, est)
 }
 
+/// Three wild fixes in a row (60 m too high, against a 3 m height sigma), then good ones,
+/// with the honest filter: the three stay rejected and no recovery starts, since the fix
+/// after them passes the gate on its own (a recovery asked for at the fourth rejection
+/// without looking at the fourth fix would re-run with the wild points taken as updates).
+#[test]
+fn three_wild_fixes_in_a_row_stay_rejected() {
+    let s = outages();
+    let cfg = FilterConfig::matching(&s, sigmas());
+    let mut records = simulate(&s);
+    let wild = [60.0, 61.0, 62.0];
+    let mut hit = 0;
+    for r in &mut records {
+        if let Record::Measurement(m) = r
+            && m.sensor == 0
+            && wild.contains(&m.t)
+            && let MeasValue::Position { h, .. } = &mut m.value
+        {
+            *h += 60.0;
+            hit += 1;
+        }
+    }
+    assert_eq!(hit, 3);
+    let (_, est, _) = drive(&s, &cfg, &records, true);
+    let st = &est.stats[0];
+    println!(
+        "three wild fixes at {wild:?}: rejected {:?}, recoveries {:?}",
+        st.gated_times, st.recoveries
+    );
+    assert_eq!(st.gated_times, wild.to_vec());
+    assert!(st.recoveries.is_empty());
+}
+
 /// A recovery by replay runs the filter again from the first rejected fix with the gate
-/// open. Its first three updates are plain ones, so up to the fourth (where the recovery's
-/// fading may start) the final stream equals, bit for bit, that of a run that took every fix
-/// on time with no gate at all, the re-weighed fixes included. Fails if the re-run starts from
-/// the wrong checkpoint, if a rejected fix is left out or applied twice, or if anything of
-/// the rejected first pass leaks into the re-run.
+/// open: the three rejected fixes become plain updates, so up to the fix that asked for the
+/// recovery (which may then inflate the covariance) the final stream equals, bit for bit, that
+/// of a run that took every fix on time with no gate at all. Fails if the re-run starts after
+/// the first rejected fix, if a rejected fix is left out or applied twice, or if anything of
+/// the rejected first pass leaks into the re-run (a re-run from an earlier checkpoint gives
+/// the same bits, and is not a defect).
 #[test]
 fn a_recovery_by_replay_takes_the_rejected_fixes_as_if_on_time() {
     let s = outages();
@@ -296,20 +353,21 @@ fn a_recovery_by_replay_takes_the_rejected_fixes_as_if_on_time() {
     );
     assert_eq!(st.recovery_replays as usize, st.recoveries.len());
     assert_eq!(st.used, est_open.stats[0].used, "every fix used in the end");
-    let first = st.recoveries[0];
-    assert!([180.0, 360.0, 540.0].contains(&first), "{first}");
-    // Plain updates at first, first + 1, first + 2 (1 Hz fixes); the outputs before the fix
-    // at first + 3 hold them.
+    // The recovery's time is the fix that asked for it, three after the first rejected one.
+    let asked = st.recoveries[0];
+    assert!([183.0, 363.0, 543.0].contains(&asked), "{asked}");
+    // Plain updates at asked - 3, - 2, - 1 (1 Hz fixes); the outputs before the fix at
+    // `asked` hold them.
     let mut compared = 0;
     for ((ta, a), (tb, b)) in gated.iter().zip(&open) {
         assert_eq!(ta, tb);
-        if *ta >= first + 3.0 - 1e-9 {
+        if *ta >= asked - 1e-9 {
             break;
         }
         assert_eq!(a, b, "at {ta} s");
         compared += 1;
     }
-    assert!(compared as f64 >= first + 2.0, "{compared} points compared");
+    assert!(compared as f64 >= asked - 1.0, "{compared} points compared");
 }
 
 /// The same overconfident filter, smoothed: with the recovery by replay the smoother carries
@@ -367,6 +425,78 @@ fn a_recovery_by_replay_keeps_the_smoothers_link_across_the_outage() {
         "overconfident filter, smoothed, outages ending at {returns:?}: largest horizontal error by replay {:?} (RMS {:.2} m), by inflation {:?} (RMS {:.2} m)",
         a.0, a.1, b.0, b.1
     );
-    assert_eq!(replay.stats[0].recovery_replays as usize, returns.len());
+    let st = &replay.stats[0];
+    println!(
+        "  recoveries by inflation at {:?}; with the replay at {:?} ({} by replay)",
+        inflate.stats[0].recoveries, st.recoveries, st.recovery_replays
+    );
+    assert!(!st.recoveries.is_empty());
+    assert_eq!(st.recovery_replays as usize, st.recoveries.len());
     assert!(a.1 <= 0.5 * b.1, "{} m against {} m", a.1, b.1);
+}
+
+/// The `outages` scenario with GNSS velocity beside the fixes (the same times) and the
+/// overconfident IMU model, gated: the recoveries by replay report every measurement once and
+/// every real-time row once, in time order, though a recovery is asked for in the middle of
+/// an epoch's measurements (other sensors' before and after it at the same time, in both
+/// sensor orders): what the record did after the request is undone before the re-run reports
+/// it again, and what it did before is not reported again. Fails if a re-run's events or rows
+/// are added to the first pass's.
+#[test]
+fn a_recovery_by_replay_reports_each_measurement_and_row_once() {
+    let velocity = "[[sensor]]\nname = \"gnss-velocity\"\nkind = \"velocity\"\nsigma_mps = 0.05\nvertical_sigma_mps = 0.1\ntiming = { intervals = [\n  { start_s = 0.0, end_s = 120.0, rate_hz = 1.0 },\n  { start_s = 120.0, end_s = 180.0, rate_hz = 0.0 },\n  { start_s = 180.0, end_s = 300.0, rate_hz = 1.0 },\n  { start_s = 300.0, end_s = 360.0, rate_hz = 0.0 },\n  { start_s = 360.0, end_s = 600.001, rate_hz = 1.0 },\n] }\n";
+    // Both sensor orders: the fix asking for a recovery with the velocity after it at the
+    // same epoch, and the velocity first.
+    let (head, fix) = OUTAGES.split_at(OUTAGES.find("[[sensor]]").unwrap());
+    for (order, text) in [
+        ("fix, velocity", format!("{head}{fix}{velocity}")),
+        ("velocity, fix", format!("{head}{velocity}{fix}")),
+    ] {
+        let s = parse(&text);
+        let cfg = overconfident(&s);
+        // Each epoch's measurements delivered before its IMU sample: they wait for it and are
+        // applied inside that sample's record, in sensor order (and the output row after the
+        // epoch), all in the record that asks for the recovery.
+        let mut records = simulate(&s);
+        records.sort_by(|a, b| {
+            a.t()
+                .total_cmp(&b.t())
+                .then(matches!(a, Record::Imu(_)).cmp(&matches!(b, Record::Imu(_))))
+        });
+        let (outputs, est, events) = drive(&s, &cfg, &records, true);
+        let recoveries: Vec<(u16, f64)> = events
+            .iter()
+            .filter_map(|e| match e {
+                Event::Recovered { sensor, to_t, .. } => Some((*sensor, *to_t)),
+                _ => None,
+            })
+            .collect();
+        let mut seen = std::collections::BTreeSet::new();
+        let mut rows = Vec::new();
+        for e in &events {
+            match e {
+                Event::Measurement(v) => {
+                    assert!(
+                        seen.insert((v.sensor, v.t.to_bits())),
+                        "{order}: {v:?} reported twice"
+                    );
+                }
+                Event::Row(r) => rows.push(r.nav.t),
+                _ => {}
+            }
+        }
+        let total: u64 = est.stats.iter().map(|x| x.used + x.refused_total()).sum();
+        println!(
+            "outages with GNSS velocity ({order}), overconfident IMU model: recoveries by replay (sensor, time) {recoveries:?}, {} measurements reported, {total} in the final stream; {} rows",
+            seen.len(),
+            rows.len()
+        );
+        assert!(
+            !recoveries.is_empty(),
+            "no recovery: the case tests nothing"
+        );
+        assert_eq!(seen.len() as u64, total, "every measurement reported once");
+        assert!(rows.windows(2).all(|w| w[1] > w[0]), "rows once, in order");
+        assert_eq!(rows.len(), outputs.len(), "a row for every output point");
+    }
 }

@@ -635,3 +635,27 @@ mod bad_input {
         );
     }
 }
+
+/// Where the car's turn rate steps (the left turn from 80 s to 89 s), the truth that the
+/// sensors are sampled from is the left limit: at 80 s the rate of the straight before, at
+/// 89 s the turn's, equal to the IMU increment that ends there. With the right limit the
+/// odometer and the GNSS at those instants saw the turn's `omega x l` while the IMU had not
+/// turned (measured before the mend: 12 of 30 Monte Carlo runs had an odometer NIS above 9 at
+/// exactly 80 s, and 31 odometer fixes gated against 14 expected).
+#[test]
+fn the_truth_at_a_rate_step_is_what_the_imu_measured_up_to_it() {
+    use aidnav_core::sim::trajectory::TrajectorySimulator;
+    let s = builtin::load("car-gnss").unwrap().unwrap();
+    let mut sim = TrajectorySimulator::new(s.trajectory.clone(), s.max_substep_s);
+    for (t, turning) in [(80.0, false), (89.0, true)] {
+        sim.imu_interval(t - 0.01);
+        let inc = sim.imu_interval(t);
+        let measured = inc.dtheta_ib_b.into_vector() / inc.dt;
+        let truth = sim.truth();
+        let diff = (truth.omega_ib_b.into_vector() - measured).norm();
+        let yaw = truth.omega_lb_b.into_vector().z.to_degrees();
+        println!("at {t} s: truth yaw rate {yaw:.3} deg/s, |truth - IMU| {diff:.2e} rad/s");
+        assert!(diff < 1e-6, "at {t} s: {diff} rad/s");
+        assert!((yaw.abs() > 9.9) == turning, "at {t} s: {yaw} deg/s");
+    }
+}

@@ -136,8 +136,9 @@ pub struct UpdateOutcome {
     /// The inflation applied before this update while a recovery continues (fading to match
     /// the recent innovations), if any.
     pub fading: Option<f64>,
-    /// Whether a recovery by replay opened the gate at this measurement (set by the
-    /// estimator, which ran the filter again from here with the sensor's gate open).
+    /// Whether this measurement asked for a recovery by replay that took measurements above
+    /// the gate (set by the estimator, which ran the filter again from the first rejected one
+    /// with the sensor's gate open; this update is then the recovery's, inflated or not).
     pub reopened: bool,
 }
 

@@ -25,6 +25,21 @@ impl Filter {
         }
     }
 
+    /// The normalised innovation squared of `model` at the current state and covariance,
+    /// without updating (the covariance is propagated to the current time first, as an
+    /// update would).
+    pub fn nis(&mut self, model: &dyn MeasurementModel) -> Result<f64, FilterError> {
+        self.flush_covariance()?;
+        let lin = model.linearize(&self.lin_point());
+        let s = &lin.h * &self.p * lin.h.transpose() + model.noise();
+        s.cholesky()
+            .map(|c| lin.innovation.dot(&c.solve(&lin.innovation)))
+            .ok_or(FilterError::NotPositiveDefinite {
+                t_s: self.nav().t,
+                during: "innovation covariance",
+            })
+    }
+
     /// Measurement update with `model`, gated as `gate` says.
     pub fn update(
         &mut self,

@@ -22,7 +22,8 @@
 //!
 //! **Late and out-of-order measurements** are processed exactly as if they had arrived on
 //! time, by replay: the estimator keeps, for the last [`TimingOptions::replay_window_s`]
-//! seconds, checkpoints of its whole state (every propagation interval, taken at an IMU epoch
+//! seconds (or [`TimingOptions::recovery_window_s`], if longer: a gate recovery re-runs the
+//! same way, see [`recovery`]), checkpoints of its whole state (every propagation interval, taken at an IMU epoch
 //! before that epoch's measurements), the raw IMU samples and the accepted measurements. A
 //! measurement older than the newest IMU epoch (or at the newest epoch but out of sensor
 //! order) restores the last checkpoint at or before its time and re-runs the kept samples and
@@ -32,7 +33,7 @@
 //! for a 27-state filter). What the smoother needs (covariance propagations, corrections,
 //! output points) and the innovation record are held back until they are older than the
 //! oldest checkpoint, so a replay replaces them: the final stream ([`Estimator::take_final`])
-//! is the on-time one. Rows of the real-time output ([`Event::Row`]) are emitted once, when
+//! is the on-time one, and trails the newest IMU time by the longer window (60 s by default). Rows of the real-time output ([`Event::Row`]) are emitted once, when
 //! first reached. A measurement older than the window is refused as [`Refusal::TooLate`];
 //! one stamped later than the newest IMU time plus [`TimingOptions::lead_tolerance_s`] is
 //! refused as [`Refusal::Future`] before it touches any state; at most
@@ -90,13 +91,12 @@ struct Core {
     flags: u32,
     /// Consecutive gate rejections per sensor.
     consecutive: Vec<usize>,
-    /// Per sensor in recovery: the normalised NIS (NIS / dimension) of its recent updates,
-    /// and how many the fading needs before it starts.
-    recovering: Vec<Option<(VecDeque<f64>, usize)>>,
+    /// Per sensor in recovery: the normalised NIS (NIS / dimension) of its recent updates.
+    recovering: Vec<Option<VecDeque<f64>>>,
     /// Per sensor: the time of the first rejection of its current run of rejections [s].
     first_rejected: Vec<Option<f64>>,
-    /// Per sensor: a recovery by replay holds its gate open.
-    gate_open: Vec<bool>,
+    /// Per sensor: the measurements the current reopening took above the gate.
+    forced: Vec<usize>,
     /// The epoch of the measurements applied last and the highest sensor index among them.
     applied_at: Option<(f64, u16)>,
     imu: ImuStats,
@@ -128,9 +128,8 @@ pub struct Estimator {
     finals: VecDeque<Final>,
     /// Recoveries by replay whose intervals the kept state still reaches.
     reopenings: Vec<Reopening>,
-    /// A recovery asked for while feeding the current record: the sensor and the start of
-    /// its reopening.
-    recovery: Option<(u16, f64)>,
+    /// A recovery asked for while feeding the current record.
+    recovery: Option<recovery::Request>,
     /// Output rows emitted (the index of the next one to emit live).
     rows_emitted: u64,
     /// Per-sensor statistics of the final stream and of the refusals on arrival.
@@ -174,7 +173,7 @@ impl Estimator {
             consecutive: vec![0; n],
             recovering: vec![None; n],
             first_rejected: vec![None; n],
-            gate_open: vec![false; n],
+            forced: vec![0; n],
             applied_at: None,
             imu: ImuStats::default(),
         };
@@ -450,38 +449,32 @@ impl Estimator {
                 return Ok(());
             }
         };
-        let limit = self.gate_limits[model.dim().min(6)];
-        let Some(gate) = self.gate_for(m, limit) else {
-            return Ok(());
-        };
         // A recovery goes on as fading memory: the filter has shown that its model misses
         // something, so from then on, whenever the recent innovations of the sensor are larger
         // than their covariance says (mean NIS per dimension above 1 over its last
-        // RECOVERY_WINDOW updates; after a recovery by replay, from its gate_recover_after-th
-        // plain update on, see `recovery`), the navigation block is inflated by that ratio
-        // before the next update (innovation-based adaptive fading).
+        // RECOVERY_WINDOW updates), the navigation block is inflated by that ratio before the
+        // next update (innovation-based adaptive fading).
         let mut fading = None;
-        if let Some((w, needed)) = &self.core.recovering[i] {
+        if let Some(w) = &self.core.recovering[i] {
             let mean = w.iter().sum::<f64>() / w.len().max(1) as f64;
-            if w.len() >= *needed && mean > 1.0 {
+            if w.len() >= RECOVERY_WINDOW && mean > 1.0 {
                 self.core.filter.inflate_nav(mean)?;
                 fading = Some(mean);
                 self.core.flags |= flags::GATE_RECOVERY;
             }
         }
+        let limit = self.gate_limits[model.dim().min(6)];
+        let Some(gate) = self.gate_for(m, model.as_ref(), limit, events.len())? else {
+            return Ok(());
+        };
         let mut outcome = self.core.filter.update(model.as_ref(), gate)?;
         outcome.fading = fading;
         self.after_update(m, gate, limit, &mut outcome);
-        if outcome.inflation.is_some() || outcome.reopened {
-            let needed = if outcome.reopened {
-                self.core.filter.config().gate_recover_after.max(1)
-            } else {
-                RECOVERY_WINDOW
-            };
-            self.core.recovering[i] = Some((VecDeque::with_capacity(RECOVERY_WINDOW + 1), needed));
+        if outcome.inflation.is_some() {
+            self.core.recovering[i] = Some(VecDeque::with_capacity(RECOVERY_WINDOW + 1));
         }
         if !outcome.rejected
-            && let Some((w, _)) = &mut self.core.recovering[i]
+            && let Some(w) = &mut self.core.recovering[i]
         {
             w.push_back(outcome.nis / outcome.dim as f64);
             while w.len() > RECOVERY_WINDOW {

@@ -8,22 +8,24 @@
 //! filter took after the last outage).
 //!
 //! Instead, the filter is run again from the first rejected measurement of the run with that
-//! sensor's gate open: the rejected measurements are used, in order, and the gate stays open
-//! until one of the sensor's measurements passes it on its own. The first
-//! `gate_recover_after` of them (as many as the rejections that asked for the recovery) are
-//! plain updates, so the smoother's link across the interval before them stays. From then on
-//! the recovery fades as after an inflation: before each update of the sensor, when the mean
-//! NIS per dimension of its updates since the reopening (the last [`super::RECOVERY_WINDOW`]
-//! of them) is above 1, the navigation block is inflated by it. A filter that has diverged
-//! (its covariance too small for what its model misses all along, e.g. an unmodelled sensor
-//! bias) cannot pull itself back with plain updates; the fading does it, from the fourth
-//! update on instead of at the first. When the first rejected measurement is older than
-//! [`super::TimingOptions::recovery_window_s`] or than the state kept, the recovery inflates
-//! the covariance at the measurement that asked for it ([`super::Gate::Recover`]).
+//! sensor's gate open: the rejected measurements are used, in order, as plain updates at their
+//! own times, so a smoother carries them back across the interval before them (an outage).
+//! The measurement that asked for the recovery then goes through the recovery of before
+//! ([`super::Gate::Recover`]): if it is still above the gate after them (a filter that has
+//! diverged, its covariance too small for what its model misses all along, e.g. an unmodelled
+//! sensor bias, is not pulled back by a few plain updates), the covariance is inflated until
+//! its NIS equals its dimension and the fading memory follows ([`super::RECOVERY_WINDOW`]);
+//! otherwise it is a plain update too. A recovery is asked for only by a measurement that
+//! would itself be rejected: a run of wild points followed by a good measurement stays
+//! rejected. The recovery inflates at once, as before, when the first rejected measurement is
+//! older than [`super::TimingOptions::recovery_window_s`] or than the state kept, when that
+//! run was reopened once already, or when another recovery is pending in the same record.
 
 use super::*;
+use crate::filter::models::MeasurementModel;
 
-/// A recovery by replay: the gate of `sensor` opened at its measurement at `from_t`.
+/// A recovery by replay: the gate of `sensor` open over `[from_t, to_t)`, the recovery of
+/// before at `to_t`.
 #[derive(Clone, Copy, Debug, PartialEq)]
 pub struct Reopening {
     /// The sensor [index].
@@ -34,10 +36,24 @@ pub struct Reopening {
     pub to_t: f64,
 }
 
+/// A recovery asked for while a record was being fed: what to undo of that record's
+/// processing after the request (its later events and rows are the re-run's to emit).
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub(super) struct Request {
+    sensor: u16,
+    from_t: f64,
+    /// Length of the event list being filled when it was asked for.
+    events_len: usize,
+    /// The estimator's row counter then.
+    rows_emitted: u64,
+}
+
 impl Estimator {
-    /// Ask for a recovery by replay for `m` (see the module): `true` when one will run, at the
-    /// end of the record being fed; `m` is then not applied now.
-    pub(super) fn ask_recovery(&mut self, m: &Measurement) -> bool {
+    /// Ask for a recovery by replay for `m`, the sensor's measurement after a run of
+    /// rejections whose own NIS is above the gate (see the module): `true` when one will run,
+    /// at the end of the record being fed; `m` is then not applied, and what the rest of the
+    /// record does is undone before the re-run.
+    fn ask_recovery(&mut self, m: &Measurement, events_len: usize) -> bool {
         let i = m.sensor as usize;
         let Some(from_t) = self.core.first_rejected[i] else {
             return false;
@@ -58,19 +74,32 @@ impl Estimator {
             from_t,
             to_t: m.t,
         });
-        self.recovery = Some((m.sensor, from_t));
+        self.recovery = Some(Request {
+            sensor: m.sensor,
+            from_t,
+            events_len,
+            rows_emitted: self.rows_emitted,
+        });
         true
     }
 
-    /// Run the recoveries asked for. The re-run's own events are left out but for the rows it
-    /// reaches first and the measurements from the recovery's end on: the measurements before
-    /// were reported when they came (the final stream has their new verdicts).
+    /// Run the recoveries asked for while feeding a record into `events`. What that record
+    /// did after the request is undone (its events dropped, its rows to be emitted again); of
+    /// the re-run's events only the rows it reaches first and the measurements from the one
+    /// that asked for the recovery on (in time, then sensor order) are reported (the earlier ones were reported when they came; the
+    /// final stream has their new verdicts). A re-run may ask for another recovery (another
+    /// sensor's, or a later run of rejections): it is undone and run the same way.
     pub(super) fn run_recoveries(&mut self, events: &mut Vec<Event>) -> Result<(), FilterError> {
-        while let Some((sensor, from_t)) = self.recovery.take() {
+        let Some(mut req) = self.recovery.take() else {
+            return Ok(());
+        };
+        events.truncate(req.events_len);
+        loop {
+            self.rows_emitted = req.rows_emitted;
             let r = *self
                 .reopenings
                 .iter()
-                .find(|r| r.sensor == sensor && r.from_t == from_t)
+                .find(|r| r.sensor == req.sensor && r.from_t == req.from_t)
                 .expect("a recovery has its reopening");
             let c = self
                 .checkpoints
@@ -84,13 +113,22 @@ impl Estimator {
             });
             let mut rerun = Vec::new();
             self.rerun_from(c, flags::GATE_RECOVERY, &mut rerun)?;
+            let next = self.recovery.take();
+            if let Some(n) = &next {
+                rerun.truncate(n.events_len);
+            }
+            // Measurements at the recovery's epoch of sensors before it were applied, and
+            // reported, before the request.
             events.extend(rerun.into_iter().filter(|e| match e {
-                Event::Measurement(v) => v.t >= r.to_t,
+                Event::Measurement(v) => v.t > r.to_t || (v.t == r.to_t && v.sensor >= r.sensor),
                 Event::Row(_) => true,
                 _ => false,
             }));
+            match next {
+                Some(n) => req = n,
+                None => return Ok(()),
+            }
         }
-        Ok(())
     }
 
     /// Whether a recovery by replay opens the gate of `sensor` at its measurement at `t`.
@@ -100,28 +138,53 @@ impl Estimator {
             .any(|r| r.sensor == sensor && r.from_t == t)
     }
 
-    /// The gate for sensor `i`'s measurement `m`, with `limit` its quantile: open while a
-    /// recovery by replay holds it open, else as the configuration says, asking for a recovery
-    /// after enough rejections (`None`: one was asked for, leave `m` for the re-run).
-    pub(super) fn gate_for(&mut self, m: &Measurement, limit: f64) -> Option<Gate> {
-        let i = m.sensor as usize;
-        let recover = self.core.filter.config().gate_recover_after;
-        let open = self.core.gate_open[i] || self.reopening_at(m.sensor, m.t);
-        Some(if !self.opts.gate || limit.is_infinite() || open {
-            Gate::Off
-        } else if recover > 0 && self.core.consecutive[i] >= recover {
-            if self.ask_recovery(m) {
-                return None;
-            }
-            Gate::Recover(limit)
-        } else {
-            Gate::On(limit)
-        })
+    /// The reopening of `sensor` whose interval `[from_t, to_t]` holds `t`, if any.
+    fn reopening_over(&self, sensor: u16, t: f64) -> Option<Reopening> {
+        self.reopenings
+            .iter()
+            .find(|r| r.sensor == sensor && r.from_t <= t && t <= r.to_t)
+            .copied()
     }
 
-    /// After the update of `m` with `gate`, `limit` its quantile: keep the gate of a recovery
-    /// by replay open until a measurement passes it on its own, and mark the measurement that
-    /// opened it.
+    /// The gate for `m` (its model `model`, `limit` its quantile): open inside a reopening's
+    /// interval, the recovery of before at its end, else as the configuration says; after
+    /// `gate_recover_after` rejections a measurement that would be rejected too asks for a
+    /// recovery (`None`: one was asked for, leave `m` to the re-run).
+    pub(super) fn gate_for(
+        &mut self,
+        m: &Measurement,
+        model: &dyn MeasurementModel,
+        limit: f64,
+        events_len: usize,
+    ) -> Result<Option<Gate>, FilterError> {
+        let i = m.sensor as usize;
+        if !self.opts.gate || limit.is_infinite() {
+            return Ok(Some(Gate::Off));
+        }
+        if let Some(r) = self.reopening_over(m.sensor, m.t) {
+            return Ok(Some(if m.t < r.to_t {
+                Gate::Off
+            } else {
+                Gate::Recover(limit)
+            }));
+        }
+        let recover = self.core.filter.config().gate_recover_after;
+        if recover > 0
+            && self.core.consecutive[i] >= recover
+            && self.core.filter.nis(model)? > limit
+        {
+            if self.ask_recovery(m, events_len) {
+                return Ok(None);
+            }
+            return Ok(Some(Gate::Recover(limit)));
+        }
+        Ok(Some(Gate::On(limit)))
+    }
+
+    /// After the update of `m` with `gate`, `limit` its quantile: count the measurements a
+    /// reopening took above the gate, mark the measurement that ended it when it took any
+    /// (the recovery's time, as the inflated measurement's was), and keep the run of
+    /// rejections' start.
     pub(super) fn after_update(
         &mut self,
         m: &Measurement,
@@ -130,10 +193,15 @@ impl Estimator {
         outcome: &mut UpdateOutcome,
     ) {
         let i = m.sensor as usize;
-        if gate == Gate::Off && self.opts.gate && limit.is_finite() {
-            outcome.reopened = self.reopening_at(m.sensor, m.t);
-            self.core.gate_open[i] =
-                (self.core.gate_open[i] || outcome.reopened) && outcome.nis > limit;
+        if gate != Gate::On(limit)
+            && let Some(r) = self.reopening_over(m.sensor, m.t)
+        {
+            if m.t < r.to_t {
+                self.core.forced[i] += usize::from(outcome.nis > limit);
+            } else {
+                outcome.reopened = self.core.forced[i] > 0;
+                self.core.forced[i] = 0;
+            }
         }
         if outcome.rejected {
             if self.core.consecutive[i] == 0 {

@@ -88,9 +88,9 @@ impl Estimator {
             self.checkpoints.pop_front();
         }
         if let Some(c) = self.checkpoints.front() {
-            // A reopening before the oldest checkpoint can touch no re-run any more.
+            // A reopening that ends before the oldest checkpoint can touch no re-run any more.
             let t = c.core.filter.nav().t;
-            self.reopenings.retain(|r| r.from_t >= t);
+            self.reopenings.retain(|r| r.to_t >= t);
         }
         let (imu_keep, t_keep, produced_keep) = match self.checkpoints.front() {
             Some(c) => (c.imu_next, c.core.filter.nav().t, c.produced),
