@@ -462,12 +462,12 @@ pub fn summary_text(
             .map(|(r, n)| format!("{}: {n}", r.name()))
             .collect();
         if !st.recoveries.is_empty() {
-            let replays = st.recovery_replays as usize;
             reasons.push(format!(
-                "gate recoveries after {} rejections: {} ({replays} re-run with the gate open, {} covariance inflated)",
+                "gate recoveries after {} rejections: {} ({} re-run with the gate open, {} inflated the covariance)",
                 f.config().gate_recover_after,
                 st.recoveries.len(),
-                st.recoveries.len() - replays
+                st.recovery_replays,
+                st.recovery_inflations
             ));
         }
         if st.late > 0 {

@@ -73,15 +73,21 @@ mod tests {
     #[test]
     fn cpu_time_grows_with_work() {
         let (a, rss) = cpu_and_peak_rss(Usage::Thread).unwrap();
-        // Spin for at least 20 ms of wall time: the thread's CPU time must grow by most of it.
+        // Spin until the thread's CPU time has grown by 5 ms, for at most 10 s of wall time (on
+        // a loaded machine the thread gets only part of the wall time; a fixed 20 ms spin once
+        // gave 4.9 ms of CPU under CI beside other tests). A clock that does not count this
+        // thread's work never gets there.
         let t0 = std::time::Instant::now();
         let mut x = 0u64;
-        while t0.elapsed() < std::time::Duration::from_millis(20) {
-            x = x.wrapping_mul(6364136223846793005).wrapping_add(1);
+        let mut b = a;
+        while b <= a + 5_000_000 && t0.elapsed() < std::time::Duration::from_secs(10) {
+            for _ in 0..100_000 {
+                x = x.wrapping_mul(6364136223846793005).wrapping_add(1);
+            }
+            b = cpu_and_peak_rss(Usage::Thread).unwrap().0;
         }
         std::hint::black_box(x);
-        let (b, _) = cpu_and_peak_rss(Usage::Thread).unwrap();
-        assert!(b > a + 5_000_000, "{a} -> {b} ns");
+        assert!(b > a + 5_000_000, "{a} -> {b} ns in {:?}", t0.elapsed());
         assert!(rss > 1 << 20, "peak RSS {rss} bytes");
     }
 }

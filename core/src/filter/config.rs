@@ -157,9 +157,10 @@ pub struct FilterConfig {
     pub initial: InitialSigmas,
     /// Gating probability (e.g. 0.9999), `None` to disable gating.
     pub gate_probability: Option<f64>,
-    /// After this many consecutive gate rejections of one sensor, its next measurement starts
-    /// a recovery: the filter is run again from the first rejected one with the sensor's gate
-    /// open (within `timing.recovery_window_s`), or else that measurement inflates the
+    /// After this many consecutive gate rejections of one sensor, its next measurement that is
+    /// itself above the gate starts a recovery: the filter is run again from the first
+    /// rejected one with the sensor's gate open (within `timing.recovery_window_s`), and that
+    /// measurement, if still above the gate after them, or else at once, inflates the
     /// covariance (a fading-memory step) until its NIS equals its dimension and is then used;
     /// the recovery is counted. 0 disables the recovery.
     pub gate_recover_after: usize,

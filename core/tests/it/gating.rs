@@ -177,6 +177,7 @@ fn a_diverged_gated_filter_recovers_within_60_s() {
     let st = &r.stats[2];
     let first = *st.recoveries.first().expect("a recovery");
     assert_eq!(st.recovery_replays as usize, st.recoveries.len());
+    assert!(st.recovery_inflations >= 1, "the re-run's end inflated");
     assert!(
         r.events
             .iter()
@@ -246,12 +247,13 @@ fn horizontal_error(e: &Epoch) -> f64 {
 }
 
 /// `records` of scenario `s` estimated by `cfg` from the initial error of `s.seed`: the final
-/// stream's output points (1 Hz), the estimator and its real-time events.
+/// stream's output points (at `rate_hz`), the estimator and its real-time events.
 fn drive(
     s: &Scenario,
     cfg: &FilterConfig,
     records: &[Record],
     gate: bool,
+    rate_hz: f64,
 ) -> (Vec<(f64, NavState)>, Estimator, Vec<Event>) {
     let truth0 = TrajectorySimulator::new(s.trajectory.clone(), s.max_substep_s)
         .truth()
@@ -263,7 +265,7 @@ fn drive(
         f,
         EstimatorOptions {
             gate,
-            ..EstimatorOptions::smoothing(1.0)
+            ..EstimatorOptions::smoothing(rate_hz)
         },
     );
     let mut out = Vec::new();
@@ -289,7 +291,7 @@ fn final_outputs(s: &Scenario, seed: u64, gate: bool) -> (Vec<(f64, NavState)>, 
     let mut s = s.clone();
     s.seed = seed;
     let cfg = overconfident(&s);
-    let (out, est, _) = drive(&s, &cfg, &simulate(&s), gate);
+    let (out, est, _) = drive(&s, &cfg, &simulate(&s), gate, 1.0);
     (out, est)
 }
 
@@ -315,7 +317,7 @@ fn three_wild_fixes_in_a_row_stay_rejected() {
         }
     }
     assert_eq!(hit, 3);
-    let (_, est, _) = drive(&s, &cfg, &records, true);
+    let (_, est, _) = drive(&s, &cfg, &records, true, 1.0);
     let st = &est.stats[0];
     println!(
         "three wild fixes at {wild:?}: rejected {:?}, recoveries {:?}",
@@ -439,31 +441,43 @@ fn a_recovery_by_replay_keeps_the_smoothers_link_across_the_outage() {
 /// overconfident IMU model, gated: the recoveries by replay report every measurement once and
 /// every real-time row once, in time order, though a recovery is asked for in the middle of
 /// an epoch's measurements (other sensors' before and after it at the same time, in both
-/// sensor orders): what the record did after the request is undone before the re-run reports
-/// it again, and what it did before is not reported again. Fails if a re-run's events or rows
-/// are added to the first pass's.
+/// sensor orders, and an output row after them): what the record did after the request is
+/// undone before the re-run reports it again, and what it did before is not reported again.
+/// Fails if a re-run's events or rows are added to the first pass's, or if a row the record
+/// emitted after the request is dropped without the re-run emitting it again.
 #[test]
 fn a_recovery_by_replay_reports_each_measurement_and_row_once() {
     let velocity = "[[sensor]]\nname = \"gnss-velocity\"\nkind = \"velocity\"\nsigma_mps = 0.05\nvertical_sigma_mps = 0.1\ntiming = { intervals = [\n  { start_s = 0.0, end_s = 120.0, rate_hz = 1.0 },\n  { start_s = 120.0, end_s = 180.0, rate_hz = 0.0 },\n  { start_s = 180.0, end_s = 300.0, rate_hz = 1.0 },\n  { start_s = 300.0, end_s = 360.0, rate_hz = 0.0 },\n  { start_s = 360.0, end_s = 600.001, rate_hz = 1.0 },\n] }\n";
-    // Both sensor orders: the fix asking for a recovery with the velocity after it at the
-    // same epoch, and the velocity first.
+    // A loose velocity (5 m/s, never rejected) first, so that a sensor before the one that
+    // asks is applied and reported at the same epoch before the request; then both orders of
+    // the fix and the velocity.
+    let loose = velocity
+        .replace("gnss-velocity", "loose-velocity")
+        .replace("sigma_mps = 0.05", "sigma_mps = 5.0")
+        .replace("vertical_sigma_mps = 0.1", "vertical_sigma_mps = 5.0");
     let (head, fix) = OUTAGES.split_at(OUTAGES.find("[[sensor]]").unwrap());
     for (order, text) in [
-        ("fix, velocity", format!("{head}{fix}{velocity}")),
-        ("velocity, fix", format!("{head}{velocity}{fix}")),
+        ("fix, velocity", format!("{head}{loose}{fix}{velocity}")),
+        ("velocity, fix", format!("{head}{loose}{velocity}{fix}")),
     ] {
         let s = parse(&text);
         let cfg = overconfident(&s);
-        // Each epoch's measurements delivered before its IMU sample: they wait for it and are
-        // applied inside that sample's record, in sensor order (and the output row after the
-        // epoch), all in the record that asks for the recovery.
+        // Each epoch's measurements stamped 5 ms after an IMU sample and delivered before the
+        // next: they wait for it and are applied inside that sample's interval, in sensor
+        // order, and with output rows at 200 Hz the row at their time follows them, all in
+        // the record that asks for the recovery.
         let mut records = simulate(&s);
+        for r in &mut records {
+            if let Record::Measurement(m) = r {
+                m.t += 0.005;
+            }
+        }
         records.sort_by(|a, b| {
             a.t()
                 .total_cmp(&b.t())
                 .then(matches!(a, Record::Imu(_)).cmp(&matches!(b, Record::Imu(_))))
         });
-        let (outputs, est, events) = drive(&s, &cfg, &records, true);
+        let (outputs, est, events) = drive(&s, &cfg, &records, true, 200.0);
         let recoveries: Vec<(u16, f64)> = events
             .iter()
             .filter_map(|e| match e {

@@ -21,6 +21,8 @@ pub struct SensorStats {
     pub recoveries: Vec<f64>,
     /// How many of them were re-runs (recoveries by replay).
     pub recovery_replays: u64,
+    /// How many of them inflated the covariance (at once, or at the end of a re-run).
+    pub recovery_inflations: u64,
     /// Updates preceded by a recovery's continued fading.
     pub fading_updates: u64,
     /// Measurements that arrived after the newest IMU epoch had passed their time and were

@@ -18,8 +18,10 @@
 //! otherwise it is a plain update too. A recovery is asked for only by a measurement that
 //! would itself be rejected: a run of wild points followed by a good measurement stays
 //! rejected. The recovery inflates at once, as before, when the first rejected measurement is
-//! older than [`super::TimingOptions::recovery_window_s`] or than the state kept, when that
-//! run was reopened once already, or when another recovery is pending in the same record.
+//! older than [`super::TimingOptions::recovery_window_s`] or than the state kept, or when that
+//! run was reopened once already. When another recovery is pending in the same record, the
+//! measurement goes through the inflation too, but that pass is thrown away by the pending
+//! re-run, where the measurement may ask again.
 
 use super::*;
 use crate::filter::models::MeasurementModel;
@@ -86,14 +88,18 @@ impl Estimator {
     /// Run the recoveries asked for while feeding a record into `events`. What that record
     /// did after the request is undone (its events dropped, its rows to be emitted again); of
     /// the re-run's events only the rows it reaches first and the measurements from the one
-    /// that asked for the recovery on (in time, then sensor order) are reported (the earlier ones were reported when they came; the
-    /// final stream has their new verdicts). A re-run may ask for another recovery (another
-    /// sensor's, or a later run of rejections): it is undone and run the same way.
+    /// that asked for the recovery on (in time, then sensor order) are reported (the earlier
+    /// ones were reported when they came; the final stream has their new verdicts). A re-run
+    /// may ask for another recovery (another sensor's, or a later run of rejections): it is
+    /// undone and run the same way.
     pub(super) fn run_recoveries(&mut self, events: &mut Vec<Event>) -> Result<(), FilterError> {
         let Some(mut req) = self.recovery.take() else {
             return Ok(());
         };
         events.truncate(req.events_len);
+        // Measurements before this key were reported already: before the first request, or by
+        // an earlier re-run of this chain (a re-run may ask at an earlier key than its own).
+        let mut reported: Option<(f64, u16)> = None;
         loop {
             self.rows_emitted = req.rows_emitted;
             let r = *self
@@ -119,8 +125,13 @@ impl Estimator {
             }
             // Measurements at the recovery's epoch of sensors before it were applied, and
             // reported, before the request.
+            let key = match reported {
+                Some((t, s)) if (t, s) > (r.to_t, r.sensor) => (t, s),
+                _ => (r.to_t, r.sensor),
+            };
+            reported = Some(key);
             events.extend(rerun.into_iter().filter(|e| match e {
-                Event::Measurement(v) => v.t > r.to_t || (v.t == r.to_t && v.sensor >= r.sensor),
+                Event::Measurement(v) => v.t > key.0 || (v.t == key.0 && v.sensor >= key.1),
                 Event::Row(_) => true,
                 _ => false,
             }));

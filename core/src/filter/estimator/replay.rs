@@ -138,6 +138,9 @@ impl Estimator {
                     if outcome.reopened {
                         st.recovery_replays += 1;
                     }
+                    if outcome.inflation.is_some() {
+                        st.recovery_inflations += 1;
+                    }
                     if outcome.fading.is_some() {
                         st.fading_updates += 1;
                     }
