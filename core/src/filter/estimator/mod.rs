@@ -23,7 +23,7 @@
 //! **Late and out-of-order measurements** are processed exactly as if they had arrived on
 //! time, by replay: the estimator keeps, for the last [`TimingOptions::replay_window_s`]
 //! seconds (or [`TimingOptions::recovery_window_s`], if longer: a gate recovery re-runs the
-//! same way, see [`recovery`]), checkpoints of its whole state (every propagation interval, taken at an IMU epoch
+//! same way, see [`Reopening`]), checkpoints of its whole state (every propagation interval, taken at an IMU epoch
 //! before that epoch's measurements), the raw IMU samples and the accepted measurements. A
 //! measurement older than the newest IMU epoch (or at the newest epoch but out of sensor
 //! order) restores the last checkpoint at or before its time and re-runs the kept samples and
