@@ -1,11 +1,12 @@
-//! Helpers the test modules share: a scenario from text, simulation into memory, the 3-sigma
-//! score of a run, the usual initial sigmas.
+//! Helpers the test modules share: a scenario from text, simulation into memory, a filter
+//! started from the truth, the 3-sigma score of a run, the usual initial sigmas.
 
 use aidnav_core::dataset::records::Record;
-use aidnav_core::filter::InitialSigmas;
-use aidnav_core::montecarlo::harness::Epoch;
+use aidnav_core::filter::{Filter, FilterConfig, InitialSigmas, with_error};
+use aidnav_core::montecarlo::harness::{Epoch, draw_initial_error};
 use aidnav_core::sim::builtin;
 use aidnav_core::sim::scenario::{Scenario, ScenarioError, Source};
+use aidnav_core::sim::trajectory::TrajectorySimulator;
 
 /// A scenario's opening: its seed and length, and its `[initial]` table: the start at
 /// latitude, longitude [deg] and height [m] `at`, attitude `rph_deg`, velocity `v_n_mps`.
@@ -32,6 +33,18 @@ pub fn try_parse(text: &str) -> Result<Scenario, ScenarioError> {
 /// [`try_parse`] of a scenario the test expects to be valid.
 pub fn parse(text: &str) -> Scenario {
     try_parse(text).unwrap_or_else(|e| panic!("{e}"))
+}
+
+/// A filter with `cfg` started at the scenario's true initial state plus the initial error
+/// drawn for `seed` (the same draw as `aidnav estimate` and the Monte Carlo run of that seed).
+pub fn filter_from_truth(s: &Scenario, cfg: &FilterConfig, seed: u64) -> Filter {
+    let truth0 = TrajectorySimulator::new(s.trajectory.clone(), s.max_substep_s)
+        .truth()
+        .nav_state();
+    Filter::new(
+        with_error(&truth0, &draw_initial_error(seed, &cfg.initial)),
+        cfg.clone(),
+    )
 }
 
 /// Simulate into memory.

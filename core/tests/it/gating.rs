@@ -4,21 +4,17 @@
 //! says so; a recovery by replay equals the ungated run where it should and keeps the
 //! smoother's link across an outage.
 
-use super::common::parse;
-use super::common::simulate;
+use super::common::{filter_from_truth, parse, simulate};
 use aidnav_core::dataset::records::{MeasValue, Record};
 use aidnav_core::filter::estimator::{
     Estimator, EstimatorOptions, Event, Final, MeasurementVerdict, Verdict,
 };
 use aidnav_core::filter::settings::{DEFAULT_INITIAL, EstimatorSettings};
-use aidnav_core::filter::{Filter, with_error};
 use aidnav_core::filter::{FilterConfig, InitialSigmas};
-use aidnav_core::montecarlo::harness::draw_initial_error;
 use aidnav_core::montecarlo::harness::{Epoch, RunOptions, RunResult, run_opts};
 use aidnav_core::montecarlo::{McOptions, monte_carlo};
 use aidnav_core::sim::builtin;
 use aidnav_core::sim::scenario::{Scenario, Source};
-use aidnav_core::sim::trajectory::TrajectorySimulator;
 use aidnav_core::stats::averaged_chi2_bounds;
 use aidnav_core::strapdown::NavState;
 
@@ -255,11 +251,7 @@ fn drive(
     gate: bool,
     rate_hz: f64,
 ) -> (Vec<(f64, NavState)>, Estimator, Vec<Event>) {
-    let truth0 = TrajectorySimulator::new(s.trajectory.clone(), s.max_substep_s)
-        .truth()
-        .nav_state();
-    let start = with_error(&truth0, &draw_initial_error(s.seed, &cfg.initial));
-    let mut f = Filter::new(start, cfg.clone());
+    let mut f = filter_from_truth(s, cfg, s.seed);
     f.enable_log();
     let mut est = Estimator::with_options(
         f,

@@ -6,15 +6,12 @@
 use super::common::within_3_sigma;
 use aidnav_core::dataset::records::Record;
 use aidnav_core::filter::estimator::{Estimator, EstimatorOptions, Event, Snapshot};
-use aidnav_core::filter::{Filter, FilterConfig, InitialSigmas, with_error};
-use aidnav_core::montecarlo::harness::{
-    Epoch, RunOptions, RunResult, draw_initial_error, run_opts,
-};
+use aidnav_core::filter::{FilterConfig, InitialSigmas};
+use aidnav_core::montecarlo::harness::{Epoch, RunOptions, RunResult, run_opts};
 use aidnav_core::montecarlo::{McOptions, monte_carlo};
 use aidnav_core::sim::builtin;
 use aidnav_core::sim::run::simulate;
 use aidnav_core::sim::scenario::{Scenario, Source};
-use aidnav_core::sim::trajectory::TrajectorySimulator;
 
 const CAR: &str = include_str!("../../../config/scenarios/car-gnss.toml");
 
@@ -171,12 +168,8 @@ fn estimate(s: &Scenario, cfg: &FilterConfig, seed: u64) -> (Vec<Snapshot>, Esti
         |_| {},
     )
     .unwrap();
-    let truth0 = TrajectorySimulator::new(s.trajectory.clone(), s.max_substep_s)
-        .truth()
-        .nav_state();
-    let start = with_error(&truth0, &draw_initial_error(seed, &cfg.initial));
     let mut est = Estimator::with_options(
-        Filter::new(start, cfg.clone()),
+        super::common::filter_from_truth(&s, cfg, seed),
         EstimatorOptions {
             gate: true,
             output_rate_hz: 1.0,

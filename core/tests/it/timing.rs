@@ -1,16 +1,15 @@
 //! Real timing: IMU gaps bridged over their real interval, late and out-of-order measurements
 //! processed exactly as if on time (replay), measurements older than the window refused.
 
-use super::common::{parse, sigmas, simulate, within_3_sigma};
+use super::common::{filter_from_truth, parse, sigmas, simulate, within_3_sigma};
 use aidnav_core::dataset::records::Record;
 use aidnav_core::filter::estimator::{Estimator, EstimatorOptions, Event, Snapshot};
 use aidnav_core::filter::models::Refusal;
-use aidnav_core::filter::{Filter, FilterConfig, nav_error, with_error};
-use aidnav_core::montecarlo::harness::{RunOptions, RunResult, draw_initial_error, run_opts};
+use aidnav_core::filter::{FilterConfig, nav_error};
+use aidnav_core::montecarlo::harness::{RunOptions, RunResult, run_opts};
 use aidnav_core::montecarlo::{McOptions, monte_carlo};
 use aidnav_core::sim::builtin;
 use aidnav_core::sim::scenario::Scenario;
-use aidnav_core::sim::trajectory::TrajectorySimulator;
 use aidnav_core::smoother::{SmoothedPoint, Smoother};
 use aidnav_core::stats::chi2_quantile;
 
@@ -195,13 +194,9 @@ fn estimate(
     cfg: &FilterConfig,
     records: &[Record],
 ) -> (Vec<Snapshot>, Vec<SmoothedPoint>, Estimator) {
-    let truth0 = TrajectorySimulator::new(s.trajectory.clone(), s.max_substep_s)
-        .truth()
-        .nav_state();
-    let start = with_error(&truth0, &draw_initial_error(s.seed, &cfg.initial));
-    let mut f = Filter::new(start, cfg.clone());
+    let mut f = filter_from_truth(s, cfg, s.seed);
     f.enable_log();
-    let mut sm = Smoother::new(f.layout().n(), start.t, f.covariance(), None).unwrap();
+    let mut sm = Smoother::new(f.layout().n(), f.nav().t, f.covariance(), None).unwrap();
     let mut est = Estimator::with_options(f, EstimatorOptions::smoothing(10.0));
     let mut rows = Vec::new();
     let mut take = |evs: Vec<Event>, est: &mut Estimator, rows: &mut Vec<Snapshot>| {

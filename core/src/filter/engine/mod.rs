@@ -29,7 +29,7 @@ use nalgebra::{DMatrix, DVector, Matrix3, Vector3};
 use super::config::FilterConfig;
 use super::error_state::{NavError, inject, nav_sigmas};
 use super::layout::{NoiseDiagonal, StateLayout, SystemMatrix};
-use super::models::{LinPoint, MeasurementModel};
+use super::models::{LinPoint, Linearized, MeasurementModel};
 use crate::earth::{curvature_l, earth_rate_l, normal_gravity, sin_lat_of, transport_rate_l};
 use crate::frames::Vec3;
 use crate::rotation::skew;

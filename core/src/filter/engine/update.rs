@@ -31,13 +31,10 @@ impl Filter {
     pub fn nis(&mut self, model: &dyn MeasurementModel) -> Result<f64, FilterError> {
         self.flush_covariance()?;
         let lin = model.linearize(&self.lin_point());
-        let s = &lin.h * &self.p * lin.h.transpose() + model.noise();
-        s.cholesky()
-            .map(|c| lin.innovation.dot(&c.solve(&lin.innovation)))
-            .ok_or(FilterError::NotPositiveDefinite {
-                t_s: self.nav().t,
-                during: "innovation covariance",
-            })
+        nis_of(&lin, &self.p, &model.noise()).ok_or(FilterError::NotPositiveDefinite {
+            t_s: self.nav().t,
+            during: "innovation covariance",
+        })
     }
 
     /// Measurement update with `model`, gated as `gate` says.
@@ -57,11 +54,7 @@ impl Filter {
         let nav0 = *self.nav();
         let est0 = self.est.clone();
         let lin0 = model.linearize(&self.lin_point());
-        let nis = |p: &DMatrix<f64>, nu: &DVector<f64>, h: &DMatrix<f64>| {
-            let s = h * p * h.transpose() + &r;
-            s.cholesky().map(|c| nu.dot(&c.solve(nu)))
-        };
-        let Some(first_nis) = nis(&self.p, &lin0.innovation, &lin0.h) else {
+        let Some(first_nis) = nis_of(&lin0, &self.p, &r) else {
             return Err(FilterError::NotPositiveDefinite {
                 t_s: t,
                 during: "innovation covariance",
@@ -89,11 +82,7 @@ impl Filter {
                     // lambda: find lambda with NIS = m by bisection in log(lambda), at most
                     // MAX_INFLATION.
                     let nis_at = |lam: f64| {
-                        let p = self.nav_scaled(lam);
-                        let s = &lin0.h * &p * lin0.h.transpose() + &r;
-                        s.cholesky().map_or(f64::INFINITY, |c| {
-                            lin0.innovation.dot(&c.solve(&lin0.innovation))
-                        })
+                        nis_of(&lin0, &self.nav_scaled(lam), &r).unwrap_or(f64::INFINITY)
                     };
                     let target = m as f64;
                     let (mut lo, mut hi) = (0.0f64, MAX_INFLATION.ln());
@@ -174,6 +163,14 @@ impl Filter {
             reopened: false,
         })
     }
+}
+
+/// The normalised innovation squared of `lin` with covariance `p` and measurement noise `r`
+/// (`None`: the innovation covariance is not positive definite).
+fn nis_of(lin: &Linearized, p: &DMatrix<f64>, r: &DMatrix<f64>) -> Option<f64> {
+    let s = &lin.h * p * lin.h.transpose() + r;
+    s.cholesky()
+        .map(|c| lin.innovation.dot(&c.solve(&lin.innovation)))
 }
 
 /// The navigation state and estimates after a correction `dx` of the whole error state.

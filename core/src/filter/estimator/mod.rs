@@ -23,8 +23,9 @@
 //! **Late and out-of-order measurements** are processed exactly as if they had arrived on
 //! time, by replay: the estimator keeps, for the last [`TimingOptions::replay_window_s`]
 //! seconds (or [`TimingOptions::recovery_window_s`], if longer: a gate recovery re-runs the
-//! same way, see [`Reopening`]), checkpoints of its whole state (every propagation interval, taken at an IMU epoch
-//! before that epoch's measurements), the raw IMU samples and the accepted measurements. A
+//! same way, see [`Event::Recovered`]), checkpoints of its whole state (every propagation
+//! interval, taken at an IMU epoch before that epoch's measurements), the raw IMU samples and
+//! the accepted measurements. A
 //! measurement older than the newest IMU epoch (or at the newest epoch but out of sensor
 //! order) restores the last checkpoint at or before its time and re-runs the kept samples and
 //! measurements, in time order, with it. Replay was chosen over fixed-lag smoothing or
@@ -33,8 +34,8 @@
 //! for a 27-state filter). What the smoother needs (covariance propagations, corrections,
 //! output points) and the innovation record are held back until they are older than the
 //! oldest checkpoint, so a replay replaces them: the final stream ([`Estimator::take_final`])
-//! is the on-time one, and trails the newest IMU time by the longer window (60 s by default). Rows of the real-time output ([`Event::Row`]) are emitted once, when
-//! first reached. A measurement older than the window is refused as [`Refusal::TooLate`];
+//! is the on-time one, and trails the newest IMU time by the longer window (60 s by default).
+//! Rows of the real-time output ([`Event::Row`]) are emitted once, when first reached. A measurement older than the window is refused as [`Refusal::TooLate`];
 //! one stamped later than the newest IMU time plus [`TimingOptions::lead_tolerance_s`] is
 //! refused as [`Refusal::Future`] before it touches any state; at most
 //! [`TimingOptions::max_pending`] wait for the IMU.
@@ -61,7 +62,7 @@ mod replay;
 
 pub use events::*;
 pub use imu_gaps::*;
-pub use recovery::Reopening;
+use recovery::Reopening;
 
 /// Updates over which a recovery's fading compares the innovations with their covariance.
 pub const RECOVERY_WINDOW: usize = 20;

@@ -29,21 +29,20 @@ use crate::filter::models::MeasurementModel;
 /// A recovery by replay: the gate of `sensor` open over `[from_t, to_t)`, the recovery of
 /// before at `to_t`.
 #[derive(Clone, Copy, Debug, PartialEq)]
-pub struct Reopening {
+pub(super) struct Reopening {
     /// The sensor [index].
-    pub sensor: u16,
+    sensor: u16,
     /// Its first rejected measurement of the run of rejections [s].
-    pub from_t: f64,
+    from_t: f64,
     /// The measurement that asked for the recovery [s].
-    pub to_t: f64,
+    pub(super) to_t: f64,
 }
 
 /// A recovery asked for while a record was being fed: what to undo of that record's
 /// processing after the request (its later events and rows are the re-run's to emit).
 #[derive(Clone, Copy, Debug, PartialEq)]
 pub(super) struct Request {
-    sensor: u16,
-    from_t: f64,
+    reopening: Reopening,
     /// Length of the event list being filled when it was asked for.
     events_len: usize,
     /// The estimator's row counter then.
@@ -63,7 +62,7 @@ impl Estimator {
         if self.timing.recovery_window_s <= 0.0
             || self.recovery.is_some()
             || m.t - from_t > self.timing.recovery_window_s
-            || self.reopening_at(m.sensor, from_t)
+            || self.reopening_over(m.sensor, from_t).is_some()
             || !self
                 .checkpoints
                 .iter()
@@ -71,14 +70,14 @@ impl Estimator {
         {
             return false;
         }
-        self.reopenings.push(Reopening {
+        let reopening = Reopening {
             sensor: m.sensor,
             from_t,
             to_t: m.t,
-        });
+        };
+        self.reopenings.push(reopening);
         self.recovery = Some(Request {
-            sensor: m.sensor,
-            from_t,
+            reopening,
             events_len,
             rows_emitted: self.rows_emitted,
         });
@@ -102,11 +101,7 @@ impl Estimator {
         let mut reported: Option<(f64, u16)> = None;
         loop {
             self.rows_emitted = req.rows_emitted;
-            let r = *self
-                .reopenings
-                .iter()
-                .find(|r| r.sensor == req.sensor && r.from_t == req.from_t)
-                .expect("a recovery has its reopening");
+            let r = req.reopening;
             let c = self
                 .checkpoints
                 .iter()
@@ -140,13 +135,6 @@ impl Estimator {
                 None => return Ok(()),
             }
         }
-    }
-
-    /// Whether a recovery by replay opens the gate of `sensor` at its measurement at `t`.
-    pub(super) fn reopening_at(&self, sensor: u16, t: f64) -> bool {
-        self.reopenings
-            .iter()
-            .any(|r| r.sensor == sensor && r.from_t == t)
     }
 
     /// The reopening of `sensor` whose interval `[from_t, to_t]` holds `t`, if any.
@@ -221,23 +209,5 @@ impl Estimator {
         } else {
             self.core.first_rejected[i] = None;
         }
-    }
-
-    /// The recoveries by replay whose intervals the kept state still reaches.
-    pub fn reopenings(&self) -> &[Reopening] {
-        &self.reopenings
-    }
-
-    /// Whether checkpoints, samples and measurements are kept (for late measurements or for
-    /// recoveries).
-    pub(super) fn keeps_state(&self) -> bool {
-        self.keep_s() > 0.0
-    }
-
-    /// How long they are kept [s].
-    pub(super) fn keep_s(&self) -> f64 {
-        self.timing
-            .replay_window_s
-            .max(self.timing.recovery_window_s)
     }
 }

@@ -1,5 +1,6 @@
 //! Late measurements by replay: checkpoints of the whole state, the re-run from the last one
-//! at or before a late measurement, and the held-back final stream that a replay replaces.
+//! at or before a late measurement (also a gate recovery's, see `recovery`), and the held-back
+//! final stream that a replay replaces.
 
 use super::*;
 
@@ -67,6 +68,19 @@ impl Estimator {
     pub(super) fn checkpoint(&mut self) {
         let imu_next = self.imu_base + self.imu_buf.len() as u64;
         self.checkpoint_after(imu_next);
+    }
+
+    /// Whether checkpoints, samples and measurements are kept (for late measurements or for
+    /// gate recoveries).
+    pub(super) fn keeps_state(&self) -> bool {
+        self.keep_s() > 0.0
+    }
+
+    /// How long they are kept [s]: the longer of the replay and the recovery windows.
+    pub(super) fn keep_s(&self) -> f64 {
+        self.timing
+            .replay_window_s
+            .max(self.timing.recovery_window_s)
     }
 
     pub(super) fn checkpoint_after(&mut self, imu_next: u64) {
