@@ -27,6 +27,19 @@
 //! correction first order: `dtheta x v` in velocity and `dtheta` in attitude.
 //!
 //! IMU and sensor error states are plain additive: `b = b^ + db`.
+//!
+//! **Reset.** Feeding a correction `c` back changes what the attitude error means: with the
+//! estimate turned by `exp([c x])`, the new error `psi'` satisfies `exp([psi' x]) =
+//! exp([psi x]) exp(-[c x])`, so to first order in the remaining error `d = psi - c` it is
+//! `psi' = (I + [c x] / 2) d` ([`attitude_reset`]; the Baker-Campbell-Hausdorff term, as in
+//! the reset step of Sola's error-state Kalman filter, with our left perturbation). The
+//! filter maps its covariance with it after every update, and the smoother maps back with
+//! its inverse. It matters where a large error meets a large correction: with the 5 deg
+//! initial heading sigma of a land vehicle and a 0.5 deg levelling correction, leaving it out
+//! leaves a level error of about 0.02 deg that the covariance does not hold (the smoothed
+//! level at the start was then 3 sigma off, and the filter took the levelling residual for
+//! heading information at rest). The position and velocity parts of the reset (the frame
+//! turning by `dtheta`, about 1e-7 rad per metre of correction) are left out.
 
 use nalgebra::{Vector2, Vector3};
 
@@ -69,6 +82,12 @@ pub fn position_angles(nav: &NavState, dp: &Vector3<f64>) -> Vec3<L> {
     // z x dp = (-dp_y, dp_x, 0).
     let dtheta = -(k * Vector2::new(-dp.y, dp.x));
     Vec3::new(dtheta.x, dtheta.y, 0.0)
+}
+
+/// The attitude block of the reset Jacobian after a correction whose attitude part is `c`:
+/// `I + [c x] / 2` (see the module documentation).
+pub fn attitude_reset(c: &Vector3<f64>) -> nalgebra::Matrix3<f64> {
+    nalgebra::Matrix3::identity() + crate::rotation::skew(c) * 0.5
 }
 
 /// `x^ (+) dx`: the state whose error relative to `nav` is `dx` (see the module

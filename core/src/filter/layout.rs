@@ -68,6 +68,14 @@ impl Block3 {
     pub fn set_cov(self, p: &mut DMatrix<f64>, m: &Matrix3<f64>) {
         p.fixed_view_mut::<3, 3>(self.0, self.0).copy_from(m);
     }
+    /// `P <- G P G^T` for the linear map `G` that is `m` on this block and the identity on
+    /// every other state (its rows, then its columns: no n x n product).
+    pub fn transform_cov(self, p: &mut DMatrix<f64>, m: &Matrix3<f64>) {
+        let rows = m * p.fixed_rows::<3>(self.0);
+        p.fixed_rows_mut::<3>(self.0).copy_from(&rows);
+        let cols = p.fixed_columns::<3>(self.0) * m.transpose();
+        p.fixed_columns_mut::<3>(self.0).copy_from(&cols);
+    }
 }
 
 impl Scalar {

@@ -10,6 +10,11 @@
 //!
 //! `A_k = P+_k Phi_k^T (P-_{k+1})^-1`, `ds_k = A_k (ds_{k+1} + c_{k+1})`,
 //! `Ps_k = P+_k + A_k (Ps_{k+1} - P-_{k+1}) A_k^T`, starting from `ds_N = 0`, `Ps_N = P+_N`.
+//! The filter's `P+` is that of the error after its reset (the attitude error relative to
+//! the corrected state, [`crate::filter::error_state`]): the smoothed correction and its
+//! covariance are carried back through each correction with the reset's inverse `G^-1`
+//! before `c` is added (`G^-1 ds + c`, `G^-1 Ps G^-T`), which is `log(exp(ds) exp(c))` of the
+//! attitudes to second order.
 //!
 //! Storage: the forward pass appends its [`LogEntry`]s and the output points to a temporary
 //! file (never the whole mission in RAM), each entry followed by its length so that the
@@ -33,6 +38,8 @@ const TAG_START: u8 = 1;
 const TAG_PROPAGATED: u8 = 2;
 const TAG_CORRECTED: u8 = 3;
 const TAG_OUTPUT: u8 = 4;
+/// A correction whose covariance is after the attitude reset.
+const TAG_CORRECTED_RESET: u8 = 5;
 
 /// One smoothed output point.
 #[derive(Clone, Debug, PartialEq)]
@@ -176,10 +183,20 @@ impl Smoother {
                 put_upper(&mut buf, p_minus);
                 self.append(TAG_PROPAGATED, *t, &buf)?;
             }
-            LogEntry::Corrected { t, dx, p_plus } => {
+            LogEntry::Corrected {
+                t,
+                dx,
+                p_plus,
+                reset,
+            } => {
                 put_f64s(&mut buf, dx.as_slice());
                 put_upper(&mut buf, p_plus);
-                self.append(TAG_CORRECTED, *t, &buf)?;
+                let tag = if *reset {
+                    TAG_CORRECTED_RESET
+                } else {
+                    TAG_CORRECTED
+                };
+                self.append(tag, *t, &buf)?;
             }
         }
         self.epochs += 1;
@@ -250,10 +267,9 @@ impl Smoother {
         let mut rd = BackwardReader::new(file)?;
         let mut bw = Backward {
             layout,
-            ds_next: DVector::zeros(n),
+            ahead: DVector::zeros(n),
             // The filtered covariance at the end has no correction after it: Ps_N = P+_N.
-            ps_next: p_end.clone(),
-            c_epoch: DVector::zeros(n),
+            ps_ahead: p_end.clone(),
             pending: None,
             waiting: Vec::new(),
         };
@@ -268,17 +284,16 @@ impl Smoother {
                     if bw.pending.is_some() {
                         bw.waiting.push((t, nav, est, pf, flags));
                     } else {
-                        // At an epoch, before some of its corrections: those are still to come.
-                        let ds = &bw.ds_next + &bw.c_epoch;
-                        let ps = bw.ps_next.clone();
-                        sink(point(layout, t, &nav, &est, &ds, ps, pf, flags))?;
+                        // At an epoch, before some of its corrections (those read already).
+                        let ps = bw.ps_ahead.clone();
+                        sink(point(layout, t, &nav, &est, &bw.ahead, ps, pf, flags))?;
                     }
                 }
-                TAG_CORRECTED => {
+                TAG_CORRECTED | TAG_CORRECTED_RESET => {
                     let dx = DVector::from_vec(f.take(n)?);
                     // The last correction of an epoch (the first one read) has its P+.
                     bw.resolve(&f.upper(n)?, t, &mut sink)?;
-                    bw.c_epoch += dx;
+                    bw.before_correction(&dx, tag == TAG_CORRECTED_RESET);
                 }
                 TAG_PROPAGATED => {
                     let phi = DMatrix::from_vec(n, n, f.take(n * n)?);
@@ -307,11 +322,11 @@ type Waiting = (f64, NavState, DVector<f64>, DVector<f64>, u32);
 /// The state of the backward pass.
 struct Backward<'f> {
     layout: &'f StateLayout,
-    /// Smoothed correction and covariance of the epoch after the one being read.
-    ds_next: DVector<f64>,
-    ps_next: DMatrix<f64>,
-    /// Corrections of the epoch being read seen so far (later in forward time).
-    c_epoch: DVector<f64>,
+    /// Smoothed correction (and its covariance) of the epoch after the one being read,
+    /// relative to the filter's state there before the corrections read so far: `ds_{k+1}`
+    /// carried back through each of them (`ds_{k+1} + c_{k+1}` without resets).
+    ahead: DVector<f64>,
+    ps_ahead: DMatrix<f64>,
     /// A transition whose earlier epoch is not yet resolved: (Phi, P- of the later epoch, its t).
     pending: Option<(DMatrix<f64>, DMatrix<f64>, f64)>,
     /// Outputs between the earlier epoch and `pending`'s, waiting for that epoch.
@@ -331,8 +346,8 @@ impl Backward<'_> {
         let Some((phi, p_minus, t_next)) = self.pending.take() else {
             return Ok(());
         };
-        let end = &self.ds_next + &self.c_epoch;
-        let (ds_k, ps_k) = rts_step(p_plus, &phi, &p_minus, &end, &self.ps_next)
+        let end = std::mem::replace(&mut self.ahead, DVector::zeros(0));
+        let (ds_k, ps_k) = rts_step(p_plus, &phi, &p_minus, &end, &self.ps_ahead)
             .ok_or(SmootherError::NotPositiveDefinite { t_s: t_next })?;
         for (t, nav, est, pf, flags) in self.waiting.drain(..) {
             let w = if t_next > t_k {
@@ -341,13 +356,27 @@ impl Backward<'_> {
                 1.0
             };
             let ds = &ds_k * (1.0 - w) + &end * w;
-            let ps = &ps_k * (1.0 - w) + &self.ps_next * w;
+            let ps = &ps_k * (1.0 - w) + &self.ps_ahead * w;
             sink(point(self.layout, t, &nav, &est, &ds, ps, pf, flags))?;
         }
-        self.ds_next = ds_k;
-        self.ps_next = ps_k;
-        self.c_epoch.fill(0.0);
+        self.ahead = ds_k;
+        self.ps_ahead = ps_k;
         Ok(())
+    }
+
+    /// Carry `ahead` back through the correction `dx` read (from after it to before it): the
+    /// reset's inverse on the attitude (with `reset`), then the correction added.
+    fn before_correction(&mut self, dx: &DVector<f64>, reset: bool) {
+        if reset {
+            let att = self.layout.att;
+            let g = crate::filter::error_state::attitude_reset(&att.get(dx));
+            // G is I + [c x] / 2, invertible for any c (its eigenvalues are 1 and 1 +- i|c|/2).
+            let g_inv = g.try_inverse().expect("I + [c x]/2 is invertible");
+            let back = g_inv * att.get(&self.ahead);
+            att.set(&mut self.ahead, &back);
+            att.transform_cov(&mut self.ps_ahead, &g_inv);
+        }
+        self.ahead += dx;
     }
 }
 

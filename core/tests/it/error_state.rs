@@ -286,3 +286,117 @@ fn the_error_model_matches_the_navigation_equations_by_finite_differences() {
         );
     }
 }
+
+/// The reset after a correction: with the estimate turned by the attitude correction `c`, the
+/// new attitude error `psi'` depends on the remaining error `d` through `attitude_reset(c) =
+/// I + [c x] / 2`, the derivative of `log(exp(d + c) exp(-c))` at `d = 0` (independent truth:
+/// finite differences of `nav_error` after `inject`). The bound is second order in `c` (the
+/// next Baker-Campbell-Hausdorff term is `[c x]^2 / 12`); leaving the reset out (`I`) misses by
+/// `|c| / 2`, and the opposite sign by `|c|`.
+#[test]
+fn the_attitude_reset_is_the_derivative_of_the_error_after_a_correction() {
+    use aidnav_core::filter::error_state::attitude_reset;
+    for (lat, lon) in [(59.9, 10.7), (89.99, -179.9), (-45.0, 179.99)] {
+        let est = state(lat, lon);
+        for c_deg in [
+            Vector3::new(0.5, -0.5, 0.0),
+            Vector3::new(0.0, 0.0, 5.0),
+            Vector3::new(3.0, -7.0, 10.0),
+        ] {
+            let c = c_deg.map(f64::to_radians);
+            let corrected = inject(&est, &NavError::new(Vector3::zeros(), Vector3::zeros(), c));
+            let eps = 1e-6;
+            let mut j = nalgebra::Matrix3::zeros();
+            for k in 0..3 {
+                let err_after = |s: f64| {
+                    let mut d = Vector3::zeros();
+                    d[k] = s;
+                    // The truth whose error relative to est is d + c (exact in attitude).
+                    let truth = inject(
+                        &est,
+                        &NavError::new(Vector3::zeros(), Vector3::zeros(), d + c),
+                    );
+                    nav_error(&corrected, &truth).psi
+                };
+                j.set_column(k, &((err_after(eps) - err_after(-eps)) / (2.0 * eps)));
+            }
+            let g = attitude_reset(&c);
+            let miss = (j - g).amax();
+            let bound = 0.2 * c.norm_squared();
+            println!(
+                "lat {lat}: c = {c_deg:?} deg: |J - G| = {miss:.2e} (bound {bound:.2e}), |J - I| = {:.2e}",
+                (j - nalgebra::Matrix3::identity()).amax()
+            );
+            assert!(
+                miss < bound,
+                "reset Jacobian off by {miss} for c = {c_deg:?} deg"
+            );
+        }
+    }
+}
+
+/// The filter's update leaves the covariance of the error after its reset: the Joseph-form
+/// posterior, computed here from the model's own Jacobian, mapped by `attitude_reset` of the
+/// correction it fed back (a heading fix correcting a 5 deg heading error, so `G` is far from
+/// the identity).
+#[test]
+fn an_update_leaves_the_covariance_of_the_reset_error() {
+    use aidnav_core::filter::error_state::attitude_reset;
+    use aidnav_core::filter::models::{Heading, MeasurementModel};
+    use aidnav_core::filter::{Filter, FilterConfig, Gate, InitialSigmas, LogEntry};
+    use aidnav_core::sim::builtin;
+    use nalgebra::DMatrix;
+    let s = builtin::load("car-gnss").unwrap().unwrap();
+    let sig = InitialSigmas {
+        horizontal_m: 2.0,
+        vertical_m: 3.0,
+        velocity_mps: 0.05,
+        level_rad: 0.5f64.to_radians(),
+        heading_rad: 5f64.to_radians(),
+    };
+    let cfg = FilterConfig::matching(&s, sig);
+    let mut est = state(59.9, 10.7);
+    est.v_eb_l = Vec3::new(0.0, 0.0, 0.0);
+    let mut f = Filter::new(est, cfg);
+    f.enable_log();
+    let model = Heading {
+        heading_rad: Euler::from_dcm(est.c_nb().matrix()).yaw + 5f64.to_radians(),
+        sigma_rad: 0.1f64.to_radians(),
+        states: Default::default(),
+    };
+    let p0 = f.covariance().clone();
+    let lin = model.linearize(&f.lin_point());
+    let (h, r) = (&lin.h, model.noise());
+    let s_inv = (h * &p0 * h.transpose() + &r).try_inverse().unwrap();
+    let k = &p0 * h.transpose() * s_inv;
+    let n = p0.nrows();
+    let ikh = DMatrix::identity(n, n) - &k * h;
+    let joseph = &ikh * &p0 * ikh.transpose() + &k * &r * k.transpose();
+    f.update(&model, Gate::Off).unwrap();
+    let log = f.take_log();
+    let Some(LogEntry::Corrected {
+        dx, p_plus, reset, ..
+    }) = log.last()
+    else {
+        panic!("no correction logged: {log:?}");
+    };
+    assert!(reset);
+    let att = f.layout().att;
+    let c = att.get(dx);
+    assert!(c.z.to_degrees() > 4.0, "heading correction {c:?}");
+    let mut g = DMatrix::identity(n, n);
+    g.view_mut((att.range().start, att.range().start), (3, 3))
+        .copy_from(&attitude_reset(&c));
+    let want = &g * &joseph * g.transpose();
+    let rel = |a: &DMatrix<f64>, b: &DMatrix<f64>| (a - b).amax() / b.amax();
+    println!(
+        "posterior vs G P G^T: {:.1e}; vs the Joseph form alone: {:.1e}",
+        rel(p_plus, &want),
+        rel(p_plus, &joseph)
+    );
+    assert!(rel(p_plus, &want) < 1e-12);
+    assert!(rel(f.covariance(), &want) < 1e-12);
+    // Not the Joseph form alone: the level block turned by half the heading correction.
+    let lv = |p: &DMatrix<f64>| p[(att.range().start, att.range().start)];
+    assert!((lv(p_plus) / lv(&joseph) - 1.0).abs() > 1e-4);
+}

@@ -360,6 +360,24 @@ fn car_monte_carlo(runs: usize) -> Vec<(String, f64, f64)> {
             out.push((format!("{who} {}", g.name), g.inside, mean));
         }
     }
+    // The smoothed start: every error drawn there is estimated back from the whole mission,
+    // so a smoother that composes its corrections wrongly shows it first. Checked against the
+    // 99.9 % upper bound of the run-averaged NEES (the car's 5 deg heading and 0.5 deg level
+    // draws meet at the first levelling; without the attitude reset the smoothed attitude's
+    // NEES there was 17.6 over 30 runs).
+    let upper = aidnav_core::stats::averaged_chi2_bounds(3, runs, 0.002).1;
+    for g in &mc.smoother_groups {
+        println!(
+            "car MC {runs} runs, smoother {} at the start: NEES {:.2} (99.9 % bound {upper:.2})",
+            g.name, g.mean_nees[0]
+        );
+        assert!(
+            g.mean_nees[0] < upper,
+            "smoother {} at the start: NEES {} above {upper}",
+            g.name,
+            g.mean_nees[0]
+        );
+    }
     for n in &mc.nis {
         println!(
             "car MC NIS {}: {:.3} (bounds {:.3}..{:.3}), used {}, gated {}",

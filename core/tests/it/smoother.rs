@@ -249,6 +249,7 @@ fn smoother_finish_matches_batch_least_squares_with_sensor_states_and_several_co
                 t: t(k),
                 dx,
                 p_plus: p.clone(),
+                reset: false,
             })
             .unwrap();
             // At the epoch with three corrections, an output between the first and the second.

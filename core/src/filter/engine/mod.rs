@@ -27,7 +27,7 @@
 use nalgebra::{DMatrix, DVector, Matrix3, Vector3};
 
 use super::config::FilterConfig;
-use super::error_state::{NavError, inject, nav_sigmas};
+use super::error_state::{NavError, attitude_reset, inject, nav_sigmas};
 use super::layout::{NoiseDiagonal, StateLayout, SystemMatrix};
 use super::models::{LinPoint, Linearized, MeasurementModel};
 use crate::earth::{curvature_l, earth_rate_l, normal_gravity, sin_lat_of, transport_rate_l};
@@ -96,8 +96,12 @@ pub enum LogEntry {
         t: f64,
         /// The applied correction (error-state estimate).
         dx: DVector<f64>,
-        /// A posteriori covariance.
+        /// A posteriori covariance (after the reset, if `reset`).
         p_plus: DMatrix<f64>,
+        /// Whether `p_plus` is mapped by the attitude reset of `dx`
+        /// ([`super::error_state::attitude_reset`]; the filter always does, a linear test
+        /// system does not).
+        reset: bool,
     },
 }
 

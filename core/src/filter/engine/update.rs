@@ -144,6 +144,10 @@ impl Filter {
                 during: "measurement update",
             });
         }
+        // The covariance of the error relative to the corrected state (error_state's reset).
+        let att = self.layout.att;
+        att.transform_cov(&mut self.p, &attitude_reset(&att.get(&dx)));
+        self.asym_removed = self.asym_removed.max(symmetrize(&mut self.p));
         let (nav, est) = corrected(&self.layout, &nav0, &est0, &dx);
         self.strapdown.set_state(nav);
         self.est = est;
@@ -152,6 +156,7 @@ impl Filter {
                 t,
                 dx,
                 p_plus: self.p.clone(),
+                reset: true,
             });
         }
         Ok(UpdateOutcome {
