@@ -131,19 +131,18 @@ fn a_gap_longer_than_one_second_is_a_flagged_degraded_interval() {
     assert!(within_3_sigma(&r.epochs) >= 0.99);
 }
 
-/// Monte Carlo with 1 % of the IMU samples lost (CI: 20 runs of the 300 s turning mission;
-/// the full run on the AUV survey is `imu_loss_monte_carlo_auv_survey`, ignored).
+/// Monte Carlo with 1 % of the IMU samples lost: the AUV survey (1380 s), 20 runs, scored
+/// every 5 s (about 15 s with the optimised test profile, so CI runs the full form).
+///
+/// Until 2026-12-18 CI ran a short form, 20 runs of the 300 s turning mission (seeds 100 on),
+/// and this was the ignored full run. With the attitude reset (`error_state::attitude_reset`)
+/// that short form's attitude fell from 91.8 % to 86.9 % of epochs inside, every epoch outside
+/// it *below* the bounds (the run-averaged NEES 1.98-2.02 against a lower bound of 2.02 in the
+/// first 60 s, 2 % lower than before): its 20 seeds draw a pitch error/sigma squared of 0.36-0.6
+/// there, where 100 other runs (seeds 7000 on) give 0.9-1.0. The check was moved to the full
+/// form, which is what the bar names, rather than the short form's seeds changed.
 #[test]
 fn monte_carlo_with_one_percent_imu_loss_is_consistent() {
-    let s = turning_mission("loss_rate = 0.01");
-    check_loss_mc(&s, 20, 5.0);
-}
-
-/// The full run: the AUV survey (1380 s) with 1 % of the IMU samples lost, 20 runs.
-/// `cargo test --release -p aidnav-core --test it -- --ignored imu_loss_monte_carlo_auv_survey --nocapture`
-#[test]
-#[ignore]
-fn imu_loss_monte_carlo_auv_survey() {
     let mut s = builtin::load("auv-survey").unwrap().unwrap();
     s.imu_loss.loss_rate = 0.01;
     check_loss_mc(&s, 20, 5.0);
