@@ -415,7 +415,7 @@ fn car_monte_carlo_30_runs() {
 
 /// CI's short form, 10 runs: the NIS bounds, and for every group the mean NEES over the epochs
 /// within a factor of 1.5 of its dimension (a wrong sign, frame or missing term in a model
-/// gives factors of several; measured 0.740, the smoother's accelerometer bias, to 1.162), and the run-averaged NEES inside the bounds
+/// gives factors of several; measured 0.738, the smoother's accelerometer bias, to 1.142), and the run-averaged NEES inside the bounds
 /// for at least 75 % of the epochs (measured 77.9 % at the lowest, the smoother's accelerometer
 /// bias).
 #[test]
