@@ -5,16 +5,17 @@
 //! smoother works on corrections relative to the filtered trajectory. With `c_{k+1}` the
 //! correction fed back at epoch k+1 (the error-state estimate of its updates), the smoothed
 //! correction `ds_k = x_s(k) - x_f+(k)` follows from the standard RTS form
-//! `x_s(k) = x_f+(k) + A_k (x_s(k+1) - x_f-(k+1))`, because
-//! `x_s(k+1) - x_f-(k+1) = ds_{k+1} + c_{k+1}`:
+//! `x_s(k) = x_f+(k) + A_k (x_s(k+1) - x_f-(k+1))`, with `x_s(k+1) - x_f-(k+1) = a_{k+1}`
+//! the smoothed correction carried back through the corrections of epoch k+1:
 //!
-//! `A_k = P+_k Phi_k^T (P-_{k+1})^-1`, `ds_k = A_k (ds_{k+1} + c_{k+1})`,
-//! `Ps_k = P+_k + A_k (Ps_{k+1} - P-_{k+1}) A_k^T`, starting from `ds_N = 0`, `Ps_N = P+_N`.
+//! `A_k = P+_k Phi_k^T (P-_{k+1})^-1`, `ds_k = A_k a_{k+1}`,
+//! `Ps_k = P+_k + A_k (Pa_{k+1} - P-_{k+1}) A_k^T`, starting from `ds_N = 0`, `Ps_N = P+_N`.
 //! The filter's `P+` is that of the error after its reset (the attitude error relative to
-//! the corrected state, [`crate::filter::error_state`]): the smoothed correction and its
-//! covariance are carried back through each correction with the reset's inverse `G^-1`
-//! before `c` is added (`G^-1 ds + c`, `G^-1 Ps G^-T`), which is `log(exp(ds) exp(c))` of the
-//! attitudes to second order.
+//! the corrected state, [`crate::filter::error_state`]), so each correction `c` of an epoch,
+//! read from the last, carries `a` and its covariance `Pa` back with the reset's inverse
+//! before `c` is added: `a <- G^-1 a + c`, `Pa <- G^-1 Pa G^-T` (the attitude block; `G^-1 a +
+//! c` is `log(exp(a) exp(c))` of the attitudes to second order). Without resets (a linear
+//! test system) this is `a_{k+1} = ds_{k+1} + c_{k+1}`.
 //!
 //! Storage: the forward pass appends its [`LogEntry`]s and the output points to a temporary
 //! file (never the whole mission in RAM), each entry followed by its length so that the
@@ -335,7 +336,7 @@ struct Backward<'f> {
 
 impl Backward<'_> {
     /// The earlier epoch of `pending` is at `t_k` with covariance `p_plus`: one RTS step, then
-    /// the waiting outputs, interpolated between `ds_k` and `ds_{k+1} + c_{k+1}`. Nothing to do
+    /// the waiting outputs, interpolated between `ds_k` and `ahead`. Nothing to do
     /// without a pending transition.
     fn resolve(
         &mut self,
@@ -381,7 +382,7 @@ impl Backward<'_> {
 }
 
 /// One RTS step for the feedback filter: from the smoothed correction of the next epoch plus
-/// its fed-back correction (`ahead = ds_{k+1} + c_{k+1}`), the smoothed correction and
+/// its fed-back corrections (`ahead`, the module doc's `a_{k+1}`), the smoothed correction and
 /// covariance at epoch k. `None` if `p_minus` is not positive definite.
 pub fn rts_step(
     p_plus: &DMatrix<f64>,

@@ -22,7 +22,10 @@
 //! ([`FilterError::NotPositiveDefinite`]). A gate recovery inflates the covariance by a factor
 //! `lambda` (fading memory, Sorenson and Sacks 1971) chosen so that the innovation's NIS
 //! equals its dimension, then updates without the gate; the smoother sees the inflation as a
-//! propagation step with `Phi = I` and `P- = lambda P`.
+//! propagation step with `Phi = I` and `P- = P + (lambda - 1) P_nn` (`P_nn` the navigation
+//! block). After every update the covariance is mapped by the attitude reset of the fed-back
+//! correction ([`super::error_state::attitude_reset`]), so it is that of the error relative
+//! to the corrected state.
 
 use nalgebra::{DMatrix, DVector, Matrix3, Vector3};
 
