@@ -127,7 +127,25 @@ fn feedback_rts_matches_batch_least_squares() {
 /// interpolation of those.
 #[test]
 fn smoother_finish_matches_batch_least_squares_with_sensor_states_and_several_corrections() {
+    finish_against_batch(false);
+}
+
+/// The same with resets: after each correction the forward filter goes over to coordinates
+/// `G e` of its error (`G` = `attitude_reset` of the correction's attitude part on the
+/// attitude block, `M` their product since the last propagation), as the real filter does;
+/// it updates with `H M^-1`, logs `P` in the new coordinates with `reset: true` and the next
+/// transition as `Phi M^-1`. The physical problem and its batch solution are unchanged, so
+/// the smoother's outputs must be the batch solution in the output's coordinates (`M` times
+/// the correction, `M Ps M^T`): this checks the backward pass's inverse map of the mean and
+/// of the covariance exactly (the Monte Carlo's smoothed start checks it statistically).
+#[test]
+fn smoother_finish_matches_batch_least_squares_through_attitude_resets() {
+    finish_against_batch(true);
+}
+
+fn finish_against_batch(reset: bool) {
     use aidnav_core::filter::engine::corrected;
+    use aidnav_core::filter::error_state::attitude_reset;
     use aidnav_core::filter::{Filter, FilterConfig, LogEntry, nav_error};
     use aidnav_core::sim::trajectory::TrajectorySimulator;
     use aidnav_core::smoother::Smoother;
@@ -222,16 +240,24 @@ fn smoother_finish_matches_batch_least_squares_with_sensor_states_and_several_co
     let mut outputs: Vec<(f64, DVector<f64>)> = Vec::new();
     let mut sm = Smoother::new(n, t(0), &p0, None).unwrap();
     let mut x = DVector::<f64>::zeros(n);
+    // The coordinates of the error since the last propagation (identity without resets), at
+    // each epoch's outputs and at the output between corrections.
+    let mut mm = DMatrix::<f64>::identity(n, n);
+    let mut m_plus = Vec::new();
+    let mut m_between = Vec::new();
+    let att = layout.att;
     let mut p = p0.clone();
     let mut x_plus = Vec::new();
     let mut x_minus = Vec::new();
     for k in 0..epochs {
         if k > 0 {
+            let phi = &phis[k - 1] * mm.clone().try_inverse().unwrap();
             x = &phis[k - 1] * &x;
-            p = &phis[k - 1] * &p * phis[k - 1].transpose() + &qs[k - 1];
+            p = &phi * &p * phi.transpose() + &qs[k - 1];
+            mm = DMatrix::identity(n, n);
             sm.record_entry(&LogEntry::Propagated {
                 t: t(k),
-                phi: phis[k - 1].clone(),
+                phi,
                 p_minus: p.clone(),
             })
             .unwrap();
@@ -239,17 +265,26 @@ fn smoother_finish_matches_batch_least_squares_with_sensor_states_and_several_co
         x_minus.push(x.clone());
         let mut x_mid = None;
         for (j, (_, h, r, z)) in meas.iter().filter(|m| m.0 == k).enumerate() {
-            let s_inv = (h * &p * h.transpose() + r).try_inverse().unwrap();
-            let gain = &p * h.transpose() * s_inv;
+            let m_inv = mm.clone().try_inverse().unwrap();
+            let hm = h * &m_inv;
+            let s_inv = (&hm * &p * hm.transpose() + r).try_inverse().unwrap();
+            let gain = &p * hm.transpose() * s_inv;
             let dx = &gain * (z - h * &x);
-            x += &dx;
-            let ikh = DMatrix::identity(n, n) - &gain * h;
+            x += &m_inv * &dx;
+            let ikh = DMatrix::identity(n, n) - &gain * &hm;
             p = &ikh * &p * ikh.transpose() + &gain * r * gain.transpose();
+            if reset {
+                let mut g = DMatrix::<f64>::identity(n, n);
+                g.view_mut((att.range().start, att.range().start), (3, 3))
+                    .copy_from(&attitude_reset(&att.get(&dx)));
+                p = &g * &p * g.transpose();
+                mm = &g * &mm;
+            }
             sm.record_entry(&LogEntry::Corrected {
                 t: t(k),
                 dx,
                 p_plus: p.clone(),
-                reset: false,
+                reset,
             })
             .unwrap();
             // At the epoch with three corrections, an output between the first and the second.
@@ -259,9 +294,11 @@ fn smoother_finish_matches_batch_least_squares_with_sensor_states_and_several_co
                     .unwrap();
                 outputs.push((t(k), est));
                 x_mid = Some(x.clone());
+                m_between.push(mm.clone());
             }
         }
         x_plus.push(x.clone());
+        m_plus.push(mm.clone());
         if let Some(xm) = x_mid {
             x_between.push(xm);
         }
@@ -331,16 +368,20 @@ fn smoother_finish_matches_batch_least_squares_with_sensor_states_and_several_co
         worst.0 = worst.0.max(nav_diff.max(est_diff) / (1.0 + ds.amax()));
         worst.1 = worst.1.max(rel(&pt.p, ps));
     };
+    // A correction and a covariance in the coordinates `m`.
+    let in_coords =
+        |m: &DMatrix<f64>, d: DVector<f64>, c: DMatrix<f64>| (m * d, m * c * m.transpose());
     let mut i = 0;
     for k in 0..epochs {
-        let ds_k = mean(k) - &x_plus[k];
+        let (ds_k, ps_k) = in_coords(&m_plus[k], mean(k) - &x_plus[k], block(k));
         if k == mid_epoch {
             // Between the epoch's corrections: the smoothed state relative to the filter's
             // state after the first one; the same smoothed covariance.
-            check(i, &(mean(k) - &x_between[0]), &block(k));
+            let (d, c) = in_coords(&m_between[0], mean(k) - &x_between[0], block(k));
+            check(i, &d, &c);
             i += 1;
         }
-        check(i, &ds_k, &block(k));
+        check(i, &ds_k, &ps_k);
         i += 1;
         if between.contains(&k) {
             // Between epochs: interpolated between ds_k and ds_{k+1} + c_{k+1}, which is the
@@ -348,14 +389,15 @@ fn smoother_finish_matches_batch_least_squares_with_sensor_states_and_several_co
             let w = 0.4;
             let ahead = mean(k + 1) - &x_minus[k + 1];
             let ds = &ds_k * (1.0 - w) + &ahead * w;
-            let ps = block(k) * (1.0 - w) + block(k + 1) * w;
+            let ps = &ps_k * (1.0 - w) + block(k + 1) * w;
             check(i, &ds, &ps);
             i += 1;
         }
     }
     println!(
-        "Smoother::finish vs batch least squares ({n} states, {epochs} epochs, {} corrections): worst mean difference {:.1e}, worst covariance difference {:.1e}",
+        "Smoother::finish vs batch least squares ({n} states, {epochs} epochs, {} corrections{}): worst mean difference {:.1e}, worst covariance difference {:.1e}",
         meas.len(),
+        if reset { ", attitude resets" } else { "" },
         worst.0,
         worst.1
     );
