@@ -127,27 +127,17 @@ impl TrajectorySpec {
         }
     }
 
-    /// The segment (index, start time) that contains `t` (boundaries belong to the later one).
-    fn segment_at(&self, t: f64) -> Option<(usize, f64)> {
+    /// The segment (index, start time) that contains `t`. A boundary belongs to the later
+    /// segment, or with `left_limit` to the earlier one (the inputs' left limit; at 0 the first
+    /// segment either way, after the end none).
+    fn segment_at(&self, t: f64, left_limit: bool) -> Option<(usize, f64)> {
         let mut start = 0.0;
         for (i, seg) in self.segments.iter().enumerate() {
-            if t < start + seg.duration {
+            let end = start + seg.duration;
+            if t < end || (left_limit && t == end) {
                 return Some((i, start));
             }
-            start += seg.duration;
-        }
-        None
-    }
-
-    /// The segment that contains `t` with boundaries belonging to the earlier one (the left
-    /// limit of the inputs; at 0 the first segment, after the end none).
-    fn segment_ending_at(&self, t: f64) -> Option<(usize, f64)> {
-        let mut start = 0.0;
-        for (i, seg) in self.segments.iter().enumerate() {
-            if t <= start + seg.duration {
-                return Some((i, start));
-            }
-            start += seg.duration;
+            start = end;
         }
         None
     }
@@ -348,7 +338,7 @@ impl TrajectorySimulator {
     /// so that a sensor sampled at the boundary (a lever arm's `omega x l`, a zero-rate update)
     /// agrees with the IMU up to it instead of with the interval after it.
     pub fn truth(&self) -> Truth {
-        let seg = self.spec.segment_ending_at(self.t);
+        let seg = self.spec.segment_at(self.t, true);
         let (omega_lb_b, vdot_eb_b) = self.spec.inputs_in(seg, self.t);
         let (_, [omega_ib_b, f_b, vdot_l, v_l]) = derivative(&self.state, &omega_lb_b, &vdot_eb_b);
         Truth {
@@ -379,7 +369,7 @@ impl TrajectorySimulator {
             };
             let span = stop - self.t;
             let n = (span / self.max_substep).ceil().max(1.0) as usize;
-            let seg = self.spec.segment_at(self.t);
+            let seg = self.spec.segment_at(self.t, false);
             let t0 = self.t;
             for i in 0..n {
                 let ta = t0 + span * (i as f64 / n as f64);

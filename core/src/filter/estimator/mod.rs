@@ -25,20 +25,20 @@
 //! seconds (or [`TimingOptions::recovery_window_s`], if longer: a gate recovery re-runs the
 //! same way, see [`Event::Recovered`]), checkpoints of its whole state (every propagation
 //! interval, taken at an IMU epoch before that epoch's measurements), the raw IMU samples and
-//! the accepted measurements. A
-//! measurement older than the newest IMU epoch (or at the newest epoch but out of sensor
-//! order) restores the last checkpoint at or before its time and re-runs the kept samples and
-//! measurements, in time order, with it. Replay was chosen over fixed-lag smoothing or
+//! the accepted measurements. A measurement older than the newest IMU epoch (or at the newest
+//! epoch but out of sensor order) restores the last checkpoint at or before its time and
+//! re-runs the kept samples and measurements, in time order, with it. Replay was chosen over fixed-lag smoothing or
 //! correction transport because it gives the on-time result bit for bit, with the same code;
 //! its cost is the re-run (a 2 s late fix re-runs 2 s of IMU, about 0.07 ms per 100 Hz sample
 //! for a 27-state filter). What the smoother needs (covariance propagations, corrections,
 //! output points) and the innovation record are held back until they are older than the
 //! oldest checkpoint, so a replay replaces them: the final stream ([`Estimator::take_final`])
 //! is the on-time one, and trails the newest IMU time by the longer window (60 s by default).
-//! Rows of the real-time output ([`Event::Row`]) are emitted once, when first reached. A measurement older than the window is refused as [`Refusal::TooLate`];
-//! one stamped later than the newest IMU time plus [`TimingOptions::lead_tolerance_s`] is
-//! refused as [`Refusal::Future`] before it touches any state; at most
-//! [`TimingOptions::max_pending`] wait for the IMU.
+//! Rows of the real-time output ([`Event::Row`]) are emitted once, when first reached. A
+//! measurement older than the window is refused as [`Refusal::TooLate`]; one stamped later
+//! than the newest IMU time plus [`TimingOptions::lead_tolerance_s`] is refused as
+//! [`Refusal::Future`] before it touches any state; at most [`TimingOptions::max_pending`]
+//! wait for the IMU.
 //!
 //! **Outputs** at the configured rate are the state at the first epoch at or after each output
 //! time, taken when the next IMU step begins: after every measurement of that epoch, so a row at
