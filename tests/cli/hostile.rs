@@ -359,15 +359,17 @@ fn position_refuses_latitudes_beyond_90_and_normalises_longitude_and_huge_n_vect
 #[test]
 fn a_closed_pipe_ends_quietly() {
     use std::process::{Command, Stdio};
-    // `aidnav simulate --list | head -0`: stdout closed before anything is written.
-    let mut child = Command::new(env!("CARGO_BIN_EXE_aidnav"))
+    // `aidnav simulate --list | head -0`: stdout closed before anything is written. The
+    // pipe's read end is closed before the child starts (closing it after the spawn raced
+    // with the child's first write, which won once on a loaded machine and exited 0).
+    let (reader, writer) = std::io::pipe().unwrap();
+    drop(reader);
+    let out = Command::new(env!("CARGO_BIN_EXE_aidnav"))
         .args(["simulate", "--list"])
-        .stdout(Stdio::piped())
+        .stdout(writer)
         .stderr(Stdio::piped())
-        .spawn()
+        .output()
         .unwrap();
-    drop(child.stdout.take());
-    let out = child.wait_with_output().unwrap();
     let err = String::from_utf8_lossy(&out.stderr);
     assert!(!err.contains("panicked"), "{err}");
     assert_eq!(out.status.code(), Some(141), "{err}");
