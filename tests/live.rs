@@ -896,6 +896,9 @@ fn pipeline(run: &str, p: &str, dir: &Path, duration: &str) -> Vec<Proc> {
     ]
 }
 
+// The manual pipelines wait for the same readers as `aidnav live`.
+const _: () = assert!(aidnav_service_simulator::PIPELINE_IMU_READERS == 3);
+
 fn simulator_args(duration: &str) -> [&str; 8] {
     [
         "--scenario",
@@ -905,7 +908,7 @@ fn simulator_args(duration: &str) -> [&str; 8] {
         "--duration-s",
         duration,
         "--wait-subscribers",
-        "2",
+        "3",
     ]
 }
 
@@ -942,6 +945,46 @@ fn signal(p: &Proc, sig: &str) {
         .status()
         .unwrap();
     assert!(ok.success());
+}
+
+/// The archive is a reader of the pipeline like the filter: a simulator at the highest speed
+/// does not start before the smoother has come, however late (with a count of two readers it
+/// ran the whole mission before the smoother started; its navigation stream, whose history is
+/// one sample, lost 1325 states in CI when the smoother's subscriber came a few milliseconds
+/// after its IMU one).
+#[test]
+fn a_smoother_that_starts_last_still_archives_the_whole_mission() {
+    let dir = tempfile::tempdir().unwrap();
+    let p = prefix("late");
+    let run = format!("late{}", std::process::id());
+    let out = dir.path().to_str().unwrap().to_owned();
+    // Lossless, as `aidnav live` runs every process in fast mode.
+    let meas = ["--scenario", "auv-survey", "-o", &out, "--back-pressure"];
+    let mut procs = vec![
+        start("aiding", &run, &p, dir.path(), &meas, 0),
+        start("strapdown", &run, &p, dir.path(), &["--back-pressure"], 0),
+    ];
+    let mut sim = simulator_args("60").to_vec();
+    sim[3] = "fast";
+    sim.extend(["--speed", "1000", "--back-pressure"]);
+    procs.push(start("simulator", &run, &p, dir.path(), &sim, 0));
+    // The filter and the strapdown are up and the simulator waits: the archive comes last.
+    std::thread::sleep(Duration::from_secs(3));
+    assert!(
+        procs[2].child.try_wait().unwrap().is_none(),
+        "the simulator did not wait for the archive: {}",
+        procs[2].log()
+    );
+    procs.push(start("smoother", &run, &p, dir.path(), &meas, 0));
+    wait_all_ok(&mut procs, Duration::from_secs(60));
+    let gaps = fs::read_to_string(dir.path().join("archive/gaps.csv")).unwrap();
+    assert_eq!(gaps.lines().count(), 1, "{gaps}");
+    let smoother = procs[3].log();
+    assert!(
+        smoother.contains(" 0 gaps (0 lost) while archiving")
+            && smoother.contains("6000 IMU samples, 0 gaps"),
+        "{smoother}"
+    );
 }
 
 #[test]

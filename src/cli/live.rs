@@ -197,7 +197,7 @@ fn plan(args: &Args, run: &str) -> Result<Plan> {
             mode: args.mode,
             speed: args.speed,
             duration_s: args.duration_s,
-            wait_subscribers: 2,
+            wait_subscribers: aidnav_service_simulator::PIPELINE_IMU_READERS,
             startup_timeout_s: 60.0,
             ack_timeout_s: 10.0,
         },

@@ -597,9 +597,11 @@ pub fn run(args: &Args, stop: Arc<AtomicBool>) -> Result<Summary> {
     let ctx = Ctx::new("aiding", &args.mission.common, stop)?;
     ctx.realtime();
     let mut nav_sub = ctx.subscriber::<m::NavigationState>()?;
-    let mut imu_sub = ctx.subscriber::<m::ImuSample>()?;
     let mut aiding = ctx.aiding_subscribers()?;
     let mut mission_sub = ctx.subscriber::<m::MissionControl>()?;
+    // The IMU subscriber after the other subscribers (the simulator counts IMU readers before
+    // it starts; the filter's READY status, published once its publishers exist, comes later).
+    let mut imu_sub = ctx.subscriber::<m::ImuSample>()?;
     let wake_strapdown = ctx.waker(m::Wake::Strapdown)?;
     let wake_sim = ctx.waker(m::Wake::Simulator)?;
     let mut waiter = ctx.waiter(m::Wake::Aiding)?;

@@ -58,6 +58,13 @@ impl Mode {
 /// core carries, so back-pressure sets the real pace long before).
 pub const MAX_SPEED: f64 = 1000.0;
 
+/// The IMU readers of the live pipeline: the strapdown, the aiding filter and the smoother's
+/// archive. `aidnav live` starts the simulator with `--wait-subscribers` this many; each of
+/// the three creates its IMU subscriber after its other subscribers, so the count means every
+/// port of the pipeline exists (a stream with a short history loses what is sent before its
+/// subscriber does).
+pub const PIPELINE_IMU_READERS: usize = 3;
+
 /// Options of the simulator process.
 #[derive(Clone, Debug, clap::Args)]
 pub struct Args {

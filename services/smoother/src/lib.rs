@@ -216,7 +216,6 @@ pub fn run(args: &Args, stop: Arc<AtomicBool>) -> Result<Summary> {
         return Ok(summary);
     }
     let ctx = Ctx::new("smoother", &args.mission.common, stop)?;
-    let mut imu = ctx.subscriber::<m::ImuSample>()?;
     let mut aiding = ctx.aiding_subscribers()?;
     let mut truth = ctx.subscriber::<m::Truth>()?;
     let mut nav = ctx.subscriber::<m::NavigationState>()?;
@@ -224,6 +223,11 @@ pub fn run(args: &Args, stop: Arc<AtomicBool>) -> Result<Summary> {
     let mut status = ctx.subscriber::<m::FilterStatus>()?;
     let mut innovation = ctx.subscriber::<m::FilterInnovation>()?;
     let mut mission_sub = ctx.subscriber::<m::MissionControl>()?;
+    // The IMU subscriber last: the simulator starts when it counts the pipeline's IMU readers,
+    // and by then every stream this archive takes must already have its subscriber (a
+    // navigation stream with a history of one sample lost 1325 states at speed 1000 when its
+    // subscriber came a few milliseconds after the start).
+    let mut imu = ctx.subscriber::<m::ImuSample>()?;
     let waiter = ctx.waiter(m::Wake::Smoother)?;
 
     let dir = args.mission.output.join("archive");

@@ -517,11 +517,13 @@ pub fn run(args: &Args, stop: Arc<AtomicBool>) -> Result<Summary> {
     args.check()?;
     let ctx = Ctx::new("strapdown", &args.common, stop)?;
     ctx.realtime();
-    let mut imu = ctx.subscriber::<m::ImuSample>()?;
     let mut corrections = ctx.subscriber::<m::FilterCorrection>()?;
     let mut mission = ctx.subscriber::<m::MissionControl>()?;
     // The filter's acknowledgement: at the end, its FINISHED says every correction was sent.
     let mut ack = ctx.subscriber::<m::FilterAck>()?;
+    // The IMU subscriber last: the simulator starts when it counts the pipeline's IMU readers
+    // (`aidnav_service_simulator::PIPELINE_IMU_READERS`), so every other port exists by then.
+    let mut imu = ctx.subscriber::<m::ImuSample>()?;
     let mut filter_finished = false;
     let mut waiter = ctx.waiter(m::Wake::Strapdown)?;
     let mut io = Io {
