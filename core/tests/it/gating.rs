@@ -506,3 +506,56 @@ fn a_recovery_by_replay_reports_each_measurement_and_row_once() {
         assert_eq!(rows.len(), outputs.len(), "a row for every output point");
     }
 }
+
+/// Without replay (`replay_window_s = 0`, the recovery's window kept) a measurement that comes
+/// after another sensor's at the same epoch, though before it in sensor order, is applied as
+/// it comes: the fix after the velocity here. When that fix asks for a recovery, the velocity
+/// at its epoch was applied and reported before the request; the re-run must not report it
+/// again. Fails if a re-run reports what an out-of-order arrival had reported already.
+#[test]
+fn without_replay_a_recovery_reports_an_out_of_order_epoch_once() {
+    let velocity = "[[sensor]]\nname = \"gnss-velocity\"\nkind = \"velocity\"\nsigma_mps = 0.05\nvertical_sigma_mps = 0.1\ntiming = { intervals = [\n  { start_s = 0.0, end_s = 120.0, rate_hz = 1.0 },\n  { start_s = 120.0, end_s = 180.0, rate_hz = 0.0 },\n  { start_s = 180.0, end_s = 300.0, rate_hz = 1.0 },\n  { start_s = 300.0, end_s = 360.0, rate_hz = 0.0 },\n  { start_s = 360.0, end_s = 600.001, rate_hz = 1.0 },\n] }\n";
+    // A loose velocity (5 m/s, never rejected) after the fix in sensor order, so that the fix
+    // is the sensor that asks for the recoveries.
+    let loose = velocity
+        .replace("sigma_mps = 0.05", "sigma_mps = 5.0")
+        .replace("vertical_sigma_mps = 0.1", "vertical_sigma_mps = 5.0");
+    let s = parse(&format!("{OUTAGES}{loose}"));
+    let mut cfg = overconfident(&s);
+    cfg.timing.replay_window_s = 0.0;
+    // Each epoch's measurements after its IMU sample, in the reverse of the sensor order.
+    let mut records = simulate(&s);
+    let key = |r: &Record| match r {
+        Record::Measurement(m) => (1, u16::MAX - m.sensor),
+        _ => (0, 0),
+    };
+    records.sort_by(|a, b| a.t().total_cmp(&b.t()).then(key(a).cmp(&key(b))));
+    let (_, est, events) = drive(&s, &cfg, &records, true, 1.0);
+    let recoveries: Vec<(u16, f64)> = events
+        .iter()
+        .filter_map(|e| match e {
+            Event::Recovered { sensor, to_t, .. } => Some((*sensor, *to_t)),
+            _ => None,
+        })
+        .collect();
+    let mut seen = std::collections::BTreeSet::new();
+    let mut twice = Vec::new();
+    for e in &events {
+        if let Event::Measurement(v) = e
+            && !seen.insert((v.sensor, v.t.to_bits()))
+        {
+            twice.push((v.sensor, v.t));
+        }
+    }
+    let total: u64 = est.stats.iter().map(|x| x.used + x.refused_total()).sum();
+    println!(
+        "outages with GNSS velocity, no replay, each epoch in reverse sensor order: recoveries (sensor, time) {recoveries:?}; {} measurements reported, {total} in the final stream, reported twice {twice:?}",
+        seen.len()
+    );
+    assert!(
+        recoveries.iter().any(|r| r.0 == 0),
+        "no recovery asked by the fix: the case tests nothing"
+    );
+    assert!(twice.is_empty(), "reported twice: {twice:?}");
+    assert_eq!(seen.len() as u64, total, "every measurement reported once");
+}

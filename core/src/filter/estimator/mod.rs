@@ -131,6 +131,9 @@ pub struct Estimator {
     reopenings: Vec<Reopening>,
     /// A recovery asked for while feeding the current record.
     recovery: Option<recovery::Request>,
+    /// The latest epoch with an applied measurement and its sensors, in the order applied
+    /// (reported as applied; without replay, not always in sensor order).
+    applied_epoch: (f64, Vec<u16>),
     /// Output rows emitted (the index of the next one to emit live).
     rows_emitted: u64,
     /// Per-sensor statistics of the final stream and of the refusals on arrival.
@@ -198,6 +201,7 @@ impl Estimator {
             finals: VecDeque::new(),
             reopenings: Vec::new(),
             recovery: None,
+            applied_epoch: (f64::NEG_INFINITY, Vec::new()),
             rows_emitted: 0,
             stats: vec![SensorStats::default(); n],
             imu: ImuStats::default(),
@@ -443,6 +447,10 @@ impl Estimator {
     fn apply(&mut self, m: &Measurement, events: &mut Vec<Event>) -> Result<(), FilterError> {
         let i = m.sensor as usize;
         self.core.applied_at = Some((m.t, m.sensor));
+        if self.applied_epoch.0 != m.t {
+            self.applied_epoch = (m.t, Vec::new());
+        }
+        self.applied_epoch.1.push(m.sensor);
         let model = match prepare(&self.core.filter, i, &m.value) {
             Ok(p) => p,
             Err(reason) => {

@@ -40,13 +40,17 @@ pub(super) struct Reopening {
 
 /// A recovery asked for while a record was being fed: what to undo of that record's
 /// processing after the request (its later events and rows are the re-run's to emit).
-#[derive(Clone, Copy, Debug, PartialEq)]
+#[derive(Clone, Debug, PartialEq)]
 pub(super) struct Request {
     reopening: Reopening,
     /// Length of the event list being filled when it was asked for.
     events_len: usize,
     /// The estimator's row counter then.
     rows_emitted: u64,
+    /// The other sensors applied, and reported, at the asking measurement's epoch before the
+    /// request: without replay, one after the asking sensor in sensor order may be among them
+    /// (it came first, and a later one is applied as it comes).
+    reported_at_epoch: Vec<u16>,
 }
 
 impl Estimator {
@@ -76,10 +80,17 @@ impl Estimator {
             to_t: m.t,
         };
         self.reopenings.push(reopening);
+        let (t, applied) = &self.applied_epoch;
+        let reported_at_epoch = if *t == m.t {
+            applied.iter().copied().filter(|&s| s != m.sensor).collect()
+        } else {
+            Vec::new()
+        };
         self.recovery = Some(Request {
             reopening,
             events_len,
             rows_emitted: self.rows_emitted,
+            reported_at_epoch,
         });
         true
     }
@@ -99,6 +110,12 @@ impl Estimator {
         // Measurements before this key were reported already: before the first request, or by
         // an earlier re-run of this chain (a re-run may ask at an earlier key than its own).
         let mut reported: Option<(f64, u16)> = None;
+        // And those the first pass applied at the request's epoch out of sensor order.
+        let first_epoch = (
+            req.reopening.to_t,
+            std::mem::take(&mut req.reported_at_epoch),
+        );
+        let seen_first = |t: f64, s: u16| t == first_epoch.0 && first_epoch.1.contains(&s);
         loop {
             self.rows_emitted = req.rows_emitted;
             let r = req.reopening;
@@ -126,7 +143,10 @@ impl Estimator {
             };
             reported = Some(key);
             events.extend(rerun.into_iter().filter(|e| match e {
-                Event::Measurement(v) => v.t > key.0 || (v.t == key.0 && v.sensor >= key.1),
+                Event::Measurement(v) => {
+                    (v.t > key.0 || (v.t == key.0 && v.sensor >= key.1))
+                        && !seen_first(v.t, v.sensor)
+                }
                 Event::Row(_) => true,
                 _ => false,
             }));
