@@ -949,9 +949,7 @@ fn signal(p: &Proc, sig: &str) {
 
 /// The archive is a reader of the pipeline like the filter: a simulator at the highest speed
 /// does not start before the smoother has come, however late (with a count of two readers it
-/// ran the whole mission before the smoother started; its navigation stream, whose history is
-/// one sample, lost 1325 states in CI when the smoother's subscriber came a few milliseconds
-/// after its IMU one).
+/// ran the whole mission before the smoother started).
 #[test]
 fn a_smoother_that_starts_last_still_archives_the_whole_mission() {
     let dir = tempfile::tempdir().unwrap();

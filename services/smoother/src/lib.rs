@@ -224,9 +224,8 @@ pub fn run(args: &Args, stop: Arc<AtomicBool>) -> Result<Summary> {
     let mut innovation = ctx.subscriber::<m::FilterInnovation>()?;
     let mut mission_sub = ctx.subscriber::<m::MissionControl>()?;
     // The IMU subscriber last: the simulator starts when it counts the pipeline's IMU readers,
-    // and by then every stream this archive takes must already have its subscriber (a
-    // navigation stream with a history of one sample lost 1325 states at speed 1000 when its
-    // subscriber came a few milliseconds after the start).
+    // and by then every stream this archive takes must already have its subscriber (a stream
+    // with a history of one sample keeps nothing of what was sent before its subscriber).
     let mut imu = ctx.subscriber::<m::ImuSample>()?;
     let waiter = ctx.waiter(m::Wake::Smoother)?;
 
