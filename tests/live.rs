@@ -948,8 +948,9 @@ fn signal(p: &Proc, sig: &str) {
 }
 
 /// The archive is a reader of the pipeline like the filter: a simulator at the highest speed
-/// does not start before the smoother has come, however late (with a count of two readers it
-/// ran the whole mission before the smoother started).
+/// does not start before the smoother has come, however late, though the filter and the
+/// strapdown are ready (with a count of two readers it ran the whole mission before the
+/// smoother started).
 #[test]
 fn a_smoother_that_starts_last_still_archives_the_whole_mission() {
     let dir = tempfile::tempdir().unwrap();
@@ -957,23 +958,45 @@ fn a_smoother_that_starts_last_still_archives_the_whole_mission() {
     let run = format!("late{}", std::process::id());
     let out = dir.path().to_str().unwrap().to_owned();
     // Lossless, as `aidnav live` runs every process in fast mode.
-    let meas = ["--scenario", "auv-survey", "-o", &out, "--back-pressure"];
+    let mission = ["--scenario", "auv-survey", "-o", &out, "--back-pressure"];
     let mut procs = vec![
-        start("aiding", &run, &p, dir.path(), &meas, 0),
+        start("aiding", &run, &p, dir.path(), &mission, 0),
         start("strapdown", &run, &p, dir.path(), &["--back-pressure"], 0),
     ];
     let mut sim = simulator_args("60").to_vec();
     sim[3] = "fast";
     sim.extend(["--speed", "1000", "--back-pressure"]);
     procs.push(start("simulator", &run, &p, dir.path(), &sim, 0));
-    // The filter and the strapdown are up and the simulator waits: the archive comes last.
-    std::thread::sleep(Duration::from_secs(3));
+    // The filter is READY and the strapdown waits for its initial state: all a simulator
+    // counting two readers waited for. The test's readers go before the archive comes (a
+    // lossless publisher would wait for them).
+    {
+        let ctx = Ctx::join("test", &run, &p).unwrap();
+        let mut status = ctx.subscriber::<m::FilterStatus>().unwrap();
+        let mut nav = ctx.subscriber::<m::NavigationState>().unwrap();
+        let (mut ready, mut waiting) = (false, false);
+        let t0 = Instant::now();
+        while !(ready && waiting) && t0.elapsed() < Duration::from_secs(30) {
+            while let Some(r) = status.receive().unwrap() {
+                ready |= r.flags & m::STATUS_READY != 0;
+            }
+            while let Some(r) = nav.receive().unwrap() {
+                waiting |= r.flags & m::NAV_WAITING != 0;
+            }
+            std::thread::sleep(Duration::from_millis(5));
+        }
+        assert!(
+            ready && waiting,
+            "filter ready {ready}, strapdown waiting {waiting}"
+        );
+    }
+    std::thread::sleep(Duration::from_secs(1));
     assert!(
         procs[2].child.try_wait().unwrap().is_none(),
         "the simulator did not wait for the archive: {}",
         procs[2].log()
     );
-    procs.push(start("smoother", &run, &p, dir.path(), &meas, 0));
+    procs.push(start("smoother", &run, &p, dir.path(), &mission, 0));
     wait_all_ok(&mut procs, Duration::from_secs(60));
     let gaps = fs::read_to_string(dir.path().join("archive/gaps.csv")).unwrap();
     assert_eq!(gaps.lines().count(), 1, "{gaps}");

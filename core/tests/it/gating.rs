@@ -429,6 +429,21 @@ fn a_recovery_by_replay_keeps_the_smoothers_link_across_the_outage() {
     assert!(a.1 <= 0.5 * b.1, "{} m against {} m", a.1, b.1);
 }
 
+/// GNSS velocity at the `outages` scenario's fix times, with the first two of the fixes' three
+/// outages.
+const GNSS_VELOCITY: &str = "[[sensor]]\nname = \"gnss-velocity\"\nkind = \"velocity\"\nsigma_mps = 0.05\nvertical_sigma_mps = 0.1\ntiming = { intervals = [\n  { start_s = 0.0, end_s = 120.0, rate_hz = 1.0 },\n  { start_s = 120.0, end_s = 180.0, rate_hz = 0.0 },\n  { start_s = 180.0, end_s = 300.0, rate_hz = 1.0 },\n  { start_s = 300.0, end_s = 360.0, rate_hz = 0.0 },\n  { start_s = 360.0, end_s = 600.001, rate_hz = 1.0 },\n] }\n";
+
+/// The recoveries by replay among `events`: (sensor, time of the measurement that asked).
+fn recoveries(events: &[Event]) -> Vec<(u16, f64)> {
+    events
+        .iter()
+        .filter_map(|e| match e {
+            Event::Recovered { sensor, to_t, .. } => Some((*sensor, *to_t)),
+            _ => None,
+        })
+        .collect()
+}
+
 /// The `outages` scenario with GNSS velocity beside the fixes (the same times) and the
 /// overconfident IMU model, gated: the recoveries by replay report every measurement once and
 /// every real-time row once, in time order, though a recovery is asked for in the middle of
@@ -439,7 +454,7 @@ fn a_recovery_by_replay_keeps_the_smoothers_link_across_the_outage() {
 /// emitted after the request is dropped without the re-run emitting it again.
 #[test]
 fn a_recovery_by_replay_reports_each_measurement_and_row_once() {
-    let velocity = "[[sensor]]\nname = \"gnss-velocity\"\nkind = \"velocity\"\nsigma_mps = 0.05\nvertical_sigma_mps = 0.1\ntiming = { intervals = [\n  { start_s = 0.0, end_s = 120.0, rate_hz = 1.0 },\n  { start_s = 120.0, end_s = 180.0, rate_hz = 0.0 },\n  { start_s = 180.0, end_s = 300.0, rate_hz = 1.0 },\n  { start_s = 300.0, end_s = 360.0, rate_hz = 0.0 },\n  { start_s = 360.0, end_s = 600.001, rate_hz = 1.0 },\n] }\n";
+    let velocity = GNSS_VELOCITY;
     // A loose velocity (5 m/s, never rejected) first, so that a sensor before the one that
     // asks is applied and reported at the same epoch before the request; then both orders of
     // the fix and the velocity.
@@ -470,13 +485,7 @@ fn a_recovery_by_replay_reports_each_measurement_and_row_once() {
                 .then(matches!(a, Record::Imu(_)).cmp(&matches!(b, Record::Imu(_))))
         });
         let (outputs, est, events) = drive(&s, &cfg, &records, true, 200.0);
-        let recoveries: Vec<(u16, f64)> = events
-            .iter()
-            .filter_map(|e| match e {
-                Event::Recovered { sensor, to_t, .. } => Some((*sensor, *to_t)),
-                _ => None,
-            })
-            .collect();
+        let recoveries = recoveries(&events);
         let mut seen = std::collections::BTreeSet::new();
         let mut rows = Vec::new();
         for e in &events {
@@ -514,7 +523,7 @@ fn a_recovery_by_replay_reports_each_measurement_and_row_once() {
 /// again. Fails if a re-run reports what an out-of-order arrival had reported already.
 #[test]
 fn without_replay_a_recovery_reports_an_out_of_order_epoch_once() {
-    let velocity = "[[sensor]]\nname = \"gnss-velocity\"\nkind = \"velocity\"\nsigma_mps = 0.05\nvertical_sigma_mps = 0.1\ntiming = { intervals = [\n  { start_s = 0.0, end_s = 120.0, rate_hz = 1.0 },\n  { start_s = 120.0, end_s = 180.0, rate_hz = 0.0 },\n  { start_s = 180.0, end_s = 300.0, rate_hz = 1.0 },\n  { start_s = 300.0, end_s = 360.0, rate_hz = 0.0 },\n  { start_s = 360.0, end_s = 600.001, rate_hz = 1.0 },\n] }\n";
+    let velocity = GNSS_VELOCITY;
     // A loose velocity (5 m/s, never rejected) after the fix in sensor order, so that the fix
     // is the sensor that asks for the recoveries.
     let loose = velocity
@@ -531,13 +540,7 @@ fn without_replay_a_recovery_reports_an_out_of_order_epoch_once() {
     };
     records.sort_by(|a, b| a.t().total_cmp(&b.t()).then(key(a).cmp(&key(b))));
     let (_, est, events) = drive(&s, &cfg, &records, true, 1.0);
-    let recoveries: Vec<(u16, f64)> = events
-        .iter()
-        .filter_map(|e| match e {
-            Event::Recovered { sensor, to_t, .. } => Some((*sensor, *to_t)),
-            _ => None,
-        })
-        .collect();
+    let recoveries = recoveries(&events);
     let mut seen = std::collections::BTreeSet::new();
     let mut twice = Vec::new();
     for e in &events {

@@ -448,7 +448,8 @@ impl Estimator {
         let i = m.sensor as usize;
         self.core.applied_at = Some((m.t, m.sensor));
         if self.applied_epoch.0 != m.t {
-            self.applied_epoch = (m.t, Vec::new());
+            self.applied_epoch.0 = m.t;
+            self.applied_epoch.1.clear();
         }
         self.applied_epoch.1.push(m.sensor);
         let model = match prepare(&self.core.filter, i, &m.value) {
