@@ -1685,3 +1685,106 @@ fn a_restarted_source_that_skips_a_number_is_counted_as_lost() {
     assert_eq!(receive_all(&mut sub), vec![0]);
     assert_eq!(sub.stats.lost, 1);
 }
+
+/// The iceoryx2 limit the start of every pipeline process is built around
+/// (services/README.md): a subscriber created before its publisher is not yet a connected
+/// receiver, and what the publisher sends before the subscriber next reads fills its buffer
+/// and is then dropped without the publisher knowing (no back-pressure, no count: the loss
+/// shows only as a gap). Once the subscriber has connected (`Ctx::await_publishers`), the
+/// publisher sees the full buffer: here, without back-pressure, it counts what it drops.
+#[test]
+fn a_publisher_sees_a_full_subscriber_only_once_the_subscriber_has_connected() {
+    let p = prefix("connect");
+    let run = format!("connect{}", std::process::id());
+    let ctx = Ctx::join("test", &run, &p).unwrap();
+    let buffer = <m::Truth as m::Stream>::QOS.buffer as u64;
+    let over = |connect: bool| {
+        let mut sub = ctx.subscriber::<m::Truth>().unwrap();
+        let mut publisher = ctx.publisher::<m::Truth>().unwrap();
+        if connect {
+            let missing = ctx
+                .await_publishers(&[&sub], Some(Duration::from_secs(10)))
+                .unwrap();
+            assert!(missing.is_empty(), "{missing:?}");
+        }
+        for _ in 0..buffer + 100 {
+            publisher.send(m::Truth::default()).unwrap();
+        }
+        (publisher.dropped(), sub.drain().unwrap())
+    };
+    // Not connected: the buffer's worth arrives, the rest is gone and nobody counted it.
+    assert_eq!(over(false), (0, buffer));
+    // Connected: the same buffer's worth, and the publisher counted the 100 it dropped.
+    assert_eq!(over(true), (100, buffer));
+    // What the processes' loops take of one stream in one pass: at most PER_PASS, so that a
+    // stream that always has something waiting does not keep them from the others.
+    let per = aidnav_service_common::PER_PASS as u64;
+    assert!(buffer > per);
+    let mut sub = ctx.subscriber::<m::Truth>().unwrap();
+    let mut publisher = ctx.publisher::<m::Truth>().unwrap();
+    ctx.await_publishers(&[&sub], None).unwrap();
+    for _ in 0..buffer {
+        publisher.send(m::Truth::default()).unwrap();
+    }
+    let mut passes = Vec::new();
+    loop {
+        let (n, full) = sub.take_pass(|_| Ok(())).unwrap();
+        passes.push(n);
+        if !full {
+            break;
+        }
+    }
+    assert_eq!(passes.iter().sum::<u64>(), buffer);
+    assert!(passes.iter().all(|&n| n <= per), "{passes:?}");
+    assert_eq!(passes.len() as u64, buffer / per + 1, "{passes:?}");
+}
+
+/// The filter and the archive count as IMU readers (which starts the simulator) only once
+/// every stream they take has a publisher and they are connected to it: not while the
+/// strapdown's navigation stream has none.
+#[test]
+fn the_filter_and_the_archive_become_imu_readers_only_once_every_stream_has_a_publisher() {
+    let dir = tempfile::tempdir().unwrap();
+    let p = prefix("await");
+    let run = format!("await{}", std::process::id());
+    let out = dir.path().to_str().unwrap();
+    let mission = ["--scenario", "auv-survey", "-o", out];
+    let procs = [
+        start("smoother", &run, &p, dir.path(), &mission, 0),
+        start("aiding", &run, &p, dir.path(), &mission, 0),
+    ];
+    // Every stream of the simulator, none of the strapdown.
+    let ctx = Ctx::join("test", &run, &p).unwrap();
+    let imu = ctx.publisher::<m::ImuSample>().unwrap();
+    let _sim = (
+        ctx.publisher::<m::PositionFix>().unwrap(),
+        ctx.publisher::<m::ScalarMeasurement>().unwrap(),
+        ctx.publisher::<m::VectorMeasurement>().unwrap(),
+        ctx.publisher::<m::Truth>().unwrap(),
+        ctx.publisher::<m::MissionControl>().unwrap(),
+    );
+    // Both processes up (the filter's publishers exist: it has got that far).
+    let status = ctx.subscriber::<m::FilterStatus>().unwrap();
+    let t0 = Instant::now();
+    while status.publishers() == 0 {
+        assert!(t0.elapsed() < Duration::from_secs(30), "no filter");
+        std::thread::sleep(Duration::from_millis(10));
+    }
+    std::thread::sleep(Duration::from_millis(1500));
+    let logs = || format!("{}\n{}", procs[0].log(), procs[1].log());
+    assert_eq!(imu.subscribers(), 0, "{}", logs());
+    assert!(
+        procs[0]
+            .log()
+            .contains("waiting for publishers of nav/state"),
+        "{}",
+        logs()
+    );
+    // The strapdown's stream appears: both become IMU readers.
+    let _nav = ctx.publisher::<m::NavigationState>().unwrap();
+    let t0 = Instant::now();
+    while imu.subscribers() < 2 {
+        assert!(t0.elapsed() < Duration::from_secs(30), "{}", logs());
+        std::thread::sleep(Duration::from_millis(10));
+    }
+}

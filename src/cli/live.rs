@@ -180,6 +180,7 @@ fn plan(args: &Args, run: &str) -> Result<Plan> {
             mission: mission(&common),
             no_post: false,
             post_only: false,
+            startup_timeout_s: 60.0,
         },
         aiding: aidnav_service_aiding::Args {
             mission: mission(&fast),

@@ -40,7 +40,7 @@ use aidnav_core::offline;
 use aidnav_ipc as m;
 use aidnav_service_common::convert::{self, Bad};
 use aidnav_service_common::mission::{self, Ending, MissionEnd};
-use aidnav_service_common::{Ctx, MissionArgs, Pub, Sub, Waker, monotonic_ns, seconds};
+use aidnav_service_common::{Ctx, MissionArgs, PER_PASS, Pub, Sub, Waker, monotonic_ns, seconds};
 use anyhow::{Context, Result, bail};
 
 /// Options of the aiding process.
@@ -596,19 +596,37 @@ pub fn run(args: &Args, stop: Arc<AtomicBool>) -> Result<Summary> {
     let setup = args.check()?;
     let ctx = Ctx::new("aiding", &args.mission.common, stop)?;
     ctx.realtime();
-    let mut nav_sub = ctx.subscriber::<m::NavigationState>()?;
-    let mut aiding = ctx.aiding_subscribers()?;
-    let mut mission_sub = ctx.subscriber::<m::MissionControl>()?;
-    // The IMU subscriber after the other subscribers (the simulator counts IMU readers before
-    // it starts; the filter's READY status, published once its publishers exist, comes later).
-    let mut imu_sub = ctx.subscriber::<m::ImuSample>()?;
-    let wake_strapdown = ctx.waker(m::Wake::Strapdown)?;
-    let wake_sim = ctx.waker(m::Wake::Simulator)?;
-    let mut waiter = ctx.waiter(m::Wake::Aiding)?;
+    // The publishers first: the strapdown and the archive wait for them before they count as
+    // IMU readers.
     let correction_pub = ctx.publisher::<m::FilterCorrection>()?;
     let status_pub = ctx.publisher::<m::FilterStatus>()?;
     let innovation_pub = ctx.publisher::<m::FilterInnovation>()?;
     let ack_pub = ctx.publisher::<m::FilterAck>()?;
+    let mut nav_sub = ctx.subscriber::<m::NavigationState>()?;
+    let mut aiding = ctx.aiding_subscribers()?;
+    let mut mission_sub = ctx.subscriber::<m::MissionControl>()?;
+    // The IMU subscriber last, once every stream the filter takes has its publisher and this
+    // process is connected to them all (a subscriber not yet connected loses what does not
+    // fit its buffer without the publisher waiting): the simulator counts IMU readers before
+    // it starts; the filter's READY status comes later.
+    {
+        let [pos, scalar, dvl] = aiding.all();
+        ctx.await_publishers(
+            &[
+                &ctx.probe::<m::ImuSample>()?,
+                &nav_sub,
+                pos,
+                scalar,
+                dvl,
+                &mission_sub,
+            ],
+            Some(Duration::from_secs_f64(args.startup_timeout_s)),
+        )?;
+    }
+    let mut imu_sub = ctx.subscriber::<m::ImuSample>()?;
+    let wake_strapdown = ctx.waker(m::Wake::Strapdown)?;
+    let wake_sim = ctx.waker(m::Wake::Simulator)?;
+    let mut waiter = ctx.waiter(m::Wake::Aiding)?;
     let run_id = monotonic_ns() ^ (u64::from(std::process::id()) << 40);
 
     let restart = decide_start(
@@ -713,8 +731,12 @@ pub fn run(args: &Args, stop: Arc<AtomicBool>) -> Result<Summary> {
     let mut imu_next = 0u64;
     let mut ending = None;
     let mut cadence = aidnav_service_common::Cadence::default();
+    let mut more = false;
     while !ctx.stopping() {
-        waiter.wait(mission::IDLE_WAIT);
+        if !more {
+            waiter.wait(mission::IDLE_WAIT);
+        }
+        more = false;
         live.correction_pub.update_connections();
         live.status_pub.update_connections();
         live.innovation_pub.update_connections();
@@ -726,6 +748,11 @@ pub fn run(args: &Args, stop: Arc<AtomicBool>) -> Result<Summary> {
         // inputs, so that the strapdown never waits for room while the filter sends to it.
         watch_nav(&mut nav_sub, &mut live, args.resync_after_epochs)?;
         loop {
+            if any >= PER_PASS as u64 {
+                // The measurements in turn.
+                more = true;
+                break;
+            }
             let before = imu_sub.stats.out_of_order;
             let Some(r) = imu_sub.receive()? else {
                 live.summary.imu_out_of_order += imu_sub.stats.out_of_order - before;

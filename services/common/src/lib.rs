@@ -858,6 +858,10 @@ pub struct AidingSubs {
 }
 
 impl AidingSubs {
+    /// The three streams, for [`Ctx::await_publishers`].
+    pub fn all(&self) -> [&dyn Publishers; 3] {
+        [&self.pos, &self.scalar, &self.dvl]
+    }
     /// Messages lost on the three streams.
     pub fn lost(&self) -> u64 {
         self.pos.stats.lost + self.scalar.stats.lost + self.dvl.stats.lost
@@ -939,6 +943,35 @@ impl<T: Stream> Sub<T> {
         self._factory.dynamic_config().number_of_publishers()
     }
 
+    /// Set up the connections to the stream's publishers now (a read does this too): a
+    /// publisher that appeared since the last read or connect is connected, and from then on
+    /// waits for this subscriber (lossless streams) instead of dropping what does not fit.
+    pub fn connect(&self) -> Result<()> {
+        self.port
+            .update_connections()
+            .map_err(|e| anyhow!("connecting to the publishers of {}: {e:?}", T::SERVICE))
+    }
+
+    /// Receive up to [`PER_PASS`] messages and give each to `f`; returns how many, and whether
+    /// the limit stopped it (something may still wait: the caller's loop comes back without
+    /// sleeping).
+    pub fn take_pass(
+        &mut self,
+        mut f: impl FnMut(&Received<T>) -> Result<()>,
+    ) -> Result<(u64, bool)> {
+        let mut n = 0;
+        while n < PER_PASS as u64 {
+            match self.receive()? {
+                Some(r) => {
+                    f(&r)?;
+                    n += 1;
+                }
+                None => return Ok((n, false)),
+            }
+        }
+        Ok((n, true))
+    }
+
     /// The highest sequence number received from any publisher (a stream's numbers go on
     /// across a restarted source, see [`Pub::skip`]).
     pub fn max_seq(&self) -> Option<u64> {
@@ -953,6 +986,117 @@ impl<T: Stream> Sub<T> {
             n += 1;
         }
         Ok(n)
+    }
+}
+
+/// Messages a consumer takes from one stream in one pass of its loop before it turns to its
+/// other streams. A stream that always has something waiting (the IMU at a high speed, when
+/// this reader is the slowest) would otherwise keep the loop from ever reading the others,
+/// and a subscriber that has not read since a publisher appeared is not yet a connected
+/// receiver: iceoryx2 drops what does not fit its buffer without calling the publisher's
+/// back-pressure handler (services/README.md), so the loss shows only as a gap.
+pub const PER_PASS: usize = 256;
+
+/// A stream a process takes, as far as its start needs: whether it has a publisher yet, and
+/// setting up the connections to the publishers it has (see [`Ctx::await_publishers`]).
+pub trait Publishers {
+    /// The stream's service name.
+    fn stream(&self) -> &'static str;
+    /// Publishers of the stream now (dead ones count until cleaned up).
+    fn publishers(&self) -> usize;
+    /// Connect to every publisher the stream has now.
+    fn connect(&self) -> Result<()>;
+}
+
+impl<T: Stream> Publishers for Sub<T> {
+    fn stream(&self) -> &'static str {
+        T::SERVICE
+    }
+    fn publishers(&self) -> usize {
+        Sub::publishers(self)
+    }
+    fn connect(&self) -> Result<()> {
+        Sub::connect(self)
+    }
+}
+
+/// A stream watched without a subscriber: the IMU stream, whose subscribers the simulator
+/// counts before it starts, gets its subscriber only once its publisher exists (a subscriber
+/// created then is connected at once).
+pub struct Probe<T: Stream> {
+    factory: iceoryx2::service::port_factory::publish_subscribe::PortFactory<ipc::Service, T, ()>,
+}
+
+impl<T: Stream> std::fmt::Debug for Probe<T> {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        write!(f, "Probe({})", T::SERVICE)
+    }
+}
+
+impl<T: Stream> Publishers for Probe<T> {
+    fn stream(&self) -> &'static str {
+        T::SERVICE
+    }
+    fn publishers(&self) -> usize {
+        self.factory.dynamic_config().number_of_publishers()
+    }
+    fn connect(&self) -> Result<()> {
+        Ok(())
+    }
+}
+
+impl Ctx {
+    /// A [`Probe`] of stream `T`.
+    pub fn probe<T: Stream>(&self) -> Result<Probe<T>> {
+        Ok(Probe {
+            factory: aidnav_ipc::open::<T>(&self.node, &self.run)?,
+        })
+    }
+
+    /// The start of a consumer: wait until every stream of `streams` has a publisher, then
+    /// connect to them all, so that nothing sent after this is lost to a connection not yet
+    /// set up. Waits `timeout` at the most (`None`: until a signal); returns the streams that
+    /// still had no publisher then (their publishers are connected at this process's first
+    /// read after they appear). An error when a signal stops the process first.
+    pub fn await_publishers(
+        &self,
+        streams: &[&dyn Publishers],
+        timeout: Option<Duration>,
+    ) -> Result<Vec<&'static str>> {
+        let t0 = Instant::now();
+        let mut told = false;
+        let missing = loop {
+            let missing: Vec<&'static str> = streams
+                .iter()
+                .filter(|s| s.publishers() == 0)
+                .map(|s| s.stream())
+                .collect();
+            if missing.is_empty() {
+                break missing;
+            }
+            if timeout.is_some_and(|t| t0.elapsed() > t) {
+                tracing::warn!(
+                    "no publisher of {} after {:.1} s (--startup-timeout-s): going on without; \
+                     what such a publisher sends before this process next reads the stream is \
+                     lost once the buffer is full, and counted as a gap",
+                    missing.join(", "),
+                    t0.elapsed().as_secs_f64()
+                );
+                break missing;
+            }
+            if !told && t0.elapsed() > Duration::from_secs(1) {
+                tracing::info!("waiting for publishers of {}", missing.join(", "));
+                told = true;
+            }
+            if self.stopping() {
+                bail!("stopped by a signal before the start");
+            }
+            std::thread::sleep(Duration::from_millis(2));
+        };
+        for s in streams {
+            s.connect()?;
+        }
+        Ok(missing)
     }
 }
 

@@ -22,7 +22,7 @@ use std::io::{BufReader, BufWriter, Write};
 use std::path::{Path, PathBuf};
 use std::sync::Arc;
 use std::sync::atomic::AtomicBool;
-use std::time::Instant;
+use std::time::{Duration, Instant};
 
 use aidnav_core::dataset::csv::{TRUTH_HEADER, write_truth_row};
 use aidnav_core::dataset::records::Record;
@@ -49,11 +49,16 @@ pub struct Args {
     /// OUTPUT/archive (again, or on an archive made elsewhere).
     #[arg(long, conflicts_with = "no_post")]
     pub post_only: bool,
+    /// At the start, wait this long at the most for a publisher of every archived stream
+    /// (then go on without the missing ones) [s].
+    #[arg(long, default_value_t = 60.0)]
+    pub startup_timeout_s: f64,
 }
 
 impl Args {
     /// Check every value (and load the scenario) without starting anything.
     pub fn check(&self) -> Result<(offline::Loaded, offline::Setup)> {
+        aidnav_service_common::seconds("--startup-timeout-s", self.startup_timeout_s)?;
         self.mission.check()
     }
 
@@ -66,6 +71,7 @@ impl Args {
         if self.post_only {
             v.push("--post-only".into());
         }
+        v.push(format!("--startup-timeout-s={}", self.startup_timeout_s));
         v
     }
 }
@@ -195,6 +201,7 @@ impl Archive {
     }
 }
 
+/// Everything waiting on `sub` (at the end of the mission).
 fn drain<T: m::Stream>(
     sub: &mut Sub<T>,
     mut f: impl FnMut(&Received<T>) -> Result<()>,
@@ -204,6 +211,18 @@ fn drain<T: m::Stream>(
         f(&r)?;
         n += 1;
     }
+    Ok(n)
+}
+
+/// One pass over a stream: at most [`aidnav_service_common::PER_PASS`] messages, so that the
+/// loop reads every stream in turn; `more` is set when some may still wait.
+fn pass<T: m::Stream>(
+    sub: &mut Sub<T>,
+    more: &mut bool,
+    f: impl FnMut(&Received<T>) -> Result<()>,
+) -> Result<u64> {
+    let (n, full) = sub.take_pass(f)?;
+    *more |= full;
     Ok(n)
 }
 
@@ -223,9 +242,29 @@ pub fn run(args: &Args, stop: Arc<AtomicBool>) -> Result<Summary> {
     let mut status = ctx.subscriber::<m::FilterStatus>()?;
     let mut innovation = ctx.subscriber::<m::FilterInnovation>()?;
     let mut mission_sub = ctx.subscriber::<m::MissionControl>()?;
-    // The IMU subscriber last: the simulator starts when it counts the pipeline's IMU readers,
-    // and by then every stream this archive takes must already have its subscriber (a stream
-    // with a history of one sample keeps nothing of what was sent before its subscriber).
+    // The IMU subscriber last, once every archived stream has its publisher and this process
+    // is connected to them all: the simulator starts when it counts the pipeline's IMU
+    // readers, and a subscriber not yet connected to a publisher loses what does not fit its
+    // buffer without the publisher waiting (and a stream with a history of one sample keeps
+    // nothing of what was sent before its subscriber).
+    {
+        let [pos, scalar, dvl] = aiding.all();
+        ctx.await_publishers(
+            &[
+                &ctx.probe::<m::ImuSample>()?,
+                pos,
+                scalar,
+                dvl,
+                &truth,
+                &nav,
+                &corr,
+                &status,
+                &innovation,
+                &mission_sub,
+            ],
+            Some(Duration::from_secs_f64(args.startup_timeout_s)),
+        )?;
+    }
     let mut imu = ctx.subscriber::<m::ImuSample>()?;
     let waiter = ctx.waiter(m::Wake::Smoother)?;
 
@@ -267,49 +306,59 @@ pub fn run(args: &Args, stop: Arc<AtomicBool>) -> Result<Summary> {
     let mut meas_next = [0u64; 3];
     let mut last_flush = Instant::now();
     let mut ending = None;
+    let mut more = false;
     while !ctx.stopping() {
-        waiter.wait(mission::IDLE_WAIT);
+        if !more {
+            waiter.wait(mission::IDLE_WAIT);
+        }
+        more = false;
         let mut n = 0;
-        n += drain(&mut imu, |r| {
+        n += pass(&mut imu, &mut more, |r| {
             imu_next = imu_next.max(r.header.seq + 1);
             a.record(r, convert::imu_sample(r).map(Record::Imu))
         })?;
-        n += drain(&mut aiding.pos, |r| {
+        n += pass(&mut aiding.pos, &mut more, |r| {
             meas_next[0] = meas_next[0].max(r.header.seq + 1);
             a.record(r, convert::position(r).map(Record::Measurement))
         })?;
-        n += drain(&mut aiding.scalar, |r| {
+        n += pass(&mut aiding.scalar, &mut more, |r| {
             meas_next[1] = meas_next[1].max(r.header.seq + 1);
             a.record(r, convert::scalar(r).map(Record::Measurement))
         })?;
-        n += drain(&mut aiding.dvl, |r| {
+        n += pass(&mut aiding.dvl, &mut more, |r| {
             meas_next[2] = meas_next[2].max(r.header.seq + 1);
             a.record(r, convert::vector(r).map(Record::Measurement))
         })?;
-        n += drain(&mut truth, |r| {
+        n += pass(&mut truth, &mut more, |r| {
             a.record(r, convert::truth(r).map(Record::Truth))
         })?;
-        n += drain(&mut nav, |r| a.live(r, "/live/nav", NAV_STATE, encode_nav))?;
-        n += drain(&mut innovation, |r| {
+        n += pass(&mut nav, &mut more, |r| {
+            a.live(r, "/live/nav", NAV_STATE, encode_nav)
+        })?;
+        n += pass(&mut innovation, &mut more, |r| {
             a.live(r, "/live/innovation", INNOVATION, encode_innovation)
         })?;
-        n += drain(&mut corr, |r| a.raw(r, "/live/correction"))?;
-        n += drain(&mut status, |r| {
+        n += pass(&mut corr, &mut more, |r| a.raw(r, "/live/correction"))?;
+        n += pass(&mut status, &mut more, |r| {
             if r.flags & m::STATUS_FINISHED != 0 {
                 finished.get_or_insert_with(Instant::now);
             }
             a.live(r, "/live/status", FILTER_STATUS, encode_status)
         })?;
-        n += drain(&mut mission_sub, |r| {
+        n += pass(&mut mission_sub, &mut more, |r| {
             end.take(r);
             a.raw(r, "/live/mission")
         })?;
         if n > 0 {
             end.input();
         }
-        if last_flush.elapsed() > std::time::Duration::from_millis(500) {
+        if last_flush.elapsed() > Duration::from_millis(500) {
             a.writer.flush()?;
             last_flush = Instant::now();
+        }
+        if more {
+            // A stream still has messages waiting: read them before asking about the end.
+            continue;
         }
         match end.ending(imu_next, Some(meas_next.iter().sum())) {
             // Everything announced is here: wait for the filter's last status (it comes after

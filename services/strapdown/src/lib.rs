@@ -29,7 +29,9 @@ use aidnav_core::strapdown::{ImuIncrement, NavState, Strapdown};
 use aidnav_ipc as m;
 use aidnav_service_common::convert::{self, Bad};
 use aidnav_service_common::mission::{self, Ending, MissionEnd};
-use aidnav_service_common::{Cadence, CommonArgs, Ctx, Pub, Waker, monotonic_ns, seconds};
+use aidnav_service_common::{
+    Cadence, CommonArgs, Ctx, PER_PASS, Pub, Publishers, Sub, Waker, monotonic_ns, seconds,
+};
 use anyhow::Result;
 
 /// Options of the strapdown process.
@@ -517,19 +519,30 @@ pub fn run(args: &Args, stop: Arc<AtomicBool>) -> Result<Summary> {
     args.check()?;
     let ctx = Ctx::new("strapdown", &args.common, stop)?;
     ctx.realtime();
-    let mut corrections = ctx.subscriber::<m::FilterCorrection>()?;
-    let mut mission = ctx.subscriber::<m::MissionControl>()?;
-    // The filter's acknowledgement: at the end, its FINISHED says every correction was sent.
-    let mut ack = ctx.subscriber::<m::FilterAck>()?;
-    // The IMU subscriber last: the simulator starts when it counts the pipeline's IMU readers
-    // (`aidnav_service_simulator::PIPELINE_IMU_READERS`), so every other port exists by then.
-    let mut imu = ctx.subscriber::<m::ImuSample>()?;
-    let mut filter_finished = false;
-    let mut waiter = ctx.waiter(m::Wake::Strapdown)?;
+    // The publisher first: the filter and the archive wait for it before they count as IMU
+    // readers.
     let mut io = Io {
         nav: ctx.publisher::<m::NavigationState>()?,
         wake_aiding: ctx.waker(m::Wake::Aiding)?,
     };
+    let mut corrections = ctx.subscriber::<m::FilterCorrection>()?;
+    let mut mission = ctx.subscriber::<m::MissionControl>()?;
+    // The filter's acknowledgement: at the end, its FINISHED says every correction was sent.
+    let mut ack = ctx.subscriber::<m::FilterAck>()?;
+    // The IMU subscriber last, in the loop below once the IMU stream has its publisher (so
+    // that it is connected as it is created): the simulator starts when it counts the
+    // pipeline's IMU readers (`aidnav_service_simulator::PIPELINE_IMU_READERS`), so every
+    // other port exists by then. Until then the loop publishes the waiting state (a live view
+    // may wait for it before the simulator is started) and takes corrections. A strapdown
+    // runs without a filter (dead reckoning): it waits for the IMU only, and connects to a
+    // correction publisher that comes later at its next read, which it does between every two
+    // samples.
+    let imu_probe = ctx.probe::<m::ImuSample>()?;
+    let mut imu: Option<Sub<m::ImuSample>> = None;
+    let started = Instant::now();
+    let mut told = false;
+    let mut filter_finished = false;
+    let mut waiter = ctx.waiter(m::Wake::Strapdown)?;
     let mut core = Core::new();
     let deadline = Duration::from_secs_f64(args.imu_deadline_ms / 1e3);
     let mut last_imu = Instant::now();
@@ -539,8 +552,12 @@ pub fn run(args: &Args, stop: Arc<AtomicBool>) -> Result<Summary> {
     let mut next_seq = 0u64;
     let mut cadence = Cadence::default();
     let mut ending = None;
+    let mut more = false;
     while !ctx.stopping() {
-        waiter.wait(deadline.min(mission::IDLE_WAIT));
+        if !more {
+            waiter.wait(deadline.min(mission::IDLE_WAIT));
+        }
+        more = false;
         io.nav.update_connections();
         while let Some(r) = mission.receive()? {
             end.take(&r);
@@ -553,7 +570,24 @@ pub fn run(args: &Args, stop: Arc<AtomicBool>) -> Result<Summary> {
             io.wake_aiding.wake();
             last_waiting = Some(Instant::now());
         }
-        while let Some(r) = imu.receive()? {
+        let mut taken = 0;
+        if imu.is_none() {
+            if imu_probe.publishers() > 0 {
+                for s in [&corrections as &dyn Publishers, &mission, &ack] {
+                    s.connect()?;
+                }
+                imu = Some(ctx.subscriber::<m::ImuSample>()?);
+            } else if !told && started.elapsed() > Duration::from_secs(1) {
+                tracing::info!("waiting for a publisher of imu");
+                told = true;
+            }
+        }
+        while let Some(r) = match imu.as_mut() {
+            Some(imu) => imu.receive()?,
+            None => None,
+        } {
+            taken += 1;
+            more = taken >= PER_PASS;
             let received_ns = monotonic_ns();
             let now = Instant::now();
             last_imu = now;
@@ -581,6 +615,10 @@ pub fn run(args: &Args, stop: Arc<AtomicBool>) -> Result<Summary> {
             }
             // Corrections between samples: the filter never waits long for room.
             drain_corrections(&mut corrections, &mut core, &mut io)?;
+            if more {
+                // The mission stream and the filter's acknowledgement in turn.
+                break;
+            }
         }
         waiter.expect(cadence.next());
         while let Some(a) = ack.receive()? {
@@ -631,8 +669,9 @@ pub fn run(args: &Args, stop: Arc<AtomicBool>) -> Result<Summary> {
         );
         s.corrections_refused += core.parked.len() as u64;
     }
-    s.imu_out_of_order = imu.stats.out_of_order;
-    s.imu_lost = imu.stats.lost;
+    let stats = imu.map(|imu| imu.stats).unwrap_or_default();
+    s.imu_out_of_order = stats.out_of_order;
+    s.imu_lost = stats.lost;
     if let Some(Ending::Silent { imu_missing, .. }) = ending {
         tracing::warn!("the mission ended without {imu_missing} announced IMU samples");
         s.imu_lost += imu_missing;
