@@ -1702,10 +1702,10 @@ fn a_publisher_sees_a_full_subscriber_only_once_the_subscriber_has_connected() {
         let mut sub = ctx.subscriber::<m::Truth>().unwrap();
         let mut publisher = ctx.publisher::<m::Truth>().unwrap();
         if connect {
-            let missing = ctx
-                .await_publishers(&[&sub], Some(Duration::from_secs(10)))
-                .unwrap();
-            assert!(missing.is_empty(), "{missing:?}");
+            assert!(
+                ctx.await_publishers(&[&sub], Some(Duration::from_secs(10)))
+                    .unwrap()
+            );
         }
         for _ in 0..buffer + 100 {
             publisher.send(m::Truth::default()).unwrap();
@@ -1741,50 +1741,88 @@ fn a_publisher_sees_a_full_subscriber_only_once_the_subscriber_has_connected() {
 
 /// The filter and the archive count as IMU readers (which starts the simulator) only once
 /// every stream they take has a publisher and they are connected to it: not while the
-/// strapdown's navigation stream has none.
+/// strapdown's navigation stream has none. Meanwhile the archive keeps reading what comes (a
+/// long wait before the mission, e.g. for a live-view client, must not fill a buffer): 2000
+/// truth records sent without loss (back-pressure) while it waits are all archived.
 #[test]
 fn the_filter_and_the_archive_become_imu_readers_only_once_every_stream_has_a_publisher() {
+    use std::sync::Arc;
+    use std::sync::atomic::AtomicBool;
     let dir = tempfile::tempdir().unwrap();
     let p = prefix("await");
     let run = format!("await{}", std::process::id());
     let out = dir.path().to_str().unwrap();
     let mission = ["--scenario", "auv-survey", "-o", out];
-    let procs = [
+    let mut procs = [
         start("smoother", &run, &p, dir.path(), &mission, 0),
         start("aiding", &run, &p, dir.path(), &mission, 0),
     ];
-    // Every stream of the simulator, none of the strapdown.
-    let ctx = Ctx::join("test", &run, &p).unwrap();
+    // Every stream of the simulator, none of the strapdown; lossless, given up after 2 s.
+    let ctx = Ctx::new(
+        "test",
+        &aidnav_service_common::CommonArgs {
+            run: run.clone(),
+            ipc_prefix: Some(p.clone()),
+            back_pressure: true,
+            stall_timeout_s: 2.0,
+            ..Default::default()
+        },
+        Arc::new(AtomicBool::new(false)),
+    )
+    .unwrap();
     let imu = ctx.publisher::<m::ImuSample>().unwrap();
+    let mut truth = ctx.publisher::<m::Truth>().unwrap();
     let _sim = (
         ctx.publisher::<m::PositionFix>().unwrap(),
         ctx.publisher::<m::ScalarMeasurement>().unwrap(),
         ctx.publisher::<m::VectorMeasurement>().unwrap(),
-        ctx.publisher::<m::Truth>().unwrap(),
         ctx.publisher::<m::MissionControl>().unwrap(),
     );
-    // Both processes up (the filter's publishers exist: it has got that far).
-    let status = ctx.subscriber::<m::FilterStatus>().unwrap();
+    // The smoother in its loop, waiting (it says so after 1 s of it); the filter waits for a
+    // strapdown's state: no IMU reader.
+    let logs = |procs: &[Proc]| format!("{}\n{}", procs[0].log(), procs[1].log());
     let t0 = Instant::now();
-    while status.publishers() == 0 {
-        assert!(t0.elapsed() < Duration::from_secs(30), "no filter");
+    while !procs[0]
+        .log()
+        .contains("waiting for publishers of nav/state")
+    {
+        assert!(t0.elapsed() < Duration::from_secs(30), "{}", logs(&procs));
         std::thread::sleep(Duration::from_millis(10));
     }
-    std::thread::sleep(Duration::from_millis(1500));
-    let logs = || format!("{}\n{}", procs[0].log(), procs[1].log());
-    assert_eq!(imu.subscribers(), 0, "{}", logs());
-    assert!(
-        procs[0]
-            .log()
-            .contains("waiting for publishers of nav/state"),
-        "{}",
-        logs()
-    );
-    // The strapdown's stream appears: both become IMU readers.
-    let _nav = ctx.publisher::<m::NavigationState>().unwrap();
+    for _ in 0..2000 {
+        truth.send(m::Truth::default()).unwrap();
+    }
+    assert_eq!(truth.dropped(), 0, "{}", logs(&procs));
+    assert_eq!(imu.subscribers(), 0, "{}", logs(&procs));
+    // The strapdown's stream appears, with a strapdown's waiting state: both become IMU
+    // readers.
+    let mut nav = ctx.publisher::<m::NavigationState>().unwrap();
+    nav.send(m::NavigationState {
+        flags: m::NAV_WAITING,
+        ..Default::default()
+    })
+    .unwrap();
     let t0 = Instant::now();
     while imu.subscribers() < 2 {
-        assert!(t0.elapsed() < Duration::from_secs(30), "{}", logs());
+        assert!(t0.elapsed() < Duration::from_secs(30), "{}", logs(&procs));
         std::thread::sleep(Duration::from_millis(10));
     }
+    // The archive, stopped: the truth records all taken (archived or refused as values, never
+    // a gap).
+    signal_pid(procs[0].child.id(), "TERM");
+    assert!(procs[0].child.wait().unwrap().success(), "{}", logs(&procs));
+    let log = procs[0].log();
+    let line = log
+        .lines()
+        .find(|l| l.contains("segment 0: "))
+        .unwrap_or_else(|| panic!("{log}"));
+    let number = |after: &str| -> u64 {
+        let rest = &line[line.find(after).unwrap() + after.len()..];
+        rest.split(' ').next().unwrap().parse().unwrap()
+    };
+    assert!(line.contains(" 0 gaps (0 lost)"), "{line}");
+    assert!(
+        number("segment 0: ") + number("while archiving, ") >= 2000,
+        "{line}"
+    );
 }

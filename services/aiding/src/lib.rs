@@ -40,7 +40,9 @@ use aidnav_core::offline;
 use aidnav_ipc as m;
 use aidnav_service_common::convert::{self, Bad};
 use aidnav_service_common::mission::{self, Ending, MissionEnd};
-use aidnav_service_common::{Ctx, MissionArgs, PER_PASS, Pub, Sub, Waker, monotonic_ns, seconds};
+use aidnav_service_common::{
+    Ctx, MissionArgs, PER_PASS, Pub, StartGate, Sub, Waker, monotonic_ns, seconds,
+};
 use anyhow::{Context, Result, bail};
 
 /// Options of the aiding process.
@@ -605,25 +607,21 @@ pub fn run(args: &Args, stop: Arc<AtomicBool>) -> Result<Summary> {
     let mut nav_sub = ctx.subscriber::<m::NavigationState>()?;
     let mut aiding = ctx.aiding_subscribers()?;
     let mut mission_sub = ctx.subscriber::<m::MissionControl>()?;
-    // The IMU subscriber last, once every stream the filter takes has its publisher and this
-    // process is connected to them all (a subscriber not yet connected loses what does not
-    // fit its buffer without the publisher waiting): the simulator counts IMU readers before
-    // it starts; the filter's READY status comes later.
+    // The IMU subscriber last, in the loop below (which reads the strapdown's states and the
+    // measurements all along) once the IMU stream has its publisher and every other stream
+    // the filter takes has one too (see `StartGate`): the simulator counts IMU readers before
+    // it starts, and waits for the filter's READY, which comes first.
+    let imu_probe = ctx.probe::<m::ImuSample>()?;
+    let mut start_gate = StartGate::new(Some(Duration::from_secs_f64(args.startup_timeout_s)));
+    let mut imu_sub: Option<Sub<m::ImuSample>> = None;
+    // Joining a running mission (a restart), every publisher is there: the subscriber now,
+    // before the strapdown's state is taken, so that the samples after that state are kept.
     {
         let [pos, scalar, dvl] = aiding.all();
-        ctx.await_publishers(
-            &[
-                &ctx.probe::<m::ImuSample>()?,
-                &nav_sub,
-                pos,
-                scalar,
-                dvl,
-                &mission_sub,
-            ],
-            Some(Duration::from_secs_f64(args.startup_timeout_s)),
-        )?;
+        if start_gate.open(&[&imu_probe], &[&nav_sub, pos, scalar, dvl, &mission_sub])? {
+            imu_sub = Some(ctx.subscriber::<m::ImuSample>()?);
+        }
     }
-    let mut imu_sub = ctx.subscriber::<m::ImuSample>()?;
     let wake_strapdown = ctx.waker(m::Wake::Strapdown)?;
     let wake_sim = ctx.waker(m::Wake::Simulator)?;
     let mut waiter = ctx.waiter(m::Wake::Aiding)?;
@@ -747,7 +745,13 @@ pub fn run(args: &Args, stop: Arc<AtomicBool>) -> Result<Summary> {
         // The strapdown's states: correction ids, takeover notices. Drained first, and between
         // inputs, so that the strapdown never waits for room while the filter sends to it.
         watch_nav(&mut nav_sub, &mut live, args.resync_after_epochs)?;
-        loop {
+        if imu_sub.is_none() {
+            let [pos, scalar, dvl] = aiding.all();
+            if start_gate.open(&[&imu_probe], &[&nav_sub, pos, scalar, dvl, &mission_sub])? {
+                imu_sub = Some(ctx.subscriber::<m::ImuSample>()?);
+            }
+        }
+        while let Some(imu_sub) = imu_sub.as_mut() {
             if any >= PER_PASS as u64 {
                 // The measurements in turn.
                 more = true;
@@ -774,7 +778,7 @@ pub fn run(args: &Args, stop: Arc<AtomicBool>) -> Result<Summary> {
         any += receive_measurements(&mut aiding.pos, 0, &mut q, &mut live, convert::position)?;
         any += receive_measurements(&mut aiding.scalar, 1, &mut q, &mut live, convert::scalar)?;
         any += receive_measurements(&mut aiding.dvl, 2, &mut q, &mut live, convert::vector)?;
-        live.lost_seen = imu_sub.stats.lost + aiding.lost();
+        live.lost_seen = imu_lost(&imu_sub) + aiding.lost();
         if any > 0 {
             end.input();
             live.nav_received_ns = monotonic_ns();
@@ -820,7 +824,7 @@ pub fn run(args: &Args, stop: Arc<AtomicBool>) -> Result<Summary> {
         mut summary,
         ..
     } = live;
-    summary.imu_lost = imu_sub.stats.lost;
+    summary.imu_lost = imu_lost(&imu_sub);
     summary.meas_lost = aiding.lost();
     if let Some((imu_missing, measurements_missing)) = ending.as_ref().and_then(Ending::missing) {
         summary.imu_lost += imu_missing;
@@ -856,6 +860,11 @@ pub fn run(args: &Args, stop: Arc<AtomicBool>) -> Result<Summary> {
         s.dropped
     );
     Ok(s)
+}
+
+/// IMU samples lost so far (none before the subscriber exists).
+fn imu_lost(sub: &Option<Sub<m::ImuSample>>) -> u64 {
+    sub.as_ref().map_or(0, |s| s.stats.lost)
 }
 
 fn watch_nav(sub: &mut Sub<m::NavigationState>, live: &mut Live, after: u64) -> Result<()> {

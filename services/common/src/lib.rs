@@ -1053,50 +1053,98 @@ impl Ctx {
         })
     }
 
-    /// The start of a consumer: wait until every stream of `streams` has a publisher, then
-    /// connect to them all, so that nothing sent after this is lost to a connection not yet
-    /// set up. Waits `timeout` at the most (`None`: until a signal); returns the streams that
-    /// still had no publisher then (their publishers are connected at this process's first
-    /// read after they appear). An error when a signal stops the process first.
+    /// Wait until every stream of `streams` has a publisher, then connect to them all, so that
+    /// nothing sent after this is lost to a connection not yet set up. Waits `timeout` at the
+    /// most (`None`: until a signal); returns whether every stream had its publisher. An
+    /// error when a signal stops the process first. (The processes do not block in this: they
+    /// keep reading while a [`StartGate`] waits.)
     pub fn await_publishers(
         &self,
         streams: &[&dyn Publishers],
         timeout: Option<Duration>,
-    ) -> Result<Vec<&'static str>> {
-        let t0 = Instant::now();
-        let mut told = false;
-        let missing = loop {
-            let missing: Vec<&'static str> = streams
-                .iter()
-                .filter(|s| s.publishers() == 0)
-                .map(|s| s.stream())
-                .collect();
-            if missing.is_empty() {
-                break missing;
-            }
-            if timeout.is_some_and(|t| t0.elapsed() > t) {
-                tracing::warn!(
-                    "no publisher of {} after {:.1} s (--startup-timeout-s): going on without; \
-                     what such a publisher sends before this process next reads the stream is \
-                     lost once the buffer is full, and counted as a gap",
-                    missing.join(", "),
-                    t0.elapsed().as_secs_f64()
-                );
-                break missing;
-            }
-            if !told && t0.elapsed() > Duration::from_secs(1) {
-                tracing::info!("waiting for publishers of {}", missing.join(", "));
-                told = true;
+    ) -> Result<bool> {
+        let mut gate = StartGate::new(timeout);
+        loop {
+            if gate.open(&[], streams)? {
+                return Ok(gate.complete);
             }
             if self.stopping() {
                 bail!("stopped by a signal before the start");
             }
             std::thread::sleep(Duration::from_millis(2));
+        }
+    }
+}
+
+/// The start of a pipeline process's IMU subscriber, asked at every pass of its loop (which
+/// reads its other streams all along, so that a long wait before the mission fills no
+/// buffer). The simulator starts when it counts the pipeline's IMU readers, and a subscriber
+/// not yet connected to a publisher loses what does not fit its buffer without the publisher
+/// waiting ([`PER_PASS`]): so a process creates its IMU subscriber only once the IMU stream
+/// has its publisher (a subscriber created then is connected at once) and every other stream
+/// it takes has one too, or `timeout` has passed since the process started (then it goes
+/// on without the missing ones, with a warning).
+#[derive(Debug)]
+pub struct StartGate {
+    t0: Instant,
+    timeout: Option<Duration>,
+    told: bool,
+    /// Whether every stream had its publisher when the gate opened.
+    pub complete: bool,
+}
+
+impl StartGate {
+    /// A gate that waits `timeout` at the most for the streams a process wants (`None`: for
+    /// ever), counted from now.
+    pub fn new(timeout: Option<Duration>) -> Self {
+        Self {
+            t0: Instant::now(),
+            timeout,
+            told: false,
+            complete: false,
+        }
+    }
+
+    /// Whether the IMU subscriber may be created now: every stream of `required` has a
+    /// publisher, and every stream of `wanted` has one or the timeout has passed. When it
+    /// says yes it has connected to the publishers of them all.
+    pub fn open(
+        &mut self,
+        required: &[&dyn Publishers],
+        wanted: &[&dyn Publishers],
+    ) -> Result<bool> {
+        let missing = |streams: &[&dyn Publishers]| -> Vec<&'static str> {
+            streams
+                .iter()
+                .filter(|s| s.publishers() == 0)
+                .map(|s| s.stream())
+                .collect()
         };
-        for s in streams {
+        let (req, want) = (missing(required), missing(wanted));
+        let late = self.timeout.is_some_and(|t| self.t0.elapsed() > t);
+        if !req.is_empty() || (!want.is_empty() && !late) {
+            if !self.told && self.t0.elapsed() > Duration::from_secs(1) {
+                let mut all = req.clone();
+                all.extend(&want);
+                tracing::info!("waiting for publishers of {}", all.join(", "));
+                self.told = true;
+            }
+            return Ok(false);
+        }
+        if !want.is_empty() {
+            tracing::warn!(
+                "no publisher of {} after {:.1} s (--startup-timeout-s): going on without; \
+                 what such a publisher sends before this process next reads the stream is lost \
+                 once the buffer is full, and counted as a gap",
+                want.join(", "),
+                self.t0.elapsed().as_secs_f64()
+            );
+        }
+        self.complete = want.is_empty();
+        for s in required.iter().chain(wanted) {
             s.connect()?;
         }
-        Ok(missing)
+        Ok(true)
     }
 }
 

@@ -315,13 +315,17 @@ pub fn run(args: &Args, stop: Arc<AtomicBool>) -> Result<Summary> {
     let ack_timeout = Duration::from_secs_f64(args.ack_timeout_s);
     let ctx = Ctx::new("simulator", &args.common, stop)?;
     ctx.realtime();
+    // The IMU publisher after the others (fields are made in the order written): once the
+    // IMU stream has its publisher, so have the simulator's other streams (a process whose
+    // start timeout has passed creates its IMU subscriber as soon as the IMU publisher
+    // appears, see `StartGate`).
     let mut out = Out {
-        imu: ctx.publisher()?,
         pos: ctx.publisher()?,
         scalar: ctx.publisher()?,
         dvl: ctx.publisher()?,
         truth: ctx.publisher()?,
         mission: ctx.publisher()?,
+        imu: ctx.publisher()?,
         wake_strapdown: ctx.waker(m::Wake::Strapdown)?,
         wake_aiding: ctx.waker(m::Wake::Aiding)?,
         wake_smoother: ctx.waker(m::Wake::Smoother)?,

@@ -33,7 +33,7 @@ use aidnav_service_common::convert::{self, Bad};
 use aidnav_service_common::live_cdr::schema::{FILTER_STATUS, INNOVATION, NAV_STATE};
 use aidnav_service_common::live_cdr::{encode_innovation, encode_nav, encode_status};
 use aidnav_service_common::mission::{self, Ending, MissionEnd};
-use aidnav_service_common::{Ctx, MissionArgs, Received, Sub};
+use aidnav_service_common::{Ctx, MissionArgs, Publishers, Received, StartGate, Sub};
 use anyhow::{Context, Result, bail};
 
 /// Options of the smoother process.
@@ -50,7 +50,8 @@ pub struct Args {
     #[arg(long, conflicts_with = "no_post")]
     pub post_only: bool,
     /// At the start, wait this long at the most for a publisher of every archived stream
-    /// (then go on without the missing ones) [s].
+    /// before taking the IMU stream (then go on without the missing ones; what comes
+    /// meanwhile is archived, and the IMU stream itself is waited for without a limit) [s].
     #[arg(long, default_value_t = 60.0)]
     pub startup_timeout_s: f64,
 }
@@ -242,30 +243,12 @@ pub fn run(args: &Args, stop: Arc<AtomicBool>) -> Result<Summary> {
     let mut status = ctx.subscriber::<m::FilterStatus>()?;
     let mut innovation = ctx.subscriber::<m::FilterInnovation>()?;
     let mut mission_sub = ctx.subscriber::<m::MissionControl>()?;
-    // The IMU subscriber last, once every archived stream has its publisher and this process
-    // is connected to them all: the simulator starts when it counts the pipeline's IMU
-    // readers, and a subscriber not yet connected to a publisher loses what does not fit its
-    // buffer without the publisher waiting (and a stream with a history of one sample keeps
-    // nothing of what was sent before its subscriber).
-    {
-        let [pos, scalar, dvl] = aiding.all();
-        ctx.await_publishers(
-            &[
-                &ctx.probe::<m::ImuSample>()?,
-                pos,
-                scalar,
-                dvl,
-                &truth,
-                &nav,
-                &corr,
-                &status,
-                &innovation,
-                &mission_sub,
-            ],
-            Some(Duration::from_secs_f64(args.startup_timeout_s)),
-        )?;
-    }
-    let mut imu = ctx.subscriber::<m::ImuSample>()?;
+    // The IMU subscriber last, in the loop below (which archives the other streams all along)
+    // once the IMU stream has its publisher and every other archived stream has one too (see
+    // `StartGate`): the simulator starts when it counts the pipeline's IMU readers.
+    let imu_probe = ctx.probe::<m::ImuSample>()?;
+    let mut gate = StartGate::new(Some(Duration::from_secs_f64(args.startup_timeout_s)));
+    let mut imu: Option<Sub<m::ImuSample>> = None;
     let waiter = ctx.waiter(m::Wake::Smoother)?;
 
     let dir = args.mission.output.join("archive");
@@ -312,11 +295,33 @@ pub fn run(args: &Args, stop: Arc<AtomicBool>) -> Result<Summary> {
             waiter.wait(mission::IDLE_WAIT);
         }
         more = false;
+        if imu.is_none() {
+            let [pos, scalar, dvl] = aiding.all();
+            let wanted: [&dyn Publishers; 9] = [
+                pos,
+                scalar,
+                dvl,
+                &truth,
+                &nav,
+                &corr,
+                &status,
+                &innovation,
+                &mission_sub,
+            ];
+            // A mission already running (this archive restarted) does not wait for a stream
+            // whose producer is down too: the IMU now.
+            let running = end.started() && imu_probe.publishers() > 0;
+            if running || gate.open(&[&imu_probe], &wanted)? {
+                imu = Some(ctx.subscriber::<m::ImuSample>()?);
+            }
+        }
         let mut n = 0;
-        n += pass(&mut imu, &mut more, |r| {
-            imu_next = imu_next.max(r.header.seq + 1);
-            a.record(r, convert::imu_sample(r).map(Record::Imu))
-        })?;
+        if let Some(imu) = imu.as_mut() {
+            n += pass(imu, &mut more, |r| {
+                imu_next = imu_next.max(r.header.seq + 1);
+                a.record(r, convert::imu_sample(r).map(Record::Imu))
+            })?;
+        }
         n += pass(&mut aiding.pos, &mut more, |r| {
             meas_next[0] = meas_next[0].max(r.header.seq + 1);
             a.record(r, convert::position(r).map(Record::Measurement))
@@ -399,7 +404,7 @@ pub fn run(args: &Args, stop: Arc<AtomicBool>) -> Result<Summary> {
         }
     }
     let out_of_order = [
-        imu.stats.out_of_order,
+        imu.as_ref().map_or(0, |imu| imu.stats.out_of_order),
         aiding.out_of_order(),
         truth.stats.out_of_order,
         nav.stats.out_of_order,

@@ -30,7 +30,8 @@ use aidnav_ipc as m;
 use aidnav_service_common::convert::{self, Bad};
 use aidnav_service_common::mission::{self, Ending, MissionEnd};
 use aidnav_service_common::{
-    Cadence, CommonArgs, Ctx, PER_PASS, Pub, Publishers, Sub, Waker, monotonic_ns, seconds,
+    Cadence, CommonArgs, Ctx, PER_PASS, Pub, Publishers, StartGate, Sub, Waker, monotonic_ns,
+    seconds,
 };
 use anyhow::Result;
 
@@ -538,9 +539,8 @@ pub fn run(args: &Args, stop: Arc<AtomicBool>) -> Result<Summary> {
     // correction publisher that comes later at its next read, which it does between every two
     // samples.
     let imu_probe = ctx.probe::<m::ImuSample>()?;
+    let mut gate = StartGate::new(None);
     let mut imu: Option<Sub<m::ImuSample>> = None;
-    let started = Instant::now();
-    let mut told = false;
     let mut filter_finished = false;
     let mut waiter = ctx.waiter(m::Wake::Strapdown)?;
     let mut core = Core::new();
@@ -571,16 +571,11 @@ pub fn run(args: &Args, stop: Arc<AtomicBool>) -> Result<Summary> {
             last_waiting = Some(Instant::now());
         }
         let mut taken = 0;
-        if imu.is_none() {
-            if imu_probe.publishers() > 0 {
-                for s in [&corrections as &dyn Publishers, &mission, &ack] {
-                    s.connect()?;
-                }
-                imu = Some(ctx.subscriber::<m::ImuSample>()?);
-            } else if !told && started.elapsed() > Duration::from_secs(1) {
-                tracing::info!("waiting for a publisher of imu");
-                told = true;
+        if imu.is_none() && gate.open(&[&imu_probe], &[])? {
+            for s in [&corrections as &dyn Publishers, &mission, &ack] {
+                s.connect()?;
             }
+            imu = Some(ctx.subscriber::<m::ImuSample>()?);
         }
         while let Some(r) = match imu.as_mut() {
             Some(imu) => imu.receive()?,
