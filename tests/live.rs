@@ -1746,25 +1746,25 @@ fn a_publisher_sees_a_full_subscriber_only_once_the_subscriber_has_connected() {
 /// truth records sent without loss (back-pressure) while it waits are all archived.
 #[test]
 fn the_filter_and_the_archive_become_imu_readers_only_once_every_stream_has_a_publisher() {
+    use aidnav_core::frames::Vec3;
+    use aidnav_core::nvector::Position;
+    use aidnav_core::rotation::Euler;
+    use aidnav_core::strapdown::NavState;
     use std::sync::Arc;
     use std::sync::atomic::AtomicBool;
     let dir = tempfile::tempdir().unwrap();
     let p = prefix("await");
     let run = format!("await{}", std::process::id());
-    let out = dir.path().to_str().unwrap();
-    let mission = ["--scenario", "auv-survey", "-o", out];
-    let mut procs = [
-        start("smoother", &run, &p, dir.path(), &mission, 0),
-        start("aiding", &run, &p, dir.path(), &mission, 0),
-    ];
-    // Every stream of the simulator, none of the strapdown; lossless, given up after 2 s.
+    // Every stream of the simulator, none of the strapdown, before the processes start (so
+    // that the smoother's first word on what it waits for names the navigation stream alone);
+    // lossless, a reader given up after 10 s.
     let ctx = Ctx::new(
         "test",
         &aidnav_service_common::CommonArgs {
             run: run.clone(),
             ipc_prefix: Some(p.clone()),
             back_pressure: true,
-            stall_timeout_s: 2.0,
+            stall_timeout_s: 10.0,
             ..Default::default()
         },
         Arc::new(AtomicBool::new(false)),
@@ -1778,19 +1778,42 @@ fn the_filter_and_the_archive_become_imu_readers_only_once_every_stream_has_a_pu
         ctx.publisher::<m::VectorMeasurement>().unwrap(),
         ctx.publisher::<m::MissionControl>().unwrap(),
     );
+    let out = dir.path().to_str().unwrap();
+    let mission = ["--scenario", "auv-survey", "-o", out];
+    let mut procs = [
+        start("smoother", &run, &p, dir.path(), &mission, 0),
+        start("aiding", &run, &p, dir.path(), &mission, 0),
+    ];
     // The smoother in its loop, waiting (it says so after 1 s of it); the filter waits for a
     // strapdown's state: no IMU reader.
     let logs = |procs: &[Proc]| format!("{}\n{}", procs[0].log(), procs[1].log());
     let t0 = Instant::now();
     while !procs[0]
         .log()
-        .contains("waiting for publishers of nav/state")
+        .contains("waiting for publishers of nav/state\n")
     {
         assert!(t0.elapsed() < Duration::from_secs(30), "{}", logs(&procs));
         std::thread::sleep(Duration::from_millis(10));
     }
-    for _ in 0..2000 {
-        truth.send(m::Truth::default()).unwrap();
+    // Valid truth records, so that each is archived (not refused as a value).
+    let state = NavState::new(
+        0.0,
+        Position::from_lat_lon(63.4f64.to_radians(), 10.4f64.to_radians(), 0.0).unwrap(),
+        Vec3::new(0.0, 0.0, 0.0),
+        Euler {
+            roll: 0.0,
+            pitch: 0.0,
+            yaw: 0.0,
+        },
+        0.0,
+    );
+    let mut record = m::Truth {
+        nav: aidnav_service_common::convert::nav_fields(&state),
+        ..Default::default()
+    };
+    for k in 0..2000 {
+        record.header.t_ns = k * 10_000_000;
+        truth.send(record).unwrap();
     }
     assert_eq!(truth.dropped(), 0, "{}", logs(&procs));
     assert_eq!(imu.subscribers(), 0, "{}", logs(&procs));
@@ -1807,22 +1830,16 @@ fn the_filter_and_the_archive_become_imu_readers_only_once_every_stream_has_a_pu
         assert!(t0.elapsed() < Duration::from_secs(30), "{}", logs(&procs));
         std::thread::sleep(Duration::from_millis(10));
     }
-    // The archive, stopped: the truth records all taken (archived or refused as values, never
-    // a gap).
+    // The archive, stopped: every truth record archived, no gap.
     signal_pid(procs[0].child.id(), "TERM");
     assert!(procs[0].child.wait().unwrap().success(), "{}", logs(&procs));
     let log = procs[0].log();
-    let line = log
-        .lines()
-        .find(|l| l.contains("segment 0: "))
-        .unwrap_or_else(|| panic!("{log}"));
-    let number = |after: &str| -> u64 {
-        let rest = &line[line.find(after).unwrap() + after.len()..];
-        rest.split(' ').next().unwrap().parse().unwrap()
-    };
-    assert!(line.contains(" 0 gaps (0 lost)"), "{line}");
-    assert!(
-        number("segment 0: ") + number("while archiving, ") >= 2000,
-        "{line}"
-    );
+    assert!(log.contains(" 0 gaps (0 lost) while archiving"), "{log}");
+    let segment = fs::read(dir.path().join("archive/segment-000.mcap")).unwrap();
+    let archived = mcap::MessageStream::new(&segment)
+        .unwrap()
+        .map(|msg| msg.unwrap())
+        .filter(|msg| msg.channel.topic == aidnav_core::dataset::TRUTH_TOPIC)
+        .count();
+    assert_eq!(archived, 2000, "{log}");
 }

@@ -313,7 +313,23 @@ fn zaru_observes_the_vertical_gyro_bias_at_rest() {
 /// independent innovations: a sharp test of the measurement models). Set `AIDNAV_MC_DEBUG` to
 /// list the epochs outside.
 fn car_monte_carlo(runs: usize) -> Vec<(String, f64, f64)> {
-    let s = builtin::load("car-gnss").unwrap().unwrap();
+    // A diagnostic may change the scenario's text (`old=>new;old2=>new2`), the filter's model
+    // with it.
+    let s = match std::env::var("AIDNAV_MC_REPLACE") {
+        Ok(r) => {
+            let mut text = CAR.to_owned();
+            for pair in r.split(';') {
+                let (a, b) = pair.split_once("=>").expect("AIDNAV_MC_REPLACE: old=>new");
+                assert!(
+                    text.contains(a),
+                    "AIDNAV_MC_REPLACE: {a:?} not in the scenario"
+                );
+                text = text.replace(a, b);
+            }
+            parse(&text)
+        }
+        Err(_) => builtin::load("car-gnss").unwrap().unwrap(),
+    };
     let mut cfg = FilterConfig::matching(&s, sigmas());
     // A diagnostic may set the initial heading sigma (the scenario's is 5 deg).
     if let Ok(h) = std::env::var("AIDNAV_MC_HEADING_SIGMA_DEG") {
@@ -402,8 +418,8 @@ fn car_monte_carlo(runs: usize) -> Vec<(String, f64, f64)> {
 /// and 5000..5029 fail in different groups: velocity, accelerometer bias), since the constant
 /// biases make the epochs of a run share one draw. Not met; `cargo test -p aidnav-core --test
 /// it -- --ignored land::car_monte_carlo_30_runs --nocapture` (`AIDNAV_MC_RUNS`,
-/// `AIDNAV_MC_HEADING_SIGMA_DEG`, `AIDNAV_MC_SEED0`, `AIDNAV_MC_DEBUG` for diagnosis: see the
-/// README's land-vehicle section).
+/// `AIDNAV_MC_HEADING_SIGMA_DEG`, `AIDNAV_MC_SEED0`, `AIDNAV_MC_DEBUG`, `AIDNAV_MC_REPLACE`
+/// for diagnosis: see the README's land-vehicle section).
 #[test]
 #[ignore = "the issue's 90 % bar, not met (89.5 % filter velocity); CI runs car_monte_carlo_short"]
 fn car_monte_carlo_30_runs() {

@@ -59,7 +59,9 @@ pub struct Args {
     /// correction id than the last one sent (published more than 100 ms after it).
     #[arg(long, default_value_t = 50)]
     pub resync_after_epochs: u64,
-    /// Give up when no strapdown process answers after this long [s].
+    /// Give up when no strapdown process answers after this long; also the longest wait for
+    /// a publisher of every stream the filter takes before taking the IMU stream (then it goes
+    /// on without the missing ones; the IMU stream itself is waited for without a limit) [s].
     #[arg(long, default_value_t = 60.0)]
     pub startup_timeout_s: f64,
 }

@@ -249,6 +249,7 @@ pub fn run(args: &Args, stop: Arc<AtomicBool>) -> Result<Summary> {
     let imu_probe = ctx.probe::<m::ImuSample>()?;
     let mut gate = StartGate::new(Some(Duration::from_secs_f64(args.startup_timeout_s)));
     let mut imu: Option<Sub<m::ImuSample>> = None;
+    let mut integrating = false;
     let waiter = ctx.waiter(m::Wake::Smoother)?;
 
     let dir = args.mission.output.join("archive");
@@ -308,9 +309,10 @@ pub fn run(args: &Args, stop: Arc<AtomicBool>) -> Result<Summary> {
                 &innovation,
                 &mission_sub,
             ];
-            // A mission already running (this archive restarted) does not wait for a stream
-            // whose producer is down too: the IMU now.
-            let running = end.started() && imu_probe.publishers() > 0;
+            // A mission already running (this archive restarted: the mission's START seen, or
+            // a strapdown state of an integrated epoch, as a resumed simulator sends no START)
+            // does not wait for a stream whose producer is down too: the IMU now.
+            let running = (end.started() || integrating) && imu_probe.publishers() > 0;
             if running || gate.open(&[&imu_probe], &wanted)? {
                 imu = Some(ctx.subscriber::<m::ImuSample>()?);
             }
@@ -338,6 +340,7 @@ pub fn run(args: &Args, stop: Arc<AtomicBool>) -> Result<Summary> {
             a.record(r, convert::truth(r).map(Record::Truth))
         })?;
         n += pass(&mut nav, &mut more, |r| {
+            integrating |= r.flags & m::NAV_WAITING == 0 && r.imu_seq != m::EPOCH_INITIAL;
             a.live(r, "/live/nav", NAV_STATE, encode_nav)
         })?;
         n += pass(&mut innovation, &mut more, |r| {
