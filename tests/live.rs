@@ -1713,9 +1713,19 @@ fn a_publisher_sees_a_full_subscriber_only_once_the_subscriber_has_connected() {
         (publisher.dropped(), sub.drain().unwrap())
     };
     // Not connected: the buffer's worth arrives, the rest is gone and nobody counted it.
-    assert_eq!(over(false), (0, buffer));
+    let before = over(false);
     // Connected: the same buffer's worth, and the publisher counted the 100 it dropped.
-    assert_eq!(over(true), (100, buffer));
+    let after = over(true);
+    println!(
+        "{} messages to a subscriber of buffer {buffer}: not connected, {} arrive and the publisher counts {} dropped; connected, {} arrive and it counts {} dropped",
+        buffer + 100,
+        before.1,
+        before.0,
+        after.1,
+        after.0
+    );
+    assert_eq!(before, (0, buffer));
+    assert_eq!(after, (100, buffer));
     // What the processes' loops take of one stream in one pass: at most PER_PASS, so that a
     // stream that always has something waiting does not keep them from the others.
     let per = aidnav_service_common::PER_PASS as u64;
