@@ -1690,7 +1690,7 @@ fn a_restarted_source_that_skips_a_number_is_counted_as_lost() {
 /// (services/README.md): a subscriber created before its publisher is not yet a connected
 /// receiver, and what the publisher sends before the subscriber next reads fills its buffer
 /// and is then dropped without the publisher knowing (no back-pressure, no count: the loss
-/// shows only as a gap). Once the subscriber has connected (`Ctx::await_publishers`), the
+/// shows only as a gap). Once the subscriber has connected (`Sub::connect`, which a `StartGate` does), the
 /// publisher sees the full buffer: here, without back-pressure, it counts what it drops.
 #[test]
 fn a_publisher_sees_a_full_subscriber_only_once_the_subscriber_has_connected() {
@@ -1702,10 +1702,7 @@ fn a_publisher_sees_a_full_subscriber_only_once_the_subscriber_has_connected() {
         let mut sub = ctx.subscriber::<m::Truth>().unwrap();
         let mut publisher = ctx.publisher::<m::Truth>().unwrap();
         if connect {
-            assert!(
-                ctx.await_publishers(&[&sub], Some(Duration::from_secs(10)))
-                    .unwrap()
-            );
+            sub.connect().unwrap();
         }
         for _ in 0..buffer + 100 {
             publisher.send(m::Truth::default()).unwrap();
@@ -1732,7 +1729,7 @@ fn a_publisher_sees_a_full_subscriber_only_once_the_subscriber_has_connected() {
     assert!(buffer > per);
     let mut sub = ctx.subscriber::<m::Truth>().unwrap();
     let mut publisher = ctx.publisher::<m::Truth>().unwrap();
-    ctx.await_publishers(&[&sub], None).unwrap();
+    sub.connect().unwrap();
     for _ in 0..buffer {
         publisher.send(m::Truth::default()).unwrap();
     }

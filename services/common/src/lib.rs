@@ -858,7 +858,7 @@ pub struct AidingSubs {
 }
 
 impl AidingSubs {
-    /// The three streams, for [`Ctx::await_publishers`].
+    /// The three streams, for a [`StartGate`].
     pub fn all(&self) -> [&dyn Publishers; 3] {
         [&self.pos, &self.scalar, &self.dvl]
     }
@@ -998,7 +998,7 @@ impl<T: Stream> Sub<T> {
 pub const PER_PASS: usize = 256;
 
 /// A stream a process takes, as far as its start needs: whether it has a publisher yet, and
-/// setting up the connections to the publishers it has (see [`Ctx::await_publishers`]).
+/// setting up the connections to the publishers it has (see [`StartGate`]).
 pub trait Publishers {
     /// The stream's service name.
     fn stream(&self) -> &'static str;
@@ -1052,28 +1052,6 @@ impl Ctx {
             factory: aidnav_ipc::open::<T>(&self.node, &self.run)?,
         })
     }
-
-    /// Wait until every stream of `streams` has a publisher, then connect to them all, so that
-    /// nothing sent after this is lost to a connection not yet set up. Waits `timeout` at the
-    /// most (`None`: until a signal); returns whether every stream had its publisher. An
-    /// error when a signal stops the process first. (The processes do not block in this: they
-    /// keep reading while a [`StartGate`] waits.)
-    pub fn await_publishers(
-        &self,
-        streams: &[&dyn Publishers],
-        timeout: Option<Duration>,
-    ) -> Result<bool> {
-        let mut gate = StartGate::new(timeout);
-        loop {
-            if gate.open(&[], streams)? {
-                return Ok(gate.complete);
-            }
-            if self.stopping() {
-                bail!("stopped by a signal before the start");
-            }
-            std::thread::sleep(Duration::from_millis(2));
-        }
-    }
 }
 
 /// The start of a pipeline process's IMU subscriber, asked at every pass of its loop (which
@@ -1089,8 +1067,6 @@ pub struct StartGate {
     t0: Instant,
     timeout: Option<Duration>,
     told: bool,
-    /// Whether every stream had its publisher when the gate opened.
-    pub complete: bool,
 }
 
 impl StartGate {
@@ -1101,7 +1077,6 @@ impl StartGate {
             t0: Instant::now(),
             timeout,
             told: false,
-            complete: false,
         }
     }
 
@@ -1140,7 +1115,6 @@ impl StartGate {
                 self.t0.elapsed().as_secs_f64()
             );
         }
-        self.complete = want.is_empty();
         for s in required.iter().chain(wanted) {
             s.connect()?;
         }

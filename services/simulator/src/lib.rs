@@ -60,9 +60,10 @@ pub const MAX_SPEED: f64 = 1000.0;
 
 /// The IMU readers of the live pipeline: the strapdown, the aiding filter and the smoother's
 /// archive. `aidnav live` starts the simulator with `--wait-subscribers` this many; each of
-/// the three creates its IMU subscriber after its other subscribers, so the count means every
-/// port of the pipeline exists (a stream with a short history loses what is sent before its
-/// subscriber does).
+/// the three creates its IMU subscriber last, once the streams it takes have their publishers
+/// and it is connected to them (`aidnav_service_common::StartGate`), so the count means
+/// every port of the pipeline exists and is connected (a subscriber not yet connected loses
+/// what does not fit its buffer, and a stream with a short history what came before it).
 pub const PIPELINE_IMU_READERS: usize = 3;
 
 /// Options of the simulator process.
