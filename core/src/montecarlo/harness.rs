@@ -80,6 +80,9 @@ pub struct RunResult {
     /// Per scored smoothed epoch: the largest relative excess of a smoothed variance over the
     /// filter's a posteriori variance at the same epoch (negative: every one below).
     pub smoothed_excess: f64,
+    /// The consistent reference of the run's covariance history, when asked for (or why it
+    /// could not be built).
+    pub reference: Option<Result<super::reference::Reference, String>>,
 }
 
 /// Options of a scored run.
@@ -95,6 +98,8 @@ pub struct RunOptions {
     pub keep_events: bool,
     /// Also run the smoother and score it.
     pub smooth: bool,
+    /// Also build the run's consistent reference ([`super::reference`]).
+    pub reference: bool,
 }
 
 /// An initial error (true minus estimate, in L) drawn from `sigmas` with random stream 1000
@@ -209,12 +214,15 @@ pub fn run_opts(
         None
     };
     let layout = filter.layout().clone();
+    let mut reference = o
+        .reference
+        .then(|| super::reference::ReferenceBuilder::new(layout.clone(), filter.covariance()));
     let mut est = Estimator::with_options(
         filter,
         EstimatorOptions {
             gate: o.gate,
             output_rate_hz: 1.0 / o.every_s,
-            smoother_outputs: o.smooth,
+            smoother_outputs: o.smooth || o.reference,
             start_exclusive: false,
         },
     );
@@ -241,6 +249,11 @@ pub fn run_opts(
     };
     let mut feed_finals = |est: &mut Estimator, smoother: &mut Option<Smoother>| {
         let items: Vec<Final> = est.take_final().collect();
+        if let Some(r) = reference.as_mut() {
+            for it in &items {
+                r.push(it);
+            }
+        }
         if let Some(sm) = smoother {
             for it in items {
                 if let Err(e) = sm.push(it) {
@@ -310,5 +323,6 @@ pub fn run_opts(
         events,
         smoothed,
         smoothed_excess: excess,
+        reference: reference.map(super::reference::ReferenceBuilder::finish),
     })
 }

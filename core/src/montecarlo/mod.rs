@@ -3,6 +3,7 @@
 //! chi-square bounds, and the NIS per sensor.
 
 pub mod harness;
+pub mod reference;
 
 use crate::filter::FilterConfig;
 use crate::sim::scenario::Scenario;

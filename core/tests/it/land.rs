@@ -306,13 +306,14 @@ fn zaru_observes_the_vertical_gyro_bias_at_rest() {
     assert!((truth_bz - bz).abs() < 3.0 * sb);
 }
 
-/// The land-vehicle Monte Carlo: the car with all its aids over `runs` seeded runs, scored
-/// every 5 s, filter and smoother. Returns, per group and for filter and smoother, the fraction
-/// of epochs whose run-averaged NEES is inside the 95 % bounds and the mean NEES over epochs
-/// divided by the group's dimension; asserts the NIS of every sensor inside its bounds (many
-/// independent innovations: a sharp test of the measurement models). Set `AIDNAV_MC_DEBUG` to
-/// list the epochs outside.
-fn car_monte_carlo(runs: usize) -> Vec<(String, f64, f64)> {
+/// The land-vehicle Monte Carlo: the car with all its aids over `runs` runs from seed `seed0`,
+/// scored every 5 s, filter and smoother. Returns, per group and for filter and smoother, the
+/// fraction of epochs whose run-averaged NEES is inside the 95 % bounds and the mean NEES over
+/// epochs divided by the group's dimension, and the sensors whose NIS is outside its 95 %
+/// bounds (many independent innovations: a sharp test of the measurement models). Set
+/// `AIDNAV_MC_DEBUG` to list the epochs outside.
+type CarMc = (Vec<(String, f64, f64)>, Vec<String>);
+fn car_monte_carlo(runs: usize, seed0: u64) -> CarMc {
     // A diagnostic may change the scenario's text (`old=>new;old2=>new2`), the filter's model
     // with it.
     let s = match std::env::var("AIDNAV_MC_REPLACE") {
@@ -340,8 +341,7 @@ fn car_monte_carlo(runs: usize) -> Vec<(String, f64, f64)> {
         &cfg,
         McOptions {
             runs,
-            // A diagnostic may try other seeds; the tests' are 1300 on.
-            seed0: std::env::var("AIDNAV_MC_SEED0").map_or(1300, |x| x.parse().unwrap()),
+            seed0,
             threads: 2,
             every_s: 5.0,
             smooth: true,
@@ -400,16 +400,18 @@ fn car_monte_carlo(runs: usize) -> Vec<(String, f64, f64)> {
             n.name, n.normalized, n.bounds.0, n.bounds.1, n.used, n.gated
         );
     }
-    for n in &mc.nis {
-        assert!(
-            n.normalized > n.bounds.0 && n.normalized < n.bounds.1,
-            "NIS of {}: {} outside {:?}",
-            n.name,
-            n.normalized,
-            n.bounds
-        );
-    }
-    out
+    let nis_outside = mc
+        .nis
+        .iter()
+        .filter(|n| !(n.normalized > n.bounds.0 && n.normalized < n.bounds.1))
+        .map(|n| {
+            format!(
+                "{} {:.4} outside {:.4}..{:.4}",
+                n.name, n.normalized, n.bounds.0, n.bounds.1
+            )
+        })
+        .collect();
+    (out, nis_outside)
 }
 
 /// The bar, 30 runs: the run-averaged NEES inside the 95 % bounds for at least 90 % of
@@ -424,7 +426,11 @@ fn car_monte_carlo(runs: usize) -> Vec<(String, f64, f64)> {
 #[ignore = "the issue's 90 % bar, not met (89.5 % filter velocity); CI runs car_monte_carlo_short"]
 fn car_monte_carlo_30_runs() {
     let runs = std::env::var("AIDNAV_MC_RUNS").map_or(30, |x| x.parse().unwrap());
-    for (name, inside, _) in car_monte_carlo(runs) {
+    // A diagnostic may try other seeds; the test's are 1300 on.
+    let seed0 = std::env::var("AIDNAV_MC_SEED0").map_or(1300, |x| x.parse().unwrap());
+    let (groups, nis_outside) = car_monte_carlo(runs, seed0);
+    assert!(nis_outside.is_empty(), "NIS: {nis_outside:?}");
+    for (name, inside, _) in groups {
         assert!(inside >= 0.9, "{name}: {inside:.3} inside");
     }
 }
@@ -436,7 +442,9 @@ fn car_monte_carlo_30_runs() {
 /// bias).
 #[test]
 fn car_monte_carlo_short() {
-    for (name, inside, mean) in car_monte_carlo(10) {
+    let (groups, nis_outside) = car_monte_carlo(10, 1300);
+    assert!(nis_outside.is_empty(), "NIS: {nis_outside:?}");
+    for (name, inside, mean) in groups {
         assert!(
             (1.0 / 1.5..1.5).contains(&mean),
             "{name}: mean NEES/dim {mean:.3}"
@@ -518,4 +526,249 @@ fn a_skidding_car_keeps_an_honest_heading() {
         f.1,
         sm.1
     );
+}
+
+/// The car's consistent reference ([`aidnav_core::montecarlo::reference`]): seed 1300's own
+/// covariance history replayed as an exactly consistent filter and smoother, scored with the
+/// Monte Carlo's statistic over `sets` draws of 30 runs. Prints, per group, the share of sets
+/// that meet the bar (90 % of the epochs inside the 95 % bounds) and the share in which
+/// every group does. Returns the groups and, per set, whether every group met the bar; and the
+/// same for an overconfident filter of the same history, whose errors are larger than its
+/// covariance by `nees_factor` in NEES.
+fn car_reference(sets: usize, nees_factor: f64) -> [(RefGroups, Vec<bool>); 2] {
+    use rand::SeedableRng;
+    let s = builtin::load("car-gnss").unwrap().unwrap();
+    let cfg = FilterConfig::matching(&s, sigmas());
+    let r = run_opts(
+        &s,
+        &cfg,
+        1300,
+        RunOptions {
+            gate: true,
+            every_s: 5.0,
+            smooth: true,
+            reference: true,
+            ..RunOptions::default()
+        },
+    )
+    .unwrap();
+    let reference = r.reference.clone().unwrap().unwrap();
+    // The reference's epochs are the run's scored ones, and its covariances are the filter's
+    // and a second form of the smoother's: the group sigmas of position, velocity and attitude
+    // agree with the run's at every epoch (the run's are propagated to the output time, at most
+    // one 0.1 s interval after the reference's stage).
+    let times = reference.times();
+    assert_eq!(times.len(), r.epochs.len());
+    assert_eq!(times.len(), r.smoothed.len());
+    let mut worst = [0.0f64; 2];
+    for (who, (epochs, smoothed)) in [(&r.epochs, false), (&r.smoothed, true)]
+        .into_iter()
+        .enumerate()
+    {
+        let sig = reference.group_sigmas(smoothed);
+        for (k, e) in epochs.iter().enumerate() {
+            assert!(
+                (e.t - times[k]).abs() < 1e-9,
+                "epoch {k}: {} vs {}",
+                e.t,
+                times[k]
+            );
+            for (s, run) in sig.iter().zip(&e.sigma) {
+                for (a, b) in s[k].iter().zip(run.iter()) {
+                    worst[who] = worst[who].max((a / b - 1.0).abs());
+                }
+            }
+        }
+    }
+    println!(
+        "car reference: {} epochs, clipped {:.1e}; sigmas against the run's: filter {:.2e}, smoother {:.2e} (largest relative difference)",
+        times.len(),
+        reference.clipped,
+        worst[0],
+        worst[1]
+    );
+    assert!(
+        worst[0] < 0.02 && worst[1] < 0.02,
+        "sigmas differ: {worst:?}"
+    );
+    let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(7);
+    [1.0, nees_factor].map(|f| {
+        let groups = reference.sets(sets, 30, f, &mut rng);
+        let all: Vec<bool> = (0..sets)
+            .map(|j| groups.iter().all(|g| g.inside[j] >= 0.9))
+            .collect();
+        print_reference(&groups, &all, f);
+        (groups, all)
+    })
+}
+
+type RefGroups = Vec<aidnav_core::montecarlo::reference::ReferenceGroup>;
+
+fn print_reference(groups: &RefGroups, all: &[bool], f: f64) {
+    let sets = all.len();
+    let what = if f == 1.0 {
+        "car reference".to_owned()
+    } else {
+        format!("car reference, NEES x {f}")
+    };
+    for g in groups {
+        let met = g.inside.iter().filter(|&&x| x >= 0.9).count();
+        let mean = g.inside.iter().sum::<f64>() / sets as f64;
+        println!(
+            "{what}, {sets} sets of 30 runs, {} {}: the bar met in {:.1} % of the sets; mean share inside {:.1} %; mean NEES/dim {:.3}",
+            g.who,
+            g.name,
+            100.0 * met as f64 / sets as f64,
+            100.0 * mean,
+            g.mean_nees_per_dim
+        );
+    }
+    println!(
+        "{what}, {sets} sets of 30 runs: every group meets the bar in {:.1} % of the sets",
+        100.0 * all.iter().filter(|&&x| x).count() as f64 / sets as f64
+    );
+}
+
+/// Per block of ten sets, the (set, group) pairs below the bar.
+fn misses_per_ten(groups: &RefGroups) -> Vec<usize> {
+    let blocks = groups[0].inside.len() / 10;
+    (0..blocks)
+        .map(|b| {
+            groups
+                .iter()
+                .map(|g| {
+                    g.inside[10 * b..10 * (b + 1)]
+                        .iter()
+                        .filter(|&&x| x < 0.9)
+                        .count()
+                })
+                .sum()
+        })
+        .collect()
+}
+
+/// The `q` quantile of `v` (the smallest value with at least that share at or below it).
+fn quantile(v: &[usize], q: f64) -> usize {
+    let mut s = v.to_vec();
+    s.sort_unstable();
+    s[((q * s.len() as f64).ceil() as usize).clamp(1, s.len()) - 1]
+}
+
+fn mean(v: &[usize]) -> f64 {
+    v.iter().sum::<usize>() as f64 / v.len() as f64
+}
+
+/// CI's form of the reference: 200 sets. The draws' mean NEES/dim is 1 by construction (a wrong
+/// noise factor or transition in the chain shows there), within 0.05. And the comparison of
+/// [`car_monte_carlo_against_its_reference`] has the power to see an overconfident filter:
+/// with its errors 20 % larger in NEES than its covariance says, the mean number of (set,
+/// group) pairs below the bar per ten sets is above the consistent reference's 99 % quantile.
+#[test]
+fn car_consistent_reference() {
+    let [(groups, _), (over, _)] = car_reference(200, 1.2);
+    let (m, mo) = (misses_per_ten(&groups), misses_per_ten(&over));
+    let q99 = quantile(&m, 0.99);
+    println!(
+        "car reference: (set, group) pairs below the bar per ten sets: consistent mean {:.1} (99 % quantile {q99}), NEES x 1.2 mean {:.1}",
+        mean(&m),
+        mean(&mo)
+    );
+    assert!(mean(&mo) > q99 as f64, "no power: {} vs {q99}", mean(&mo));
+    for g in &groups {
+        assert!(
+            (g.mean_nees_per_dim - 1.0).abs() < 0.05,
+            "{} {}: mean NEES/dim {}",
+            g.who,
+            g.name,
+            g.mean_nees_per_dim
+        );
+    }
+}
+
+/// The car Monte Carlo against its consistent reference: ten disjoint 30-run sets (seeds
+/// 1300-1599) scored with the bar, group by group, and the number of (set, group) pairs
+/// that miss it compared with what an exactly consistent filter and smoother with the same
+/// covariance history give over ten sets: the real count must not exceed the reference's 99 %
+/// quantile (an overconfident or a pessimistic filter misses the bar in more groups). The
+/// reference's distribution comes from 500 blocks of ten sets; the NIS of each sensor and set
+/// is checked too (50 tests at 5 %, against the binomial 99 % quantile). About 4 min on 2
+/// cores: `cargo test -p aidnav-core --test it -- --ignored land::car_monte_carlo_against_its_reference --nocapture`.
+#[test]
+#[ignore = "300 runs and 10000 reference sets, about 5 min; CI runs car_consistent_reference"]
+fn car_monte_carlo_against_its_reference() {
+    let [(groups, all), (over, _)] = car_reference(5000, 1.1);
+    let misses = misses_per_ten(&groups);
+    let q99 = quantile(&misses, 0.99);
+    let mo = misses_per_ten(&over);
+    println!(
+        "car reference, NEES x 1.1: {:.1} pairs per ten sets, above the consistent 99 % quantile {q99} in {:.1} % of the blocks",
+        mean(&mo),
+        100.0 * mo.iter().filter(|&&x| x > q99).count() as f64 / mo.len() as f64
+    );
+    let mut real_misses = 0;
+    let mut real_all = 0;
+    let mut nis_misses = 0;
+    let mut nis_tests = 0;
+    for j in 0..10u64 {
+        let seed0 = 1300 + 30 * j;
+        let (res, nis_outside) = car_monte_carlo(30, seed0);
+        nis_tests += 5;
+        nis_misses += nis_outside.len();
+        if !nis_outside.is_empty() {
+            println!("car MC seeds {seed0}-{}: NIS {nis_outside:?}", seed0 + 29);
+        }
+        let missed: Vec<&String> = res
+            .iter()
+            .filter(|(_, inside, _)| *inside < 0.9)
+            .map(|(n, _, _)| n)
+            .collect();
+        println!(
+            "car MC seeds {seed0}-{}: below the bar {missed:?}",
+            seed0 + 29
+        );
+        real_misses += missed.len();
+        real_all += usize::from(missed.is_empty());
+    }
+    let ref_all = all.iter().filter(|&&x| x).count() as f64 / all.len() as f64;
+    println!(
+        "car MC, ten 30-run sets: {real_misses} (set, group) pairs below the bar and {real_all} of 10 sets meeting it in every group; consistent reference: {:.1} pairs per ten sets (99 % quantile {q99}), every group in {:.1} % of the sets",
+        mean(&misses),
+        100.0 * ref_all
+    );
+    // Each sensor's NIS is a 5 % test: over the ten sets' 50 of them, a count above the
+    // binomial 99 % quantile says a measurement model is off.
+    let nis_q99 = binomial_quantile(nis_tests, 0.05, 0.99);
+    println!(
+        "car MC, ten 30-run sets: {nis_misses} of {nis_tests} NIS outside their 95 % bounds (binomial 99 % quantile {nis_q99})"
+    );
+    assert!(
+        nis_misses <= nis_q99,
+        "{nis_misses} NIS outside their bounds"
+    );
+    assert!(
+        real_misses <= q99,
+        "{real_misses} (set, group) pairs below the bar, more than the consistent reference's 99 % quantile {q99}"
+    );
+}
+
+/// The smallest count `c` with P(Binomial(n, p) <= c) >= q.
+fn binomial_quantile(n: usize, p: f64, q: f64) -> usize {
+    let mut cdf = 0.0;
+    let mut pmf = (1.0 - p).powi(n as i32);
+    for c in 0..=n {
+        cdf += pmf;
+        if cdf >= q {
+            return c;
+        }
+        pmf *= (n - c) as f64 / (c + 1) as f64 * p / (1.0 - p);
+    }
+    n
+}
+
+#[test]
+fn binomial_quantile_against_its_table() {
+    // Binomial(50, 0.05): P(X <= 5) = 0.9622, P(X <= 6) = 0.9882, P(X <= 7) = 0.9968.
+    assert_eq!(binomial_quantile(50, 0.05, 0.95), 5);
+    assert_eq!(binomial_quantile(50, 0.05, 0.99), 7);
+    assert_eq!(binomial_quantile(10, 0.5, 0.5), 5);
 }
