@@ -202,8 +202,11 @@ pub fn run_opts(
         .unwrap_or_else(|| draw_initial_error(seed, &cfg.initial));
     let initial = crate::filter::with_error(&truth0, &err);
     let mut filter = Filter::new(initial, cfg.clone());
-    let mut smoother = if o.smooth {
+    // The smoother and the reference take the filter's log.
+    if o.smooth || o.reference {
         filter.enable_log();
+    }
+    let mut smoother = if o.smooth {
         Some(Smoother::new(
             filter.layout().n(),
             initial.t,
@@ -216,7 +219,7 @@ pub fn run_opts(
     let layout = filter.layout().clone();
     let mut reference = o
         .reference
-        .then(|| super::reference::ReferenceBuilder::new(layout.clone(), filter.covariance()));
+        .then(|| super::reference::ReferenceBuilder::new(&layout, filter.covariance()));
     let mut est = Estimator::with_options(
         filter,
         EstimatorOptions {

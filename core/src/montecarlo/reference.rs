@@ -26,6 +26,14 @@
 //! `Ps_k = B Ps_{k+1} B^T + Xi_k` (a plain second form of the RTS covariance, which a test
 //! compares with the smoother's).
 //!
+//! **Filter and smoother together.** The smoothed error is independent of the data, and the
+//! filter's estimate minus the smoother's, `d = e - es`, is a function of the data (of the
+//! innovations after the epoch), so `e = es + d` with `es` and `d` independent. `d` is a backward
+//! Gauss-Markov chain with the same transitions (`d_k = B d_{k+1} + eta`, covariance `P_k - Ps_k`),
+//! so one backward pass draws both errors of a run with their cross-correlation (`Cov(e, es) = Ps`);
+//! the filter's forward chain is kept as a check: `B_k P_{k+1} = P_k F_k^T` at every epoch (the
+//! lag covariance of the filter's error from both sides, [`Reference::transition_mismatch`]).
+//!
 //! The draws use the one run's covariances for every run (the covariances of the runs differ by
 //! their linearisation points and gated measurements only) and score each group's error with the
 //! same covariance blocks as [`super::harness`]. Scored epochs are the filter's output points,
@@ -49,14 +57,14 @@ struct RefEpoch {
     p: DMatrix<f64>,
     /// Filter transition from the previous epoch (identity at the first).
     f: DMatrix<f64>,
-    /// A factor `L` of the filter's noise from the previous epoch (`L L^T`).
-    f_noise: DMatrix<f64>,
     /// Smoother transition from this epoch's successor back to it (`es_k = B es_{k+1} + xi`).
     b: DMatrix<f64>,
     /// Its noise covariance.
     xi: DMatrix<f64>,
-    /// A factor of `xi`.
+    /// A factor of `xi` (of `Ps` at the last epoch).
     xi_factor: DMatrix<f64>,
+    /// A factor of the noise of `d = e - es` from the successor (of `P - Ps` at the last epoch).
+    d_factor: DMatrix<f64>,
     /// Smoothed covariance at the epoch.
     ps: DMatrix<f64>,
 }
@@ -64,7 +72,10 @@ struct RefEpoch {
 /// Builds a [`Reference`] from a run's final stream.
 #[derive(Clone, Debug)]
 pub struct ReferenceBuilder {
-    layout: StateLayout,
+    n: usize,
+    /// First index of the attitude block (for the reset), if the states have one.
+    att: Option<usize>,
+    groups: Vec<(&'static str, DMatrix<f64>)>,
     /// Covariance of the current stage.
     cur: DMatrix<f64>,
     /// Filter transition since the last epoch.
@@ -109,11 +120,31 @@ fn psd_factor(m: &DMatrix<f64>, scale: &DMatrix<f64>) -> (DMatrix<f64>, f64) {
 }
 
 impl ReferenceBuilder {
-    /// A builder for a filter of `layout` starting with covariance `p0`.
-    pub fn new(layout: StateLayout, p0: &DMatrix<f64>) -> Self {
+    /// A builder for a filter of `layout` starting with covariance `p0`, scoring the groups of
+    /// [`GROUPS`] that it estimates.
+    pub fn new(layout: &StateLayout, p0: &DMatrix<f64>) -> Self {
         let n = layout.n();
+        let groups = GROUPS
+            .iter()
+            .zip(group_maps(layout, n))
+            .filter_map(|(name, m)| m.map(|m| (*name, m)))
+            .collect();
+        Self::general(p0, Some(layout.att.range().start), groups)
+    }
+
+    /// A builder for any linear error state: covariance `p0` at the start, the attitude block's
+    /// first index `att` (needed only by corrections with a reset) and the scored groups, each a
+    /// 3 x n map from the state to the group's error.
+    pub fn general(
+        p0: &DMatrix<f64>,
+        att: Option<usize>,
+        groups: Vec<(&'static str, DMatrix<f64>)>,
+    ) -> Self {
+        let n = p0.nrows();
         Self {
-            layout,
+            n,
+            att,
+            groups,
             cur: p0.clone(),
             f_acc: identity(n),
             b_acc: identity(n),
@@ -149,14 +180,16 @@ impl ReferenceBuilder {
                 p_plus,
                 reset,
             }) => {
-                let n = self.layout.n();
-                let mut g_inv = identity(n);
+                let mut g_inv = identity(self.n);
                 if *reset {
-                    let att = self.layout.att;
-                    let g = crate::filter::error_state::attitude_reset(&att.get(dx));
+                    let Some(a) = self.att else {
+                        self.failure = Some(format!("a reset at {t} s without attitude states"));
+                        return;
+                    };
+                    let c = nalgebra::Vector3::new(dx[a], dx[a + 1], dx[a + 2]);
+                    let g = crate::filter::error_state::attitude_reset(&c);
                     let gi = g.try_inverse().expect("I + [c x]/2 is invertible");
-                    let r = att.range();
-                    g_inv.view_mut((r.start, r.start), (3, 3)).copy_from(&gi);
+                    g_inv.view_mut((a, a), (3, 3)).copy_from(&gi);
                 }
                 let Some(chol) = self.cur.clone().cholesky() else {
                     self.failure = Some(format!("P- not positive definite at {t} s"));
@@ -168,13 +201,14 @@ impl ReferenceBuilder {
                 self.b_acc = &self.b_acc * g_inv;
                 self.cur = p_plus.clone();
             }
-            Final::Output { nav, .. } => self.epoch(nav.t),
+            Final::Output { nav, .. } => self.output(nav.t),
             Final::Measurement(_) => {}
         }
     }
 
-    fn epoch(&mut self, t: f64) {
-        let n = self.layout.n();
+    /// A scored epoch at `t`, at the current stage.
+    pub fn output(&mut self, t: f64) {
+        let n = self.n;
         let f = std::mem::replace(&mut self.f_acc, identity(n));
         let b = std::mem::replace(&mut self.b_acc, identity(n));
         let xi = std::mem::replace(&mut self.xi_acc, DMatrix::zeros(n, n));
@@ -182,21 +216,16 @@ impl ReferenceBuilder {
             prev.b = b;
             prev.xi = xi;
         }
-        let f_noise = match self.epochs.last() {
-            Some(prev) => symmetric(&self.cur - &f * &prev.p * f.transpose()),
-            None => self.cur.clone(),
-        };
-        let (f_noise, w) = psd_factor(&f_noise, &self.cur);
-        self.worst = self.worst.max(w);
+        let zero = DMatrix::zeros(n, n);
         self.epochs.push(RefEpoch {
             t,
             p: self.cur.clone(),
             f,
-            f_noise,
             b: identity(n),
-            xi: DMatrix::zeros(n, n),
-            xi_factor: DMatrix::zeros(n, n),
-            ps: DMatrix::zeros(n, n),
+            xi: zero.clone(),
+            xi_factor: zero.clone(),
+            d_factor: zero.clone(),
+            ps: zero,
         });
     }
 
@@ -210,28 +239,37 @@ impl ReferenceBuilder {
             return Err("no output point in the stream".into());
         }
         // The tail after the last epoch: Ps there from the end's P+.
-        let n = self.layout.n();
         let last = self.epochs.len() - 1;
         let ps_last = symmetric(&self.b_acc * &self.cur * self.b_acc.transpose() + &self.xi_acc);
-        self.epochs[last].ps = ps_last;
         let mut worst = self.worst;
-        for k in (0..last).rev() {
-            let ps = {
-                let (e, next) = (&self.epochs[k], &self.epochs[k + 1]);
-                symmetric(&e.b * &next.ps * e.b.transpose() + &e.xi)
-            };
-            let (factor, w) = psd_factor(&self.epochs[k].xi, &ps);
+        let mut factor = |m: &DMatrix<f64>, scale: &DMatrix<f64>| {
+            let (f, w) = psd_factor(m, scale);
             worst = worst.max(w);
-            self.epochs[k].ps = ps;
-            self.epochs[k].xi_factor = factor;
+            f
+        };
+        // The last epoch's errors are drawn from Ps and P - Ps themselves.
+        {
+            let e = &mut self.epochs[last];
+            e.xi_factor = factor(&ps_last, &ps_last);
+            e.d_factor = factor(&symmetric(&e.p - &ps_last), &e.p);
+            e.ps = ps_last;
         }
-        // The last epoch's smoothed error is drawn from Ps itself.
-        let (lf, _) = psd_factor(&self.epochs[last].ps, &self.epochs[last].ps);
-        self.epochs[last].xi_factor = lf;
-        let groups = group_maps(&self.layout, n);
+        for k in (0..last).rev() {
+            let (ps, d_noise) = {
+                let (e, next) = (&self.epochs[k], &self.epochs[k + 1]);
+                let ps = symmetric(&e.b * &next.ps * e.b.transpose() + &e.xi);
+                let d_next = &next.p - &next.ps;
+                let d_noise = symmetric(&e.p - &ps - &e.b * d_next * e.b.transpose());
+                (ps, d_noise)
+            };
+            let e = &mut self.epochs[k];
+            e.xi_factor = factor(&e.xi, &ps);
+            e.d_factor = factor(&d_noise, &e.p);
+            e.ps = ps;
+        }
         Ok(Reference {
             epochs: self.epochs,
-            groups,
+            groups: self.groups,
             clipped: worst,
         })
     }
@@ -265,7 +303,7 @@ fn group_maps(l: &StateLayout, n: usize) -> Vec<Option<DMatrix<f64>>> {
 #[derive(Clone, Debug)]
 pub struct Reference {
     epochs: Vec<RefEpoch>,
-    groups: Vec<Option<DMatrix<f64>>>,
+    groups: Vec<(&'static str, DMatrix<f64>)>,
     /// The largest negative eigenvalue set to 0 in a noise factor (filter or smoother),
     /// relative to its largest (rounding; near 0 for a sound history).
     pub clipped: f64,
@@ -291,13 +329,12 @@ impl Reference {
         self.epochs.iter().map(|e| e.t).collect()
     }
 
-    /// Sigmas (square roots of the diagonal) of each estimated group's covariance block at
-    /// every epoch, filter (`smoothed` false) or smoother: `[group][epoch]`.
+    /// Sigmas (square roots of the diagonal) of each group's covariance block at every epoch,
+    /// filter (`smoothed` false) or smoother: `[group][epoch]`.
     pub fn group_sigmas(&self, smoothed: bool) -> Vec<Vec<[f64; 3]>> {
         self.groups
             .iter()
-            .flatten()
-            .map(|m| {
+            .map(|(_, m)| {
                 self.epochs
                     .iter()
                     .map(|e| {
@@ -308,6 +345,62 @@ impl Reference {
                     .collect()
             })
             .collect()
+    }
+
+    /// The filter's covariance and the smoothed one at epoch `k`.
+    pub fn covariances(&self, k: usize) -> (&DMatrix<f64>, &DMatrix<f64>) {
+        (&self.epochs[k].p, &self.epochs[k].ps)
+    }
+
+    /// The largest difference between the lag covariance of the filter's error as the forward
+    /// chain gives it (`Cov(e_{k+1}, e_k) = F_k P_k`) and as the backward one does
+    /// (`(B_k P_{k+1})^T`), over the epochs and elements, each relative to the two sigmas it
+    /// joins. Rounding only, unless a transition is composed wrongly.
+    pub fn transition_mismatch(&self) -> f64 {
+        let mut worst: f64 = 0.0;
+        for k in 0..self.epochs.len().saturating_sub(1) {
+            let (e, next) = (&self.epochs[k], &self.epochs[k + 1]);
+            let fwd = &next.f * &e.p;
+            let bwd = (&e.b * &next.p).transpose();
+            for i in 0..fwd.nrows() {
+                for j in 0..fwd.ncols() {
+                    let s = (next.p[(i, i)] * e.p[(j, j)]).sqrt().max(1e-300);
+                    worst = worst.max((fwd[(i, j)] - bwd[(i, j)]).abs() / s);
+                }
+            }
+        }
+        worst
+    }
+
+    /// One run's errors at the epochs, drawn jointly: the filter's and the smoother's, each
+    /// scaled by `scale`.
+    pub fn draw_run<R: Rng>(
+        &self,
+        scale: f64,
+        rng: &mut R,
+    ) -> (Vec<DVector<f64>>, Vec<DVector<f64>>) {
+        let ne = self.epochs.len();
+        let n = self.epochs[0].p.nrows();
+        let mut z = DVector::zeros(n);
+        let mut draw = |rng: &mut R| {
+            for v in z.iter_mut() {
+                let x: f64 = rng.sample(StandardNormal);
+                *v = scale * x;
+            }
+            z.clone()
+        };
+        let mut es = DVector::zeros(n);
+        let mut d = DVector::zeros(n);
+        let mut filt = vec![DVector::zeros(n); ne];
+        let mut smooth = vec![DVector::zeros(n); ne];
+        for k in (0..ne).rev() {
+            let ep = &self.epochs[k];
+            es = &ep.b * &es + &ep.xi_factor * draw(rng);
+            d = &ep.b * &d + &ep.d_factor * draw(rng);
+            filt[k] = &es + &d;
+            smooth[k] = es.clone();
+        }
+        (filt, smooth)
     }
 
     /// Draw `sets` Monte Carlo sets of `runs` runs each from `rng` and score them as
@@ -324,64 +417,45 @@ impl Reference {
     ) -> Vec<ReferenceGroup> {
         let scale = nees_factor.sqrt();
         let ne = self.epochs.len();
-        let n = self.epochs[0].p.nrows();
         // Per group, Cholesky factors of the group covariance at every epoch.
-        let chols = |smoothed: bool| -> Vec<Option<Vec<nalgebra::Cholesky<f64, nalgebra::Dyn>>>> {
+        let chols = |smoothed: bool| -> Vec<Vec<nalgebra::Cholesky<f64, nalgebra::Dyn>>> {
             self.groups
                 .iter()
-                .map(|g| {
-                    g.as_ref().map(|m| {
-                        self.epochs
-                            .iter()
-                            .map(|e| {
-                                let p = if smoothed { &e.ps } else { &e.p };
-                                (m * p * m.transpose())
-                                    .cholesky()
-                                    .expect("a group covariance is positive definite")
-                            })
-                            .collect()
-                    })
+                .map(|(_, m)| {
+                    self.epochs
+                        .iter()
+                        .map(|e| {
+                            let p = if smoothed { &e.ps } else { &e.p };
+                            (m * p * m.transpose())
+                                .cholesky()
+                                .expect("a group covariance is positive definite")
+                        })
+                        .collect()
                 })
                 .collect()
         };
-        let (cf, cs) = (chols(false), chols(true));
+        let chols = [chols(false), chols(true)];
         let bounds = averaged_chi2_bounds(3, runs, 0.05);
-        let ng = GROUPS.len();
+        let ng = self.groups.len();
         // [who][group][set] share inside; [who][group] NEES sum.
         let mut inside = vec![vec![Vec::with_capacity(sets); ng]; 2];
         let mut nees_sum = vec![vec![0.0; ng]; 2];
-        let mut z = DVector::zeros(n);
-        let draw = |rng: &mut R, z: &mut DVector<f64>| {
-            for v in z.iter_mut() {
-                let x: f64 = rng.sample(StandardNormal);
-                *v = scale * x;
-            }
-        };
         for _ in 0..sets {
             // [who][group][epoch] NEES summed over the runs.
             let mut acc = vec![vec![vec![0.0; ne]; ng]; 2];
             for _ in 0..runs {
-                // Filter: forward.
-                let mut e = DVector::zeros(n);
-                for (k, ep) in self.epochs.iter().enumerate() {
-                    draw(rng, &mut z);
-                    e = &ep.f * &e + &ep.f_noise * &z;
-                    score(&self.groups, &cf, k, &e, &mut acc[0]);
-                }
-                // Smoother: backward from the last epoch.
-                let mut es = DVector::zeros(n);
-                for k in (0..ne).rev() {
-                    let ep = &self.epochs[k];
-                    draw(rng, &mut z);
-                    es = &ep.b * &es + &ep.xi_factor * &z;
-                    score(&self.groups, &cs, k, &es, &mut acc[1]);
+                let (filt, smooth) = self.draw_run(scale, rng);
+                for (who, errors) in [filt, smooth].iter().enumerate() {
+                    for (g, (_, m)) in self.groups.iter().enumerate() {
+                        for (k, e) in errors.iter().enumerate() {
+                            let eg = m * e;
+                            acc[who][g][k] += eg.dot(&chols[who][g][k].solve(&eg));
+                        }
+                    }
                 }
             }
             for who in 0..2 {
                 for g in 0..ng {
-                    if self.groups[g].is_none() {
-                        continue;
-                    }
                     let sums = &acc[who][g];
                     nees_sum[who][g] += sums.iter().sum::<f64>();
                     let ins = sums
@@ -394,10 +468,7 @@ impl Reference {
         }
         let mut out = Vec::new();
         for (who, name) in [(0, "filter"), (1, "smoother")] {
-            for (g, gname) in GROUPS.iter().enumerate() {
-                if self.groups[g].is_none() {
-                    continue;
-                }
+            for (g, (gname, _)) in self.groups.iter().enumerate() {
                 out.push(ReferenceGroup {
                     who: name,
                     name: gname,
@@ -410,17 +481,255 @@ impl Reference {
     }
 }
 
-fn score(
-    groups: &[Option<DMatrix<f64>>],
-    chols: &[Option<Vec<nalgebra::Cholesky<f64, nalgebra::Dyn>>>],
-    k: usize,
-    e: &DVector<f64>,
-    acc: &mut [Vec<f64>],
-) {
-    for (g, m) in groups.iter().enumerate() {
-        if let (Some(m), Some(c)) = (m, &chols[g]) {
-            let eg = m * e;
-            acc[g][k] += eg.dot(&c[k].solve(&eg));
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use rand::SeedableRng;
+
+    /// A small linear system whose filter and smoother errors are simulated directly: position,
+    /// velocity and a bias; position plus bias measured at every step, velocity at every third
+    /// (two corrections at one time), outputs after the propagation of every tenth step (before
+    /// that step's corrections, as the estimator's are).
+    struct Linear {
+        phi: DMatrix<f64>,
+        q: DMatrix<f64>,
+        p0: DMatrix<f64>,
+        h: [DMatrix<f64>; 2],
+        r: [f64; 2],
+        steps: usize,
+    }
+
+    impl Linear {
+        fn new() -> Self {
+            let dt = 0.1;
+            Self {
+                phi: DMatrix::from_row_slice(3, 3, &[1.0, dt, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0, 1.0]),
+                q: DMatrix::from_diagonal(&(DVector::from_vec(vec![1e-4, 1e-2, 1e-5]) * dt)),
+                p0: DMatrix::from_diagonal(&DVector::from_vec(vec![4.0, 1.0, 1.0])),
+                h: [
+                    DMatrix::from_row_slice(1, 3, &[1.0, 0.0, 1.0]),
+                    DMatrix::from_row_slice(1, 3, &[0.0, 1.0, 0.0]),
+                ],
+                r: [0.25, 0.04],
+                steps: 200,
+            }
+        }
+
+        fn updates(&self, step: usize) -> Vec<usize> {
+            if step.is_multiple_of(3) {
+                vec![0, 1]
+            } else {
+                vec![0]
+            }
+        }
+
+        fn gain(&self, p: &DMatrix<f64>, j: usize) -> DMatrix<f64> {
+            let h = &self.h[j];
+            let s = (h * p * h.transpose())[(0, 0)] + self.r[j];
+            p * h.transpose() / s
+        }
+
+        /// The covariance history as the filter logs it, into a builder.
+        fn reference(&self) -> Reference {
+            let id = DMatrix::identity(3, 3);
+            let mut b = ReferenceBuilder::general(&self.p0, None, vec![("all", id.clone())]);
+            let mut p = self.p0.clone();
+            for step in 1..=self.steps {
+                let t = step as f64 * 0.1;
+                p = &self.phi * &p * self.phi.transpose() + &self.q;
+                b.push(&Final::Log(LogEntry::Propagated {
+                    t,
+                    phi: self.phi.clone(),
+                    p_minus: p.clone(),
+                }));
+                if step.is_multiple_of(10) {
+                    b.output(t);
+                }
+                for j in self.updates(step) {
+                    let k = self.gain(&p, j);
+                    let a = &id - &k * &self.h[j];
+                    p = &a * &p * a.transpose() + &k * k.transpose() * self.r[j];
+                    b.push(&Final::Log(LogEntry::Corrected {
+                        t,
+                        dx: DVector::zeros(3),
+                        p_plus: p.clone(),
+                        reset: false,
+                    }));
+                }
+            }
+            b.finish().unwrap()
+        }
+
+        /// One run simulated: the filter's and the plain RTS smoother's errors at the outputs.
+        fn simulate<R: Rng>(&self, rng: &mut R) -> (Vec<DVector<f64>>, Vec<DVector<f64>>) {
+            let id = DMatrix::identity(3, 3);
+            let normal = |rng: &mut R| -> f64 { rng.sample(StandardNormal) };
+            let l0 = self.p0.clone().cholesky().unwrap().l();
+            let lq = self.q.map(f64::sqrt);
+            // Stages: (error, covariance, is the a priori stage of a step, output here).
+            let mut stages = Vec::new();
+            let mut e = &l0 * DVector::from_fn(3, |_, _| normal(rng));
+            let mut p = self.p0.clone();
+            stages.push((e.clone(), p.clone(), false, false));
+            for step in 1..=self.steps {
+                e = &self.phi * &e + &lq * DVector::from_fn(3, |_, _| normal(rng));
+                p = &self.phi * &p * self.phi.transpose() + &self.q;
+                stages.push((e.clone(), p.clone(), true, step.is_multiple_of(10)));
+                for j in self.updates(step) {
+                    let k = self.gain(&p, j);
+                    let a = &id - &k * &self.h[j];
+                    // Innovation z - H x^- = -H e + v: the error after is (I - K H) e + K v.
+                    e = &a * &e + &k * (self.r[j].sqrt() * normal(rng));
+                    p = &a * &p * a.transpose() + &k * k.transpose() * self.r[j];
+                    stages.push((e.clone(), p.clone(), false, false));
+                }
+            }
+            // Plain RTS on the errors, backward: across a propagation
+            // es_j = e_j + A (es_{j+1} - e_{j+1}), A = P_j Phi^T P_{j+1}^-1; across an update
+            // the smoothed error is the same.
+            let last = stages.len() - 1;
+            let mut es = stages[last].0.clone();
+            let (mut filt, mut smooth) = (Vec::new(), Vec::new());
+            for j in (0..last).rev() {
+                let (next_e, next_p, next_prior, next_out) = &stages[j + 1];
+                if *next_out {
+                    filt.push(next_e.clone());
+                    smooth.push(es.clone());
+                }
+                if *next_prior {
+                    let (e_j, p_j, _, _) = &stages[j];
+                    let a =
+                        (next_p.clone().cholesky().unwrap().solve(&(&self.phi * p_j))).transpose();
+                    es = e_j + a * (&es - next_e);
+                }
+            }
+            filt.reverse();
+            smooth.reverse();
+            (filt, smooth)
+        }
+    }
+
+    /// Correlations of the pairs (filter k+1, filter k), (smoother k, smoother k+1) and
+    /// (filter k, smoother k) over `runs` runs of `draw`: `[kind][epoch][i * 3 + j]`.
+    fn correlations(
+        runs: usize,
+        mut draw: impl FnMut() -> (Vec<DVector<f64>>, Vec<DVector<f64>>),
+    ) -> Vec<Vec<Vec<f64>>> {
+        let samples: Vec<_> = (0..runs).map(|_| draw()).collect();
+        let ne = samples[0].0.len();
+        let pairs = |kind: usize, k: usize| -> Vec<(DVector<f64>, DVector<f64>)> {
+            samples
+                .iter()
+                .map(|(f, s)| match kind {
+                    0 => (f[k + 1].clone(), f[k].clone()),
+                    1 => (s[k].clone(), s[k + 1].clone()),
+                    _ => (f[k].clone(), s[k].clone()),
+                })
+                .collect()
+        };
+        (0..3)
+            .map(|kind| {
+                (0..ne - 1)
+                    .map(|k| {
+                        let ps = pairs(kind, k);
+                        let mut c = vec![0.0; 9];
+                        for i in 0..3 {
+                            for j in 0..3 {
+                                let (mut xy, mut xx, mut yy) = (0.0, 0.0, 0.0);
+                                for (x, y) in &ps {
+                                    xy += x[i] * y[j];
+                                    xx += x[i] * x[i];
+                                    yy += y[j] * y[j];
+                                }
+                                c[i * 3 + j] = xy / (xx * yy).sqrt();
+                            }
+                        }
+                        c
+                    })
+                    .collect()
+            })
+            .collect()
+    }
+
+    /// The reference's joint draws against the simulated filter and plain RTS smoother: every
+    /// lag correlation of the filter's errors, of the smoother's and between the two at one
+    /// epoch agrees within 5 standard errors of the difference of two sample correlations
+    /// (sqrt(2 / runs)). Drawing the filter's and the smoother's errors independently, a wrong
+    /// transition or noise in either chain, or a smoother error not carried over the
+    /// corrections fails it.
+    #[test]
+    fn the_reference_draws_what_a_simulated_filter_and_smoother_give() {
+        let sys = Linear::new();
+        let reference = sys.reference();
+        assert!(reference.clipped < 1e-9, "clipped {}", reference.clipped);
+        assert!(
+            reference.transition_mismatch() < 1e-9,
+            "{}",
+            reference.transition_mismatch()
+        );
+        let runs = 20_000;
+        let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(3);
+        let truth = correlations(runs, || sys.simulate(&mut rng));
+        let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(4);
+        let drawn = correlations(runs, || reference.draw_run(1.0, &mut rng));
+        let tol = 5.0 * (2.0 / runs as f64).sqrt();
+        let mut worst: f64 = 0.0;
+        let mut fs_mean = 0.0;
+        for kind in 0..3 {
+            for (a, b) in truth[kind].iter().zip(&drawn[kind]) {
+                for (x, y) in a.iter().zip(b) {
+                    worst = worst.max((x - y).abs());
+                }
+                if kind == 2 {
+                    fs_mean += a[8] / truth[2].len() as f64;
+                }
+            }
+        }
+        // The bias's filter and smoother errors are strongly correlated (else the test of the
+        // joint draw would be weak).
+        assert!(fs_mean > 0.5, "{fs_mean}");
+        assert!(
+            worst < tol,
+            "largest correlation difference {worst} (tolerance {tol})"
+        );
+    }
+
+    /// The covariances of the simulated errors are the reference's: its filter's P (the log's)
+    /// and its smoothed Ps (the second form of the RTS covariance), at every epoch.
+    #[test]
+    fn the_reference_covariances_are_those_of_the_simulated_errors() {
+        let sys = Linear::new();
+        let reference = sys.reference();
+        let runs = 20_000;
+        let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(5);
+        let samples: Vec<_> = (0..runs).map(|_| sys.simulate(&mut rng)).collect();
+        let ne = reference.times().len();
+        assert_eq!(samples[0].0.len(), ne);
+        for k in 0..ne {
+            let (p, ps) = reference.covariances(k);
+            for (who, cov) in [(0, p), (1, ps)] {
+                for i in 0..3 {
+                    let var = samples
+                        .iter()
+                        .map(|(f, s)| {
+                            if who == 0 {
+                                f[k][i] * f[k][i]
+                            } else {
+                                s[k][i] * s[k][i]
+                            }
+                        })
+                        .sum::<f64>()
+                        / runs as f64;
+                    // A sample variance's relative standard error is sqrt(2 / runs).
+                    let rel = var / cov[(i, i)] - 1.0;
+                    assert!(
+                        rel.abs() < 5.0 * (2.0 / runs as f64).sqrt(),
+                        "epoch {k}, {} {i}: {var} vs {}",
+                        ["filter", "smoother"][who],
+                        cov[(i, i)]
+                    );
+                }
+            }
         }
     }
 }

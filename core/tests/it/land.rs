@@ -553,10 +553,12 @@ fn car_reference(sets: usize, nees_factor: f64) -> [(RefGroups, Vec<bool>); 2] {
     )
     .unwrap();
     let reference = r.reference.clone().unwrap().unwrap();
-    // The reference's epochs are the run's scored ones, and its covariances are the filter's
-    // and a second form of the smoother's: the group sigmas of position, velocity and attitude
-    // agree with the run's at every epoch (the run's are propagated to the output time, at most
-    // one 0.1 s interval after the reference's stage).
+    // The reference's epochs are the run's scored ones (its covariances there are the log's, so
+    // the filter's sigmas agree by construction once the epochs line up), and its smoothed
+    // covariances, a second form of the RTS covariance through the attitude resets, agree with
+    // the smoother's: the sigmas of position, velocity and attitude at every epoch to 1e-8
+    // (relative). The forward and backward chains give one lag covariance
+    // (`transition_mismatch`), and no noise factor needed more than rounding clipped.
     let times = reference.times();
     assert_eq!(times.len(), r.epochs.len());
     assert_eq!(times.len(), r.smoothed.len());
@@ -580,17 +582,20 @@ fn car_reference(sets: usize, nees_factor: f64) -> [(RefGroups, Vec<bool>); 2] {
             }
         }
     }
+    let mismatch = reference.transition_mismatch();
     println!(
-        "car reference: {} epochs, clipped {:.1e}; sigmas against the run's: filter {:.2e}, smoother {:.2e} (largest relative difference)",
+        "car reference: {} epochs, clipped {:.1e}, lag covariance mismatch {mismatch:.1e}; sigmas against the run's: filter {:.2e}, smoother {:.2e} (largest relative difference)",
         times.len(),
         reference.clipped,
         worst[0],
         worst[1]
     );
     assert!(
-        worst[0] < 0.02 && worst[1] < 0.02,
+        worst[0] < 1e-8 && worst[1] < 1e-8,
         "sigmas differ: {worst:?}"
     );
+    assert!(reference.clipped < 1e-9, "clipped {}", reference.clipped);
+    assert!(mismatch < 1e-9, "lag covariance mismatch {mismatch}");
     let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(7);
     [1.0, nees_factor].map(|f| {
         let groups = reference.sets(sets, 30, f, &mut rng);
@@ -658,22 +663,29 @@ fn mean(v: &[usize]) -> f64 {
     v.iter().sum::<usize>() as f64 / v.len() as f64
 }
 
-/// CI's form of the reference: 200 sets. The draws' mean NEES/dim is 1 by construction (a wrong
-/// noise factor or transition in the chain shows there), within 0.05. And the comparison of
-/// [`car_monte_carlo_against_its_reference`] has the power to see an overconfident filter:
-/// with its errors 20 % larger in NEES than its covariance says, the mean number of (set,
-/// group) pairs below the bar per ten sets is above the consistent reference's 99 % quantile.
+/// CI's form of the reference: 300 sets. The draws' mean NEES/dim is 1 (a noise factor that
+/// lost part of its covariance shows there), within 0.05; the chains' transitions are checked
+/// in `car_reference` and against a simulated filter and smoother in the module's unit tests.
+/// And the comparison of [`car_monte_carlo_against_its_reference`] can see a filter
+/// overconfident in every group: with its errors 20 % larger in NEES than its covariance says,
+/// the mean number of (set, group) pairs below the bar per ten sets is above the largest of the
+/// consistent reference's 30 blocks of ten sets.
 #[test]
 fn car_consistent_reference() {
-    let [(groups, _), (over, _)] = car_reference(200, 1.2);
+    let [(groups, _), (over, _)] = car_reference(300, 1.2);
     let (m, mo) = (misses_per_ten(&groups), misses_per_ten(&over));
-    let q99 = quantile(&m, 0.99);
+    let largest = *m.iter().max().unwrap();
     println!(
-        "car reference: (set, group) pairs below the bar per ten sets: consistent mean {:.1} (99 % quantile {q99}), NEES x 1.2 mean {:.1}",
+        "car reference: (set, group) pairs below the bar per ten sets: consistent mean {:.1} (largest of {} blocks {largest}), NEES x 1.2 mean {:.1}",
         mean(&m),
+        m.len(),
         mean(&mo)
     );
-    assert!(mean(&mo) > q99 as f64, "no power: {} vs {q99}", mean(&mo));
+    assert!(
+        mean(&mo) > largest as f64,
+        "no power: {} vs {largest}",
+        mean(&mo)
+    );
     for g in &groups {
         assert!(
             (g.mean_nees_per_dim - 1.0).abs() < 0.05,
@@ -691,10 +703,10 @@ fn car_consistent_reference() {
 /// covariance history give over ten sets: the real count must not exceed the reference's 99 %
 /// quantile (an overconfident or a pessimistic filter misses the bar in more groups). The
 /// reference's distribution comes from 500 blocks of ten sets; the NIS of each sensor and set
-/// is checked too (50 tests at 5 %, against the binomial 99 % quantile). About 4 min on 2
+/// is checked too (50 tests at 5 %, against the binomial 99 % quantile). About 6 min on 2
 /// cores: `cargo test -p aidnav-core --test it -- --ignored land::car_monte_carlo_against_its_reference --nocapture`.
 #[test]
-#[ignore = "300 runs and 10000 reference sets, about 5 min; CI runs car_consistent_reference"]
+#[ignore = "300 runs and 10000 reference sets, about 6 min; CI runs car_consistent_reference"]
 fn car_monte_carlo_against_its_reference() {
     let [(groups, all), (over, _)] = car_reference(5000, 1.1);
     let misses = misses_per_ten(&groups);
