@@ -416,7 +416,7 @@ fn car_monte_carlo(runs: usize, seed0: u64) -> CarMc {
 
 /// The bar, 30 runs: the run-averaged NEES inside the 95 % bounds for at least 90 % of
 /// the epochs, every group, filter and smoother. Measured (seeds 1300..1329): filter velocity
-/// 89.5 %, every other group 90.5 % or more; the statistic swings with the seeds (1300..1329
+/// 89.5 %, every other group 91.6 % or more; the statistic swings with the seeds (1300..1329
 /// and 5000..5029 fail in different groups: velocity, accelerometer bias), since the constant
 /// biases make the epochs of a run share one draw. Not met; `cargo test -p aidnav-core --test
 /// it -- --ignored land::car_monte_carlo_30_runs --nocapture` (`AIDNAV_MC_RUNS`,
