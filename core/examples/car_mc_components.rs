@@ -5,7 +5,8 @@
 //! stays away from 0 over many runs is a deterministic error the model does not carry.
 //!
 //! `cargo run --release -p aidnav-core --example car_mc_components` with, all optional:
-//! `SEED0` (5000), `RUNS` (100), `GROUP` (0 position, 1 velocity (default), 2 attitude),
+//! `SEED0` (5000), `RUNS` (100), `GROUP` (0 position, 1 velocity (default), 2 attitude, 3 gyro
+//! bias, 4 accelerometer bias),
 //! `EVERY` (1 s), `T0`, `T1` (25 and 40 s), `HEADING_DEG` (the initial heading sigma, 5),
 //! `ITERATIONS` (1), `ZERO_INITIAL_ERROR` (set: start every run on the truth, the sigmas kept),
 //! and `REPLACE` (`old=>new;old2=>new2`: text replacements in `config/scenarios/car-gnss.toml`
@@ -55,7 +56,7 @@ fn main() {
         var("GROUP", 1usize),
     );
     let (every, t0, t1) = (var("EVERY", 1.0), var("T0", 25.0), var("T1", 40.0));
-    assert!(g < 3, "GROUP: 0, 1 or 2");
+    assert!(g < 5, "GROUP: 0 to 4");
     // Per epoch: time, NEES [filter, smoother], and per component sums of (e/s)^2, e/s, s.
     type Sums = [[[f64; 3]; 3]; 2];
     let mut acc: Vec<(f64, [f64; 2], Sums)> = Vec::new();

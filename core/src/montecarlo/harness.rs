@@ -32,10 +32,12 @@ pub struct Epoch {
     pub t: f64,
     /// NEES per group (NaN where the group is not estimated).
     pub nees: [f64; 5],
-    /// True minus estimated: position [m], velocity [m/s], attitude [rad] in L.
-    pub error: [Vector3<f64>; 3],
-    /// 1-sigma of the same, diagonal of P.
-    pub sigma: [Vector3<f64>; 3],
+    /// True minus estimated, per group of [`GROUPS`]: position [m], velocity [m/s], attitude
+    /// [rad] in L, gyro bias [rad/s] and accelerometer bias [m/s^2] in B (the totals of a
+    /// constant and a Gauss-Markov part; NaN where not estimated).
+    pub error: [Vector3<f64>; 5],
+    /// 1-sigma of the same, diagonal of P (of the sum's covariance for a bias).
+    pub sigma: [Vector3<f64>; 5],
     /// Heading sigma [rad].
     pub heading_sigma: f64,
     /// The row's flags.
@@ -155,12 +157,14 @@ fn score(
     let e = nav_error(snap_nav, &truth.nav_state());
     let error = e.blocks();
     let pb = [l.pos.cov(p), l.vel.cov(p), l.att.cov(p)];
-    let gyro = l
-        .sum_cov(l.gyro_bias, l.gyro_gm, p)
-        .map(|pg| nees(&(truth.gyro_bias_b - l.gyro_bias_total(est)), &pg));
-    let accel = l
-        .sum_cov(l.accel_bias, l.accel_gm, p)
-        .map(|pa| nees(&(truth.accel_bias_b - l.accel_bias_total(est)), &pa));
+    let nan = Vector3::repeat(f64::NAN);
+    let gyro_p = l.sum_cov(l.gyro_bias, l.gyro_gm, p);
+    let accel_p = l.sum_cov(l.accel_bias, l.accel_gm, p);
+    let gyro_e = truth.gyro_bias_b - l.gyro_bias_total(est);
+    let accel_e = truth.accel_bias_b - l.accel_bias_total(est);
+    let gyro = gyro_p.map(|pg| nees(&gyro_e, &pg));
+    let accel = accel_p.map(|pa| nees(&accel_e, &pa));
+    let sig = |c: Option<Matrix3<f64>>| c.map_or(nan, |c| c.diagonal().map(f64::sqrt));
     Epoch {
         t: snap_nav.t,
         nees: [
@@ -170,8 +174,20 @@ fn score(
             gyro.unwrap_or(f64::NAN),
             accel.unwrap_or(f64::NAN),
         ],
-        error,
-        sigma: [0, 1, 2].map(|g| pb[g].diagonal().map(f64::sqrt)),
+        error: [
+            error[0],
+            error[1],
+            error[2],
+            if gyro_p.is_some() { gyro_e } else { nan },
+            if accel_p.is_some() { accel_e } else { nan },
+        ],
+        sigma: [
+            pb[0].diagonal().map(f64::sqrt),
+            pb[1].diagonal().map(f64::sqrt),
+            pb[2].diagonal().map(f64::sqrt),
+            sig(gyro_p),
+            sig(accel_p),
+        ],
         heading_sigma: crate::filter::engine::state_nav_sigmas(l, snap_nav, p)[8],
         flags,
     }

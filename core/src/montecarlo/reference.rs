@@ -321,6 +321,9 @@ pub struct ReferenceGroup {
     /// Mean NEES divided by 3 over all sets, runs and epochs (1 by construction: a check of
     /// the draws).
     pub mean_nees_per_dim: f64,
+    /// Per set, the mean NEES over its runs and epochs divided by 3 (the Monte Carlo's
+    /// "mean NEES/dim" of one set).
+    pub set_mean_nees_per_dim: Vec<f64>,
 }
 
 impl Reference {
@@ -440,6 +443,7 @@ impl Reference {
         // [who][group][set] share inside; [who][group] NEES sum.
         let mut inside = vec![vec![Vec::with_capacity(sets); ng]; 2];
         let mut nees_sum = vec![vec![0.0; ng]; 2];
+        let mut set_means = vec![vec![Vec::with_capacity(sets); ng]; 2];
         for _ in 0..sets {
             // [who][group][epoch] NEES summed over the runs.
             let mut acc = vec![vec![vec![0.0; ne]; ng]; 2];
@@ -457,7 +461,9 @@ impl Reference {
             for who in 0..2 {
                 for g in 0..ng {
                     let sums = &acc[who][g];
-                    nees_sum[who][g] += sums.iter().sum::<f64>();
+                    let total = sums.iter().sum::<f64>();
+                    nees_sum[who][g] += total;
+                    set_means[who][g].push(total / (runs * ne) as f64 / 3.0);
                     let ins = sums
                         .iter()
                         .filter(|&&x| (bounds.0..=bounds.1).contains(&(x / runs as f64)))
@@ -474,6 +480,7 @@ impl Reference {
                     name: gname,
                     inside: inside[who][g].clone(),
                     mean_nees_per_dim: nees_sum[who][g] / (sets * runs * ne) as f64 / 3.0,
+                    set_mean_nees_per_dim: set_means[who][g].clone(),
                 });
             }
         }

@@ -556,7 +556,7 @@ fn car_reference(sets: usize, nees_factor: f64) -> [(RefGroups, Vec<bool>); 2] {
     // The reference's epochs are the run's scored ones (its covariances there are the log's, so
     // the filter's sigmas agree by construction once the epochs line up), and its smoothed
     // covariances, a second form of the RTS covariance through the attitude resets, agree with
-    // the smoother's: the sigmas of position, velocity and attitude at every epoch to 1e-8
+    // the smoother's: the sigmas of every group (the biases' of their sums) at every epoch to 1e-8
     // (relative). The forward and backward chains give one lag covariance
     // (`transition_mismatch`), and no noise factor needed more than rounding clipped.
     let times = reference.times();
@@ -702,8 +702,11 @@ fn car_consistent_reference() {
 /// that miss it compared with what an exactly consistent filter and smoother with the same
 /// covariance history give over ten sets: the real count must not exceed the reference's 99 %
 /// quantile (an overconfident or a pessimistic filter misses the bar in more groups). The
-/// reference's distribution comes from 500 blocks of ten sets; the NIS of each sensor and set
-/// is checked too (50 tests at 5 %, against the binomial 99 % quantile). About 6 min on 2
+/// reference's distribution comes from 500 blocks of ten sets. Each group's mean NEES/dim over
+/// the 300 runs is held within 3.29 sds (over those blocks) of the reference's, where a single
+/// group's overconfidence of a few per cent shows; measured: the filter's gyro bias at z = 3.21,
+/// every other group below 2.8. The NIS of each sensor and set is checked too (50 tests at 5 %,
+/// against the binomial 99 % quantile). About 6 min on 2
 /// cores: `cargo test -p aidnav-core --test it -- --ignored land::car_monte_carlo_against_its_reference --nocapture`.
 #[test]
 #[ignore = "300 runs and 10000 reference sets, about 6 min; CI runs car_consistent_reference"]
@@ -721,6 +724,8 @@ fn car_monte_carlo_against_its_reference() {
     let mut real_all = 0;
     let mut nis_misses = 0;
     let mut nis_tests = 0;
+    // Per group (in the reference's order, filter then smoother): the mean NEES/dim of each set.
+    let mut real_means: Vec<Vec<f64>> = vec![Vec::new(); groups.len()];
     for j in 0..10u64 {
         let seed0 = 1300 + 30 * j;
         let (res, nis_outside) = car_monte_carlo(30, seed0);
@@ -738,6 +743,11 @@ fn car_monte_carlo_against_its_reference() {
             "car MC seeds {seed0}-{}: below the bar {missed:?}",
             seed0 + 29
         );
+        for (g, means) in groups.iter().zip(real_means.iter_mut()) {
+            let name = format!("{} {}", g.who, g.name);
+            let (_, _, m) = res.iter().find(|(n, _, _)| *n == name).unwrap();
+            means.push(*m);
+        }
         real_misses += missed.len();
         real_all += usize::from(missed.is_empty());
     }
@@ -747,6 +757,28 @@ fn car_monte_carlo_against_its_reference() {
         mean(&misses),
         100.0 * ref_all
     );
+    // Group by group, the mean NEES/dim over the ten sets (300 runs) against the spread of the
+    // same number over the reference's blocks of ten sets: a single group overconfident or
+    // pessimistic by a few per cent shows here, where the pair count cannot see it. Ten groups,
+    // so each is held to |z| < 3.29 (two-sided 0.1 %, about 1 % for all ten together).
+    let mut worst_z: f64 = 0.0;
+    for (g, means) in groups.iter().zip(&real_means) {
+        let blocks: Vec<f64> = g
+            .set_mean_nees_per_dim
+            .chunks(10)
+            .map(|c| c.iter().sum::<f64>() / c.len() as f64)
+            .collect();
+        let mb = blocks.iter().sum::<f64>() / blocks.len() as f64;
+        let sd = (blocks.iter().map(|x| (x - mb).powi(2)).sum::<f64>() / (blocks.len() - 1) as f64)
+            .sqrt();
+        let real = means.iter().sum::<f64>() / means.len() as f64;
+        let z = (real - mb) / sd;
+        worst_z = worst_z.max(z.abs());
+        println!(
+            "car MC, ten 30-run sets, {} {}: mean NEES/dim {real:.3}; consistent reference {mb:.3} (sd over blocks of ten sets {sd:.3}), z = {z:.2}",
+            g.who, g.name
+        );
+    }
     // Each sensor's NIS is a 5 % test: over the ten sets' 50 of them, a count above the
     // binomial 99 % quantile says a measurement model is off.
     let nis_q99 = binomial_quantile(nis_tests, 0.05, 0.99);
@@ -760,6 +792,10 @@ fn car_monte_carlo_against_its_reference() {
     assert!(
         real_misses <= q99,
         "{real_misses} (set, group) pairs below the bar, more than the consistent reference's 99 % quantile {q99}"
+    );
+    assert!(
+        worst_z < 3.29,
+        "a group's mean NEES/dim is {worst_z:.2} reference sds from the consistent one"
     );
 }
 
