@@ -324,6 +324,8 @@ pub struct ReferenceGroup {
     /// Per set, the mean NEES over its runs and epochs divided by 3 (the Monte Carlo's
     /// "mean NEES/dim" of one set).
     pub set_mean_nees_per_dim: Vec<f64>,
+    /// Per set, the run-averaged NEES at the first epoch divided by 3.
+    pub set_first_nees_per_dim: Vec<f64>,
 }
 
 impl Reference {
@@ -444,6 +446,7 @@ impl Reference {
         let mut inside = vec![vec![Vec::with_capacity(sets); ng]; 2];
         let mut nees_sum = vec![vec![0.0; ng]; 2];
         let mut set_means = vec![vec![Vec::with_capacity(sets); ng]; 2];
+        let mut set_firsts = vec![vec![Vec::with_capacity(sets); ng]; 2];
         for _ in 0..sets {
             // [who][group][epoch] NEES summed over the runs.
             let mut acc = vec![vec![vec![0.0; ne]; ng]; 2];
@@ -464,6 +467,7 @@ impl Reference {
                     let total = sums.iter().sum::<f64>();
                     nees_sum[who][g] += total;
                     set_means[who][g].push(total / (runs * ne) as f64 / 3.0);
+                    set_firsts[who][g].push(sums[0] / runs as f64 / 3.0);
                     let ins = sums
                         .iter()
                         .filter(|&&x| (bounds.0..=bounds.1).contains(&(x / runs as f64)))
@@ -481,6 +485,7 @@ impl Reference {
                     inside: inside[who][g].clone(),
                     mean_nees_per_dim: nees_sum[who][g] / (sets * runs * ne) as f64 / 3.0,
                     set_mean_nees_per_dim: set_means[who][g].clone(),
+                    set_first_nees_per_dim: set_firsts[who][g].clone(),
                 });
             }
         }

@@ -312,7 +312,7 @@ fn zaru_observes_the_vertical_gyro_bias_at_rest() {
 /// epochs divided by the group's dimension, and the sensors whose NIS is outside its 95 %
 /// bounds (many independent innovations: a sharp test of the measurement models). Set
 /// `AIDNAV_MC_DEBUG` to list the epochs outside.
-type CarMc = (Vec<(String, f64, f64)>, Vec<String>);
+type CarMc = (Vec<(String, f64, f64, f64)>, Vec<String>);
 fn car_monte_carlo(runs: usize, seed0: u64) -> CarMc {
     // A diagnostic may change the scenario's text (`old=>new;old2=>new2`), the filter's model
     // with it.
@@ -373,7 +373,12 @@ fn car_monte_carlo(runs: usize, seed0: u64) -> CarMc {
                     .collect();
                 println!("  outside at {}", outside.join(" "));
             }
-            out.push((format!("{who} {}", g.name), g.inside, mean));
+            out.push((
+                format!("{who} {}", g.name),
+                g.inside,
+                mean,
+                g.mean_nees[0] / 3.0,
+            ));
         }
     }
     // The smoothed start: every error drawn there is estimated back from the whole mission,
@@ -430,7 +435,7 @@ fn car_monte_carlo_30_runs() {
     let seed0 = std::env::var("AIDNAV_MC_SEED0").map_or(1300, |x| x.parse().unwrap());
     let (groups, nis_outside) = car_monte_carlo(runs, seed0);
     assert!(nis_outside.is_empty(), "NIS: {nis_outside:?}");
-    for (name, inside, _) in groups {
+    for (name, inside, _, _) in groups {
         assert!(inside >= 0.9, "{name}: {inside:.3} inside");
     }
 }
@@ -444,7 +449,7 @@ fn car_monte_carlo_30_runs() {
 fn car_monte_carlo_short() {
     let (groups, nis_outside) = car_monte_carlo(10, 1300);
     assert!(nis_outside.is_empty(), "NIS: {nis_outside:?}");
-    for (name, inside, mean) in groups {
+    for (name, inside, mean, _) in groups {
         assert!(
             (1.0 / 1.5..1.5).contains(&mean),
             "{name}: mean NEES/dim {mean:.3}"
@@ -725,7 +730,7 @@ fn car_monte_carlo_against_its_reference() {
     let mut nis_misses = 0;
     let mut nis_tests = 0;
     // Per group (in the reference's order, filter then smoother): the mean NEES/dim of each set.
-    let mut real_means: Vec<Vec<f64>> = vec![Vec::new(); groups.len()];
+    let mut real_means: Vec<Vec<(f64, f64)>> = vec![Vec::new(); groups.len()];
     for j in 0..10u64 {
         let seed0 = 1300 + 30 * j;
         let (res, nis_outside) = car_monte_carlo(30, seed0);
@@ -736,8 +741,8 @@ fn car_monte_carlo_against_its_reference() {
         }
         let missed: Vec<&String> = res
             .iter()
-            .filter(|(_, inside, _)| *inside < 0.9)
-            .map(|(n, _, _)| n)
+            .filter(|(_, inside, _, _)| *inside < 0.9)
+            .map(|(n, _, _, _)| n)
             .collect();
         println!(
             "car MC seeds {seed0}-{}: below the bar {missed:?}",
@@ -745,8 +750,8 @@ fn car_monte_carlo_against_its_reference() {
         );
         for (g, means) in groups.iter().zip(real_means.iter_mut()) {
             let name = format!("{} {}", g.who, g.name);
-            let (_, _, m) = res.iter().find(|(n, _, _)| *n == name).unwrap();
-            means.push(*m);
+            let (_, _, m, first) = res.iter().find(|(n, _, _, _)| *n == name).unwrap();
+            means.push((*m, *first));
         }
         real_misses += missed.len();
         real_all += usize::from(missed.is_empty());
@@ -763,20 +768,42 @@ fn car_monte_carlo_against_its_reference() {
     // so each is held to |z| < 3.29 (two-sided 0.1 %, about 1 % for all ten together).
     let mut worst_z: f64 = 0.0;
     for (g, means) in groups.iter().zip(&real_means) {
-        let blocks: Vec<f64> = g
-            .set_mean_nees_per_dim
-            .chunks(10)
-            .map(|c| c.iter().sum::<f64>() / c.len() as f64)
-            .collect();
-        let mb = blocks.iter().sum::<f64>() / blocks.len() as f64;
-        let sd = (blocks.iter().map(|x| (x - mb).powi(2)).sum::<f64>() / (blocks.len() - 1) as f64)
-            .sqrt();
-        let real = means.iter().sum::<f64>() / means.len() as f64;
-        let z = (real - mb) / sd;
+        // Per block of ten sets: the mean NEES/dim at the first epoch and over the mission.
+        let block = |v: &[f64]| -> Vec<f64> {
+            v.chunks(10)
+                .map(|c| c.iter().sum::<f64>() / c.len() as f64)
+                .collect()
+        };
+        let (x, y) = (
+            block(&g.set_first_nees_per_dim),
+            block(&g.set_mean_nees_per_dim),
+        );
+        let avg = |v: &[f64]| v.iter().sum::<f64>() / v.len() as f64;
+        let (mx, my) = (avg(&x), avg(&y));
+        let cov = |a: &[f64], ma: f64, b: &[f64], mb: f64| {
+            a.iter()
+                .zip(b)
+                .map(|(p, q)| (p - ma) * (q - mb))
+                .sum::<f64>()
+                / (a.len() - 1) as f64
+        };
+        let sd = cov(&y, my, &y, my).sqrt();
+        let real = means.iter().map(|m| m.0).sum::<f64>() / means.len() as f64;
+        let real_first = means.iter().map(|m| m.1).sum::<f64>() / means.len() as f64;
+        let z = (real - my) / sd;
         worst_z = worst_z.max(z.abs());
+        // A diagnosis, not a bar: the mission mean given the first epoch's draw (a weakly
+        // observable bias keeps it), from the reference's regression over its blocks.
+        let beta = cov(&x, mx, &y, my) / cov(&x, mx, &x, mx);
+        let res_sd = (cov(&y, my, &y, my) - beta * cov(&x, mx, &y, my))
+            .max(0.0)
+            .sqrt();
+        let given = (real - (my + beta * (real_first - mx))) / res_sd;
         println!(
-            "car MC, ten 30-run sets, {} {}: mean NEES/dim {real:.3}; consistent reference {mb:.3} (sd over blocks of ten sets {sd:.3}), z = {z:.2}",
-            g.who, g.name
+            "car MC, ten 30-run sets, {} {}: mean NEES/dim {real:.3}; consistent reference {my:.3} (sd over blocks of ten sets {sd:.3}), z = {z:.2}; at the start {real_first:.3} (reference sd {:.3}); given the start z = {given:.2} (slope {beta:.2})",
+            g.who,
+            g.name,
+            cov(&x, mx, &x, mx).sqrt()
         );
     }
     // Each sensor's NIS is a 5 % test: over the ten sets' 50 of them, a count above the
