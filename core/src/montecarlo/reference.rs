@@ -94,9 +94,14 @@ fn identity(n: usize) -> DMatrix<f64> {
     DMatrix::identity(n, n)
 }
 
-fn symmetric(m: DMatrix<f64>) -> DMatrix<f64> {
-    let t = m.transpose();
-    (m + t) * 0.5
+/// `m` made symmetric (the filter's own [`crate::filter::engine::symmetrize`]).
+fn symmetric(mut m: DMatrix<f64>) -> DMatrix<f64> {
+    crate::filter::engine::symmetrize(&mut m);
+    m
+}
+
+fn finite(m: &[f64]) -> bool {
+    m.iter().all(|x| x.is_finite())
 }
 
 /// A factor `L` with `L L^T = m` for a symmetric positive semi-definite `m`, computed in the
@@ -141,6 +146,10 @@ impl ReferenceBuilder {
         groups: Vec<(&'static str, DMatrix<f64>)>,
     ) -> Self {
         let n = p0.nrows();
+        assert!(
+            groups.iter().all(|(_, m)| m.nrows() == 3 && m.ncols() == n),
+            "each group maps the {n} states to 3 components"
+        );
         Self {
             n,
             att,
@@ -162,6 +171,10 @@ impl ReferenceBuilder {
         }
         match item {
             Final::Log(LogEntry::Propagated { t, phi, p_minus }) => {
+                if !finite(phi.as_slice()) {
+                    self.failure = Some(format!("a transition that is not finite at {t} s"));
+                    return;
+                }
                 let Some(chol) = p_minus.clone().cholesky() else {
                     self.failure = Some(format!("P- not positive definite at {t} s"));
                     return;
@@ -180,6 +193,13 @@ impl ReferenceBuilder {
                 p_plus,
                 reset,
             }) => {
+                // A covariance that is not finite would reach the eigen-decompositions of
+                // `finish`; stop at it (a later Cholesky fails on it too, if there is a later
+                // propagation).
+                if !finite(p_plus.as_slice()) || !finite(dx.as_slice()) {
+                    self.failure = Some(format!("a correction that is not finite at {t} s"));
+                    return;
+                }
                 let mut g_inv = identity(self.n);
                 if *reset {
                     let Some(a) = self.att else {
@@ -299,6 +319,12 @@ fn group_maps(l: &StateLayout, n: usize) -> Vec<Option<DMatrix<f64>>> {
     ]
 }
 
+/// The covariance of the group that `m` maps to, at epoch `e`: the filter's or the smoothed.
+fn group_cov(m: &DMatrix<f64>, e: &RefEpoch, smoothed: bool) -> DMatrix<f64> {
+    let p = if smoothed { &e.ps } else { &e.p };
+    m * p * m.transpose()
+}
+
 /// What an exactly consistent filter and smoother with one run's covariance history score.
 #[derive(Clone, Debug)]
 pub struct Reference {
@@ -343,8 +369,7 @@ impl Reference {
                 self.epochs
                     .iter()
                     .map(|e| {
-                        let p = if smoothed { &e.ps } else { &e.p };
-                        let c = m * p * m.transpose();
+                        let c = group_cov(m, e, smoothed);
                         [0, 1, 2].map(|i| c[(i, i)].sqrt())
                     })
                     .collect()
@@ -420,6 +445,7 @@ impl Reference {
         nees_factor: f64,
         rng: &mut R,
     ) -> Vec<ReferenceGroup> {
+        assert!(runs > 0, "a set needs at least one run");
         let scale = nees_factor.sqrt();
         let ne = self.epochs.len();
         // Per group, Cholesky factors of the group covariance at every epoch.
@@ -430,8 +456,7 @@ impl Reference {
                     self.epochs
                         .iter()
                         .map(|e| {
-                            let p = if smoothed { &e.ps } else { &e.p };
-                            (m * p * m.transpose())
+                            group_cov(m, e, smoothed)
                                 .cholesky()
                                 .expect("a group covariance is positive definite")
                         })
@@ -704,6 +729,43 @@ mod tests {
             worst < tol,
             "largest correlation difference {worst} (tolerance {tol})"
         );
+    }
+
+    /// A correction whose covariance is not finite (a broken filter's log) makes the builder
+    /// fail, naming its time, instead of reaching the eigen-decompositions with it; so does a
+    /// covariance that is not positive definite.
+    #[test]
+    fn a_broken_history_is_refused_with_its_time() {
+        let id = DMatrix::identity(3, 3);
+        let entries = |p_plus: DMatrix<f64>| {
+            let mut b = ReferenceBuilder::general(&id, None, vec![("all", id.clone())]);
+            b.push(&Final::Log(LogEntry::Propagated {
+                t: 0.1,
+                phi: id.clone(),
+                p_minus: &id * 2.0,
+            }));
+            b.output(0.1);
+            b.push(&Final::Log(LogEntry::Corrected {
+                t: 0.2,
+                dx: DVector::zeros(3),
+                p_plus,
+                reset: false,
+            }));
+            b.finish()
+        };
+        let mut nan = id.clone();
+        nan[(1, 1)] = f64::NAN;
+        let e = entries(nan).unwrap_err();
+        assert!(e.contains("not finite at 0.2 s"), "{e}");
+        assert!(entries(id.clone()).is_ok());
+        let mut b = ReferenceBuilder::general(&id, None, vec![("all", id.clone())]);
+        b.push(&Final::Log(LogEntry::Propagated {
+            t: 0.3,
+            phi: id.clone(),
+            p_minus: -&id,
+        }));
+        let e = b.finish().unwrap_err();
+        assert!(e.contains("not positive definite at 0.3 s"), "{e}");
     }
 
     /// The covariances of the simulated errors are the reference's: its filter's P (the log's)

@@ -397,7 +397,7 @@ pub fn state_nav_sigmas(layout: &StateLayout, s: &NavState, p: &DMatrix<f64>) ->
 
 /// Make `p` symmetric in place (each pair replaced by its mean); returns the asymmetry
 /// removed, `max |P - P^T| / max |P|`.
-fn symmetrize(p: &mut DMatrix<f64>) -> f64 {
+pub(crate) fn symmetrize(p: &mut DMatrix<f64>) -> f64 {
     let n = p.nrows();
     let (mut asym, mut largest) = (0.0f64, 0.0f64);
     for i in 0..n {
