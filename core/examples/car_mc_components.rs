@@ -9,8 +9,9 @@
 //! bias, 4 accelerometer bias),
 //! `EVERY` (1 s), `T0`, `T1` (25 and 40 s), `HEADING_DEG` (the initial heading sigma, 5),
 //! `ITERATIONS` (1), `ZERO_INITIAL_ERROR` (set: start every run on the truth, the sigmas kept),
-//! and `REPLACE` (`old=>new;old2=>new2`: text replacements in `config/scenarios/car-gnss.toml`
-//! for the simulation only; the filter keeps the model of the unchanged scenario).
+//! `REPLACE` (`old=>new;old2=>new2`: text replacements in the scenario for the simulation only;
+//! the filter keeps the model of the unchanged scenario), and `SCENARIO` (another scenario
+//! file with the car's initial sigmas; default `config/scenarios/car-gnss.toml`).
 
 use aidnav_core::filter::config::{FilterConfig, InitialSigmas};
 use aidnav_core::filter::error_state::NavError;
@@ -27,7 +28,9 @@ fn var<T: std::str::FromStr>(name: &str, default: T) -> T {
 }
 
 fn main() {
-    let path = "config/scenarios/car-gnss.toml";
+    let path =
+        std::env::var("SCENARIO").unwrap_or_else(|_| "config/scenarios/car-gnss.toml".into());
+    let path = path.as_str();
     let text = std::fs::read_to_string(path).expect("run from the repository's root");
     let parse = |t: &str| Scenario::parse(Source::new(path, t), &builtin::sensor_spec).unwrap();
     let mut sim_text = text.clone();
