@@ -108,7 +108,7 @@ fn main() {
         for (w, who) in ["filter", "smoother"].iter().enumerate() {
             let [sq, z, s] = sums[w].map(|v| v.map(|x| x / n));
             line += &format!(
-                " | {who} {:5.2} [{:4.2} {:4.2} {:4.2}] [{:+5.2} {:+5.2} {:+5.2}] [{:.4} {:.4} {:.4}]",
+                " | {who} {:5.2} [{:4.2} {:4.2} {:4.2}] [{:+5.2} {:+5.2} {:+5.2}] [{:.3e} {:.3e} {:.3e}]",
                 nees[w] / n,
                 sq[0],
                 sq[1],
