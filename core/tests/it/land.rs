@@ -847,3 +847,69 @@ fn binomial_quantile_against_its_table() {
     assert_eq!(binomial_quantile(50, 0.05, 0.99), 7);
     assert_eq!(binomial_quantile(10, 0.5, 0.5), 5);
 }
+
+const AT_REST: &str = include_str!("../data/car-at-rest.toml");
+
+/// The car of `tests/data/car-at-rest.toml` standing 300 s with the named sensors only, over
+/// `runs` seeds from 100: the filter's heading (error/sigma)^2 at the end, averaged over the
+/// runs, and its mean heading sigma [deg].
+fn standing_heading(sensors: &[&str], runs: u64) -> (f64, f64) {
+    let mut parts = AT_REST.split("\n[[sensor]]\n");
+    let mut text = parts.next().unwrap().to_string();
+    for block in parts.filter(|b| {
+        sensors
+            .iter()
+            .any(|n| b.contains(&format!("name = \"{n}\"")))
+    }) {
+        text.push_str("\n[[sensor]]\n");
+        text.push_str(block);
+    }
+    let s = parse(&text);
+    assert_eq!(s.sensors.len(), sensors.len(), "sensors {sensors:?}");
+    let cfg = FilterConfig::matching(&s, sigmas());
+    let (mut sq, mut sigma) = (0.0, 0.0);
+    for seed in 100..100 + runs {
+        let o = RunOptions {
+            gate: true,
+            every_s: 100.0,
+            smooth: false,
+            ..RunOptions::default()
+        };
+        let r = run_opts(&s, &cfg, seed, o).unwrap();
+        let e = r.epochs.last().unwrap();
+        assert!((e.t - 300.0).abs() < 1e-6);
+        let z = e.error[2][2] / e.sigma[2][2];
+        sq += z * z;
+        sigma += e.sigma[2][2];
+    }
+    (sq / runs as f64, (sigma / runs as f64).to_degrees())
+}
+
+/// At rest the heading is seen only through the tilt that the Earth's rate gives a heading
+/// error (gyrocompassing, bounded by the gyro bias prior), and the filter must not claim more.
+/// Over 100 runs of the standing car, the heading's (error/sigma)^2 at 300 s is held below the
+/// 99.9 % bound of a consistent filter's, with GNSS alone (the control, met: 1.21 at a sigma
+/// of 4.16 deg) and with the constraint and the odometer too (not met: 2.36 at 3.37 deg). Their
+/// attitude columns take the velocity error at rest for a speed, and the EKF's gyrocompassing
+/// is inconsistent even without that (README, land vehicles: "At rest, the velocity sensors
+/// claim the heading"; two speed weights tried, neither kept). About 1 min:
+/// `cargo test -p aidnav-core --test it -- --ignored land::a_standing_car_does_not_learn_its_heading --nocapture`.
+#[test]
+#[ignore = "not met: the constraint and the odometer at rest claim the heading ((error/sigma)^2 2.36)"]
+fn a_standing_car_does_not_learn_its_heading() {
+    let runs = 100;
+    let upper = aidnav_core::stats::averaged_chi2_bounds(1, runs as usize, 0.002).1;
+    let control = standing_heading(&["gnss", "gnss-velocity"], runs);
+    let all = standing_heading(&["gnss", "gnss-velocity", "nhc", "odometer"], runs);
+    for (name, (sq, sigma)) in [("GNSS alone", control), ("GNSS, constraint, odometer", all)] {
+        println!(
+            "standing car, {name}: heading (error/sigma)^2 {sq:.2} at 300 s over {runs} runs (99.9 % bound {upper:.2}), sigma {sigma:.2} deg"
+        );
+    }
+    assert!(control.0 < upper, "the control is off: {}", control.0);
+    assert!(
+        all.0 < upper,
+        "the constraint and the odometer claim the heading at rest: {} against {upper}",
+        all.0
+    );
+}
