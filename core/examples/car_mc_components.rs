@@ -31,7 +31,8 @@ fn main() {
     let path =
         std::env::var("SCENARIO").unwrap_or_else(|_| "config/scenarios/car-gnss.toml".into());
     let path = path.as_str();
-    let text = std::fs::read_to_string(path).expect("run from the repository's root");
+    let text = std::fs::read_to_string(path)
+        .unwrap_or_else(|e| panic!("{path}: {e} (paths are from the repository's root)"));
     let parse = |t: &str| Scenario::parse(Source::new(path, t), &builtin::sensor_spec).unwrap();
     let mut sim_text = text.clone();
     if let Ok(r) = std::env::var("REPLACE") {

@@ -33,7 +33,12 @@ fn parse(text: &str) -> Scenario {
 
 /// The car's trajectory and IMU with only the named sensors of the scenario file.
 fn car_with(sensors: &[&str]) -> Scenario {
-    let mut parts = CAR.split("\n[[sensor]]\n");
+    with_sensors(CAR, sensors)
+}
+
+/// A scenario's text with only its named sensors.
+fn with_sensors(scenario: &str, sensors: &[&str]) -> Scenario {
+    let mut parts = scenario.split("\n[[sensor]]\n");
     let mut text = parts.next().unwrap().to_string();
     let mut found = 0;
     for block in parts {
@@ -48,11 +53,7 @@ fn car_with(sensors: &[&str]) -> Scenario {
             found += 1;
         }
     }
-    assert_eq!(
-        found,
-        sensors.len(),
-        "sensors {sensors:?} in the car scenario"
-    );
+    assert_eq!(found, sensors.len(), "sensors {sensors:?} in the scenario");
     parse(&text)
 }
 
@@ -854,18 +855,7 @@ const AT_REST: &str = include_str!("../data/car-at-rest.toml");
 /// `runs` seeds from 100: the filter's heading (error/sigma)^2 at the end, averaged over the
 /// runs, and its mean heading sigma [deg].
 fn standing_heading(sensors: &[&str], runs: u64) -> (f64, f64) {
-    let mut parts = AT_REST.split("\n[[sensor]]\n");
-    let mut text = parts.next().unwrap().to_string();
-    for block in parts.filter(|b| {
-        sensors
-            .iter()
-            .any(|n| b.contains(&format!("name = \"{n}\"")))
-    }) {
-        text.push_str("\n[[sensor]]\n");
-        text.push_str(block);
-    }
-    let s = parse(&text);
-    assert_eq!(s.sensors.len(), sensors.len(), "sensors {sensors:?}");
+    let s = with_sensors(AT_REST, sensors);
     let cfg = FilterConfig::matching(&s, sigmas());
     let (mut sq, mut sigma) = (0.0, 0.0);
     for seed in 100..100 + runs {
