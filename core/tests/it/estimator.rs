@@ -650,6 +650,7 @@ fn measurement_jacobians_match_finite_differences() {
         est: Cow::Owned(est),
         omega_ib_b: f.omega_ib_b(),
         layout: &l,
+        at_rest: false,
     };
     let (pos, vel, att) = (l.pos.range(), l.vel.range(), l.att.range());
     let mut worst: f64 = 0.0;
@@ -691,6 +692,152 @@ fn measurement_jacobians_match_finite_differences() {
         }
     }
     println!("Jacobians: worst difference {worst:.3} of its tolerance");
+}
+
+/// At rest the velocity sensors' Jacobians take the speed and turn rate at zero once a ZARU
+/// or ZUPT has declared the vehicle at rest (`Filter::at_rest`), not at the estimate, whose
+/// velocity there is its own error: an update of the constraint, the odometer and the DVL
+/// then takes no heading variance (the Earth's-rate lever-arm term left: under 1e-6 of it) and
+/// no odometer or DVL scale or mounting variance, where without the declaration the same
+/// updates take some of each. The declaration holds between the epochs of a rest stream, for
+/// one and a half of its interval, and a rejected ZARU declares nothing.
+#[test]
+fn velocity_sensors_at_declared_rest_claim_no_attitude() {
+    use aidnav_core::dataset::records::MeasValue;
+    use aidnav_core::filter::models::prepare;
+    use aidnav_core::filter::{Filter, Gate};
+    use aidnav_core::frames::Vec3;
+    use aidnav_core::rotation::Euler;
+    use aidnav_core::strapdown::{ImuIncrement, NavState};
+    let s = alone(
+        "[[sensor]]\nname = \"nhc\"\nkind = \"nhc\"\nsigma_mps = 0.1\nlever_arm_b_m = [-1.5, 0.2, 0.6]\ntiming = { rate_hz = 10.0 }\n\
+         [[sensor]]\nname = \"odo\"\nkind = \"odometer\"\nsigma_mps = 0.05\nscale_factor_ppm = 3000.0\nlever_arm_b_m = [-1.3, 0.8, 0.4]\ntiming = { rate_hz = 10.0 }\n\
+         [[sensor]]\nname = \"dvl\"\nkind = \"dvl\"\nsigma_mps = 0.01\nscale_factor_ppm = 3000.0\nlever_arm_b_m = [0.5, 0.2, 0.3]\ntiming = { rate_hz = 10.0 }\n\
+         [[sensor]]\nname = \"zaru\"\nkind = \"zaru\"\nsigma_deg_per_s = 0.01\ntiming = { rate_hz = 10.0 }\n",
+        false,
+    );
+    let mut cfg = FilterConfig::matching(&s, sigmas());
+    cfg.sensors[0].mounting_sigma_rad = 0.01;
+    cfg.sensors[2].mounting_sigma_rad = 0.01;
+    // Standing, with a velocity estimate of a few cm/s: its error.
+    let nav = NavState::new(
+        0.0,
+        s.trajectory.position,
+        Vec3::new(0.03, -0.02, 0.01),
+        Euler::from_deg(0.0, 0.0, 40.0),
+        0.0,
+    );
+    let mut f0 = Filter::new(nav, cfg);
+    let step = ImuIncrement {
+        dtheta_ib_b: Vec3::new(0.0, 0.0, 0.0),
+        dv_ib_b: Vec3::new(0.0, 0.0, -0.0982),
+        dt: 0.01,
+    };
+    let steps = |f: &mut Filter, k: usize| {
+        for _ in 0..k {
+            f.propagate(&step).unwrap();
+        }
+    };
+    steps(&mut f0, 10);
+    let zaru = MeasValue::Zaru {
+        omega_eb_b: nalgebra::Vector3::zeros(),
+        sigma_rad_s: 0.01f64.to_radians(),
+    };
+    let update = |f: &mut Filter, sensor: usize, v: &MeasValue, gate: Gate| {
+        let m = prepare(f, sensor, v).unwrap();
+        f.update(&*m, gate).unwrap()
+    };
+    let l = f0.layout().clone();
+    let heading = l.att.range().start + 2;
+    let odo_scale = l.sensors[1].scale.unwrap().index();
+    let dvl_scale = l.sensors[2].scale.unwrap().index();
+    let mounting = l.sensors[0].mounting.unwrap().range().start + 2;
+    let watched = [
+        ("heading", heading),
+        ("odometer scale", odo_scale),
+        ("DVL scale", dvl_scale),
+        ("constraint mounting", mounting),
+    ];
+    // The velocity sensors' updates at the current epoch; the share of each watched variance
+    // they take.
+    let taken = |f: &Filter| {
+        let mut g = f.clone();
+        let before: Vec<f64> = watched.iter().map(|w| g.covariance()[(w.1, w.1)]).collect();
+        let v = [
+            MeasValue::Nhc {
+                lateral_mps: 0.0,
+                vertical_mps: 0.0,
+                sigma_mps: 0.1,
+            },
+            MeasValue::Odometer {
+                speed_mps: 0.0,
+                sigma_mps: 0.05,
+            },
+            MeasValue::Dvl {
+                v_b: nalgebra::Vector3::zeros(),
+                sigma_mps: 0.01,
+            },
+        ];
+        for (i, m) in v.iter().enumerate() {
+            update(&mut g, i, m, Gate::Off);
+        }
+        watched
+            .iter()
+            .zip(before)
+            .map(|(w, b)| 1.0 - g.covariance()[(w.1, w.1)] / b)
+            .collect::<Vec<f64>>()
+    };
+    assert!(!f0.at_rest(f0.nav().t));
+    let free = taken(&f0);
+    let mut rest = f0.clone();
+    update(&mut rest, 3, &zaru, Gate::Off);
+    assert!(rest.at_rest(rest.nav().t));
+    let at_rest = taken(&rest);
+    let e = |x: &[f64]| {
+        x.iter()
+            .map(|v| format!("{v:.3e}"))
+            .collect::<Vec<_>>()
+            .join(", ")
+    };
+    println!(
+        "share of the variance taken (heading, odometer scale, DVL scale, mounting): estimate's speed {}; declared rest {}",
+        e(&free),
+        e(&at_rest)
+    );
+    // Measured: without the declaration 3.6e-4 of the heading variance and 3.5e-7 to 3.6e-6 of
+    // the others; at rest 6.8e-8 of the heading (the Earth's rate through the lever arms) and
+    // nothing of the others.
+    for (k, (name, _)) in watched.iter().enumerate() {
+        let (free_min, rest_max) = if k == 0 { (1e-5, 1e-6) } else { (1e-7, 1e-12) };
+        assert!(
+            free[k] > free_min,
+            "{name}: {:.3e} taken without the declaration",
+            free[k]
+        );
+        assert!(
+            at_rest[k].abs() < rest_max,
+            "{name}: {:.3e} taken at rest",
+            at_rest[k]
+        );
+    }
+    // A single declaration holds its own epoch only; a stream at 10 Hz holds between its epochs
+    // for 0.15 s.
+    let t1 = rest.nav().t;
+    steps(&mut rest, 10);
+    assert!(!rest.at_rest(rest.nav().t));
+    update(&mut rest, 3, &zaru, Gate::Off);
+    steps(&mut rest, 10);
+    assert!(rest.at_rest(rest.nav().t), "0.1 s after the second ZARU");
+    assert!(rest.at_rest(t1 + 0.1 + 0.149));
+    assert!(!rest.at_rest(t1 + 0.1 + 0.151));
+    // A ZARU the gate rejects (the vehicle is turning at 1 deg/s) declares nothing.
+    let mut turning = f0.clone();
+    let spin = MeasValue::Zaru {
+        omega_eb_b: nalgebra::Vector3::new(0.0, 0.0, 1f64.to_radians()),
+        sigma_rad_s: 0.01f64.to_radians(),
+    };
+    assert!(update(&mut turning, 3, &spin, Gate::On(16.0)).rejected);
+    assert!(!turning.at_rest(turning.nav().t));
 }
 
 /// Bad measurements and bad timing are refused with a counted reason, never reach the filter,

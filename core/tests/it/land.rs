@@ -879,13 +879,15 @@ fn standing_heading(sensors: &[&str], runs: u64) -> (f64, f64) {
 /// error (gyrocompassing, bounded by the gyro bias prior), and the filter must not claim more.
 /// Over 100 runs of the standing car, the heading's (error/sigma)^2 at 300 s is held below the
 /// 99.9 % bound of a consistent filter's, with GNSS alone (the control, met: 1.21 at a sigma
-/// of 4.16 deg) and with the constraint and the odometer too (not met: 2.36 at 3.37 deg). Their
-/// attitude columns take the velocity error at rest for a speed, and the EKF's gyrocompassing
-/// is inconsistent even without that (README, land vehicles: "At rest, the velocity sensors
-/// claim the heading"; two speed weights tried, neither kept). About 1 min:
+/// of 4.16 deg) and with the constraint and the odometer too, and no ZARU (not met: 2.36 at
+/// 3.37 deg). Their attitude columns take the velocity error at rest for a speed while nothing
+/// tells the filter that the car stands (with a ZARU it is told:
+/// [`a_car_declared_at_rest_does_not_learn_its_heading`]), and the EKF's gyrocompassing is
+/// inconsistent even without that (README, land vehicles: "At rest, the velocity sensors claim
+/// the heading"; two speed weights tried, neither kept). About 1 min:
 /// `cargo test -p aidnav-core --test it -- --ignored land::a_standing_car_does_not_learn_its_heading --nocapture`.
 #[test]
-#[ignore = "not met: the constraint and the odometer at rest claim the heading ((error/sigma)^2 2.36)"]
+#[ignore = "not met: the constraint and the odometer at rest, undeclared, claim the heading ((error/sigma)^2 2.36)"]
 fn a_standing_car_does_not_learn_its_heading() {
     let runs = 100;
     let upper = aidnav_core::stats::averaged_chi2_bounds(1, runs as usize, 0.002).1;
@@ -901,5 +903,28 @@ fn a_standing_car_does_not_learn_its_heading() {
         all.0 < upper,
         "the constraint and the odometer claim the heading at rest: {} against {upper}",
         all.0
+    );
+}
+
+/// The standing car of [`a_standing_car_does_not_learn_its_heading`] with its ZARU at 10 Hz
+/// (the car-gnss scenario's own rest sensor): the ZARU declares the rest, and the constraint's
+/// and the odometer's Jacobians then take the speed at zero (`Filter::at_rest`). Over the same
+/// 100 runs the heading's (error/sigma)^2 at 300 s is below the same 99.9 % bound: measured
+/// 1.40 at a sigma of 4.04 deg; with the Jacobians at the estimate's speed instead (the filter
+/// before the declaration, run by hand) it was 2.33 at 3.38 deg, so the test fails without it.
+/// What is left above 1 is the EKF's gyrocompassing (README, land vehicles). About 1 min:
+/// `cargo test -p aidnav-core --test it -- --ignored land::a_car_declared_at_rest_does_not_learn_its_heading --nocapture`.
+#[test]
+#[ignore = "100 runs of 300 s, about 1 min; the unit form is estimator::velocity_sensors_at_declared_rest_claim_no_attitude"]
+fn a_car_declared_at_rest_does_not_learn_its_heading() {
+    let runs = 100;
+    let upper = aidnav_core::stats::averaged_chi2_bounds(1, runs as usize, 0.002).1;
+    let (sq, sigma) = standing_heading(&["gnss", "gnss-velocity", "nhc", "odometer", "zaru"], runs);
+    println!(
+        "standing car with its ZARU: heading (error/sigma)^2 {sq:.2} at 300 s over {runs} runs (99.9 % bound {upper:.2}), sigma {sigma:.2} deg"
+    );
+    assert!(
+        sq < upper,
+        "the declared rest claims the heading: {sq} against {upper}"
     );
 }

@@ -32,7 +32,7 @@ use nalgebra::{DMatrix, DVector, Matrix3, Vector3};
 use super::config::FilterConfig;
 use super::error_state::{NavError, attitude_reset, inject, nav_sigmas};
 use super::layout::{NoiseDiagonal, StateLayout, SystemMatrix};
-use super::models::{LinPoint, Linearized, MeasurementModel};
+use super::models::{LinPoint, Linearized, MeasurementModel, ZARU_MAX_WINDOW_S};
 use crate::earth::{curvature_l, earth_rate_l, normal_gravity, sin_lat_of, transport_rate_l};
 use crate::frames::Vec3;
 use crate::rotation::skew;
@@ -212,6 +212,9 @@ pub struct Filter {
     /// Raw gyro increments summed since the last zero-angular-rate update, and their span
     /// ([rad], [s]).
     rate_window: (Vector3<f64>, f64),
+    /// The last two times a zero-velocity or zero-angular-rate update was applied
+    /// ([`Filter::at_rest`]) [s].
+    rest_declared: (Option<f64>, Option<f64>),
     /// What the smoother needs, when recording (drained by the owner).
     log: Option<Vec<LogEntry>>,
 }
@@ -275,6 +278,7 @@ impl Filter {
             omega_ib_b: Vector3::zeros(),
             step_dt: 0.0,
             rate_window: (Vector3::zeros(), 0.0),
+            rest_declared: (None, None),
             log: None,
         }
     }
@@ -330,6 +334,22 @@ impl Filter {
     /// and the time they span ([rad], [s]).
     pub fn rate_window(&self) -> (Vector3<f64>, f64) {
         self.rate_window
+    }
+
+    /// Whether the vehicle counts as at rest at time `t` for the velocity sensors'
+    /// linearisation: a zero-velocity or zero-angular-rate update was applied (not rejected)
+    /// at `t_r <= t`, and `t` is within one and a half of the declaring stream's own interval
+    /// of it (the time between its last two updates, at most [`ZARU_MAX_WINDOW_S`]; the half
+    /// for timing jitter). So a stream of rest updates holds the state at rest between its
+    /// epochs, a single one holds only its own epoch, and the vehicle leaves rest within one
+    /// interval of its last rest update. Causal: it is the state of the filter, restored with
+    /// it by the replay of late data.
+    pub fn at_rest(&self, t: f64) -> bool {
+        let (Some(last), prev) = self.rest_declared else {
+            return false;
+        };
+        let hold = prev.map_or(0.0, |p| (last - p).clamp(0.0, ZARU_MAX_WINDOW_S));
+        t >= last && t - last <= 1.5 * hold + 1e-9
     }
 
     /// Estimated total gyro bias [rad/s].

@@ -22,6 +22,7 @@ impl Filter {
             est: std::borrow::Cow::Borrowed(&self.est),
             omega_ib_b: self.omega_ib_b,
             layout: &self.layout,
+            at_rest: self.at_rest(self.nav().t),
         }
     }
 
@@ -115,6 +116,7 @@ impl Filter {
                     est: std::borrow::Cow::Owned(est_i),
                     omega_ib_b: self.omega_ib_b,
                     layout: &self.layout,
+                    at_rest: self.at_rest(t),
                 })
             };
             let hm = &lin.h;
@@ -151,6 +153,9 @@ impl Filter {
         let (nav, est) = corrected(&self.layout, &nav0, &est0, &dx);
         self.strapdown.set_state(nav);
         self.est = est;
+        if model.declares_rest() && self.rest_declared.0 != Some(t) {
+            self.rest_declared = (Some(t), self.rest_declared.0);
+        }
         if let Some(log) = &mut self.log {
             log.push(LogEntry::Corrected {
                 t,

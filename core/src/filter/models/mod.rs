@@ -103,6 +103,12 @@ pub struct LinPoint<'a> {
     pub omega_ib_b: Vector3<f64>,
     /// The layout of the error state.
     pub layout: &'a StateLayout,
+    /// Whether a zero-velocity or zero-angular-rate update declared the vehicle at rest just
+    /// before ([`Filter::at_rest`]): the velocity sensors then take their Jacobians' speed and
+    /// turn rate at the truth they declared, zero, not at the estimate (whose velocity at rest
+    /// is its own error; a coefficient taken from it claims heading information that the
+    /// standing vehicle does not give).
+    pub at_rest: bool,
 }
 
 /// A model linearised at a point.
@@ -128,6 +134,12 @@ pub trait MeasurementModel: std::fmt::Debug {
     fn takes_rate_window(&self) -> bool {
         false
     }
+    /// Whether the measurement says the vehicle is at rest (a ZUPT or ZARU): once applied,
+    /// it holds for the velocity sensors' linearisation until the next is due
+    /// ([`Filter::at_rest`]).
+    fn declares_rest(&self) -> bool {
+        false
+    }
 }
 
 fn bias_scalar(states: &SensorStates, est: &DVector<f64>) -> f64 {
@@ -148,13 +160,18 @@ fn omega_eb_b(at: &LinPoint<'_>) -> Vector3<f64> {
 }
 
 /// The velocity of the body point at `lever` in the sensor axes (turned by the estimated
-/// mounting misalignment) and its Jacobian rows, before any scale factor: `(v_sensor, v_body,
-/// m, H)` with `m = I - [mu x]`.
+/// mounting misalignment), the velocity that the Jacobian's coefficients take, and its
+/// Jacobian rows, before any scale factor: `(v_sensor, v_coef, H)`. The coefficients take
+/// the estimate's velocity and turn rate, or zero for both when the vehicle is declared at
+/// rest (`at.at_rest`): at rest the true velocity is zero and the estimate's is only its
+/// error, and a coefficient made of that error claims attitude, mounting and scale
+/// information in proportion to its square (README, land vehicles: "At rest, the velocity
+/// sensors claim the heading"). The prediction always takes the estimate.
 fn point_velocity(
     at: &LinPoint<'_>,
     lever_b: &Vector3<f64>,
     st: &SensorStates,
-) -> (Vector3<f64>, Vector3<f64>, Matrix3<f64>, Jacobian) {
+) -> (Vector3<f64>, Vector3<f64>, Jacobian) {
     let nav = &at.nav;
     let est = &at.est;
     let c_bl = nav.c_lb.matrix().transpose();
@@ -162,25 +179,33 @@ fn point_velocity(
     let w = omega_eb_b(at);
     let lever = lever_of(lever_b, st, est);
     let v_body = c_bl * v + w.cross(&lever);
+    let (v_c, w_c) = if at.at_rest {
+        (Vector3::zeros(), Vector3::zeros())
+    } else {
+        (v, w)
+    };
+    let v_body_c = c_bl * v_c + w_c.cross(&lever);
     let mu = st.mounting.map_or_else(Vector3::zeros, |b| b.get(est));
     let m = Matrix3::identity() - skew(&mu);
     let omega_ie_l = crate::earth::earth_rate_l(&nav.c_el).into_vector();
     let mut h = Jacobian::zeros(3, at.layout);
     h.set3(0, at.layout.vel, &(m * c_bl), 3);
-    // The attitude turns the velocity into B, and the Earth's rate that omega_eb_b subtracts.
+    // The attitude turns the velocity into B, and the Earth's rate that omega_eb_b subtracts
+    // (that term does not vanish at rest: it is how the estimated rate depends on the
+    // attitude, whatever the true rate).
     h.set3(
         0,
         at.layout.att,
-        &(m * (c_bl * skew(&v) + skew(&lever) * c_bl * skew(&omega_ie_l))),
+        &(m * (c_bl * skew(&v_c) + skew(&lever) * c_bl * skew(&omega_ie_l))),
         3,
     );
     if let Some(mb) = st.mounting {
-        h.set3(0, mb, &skew(&v_body), 3);
+        h.set3(0, mb, &skew(&v_body_c), 3);
     }
     if let Some(lb) = st.lever {
-        h.set3(0, lb, &(m * skew(&w)), 3);
+        h.set3(0, lb, &(m * skew(&w_c)), 3);
     }
-    (m * v_body, v_body, m, h)
+    (m * v_body, m * v_body_c, h)
 }
 
 /// The sensor's ECEF position for a lever arm [m].

@@ -27,7 +27,7 @@ impl MeasurementModel for Dvl {
     fn linearize(&self, at: &LinPoint<'_>) -> Linearized {
         let st = &self.states;
         let est = &at.est;
-        let (v_sensor, _, _, hp) = point_velocity(at, &self.lever_b, st);
+        let (v_sensor, v_coef, hp) = point_velocity(at, &self.lever_b, st);
         let k = st.scale.map_or(0.0, |s| s.get(est));
         let b = match st.bias {
             Some(BiasStates::Vector(b)) => b.get(est),
@@ -36,7 +36,7 @@ impl MeasurementModel for Dvl {
         let pred = v_sensor * (1.0 + k) + b;
         let mut h = hp.into_matrix() * (1.0 + k);
         if let Some(s) = st.scale {
-            h.column_mut(s.index()).copy_from(&v_sensor);
+            h.column_mut(s.index()).copy_from(&v_coef);
         }
         if let Some(BiasStates::Vector(bb)) = st.bias {
             h.fixed_view_mut::<3, 3>(0, bb.range().start)
@@ -139,7 +139,7 @@ impl MeasurementModel for Nhc {
         DMatrix::identity(2, 2) * v
     }
     fn linearize(&self, at: &LinPoint<'_>) -> Linearized {
-        let (v_sensor, _, _, hp) = point_velocity(at, &self.lever_b, &self.states);
+        let (v_sensor, _, hp) = point_velocity(at, &self.lever_b, &self.states);
         let h = hp.into_matrix().rows(1, 2).into_owned();
         Linearized {
             innovation: DVector::from_column_slice(&[
@@ -174,11 +174,11 @@ impl MeasurementModel for Odometer {
     }
     fn linearize(&self, at: &LinPoint<'_>) -> Linearized {
         let st = &self.states;
-        let (v_sensor, _, _, hp) = point_velocity(at, &self.lever_b, st);
+        let (v_sensor, v_coef, hp) = point_velocity(at, &self.lever_b, st);
         let k = st.scale.map_or(0.0, |s| s.get(&at.est));
         let mut h = hp.into_matrix().rows(0, 1).into_owned() * (1.0 + k);
         if let Some(s) = st.scale {
-            h[(0, s.index())] = v_sensor.x;
+            h[(0, s.index())] = v_coef.x;
         }
         Linearized {
             innovation: DVector::from_element(1, self.speed_mps - (1.0 + k) * v_sensor.x),
@@ -217,6 +217,9 @@ impl MeasurementModel for Zaru {
     fn takes_rate_window(&self) -> bool {
         true
     }
+    fn declares_rest(&self) -> bool {
+        true
+    }
     fn noise(&self) -> DMatrix<f64> {
         DMatrix::identity(3, 3) * (self.sigma_rad_s.powi(2) + self.step_noise_var)
     }
@@ -253,6 +256,9 @@ pub struct Zupt {
 impl MeasurementModel for Zupt {
     fn dim(&self) -> usize {
         3
+    }
+    fn declares_rest(&self) -> bool {
+        true
     }
     fn noise(&self) -> DMatrix<f64> {
         DMatrix::identity(3, 3) * self.sigma_mps.powi(2)
