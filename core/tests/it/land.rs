@@ -928,3 +928,203 @@ fn a_car_declared_at_rest_does_not_learn_its_heading() {
         "the declared rest claims the heading: {sq} against {upper}"
     );
 }
+
+/// The bound the standing car's heading is held to, from a second, plain implementation: at
+/// rest the heading error is seen only through the tilt rate that the Earth's rate gives it,
+/// which the east gyro bias makes as well, so their priors bound what GNSS can tell. The
+/// filter at rest with a perfect IMU (GNSS position and velocity at 1 Hz, the car's tactical
+/// IMU without its scale factors and accelerometer Gauss-Markov bias, no lever arms, heading
+/// 40 deg) is
+/// compared with a plain 18-state linear Kalman filter written here from the textbook
+/// error equations (position, velocity, psi-angle, gyro random-constant and Gauss-Markov,
+/// accelerometer random-constant biases; exact discretisation by the matrix exponential):
+/// their heading, level, gyro and accelerometer bias sigmas after 300 s agree within 0.1 %
+/// (measured: to 6 digits; heading 4.44 deg from 5 deg). A missing term or a wrong magnitude
+/// in the filter's error dynamics fails it (tried: the Earth's rate left out of the attitude
+/// equation, the Gauss-Markov noise halved, the specific-force coupling 1 % off); a wrong sign
+/// does not, since a mirrored model gives the same covariances (tried: the Earth's rate's sign
+/// flipped, the bias mapping transposed: both pass; signs are the Monte Carlo's to see), nor
+/// does Coriolis halved, which at rest barely acts.
+#[test]
+fn a_standing_filter_learns_the_heading_a_plain_linear_filter_learns() {
+    use aidnav_core::dataset::records::MeasValue;
+    use aidnav_core::earth::{curvature_l, earth_rate_l, normal_gravity, sin_lat_of};
+    use aidnav_core::filter::models::prepare;
+    use aidnav_core::filter::{Filter, Gate};
+    use aidnav_core::frames::Vec3;
+    use aidnav_core::rotation::{Euler, skew};
+    use aidnav_core::strapdown::{ImuIncrement, NavState};
+    use nalgebra::{DMatrix, Matrix3, Vector3};
+    let text = AT_REST
+        .replace("lever_arm_b_m = [0.5, 0.0, -1.2]\n", "")
+        .replace(
+            "spec = \"tactical-mems-imu\"\n",
+            "spec = \"tactical-mems-imu\"\naccel_gm_sigma_mg = 0.0\ngyro_scale_factor_sigma_ppm = 0.0\naccel_scale_factor_sigma_ppm = 0.0\n",
+        );
+    let s = with_sensors(&text, &["gnss", "gnss-velocity"]);
+    let (heading0, level0) = (5f64.to_radians(), 0.5f64.to_radians());
+    let cfg = FilterConfig::matching(
+        &s,
+        InitialSigmas {
+            horizontal_m: 2.0,
+            vertical_m: 3.0,
+            velocity_mps: 0.05,
+            level_rad: level0,
+            heading_rad: heading0,
+        },
+    );
+    let imu = cfg.imu.clone();
+    let nav = NavState::new(
+        0.0,
+        s.trajectory.position,
+        Vec3::new(0.0, 0.0, 0.0),
+        Euler::from_deg(0.0, 0.0, 40.0),
+        0.0,
+    );
+    let omega = earth_rate_l(&nav.c_el).into_vector();
+    let c_lb = *nav.c_lb.matrix();
+    let g = normal_gravity(sin_lat_of(&nav.c_el), nav.h);
+    let k = curvature_l(&nav.c_el, nav.h);
+    let ws2 = g * 0.5 * (k[(0, 0)] + k[(1, 1)]);
+    let mut f = Filter::new(nav, cfg);
+    assert_eq!(f.layout().n(), 18, "the plain filter's 18 states");
+    // The IMU level, heading 40 deg (L is N, E, D with no wander here): the Earth's rate and
+    // minus gravity, in B.
+    let dt = 0.01;
+    let step = ImuIncrement {
+        dtheta_ib_b: Vec3::from_vector(c_lb.transpose() * omega * dt),
+        dv_ib_b: Vec3::new(0.0, 0.0, -g * dt),
+        dt,
+    };
+    let (sig_h, sig_v) = (1.5, 3.0);
+    let (sig_vh, sig_vv) = (0.05, 0.1);
+    for k in 1..=30_000 {
+        f.propagate(&step).unwrap();
+        if k % 100 == 0 {
+            let fix = MeasValue::Position {
+                n_e: f.nav().position().n_eb_e.into_vector(),
+                h: f.nav().position().h,
+                sigma_horizontal_m: sig_h,
+                sigma_height_m: Some(sig_v),
+            };
+            let vel = MeasValue::Velocity {
+                v_n: Vector3::zeros(),
+                sigma_horizontal_mps: sig_vh,
+                sigma_vertical_mps: sig_vv,
+            };
+            for (i, v) in [fix, vel].iter().enumerate() {
+                let m = prepare(&f, i, v).unwrap();
+                f.update(&*m, Gate::Off).unwrap();
+            }
+        }
+    }
+    f.flush_covariance().unwrap();
+    // The plain filter: states p, v, psi, b_g, m_g (Gauss-Markov), b_a, each 3, in N, E, D.
+    let n = 18;
+    let (p_, v_, a_, bg, mg, ba) = (0, 3, 6, 9, 12, 15);
+    let mut fm = DMatrix::<f64>::zeros(n, n);
+    let mut put = |r: usize, c: usize, m: Matrix3<f64>| {
+        fm.view_mut((r, c), (3, 3)).copy_from(&m);
+    };
+    let f_l = Vector3::new(0.0, 0.0, -g);
+    put(p_, v_, Matrix3::identity());
+    put(
+        v_,
+        p_,
+        Matrix3::from_diagonal(&Vector3::new(-ws2, -ws2, 2.0 * ws2)),
+    );
+    put(v_, v_, -skew(&(omega * 2.0)));
+    put(v_, a_, -skew(&f_l));
+    put(v_, ba, -c_lb);
+    put(a_, a_, -skew(&omega));
+    put(a_, bg, -c_lb);
+    put(a_, mg, -c_lb);
+    put(mg, mg, -Matrix3::identity() / imu.gyro_gm.1);
+    let mut q = DMatrix::<f64>::zeros(n, n);
+    for i in 0..3 {
+        q[(v_ + i, v_ + i)] = imu.accel_vrw.powi(2);
+        q[(a_ + i, a_ + i)] = imu.gyro_arw.powi(2);
+        q[(mg + i, mg + i)] = 2.0 * imu.gyro_gm.0.powi(2) / imu.gyro_gm.1;
+    }
+    // Van Loan: exp([[-F, Q], [0, F^T]] T) gives Phi and Qd (Taylor series after scaling).
+    let t = 1.0;
+    let mut vl = DMatrix::<f64>::zeros(2 * n, 2 * n);
+    vl.view_mut((0, 0), (n, n)).copy_from(&(-&fm * t));
+    vl.view_mut((0, n), (n, n)).copy_from(&(&q * t));
+    vl.view_mut((n, n), (n, n)).copy_from(&(fm.transpose() * t));
+    let squarings = 10;
+    let small = vl / f64::from(1 << squarings);
+    let mut e = DMatrix::<f64>::identity(2 * n, 2 * n);
+    let mut term = DMatrix::<f64>::identity(2 * n, 2 * n);
+    for i in 1..20 {
+        term = &term * &small / i as f64;
+        e += &term;
+    }
+    for _ in 0..squarings {
+        e = &e * &e;
+    }
+    let phi = e.view((n, n), (n, n)).transpose();
+    let qd = &phi * e.view((0, n), (n, n));
+    let mut p = DMatrix::<f64>::zeros(n, n);
+    let var3 = |p: &mut DMatrix<f64>, b: usize, s: [f64; 3]| {
+        for i in 0..3 {
+            p[(b + i, b + i)] = s[i] * s[i];
+        }
+    };
+    var3(&mut p, p_, [2.0, 2.0, 3.0]);
+    var3(&mut p, v_, [0.05; 3]);
+    var3(&mut p, a_, [level0, level0, heading0]);
+    var3(&mut p, bg, [imu.gyro_bias_sigma; 3]);
+    var3(&mut p, mg, [imu.gyro_gm.0; 3]);
+    var3(&mut p, ba, [imu.accel_bias_sigma; 3]);
+    let mut h = DMatrix::<f64>::zeros(6, n);
+    h.view_mut((0, p_), (3, 3)).fill_with_identity();
+    h.view_mut((3, v_), (3, 3)).fill_with_identity();
+    let r = DMatrix::from_diagonal(&nalgebra::DVector::from_vec(vec![
+        sig_h * sig_h,
+        sig_h * sig_h,
+        sig_v * sig_v,
+        sig_vh * sig_vh,
+        sig_vh * sig_vh,
+        sig_vv * sig_vv,
+    ]));
+    for _ in 0..300 {
+        p = &phi * &p * phi.transpose() + &qd;
+        let s_inv = (&h * &p * h.transpose() + &r).try_inverse().unwrap();
+        let kg = &p * h.transpose() * s_inv;
+        let ikh = DMatrix::<f64>::identity(n, n) - &kg * &h;
+        p = &ikh * &p * ikh.transpose() + &kg * &r * kg.transpose();
+    }
+    let l = f.layout().clone();
+    let pf = f.covariance();
+    let sd = |m: &DMatrix<f64>, i: usize| m[(i, i)].sqrt();
+    let pairs = [
+        ("heading", l.att.range().start + 2, a_ + 2),
+        ("roll", l.att.range().start, a_),
+        (
+            "y gyro bias",
+            l.gyro_bias.unwrap().range().start + 1,
+            bg + 1,
+        ),
+        ("x gyro Gauss-Markov", l.gyro_gm.unwrap().range().start, mg),
+        (
+            "x accelerometer bias",
+            l.accel_bias.unwrap().range().start,
+            ba,
+        ),
+    ];
+    for (name, i_f, i_p) in pairs {
+        let (a, b) = (sd(pf, i_f), sd(&p, i_p));
+        println!(
+            "standing, perfect IMU, {name} sigma: filter {a:.5e}, plain linear filter {b:.5e}"
+        );
+        assert!(
+            (a / b - 1.0).abs() < 1e-3,
+            "{name}: filter {a:.5e} against {b:.5e}"
+        );
+    }
+    println!(
+        "standing, perfect IMU: heading sigma {:.2} deg after 300 s (from 5 deg)",
+        sd(pf, pairs[0].1).to_degrees()
+    );
+}
