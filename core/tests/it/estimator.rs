@@ -700,7 +700,8 @@ fn measurement_jacobians_match_finite_differences() {
 /// then takes no heading variance (the Earth's-rate lever-arm term left: under 1e-6 of it) and
 /// no odometer or DVL scale or mounting variance, where without the declaration the same
 /// updates take some of each. The declaration holds between the epochs of a rest stream, for
-/// one and a half of its interval, and a rejected ZARU declares nothing.
+/// one and a half of its interval; a rejected ZARU declares nothing, and neither does one on a
+/// car driving straight (its velocity is not that of a vehicle at rest).
 #[test]
 fn velocity_sensors_at_declared_rest_claim_no_attitude() {
     use aidnav_core::dataset::records::MeasValue;
@@ -838,6 +839,31 @@ fn velocity_sensors_at_declared_rest_claim_no_attitude() {
     };
     assert!(update(&mut turning, 3, &spin, Gate::On(16.0)).rejected);
     assert!(!turning.at_rest(turning.nav().t));
+    // A car driving straight at 15 m/s: its zero angular rate passes the gate, but its velocity
+    // is not that of a vehicle at rest (velocity sigma 0.05 m/s), so nothing is declared and
+    // the velocity sensors keep their speed terms.
+    let mut straight = Filter::new(
+        NavState::new(
+            0.0,
+            s.trajectory.position,
+            Vec3::new(15.0, 0.0, 0.0),
+            Euler::from_deg(0.0, 0.0, 0.0),
+            0.0,
+        ),
+        f0.config().clone(),
+    );
+    steps(&mut straight, 10);
+    assert!(!update(&mut straight, 3, &zaru, Gate::On(16.0)).rejected);
+    assert!(
+        !straight.at_rest(straight.nav().t),
+        "a straight drive at rest"
+    );
+    let driving = taken(&straight);
+    assert!(
+        driving[0] > 1e-2,
+        "heading taken driving straight: {:.3e}",
+        driving[0]
+    );
 }
 
 /// Bad measurements and bad timing are refused with a counted reason, never reach the filter,

@@ -219,6 +219,10 @@ pub struct Filter {
     log: Option<Vec<LogEntry>>,
 }
 
+/// The chi-square bound (3 degrees of freedom, 99.9 %) that the estimated velocity must meet,
+/// against its own covariance, for the vehicle to count as at rest ([`Filter::at_rest`]).
+pub const REST_VELOCITY_CHI2: f64 = 16.27;
+
 impl Filter {
     /// Start at `initial` (the estimate) with the configured initial uncertainty.
     pub fn new(initial: NavState, cfg: FilterConfig) -> Self {
@@ -344,12 +348,23 @@ impl Filter {
     /// epochs, a single one holds only its own epoch, and the vehicle leaves rest within one
     /// interval of its last rest update. Causal: it is the state of the filter, restored with
     /// it by the replay of late data.
+    ///
+    /// The estimated velocity must also be consistent with rest, `v^T P_v^-1 v` at most
+    /// [`REST_VELOCITY_CHI2`]: a zero-angular-rate update also passes its gate on a vehicle
+    /// driving straight, and there the velocity sensors' speed terms are real information
+    /// (taken at zero, a heading error would be read as a sideways velocity error).
     pub fn at_rest(&self, t: f64) -> bool {
         let (Some(last), prev) = self.rest_declared else {
             return false;
         };
         let hold = prev.map_or(0.0, |p| (last - p).clamp(0.0, ZARU_MAX_WINDOW_S));
-        t >= last && t - last <= 1.5 * hold + 1e-9
+        if !(t >= last && t - last <= 1.5 * hold + 1e-9) {
+            return false;
+        }
+        let v = self.nav().v_eb_l.into_vector();
+        let p_v = self.layout.vel.cov(&self.p);
+        p_v.cholesky()
+            .is_some_and(|c| v.dot(&c.solve(&v)) <= REST_VELOCITY_CHI2)
     }
 
     /// Estimated total gyro bias [rad/s].
