@@ -700,8 +700,10 @@ fn measurement_jacobians_match_finite_differences() {
 /// then takes no heading variance (the Earth's-rate lever-arm term left: under 1e-6 of it) and
 /// no odometer or DVL scale or mounting variance, where without the declaration the same
 /// updates take some of each. The declaration holds between the epochs of a rest stream, for
-/// one and a half of its interval; a rejected ZARU declares nothing, and neither does one on a
-/// car driving straight (its velocity is not that of a vehicle at rest).
+/// one and a half of its interval, a lone one (2 s after the previous) only its own epoch; a
+/// ZUPT declares as a ZARU does; a rejected ZARU declares nothing, and neither does a rest
+/// update on a car driving straight (its velocity is not that of a vehicle at rest: 3.2 sigma
+/// is, 5 sigma is not), even a ZUPT applied with the gate off.
 #[test]
 fn velocity_sensors_at_declared_rest_claim_no_attitude() {
     use aidnav_core::dataset::records::MeasValue;
@@ -714,7 +716,8 @@ fn velocity_sensors_at_declared_rest_claim_no_attitude() {
         "[[sensor]]\nname = \"nhc\"\nkind = \"nhc\"\nsigma_mps = 0.1\nlever_arm_b_m = [-1.5, 0.2, 0.6]\ntiming = { rate_hz = 10.0 }\n\
          [[sensor]]\nname = \"odo\"\nkind = \"odometer\"\nsigma_mps = 0.05\nscale_factor_ppm = 3000.0\nlever_arm_b_m = [-1.3, 0.8, 0.4]\ntiming = { rate_hz = 10.0 }\n\
          [[sensor]]\nname = \"dvl\"\nkind = \"dvl\"\nsigma_mps = 0.01\nscale_factor_ppm = 3000.0\nlever_arm_b_m = [0.5, 0.2, 0.3]\ntiming = { rate_hz = 10.0 }\n\
-         [[sensor]]\nname = \"zaru\"\nkind = \"zaru\"\nsigma_deg_per_s = 0.01\ntiming = { rate_hz = 10.0 }\n",
+         [[sensor]]\nname = \"zaru\"\nkind = \"zaru\"\nsigma_deg_per_s = 0.01\ntiming = { rate_hz = 10.0 }\n\
+         [[sensor]]\nname = \"zupt\"\nkind = \"zupt\"\nsigma_mps = 0.01\ntiming = { rate_hz = 1.0 }\n",
         false,
     );
     let mut cfg = FilterConfig::matching(&s, sigmas());
@@ -864,6 +867,51 @@ fn velocity_sensors_at_declared_rest_claim_no_attitude() {
         "heading taken driving straight: {:.3e}",
         driving[0]
     );
+    // Two rest updates 2 s apart (two stops, or a stray one): the second begins a new rest and
+    // holds only its own epoch, not the interval between them.
+    let mut stops = f0.clone();
+    update(&mut stops, 3, &zaru, Gate::Off);
+    steps(&mut stops, 200);
+    update(&mut stops, 3, &zaru, Gate::Off);
+    assert!(stops.at_rest(stops.nav().t));
+    steps(&mut stops, 1);
+    assert!(
+        !stops.at_rest(stops.nav().t),
+        "a lone rest update holds past its epoch"
+    );
+    // A ZUPT declares rest as a ZARU does; one applied with the gate off to the car driving
+    // straight (its velocity far from rest before it) declares nothing.
+    let zupt = MeasValue::Zupt { sigma_mps: 0.01 };
+    let mut z = f0.clone();
+    update(&mut z, 4, &zupt, Gate::Off);
+    assert!(z.at_rest(z.nav().t), "a ZUPT declares rest");
+    let mut wrong = straight.clone();
+    assert!(!update(&mut wrong, 4, &zupt, Gate::Off).rejected);
+    assert!(
+        !wrong.at_rest(wrong.nav().t),
+        "a ZUPT on a moving car declares rest"
+    );
+    // Near the bound (16.27): a velocity of 3.2 sigma (chi-square 10) is at rest, of 5 sigma
+    // (25) is not.
+    for (k_sigma, expect) in [(10f64.sqrt(), true), (5.0, false)] {
+        let mut g = Filter::new(
+            NavState::new(
+                0.0,
+                s.trajectory.position,
+                Vec3::new(0.05 * k_sigma, 0.0, 0.0),
+                Euler::from_deg(0.0, 0.0, 40.0),
+                0.0,
+            ),
+            f0.config().clone(),
+        );
+        steps(&mut g, 10);
+        update(&mut g, 3, &zaru, Gate::Off);
+        assert_eq!(
+            g.at_rest(g.nav().t),
+            expect,
+            "velocity at {k_sigma:.2} sigma"
+        );
+    }
 }
 
 /// Bad measurements and bad timing are refused with a counted reason, never reach the filter,

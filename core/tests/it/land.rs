@@ -910,7 +910,7 @@ fn a_standing_car_does_not_learn_its_heading() {
 /// (the car-gnss scenario's own rest sensor): the ZARU declares the rest, and the constraint's
 /// and the odometer's Jacobians then take the speed at zero (`Filter::at_rest`). Over the same
 /// 100 runs the heading's (error/sigma)^2 at 300 s is below the same 99.9 % bound: measured
-/// 1.40 at a sigma of 4.04 deg; with the Jacobians at the estimate's speed instead (the filter
+/// 1.38 at a sigma of 4.03 deg; with the Jacobians at the estimate's speed instead (the filter
 /// before the declaration, run by hand) it was 2.33 at 3.38 deg, so the test fails without it.
 /// What is left above 1 is the EKF's gyrocompassing (README, land vehicles). About 1 min:
 /// `cargo test -p aidnav-core --test it -- --ignored land::a_car_declared_at_rest_does_not_learn_its_heading --nocapture`.

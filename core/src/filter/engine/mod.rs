@@ -212,9 +212,9 @@ pub struct Filter {
     /// Raw gyro increments summed since the last zero-angular-rate update, and their span
     /// ([rad], [s]).
     rate_window: (Vector3<f64>, f64),
-    /// The last two times a zero-velocity or zero-angular-rate update was applied
-    /// ([`Filter::at_rest`]) [s].
-    rest_declared: (Option<f64>, Option<f64>),
+    /// The last time a zero-velocity or zero-angular-rate update declared the vehicle at rest,
+    /// and how long that declaration holds ([`Filter::at_rest`]) [s].
+    rest_declared: Option<(f64, f64)>,
     /// What the smoother needs, when recording (drained by the owner).
     log: Option<Vec<LogEntry>>,
 }
@@ -282,7 +282,7 @@ impl Filter {
             omega_ib_b: Vector3::zeros(),
             step_dt: 0.0,
             rate_window: (Vector3::zeros(), 0.0),
-            rest_declared: (None, None),
+            rest_declared: None,
             log: None,
         }
     }
@@ -341,30 +341,58 @@ impl Filter {
     }
 
     /// Whether the vehicle counts as at rest at time `t` for the velocity sensors'
-    /// linearisation: a zero-velocity or zero-angular-rate update was applied (not rejected)
-    /// at `t_r <= t`, and `t` is within one and a half of the declaring stream's own interval
-    /// of it (the time between its last two updates, at most [`ZARU_MAX_WINDOW_S`]; the half
-    /// for timing jitter). So a stream of rest updates holds the state at rest between its
-    /// epochs, a single one holds only its own epoch, and the vehicle leaves rest within one
-    /// interval of its last rest update. Causal: it is the state of the filter, restored with
-    /// it by the replay of late data.
+    /// linearisation: a zero-velocity or zero-angular-rate update declared it at `t_r <= t`
+    /// ([`Filter::declare_rest`]) and `t` is within one and a half of the rest updates' own
+    /// interval of it (the half for timing jitter). The interval is the longest between rest
+    /// updates since this rest began, each at most [`ZARU_MAX_WINDOW_S`] (so the hold is at most
+    /// 1.5 s); a rest update more than that after the previous one begins a new rest and holds
+    /// only its own epoch. So a stream of rest updates holds the state at rest between its
+    /// epochs, two streams at different rates hold it for the slower one's interval, and the
+    /// vehicle leaves rest within one and a half intervals of its last rest update. Causal: it
+    /// is the state of the filter, restored with it by the replay of late data.
     ///
     /// The estimated velocity must also be consistent with rest, `v^T P_v^-1 v` at most
-    /// [`REST_VELOCITY_CHI2`]: a zero-angular-rate update also passes its gate on a vehicle
-    /// driving straight, and there the velocity sensors' speed terms are real information
-    /// (taken at zero, a heading error would be read as a sideways velocity error).
+    /// [`REST_VELOCITY_CHI2`], with the current velocity and the covariance as last
+    /// propagated (not flushed to `t`; `t` is meant to be the filter's time): a
+    /// zero-angular-rate update also passes its gate on a vehicle driving straight, and there
+    /// the velocity sensors' speed terms are real information (taken at zero, a heading error
+    /// would be read as a sideways velocity error).
     pub fn at_rest(&self, t: f64) -> bool {
-        let (Some(last), prev) = self.rest_declared else {
+        let Some((last, hold)) = self.rest_declared else {
             return false;
         };
-        let hold = prev.map_or(0.0, |p| (last - p).clamp(0.0, ZARU_MAX_WINDOW_S));
         if !(t >= last && t - last <= 1.5 * hold + 1e-9) {
             return false;
         }
+        self.velocity_consistent_with_rest()
+    }
+
+    /// Whether the estimated velocity is within [`REST_VELOCITY_CHI2`] of zero by its own
+    /// covariance.
+    fn velocity_consistent_with_rest(&self) -> bool {
         let v = self.nav().v_eb_l.into_vector();
         let p_v = self.layout.vel.cov(&self.p);
         p_v.cholesky()
             .is_some_and(|c| v.dot(&c.solve(&v)) <= REST_VELOCITY_CHI2)
+    }
+
+    /// Record that a rest update at `t` was applied (see [`Filter::at_rest`]); `consistent`
+    /// says whether the velocity before it (before any inflation) was consistent with rest. A
+    /// rest update on a vehicle whose velocity says it moves (a ZUPT applied with the gate off,
+    /// or by a recovery that reopened the gate) declares nothing and ends any rest.
+    fn declare_rest(&mut self, t: f64, consistent: bool) {
+        if !consistent {
+            self.rest_declared = None;
+            return;
+        }
+        self.rest_declared = Some(match self.rest_declared {
+            Some((last, hold)) if t <= last => (last, hold),
+            Some((last, hold)) if t - last <= ZARU_MAX_WINDOW_S => {
+                let live = t - last <= 1.5 * hold + 1e-9;
+                (t, (t - last).max(if live { hold } else { 0.0 }))
+            }
+            _ => (t, 0.0),
+        });
     }
 
     /// Estimated total gyro bias [rad/s].

@@ -54,7 +54,15 @@ impl Filter {
         let r = model.noise();
         let nav0 = *self.nav();
         let est0 = self.est.clone();
-        let lin0 = model.linearize(&self.lin_point());
+        // Judged once, before any inflation, for the first linearisation and the iterations
+        // alike; and for a rest update, whether the velocity it is applied to is that of a
+        // vehicle at rest.
+        let rest = self.at_rest(t);
+        let rest_consistent = model.declares_rest() && self.velocity_consistent_with_rest();
+        let lin0 = model.linearize(&LinPoint {
+            at_rest: rest,
+            ..self.lin_point()
+        });
         let Some(first_nis) = nis_of(&lin0, &self.p, &r) else {
             return Err(FilterError::NotPositiveDefinite {
                 t_s: t,
@@ -116,7 +124,7 @@ impl Filter {
                     est: std::borrow::Cow::Owned(est_i),
                     omega_ib_b: self.omega_ib_b,
                     layout: &self.layout,
-                    at_rest: self.at_rest(t),
+                    at_rest: rest,
                 })
             };
             let hm = &lin.h;
@@ -153,8 +161,8 @@ impl Filter {
         let (nav, est) = corrected(&self.layout, &nav0, &est0, &dx);
         self.strapdown.set_state(nav);
         self.est = est;
-        if model.declares_rest() && self.rest_declared.0 != Some(t) {
-            self.rest_declared = (Some(t), self.rest_declared.0);
+        if model.declares_rest() {
+            self.declare_rest(t, rest_consistent);
         }
         if let Some(log) = &mut self.log {
             log.push(LogEntry::Corrected {
