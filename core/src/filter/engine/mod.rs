@@ -342,7 +342,7 @@ impl Filter {
 
     /// Whether the vehicle counts as at rest at time `t` for the velocity sensors'
     /// linearisation: a zero-velocity or zero-angular-rate update declared it at `t_r <= t`
-    /// ([`Filter::declare_rest`]) and `t` is within one and a half of the rest updates' own
+    /// (recorded by the update) and `t` is within one and a half of the rest updates' own
     /// interval of it (the half for timing jitter). The interval is the longest between rest
     /// updates since this rest began, each at most [`ZARU_MAX_WINDOW_S`] (so the hold is at most
     /// 1.5 s); a rest update more than that after the previous one begins a new rest and holds
