@@ -756,11 +756,13 @@ fn velocity_sensors_at_declared_rest_claim_no_attitude() {
     let odo_scale = l.sensors[1].scale.unwrap().index();
     let dvl_scale = l.sensors[2].scale.unwrap().index();
     let mounting = l.sensors[0].mounting.unwrap().range().start + 2;
+    let dvl_mounting = l.sensors[2].mounting.unwrap().range().start + 2;
     let watched = [
         ("heading", heading),
         ("odometer scale", odo_scale),
         ("DVL scale", dvl_scale),
         ("constraint mounting", mounting),
+        ("DVL mounting", dvl_mounting),
     ];
     // The velocity sensors' updates at the current epoch; the share of each watched variance
     // they take.
@@ -804,11 +806,11 @@ fn velocity_sensors_at_declared_rest_claim_no_attitude() {
             .join(", ")
     };
     println!(
-        "share of the variance taken (heading, odometer scale, DVL scale, mounting): estimate's speed {}; declared rest {}",
+        "share of the variance taken (heading, odometer scale, DVL scale, constraint mounting, DVL mounting): estimate's speed {}; declared rest {}",
         e(&free),
         e(&at_rest)
     );
-    // Measured: without the declaration 3.6e-4 of the heading variance and 3.5e-7 to 3.6e-6 of
+    // Measured: without the declaration 3.6e-4 of the heading variance and 3.5e-7 to 5.6e-5 of
     // the others; at rest 6.8e-8 of the heading (the Earth's rate through the lever arms) and
     // nothing of the others.
     for (k, (name, _)) in watched.iter().enumerate() {

@@ -882,9 +882,9 @@ fn standing_heading(sensors: &[&str], runs: u64) -> (f64, f64) {
 /// of 4.16 deg) and with the constraint and the odometer too, and no ZARU (not met: 2.36 at
 /// 3.37 deg). Their attitude columns take the velocity error at rest for a speed while nothing
 /// tells the filter that the car stands (with a ZARU it is told:
-/// [`a_car_declared_at_rest_does_not_learn_its_heading`]), and the EKF's gyrocompassing is
-/// inconsistent even without that (README, land vehicles: "At rest, the velocity sensors claim
-/// the heading"; two speed weights tried, neither kept). About 1 min:
+/// [`a_car_declared_at_rest_does_not_learn_its_heading`]), and even without that the
+/// propagation's `-[f x]` at the estimated specific force claims some (README, land vehicles:
+/// "At rest"; two speed weights tried, neither kept). About 1 min:
 /// `cargo test -p aidnav-core --test it -- --ignored land::a_standing_car_does_not_learn_its_heading --nocapture`.
 #[test]
 #[ignore = "not met: the constraint and the odometer at rest, undeclared, claim the heading ((error/sigma)^2 2.36)"]
@@ -912,7 +912,8 @@ fn a_standing_car_does_not_learn_its_heading() {
 /// 100 runs the heading's (error/sigma)^2 at 300 s is below the same 99.9 % bound: measured
 /// 1.38 at a sigma of 4.03 deg; with the Jacobians at the estimate's speed instead (the filter
 /// before the declaration, run by hand) it was 2.33 at 3.38 deg, so the test fails without it.
-/// What is left above 1 is the EKF's gyrocompassing (README, land vehicles). About 1 min:
+/// What is left above 1 comes from the propagation's `-[f x]`, taken at the estimated specific
+/// force (README, land vehicles: "At rest"). About 1 min:
 /// `cargo test -p aidnav-core --test it -- --ignored land::a_car_declared_at_rest_does_not_learn_its_heading --nocapture`.
 #[test]
 #[ignore = "100 runs of 300 s, about 1 min; the unit form is estimator::velocity_sensors_at_declared_rest_claim_no_attitude"]
@@ -1046,23 +1047,13 @@ fn a_standing_filter_learns_the_heading_a_plain_linear_filter_learns() {
         q[(a_ + i, a_ + i)] = imu.gyro_arw.powi(2);
         q[(mg + i, mg + i)] = 2.0 * imu.gyro_gm.0.powi(2) / imu.gyro_gm.1;
     }
-    // Van Loan: exp([[-F, Q], [0, F^T]] T) gives Phi and Qd (Taylor series after scaling).
-    let t = 1.0;
+    // Van Loan over the 1 s between fixes: exp([[-F, Q], [0, F^T]]) gives Phi and Qd
+    // (nalgebra's matrix exponential).
     let mut vl = DMatrix::<f64>::zeros(2 * n, 2 * n);
-    vl.view_mut((0, 0), (n, n)).copy_from(&(-&fm * t));
-    vl.view_mut((0, n), (n, n)).copy_from(&(&q * t));
-    vl.view_mut((n, n), (n, n)).copy_from(&(fm.transpose() * t));
-    let squarings = 10;
-    let small = vl / f64::from(1 << squarings);
-    let mut e = DMatrix::<f64>::identity(2 * n, 2 * n);
-    let mut term = DMatrix::<f64>::identity(2 * n, 2 * n);
-    for i in 1..20 {
-        term = &term * &small / i as f64;
-        e += &term;
-    }
-    for _ in 0..squarings {
-        e = &e * &e;
-    }
+    vl.view_mut((0, 0), (n, n)).copy_from(&(-&fm));
+    vl.view_mut((0, n), (n, n)).copy_from(&q);
+    vl.view_mut((n, n), (n, n)).copy_from(&fm.transpose());
+    let e = vl.exp();
     let phi = e.view((n, n), (n, n)).transpose();
     let qd = &phi * e.view((0, n), (n, n));
     let mut p = DMatrix::<f64>::zeros(n, n);

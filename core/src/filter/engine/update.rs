@@ -17,12 +17,17 @@ impl Filter {
 
     /// The point at which a model is linearised: the current state.
     pub fn lin_point(&self) -> LinPoint<'_> {
+        self.lin_point_at_rest(self.at_rest(self.nav().t))
+    }
+
+    /// [`Filter::lin_point`] with the rest already judged.
+    fn lin_point_at_rest(&self, at_rest: bool) -> LinPoint<'_> {
         LinPoint {
             nav: *self.nav(),
             est: std::borrow::Cow::Borrowed(&self.est),
             omega_ib_b: self.omega_ib_b,
             layout: &self.layout,
-            at_rest: self.at_rest(self.nav().t),
+            at_rest,
         }
     }
 
@@ -59,10 +64,7 @@ impl Filter {
         // vehicle at rest.
         let rest = self.at_rest(t);
         let rest_consistent = model.declares_rest() && self.velocity_consistent_with_rest();
-        let lin0 = model.linearize(&LinPoint {
-            at_rest: rest,
-            ..self.lin_point()
-        });
+        let lin0 = model.linearize(&self.lin_point_at_rest(rest));
         let Some(first_nis) = nis_of(&lin0, &self.p, &r) else {
             return Err(FilterError::NotPositiveDefinite {
                 t_s: t,
