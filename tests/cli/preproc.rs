@@ -18,6 +18,25 @@ fn simulated(dir: &Path, scenario: &str) -> std::path::PathBuf {
     sim
 }
 
+/// `aidnav preproc input -c cfg -o out`, whatever its outcome.
+fn preproc(input: &Path, cfg: &Path, out: &Path) -> std::process::Output {
+    aidnav(&[
+        "preproc",
+        input.to_str().unwrap(),
+        "-c",
+        cfg.to_str().unwrap(),
+        "-o",
+        out.to_str().unwrap(),
+    ])
+}
+
+/// [`preproc`] that must succeed: its standard output.
+fn preproc_ok(input: &Path, cfg: &Path, out: &Path) -> String {
+    let o = preproc(input, cfg, out);
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    String::from_utf8_lossy(&o.stdout).into_owned()
+}
+
 /// The USBL's NIS per dimension from `dir/summary.txt`.
 fn usbl_nis(dir: &Path) -> f64 {
     let s = std::fs::read_to_string(dir.join("summary.txt")).unwrap();
@@ -38,14 +57,7 @@ fn wild_points_are_removed_before_the_filter_and_every_change_is_listed() {
     )
     .unwrap();
     let pre = d.join("pre");
-    let log = aidnav_ok(&[
-        "preproc",
-        sim.join("dataset.mcap").to_str().unwrap(),
-        "-c",
-        cfg.to_str().unwrap(),
-        "-o",
-        pre.to_str().unwrap(),
-    ]);
+    let log = preproc_ok(&sim.join("dataset.mcap"), &cfg, &pre);
     println!("{log}");
     // Every record missing from the output is a row of changes.csv.
     let (_, a) = records(&sim.join("dataset.mcap"));
@@ -107,14 +119,7 @@ fn bad_input_names_the_field_and_keeps_earlier_output() {
     // An unknown field, with its line.
     let cfg = d.join("bad.toml");
     std::fs::write(&cfg, "[imu]\ndecimate = 2\nwildpoints = 3\n").unwrap();
-    let out = aidnav(&[
-        "preproc",
-        data.to_str().unwrap(),
-        "-c",
-        cfg.to_str().unwrap(),
-        "-o",
-        d.join("o").to_str().unwrap(),
-    ]);
+    let out = preproc(&data, &cfg, &d.join("o"));
     assert_eq!(out.status.code(), Some(2));
     let err = String::from_utf8_lossy(&out.stderr).to_string();
     assert!(
@@ -122,4 +127,121 @@ fn bad_input_names_the_field_and_keeps_earlier_output() {
         "{err}"
     );
     assert!(!d.join("o").join("dataset.mcap").exists());
+}
+
+/// A car that stands 20 s, drives 20 s and stands 20 s, with GNSS, the constraint and an
+/// odometer, and no rest sensor.
+const STOP_AND_GO: &str = r#"name = "stop-and-go"
+seed = 3
+duration_s = 60.0
+
+[initial]
+lat_deg = 78.2
+lon_deg = -179.95
+h_m = 10.0
+roll_deg = 0.0
+pitch_deg = 0.0
+heading_deg = 90.0
+v_n_mps = [0.0, 0.0, 0.0]
+
+[[segment]]
+duration_s = 20.0
+[[segment]]
+duration_s = 10.0
+vdot_eb_b_mps2 = [1.0, 0.0, 0.0]
+[[segment]]
+duration_s = 10.0
+vdot_eb_b_mps2 = [-1.0, 0.0, 0.0]
+[[segment]]
+duration_s = 20.0
+
+[imu]
+spec = "tactical-mems-imu"
+rate_hz = 100.0
+
+[estimator]
+initial_heading_sigma_deg = 5.0
+
+[[sensor]]
+name = "gnss"
+kind = "position"
+sigma_m = 1.5
+timing = { rate_hz = 1.0 }
+
+[[sensor]]
+name = "nhc"
+kind = "nhc"
+sigma_mps = 0.1
+timing = { rate_hz = 10.0 }
+
+[[sensor]]
+name = "odometer"
+kind = "odometer"
+sigma_mps = 0.05
+timing = { rate_hz = 10.0 }
+"#;
+
+/// `[rest]` through the command line, across the date line at 78 deg north: `aidnav preproc`
+/// adds the `rest` sensor with ZARU measurements in the two stands only (from 1 s into each),
+/// `aidnav estimate` takes the new dataset as it is and applies them, and a bad `[rest]`
+/// setting is refused naming its field, with no dataset written.
+#[test]
+fn standstill_detection_adds_a_rest_sensor_the_estimator_takes() {
+    let dir = tempfile::tempdir().unwrap();
+    let d = dir.path();
+    let scenario = d.join("stop-and-go.toml");
+    std::fs::write(&scenario, STOP_AND_GO).unwrap();
+    let sim = simulated(d, scenario.to_str().unwrap());
+    let cfg = d.join("rest.toml");
+    std::fs::write(&cfg, "[rest]\nodometer = \"odometer\"\n").unwrap();
+    let pre = d.join("pre");
+    let log = preproc_ok(&sim.join("dataset.mcap"), &cfg, &pre);
+    println!("{log}");
+    assert!(log.contains("2 rest intervals"), "{log}");
+    let (h, recs) = records(&pre.join("dataset.mcap"));
+    assert_eq!(h.sensors.last().unwrap().name, "rest");
+    let rest: Vec<f64> = recs
+        .iter()
+        .filter_map(|r| match r {
+            Record::Measurement(m) if m.sensor == 3 => Some(m.t),
+            _ => None,
+        })
+        .collect();
+    assert!(
+        rest.iter()
+            .all(|&t| (1.0..=20.0 + 1e-9).contains(&t) || (41.0..=60.0 + 1e-9).contains(&t)),
+        "{rest:?}"
+    );
+    assert!(rest.len() >= 380, "{} ZARU", rest.len());
+    let est = d.join("est");
+    aidnav_ok(&[
+        "estimate",
+        pre.join("dataset.mcap").to_str().unwrap(),
+        "-o",
+        est.to_str().unwrap(),
+    ]);
+    let innov = std::fs::read_to_string(est.join("innovations.csv")).unwrap();
+    let applied = innov
+        .lines()
+        .filter(|l| l.split(',').nth(1) == Some("rest") && l.ends_with(",0,"))
+        .count();
+    println!(
+        "{} ZARU added, {applied} applied by the estimator",
+        rest.len()
+    );
+    assert!(
+        applied >= 370,
+        "{applied} rest updates applied\n{}",
+        &innov[..innov.len().min(2000)]
+    );
+    // A sensor name the dataset has already: refused, nothing written.
+    std::fs::write(&cfg, "[rest]\nname = \"odometer\"\n").unwrap();
+    let out = preproc(&sim.join("dataset.mcap"), &cfg, &d.join("bad"));
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert!(!out.status.success());
+    assert!(
+        err.contains("rest.name") && err.contains("already has a sensor `odometer`"),
+        "{err}"
+    );
+    assert!(!d.join("bad").join("dataset.mcap").exists());
 }

@@ -6,7 +6,7 @@ use std::collections::VecDeque;
 
 use nalgebra::{Matrix3, Vector3};
 
-use crate::dataset::records::{Record, TruthRecord};
+use crate::dataset::records::{MeasValue, Record, TruthRecord};
 use crate::filter::estimator::{
     Estimator, EstimatorOptions, Event, Final, ImuStats, SensorStats, Snapshot,
 };
@@ -102,6 +102,9 @@ pub struct RunOptions {
     pub smooth: bool,
     /// Also build the run's consistent reference ([`super::reference`]).
     pub reference: bool,
+    /// Replace the measurements of this sensor (a ZARU of the scenario) by those of the
+    /// standstill detector ([`crate::preproc::rest`]) run over the simulated records.
+    pub detect_rest: Option<(u16, crate::preproc::rest::RestLimits)>,
 }
 
 /// An initial error (true minus estimate, in L) drawn from `sigmas` with random stream 1000
@@ -281,15 +284,44 @@ pub fn run_opts(
             }
         }
     };
+    let mut detector = o
+        .detect_rest
+        .map(|(i, limits)| (i, crate::preproc::rest::RestDetector::new(limits)));
     let sim = simulate::<FilterError>(
         &s,
         |rec| {
             if let Record::Truth(t) = &rec {
                 truths.push_back(*t);
             }
+            let mut due = None;
+            if let Some((index, d)) = detector.as_mut() {
+                match &rec {
+                    Record::Measurement(m) if m.sensor == *index => return Ok(()),
+                    Record::Measurement(m) if Some(m.sensor) == d.limits().odometer => {
+                        if let MeasValue::Odometer {
+                            speed_mps,
+                            sigma_mps,
+                        } = m.value
+                        {
+                            d.push_odometer(m.t, speed_mps, sigma_mps);
+                        }
+                    }
+                    Record::Imu(x) => {
+                        due = d
+                            .push_imu(x)
+                            .map(|t| crate::preproc::rest::zaru_at(t, *index, d.limits()));
+                    }
+                    _ => {}
+                }
+            }
             let ev = est.feed(&rec)?;
             on_events(ev, &mut truths, &mut scored_truths);
             feed_finals(&mut est, &mut smoother);
+            if let Some(m) = due {
+                let ev = est.feed(&Record::Measurement(m))?;
+                on_events(ev, &mut truths, &mut scored_truths);
+                feed_finals(&mut est, &mut smoother);
+            }
             Ok(())
         },
         |_| {},

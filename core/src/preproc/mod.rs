@@ -4,7 +4,7 @@
 //! is listed, so that nothing is dropped silently.
 //!
 //! The steps run in a fixed order (units, time offsets, misalignment, lever arms, wild points,
-//! decimation), each only where the configuration asks for it:
+//! decimation, standstill detection), each only where the configuration asks for it:
 //!
 //! ```toml
 //! [imu]
@@ -20,6 +20,11 @@
 //! misalignment_deg = [0.0, 0.0, 45.0]   # DVL: its axes in the body axes
 //! wild_points = { window = 11, threshold = 5.0 }
 //! min_interval_s = 1.0                  # decimate: keep one measurement per second
+//!
+//! [rest]                                # detect standstill, add ZARU measurements (see `rest`)
+//! odometer = "odometer"                 # optional: its speed must be zero too
+//! window_s = 1.0                        # also rate_hz = 10, sigma_deg_per_s = 0.01, name = "rest",
+//!                                       # noise_factor = 1, gyro_limit_deg_per_s, accel_limit_mps2
 //! ```
 //!
 //! Wild points: each measurement is compared with a robust local line through its neighbours
@@ -40,6 +45,7 @@ use crate::rotation::wrap_pi;
 use nalgebra::{Matrix3, Vector3};
 use serde::Deserialize;
 
+pub mod rest;
 mod steps;
 mod wild;
 
@@ -55,6 +61,8 @@ pub struct PreprocConfig {
     /// Per-sensor steps.
     #[serde(default)]
     pub sensor: Vec<SensorSteps>,
+    /// Standstill detection, adding a ZARU sensor (off unless given; see [`rest`]).
+    pub rest: Option<rest::RestSteps>,
 }
 
 /// Steps on the IMU stream.
@@ -188,6 +196,7 @@ pub fn preprocess(
     run.lever_arms()?;
     run.wild_points(&cfg.imu)?;
     run.decimation(&cfg.imu)?;
+    run.rest_detection(cfg.rest.as_ref())?;
     Ok((run.header, run.records, run.report))
 }
 

@@ -855,14 +855,33 @@ const AT_REST: &str = include_str!("../data/car-at-rest.toml");
 /// `runs` seeds from 100: the filter's heading (error/sigma)^2 at the end, averaged over the
 /// runs, and its mean heading sigma [deg].
 fn standing_heading(sensors: &[&str], runs: u64) -> (f64, f64) {
+    standing_heading_detected(sensors, runs, false)
+}
+
+/// [`standing_heading`]; with `detect`, the ZARU (the last of `sensors`) is the standstill
+/// detector's (`aidnav_core::preproc::rest`, default settings, with the odometer), not the
+/// simulator's.
+fn standing_heading_detected(sensors: &[&str], runs: u64, detect: bool) -> (f64, f64) {
     let s = with_sensors(AT_REST, sensors);
     let cfg = FilterConfig::matching(&s, sigmas());
+    let detect_rest = detect.then(|| {
+        let index = |name: &str| s.sensors.iter().position(|x| x.info.name == name).unwrap() as u16;
+        assert_eq!(index("zaru") as usize, s.sensors.len() - 1);
+        let limits = aidnav_core::preproc::rest::RestLimits::new(
+            &aidnav_core::preproc::rest::RestSteps::default(),
+            &s,
+            Some(index("odometer")),
+        )
+        .unwrap();
+        (index("zaru"), limits)
+    });
     let (mut sq, mut sigma) = (0.0, 0.0);
     for seed in 100..100 + runs {
         let o = RunOptions {
             gate: true,
             every_s: 100.0,
             smooth: false,
+            detect_rest,
             ..RunOptions::default()
         };
         let r = run_opts(&s, &cfg, seed, o).unwrap();
@@ -927,6 +946,32 @@ fn a_car_declared_at_rest_does_not_learn_its_heading() {
     assert!(
         sq < upper,
         "the declared rest claims the heading: {sq} against {upper}"
+    );
+}
+
+/// The standing car of [`a_standing_car_does_not_learn_its_heading`] with its constraint and
+/// odometer, and the rest found by the standstill detector from the IMU and the odometer
+/// (`aidnav preproc`'s `[rest]` step with its defaults; `preproc::rest`): its ZARU from 1 s
+/// on declares the rest as the simulator's own ZARU does. Over the same 100 runs the
+/// heading's (error/sigma)^2 at 300 s is below the same 99.9 % bound (without the detector
+/// 2.36, the ignored test above). About 1 min:
+/// `cargo test -p aidnav-core --test it -- --ignored land::a_car_found_at_rest_does_not_learn_its_heading --nocapture`.
+#[test]
+#[ignore = "100 runs of 300 s, about 1 min; the detector's own test is rest::the_detector_finds_the_cars_stops_and_nothing_else"]
+fn a_car_found_at_rest_does_not_learn_its_heading() {
+    let runs = 100;
+    let upper = aidnav_core::stats::averaged_chi2_bounds(1, runs as usize, 0.002).1;
+    let (sq, sigma) = standing_heading_detected(
+        &["gnss", "gnss-velocity", "nhc", "odometer", "zaru"],
+        runs,
+        true,
+    );
+    println!(
+        "standing car, rest found by the detector: heading (error/sigma)^2 {sq:.2} at 300 s over {runs} runs (99.9 % bound {upper:.2}), sigma {sigma:.2} deg"
+    );
+    assert!(
+        sq < upper,
+        "the detected rest claims the heading: {sq} against {upper}"
     );
 }
 

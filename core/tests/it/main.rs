@@ -14,6 +14,7 @@ mod hostile_dataset;
 mod hostile_readers;
 mod land;
 mod preproc;
+mod rest;
 mod simulator;
 mod smoother;
 mod strapdown_analytic;

@@ -1,0 +1,320 @@
+//! Standstill detection (`aidnav_core::preproc::rest`) on the simulated car, whose rest is
+//! known exactly: the truth stands still in three intervals (0-30 s, 267-287 s and from
+//! 446.25 s to the end at 470 s).
+
+use crate::common::{parse, simulate};
+use aidnav_core::dataset::records::{MeasValue, Record, TruthRecord};
+use aidnav_core::preproc::rest::{RestLimits, RestSteps, detect, intervals};
+use aidnav_core::preproc::{parse_config, preprocess};
+use aidnav_core::sim::scenario::Scenario;
+
+const CAR: &str = include_str!("../../../config/scenarios/car-gnss.toml");
+
+/// Index of the car's odometer and of its own ZARU in the scenario.
+const ODOMETER: u16 = 3;
+const ZARU: u16 = 4;
+
+/// The car's records without its own ZARU (the detector's sensor takes index 4 instead).
+fn car() -> (Scenario, Vec<Record>) {
+    let s = parse(CAR);
+    assert_eq!(s.sensors[ODOMETER as usize].info.name, "odometer");
+    assert_eq!(s.sensors[ZARU as usize].info.name, "zaru");
+    let recs = simulate(&s)
+        .into_iter()
+        .filter(|r| !matches!(r, Record::Measurement(m) if m.sensor == ZARU))
+        .collect();
+    (s, recs)
+}
+
+fn truths(recs: &[Record]) -> Vec<TruthRecord> {
+    recs.iter()
+        .filter_map(|r| match r {
+            Record::Truth(t) => Some(*t),
+            _ => None,
+        })
+        .collect()
+}
+
+/// Whether the truth stands still (speed below 1 um/s) at every truth record in `(a, b]`
+/// (the detector's window: the IMU intervals that end in it).
+fn still(truth: &[TruthRecord], a: f64, b: f64) -> bool {
+    truth
+        .iter()
+        .filter(|t| t.t > a + 1e-9 && t.t <= b + 1e-9)
+        .all(|t| t.v_eb_l.vector().norm() < 1e-6)
+}
+
+/// Whether the motion over `(a, b]` is within what the IMU's noise hides: the mean true turn
+/// rate relative to L within twice the detector's limit, the true mean specific force's
+/// magnitude within twice its limit of gravity (the measured means differ from the true ones
+/// by less than one limit, at 99.9 %, so a window the detector passes is within two), and no
+/// turn at `b` itself (the interval its ZARU averages). What the IMU alone cannot tell from
+/// standing: a straight drive at constant speed, or the last 0.05 s of a turn's ramp to zero.
+fn imu_quiet(s: &Scenario, truth: &[TruthRecord], l: &RestLimits, a: f64, b: f64) -> bool {
+    let n = ((b - a) / 0.01).round() as usize;
+    let w: f64 = (1..=n)
+        .map(|k| s.trajectory.inputs(a + k as f64 * 0.01 - 0.005).0.norm())
+        .sum::<f64>()
+        / n as f64;
+    let fs: Vec<_> = truth
+        .iter()
+        .filter(|t| t.t > a + 1e-9 && t.t <= b + 1e-9)
+        .map(|t| *t.f_ib_b.vector())
+        .collect();
+    let f = fs.iter().sum::<nalgebra::Vector3<f64>>() / fs.len() as f64;
+    w <= 2.0 * l.gyro_limit
+        && (f.norm() - l.g).abs() <= 2.0 * l.accel_limit
+        && s.trajectory.inputs(b - 0.005).0.norm() == 0.0
+}
+
+fn zaru_times(recs: &[Record], index: u16) -> Vec<f64> {
+    recs.iter()
+        .filter_map(|r| match r {
+            Record::Measurement(m) if m.sensor == index => {
+                assert!(matches!(m.value, MeasValue::Zaru { omega_eb_b, .. } if omega_eb_b == nalgebra::Vector3::zeros()));
+                Some(m.t)
+            }
+            _ => None,
+        })
+        .collect()
+}
+
+/// With the odometer: every ZARU the detector adds is at a time whose whole window the truth
+/// stands still, and it finds at least 95 % of the 10 Hz slots whose window is still (all but
+/// the first `window_s` of each stop); three intervals, one per stop. Without the odometer
+/// the IMU alone also takes straight drives at constant speed for rest (its outputs are those
+/// of standing), but never a turn, a slope's change or an acceleration: every detection is at
+/// a window whose true motion is within what the IMU's noise hides (`imu_quiet`), and it finds
+/// the stops as well. Without its gravity test the detector takes the constant accelerations
+/// for rest, and without its scatter tests the first tenths of a second of each drive-off and
+/// the last of each stop (both tried); its turn-rate test is what
+/// [`a_pivot_turn_in_place_is_not_rest`] needs. A detector that
+#[test]
+fn the_detector_finds_the_cars_stops_and_nothing_else() {
+    let (s, recs) = car();
+    let truth = truths(&recs);
+    let steps = RestSteps::default();
+    let w = steps.window_s;
+    for odometer in [Some(ODOMETER), None] {
+        let limits = RestLimits::new(&steps, &s, odometer).unwrap();
+        let (out, d) = detect(recs.clone(), ZARU, limits);
+        let times = zaru_times(&out, ZARU);
+        // Every 10 Hz slot whose window the truth stands still through.
+        let slots: Vec<f64> = (0..=4700)
+            .map(|k| k as f64 * 0.1)
+            .filter(|&t| t >= w && still(&truth, t - w, t))
+            .collect();
+        let found = slots
+            .iter()
+            .filter(|&&t| times.iter().any(|&z| (z - t).abs() < 0.015))
+            .count();
+        let coverage = found as f64 / slots.len() as f64;
+        let wrong: Vec<f64> = times
+            .iter()
+            .copied()
+            .filter(|&t| {
+                if odometer.is_some() {
+                    !still(&truth, t - w, t)
+                } else {
+                    !imu_quiet(&s, &truth, &limits, t - w, t)
+                }
+            })
+            .collect();
+        let moving = times.iter().filter(|&&t| !still(&truth, t - w, t)).count();
+        let iv = intervals(&out, ZARU, 0.15);
+        println!(
+            "rest detector, odometer {odometer:?}: {} ZARU, {found} of {} still slots ({:.1} %), {} outside their bar, {moving} while moving; intervals {iv:.2?}; counts {:?}; limits {:.4} deg/s, {:.4} m/s^2",
+            times.len(),
+            slots.len(),
+            100.0 * coverage,
+            wrong.len(),
+            d.counts,
+            limits.gyro_limit.to_degrees(),
+            limits.accel_limit
+        );
+        assert!(wrong.is_empty(), "detections at {wrong:?}");
+        assert!(coverage >= 0.95, "coverage {coverage}");
+        if odometer.is_some() {
+            assert_eq!(iv.len(), 3, "{iv:?}");
+            for ((a, b), (ta, tb)) in iv
+                .iter()
+                .zip([(0.0, 30.0), (267.0, 287.0), (446.25, 470.0)])
+            {
+                assert!(
+                    *a >= ta + w - 0.02 && *a <= ta + w + 0.5,
+                    "start {a} of {ta}"
+                );
+                assert!(*b <= tb + 1e-9 && *b >= tb - 0.5, "end {b} of {tb}");
+            }
+        } else {
+            assert!(
+                moving > 0,
+                "the IMU alone should take the straight drives for rest"
+            );
+        }
+    }
+}
+
+/// A window that is not finite is not rest, and a sample with NaN does not poison the later
+/// windows once it has left them.
+#[test]
+fn a_nan_sample_is_not_rest_and_passes() {
+    let (s, recs) = car();
+    let limits = RestLimits::new(&RestSteps::default(), &s, Some(ODOMETER)).unwrap();
+    let bad_t = 10.0;
+    let recs: Vec<Record> = recs
+        .into_iter()
+        .map(|r| match r {
+            Record::Imu(mut x) if (x.t - bad_t).abs() < 1e-6 => {
+                x.inc.dtheta_ib_b = aidnav_core::Vec3::new(f64::NAN, 0.0, 0.0);
+                Record::Imu(x)
+            }
+            r => r,
+        })
+        .collect();
+    let (out, _) = detect(recs, ZARU, limits);
+    let times = zaru_times(&out, ZARU);
+    let inside: Vec<f64> = times
+        .iter()
+        .copied()
+        .filter(|&t| t >= bad_t - 1e-9 && t < bad_t + limits.window_s - 0.011)
+        .collect();
+    assert!(
+        inside.is_empty(),
+        "rest declared over a NaN sample: {inside:?}"
+    );
+    assert!(
+        times
+            .iter()
+            .any(|&t| t > bad_t + limits.window_s && t < bad_t + limits.window_s + 0.2),
+        "rest resumes after the NaN has left the window"
+    );
+}
+
+/// The `[rest]` step of `preprocess`: the dataset gains the sensor, in its header and in its
+/// stored scenario (which still parses and lists it last), and the measurements; bad settings
+/// are refused naming their field.
+#[test]
+fn the_preprocessing_step_adds_a_zaru_sensor() {
+    let s = parse(CAR);
+    let text = CAR.replace(
+        "[[sensor]]\nname = \"zaru\"\nkind = \"zaru\"\nsigma_deg_per_s = 0.01\ntiming = { rate_hz = 10.0 }",
+        "",
+    );
+    let no_zaru = parse(&text);
+    assert_eq!(no_zaru.sensors.len(), 4);
+    let (_, recs) = car();
+    let header = no_zaru.dataset_header(Some(&text));
+    let cfg = parse_config("[rest]\nodometer = \"odometer\"\n", "rest.toml").unwrap();
+    let (h, out, report) = preprocess(&header, recs.clone(), &cfg).unwrap();
+    assert_eq!(h.sensors.len(), 5);
+    assert_eq!(h.sensors[4].name, "rest");
+    let stored = parse(h.scenario_toml.as_deref().unwrap());
+    assert_eq!(stored.sensors.len(), 5);
+    assert_eq!(stored.sensors[4].info.name, "rest");
+    let n = zaru_times(&out, 4).len();
+    assert!(n > 600, "{n} ZARU");
+    let line = report
+        .steps
+        .iter()
+        .find(|l| l.starts_with("rest:"))
+        .unwrap();
+    assert!(line.contains("3 rest intervals"), "{line}");
+    println!("{line}");
+    // The same records through the scenario's own sensors: names and kinds line up.
+    assert_eq!(s.sensors.len(), 5);
+    for (bad, field) in [
+        ("[rest]\nname = \"gnss\"\n", "rest.name"),
+        ("[rest]\nodometer = \"nhc\"\n", "rest.odometer"),
+        ("[rest]\nodometer = \"wheel\"\n", "rest.odometer"),
+        ("[rest]\nwindow_s = -1.0\n", "rest.window_s"),
+        ("[rest]\nwindow_s = nan\n", "rest.window_s"),
+        ("[rest]\nrate_hz = 0.5\n", "rest.rate_hz"),
+        ("[rest]\nsigma_deg_per_s = 0.0\n", "rest.sigma_deg_per_s"),
+        ("[rest]\nnoise_factor = inf\n", "rest.noise_factor"),
+    ] {
+        let cfg = parse_config(bad, "rest.toml").unwrap();
+        let e = preprocess(&header, recs.clone(), &cfg).unwrap_err();
+        assert_eq!(e.field, field, "{bad}: {e}");
+    }
+    let e = parse_config("[rest]\nwindow = 1.0\n", "rest.toml").unwrap_err();
+    assert!(e.to_string().contains("window"), "{e}");
+    let mut bare = header.clone();
+    bare.scenario_toml = None;
+    let cfg = parse_config("[rest]\n", "rest.toml").unwrap();
+    let e = preprocess(&bare, recs, &cfg).unwrap_err();
+    assert!(e.to_string().contains("no scenario"), "{e}");
+}
+
+/// A vehicle that stands and turns on the spot (a rover's pivot turn) at 0.05 deg/s, four
+/// times the detector's turn-rate limit: its wheels do not roll forward and the specific force
+/// stays gravity, so only the mean turn rate shows it. With the IMU alone, no ZARU is added
+/// whose window the pivot fills by half or more (every detection is `imu_quiet`), and the
+/// stands before and after are found.
+#[test]
+fn a_pivot_turn_in_place_is_not_rest() {
+    let text = "name = \"pivot\"\nseed = 7\nduration_s = 70.0\n\n[initial]\nlat_deg = -89.5\nlon_deg = 179.9\nh_m = 2800.0\nroll_deg = 0.0\npitch_deg = 0.0\nheading_deg = 30.0\nv_n_mps = [0.0, 0.0, 0.0]\n\n[[segment]]\nduration_s = 20.0\n[[segment]]\nduration_s = 30.0\nomega_lb_b_deg_s = [0.0, 0.0, 0.05]\n[[segment]]\nduration_s = 20.0\n\n[imu]\nspec = \"tactical-mems-imu\"\nrate_hz = 100.0\n";
+    let s = parse(text);
+    let recs = simulate(&s);
+    let truth = truths(&recs);
+    let limits = RestLimits::new(&RestSteps::default(), &s, None).unwrap();
+    let (out, _) = detect(recs, 0, limits);
+    let times = zaru_times(&out, 0);
+    let wrong: Vec<f64> = times
+        .iter()
+        .copied()
+        .filter(|&t| !imu_quiet(&s, &truth, &limits, t - 1.0, t))
+        .collect();
+    let in_pivot = times.iter().filter(|&&t| t > 20.5 && t < 50.0).count();
+    let standing = |a: f64, b: f64| times.iter().filter(|&&t| t > a && t <= b + 1e-9).count();
+    println!(
+        "pivot at 0.05 deg/s (limit {:.4} deg/s): {} ZARU, {in_pivot} with the pivot over half their window, {} and {} in the stands",
+        limits.gyro_limit.to_degrees(),
+        times.len(),
+        standing(1.0, 20.0),
+        standing(51.0, 70.0)
+    );
+    assert!(wrong.is_empty(), "rest in the pivot at {wrong:?}");
+    assert_eq!(in_pivot, 0);
+    assert!(standing(1.0, 20.0) >= 180 && standing(51.0, 70.0) >= 180);
+}
+
+/// The car with 2 % of its IMU samples lost in delivery: a window still counts when its
+/// samples reach back the whole window and cover 90 % of it, so the stops are found as before
+/// (at least 95 % of the still slots) and nothing while the car moves.
+#[test]
+fn lost_imu_samples_do_not_hide_the_rest() {
+    let text = CAR.replace("rate_hz = 100.0\n", "rate_hz = 100.0\nloss_rate = 0.02\n");
+    let s = parse(&text);
+    let recs: Vec<Record> = simulate(&s)
+        .into_iter()
+        .filter(|r| !matches!(r, Record::Measurement(m) if m.sensor == ZARU))
+        .collect();
+    let imu = recs.iter().filter(|r| matches!(r, Record::Imu(_))).count();
+    let truth = truths(&recs);
+    let limits = RestLimits::new(&RestSteps::default(), &s, Some(ODOMETER)).unwrap();
+    let (out, _) = detect(recs, ZARU, limits);
+    let times = zaru_times(&out, ZARU);
+    let slots: Vec<f64> = (10..=4700)
+        .map(|k| k as f64 * 0.1)
+        .filter(|&t| still(&truth, t - 1.0, t))
+        .collect();
+    let found = slots
+        .iter()
+        .filter(|&&t| times.iter().any(|&z| (z - t).abs() < 0.035))
+        .count();
+    let moving: Vec<f64> = times
+        .iter()
+        .copied()
+        .filter(|&t| !still(&truth, t - 1.0, t))
+        .collect();
+    println!(
+        "2 % IMU loss ({imu} of 47000 samples delivered): {} ZARU, {found} of {} still slots, {} while moving",
+        times.len(),
+        slots.len(),
+        moving.len()
+    );
+    assert!(imu < 46_500, "the loss is there: {imu}");
+    assert!(moving.is_empty(), "{moving:?}");
+    assert!(found as f64 >= 0.95 * slots.len() as f64);
+}
