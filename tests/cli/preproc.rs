@@ -220,6 +220,9 @@ fn standstill_detection_adds_a_rest_sensor_the_estimator_takes() {
         "-o",
         est.to_str().unwrap(),
     ]);
+    // The ZARU comes after its epoch's other measurements, so none of them is taken as late.
+    let summary = std::fs::read_to_string(est.join("summary.txt")).unwrap();
+    assert!(!summary.contains("late, replayed"), "{summary}");
     let innov = std::fs::read_to_string(est.join("innovations.csv")).unwrap();
     let applied = innov
         .lines()

@@ -287,27 +287,42 @@ pub fn run_opts(
     let mut detector = o
         .detect_rest
         .map(|(i, limits)| (i, crate::preproc::rest::RestDetector::new(limits)));
+    // A detected ZARU waits for the last record of its time (see `preproc::rest::detect`).
+    let mut pending: Option<crate::dataset::records::Measurement> = None;
     let sim = simulate::<FilterError>(
         &s,
         |rec| {
             if let Record::Truth(t) = &rec {
                 truths.push_back(*t);
             }
-            let mut due = None;
+            if let Some(z) = pending
+                && rec.t() > z.t
+            {
+                pending = None;
+                let ev = est.feed(&Record::Measurement(z))?;
+                on_events(ev, &mut truths, &mut scored_truths);
+                feed_finals(&mut est, &mut smoother);
+            }
             if let Some((index, d)) = detector.as_mut() {
                 match &rec {
                     Record::Measurement(m) if m.sensor == *index => return Ok(()),
-                    Record::Measurement(m) if Some(m.sensor) == d.limits().odometer => {
-                        if let MeasValue::Odometer {
+                    Record::Measurement(m) => match m.value {
+                        MeasValue::Odometer {
                             speed_mps,
                             sigma_mps,
-                        } = m.value
-                        {
-                            d.push_odometer(m.t, speed_mps, sigma_mps);
+                        } if Some(m.sensor) == d.limits().odometer => {
+                            d.push_odometer(m.t, speed_mps, sigma_mps)
                         }
-                    }
+                        MeasValue::Position {
+                            n_e,
+                            h,
+                            sigma_height_m,
+                            ..
+                        } => d.push_position(&n_e, sigma_height_m.map(|_| h)),
+                        _ => {}
+                    },
                     Record::Imu(x) => {
-                        due = d
+                        pending = d
                             .push_imu(x)
                             .map(|t| crate::preproc::rest::zaru_at(t, *index, d.limits()));
                     }
@@ -317,11 +332,6 @@ pub fn run_opts(
             let ev = est.feed(&rec)?;
             on_events(ev, &mut truths, &mut scored_truths);
             feed_finals(&mut est, &mut smoother);
-            if let Some(m) = due {
-                let ev = est.feed(&Record::Measurement(m))?;
-                on_events(ev, &mut truths, &mut scored_truths);
-                feed_finals(&mut est, &mut smoother);
-            }
             Ok(())
         },
         |_| {},
@@ -330,6 +340,11 @@ pub fn run_opts(
         Ok(_) => {}
         Err(SimError::Sink(e)) => return Err(e.into()),
         Err(e) => return Err(HarnessError::Sim(e.to_string())),
+    }
+    if let Some(z) = pending {
+        let ev = est.feed(&Record::Measurement(z))?;
+        on_events(ev, &mut truths, &mut scored_truths);
+        feed_finals(&mut est, &mut smoother);
     }
     let ev = est.finish()?;
     on_events(ev, &mut truths, &mut scored_truths);

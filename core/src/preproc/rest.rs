@@ -9,7 +9,8 @@
 //! measurement (zero angular rate relative to the Earth) at `rate_hz` to a new sensor. An
 //! applied ZARU declares the rest to the filter (`Filter::at_rest`).
 //!
-//! The window `(t - window_s, t]` of IMU samples is standstill when all of these hold (each
+//! The window `(t - window_s, t]` of IMU samples (those that end in it, the one straddling
+//! its start included) is standstill when all of these hold (each
 //! limit is from the IMU model stored in the dataset unless given; `z = 3.29`, two-sided
 //! 99.9 % of a normal, `z3 = 4.03`, the 99.9 % radius of a 3-D one):
 //! - **turn rate**: the window's mean rate `|w|` is below `OMEGA_IE + z3 (sigma_b + N / sqrt(T))`,
@@ -17,15 +18,23 @@
 //!   `N` the angle random walk, `T` the window (`gyro_limit_deg_per_s` overrides it);
 //! - **gravity only**: `| |f| - g |` of the mean specific force is below
 //!   `z (sigma_ab + g sigma_s + V / sqrt(T))` (accelerometer bias, scale factor and velocity
-//!   random walk; `g` the normal gravity at the scenario's start; `accel_limit_mps2`
-//!   overrides it);
+//!   random walk, plus 1e-3 m/s^2 for a gravity anomaly; `g` the normal gravity at the latest
+//!   position fix, at the scenario's start before the first; `accel_limit_mps2` overrides it);
 //! - **no vibration or change**: the scatter of the samples about the window mean,
 //!   `sum_k |w_k - w|^2 dt_k / N^2` for the gyro and likewise with `V` for the accelerometer,
 //!   is below the 99.9 % quantile of chi-square with `3 (n - 1)` degrees of freedom (what
 //!   white noise alone gives), times `noise_factor^2` (1 unless given: a real vehicle's engine
 //!   and wind shake it more than the sensor's stated noise, which a log's owner may know);
-//! - **wheels still** (only with `odometer`): the odometer has readings in the window and
-//!   their mean speed is within `z` of its sigma over their count of zero.
+//! - **wheels still** (only with `odometer`): the odometer has readings stamped in the window
+//!   (taken by their stamps, also when delivered late) and their mean speed is within `z`
+//!   times its sigma over the square root of their count of zero: with a 0.05 m/s odometer at
+//!   10 Hz, speeds below about 5 cm/s count as still, so a crawl at 2 cm/s is taken for rest.
+//!
+//! The window must be at least 1 s long (a ZARU averages the gyro since the previous one, up
+//! to 1 s back, and all of that must lie in a window judged at rest), and a ZARU is added at
+//! the first IMU sample of each slot (a grid of whole periods of `1 / rate_hz`) whose window
+//! passes, after the other measurements of that time. A dataset that has a ZARU sensor
+//! already is refused (a second stream would count the gyro's noise twice).
 //!
 //! An IMU alone cannot tell a straight drive at constant speed from standing (its outputs are
 //! the same), so without an odometer such a drive is taken for rest too. A ZARU is still true
@@ -47,6 +56,10 @@ use super::{PreprocError, bad};
 const Z1: f64 = 3.290_527;
 /// 99.9 % radius of a 3-D standard normal (`sqrt(chi2(0.999, 3))`).
 const Z3: f64 = 4.033_589;
+
+/// How far the true gravity may be from the normal gravity the specific force is held to
+/// (an anomaly of 100 mGal, more than most places have) [m/s^2].
+const GRAVITY_ANOMALY: f64 = 1e-3;
 
 /// The `[rest]` table of a preprocessing configuration.
 #[derive(Clone, Debug, Deserialize, PartialEq)]
@@ -120,8 +133,10 @@ pub struct RestLimits {
     pub gyro_limit: f64,
     /// Limit of `| |f| - g |` of the window's mean specific force [m/s^2].
     pub accel_limit: f64,
-    /// Gravity at rest [m/s^2].
+    /// Gravity at rest at the start [m/s^2] (the detector follows the position fixes).
     pub g: f64,
+    /// Height the gravity is taken at until a fix gives one [m].
+    pub h: f64,
     /// Gyro white-noise density times the noise factor [rad/sqrt(s)] (0: no scatter test).
     pub gyro_density: f64,
     /// Accelerometer white-noise density times the noise factor [m/s/sqrt(s)] (0: no scatter
@@ -149,7 +164,25 @@ impl RestLimits {
             }
         };
         let window_s = positive(steps.window_s, "window_s", 60.0)?;
+        let max_window = crate::filter::models::ZARU_MAX_WINDOW_S;
+        if window_s < max_window {
+            return Err(bad(
+                "rest.window_s",
+                format!(
+                    "at least {max_window} s: a ZARU averages the gyro since the previous one, over up to {max_window} s, which must be inside a window judged at rest"
+                ),
+            ));
+        }
         let rate_hz = positive(steps.rate_hz, "rate_hz", 1000.0)?;
+        if rate_hz > scenario.imu_rate_hz {
+            return Err(bad(
+                "rest.rate_hz",
+                format!(
+                    "at most the IMU's rate, {} Hz (a ZARU is added at an IMU sample)",
+                    scenario.imu_rate_hz
+                ),
+            ));
+        }
         let sigma = positive(steps.sigma_deg_per_s, "sigma_deg_per_s", 10.0)?.to_radians();
         let factor = positive(steps.noise_factor, "noise_factor", 1e3)?;
         if 1.0 / rate_hz > crate::filter::models::ZARU_MAX_WINDOW_S {
@@ -178,7 +211,7 @@ impl RestLimits {
             None => {
                 let sigma_ab = a_model.bias_sigma.hypot(a_model.gm_sigma) + a_model.bias.norm();
                 let sigma_s = a_model.scale_sigma + a_model.scale.amax();
-                Z1 * (sigma_ab + g * sigma_s + a_model.white / window_s.sqrt())
+                Z1 * (sigma_ab + g * sigma_s + a_model.white / window_s.sqrt()) + GRAVITY_ANOMALY
             }
         };
         Ok(Self {
@@ -188,6 +221,7 @@ impl RestLimits {
             gyro_limit,
             accel_limit,
             g,
+            h: scenario.trajectory.position.h,
             gyro_density: g_model.white * factor,
             accel_density: a_model.white * factor,
             odometer,
@@ -195,19 +229,51 @@ impl RestLimits {
     }
 }
 
-/// One IMU sample as rates: end time, length, angular rate and specific force.
+/// One IMU sample as rates: end time, length, angular rate and specific force (zero when not
+/// finite, with `finite` false).
 #[derive(Clone, Copy, Debug)]
 struct Rates {
     t: f64,
     dt: f64,
     w: Vector3<f64>,
     f: Vector3<f64>,
+    finite: bool,
+}
+
+/// Running sums over the window's samples: time, `w dt`, `f dt`, `|w|^2 dt`, `|f|^2 dt` and
+/// the count of samples that are not finite.
+#[derive(Clone, Copy, Debug, Default)]
+struct Sums {
+    span: f64,
+    sw: Vector3<f64>,
+    sf: Vector3<f64>,
+    qw: f64,
+    qf: f64,
+    bad: usize,
+}
+
+impl Sums {
+    fn add(&mut self, r: &Rates, sign: f64) {
+        self.span += sign * r.dt;
+        self.sw += r.w * (sign * r.dt);
+        self.sf += r.f * (sign * r.dt);
+        self.qw += sign * r.w.norm_squared() * r.dt;
+        self.qf += sign * r.f.norm_squared() * r.dt;
+        if !r.finite {
+            if sign > 0.0 {
+                self.bad += 1;
+            } else {
+                self.bad -= 1;
+            }
+        }
+    }
 }
 
 /// Why a window is not standstill (the first test it fails), for the report.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
 pub enum NotRest {
-    /// Fewer samples than the window should hold, or a sample that is not finite.
+    /// The samples do not reach back a whole window or cover less than 90 % of it, or one is
+    /// not finite.
     Samples,
     /// The mean turn rate.
     Rate,
@@ -221,17 +287,31 @@ pub enum NotRest {
     Odometer,
 }
 
-/// The streaming detector: push the IMU samples and the odometer's readings in time order;
-/// [`RestDetector::push_imu`] says when to add a ZARU.
+/// How the detector judged its slots (one every `1 / rate_hz` on the grid of whole periods).
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq)]
+pub struct RestCounts {
+    /// Slots judged.
+    pub slots: u64,
+    /// At rest (a ZARU added).
+    pub at_rest: u64,
+    /// Not at rest, by the first test each failed, in [`NotRest`] order.
+    pub not_rest: [u64; 6],
+}
+
+/// The streaming detector. Push the IMU samples in time order, the odometer's readings with
+/// stamps up to the IMU's time before its sample (any order among themselves), and position
+/// fixes as they come (for the gravity); [`RestDetector::push_imu`] says when to add a ZARU.
 #[derive(Clone, Debug)]
 pub struct RestDetector {
     limits: RestLimits,
     imu: VecDeque<Rates>,
-    odo: VecDeque<(f64, f64, f64)>,
+    sums: Sums,
+    since_exact: u32,
+    odo: Vec<(f64, f64, f64)>,
+    g: f64,
     now: f64,
-    next_emit: f64,
-    /// How many windows failed each test (in [`NotRest`] order) and how many passed.
-    pub counts: [u64; 7],
+    next_slot: f64,
+    counts: RestCounts,
 }
 
 impl RestDetector {
@@ -240,10 +320,13 @@ impl RestDetector {
         Self {
             limits,
             imu: VecDeque::new(),
-            odo: VecDeque::new(),
+            sums: Sums::default(),
+            since_exact: 0,
+            odo: Vec::new(),
+            g: limits.g,
             now: f64::NEG_INFINITY,
-            next_emit: f64::NEG_INFINITY,
-            counts: [0; 7],
+            next_slot: f64::NEG_INFINITY,
+            counts: RestCounts::default(),
         }
     }
 
@@ -252,96 +335,141 @@ impl RestDetector {
         &self.limits
     }
 
-    /// An odometer reading (speed and sigma) at `t`.
-    pub fn push_odometer(&mut self, t: f64, speed_mps: f64, sigma_mps: f64) {
-        self.odo.push_back((t, speed_mps, sigma_mps));
+    /// How it judged its slots so far.
+    pub fn counts(&self) -> RestCounts {
+        self.counts
     }
 
-    /// An IMU sample; `Some(t)` when a ZARU at its time `t` is due (the window ending at it is
-    /// standstill and the last ZARU is at least a period ago).
+    /// An odometer reading (speed and sigma) stamped `t`.
+    pub fn push_odometer(&mut self, t: f64, speed_mps: f64, sigma_mps: f64) {
+        self.odo.push((t, speed_mps, sigma_mps));
+    }
+
+    /// A position fix: the gravity the specific force is held to is the normal gravity there
+    /// (the height only when the fix has one).
+    pub fn push_position(&mut self, n_e: &Vector3<f64>, h: Option<f64>) {
+        let h = h.unwrap_or(self.limits.h);
+        if n_e.iter().all(|x| x.is_finite()) && h.is_finite() && h.abs() < 1e5 {
+            let sin_lat = (n_e.z / n_e.norm()).clamp(-1.0, 1.0);
+            self.g = crate::earth::normal_gravity(sin_lat, h);
+            self.limits.h = h;
+        }
+    }
+
+    /// An IMU sample; `Some(t)` when a ZARU at its time `t` is due: `t` is the first sample at
+    /// or after the next slot, and the window `(t - window_s, t]` is standstill.
     pub fn push_imu(&mut self, s: &ImuSample) -> Option<f64> {
-        let dt = s.inc.dt;
-        self.imu.push_back(Rates {
-            t: s.t,
-            dt,
-            w: s.inc.dtheta_ib_b.vector() / dt,
-            f: s.inc.dv_ib_b.vector() / dt,
-        });
-        let start = s.t - self.limits.window_s;
-        while self.imu.front().is_some_and(|r| r.t - r.dt < start - 1e-9) {
-            self.imu.pop_front();
-        }
-        while self.odo.front().is_some_and(|o| o.0 <= start) {
-            self.odo.pop_front();
-        }
-        self.now = s.t;
-        if s.t < self.next_emit - 1e-9 {
+        // A sample without a finite time, or not after the last one, is left out (as the
+        // estimator leaves it out).
+        if !(s.t.is_finite() && s.t > self.now) {
             return None;
         }
-        let verdict = self.judge();
-        self.counts[verdict.map_or(6, |v| v as usize)] += 1;
-        if verdict.is_none() {
-            // On the grid of whole periods, so that the rate holds over long rests.
-            let p = self.limits.period_s;
-            self.next_emit = ((s.t + 1e-9) / p).floor() * p + p;
-            Some(s.t)
+        let dt = s.inc.dt;
+        let (w, f) = (s.inc.dtheta_ib_b.vector() / dt, s.inc.dv_ib_b.vector() / dt);
+        let finite = dt.is_finite() && dt > 0.0 && w.iter().chain(f.iter()).all(|x| x.is_finite());
+        let r = if finite {
+            Rates {
+                t: s.t,
+                dt,
+                w,
+                f,
+                finite,
+            }
         } else {
-            None
+            Rates {
+                t: s.t,
+                dt: if dt.is_finite() && dt > 0.0 { dt } else { 0.0 },
+                w: Vector3::zeros(),
+                f: Vector3::zeros(),
+                finite,
+            }
+        };
+        self.imu.push_back(r);
+        self.sums.add(&r, 1.0);
+        // Samples that end at or before the window's start leave it (one that straddles the
+        // start stays, so the samples reach back at least the whole window at any rate).
+        let start = s.t - self.limits.window_s;
+        while self.imu.front().is_some_and(|x| x.t <= start + 1e-9) {
+            let x = self.imu.pop_front().expect("a front sample");
+            self.sums.add(&x, -1.0);
+        }
+        // The running sums, summed afresh now and then (rounding).
+        self.since_exact += 1;
+        if self.since_exact >= 4096 {
+            let mut fresh = Sums::default();
+            for x in &self.imu {
+                fresh.add(x, 1.0);
+            }
+            self.sums = fresh;
+            self.since_exact = 0;
+        }
+        self.now = s.t;
+        if s.t < self.next_slot - 1e-9 {
+            return None;
+        }
+        let p = self.limits.period_s;
+        self.next_slot = ((s.t + 1e-9) / p).floor() * p + p;
+        self.odo.retain(|o| o.0 > start);
+        let verdict = self.judge();
+        self.counts.slots += 1;
+        match verdict {
+            None => {
+                self.counts.at_rest += 1;
+                Some(s.t)
+            }
+            Some(v) => {
+                self.counts.not_rest[v as usize] += 1;
+                None
+            }
         }
     }
 
     /// Judge the current window: `None` if standstill, else the first test it fails.
     fn judge(&self) -> Option<NotRest> {
         let l = &self.limits;
-        let span: f64 = self.imu.iter().map(|r| r.dt).sum();
         let n = self.imu.len();
-        // The samples must reach back a whole window (not so at the data's start) and cover
-        // at least 90 % of it (lost samples leave gaps).
-        let reach = self
-            .imu
-            .front()
-            .map_or(0.0, |r| self.now - (r.t - r.dt) + 0.5 * r.dt);
-        if n < 2
-            || !(reach >= l.window_s && span >= 0.9 * l.window_s)
-            || !self
-                .imu
-                .iter()
-                .all(|r| r.w.iter().chain(r.f.iter()).all(|x| x.is_finite()))
-        {
+        let Some(front) = self.imu.front() else {
+            return Some(NotRest::Samples);
+        };
+        let reach = self.now - (front.t - front.dt);
+        let Sums {
+            span,
+            sw,
+            sf,
+            qw,
+            qf,
+            bad,
+        } = self.sums;
+        if n < 2 || bad > 0 || !(reach >= l.window_s - 1e-9 && span >= 0.9 * l.window_s) {
             return Some(NotRest::Samples);
         }
-        let w = self.imu.iter().map(|r| r.w * r.dt).sum::<Vector3<f64>>() / span;
-        let f = self.imu.iter().map(|r| r.f * r.dt).sum::<Vector3<f64>>() / span;
+        let (w, f) = (sw / span, sf / span);
         if !at_most(w.norm(), l.gyro_limit) {
             return Some(NotRest::Rate);
         }
-        if !at_most((f.norm() - l.g).abs(), l.accel_limit) {
+        if !at_most((f.norm() - self.g).abs(), l.accel_limit) {
             return Some(NotRest::Gravity);
         }
+        // sum |x_k - mean|^2 dt_k = sum |x_k|^2 dt_k - |sum x_k dt_k|^2 / span.
         let bound = crate::stats::chi2_quantile(0.999, 3 * (n - 1));
-        let scatter = |density: f64, x: &dyn Fn(&Rates) -> Vector3<f64>, mean: &Vector3<f64>| {
-            density <= 0.0
-                || self
-                    .imu
-                    .iter()
-                    .map(|r| (x(r) - mean).norm_squared() * r.dt)
-                    .sum::<f64>()
-                    / (density * density)
-                    <= bound
+        let scatter = |density: f64, q: f64, s: &Vector3<f64>| {
+            density <= 0.0 || at_most((q - s.norm_squared() / span) / (density * density), bound)
         };
-        if !scatter(l.gyro_density, &|r| r.w, &w) {
+        if !scatter(l.gyro_density, qw, &sw) {
             return Some(NotRest::GyroScatter);
         }
-        if !scatter(l.accel_density, &|r| r.f, &f) {
+        if !scatter(l.accel_density, qf, &sf) {
             return Some(NotRest::AccelScatter);
         }
         if l.odometer.is_some() {
-            let k = self.odo.len();
+            let now = self.now;
+            let inside: Vec<_> = self.odo.iter().filter(|o| o.0 <= now + 1e-9).collect();
+            let k = inside.len();
             if k == 0 {
                 return Some(NotRest::Odometer);
             }
-            let mean = self.odo.iter().map(|o| o.1).sum::<f64>() / k as f64;
-            let var = self.odo.iter().map(|o| o.2 * o.2).sum::<f64>() / (k * k) as f64;
+            let mean = inside.iter().map(|o| o.1).sum::<f64>() / k as f64;
+            let var = inside.iter().map(|o| o.2 * o.2).sum::<f64>() / (k * k) as f64;
             if !at_most(mean.abs(), Z1 * var.sqrt()) {
                 return Some(NotRest::Odometer);
             }
@@ -367,32 +495,66 @@ pub fn zaru_at(t: f64, index: u16, limits: &RestLimits) -> Measurement {
     }
 }
 
-/// Run the detector over `records` (in time order), adding its ZARU measurements after the
-/// IMU sample they are due at. Returns the records and the detector (its counts).
+/// Run the detector over `records` (in time order of the IMU; measurements may be late),
+/// adding each ZARU after the last record stamped at or before its time, so that it comes
+/// after that epoch's other measurements (the estimator takes an epoch's measurements in
+/// sensor order, and the added sensor is the last). The odometer's readings are taken by
+/// their stamps, wherever they are in the stream. Returns the records and the detector.
 pub fn detect(records: Vec<Record>, index: u16, limits: RestLimits) -> (Vec<Record>, RestDetector) {
     let mut d = RestDetector::new(limits);
+    let mut odo: Vec<(f64, f64, f64)> = records
+        .iter()
+        .filter_map(|r| match r {
+            Record::Measurement(Measurement {
+                sensor,
+                t,
+                value:
+                    MeasValue::Odometer {
+                        speed_mps,
+                        sigma_mps,
+                    },
+            }) if Some(*sensor) == limits.odometer => Some((*t, *speed_mps, *sigma_mps)),
+            _ => None,
+        })
+        .collect();
+    odo.sort_by(|a, b| a.0.total_cmp(&b.0));
+    let mut next_odo = 0;
     let mut out = Vec::with_capacity(records.len() + records.len() / 10);
+    let mut pending: Option<Measurement> = None;
     for r in records {
+        if let Some(z) = pending
+            && r.t() > z.t
+        {
+            out.push(Record::Measurement(z));
+            pending = None;
+        }
         match &r {
             Record::Imu(s) => {
-                let due = d.push_imu(s);
-                out.push(r);
-                if let Some(t) = due {
-                    out.push(Record::Measurement(zaru_at(t, index, &limits)));
+                while next_odo < odo.len() && odo[next_odo].0 <= s.t + 1e-9 {
+                    let (t, v, sigma) = odo[next_odo];
+                    d.push_odometer(t, v, sigma);
+                    next_odo += 1;
+                }
+                if let Some(t) = d.push_imu(s) {
+                    pending = Some(zaru_at(t, index, &limits));
                 }
             }
-            Record::Measurement(m) if Some(m.sensor) == limits.odometer => {
-                if let MeasValue::Odometer {
-                    speed_mps,
-                    sigma_mps,
-                } = m.value
-                {
-                    d.push_odometer(m.t, speed_mps, sigma_mps);
-                }
-                out.push(r);
-            }
-            _ => out.push(r),
+            Record::Measurement(Measurement {
+                value:
+                    MeasValue::Position {
+                        n_e,
+                        h,
+                        sigma_height_m,
+                        ..
+                    },
+                ..
+            }) => d.push_position(n_e, sigma_height_m.map(|_| *h)),
+            _ => {}
         }
+        out.push(r);
+    }
+    if let Some(z) = pending {
+        out.push(Record::Measurement(z));
     }
     (out, d)
 }
@@ -429,8 +591,20 @@ impl super::Run<'_> {
     /// its stored scenario) and its measurements while the detector finds the vehicle at rest.
     pub(super) fn rest_detection(&mut self, steps: Option<&RestSteps>) -> Result<(), PreprocError> {
         let Some(steps) = steps else { return Ok(()) };
-        if steps.name.trim().is_empty() || steps.name.chars().any(char::is_control) {
-            return Err(bad("rest.name", "a sensor name expected"));
+        crate::policy::check_name(&steps.name).map_err(|e| bad("rest.name", e))?;
+        if let Some(z) = self
+            .header
+            .sensors
+            .iter()
+            .find(|s| s.kind == SensorKind::Zaru)
+        {
+            return Err(bad(
+                "rest",
+                format!(
+                    "the dataset has a ZARU sensor already, `{}`: a second stream would count the gyro's noise twice",
+                    crate::policy::clip(&z.name)
+                ),
+            ));
         }
         if self.header.sensors.iter().any(|s| s.name == steps.name) {
             return Err(bad(
@@ -483,36 +657,39 @@ impl super::Run<'_> {
             .map_err(|_| bad("rest", "the dataset has too many sensors"))?;
         let (records, d) = detect(std::mem::take(&mut self.records), index, limits);
         self.records = records;
-        let found = intervals(&self.records, index, 1.5 * limits.period_s);
-        let at_rest = found
-            .iter()
-            .map(|(a, b)| b - a + limits.period_s)
-            .sum::<f64>()
-            + 0.0;
+        // Slots are a period apart, or an IMU interval when the IMU is slower; the report's
+        // intervals join across gaps shorter than the window (a slot or two missed by chance:
+        // each test rejects 0.1 % of windows at rest).
+        let slot = limits.period_s.max(1.0 / scenario.imu_rate_hz);
+        let found = intervals(&self.records, index, limits.window_s.max(1.5 * slot));
+        let at_rest = d.counts().at_rest as f64 * slot;
         self.header.sensors.push(sensor_info(&steps.name));
         self.header.scenario_toml = Some(add_scenario_zaru(&text, &steps.name, steps)?);
-        let c = d.counts;
+        let c = d.counts();
         let list: Vec<String> = found
             .iter()
             .take(20)
             .map(|(a, b)| format!("{a:.2}-{b:.2} s"))
             .collect();
+        let n = c.not_rest;
         self.report.steps.push(format!(
-            "rest: {} ZARU measurements added as `{}` ({} rest intervals, {at_rest:.1} s: {}{}); windows of {} s judged {}: {} at rest, not at rest by samples {}, turn rate {}, gravity {}, gyro scatter {}, accelerometer scatter {}, odometer {}; limits: turn rate {:.4} deg/s, |f| - g {:.4} m/s^2{}",
-            c[6],
+            "rest: {} ZARU measurements added as `{}` ({} rest intervals joined across gaps under {} s, {at_rest:.1} s at rest{}{}{}); {} slots judged on windows of {} s: {} at rest, not at rest by samples {}, turn rate {}, gravity {}, gyro scatter {}, accelerometer scatter {}, odometer {}; limits: turn rate {:.4} deg/s, |f| - g {:.4} m/s^2{}",
+            c.at_rest,
             steps.name,
             found.len(),
+            limits.window_s.max(1.5 * slot),
+            if found.is_empty() { "" } else { ": " },
             list.join(", "),
             if found.len() > 20 { ", ..." } else { "" },
+            c.slots,
             limits.window_s,
-            c.iter().sum::<u64>(),
-            c[6],
-            c[0],
-            c[1],
-            c[2],
-            c[3],
-            c[4],
-            c[5],
+            c.at_rest,
+            n[0],
+            n[1],
+            n[2],
+            n[3],
+            n[4],
+            n[5],
             limits.gyro_limit.to_degrees(),
             limits.accel_limit,
             match &steps.odometer {

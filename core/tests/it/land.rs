@@ -855,22 +855,22 @@ const AT_REST: &str = include_str!("../data/car-at-rest.toml");
 /// `runs` seeds from 100: the filter's heading (error/sigma)^2 at the end, averaged over the
 /// runs, and its mean heading sigma [deg].
 fn standing_heading(sensors: &[&str], runs: u64) -> (f64, f64) {
-    standing_heading_detected(sensors, runs, false)
+    standing_heading_detected(sensors, runs, None)
 }
 
 /// [`standing_heading`]; with `detect`, the ZARU (the last of `sensors`) is the standstill
-/// detector's (`aidnav_core::preproc::rest`, default settings, with the odometer), not the
-/// simulator's.
-fn standing_heading_detected(sensors: &[&str], runs: u64, detect: bool) -> (f64, f64) {
+/// detector's (`aidnav_core::preproc::rest`, default settings; `Some(true)` with the
+/// odometer, `Some(false)` from the IMU alone), not the simulator's.
+fn standing_heading_detected(sensors: &[&str], runs: u64, detect: Option<bool>) -> (f64, f64) {
     let s = with_sensors(AT_REST, sensors);
     let cfg = FilterConfig::matching(&s, sigmas());
-    let detect_rest = detect.then(|| {
+    let detect_rest = detect.map(|with_odometer| {
         let index = |name: &str| s.sensors.iter().position(|x| x.info.name == name).unwrap() as u16;
         assert_eq!(index("zaru") as usize, s.sensors.len() - 1);
         let limits = aidnav_core::preproc::rest::RestLimits::new(
             &aidnav_core::preproc::rest::RestSteps::default(),
             &s,
-            Some(index("odometer")),
+            with_odometer.then(|| index("odometer")),
         )
         .unwrap();
         (index("zaru"), limits)
@@ -950,29 +950,32 @@ fn a_car_declared_at_rest_does_not_learn_its_heading() {
 }
 
 /// The standing car of [`a_standing_car_does_not_learn_its_heading`] with its constraint and
-/// odometer, and the rest found by the standstill detector from the IMU and the odometer
-/// (`aidnav preproc`'s `[rest]` step with its defaults; `preproc::rest`): its ZARU from 1 s
-/// on declares the rest as the simulator's own ZARU does. Over the same 100 runs the
-/// heading's (error/sigma)^2 at 300 s is below the same 99.9 % bound (without the detector
-/// 2.36, the ignored test above). About 1 min:
+/// odometer, and the rest found by the standstill detector (`aidnav preproc`'s `[rest]` step
+/// with its defaults; `preproc::rest`), from the IMU and the odometer and from the IMU alone
+/// (what a recorded log without wheel speeds gives): its ZARU from 1 s on declares the rest
+/// as the simulator's own ZARU does. Over the same 100 runs the heading's (error/sigma)^2 at
+/// 300 s is below the same 99.9 % bound in both (without the detector 2.36, the ignored test
+/// above). About 4 min:
 /// `cargo test -p aidnav-core --test it -- --ignored land::a_car_found_at_rest_does_not_learn_its_heading --nocapture`.
 #[test]
-#[ignore = "100 runs of 300 s, about 1 min; the detector's own test is rest::the_detector_finds_the_cars_stops_and_nothing_else"]
+#[ignore = "2 x 100 runs of 300 s, about 4 min; the detector's own test is rest::the_detector_finds_the_cars_stops_and_nothing_else"]
 fn a_car_found_at_rest_does_not_learn_its_heading() {
     let runs = 100;
     let upper = aidnav_core::stats::averaged_chi2_bounds(1, runs as usize, 0.002).1;
-    let (sq, sigma) = standing_heading_detected(
-        &["gnss", "gnss-velocity", "nhc", "odometer", "zaru"],
-        runs,
-        true,
-    );
-    println!(
-        "standing car, rest found by the detector: heading (error/sigma)^2 {sq:.2} at 300 s over {runs} runs (99.9 % bound {upper:.2}), sigma {sigma:.2} deg"
-    );
-    assert!(
-        sq < upper,
-        "the detected rest claims the heading: {sq} against {upper}"
-    );
+    for (with_odometer, what) in [(true, "IMU and odometer"), (false, "IMU alone")] {
+        let (sq, sigma) = standing_heading_detected(
+            &["gnss", "gnss-velocity", "nhc", "odometer", "zaru"],
+            runs,
+            Some(with_odometer),
+        );
+        println!(
+            "standing car, rest found by the detector from the {what}: heading (error/sigma)^2 {sq:.2} at 300 s over {runs} runs (99.9 % bound {upper:.2}), sigma {sigma:.2} deg"
+        );
+        assert!(
+            sq < upper,
+            "the rest detected from the {what} claims the heading: {sq} against {upper}"
+        );
+    }
 }
 
 /// The bound the standing car's heading is held to, from a second, plain implementation: at

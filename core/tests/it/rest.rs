@@ -81,14 +81,16 @@ fn zaru_times(recs: &[Record], index: u16) -> Vec<f64> {
 
 /// With the odometer: every ZARU the detector adds is at a time whose whole window the truth
 /// stands still, and it finds at least 95 % of the 10 Hz slots whose window is still (all but
-/// the first `window_s` of each stop); three intervals, one per stop. Without the odometer
+/// the first `window_s` of each stop); three intervals, one per stop, each starting within
+/// 0.5 s of a window after the stop's start. Without the odometer
 /// the IMU alone also takes straight drives at constant speed for rest (its outputs are those
 /// of standing), but never a turn, a slope's change or an acceleration: every detection is at
 /// a window whose true motion is within what the IMU's noise hides (`imu_quiet`), and it finds
 /// the stops as well. Without its gravity test the detector takes the constant accelerations
 /// for rest, and without its scatter tests the first tenths of a second of each drive-off and
 /// the last of each stop (both tried); its turn-rate test is what
-/// [`a_pivot_turn_in_place_is_not_rest`] needs. A detector that
+/// [`a_pivot_turn_in_place_is_not_rest`] needs. The intervals join across gaps under 1 s
+/// (each test rejects 0.1 % of windows at rest, so a slot may be missed by chance).
 #[test]
 fn the_detector_finds_the_cars_stops_and_nothing_else() {
     let (s, recs) = car();
@@ -121,14 +123,14 @@ fn the_detector_finds_the_cars_stops_and_nothing_else() {
             })
             .collect();
         let moving = times.iter().filter(|&&t| !still(&truth, t - w, t)).count();
-        let iv = intervals(&out, ZARU, 0.15);
+        let iv = intervals(&out, ZARU, 1.0);
         println!(
             "rest detector, odometer {odometer:?}: {} ZARU, {found} of {} still slots ({:.1} %), {} outside their bar, {moving} while moving; intervals {iv:.2?}; counts {:?}; limits {:.4} deg/s, {:.4} m/s^2",
             times.len(),
             slots.len(),
             100.0 * coverage,
             wrong.len(),
-            d.counts,
+            d.counts(),
             limits.gyro_limit.to_degrees(),
             limits.accel_limit
         );
@@ -156,7 +158,8 @@ fn the_detector_finds_the_cars_stops_and_nothing_else() {
 }
 
 /// A window that is not finite is not rest, and a sample with NaN does not poison the later
-/// windows once it has left them.
+/// windows once it has left them; a sample whose time is NaN or before its predecessor's is
+/// left out, and the rest around it goes on.
 #[test]
 fn a_nan_sample_is_not_rest_and_passes() {
     let (s, recs) = car();
@@ -167,6 +170,15 @@ fn a_nan_sample_is_not_rest_and_passes() {
         .map(|r| match r {
             Record::Imu(mut x) if (x.t - bad_t).abs() < 1e-6 => {
                 x.inc.dtheta_ib_b = aidnav_core::Vec3::new(f64::NAN, 0.0, 0.0);
+                Record::Imu(x)
+            }
+            // A sample without a time, and one stamped before its predecessor: left out.
+            Record::Imu(mut x) if (x.t - 15.0).abs() < 1e-6 => {
+                x.t = f64::NAN;
+                Record::Imu(x)
+            }
+            Record::Imu(mut x) if (x.t - 18.0).abs() < 1e-6 => {
+                x.t = 3.0;
                 Record::Imu(x)
             }
             r => r,
@@ -189,6 +201,12 @@ fn a_nan_sample_is_not_rest_and_passes() {
             .any(|&t| t > bad_t + limits.window_s && t < bad_t + limits.window_s + 0.2),
         "rest resumes after the NaN has left the window"
     );
+    for t in [15.0, 18.0, 25.0] {
+        assert!(
+            times.iter().any(|&z| (z - t).abs() < 0.15),
+            "rest goes on about {t} s past a sample without a time or out of order"
+        );
+    }
 }
 
 /// The `[rest]` step of `preprocess`: the dataset gains the sensor, in its header and in its
@@ -232,11 +250,33 @@ fn the_preprocessing_step_adds_a_zaru_sensor() {
         ("[rest]\nrate_hz = 0.5\n", "rest.rate_hz"),
         ("[rest]\nsigma_deg_per_s = 0.0\n", "rest.sigma_deg_per_s"),
         ("[rest]\nnoise_factor = inf\n", "rest.noise_factor"),
+        ("[rest]\nname = \"a,b\"\n", "rest.name"),
+        ("[rest]\nname = \"\"\n", "rest.name"),
+        ("[rest]\nwindow_s = 0.5\n", "rest.window_s"),
+        ("[rest]\nrate_hz = 200.0\n", "rest.rate_hz"),
     ] {
         let cfg = parse_config(bad, "rest.toml").unwrap();
         let e = preprocess(&header, recs.clone(), &cfg).unwrap_err();
         assert_eq!(e.field, field, "{bad}: {e}");
     }
+    // Each added ZARU comes after every other record of its time (the estimator takes an
+    // epoch's measurements in sensor order; one before them would make them late).
+    for (k, r) in out.iter().enumerate() {
+        if let Record::Measurement(m) = r
+            && m.sensor == 4
+        {
+            assert!(
+                out[k + 1..].iter().all(|x| x.t() > m.t),
+                "ZARU at {} before its epoch's end",
+                m.t
+            );
+        }
+    }
+    // A dataset with a ZARU sensor already: refused (the gyro's noise counted twice).
+    let with_zaru = s.dataset_header(Some(CAR));
+    let cfg = parse_config("[rest]\n", "rest.toml").unwrap();
+    let e = preprocess(&with_zaru, simulate(&s), &cfg).unwrap_err();
+    assert!(e.field == "rest" && e.what.contains("`zaru`"), "{e}");
     let e = parse_config("[rest]\nwindow = 1.0\n", "rest.toml").unwrap_err();
     assert!(e.to_string().contains("window"), "{e}");
     let mut bare = header.clone();
@@ -285,23 +325,33 @@ fn a_pivot_turn_in_place_is_not_rest() {
 #[test]
 fn lost_imu_samples_do_not_hide_the_rest() {
     let text = CAR.replace("rate_hz = 100.0\n", "rate_hz = 100.0\nloss_rate = 0.02\n");
-    let s = parse(&text);
+    let imu = stops_found(&text, "2 % IMU loss");
+    println!("2 % IMU loss: {imu} of 47000 samples delivered");
+    assert!(imu < 46_500, "the loss is there: {imu}");
+}
+
+/// The car's still slots found (95 % at least, each within 3.5 IMU intervals of its slot, as
+/// samples may be lost) and no ZARU while it moves, for `text` (a variant of the car
+/// scenario); the number of IMU samples delivered.
+fn stops_found(text: &str, what: &str) -> usize {
+    let s = parse(text);
     let recs: Vec<Record> = simulate(&s)
         .into_iter()
         .filter(|r| !matches!(r, Record::Measurement(m) if m.sensor == ZARU))
         .collect();
-    let imu = recs.iter().filter(|r| matches!(r, Record::Imu(_))).count();
     let truth = truths(&recs);
+    let imu = recs.iter().filter(|r| matches!(r, Record::Imu(_))).count();
     let limits = RestLimits::new(&RestSteps::default(), &s, Some(ODOMETER)).unwrap();
-    let (out, _) = detect(recs, ZARU, limits);
+    let (out, d) = detect(recs, ZARU, limits);
     let times = zaru_times(&out, ZARU);
-    let slots: Vec<f64> = (10..=4700)
+    let step = 3.5 / s.imu_rate_hz;
+    let slots: Vec<f64> = (10..=4690)
         .map(|k| k as f64 * 0.1)
-        .filter(|&t| still(&truth, t - 1.0, t))
+        .filter(|&t| still(&truth, t - 1.0, t + step + 1e-9))
         .collect();
     let found = slots
         .iter()
-        .filter(|&&t| times.iter().any(|&z| (z - t).abs() < 0.035))
+        .filter(|&&t| times.iter().any(|&z| z >= t - 1e-9 && z <= t + step))
         .count();
     let moving: Vec<f64> = times
         .iter()
@@ -309,12 +359,75 @@ fn lost_imu_samples_do_not_hide_the_rest() {
         .filter(|&t| !still(&truth, t - 1.0, t))
         .collect();
     println!(
-        "2 % IMU loss ({imu} of 47000 samples delivered): {} ZARU, {found} of {} still slots, {} while moving",
+        "{what}: {} ZARU, {found} of {} still slots, {} while moving; counts {:?}",
         times.len(),
         slots.len(),
-        moving.len()
+        moving.len(),
+        d.counts()
     );
-    assert!(imu < 46_500, "the loss is there: {imu}");
-    assert!(moving.is_empty(), "{moving:?}");
-    assert!(found as f64 >= 0.95 * slots.len() as f64);
+    assert!(moving.is_empty(), "{what}: {moving:?}");
+    assert!(
+        found as f64 >= 0.95 * slots.len() as f64,
+        "{what}: {found} of {}",
+        slots.len()
+    );
+    imu
+}
+
+/// The window holds whatever the IMU's rate: a clock 0.01 % slow (99.99 Hz), 66.67 Hz and a
+/// 12 Hz IMU (just above the ZARU's 10 Hz) all find the car's stops. A window that
+/// dropped the sample straddling its start found none at 99.99 Hz (the review's case).
+#[test]
+fn the_stops_are_found_at_any_imu_rate() {
+    for rate in ["99.99", "66.67", "12.0"] {
+        let text = CAR.replace(
+            "rate_hz = 100.0\n\n# Sigmas",
+            &format!("rate_hz = {rate}\n\n# Sigmas"),
+        );
+        assert_ne!(text, CAR);
+        stops_found(&text, &format!("IMU at {rate} Hz"));
+    }
+}
+
+/// An odometer delivered 1.5 s late (longer than the window) is taken by its stamps: the
+/// stops are found as with a prompt one.
+#[test]
+fn a_late_odometer_is_taken_by_its_stamps() {
+    let text = CAR.replace(
+        "scale_factor_ppm = 3000.0\n",
+        "scale_factor_ppm = 3000.0\ndelivery_delay_s = 1.5\n",
+    );
+    assert_ne!(text, CAR);
+    stops_found(&text, "odometer 1.5 s late");
+}
+
+/// A navigation-grade IMU (its gravity limit 2.0e-3 m/s^2) that climbs about 1 km between two
+/// stands: the gravity it is held to follows the GNSS fixes' height (normal gravity falls by
+/// more than 1.3 times the limit), so the stand at the top is found too.
+#[test]
+fn gravity_follows_the_fixes() {
+    let text = "name = \"climb\"\nseed = 5\nduration_s = 290.0\n\n[initial]\nlat_deg = 46.5\nlon_deg = 7.9\nh_m = 600.0\nroll_deg = 0.0\npitch_deg = 0.0\nheading_deg = 0.0\nv_n_mps = [0.0, 0.0, 0.0]\n\n[[segment]]\nduration_s = 20.0\n[[segment]]\nduration_s = 10.0\nvdot_eb_b_mps2 = [1.0, 0.0, 0.0]\nomega_lb_b_deg_s = [0.0, 3.0, 0.0]\n[[segment]]\nduration_s = 200.0\n[[segment]]\nduration_s = 10.0\nvdot_eb_b_mps2 = [-1.0, 0.0, 0.0]\nomega_lb_b_deg_s = [0.0, -3.0, 0.0]\n[[segment]]\nduration_s = 50.0\n\n[imu]\nspec = \"nav-grade-imu\"\nrate_hz = 100.0\n\n[[sensor]]\nname = \"gnss\"\nkind = \"position\"\nsigma_m = 1.0\nheight_sigma_m = 2.0\ntiming = { rate_hz = 1.0 }\n";
+    let s = parse(text);
+    let recs = simulate(&s);
+    let truth = truths(&recs);
+    let climbed = truth.last().unwrap().h - truth[0].h;
+    let limits = RestLimits::new(&RestSteps::default(), &s, None).unwrap();
+    let (out, _) = detect(recs, 1, limits);
+    let times = zaru_times(&out, 1);
+    let top = times.iter().filter(|&&t| t > 241.0).count();
+    println!(
+        "climb of {climbed:.0} m, gravity limit {:.2e} m/s^2: {} ZARU, {top} in the stand at the top",
+        limits.accel_limit,
+        times.len()
+    );
+    // Held to the start's gravity instead, the top would fail the gravity test.
+    let lat = 46.5f64.to_radians().sin();
+    let dg = aidnav_core::earth::normal_gravity(lat, truth[0].h)
+        - aidnav_core::earth::normal_gravity(lat, truth.last().unwrap().h);
+    assert!(
+        dg > 1.3 * limits.accel_limit,
+        "{dg} against {}",
+        limits.accel_limit
+    );
+    assert!(top >= 450, "{top} at the top");
 }
