@@ -392,13 +392,34 @@ pub fn rts_step(
     ps_next: &DMatrix<f64>,
 ) -> Option<(DVector<f64>, DMatrix<f64>)> {
     let chol = p_minus.clone().cholesky()?;
-    // A = P+ Phi^T P-^-1, computed as (P-^-1 Phi P+)^T (P's symmetric).
-    let a = chol.solve(&(phi * p_plus)).transpose();
+    // A = P+ Phi^T P-^-1 with P- = L L^T: X = L^-1 Phi P+, A = X^T L^-1 (the triangular
+    // inverse once, then matrix products; a solve column by column cost twice the whole step).
+    let l_inv = lower_inverse(&chol.unpack());
+    let x = &l_inv * (phi * p_plus);
+    let a = x.transpose() * &l_inv;
     let ds = &a * ahead;
     let mut ps = p_plus + &a * (ps_next - p_minus) * a.transpose();
     let t = ps.transpose();
     ps = (&ps + t) * 0.5;
     Some((ds, ps))
+}
+
+/// The inverse of a lower-triangular matrix with a nonzero diagonal (forward substitution on
+/// the identity, one column at a time; the inverse is lower-triangular too).
+fn lower_inverse(l: &DMatrix<f64>) -> DMatrix<f64> {
+    let n = l.nrows();
+    let mut inv = DMatrix::zeros(n, n);
+    for j in 0..n {
+        inv[(j, j)] = 1.0 / l[(j, j)];
+        for i in j + 1..n {
+            let mut s = 0.0;
+            for k in j..i {
+                s += l[(i, k)] * inv[(k, j)];
+            }
+            inv[(i, j)] = -s / l[(i, i)];
+        }
+    }
+    inv
 }
 
 #[allow(clippy::too_many_arguments)]
@@ -578,5 +599,36 @@ impl ReverseLines {
             out.write_all(&line)?;
         }
         Ok(())
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// The triangular inverse against the identity, on the Cholesky factor of a covariance
+    /// whose sigmas differ by 1e8 (as position and bias variances do): `L L^-1 = I` to
+    /// rounding relative to the scales of each entry (`s_i / s_j` for entry `(i, j)`), and
+    /// the inverse lower-triangular.
+    #[test]
+    fn lower_inverse_inverts() {
+        let n = 9;
+        let b = DMatrix::from_fn(n, n, |i, j| ((i * 7 + j * 3) % 11) as f64 / 11.0 - 0.4);
+        let scale = DMatrix::from_diagonal(&DVector::from_fn(n, |i, _| 10f64.powi(i as i32 - 4)));
+        let p = &scale * (&b * b.transpose() + DMatrix::identity(n, n)) * &scale;
+        let l = p.cholesky().unwrap().unpack();
+        let inv = lower_inverse(&l);
+        let r = &l * &inv - DMatrix::identity(n, n);
+        let s = |i: usize| 10f64.powi(i as i32 - 4);
+        let e = (0..n)
+            .flat_map(|i| (0..n).map(move |j| (i, j)))
+            .map(|(i, j)| r[(i, j)].abs() * s(j) / s(i))
+            .fold(0.0, f64::max);
+        assert!(e < 1e-13, "{e}");
+        for j in 1..n {
+            for i in 0..j {
+                assert_eq!(inv[(i, j)], 0.0);
+            }
+        }
     }
 }

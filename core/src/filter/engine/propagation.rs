@@ -126,21 +126,56 @@ impl Filter {
         let dt = t_now - self.t_cov;
         let f = &self.f_sum / self.f_count as f64;
         let n = self.layout.n();
-        let fdt = &f * dt;
-        let phi = DMatrix::identity(n, n) + &fdt + &fdt * &fdt * 0.5;
-        let q = self.process_noise();
-        let fq = &f * &q;
-        let mut qd = &q * dt
-            + (&fq + fq.transpose()) * (dt * dt / 2.0)
-            + &fq * f.transpose() * (dt.powi(3) / 3.0);
+        // Phi = I + F dt + (F dt)^2 / 2 and Qd = Q dt + (F Q + Q F^T) dt^2 / 2 + F Q F^T dt^3 / 3,
+        // Q diagonal. F has nonzero rows only for the states with dynamics (navigation, the
+        // Gauss-Markov biases), so Phi - I = A is zero outside those rows `r`, and
+        // Phi P Phi^T = P + A P + (A P)^T + A P A^T is built from the r x n block of A alone:
+        // the same covariance as the full products (to rounding) at a third of their work.
+        let rows: Vec<usize> = (0..n)
+            .filter(|&i| f.row(i).iter().any(|&x| x != 0.0))
+            .collect();
+        let r = rows.len();
+        let f_r = DMatrix::from_fn(r, n, |a, j| f[(rows[a], j)]);
+        let f_rr = DMatrix::from_fn(r, r, |a, b| f_r[(a, rows[b])]);
+        // Rows r of F F: F[k, :] is zero for k outside r.
+        let a_r = &f_r * dt + (&f_rr * &f_r) * (dt * dt * 0.5);
+        let q_diag: Vec<f64> = {
+            let q = self.process_noise();
+            (0..n).map(|i| q[(i, i)]).collect()
+        };
+        let fq_r = DMatrix::from_fn(r, n, |a, j| f_r[(a, j)] * q_diag[j]);
+        let fqf = &fq_r * f_r.transpose() * (dt.powi(3) / 3.0);
+        let ap = &a_r * &self.p;
+        let apa = &ap * a_r.transpose();
+        let h = dt * dt / 2.0;
+        for (a, &i) in rows.iter().enumerate() {
+            for j in 0..n {
+                let x = ap[(a, j)] + fq_r[(a, j)] * h;
+                self.p[(i, j)] += x;
+                self.p[(j, i)] += x;
+            }
+        }
+        for (a, &i) in rows.iter().enumerate() {
+            for (b, &j) in rows.iter().enumerate() {
+                self.p[(i, j)] += apa[(a, b)] + fqf[(a, b)];
+            }
+        }
+        for (i, q) in q_diag.iter().enumerate() {
+            self.p[(i, i)] += q * dt;
+        }
         if self.extra_var != (0.0, 0.0) {
-            let mut d = NoiseDiagonal::new(&mut qd);
+            let mut d = NoiseDiagonal::new(&mut self.p);
             d.add3(self.layout.att, self.extra_var.0);
             d.add3(self.layout.vel, self.extra_var.1);
         }
-        self.p = &phi * &self.p * phi.transpose() + qd;
         self.asym_removed = self.asym_removed.max(symmetrize(&mut self.p));
         if let Some(log) = &mut self.log {
+            let mut phi = DMatrix::identity(n, n);
+            for (a, &i) in rows.iter().enumerate() {
+                for j in 0..n {
+                    phi[(i, j)] += a_r[(a, j)];
+                }
+            }
             log.push(LogEntry::Propagated {
                 t: t_now,
                 phi,
