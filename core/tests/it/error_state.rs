@@ -402,3 +402,50 @@ fn an_update_leaves_the_covariance_of_the_reset_error() {
     let lv = |p: &DMatrix<f64>| p[(att.range().start, att.range().start)];
     assert!((lv(p_plus) / lv(&joseph) - 1.0).abs() > 1e-4);
 }
+
+/// A position fix a million times finer than the prior (sigma 2e-6 m against 2 m, variances
+/// 4e-12 against 4, no lever arm): each posterior position variance is the scalar closed form
+/// `P R / (P + R)` to 1e-9 of itself. The Joseph form multiplied out into
+/// `P - K pht^T - pht K^T + K S K^T` is a difference of terms of size P whose rounding (about
+/// 1e-16 of 4) is 1e-4 of the result, and fails it (tried); the Joseph form taken as
+/// `M = P - K pht^T`, `M - (M H^T) K^T + K R K^T` keeps it.
+#[test]
+fn a_fix_much_finer_than_the_prior_keeps_its_digits() {
+    use aidnav_core::dataset::records::MeasValue;
+    use aidnav_core::filter::models::prepare;
+    use aidnav_core::filter::{Filter, FilterConfig, Gate, InitialSigmas};
+    use aidnav_core::sim::builtin;
+    let s = builtin::load("car-gnss").unwrap().unwrap();
+    let sig = InitialSigmas {
+        horizontal_m: 2.0,
+        vertical_m: 2.0,
+        velocity_mps: 0.05,
+        level_rad: 0.5f64.to_radians(),
+        heading_rad: 5f64.to_radians(),
+    };
+    let mut cfg = FilterConfig::matching(&s, sig);
+    assert_eq!(cfg.sensors[0].info.name, "gnss");
+    cfg.sensors[0].info.lever_arm_b = Vector3::zeros();
+    let est = state(59.9, 10.7);
+    let mut f = Filter::new(est, cfg);
+    let at = est.position();
+    let fix = MeasValue::Position {
+        n_e: *at.n_eb_e.vector(),
+        h: at.h,
+        sigma_horizontal_m: 2e-6,
+        sigma_height_m: Some(2e-6),
+    };
+    let model = prepare(&f, 0, &fix).unwrap();
+    f.update(model.as_ref(), Gate::Off).unwrap();
+    let (p, r) = (4.0, 4e-12);
+    let want = p * r / (p + r);
+    let got = f.layout().pos.sigmas(f.covariance()).map(|s| s * s);
+    let worst = got
+        .iter()
+        .map(|v| (v / want - 1.0).abs())
+        .fold(0.0, f64::max);
+    println!(
+        "fix of 2e-6 m on a 2 m prior: position variances {got:?} against {want:.6e}, worst {worst:.1e}"
+    );
+    assert!(worst < 1e-9, "{worst}");
+}

@@ -131,7 +131,7 @@ impl Filter {
             };
             let hm = &lin.h;
             let s = hm * &self.p * hm.transpose() + &r;
-            let Some(chol) = s.clone().cholesky() else {
+            let Some(chol) = s.cholesky() else {
                 return Err(FilterError::NotPositiveDefinite {
                     t_s: t,
                     during: "innovation covariance",
@@ -143,15 +143,15 @@ impl Filter {
             // IEKF: dx_{i+1} = K (nu_i + H_i dx_i)
             let innov = &lin.innovation + hm * &dx;
             dx = &k * innov;
-            kh = Some((k, pht, s));
+            kh = Some((k, lin.h, pht));
         }
-        let (k, pht, s) = kh.expect("at least one iteration");
-        // Joseph form, P = (I - K H) P (I - K H)^T + K R K^T, multiplied out:
-        // P - K (P H^T)^T - (P H^T) K^T + K S K^T with S = H P H^T + R, in products of inner
-        // dimension m (the n x n products cost n / m times more and give the same to rounding).
-        let kpht = &k * pht.transpose();
-        let ksk = &k * &s * k.transpose();
-        self.p = &self.p - &kpht - kpht.transpose() + ksk;
+        let (k, hm, pht) = kh.expect("at least one iteration");
+        // Joseph form, P = (I - K H) P (I - K H)^T + K R K^T, in products of inner dimension m:
+        // M = (I - K H) P = P - K (P H^T)^T, then M (I - K H)^T = M - (M H^T) K^T. (Multiplied
+        // out further, P - K pht^T - pht K^T + K S K^T is a cancelling difference that lost
+        // digits for a measurement much finer than the prior.)
+        let m_p = &self.p - &k * pht.transpose();
+        self.p = &m_p - (&m_p * hm.transpose()) * k.transpose() + &k * &r * k.transpose();
         self.asym_removed = self.asym_removed.max(symmetrize(&mut self.p));
         if self.p.clone().cholesky().is_none() {
             return Err(FilterError::NotPositiveDefinite {
