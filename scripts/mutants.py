@@ -85,8 +85,8 @@ MUTANTS = [
     (
         "update: Joseph form without the K R K^T term",
         "core/src/filter/engine/update.rs",
-        "self.p = &ikh * &self.p * ikh.transpose() + &k * &r * k.transpose();",
-        "self.p = &ikh * &self.p * ikh.transpose();",
+        "self.p = &m_p - (&m_p * hm.transpose()) * k.transpose() + &k * &r * k.transpose();",
+        "self.p = &m_p - (&m_p * hm.transpose()) * k.transpose();",
         ["estimator", "smoother"],
     ),
     (
@@ -106,8 +106,8 @@ MUTANTS = [
     (
         "smoother: the gain's transition matrix left out (A = P+ P-^-1)",
         "core/src/smoother/mod.rs",
-        "let a = chol.solve(&(phi * p_plus)).transpose();",
-        "let a = chol.solve(p_plus).transpose();",
+        "let x = &l_inv * (phi * p_plus);",
+        "let x = &l_inv * p_plus;",
         ["smoother"],
     ),
     (
