@@ -6,7 +6,7 @@ use std::collections::VecDeque;
 
 use nalgebra::{Matrix3, Vector3};
 
-use crate::dataset::records::{MeasValue, Record, TruthRecord};
+use crate::dataset::records::{Record, TruthRecord};
 use crate::filter::estimator::{
     Estimator, EstimatorOptions, Event, Final, ImuStats, SensorStats, Snapshot,
 };
@@ -306,21 +306,7 @@ pub fn run_opts(
             if let Some((index, d)) = detector.as_mut() {
                 match &rec {
                     Record::Measurement(m) if m.sensor == *index => return Ok(()),
-                    Record::Measurement(m) => match m.value {
-                        MeasValue::Odometer {
-                            speed_mps,
-                            sigma_mps,
-                        } if Some(m.sensor) == d.limits().odometer => {
-                            d.push_odometer(m.t, speed_mps, sigma_mps)
-                        }
-                        MeasValue::Position {
-                            n_e,
-                            h,
-                            sigma_height_m,
-                            ..
-                        } => d.push_position(&n_e, sigma_height_m.map(|_| h)),
-                        _ => {}
-                    },
+                    Record::Measurement(m) => d.push_measurement(m),
                     Record::Imu(x) => {
                         pending = d
                             .push_imu(x)

@@ -17,13 +17,18 @@ const ZARU: u16 = 4;
 /// The car's records without its own ZARU (the detector's sensor takes index 4 instead).
 fn car() -> (Scenario, Vec<Record>) {
     let s = parse(CAR);
+    let recs = without_own_zaru(&s);
+    (s, recs)
+}
+
+/// The records of a variant of the car scenario, without its own ZARU.
+fn without_own_zaru(s: &Scenario) -> Vec<Record> {
     assert_eq!(s.sensors[ODOMETER as usize].info.name, "odometer");
     assert_eq!(s.sensors[ZARU as usize].info.name, "zaru");
-    let recs = simulate(&s)
+    simulate(s)
         .into_iter()
         .filter(|r| !matches!(r, Record::Measurement(m) if m.sensor == ZARU))
-        .collect();
-    (s, recs)
+        .collect()
 }
 
 fn truths(recs: &[Record]) -> Vec<TruthRecord> {
@@ -239,8 +244,6 @@ fn the_preprocessing_step_adds_a_zaru_sensor() {
         .unwrap();
     assert!(line.contains("3 rest intervals"), "{line}");
     println!("{line}");
-    // The same records through the scenario's own sensors: names and kinds line up.
-    assert_eq!(s.sensors.len(), 5);
     for (bad, field) in [
         ("[rest]\nname = \"gnss\"\n", "rest.name"),
         ("[rest]\nodometer = \"nhc\"\n", "rest.odometer"),
@@ -335,10 +338,7 @@ fn lost_imu_samples_do_not_hide_the_rest() {
 /// scenario); the number of IMU samples delivered.
 fn stops_found(text: &str, what: &str) -> usize {
     let s = parse(text);
-    let recs: Vec<Record> = simulate(&s)
-        .into_iter()
-        .filter(|r| !matches!(r, Record::Measurement(m) if m.sensor == ZARU))
-        .collect();
+    let recs = without_own_zaru(&s);
     let truth = truths(&recs);
     let imu = recs.iter().filter(|r| matches!(r, Record::Imu(_))).count();
     let limits = RestLimits::new(&RestSteps::default(), &s, Some(ODOMETER)).unwrap();

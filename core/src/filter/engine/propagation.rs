@@ -91,19 +91,22 @@ impl Filter {
         }
     }
 
-    /// The process-noise density matrix Q of the IMU model.
-    pub(super) fn process_noise(&self) -> DMatrix<f64> {
-        let n = self.layout.n();
+    /// The diagonal of the process-noise density Q of the IMU model (Q is diagonal).
+    pub(super) fn process_noise(&self) -> DVector<f64> {
         let m = &self.cfg.imu;
-        let mut q = DMatrix::zeros(n, n);
-        let mut d = NoiseDiagonal::new(&mut q);
-        d.add3(self.layout.vel, m.accel_vrw.powi(2));
-        d.add3(self.layout.att, m.gyro_arw.powi(2));
+        let mut q = DVector::zeros(self.layout.n());
+        let mut add = |b: crate::filter::layout::Block3, v: f64| {
+            for i in b.range() {
+                q[i] += v;
+            }
+        };
+        add(self.layout.vel, m.accel_vrw.powi(2));
+        add(self.layout.att, m.gyro_arw.powi(2));
         if let Some(b) = self.layout.gyro_gm {
-            d.add3(b, 2.0 * m.gyro_gm.0.powi(2) / m.gyro_gm.1);
+            add(b, 2.0 * m.gyro_gm.0.powi(2) / m.gyro_gm.1);
         }
         if let Some(b) = self.layout.accel_gm {
-            d.add3(b, 2.0 * m.accel_gm.0.powi(2) / m.accel_gm.1);
+            add(b, 2.0 * m.accel_gm.0.powi(2) / m.accel_gm.1);
         }
         q
     }
@@ -139,10 +142,7 @@ impl Filter {
         let f_rr = DMatrix::from_fn(r, r, |a, b| f_r[(a, rows[b])]);
         // Rows r of F F: F[k, :] is zero for k outside r.
         let a_r = &f_r * dt + (&f_rr * &f_r) * (dt * dt * 0.5);
-        let q_diag: Vec<f64> = {
-            let q = self.process_noise();
-            (0..n).map(|i| q[(i, i)]).collect()
-        };
+        let q_diag = self.process_noise();
         let fq_r = DMatrix::from_fn(r, n, |a, j| f_r[(a, j)] * q_diag[j]);
         let fqf = &fq_r * f_r.transpose() * (dt.powi(3) / 3.0);
         let ap = &a_r * &self.p;

@@ -135,6 +135,26 @@ impl RestDetector {
         }
     }
 
+    /// A measurement of the stream: a position fix (for the gravity) or a reading of the
+    /// configured odometer; anything else is not the detector's.
+    pub fn push_measurement(&mut self, m: &Measurement) {
+        match m.value {
+            MeasValue::Odometer {
+                speed_mps,
+                sigma_mps,
+            } if Some(m.sensor) == self.limits.odometer => {
+                self.push_odometer(m.t, speed_mps, sigma_mps)
+            }
+            MeasValue::Position {
+                n_e,
+                h,
+                sigma_height_m,
+                ..
+            } => self.push_position(&n_e, sigma_height_m.map(|_| h)),
+            _ => {}
+        }
+    }
+
     /// An IMU sample; `Some(t)` when a ZARU at its time `t` is due: `t` is the first sample at
     /// or after the next slot, and the window `(t - window_s, t]` is standstill.
     pub fn push_imu(&mut self, s: &ImuSample) -> Option<f64> {
@@ -281,22 +301,15 @@ pub fn zaru_at(t: f64, index: u16, limits: &RestLimits) -> Measurement {
 /// their stamps, wherever they are in the stream. Returns the records and the detector.
 pub fn detect(records: Vec<Record>, index: u16, limits: RestLimits) -> (Vec<Record>, RestDetector) {
     let mut d = RestDetector::new(limits);
-    let mut odo: Vec<(f64, f64, f64)> = records
+    let is_odometer = |m: &Measurement| Some(m.sensor) == limits.odometer;
+    let mut odo: Vec<Measurement> = records
         .iter()
         .filter_map(|r| match r {
-            Record::Measurement(Measurement {
-                sensor,
-                t,
-                value:
-                    MeasValue::Odometer {
-                        speed_mps,
-                        sigma_mps,
-                    },
-            }) if Some(*sensor) == limits.odometer => Some((*t, *speed_mps, *sigma_mps)),
+            Record::Measurement(m) if is_odometer(m) => Some(*m),
             _ => None,
         })
         .collect();
-    odo.sort_by(|a, b| a.0.total_cmp(&b.0));
+    odo.sort_by(|a, b| a.t.total_cmp(&b.t));
     let mut next_odo = 0;
     let mut out = Vec::with_capacity(records.len() + records.len() / 10);
     let mut pending: Option<Measurement> = None;
@@ -309,25 +322,16 @@ pub fn detect(records: Vec<Record>, index: u16, limits: RestLimits) -> (Vec<Reco
         }
         match &r {
             Record::Imu(s) => {
-                while next_odo < odo.len() && odo[next_odo].0 <= s.t + 1e-9 {
-                    let (t, v, sigma) = odo[next_odo];
-                    d.push_odometer(t, v, sigma);
+                while next_odo < odo.len() && odo[next_odo].t <= s.t + 1e-9 {
+                    d.push_measurement(&odo[next_odo]);
                     next_odo += 1;
                 }
                 if let Some(t) = d.push_imu(s) {
                     pending = Some(zaru_at(t, index, &limits));
                 }
             }
-            Record::Measurement(Measurement {
-                value:
-                    MeasValue::Position {
-                        n_e,
-                        h,
-                        sigma_height_m,
-                        ..
-                    },
-                ..
-            }) => d.push_position(n_e, sigma_height_m.map(|_| *h)),
+            // The odometer's readings go in by their stamps (above).
+            Record::Measurement(m) if !is_odometer(m) => d.push_measurement(m),
             _ => {}
         }
         out.push(r);

@@ -316,10 +316,10 @@ impl super::Run<'_> {
         // each test rejects 0.1 % of windows at rest).
         let slot = limits.period_s.max(1.0 / scenario.imu_rate_hz);
         let found = intervals(&self.records, index, limits.window_s.max(1.5 * slot));
-        let at_rest = d.counts().at_rest as f64 * slot;
+        let c = d.counts();
+        let at_rest = c.at_rest as f64 * slot;
         self.header.sensors.push(sensor_info(&steps.name));
         self.header.scenario_toml = Some(add_scenario_zaru(&text, &steps.name, steps)?);
-        let c = d.counts();
         let list: Vec<String> = found
             .iter()
             .take(20)
