@@ -1850,3 +1850,54 @@ fn the_filter_and_the_archive_become_imu_readers_only_once_every_stream_has_a_pu
         .count();
     assert_eq!(archived, 2000, "{log}");
 }
+
+/// The car without its rest stream, as a vehicle computer without a standstill signal runs
+/// it: `[estimator.rest]` makes the aiding process detect the stands from the IMU and the
+/// odometer (`aidnav_core::filter::estimator::RestStream`), the after-mission smoother does the
+/// same on the archive, and the lock-step result equals the offline estimator's byte for byte;
+/// the detector's ZARU are applied in the stand at the start.
+#[test]
+fn a_car_without_a_rest_stream_detects_its_stands_live() {
+    let dir = tempfile::tempdir().unwrap();
+    let text = aidnav_core::sim::builtin::scenario("car-gnss").unwrap().1;
+    let zaru = "\n[[sensor]]\nname = \"zaru\"\nkind = \"zaru\"\nsigma_deg_per_s = 0.01\ntiming = { rate_hz = 10.0 }\n";
+    assert!(text.contains(zaru));
+    let first_sensor = text.find("[[sensor]]").unwrap();
+    let mut detecting = text.replacen(zaru, "\n", 1);
+    detecting.insert_str(
+        first_sensor,
+        "[estimator.rest]\nodometer = \"odometer\"\n\n",
+    );
+    let scenario = dir.path().join("car-detecting.toml");
+    fs::write(&scenario, &detecting).unwrap();
+    let scenario = scenario.to_str().unwrap();
+    let p = prefix("rest");
+    let live_dir = dir.path().join("live");
+    let (out, err) = live_scenario(
+        &live_dir,
+        &p,
+        scenario,
+        &["--mode", "lock-step", "--duration-s", "60"],
+    );
+    assert!(out.status.success(), "{err}");
+    let off = dir.path().join("off");
+    offline_scenario(&off, scenario, "60");
+    check_lossless_run(&live_dir, &off, &err, 6000);
+    let summary = fs::read_to_string(live_dir.join("live-summary.txt")).unwrap();
+    println!("{summary}");
+    let line = summary
+        .lines()
+        .find(|l| l.starts_with("rest "))
+        .unwrap_or_else(|| panic!("no rest sensor in {summary}"));
+    let f: Vec<&str> = line.split_whitespace().collect();
+    assert_eq!(f[1], "zaru", "{line}");
+    // The stand is 30 s; the first second fills the window.
+    let used: u64 = f[2].parse().unwrap();
+    assert!((280..=291).contains(&used), "{line}");
+    assert!(summary.contains("rest detection"), "{summary}");
+    assert!(
+        !summary.lines().any(|l| l.starts_with("zaru ")),
+        "the scenario's own ZARU: {summary}"
+    );
+    assert!(leftovers(&p).is_empty(), "{:?}", leftovers(&p));
+}

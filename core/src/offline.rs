@@ -175,7 +175,8 @@ pub fn setup(stored: Option<&str>, config: Option<&Path>) -> Result<Setup> {
             stored.unwrap_or_default().to_owned(),
         ),
     };
-    let settings = EstimatorSettings::parse(Source::new(&file, &text), &base)?;
+    let mut settings = EstimatorSettings::parse(Source::new(&file, &text), &base)?;
+    settings.resolve_rest(&scenario)?;
     Ok(Setup {
         scenario,
         settings,
@@ -245,7 +246,7 @@ pub fn estimate(input: Input<'_>, s: &Setup, output: &Path, smooth: bool) -> Res
             s.config_file
         ));
     }
-    if sensors.len() != s.settings.filter.sensors.len()
+    if sensors.len() != s.settings.data_sensor_count()
         || sensors
             .iter()
             .zip(&s.settings.filter.sensors)
@@ -283,7 +284,8 @@ pub fn estimate(input: Input<'_>, s: &Setup, output: &Path, smooth: bool) -> Res
             smoother_outputs: smooth,
             start_exclusive: s.settings.start_s.is_some(),
         },
-    );
+    )
+    .with_rest(s.settings.rest.as_ref().and_then(|r| r.resolved));
     writeln!(csv, "{}", header(&columns)).map_err(to(&csv_tmp))?;
     // innovations.csv: every measurement's NIS against its gate, and the refused ones (the
     // final stream: late measurements appear where they belong, once).
@@ -481,6 +483,22 @@ pub fn summary_text(
             st.refused_total(),
             st.normalized_nis(),
             reasons.join(", ")
+        ));
+    }
+    if let Some(r) = est.rest() {
+        let c = r.counts();
+        let n = c.not_rest;
+        o.push_str(&format!(
+            "rest detection     {} of {} slots at rest (ZARU `{}`); not at rest by samples {}, turn rate {}, gravity {}, gyro scatter {}, accelerometer scatter {}, odometer {}\n",
+            c.at_rest,
+            c.slots,
+            f.config().sensors[r.index() as usize].info.name,
+            n[0],
+            n[1],
+            n[2],
+            n[3],
+            n[4],
+            n[5]
         ));
     }
     let sig = f.nav_sigmas();

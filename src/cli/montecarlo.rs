@@ -60,6 +60,13 @@ pub fn run(args: &Args) -> Result<ExitCode> {
         None => (args.scenario.clone(), loaded.text.clone()),
     };
     let settings = EstimatorSettings::parse(Source::new(&file, &text), &base)?;
+    if let Some(r) = &settings.rest {
+        bail!(
+            "{}, line {}: estimator.rest: `aidnav montecarlo` does not run the standstill detector (a simulated scenario has its own ZARU stream); leave the table out here, or estimate a dataset with `aidnav estimate`",
+            r.file,
+            r.line
+        );
+    }
     let threads = args
         .threads
         .unwrap_or_else(|| std::thread::available_parallelism().map_or(1, |n| n.get()));

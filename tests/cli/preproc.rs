@@ -243,8 +243,167 @@ fn standstill_detection_adds_a_rest_sensor_the_estimator_takes() {
     let err = String::from_utf8_lossy(&out.stderr);
     assert!(!out.status.success());
     assert!(
-        err.contains("rest.name") && err.contains("already has a sensor `odometer`"),
+        err.contains("rest.name") && err.contains("already have a sensor `odometer`"),
         "{err}"
     );
     assert!(!d.join("bad").join("dataset.mcap").exists());
+}
+
+/// `scenario_text` with `[estimator.rest]` (the odometer's speed held to zero too).
+fn rest_settings(scenario_text: &str) -> String {
+    let table = "[estimator]\ninitial_heading_sigma_deg = 5.0\n";
+    let with_rest = scenario_text.replace(
+        table,
+        &format!("{table}\n[estimator.rest]\nodometer = \"odometer\"\n"),
+    );
+    assert_ne!(with_rest, scenario_text);
+    with_rest
+}
+
+/// Simulate `scenario_text` in `d`, estimate it with `[rest]` preprocessing and with
+/// `[estimator.rest]`, and check that both give the same `filter.csv`, `innovations.csv` and
+/// `smoothed.csv` (`filter.csv`, the real-time output, only when `prompt`: a late ZARU is
+/// replayed into the final stream, not into rows already written), with at least 370 rest
+/// updates applied; the second one's summary.
+fn rest_both_ways(d: &Path, scenario_text: &str, prompt: bool) -> String {
+    let scenario = d.join("stop-and-go.toml");
+    std::fs::write(&scenario, scenario_text).unwrap();
+    let sim = simulated(d, scenario.to_str().unwrap());
+    let cfg = d.join("rest.toml");
+    std::fs::write(&cfg, "[rest]\nodometer = \"odometer\"\n").unwrap();
+    let pre = d.join("pre");
+    preproc_ok(&sim.join("dataset.mcap"), &cfg, &pre);
+    let (by_step, in_estimator) = (d.join("by-step"), d.join("in-estimator"));
+    aidnav_ok(&[
+        "estimate",
+        pre.join("dataset.mcap").to_str().unwrap(),
+        "-o",
+        by_step.to_str().unwrap(),
+    ]);
+    let settings = d.join("with-rest.toml");
+    std::fs::write(&settings, rest_settings(scenario_text)).unwrap();
+    aidnav_ok(&[
+        "estimate",
+        sim.join("dataset.mcap").to_str().unwrap(),
+        "-c",
+        settings.to_str().unwrap(),
+        "-o",
+        in_estimator.to_str().unwrap(),
+    ]);
+    let read = |dir: &Path, f: &str| std::fs::read_to_string(dir.join(f)).unwrap();
+    let summary = read(&in_estimator, "summary.txt");
+    println!("{summary}");
+    let innov = read(&in_estimator, "innovations.csv");
+    let applied = innov
+        .lines()
+        .filter(|l| l.split(',').nth(1) == Some("rest") && l.ends_with(",0,"))
+        .count();
+    println!("in the estimator: {applied} rest updates applied");
+    assert!(applied >= 370, "{applied} rest updates applied");
+    assert!(summary.contains("rest detection"), "{summary}");
+    let files: &[&str] = if prompt {
+        &["filter.csv", "innovations.csv", "smoothed.csv"]
+    } else {
+        &["innovations.csv", "smoothed.csv"]
+    };
+    for f in files {
+        let (a, b) = (read(&by_step, f), read(&in_estimator, f));
+        assert!(a.lines().count() > 100, "{f}: {} lines", a.lines().count());
+        if a != b {
+            let k = a.lines().zip(b.lines()).position(|(x, y)| x != y);
+            panic!(
+                "{f} differs at line {k:?} (of {} and {})",
+                a.lines().count(),
+                b.lines().count()
+            );
+        }
+    }
+    summary
+}
+
+/// The same detector inside the estimator (`[estimator.rest]` in the settings): `aidnav
+/// estimate` on the dataset without a rest stream gives, row for row and update for update,
+/// what `aidnav preproc`'s `[rest]` step and `aidnav estimate` on its dataset give (the
+/// streaming detector sees what the step sees); with the odometer delivered 1.5 s late, the
+/// detector waits for its readings and the estimator replays the late ZARU where they belong,
+/// so the final stream (innovations, smoothed solution) is the step's, update for update,
+/// while the real-time rows differ (they were written before the ZARU came). A dataset with
+/// a rest stream already, and an odometer it does not have, are refused naming the file, line
+/// and field.
+#[test]
+fn the_estimator_detects_rest_as_the_preprocessing_step_does() {
+    let dir = tempfile::tempdir().unwrap();
+    let d = dir.path();
+    // The odometer delivered 1.5 s late: the estimator's detector waits for it, and its ZARU,
+    // late too, are replayed where they belong.
+    let late = d.join("late");
+    std::fs::create_dir(&late).unwrap();
+    let late_text = STOP_AND_GO.replace(
+        "sigma_mps = 0.05\ntiming",
+        "sigma_mps = 0.05\ndelivery_delay_s = 1.5\ntiming",
+    );
+    assert_ne!(late_text, STOP_AND_GO);
+    let summary = rest_both_ways(&late, &late_text, false);
+    let line = |name: &str| {
+        summary
+            .lines()
+            .find(|l| l.starts_with(name))
+            .unwrap_or_default()
+            .to_owned()
+    };
+    assert!(line("odometer").contains("late, replayed"), "{summary}");
+    assert!(line("rest ").contains("late, replayed"), "{summary}");
+    let (sim, pre, with_rest, settings) = (
+        d.join("sim"),
+        d.join("pre"),
+        rest_settings(STOP_AND_GO),
+        d.join("with-rest.toml"),
+    );
+    let summary = rest_both_ways(d, STOP_AND_GO, true);
+    assert!(!summary.contains("late, replayed"), "{summary}");
+    std::fs::write(&settings, &with_rest).unwrap();
+    // The preprocessed dataset has its rest stream (its stored scenario gives the model when
+    // the settings file has no [imu]): a second detector is refused.
+    let only = d.join("only-settings.toml");
+    std::fs::write(
+        &only,
+        "[estimator]\ninitial_heading_sigma_deg = 5.0\n\n[estimator.rest]\n",
+    )
+    .unwrap();
+    let err = estimate_refused(&pre, &only, &d.join("twice"));
+    assert!(
+        err.contains("only-settings.toml:4:")
+            && err.contains("estimator.rest")
+            && err.contains("ZARU sensor already, `rest`"),
+        "{err}"
+    );
+    let no_wheel = with_rest.replace(
+        "[estimator.rest]\nodometer = \"odometer\"",
+        "[estimator.rest]\nodometer = \"wheel\"",
+    );
+    assert_ne!(no_wheel, with_rest);
+    std::fs::write(&settings, no_wheel).unwrap();
+    let err = estimate_refused(&sim, &settings, &d.join("no-wheel"));
+    assert!(
+        err.contains("with-rest.toml")
+            && err.contains("estimator.rest.odometer")
+            && err.contains("no sensor `wheel`"),
+        "{err}"
+    );
+}
+
+/// `aidnav estimate` of `data`'s dataset with `settings` into `out`: it must fail and write
+/// no solution; its stderr.
+fn estimate_refused(data: &Path, settings: &Path, out: &Path) -> String {
+    let run = aidnav(&[
+        "estimate",
+        data.join("dataset.mcap").to_str().unwrap(),
+        "-c",
+        settings.to_str().unwrap(),
+        "-o",
+        out.to_str().unwrap(),
+    ]);
+    assert!(!run.status.success());
+    assert!(!out.join("filter.csv").exists());
+    String::from_utf8_lossy(&run.stderr).into_owned()
 }

@@ -38,6 +38,9 @@
 //!                                      # velocity, NHC, odometer)
 //! slip_s = 0.1                         # NHC: sigma widened by slip_s * lateral accel.
 //! ignore = false                       # leave the sensor out
+//! [estimator.rest]                     # standstill detection while estimating: the
+//! odometer = "odometer"                # table of `aidnav preproc`'s [rest] step, the same
+//!                                      # keys and defaults (see `crate::preproc::rest`)
 //! ```
 
 use std::collections::BTreeMap;
@@ -66,6 +69,9 @@ pub struct EstimatorSettings {
     /// the measurements up to it were the alignment's and are not used again [s]. `None`: it
     /// starts at the trajectory's start (0) and uses the measurements there.
     pub start_s: Option<f64>,
+    /// Standstill detection in the estimator (`[estimator.rest]`), resolved against the
+    /// data's scenario by [`EstimatorSettings::resolve_rest`].
+    pub rest: Option<super::estimator::RestRequest>,
 }
 
 /// The initial uncertainty used when a scenario names none.
@@ -107,6 +113,7 @@ struct RawEstimator {
     imu: Option<RawImuModel>,
     #[serde(default)]
     sensors: BTreeMap<String, Spanned<RawSensorModel>>,
+    rest: Option<Spanned<crate::preproc::rest::RestSteps>>,
 }
 
 #[derive(Debug, Deserialize)]
@@ -193,6 +200,7 @@ impl EstimatorSettings {
                 ignored,
                 from_file: false,
                 start_s: None,
+                rest: None,
             });
         };
         let raw = raw.into_inner();
@@ -564,6 +572,12 @@ impl EstimatorSettings {
             ignored,
             from_file: true,
             start_s,
+            rest: raw.rest.map(|r| super::estimator::RestRequest {
+                line: src.line(r.span()),
+                file: src.file.to_owned(),
+                steps: r.into_inner(),
+                resolved: None,
+            }),
         })
     }
 }

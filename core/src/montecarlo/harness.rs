@@ -239,7 +239,7 @@ pub fn run_opts(
     let mut reference = o
         .reference
         .then(|| super::reference::ReferenceBuilder::new(&layout, filter.covariance()));
-    let mut est = Estimator::with_options(
+    let est = Estimator::with_options(
         filter,
         EstimatorOptions {
             gate: o.gate,
@@ -284,36 +284,20 @@ pub fn run_opts(
             }
         }
     };
-    let mut detector = o
-        .detect_rest
-        .map(|(i, limits)| (i, crate::preproc::rest::RestDetector::new(limits)));
-    // A detected ZARU waits for the last record of its time (see `preproc::rest::detect`).
-    let mut pending: Option<crate::dataset::records::Measurement> = None;
+    // The estimator's standstill detector in place of the scenario's ZARU stream (whose own
+    // measurements are dropped here, not refused).
+    let replaced = o.detect_rest.map(|(i, _)| i);
+    let mut est = est.with_rest(o.detect_rest);
     let sim = simulate::<FilterError>(
         &s,
         |rec| {
             if let Record::Truth(t) = &rec {
                 truths.push_back(*t);
             }
-            if let Some(z) = pending
-                && rec.t() > z.t
+            if let Record::Measurement(m) = &rec
+                && Some(m.sensor) == replaced
             {
-                pending = None;
-                let ev = est.feed(&Record::Measurement(z))?;
-                on_events(ev, &mut truths, &mut scored_truths);
-                feed_finals(&mut est, &mut smoother);
-            }
-            if let Some((index, d)) = detector.as_mut() {
-                match &rec {
-                    Record::Measurement(m) if m.sensor == *index => return Ok(()),
-                    Record::Measurement(m) => d.push_measurement(m),
-                    Record::Imu(x) => {
-                        pending = d
-                            .push_imu(x)
-                            .map(|t| crate::preproc::rest::zaru_at(t, *index, d.limits()));
-                    }
-                    _ => {}
-                }
+                return Ok(());
             }
             let ev = est.feed(&rec)?;
             on_events(ev, &mut truths, &mut scored_truths);
@@ -326,11 +310,6 @@ pub fn run_opts(
         Ok(_) => {}
         Err(SimError::Sink(e)) => return Err(e.into()),
         Err(e) => return Err(HarnessError::Sim(e.to_string())),
-    }
-    if let Some(z) = pending {
-        let ev = est.feed(&Record::Measurement(z))?;
-        on_events(ev, &mut truths, &mut scored_truths);
-        feed_finals(&mut est, &mut smoother);
     }
     let ev = est.finish()?;
     on_events(ev, &mut truths, &mut scored_truths);

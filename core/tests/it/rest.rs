@@ -431,3 +431,58 @@ fn gravity_follows_the_fixes() {
     );
     assert!(top >= 450, "{top} at the top");
 }
+
+/// The ZARU times of the estimator's streaming detector over `recs` in their order.
+fn streamed(recs: &[Record], limits: RestLimits) -> Vec<f64> {
+    let mut r = aidnav_core::filter::estimator::RestStream::new(ZARU, limits, 2.5);
+    let mut out = Vec::new();
+    for rec in recs {
+        out.extend(r.before(rec).iter().map(|m| m.t));
+        r.after(rec);
+    }
+    out.extend(r.finish().iter().map(|m| m.t));
+    out
+}
+
+/// The estimator's detector (`[estimator.rest]`), which sees the records one by one: on the
+/// car's records it adds a ZARU at exactly the times the preprocessing step does, with the
+/// odometer, with the IMU alone, and with the odometer delivered 1.5 s late (the samples wait
+/// for its readings; the ZARU come late and the estimator replays them). An odometer later
+/// than the wait (2.5 s here) is not waited for: its windows are judged without the readings
+/// that have not come, and with none they are not rest, so no ZARU is made up while the car
+/// moves (fewer stops are found; measured).
+#[test]
+fn the_streaming_detector_adds_what_the_step_adds() {
+    for (delay, odometer) in [
+        (0.0, Some(ODOMETER)),
+        (0.0, None),
+        (1.5, Some(ODOMETER)),
+        (4.0, Some(ODOMETER)),
+    ] {
+        let text = CAR.replace(
+            "scale_factor_ppm = 3000.0\n",
+            &format!("scale_factor_ppm = 3000.0\ndelivery_delay_s = {delay}\n"),
+        );
+        assert_ne!(text, CAR);
+        let s = parse(&text);
+        let recs = without_own_zaru(&s);
+        let truth = truths(&recs);
+        let limits = RestLimits::new(&RestSteps::default(), &s, odometer).unwrap();
+        let live = streamed(&recs, limits);
+        let (out, _) = detect(recs, ZARU, limits);
+        let by_step = zaru_times(&out, ZARU);
+        let moving = live.iter().filter(|&&t| !still(&truth, t - 1.0, t)).count();
+        println!(
+            "odometer {odometer:?} {delay} s late: {} ZARU by the step, {} streamed, {moving} of them while moving",
+            by_step.len(),
+            live.len()
+        );
+        assert!(by_step.len() > 700, "{}", by_step.len());
+        if delay < 2.5 {
+            assert_eq!(by_step, live, "odometer {odometer:?} {delay} s late");
+        } else {
+            assert_eq!(moving, 0);
+            assert!(live.len() < by_step.len());
+        }
+    }
+}

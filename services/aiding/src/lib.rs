@@ -675,7 +675,8 @@ pub fn run(args: &Args, stop: Arc<AtomicBool>) -> Result<Summary> {
                 smoother_outputs: false,
                 start_exclusive: setup.settings.start_s.is_some() && restart.is_none(),
             },
-        ),
+        )
+        .with_rest(setup.settings.rest.as_ref().and_then(|r| r.resolved)),
         out: Output {
             csv,
             columns,
@@ -818,6 +819,9 @@ pub fn run(args: &Args, stop: Arc<AtomicBool>) -> Result<Summary> {
     live.summary.dropped =
         live.correction_pub.dropped() + live.status_pub.dropped() + live.innovation_pub.dropped();
     let last = live.est.finish()?;
+    // The standstill detector's last ZARU, if any, is applied at the end: counted, no
+    // correction sent (the mission is over).
+    live.events(&last)?;
     live.out.rows(&last)?;
     live.est.take_final().for_each(drop);
     let Live {

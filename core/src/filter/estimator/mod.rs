@@ -59,10 +59,12 @@ mod events;
 mod imu_gaps;
 mod recovery;
 mod replay;
+mod rest;
 
 pub use events::*;
 pub use imu_gaps::*;
 use recovery::Reopening;
+pub use rest::{RestRequest, RestStream};
 
 /// Updates over which a recovery's fading compares the innovations with their covariance.
 pub const RECOVERY_WINDOW: usize = 20;
@@ -141,6 +143,8 @@ pub struct Estimator {
     /// IMU statistics (the final stream's, once [`Estimator::finish`] has run).
     pub imu: ImuStats,
     finished: bool,
+    /// Standstill detection on the fed records ([`Estimator::with_rest`]).
+    rest: Option<RestStream>,
 }
 
 impl Estimator {
@@ -206,6 +210,7 @@ impl Estimator {
             stats: vec![SensorStats::default(); n],
             imu: ImuStats::default(),
             finished: false,
+            rest: None,
         };
         if rate > 0.0 {
             me.rows_emitted = out_k;
@@ -239,19 +244,27 @@ impl Estimator {
     /// Feed one record; returns what happened.
     pub fn feed(&mut self, rec: &Record) -> Result<Vec<Event>, FilterError> {
         let mut events = Vec::new();
+        self.feed_with_rest(rec, &mut events)?;
+        Ok(events)
+    }
+
+    fn feed_one(&mut self, rec: &Record, events: &mut Vec<Event>) -> Result<(), FilterError> {
         match rec {
-            Record::Imu(s) => self.feed_imu(s, &mut events)?,
-            Record::Measurement(m) => self.feed_measurement(m, &mut events)?,
+            Record::Imu(s) => self.feed_imu(s, events)?,
+            Record::Measurement(m) => self.feed_measurement(m, events)?,
             Record::Truth(_) => {}
         }
-        self.run_recoveries(&mut events)?;
+        self.run_recoveries(events)?;
         self.trim();
-        Ok(events)
+        Ok(())
     }
 
     /// End of the stream: the last outputs, and everything committed to the final stream.
     pub fn finish(&mut self) -> Result<Vec<Event>, FilterError> {
         let mut events = Vec::new();
+        if !self.finished {
+            self.finish_rest(&mut events)?;
+        }
         if !self.finished {
             self.finished = true;
             self.core.filter.flush_covariance()?;

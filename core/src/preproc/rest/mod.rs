@@ -230,8 +230,59 @@ impl RestLimits {
     }
 }
 
+/// The checks of a detector's sensors against the data's `sensors`: a valid name that no
+/// sensor has, no ZARU sensor already (a second stream would count the gyro's noise twice),
+/// and the odometer, if one is named, among them; returns the odometer's index. Errors name
+/// the field under `rest.`.
+pub fn check_sensors(
+    steps: &RestSteps,
+    sensors: &[SensorInfo],
+) -> Result<Option<u16>, PreprocError> {
+    crate::policy::check_name(&steps.name).map_err(|e| bad("rest.name", e))?;
+    if let Some(z) = sensors.iter().find(|s| s.kind == SensorKind::Zaru) {
+        return Err(bad(
+            "rest",
+            format!(
+                "the data have a ZARU sensor already, `{}`: a second stream would count the gyro's noise twice",
+                crate::policy::clip(&z.name)
+            ),
+        ));
+    }
+    if sensors.iter().any(|s| s.name == steps.name) {
+        return Err(bad(
+            "rest.name",
+            format!(
+                "the data already have a sensor `{}`: choose another name",
+                crate::policy::clip(&steps.name)
+            ),
+        ));
+    }
+    let Some(name) = &steps.odometer else {
+        return Ok(None);
+    };
+    let i = sensors
+        .iter()
+        .position(|s| &s.name == name)
+        .ok_or_else(|| {
+            bad(
+                "rest.odometer",
+                format!("no sensor `{}` in the data", crate::policy::clip(name)),
+            )
+        })?;
+    if sensors[i].kind != SensorKind::Odometer {
+        return Err(bad(
+            "rest.odometer",
+            format!(
+                "`{name}` is a {} sensor, not an odometer",
+                sensors[i].kind.name()
+            ),
+        ));
+    }
+    Ok(Some(i as u16))
+}
+
 /// The sensor the step adds to the dataset's header.
-pub(super) fn sensor_info(name: &str) -> SensorInfo {
+pub fn sensor_info(name: &str) -> SensorInfo {
     SensorInfo {
         name: name.to_owned(),
         kind: SensorKind::Zaru,
@@ -245,30 +296,7 @@ impl super::Run<'_> {
     /// its stored scenario) and its measurements while the detector finds the vehicle at rest.
     pub(super) fn rest_detection(&mut self, steps: Option<&RestSteps>) -> Result<(), PreprocError> {
         let Some(steps) = steps else { return Ok(()) };
-        crate::policy::check_name(&steps.name).map_err(|e| bad("rest.name", e))?;
-        if let Some(z) = self
-            .header
-            .sensors
-            .iter()
-            .find(|s| s.kind == SensorKind::Zaru)
-        {
-            return Err(bad(
-                "rest",
-                format!(
-                    "the dataset has a ZARU sensor already, `{}`: a second stream would count the gyro's noise twice",
-                    crate::policy::clip(&z.name)
-                ),
-            ));
-        }
-        if self.header.sensors.iter().any(|s| s.name == steps.name) {
-            return Err(bad(
-                "rest.name",
-                format!(
-                    "the dataset already has a sensor `{}`: choose another name",
-                    crate::policy::clip(&steps.name)
-                ),
-            ));
-        }
+        let odometer = check_sensors(steps, &self.header.sensors)?;
         let text = self.header.scenario_toml.clone().ok_or_else(|| {
             bad(
                 "rest",
@@ -280,32 +308,6 @@ impl super::Run<'_> {
             &crate::sim::builtin::sensor_spec,
         )
         .map_err(|e| bad("rest", format!("the dataset's stored scenario: {e}")))?;
-        let odometer = match &steps.odometer {
-            None => None,
-            Some(name) => {
-                let i = self
-                    .header
-                    .sensors
-                    .iter()
-                    .position(|s| &s.name == name)
-                    .ok_or_else(|| {
-                        bad(
-                            "rest.odometer",
-                            format!("no sensor `{}` in the dataset", crate::policy::clip(name)),
-                        )
-                    })?;
-                if self.header.sensors[i].kind != SensorKind::Odometer {
-                    return Err(bad(
-                        "rest.odometer",
-                        format!(
-                            "`{name}` is a {} sensor, not an odometer",
-                            self.header.sensors[i].kind.name()
-                        ),
-                    ));
-                }
-                Some(i as u16)
-            }
-        };
         let limits = RestLimits::new(steps, &scenario, odometer)?;
         let index = u16::try_from(self.header.sensors.len())
             .map_err(|_| bad("rest", "the dataset has too many sensors"))?;
