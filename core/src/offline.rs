@@ -104,6 +104,8 @@ pub struct Loaded {
     pub scenario: Scenario,
     /// Its TOML text (stored in datasets).
     pub text: String,
+    /// Where it came from (the file, or the ready-made scenario's name), for errors.
+    pub file: String,
 }
 
 /// Load a scenario: a path to a TOML file, or a ready-made name. Sensor specifications are
@@ -127,7 +129,11 @@ pub fn load(arg: &str) -> Result<Loaded> {
         };
         let file = path.display().to_string();
         let scenario = Scenario::parse(Source::new(&file, &text), &resolve)?;
-        return Ok(Loaded { scenario, text });
+        return Ok(Loaded {
+            scenario,
+            text,
+            file,
+        });
     }
     match builtin::scenario(arg) {
         Some((file, text)) => {
@@ -135,6 +141,7 @@ pub fn load(arg: &str) -> Result<Loaded> {
             Ok(Loaded {
                 scenario,
                 text: text.to_owned(),
+                file,
             })
         }
         None => Err(OfflineError::NoScenario(arg.to_owned())),
@@ -152,8 +159,9 @@ pub struct Setup {
     pub config_file: String,
 }
 
-/// Resolve the model and settings for a dataset whose header holds `stored` (a scenario text).
-pub fn setup(stored: Option<&str>, config: Option<&Path>) -> Result<Setup> {
+/// Resolve the model and settings for a dataset whose header holds `stored` (where it is
+/// from, for errors, and its scenario text).
+pub fn setup(stored: Option<(&str, &str)>, config: Option<&Path>) -> Result<Setup> {
     let config_text = match config {
         Some(p) => Some((p.display().to_string(), read(p)?)),
         None => None,
@@ -162,18 +170,18 @@ pub fn setup(stored: Option<&str>, config: Option<&Path>) -> Result<Setup> {
     let scenario = match &config_text {
         Some((file, text)) if text.contains("[imu]") => load(file)?.scenario,
         _ => {
-            let text = stored.ok_or(OfflineError::NoStoredScenario)?;
-            Scenario::parse(Source::new("dataset scenario", text), &builtin::sensor_spec)
+            let (name, text) = stored.ok_or(OfflineError::NoStoredScenario)?;
+            Scenario::parse(Source::new(name, text), &builtin::sensor_spec)
                 .map_err(OfflineError::StoredScenario)?
         }
     };
     let base = FilterConfig::matching(&scenario, crate::filter::settings::DEFAULT_INITIAL);
     let (file, text) = match &config_text {
         Some((f, t)) => (f.clone(), t.clone()),
-        None => (
-            "dataset scenario".to_owned(),
-            stored.unwrap_or_default().to_owned(),
-        ),
+        None => {
+            let (name, text) = stored.unwrap_or_default();
+            (name.to_owned(), text.to_owned())
+        }
     };
     let mut settings = EstimatorSettings::parse(Source::new(&file, &text), &base)?;
     settings.resolve_rest(&scenario)?;

@@ -47,7 +47,15 @@ pub fn estimate(dataset: &Path, config: Option<&Path>, output: &Path, smooth: bo
     }
     run.setting("smooth", smooth);
     let mut reader = super::open_dataset(dataset)?;
-    let s = setup(reader.header().scenario_toml.as_deref(), config)?;
+    let stored_name = format!("{} (its stored scenario)", dataset.display());
+    let s = setup(
+        reader
+            .header()
+            .scenario_toml
+            .as_deref()
+            .map(|t| (stored_name.as_str(), t)),
+        config,
+    )?;
     let sensors = reader.header().sensors.clone();
     let long = s.scenario.trajectory.duration > 600.0;
     let mut bars: Option<(String, ProgressBar)> = None;

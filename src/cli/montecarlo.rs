@@ -61,11 +61,13 @@ pub fn run(args: &Args) -> Result<ExitCode> {
     };
     let settings = EstimatorSettings::parse(Source::new(&file, &text), &base)?;
     if let Some(r) = &settings.rest {
-        bail!(
-            "{}, line {}: estimator.rest: `aidnav montecarlo` does not run the standstill detector (a simulated scenario has its own ZARU stream); leave the table out here, or estimate a dataset with `aidnav estimate`",
-            r.file,
-            r.line
-        );
+        return Err(aidnav_core::sim::scenario::ScenarioError {
+            file: r.file.clone(),
+            line: Some(r.line),
+            key: "estimator.rest".into(),
+            message: "`aidnav montecarlo` does not run the standstill detector: give the scenario a ZARU sensor (its simulated rest stream) instead, or estimate a simulated dataset with `aidnav estimate`".into(),
+        }
+        .into());
     }
     let threads = args
         .threads

@@ -67,6 +67,9 @@ pub fn run(args: &Args) -> Result<ExitCode> {
         bail!("a scenario and --output are required");
     };
     let mut loaded = load(arg)?;
+    // Its `[estimator]` settings are what `aidnav estimate` takes from the dataset: refused
+    // here, not after the dataset is written.
+    aidnav_core::offline::setup(Some((&loaded.file, &loaded.text)), None)?;
     if let Some(d) = args.duration_s {
         // The same check as the live simulator's --duration-s.
         aidnav_service_simulator::set_duration(&mut loaded, d)?;

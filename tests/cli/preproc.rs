@@ -407,3 +407,67 @@ fn estimate_refused(data: &Path, settings: &Path, out: &Path) -> String {
     assert!(!out.join("filter.csv").exists());
     String::from_utf8_lossy(&run.stderr).into_owned()
 }
+
+/// `[estimator.rest]` in a scenario is checked where the scenario is read: `aidnav simulate`
+/// refuses a bad table (naming the file, line and field) before it writes a dataset that
+/// `aidnav estimate` would refuse, and `aidnav montecarlo` refuses the table, naming it; a
+/// good table's dataset, preprocessed with `[rest]`, keeps no `[estimator.rest]` in its stored
+/// scenario (it has its rest stream), so `aidnav estimate` takes it without `-c`.
+#[test]
+fn the_detector_table_is_checked_where_the_scenario_is_read() {
+    let dir = tempfile::tempdir().unwrap();
+    let d = dir.path();
+    let good = rest_settings(STOP_AND_GO);
+    let line = 1 + good.lines().position(|l| l == "[estimator.rest]").unwrap();
+    let bad = good.replace("odometer = \"odometer\"\n\n", "odometer = \"wheel\"\n\n");
+    assert_ne!(bad, good);
+    let bad_file = d.join("bad.toml");
+    std::fs::write(&bad_file, &bad).unwrap();
+    let out = aidnav(&[
+        "simulate",
+        bad_file.to_str().unwrap(),
+        "-o",
+        d.join("bad").to_str().unwrap(),
+    ]);
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert!(!out.status.success());
+    assert!(
+        err.contains(&format!("bad.toml:{line}:")) && err.contains("`estimator.rest.odometer`"),
+        "{err}"
+    );
+    assert!(!d.join("bad").join("dataset.mcap").exists());
+    let good_file = d.join("good.toml");
+    std::fs::write(&good_file, &good).unwrap();
+    let mc = d.join("mc");
+    let out = aidnav(&[
+        "montecarlo",
+        good_file.to_str().unwrap(),
+        "--runs",
+        "2",
+        "-o",
+        mc.to_str().unwrap(),
+    ]);
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert!(!out.status.success());
+    assert!(
+        err.contains(&format!("good.toml:{line}:"))
+            && err.contains("`estimator.rest`")
+            && err.contains("does not run the standstill detector"),
+        "{err}"
+    );
+    assert!(!mc.join("montecarlo.csv").exists());
+    let sim = simulated(d, good_file.to_str().unwrap());
+    let cfg = d.join("rest.toml");
+    std::fs::write(&cfg, "[rest]\nodometer = \"odometer\"\n").unwrap();
+    let pre = d.join("pre");
+    let log = preproc_ok(&sim.join("dataset.mcap"), &cfg, &pre);
+    assert!(log.contains("[estimator.rest] removed"), "{log}");
+    let summary = aidnav_ok(&[
+        "estimate",
+        pre.join("dataset.mcap").to_str().unwrap(),
+        "-o",
+        d.join("est").to_str().unwrap(),
+    ]);
+    assert!(!summary.contains("rest detection"), "{summary}");
+    assert!(summary.contains("rest "), "{summary}");
+}

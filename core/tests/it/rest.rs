@@ -282,6 +282,29 @@ fn the_preprocessing_step_adds_a_zaru_sensor() {
     assert!(e.field == "rest" && e.what.contains("`zaru`"), "{e}");
     let e = parse_config("[rest]\nwindow = 1.0\n", "rest.toml").unwrap_err();
     assert!(e.to_string().contains("window"), "{e}");
+    // A scenario whose estimator detects the rest itself: the step's dataset has the rest
+    // stream, so the stored scenario loses its `[estimator.rest]` (which would be refused on
+    // that dataset), and the report says so.
+    let first = text.find("[[sensor]]").unwrap();
+    let mut detecting = text.clone();
+    detecting.insert_str(first, "[estimator.rest]\nodometer = \"odometer\"\n\n");
+    let cfg = parse_config("[rest]\n", "rest.toml").unwrap();
+    let (h, _, report) = preprocess(
+        &parse(&detecting).dataset_header(Some(&detecting)),
+        recs.clone(),
+        &cfg,
+    )
+    .unwrap();
+    let stored: toml::Table = h.scenario_toml.as_deref().unwrap().parse().unwrap();
+    assert!(stored["estimator"].get("rest").is_none(), "{stored}");
+    assert!(
+        report
+            .steps
+            .iter()
+            .any(|l| l.contains("[estimator.rest] removed")),
+        "{:?}",
+        report.steps
+    );
     let mut bare = header.clone();
     bare.scenario_toml = None;
     let cfg = parse_config("[rest]\n", "rest.toml").unwrap();
@@ -485,4 +508,63 @@ fn the_streaming_detector_adds_what_the_step_adds() {
             assert!(live.len() < by_step.len());
         }
     }
+}
+
+/// Without replay (`replay_window_s = 0`) the estimator's detector waits for nothing: each IMU
+/// sample is judged as it comes, with the odometer readings that have come, so its ZARU is
+/// due before the next record and none is refused as too late (with a strict wait they all
+/// were, 289 of 289 on a 60 s car with a 0.3 s late odometer: a review's probe). The
+/// readings that have not come count as none, so the odometer's lateness could cost
+/// detections (never a ZARU while moving); on the car 0.3 s late it costs none: the ZARU
+/// applied are the step's, time for time.
+#[test]
+fn without_replay_the_detector_does_not_wait() {
+    use crate::common::{filter_from_truth, sigmas};
+    use aidnav_core::filter::FilterConfig;
+    use aidnav_core::filter::estimator::{Estimator, Event, Verdict};
+    let text = CAR.replace(
+        "scale_factor_ppm = 3000.0\n",
+        "scale_factor_ppm = 3000.0\ndelivery_delay_s = 0.3\n",
+    );
+    assert_ne!(text, CAR);
+    let s = parse(&text);
+    let recs = without_own_zaru(&s);
+    let truth = truths(&recs);
+    let limits = RestLimits::new(&RestSteps::default(), &s, Some(ODOMETER)).unwrap();
+    let (out, _) = detect(recs.clone(), ZARU, limits);
+    let by_step = zaru_times(&out, ZARU);
+    let mut cfg = FilterConfig::matching(&s, sigmas());
+    cfg.timing.replay_window_s = 0.0;
+    let mut est =
+        Estimator::new(filter_from_truth(&s, &cfg, 1), true).with_rest(Some((ZARU, limits)));
+    let mut applied = Vec::new();
+    let mut take = |events: Vec<Event>| {
+        for e in events {
+            if let Event::Measurement(v) = e
+                && v.sensor == ZARU
+                && matches!(v.verdict, Verdict::Update(_))
+            {
+                applied.push(v.t);
+            }
+        }
+    };
+    for r in &recs {
+        take(est.feed(r).unwrap());
+    }
+    take(est.finish().unwrap());
+    let zaru = &est.stats[ZARU as usize];
+    let moving = applied
+        .iter()
+        .filter(|&&t| !still(&truth, t - 1.0, t))
+        .count();
+    println!(
+        "no replay, odometer 0.3 s late: {} ZARU used, refused {:?}, {moving} while moving; the step {}",
+        zaru.used,
+        zaru.refused,
+        by_step.len()
+    );
+    assert!(zaru.refused.is_empty(), "{:?}", zaru.refused);
+    assert_eq!(moving, 0);
+    assert!(by_step.len() > 700, "{}", by_step.len());
+    assert_eq!(applied, by_step);
 }

@@ -811,6 +811,10 @@ pub fn run(args: &Args, stop: Arc<AtomicBool>) -> Result<Summary> {
     // What is left (measurements after the last IMU sample) goes to the estimator as
     // `aidnav estimate` gives it the records after the last IMU record.
     q.feed(&mut live, true)?;
+    // The standstill detector's last ZARU, if any, is applied at the end: counted and its
+    // innovations published before the final status, no correction sent (the mission is over).
+    let last = live.est.finish()?;
+    live.events(&last)?;
     // Done: every correction is sent; the strapdown and the archiver wait for this.
     live.flags |= m::STATUS_FINISHED;
     live.status()?;
@@ -818,10 +822,6 @@ pub fn run(args: &Args, stop: Arc<AtomicBool>) -> Result<Summary> {
     wake_sim.wake();
     live.summary.dropped =
         live.correction_pub.dropped() + live.status_pub.dropped() + live.innovation_pub.dropped();
-    let last = live.est.finish()?;
-    // The standstill detector's last ZARU, if any, is applied at the end: counted, no
-    // correction sent (the mission is over).
-    live.events(&last)?;
     live.out.rows(&last)?;
     live.est.take_final().for_each(drop);
     let Live {

@@ -242,7 +242,7 @@ impl RestStream {
                 let ready = all
                     || !odometer
                     || s.t <= self.odometer_through + 1e-9
-                    || self.newest_imu - s.t > self.max_wait_s;
+                    || self.newest_imu - s.t >= self.max_wait_s;
                 if !ready {
                     break;
                 }

@@ -321,7 +321,8 @@ impl super::Run<'_> {
         let c = d.counts();
         let at_rest = c.at_rest as f64 * slot;
         self.header.sensors.push(sensor_info(&steps.name));
-        self.header.scenario_toml = Some(add_scenario_zaru(&text, &steps.name, steps)?);
+        let (stored, dropped) = add_scenario_zaru(&text, &steps.name, steps)?;
+        self.header.scenario_toml = Some(stored);
         let list: Vec<String> = found
             .iter()
             .take(20)
@@ -353,13 +354,30 @@ impl super::Run<'_> {
                 None => ", no odometer (a straight drive at constant speed looks like rest)".into(),
             }
         ));
+        if dropped {
+            self.report.steps.push(
+                "rest: the stored scenario's [estimator.rest] removed (the dataset has its rest \
+                 stream now; a second detector would count the gyro's noise twice)"
+                    .into(),
+            );
+        }
         Ok(())
     }
 }
 
-/// The stored scenario with the added ZARU sensor at the end of its `[[sensor]]` list.
-fn add_scenario_zaru(text: &str, name: &str, steps: &RestSteps) -> Result<String, PreprocError> {
+/// The stored scenario with the added ZARU sensor at the end of its `[[sensor]]` list, and
+/// without its `[estimator.rest]` (true if it had one): the estimator's detector would refuse
+/// the dataset that now has a rest stream.
+fn add_scenario_zaru(
+    text: &str,
+    name: &str,
+    steps: &RestSteps,
+) -> Result<(String, bool), PreprocError> {
     let mut t = super::steps::scenario_table(text)?;
+    let dropped = match t.get_mut("estimator") {
+        Some(toml::Value::Table(e)) => e.remove("rest").is_some(),
+        _ => false,
+    };
     let mut s = toml::Table::new();
     s.insert("name".into(), toml::Value::String(name.to_owned()));
     s.insert("kind".into(), toml::Value::String("zaru".into()));
@@ -380,5 +398,5 @@ fn add_scenario_zaru(text: &str, name: &str, steps: &RestSteps) -> Result<String
             );
         }
     }
-    Ok(toml::to_string(&t).expect("a table serialises"))
+    Ok((toml::to_string(&t).expect("a table serialises"), dropped))
 }
