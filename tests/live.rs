@@ -1900,4 +1900,61 @@ fn a_car_without_a_rest_stream_detects_its_stands_live() {
         "the scenario's own ZARU: {summary}"
     );
     assert!(leftovers(&p).is_empty(), "{:?}", leftovers(&p));
+    // The odometer 1.5 s late: the detector's ZARU come late and are replayed, each replay's
+    // events followed in the same feed by the record's own; only the measurements applied
+    // again are marked replayed (the first-time ones are the after-mission pass's rows), and
+    // the aiding process counts each used measurement once (the after-mission pass's count).
+    let late = detecting.replace(
+        "scale_factor_ppm = 3000.0\n",
+        "scale_factor_ppm = 3000.0\ndelivery_delay_s = 1.5\n",
+    );
+    assert_ne!(late, detecting);
+    let scenario = dir.path().join("car-detecting-late.toml");
+    fs::write(&scenario, &late).unwrap();
+    let p = prefix("restlate");
+    let late_dir = dir.path().join("late");
+    let (out, err) = live_scenario(
+        &late_dir,
+        &p,
+        scenario.to_str().unwrap(),
+        &["--mode", "lock-step", "--duration-s", "60"],
+    );
+    assert!(out.status.success(), "{err}");
+    let innov = archived_innovations(&late_dir);
+    let replayed = innov.iter().filter(|i| i.replayed == 1).count();
+    let rows = rows_of(&late_dir.join("innovations.csv"));
+    println!(
+        "late odometer: {} innovations, {replayed} of them replays, {rows} rows after the mission",
+        innov.len()
+    );
+    assert!(replayed > 0, "no replayed update marked");
+    assert_eq!(innov.len() - replayed, rows);
+    // The aiding process's count of used measurements (its log's summary line) against the
+    // after-mission pass's, sensor by sensor summed.
+    let after = fs::read_to_string(late_dir.join("summary.txt")).unwrap();
+    let mut in_table = false;
+    let mut used_after = 0;
+    for l in after.lines() {
+        if l.starts_with("sensor ") {
+            in_table = true;
+        } else if in_table {
+            // name, kind, used, refused, ...: the table ends where the columns do
+            let f: Vec<&str> = l.split_whitespace().collect();
+            match (
+                f.get(2).map(|x| x.parse::<u64>()),
+                f.get(3).map(|x| x.parse::<u64>()),
+            ) {
+                (Some(Ok(n)), Some(Ok(_))) => used_after += n,
+                _ => break,
+            }
+        }
+    }
+    let live_used: u64 = err
+        .split(" measurements used")
+        .next()
+        .and_then(|a| a.rsplit(' ').next())
+        .and_then(|n| n.parse().ok())
+        .unwrap_or_else(|| panic!("no used count in {err}"));
+    assert_eq!(live_used, used_after, "{after}");
+    assert!(leftovers(&p).is_empty(), "{:?}", leftovers(&p));
 }

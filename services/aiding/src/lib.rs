@@ -318,19 +318,31 @@ impl Live {
     /// Count what happened; `true` when the state was corrected.
     fn events(&mut self, events: &[Event]) -> Result<bool> {
         let mut corrected = false;
-        // After a replay's marker, the measurements applied again (all but the late one).
+        // After a replay's marker, its re-run's verdicts: the measurements applied again (all
+        // but the late one), which are not counted a second time.
         let mut late = None;
+        let mut rerun = 0;
         for e in events {
             if let Event::Replayed {
                 late_t,
                 late_sensor,
+                verdicts,
                 ..
             } = e
             {
                 late = Some((*late_t, *late_sensor));
+                rerun = *verdicts;
             }
-            self.innovation(e, late)?;
+            let again = if let Event::Measurement(v) = e {
+                let in_rerun = rerun > 0;
+                rerun = rerun.saturating_sub(1);
+                in_rerun && late.is_some_and(|l| l != (v.t, v.sensor))
+            } else {
+                false
+            };
+            self.innovation(e, again)?;
             match e {
+                Event::Measurement(_) if again => {}
                 Event::Measurement(v) => match v.verdict {
                     Verdict::Update(outcome) if outcome.rejected => self.summary.gated += 1,
                     Verdict::Update(_) => {
@@ -359,9 +371,9 @@ impl Live {
         Ok(corrected)
     }
 
-    /// Publish a measurement's outcome (the live view's innovations); `late`: inside a
-    /// replay for the late measurement of that time and sensor.
-    fn innovation(&mut self, e: &Event, late: Option<(f64, u16)>) -> Result<()> {
+    /// Publish a measurement's outcome (the live view's innovations); `again`: applied again
+    /// in a replay for another, late measurement.
+    fn innovation(&mut self, e: &Event, again: bool) -> Result<()> {
         let Event::Measurement(MeasurementVerdict { sensor, t, verdict }) = *e else {
             return Ok(());
         };
@@ -390,7 +402,7 @@ impl Live {
             i.nis = nis;
             i.refusal = refusal;
             i.inflation = inflation;
-            i.replayed = u64::from(late.is_some_and(|l| l != (t, sensor)));
+            i.replayed = u64::from(again);
         })?;
         Ok(())
     }

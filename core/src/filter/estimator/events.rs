@@ -141,6 +141,11 @@ pub enum Event {
         /// The late measurement's sensor (its update in the replay is its first; the others'
         /// are applied again).
         late_sensor: u16,
+        /// How many of the measurement events after this one are the re-run's (the late
+        /// measurement's among them); any after those are new (a record fed after the replay
+        /// in the same feed, as the standstill detector's late ZARU and the record it was due
+        /// before).
+        verdicts: usize,
     },
     /// A gate recovery of `sensor` re-ran the filter from its first rejected measurement
     /// `from_t` with its gate open; the measurements before `to_t` were used this time (their

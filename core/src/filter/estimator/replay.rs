@@ -24,12 +24,22 @@ impl Estimator {
             return Ok(());
         };
         let from_t = self.checkpoints[c].core.filter.nav().t;
+        let marker = events.len();
         events.push(Event::Replayed {
             from_t,
             late_t: m.t,
             late_sensor: m.sensor,
+            verdicts: 0,
         });
-        self.rerun_from(c, flags::LATE_MEASUREMENT, events)
+        self.rerun_from(c, flags::LATE_MEASUREMENT, events)?;
+        let n = events[marker + 1..]
+            .iter()
+            .filter(|e| matches!(e, Event::Measurement(_)))
+            .count();
+        if let Event::Replayed { verdicts, .. } = &mut events[marker] {
+            *verdicts = n;
+        }
+        Ok(())
     }
 
     /// Restore checkpoint `c`, add `flags` to the next row's, and run again, in time order,
