@@ -508,6 +508,15 @@ pub fn summary_text(
             n[4],
             n[5]
         ));
+        if let Some((i, readings)) = r.odometer() {
+            let name = &f.config().sensors[i as usize].info.name;
+            o.push_str(&match readings {
+                0 => format!(
+                    "rest detection     WARNING: the odometer `{name}` sent no readings, so no window was at rest\n"
+                ),
+                n => format!("rest detection     odometer `{name}`: {n} readings\n"),
+            });
+        }
     }
     let sig = f.nav_sigmas();
     o.push_str(&format!(

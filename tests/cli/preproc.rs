@@ -471,3 +471,60 @@ fn the_detector_table_is_checked_where_the_scenario_is_read() {
     assert!(!summary.contains("rest detection"), "{summary}");
     assert!(summary.contains("rest "), "{summary}");
 }
+
+/// The detector's odometer that sends nothing (here: simulated with no readings at all): no
+/// window is at rest, and the summary says why in a warning, beside the readings' count that a
+/// working odometer gets.
+#[test]
+fn a_silent_odometer_is_named_in_the_summary() {
+    let dir = tempfile::tempdir().unwrap();
+    let d = dir.path();
+    let odometer =
+        "name = \"odometer\"\nkind = \"odometer\"\nsigma_mps = 0.05\ntiming = { rate_hz = 10.0 }";
+    assert!(STOP_AND_GO.contains(odometer));
+    let mut counts = Vec::new();
+    for (what, text) in [
+        ("working", STOP_AND_GO.to_owned()),
+        (
+            "silent",
+            STOP_AND_GO.replace(
+                odometer,
+                &odometer.replace(
+                    "{ rate_hz = 10.0 }",
+                    "{ intervals = [{ start_s = 0.0, end_s = 60.0, rate_hz = 0.0 }] }",
+                ),
+            ),
+        ),
+    ] {
+        let scenario = d.join(format!("{what}.toml"));
+        std::fs::write(&scenario, rest_settings(&text)).unwrap();
+        let sim = d.join(what);
+        aidnav_ok(&[
+            "simulate",
+            scenario.to_str().unwrap(),
+            "-o",
+            sim.to_str().unwrap(),
+        ]);
+        let summary = aidnav_ok(&[
+            "estimate",
+            sim.join("dataset.mcap").to_str().unwrap(),
+            "-o",
+            d.join(format!("{what}-est")).to_str().unwrap(),
+        ]);
+        let rest: Vec<&str> = summary.lines().filter(|l| l.starts_with("rest")).collect();
+        println!("{what}: {rest:#?}");
+        counts.push(rest.join("\n"));
+    }
+    assert!(
+        counts[0].contains("odometer `odometer`: 601 readings"),
+        "{}",
+        counts[0]
+    );
+    assert!(!counts[0].contains("WARNING"), "{}", counts[0]);
+    assert!(
+        counts[1].contains("WARNING: the odometer `odometer` sent no readings")
+            && counts[1].contains("0 of 601 slots at rest"),
+        "{}",
+        counts[1]
+    );
+}

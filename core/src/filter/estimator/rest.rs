@@ -164,6 +164,8 @@ pub struct RestStream {
     newest_imu: f64,
     /// ZARU measurements judged, each fed before the first record stamped after it.
     due: VecDeque<Measurement>,
+    /// Odometer readings taken.
+    odometer_readings: u64,
 }
 
 impl RestStream {
@@ -179,6 +181,7 @@ impl RestStream {
             odometer_through: f64::NEG_INFINITY,
             newest_imu: f64::NEG_INFINITY,
             due: VecDeque::new(),
+            odometer_readings: 0,
         }
     }
 
@@ -190,6 +193,14 @@ impl RestStream {
     /// How the detector judged its slots so far.
     pub fn counts(&self) -> RestCounts {
         self.detector.counts()
+    }
+
+    /// The odometer's sensor index and the readings of it taken so far, if one is named.
+    pub fn odometer(&self) -> Option<(u16, u64)> {
+        self.detector
+            .limits()
+            .odometer
+            .map(|i| (i, self.odometer_readings))
     }
 
     /// The ZARU measurements to feed before `rec`: those stamped before it.
@@ -213,6 +224,7 @@ impl RestStream {
             }
             Record::Measurement(m) if m.sensor == self.index => {}
             Record::Measurement(m) if Some(m.sensor) == odometer => {
+                self.odometer_readings += 1;
                 self.detector.push_measurement(m);
                 if m.t.is_finite() {
                     self.odometer_through = self.odometer_through.max(m.t);
