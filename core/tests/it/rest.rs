@@ -282,6 +282,13 @@ fn the_preprocessing_step_adds_a_zaru_sensor() {
     assert!(e.field == "rest" && e.what.contains("`zaru`"), "{e}");
     let e = parse_config("[rest]\nwindow = 1.0\n", "rest.toml").unwrap_err();
     assert!(e.to_string().contains("window"), "{e}");
+    // Not a table: the message names what is expected, not a Rust type.
+    let e = parse_config("rest = 5\n", "rest.toml").unwrap_err();
+    assert!(
+        e.to_string().contains("the standstill detector's keys")
+            && !e.to_string().contains("RestSteps"),
+        "{e}"
+    );
     // A scenario whose estimator detects the rest itself: the step's dataset has the rest
     // stream, so the stored scenario loses its `[estimator.rest]` (which would be refused on
     // that dataset), and the report says so.

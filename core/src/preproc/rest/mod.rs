@@ -64,7 +64,10 @@ const GRAVITY_ANOMALY: f64 = 1e-3;
 
 /// The `[rest]` table of a preprocessing configuration.
 #[derive(Clone, Debug, Deserialize, PartialEq)]
-#[serde(deny_unknown_fields)]
+#[serde(
+    deny_unknown_fields,
+    expecting = "a table of the standstill detector's keys (name, odometer, window_s, rate_hz, sigma_deg_per_s, noise_factor, gyro_limit_deg_per_s, accel_limit_mps2)"
+)]
 pub struct RestSteps {
     /// Name of the ZARU sensor added to the dataset.
     #[serde(default = "default_name")]
