@@ -575,3 +575,34 @@ fn without_replay_the_detector_does_not_wait() {
     assert!(by_step.len() > 700, "{}", by_step.len());
     assert_eq!(applied, by_step);
 }
+
+/// An IMU that stops while the odometer is silent and the fixes go on: the samples held for the
+/// odometer never time out (IMU time stands still), so the detector bounds what it holds
+/// (`MAX_WAITING`) and then judges the oldest sample with what has come; nothing is lost.
+#[test]
+fn a_stopped_imu_does_not_fill_the_detectors_memory() {
+    use aidnav_core::filter::estimator::{MAX_WAITING, RestStream};
+    let s = parse(CAR);
+    let recs = without_own_zaru(&s);
+    let limits = RestLimits::new(&RestSteps::default(), &s, Some(ODOMETER)).unwrap();
+    let mut r = RestStream::new(ZARU, limits, 2.5);
+    let imu = recs.iter().find(|x| matches!(x, Record::Imu(_))).unwrap();
+    let fix = recs
+        .iter()
+        .find_map(|x| match x {
+            Record::Measurement(m) if m.sensor == 0 => Some(m.clone()),
+            _ => None,
+        })
+        .unwrap();
+    r.after(imu);
+    let mut most = 0;
+    for k in 0..3 * MAX_WAITING {
+        let mut m = fix.clone();
+        m.t = imu.t() + k as f64;
+        r.after(&Record::Measurement(m));
+        most = most.max(r.waiting());
+    }
+    println!("held at most {most} records, {} at the end", r.waiting());
+    assert!(most <= MAX_WAITING + 1, "{most}");
+    assert_eq!(r.waiting(), 0);
+}

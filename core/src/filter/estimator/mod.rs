@@ -64,7 +64,7 @@ mod rest;
 pub use events::*;
 pub use imu_gaps::*;
 use recovery::Reopening;
-pub use rest::{RestRequest, RestStream};
+pub use rest::{MAX_WAITING, RestRequest, RestStream};
 
 /// Updates over which a recovery's fading compares the innovations with their covariance.
 pub const RECOVERY_WINDOW: usize = 20;

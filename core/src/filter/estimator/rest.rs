@@ -148,6 +148,12 @@ impl Estimator {
     }
 }
 
+/// Records the detector may hold back (IMU samples waiting for the odometer and what came
+/// after them): beyond this the oldest sample is judged with what has come, so that an IMU that
+/// stops while other streams go on (its samples then never time out) cannot fill the memory.
+/// At 100 Hz of IMU and 10 Hz of odometer, the 2.5 s wait holds about 300.
+pub const MAX_WAITING: usize = 1 << 16;
+
 /// The streaming detector: feed every record through [`RestStream::before`] and
 /// [`RestStream::after`], and call [`RestStream::finish`] at the end.
 #[derive(Clone, Debug)]
@@ -193,6 +199,11 @@ impl RestStream {
     /// How the detector judged its slots so far.
     pub fn counts(&self) -> RestCounts {
         self.detector.counts()
+    }
+
+    /// Records held back so far (at most [`MAX_WAITING`] and one).
+    pub fn waiting(&self) -> usize {
+        self.waiting.len()
     }
 
     /// The odometer's sensor index and the readings of it taken so far, if one is named.
@@ -253,6 +264,7 @@ impl RestStream {
             if let Record::Imu(s) = front {
                 let ready = all
                     || !odometer
+                    || self.waiting.len() > MAX_WAITING
                     || s.t <= self.odometer_through + 1e-9
                     || self.newest_imu - s.t >= self.max_wait_s;
                 if !ready {
