@@ -590,14 +590,14 @@ fn a_stopped_imu_does_not_fill_the_detectors_memory() {
     let fix = recs
         .iter()
         .find_map(|x| match x {
-            Record::Measurement(m) if m.sensor == 0 => Some(m.clone()),
+            Record::Measurement(m) if m.sensor == 0 => Some(*m),
             _ => None,
         })
         .unwrap();
     r.after(imu);
     let mut most = 0;
     for k in 0..3 * MAX_WAITING {
-        let mut m = fix.clone();
+        let mut m = fix;
         m.t = imu.t() + k as f64;
         r.after(&Record::Measurement(m));
         most = most.max(r.waiting());
