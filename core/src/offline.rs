@@ -175,7 +175,6 @@ pub fn setup(stored: Option<(&str, &str)>, config: Option<&Path>) -> Result<Setu
                 .map_err(OfflineError::StoredScenario)?
         }
     };
-    let base = FilterConfig::matching(&scenario, crate::filter::settings::DEFAULT_INITIAL);
     let (file, text) = match &config_text {
         Some((f, t)) => (f.clone(), t.clone()),
         None => {
@@ -183,13 +182,32 @@ pub fn setup(stored: Option<(&str, &str)>, config: Option<&Path>) -> Result<Setu
             (name.to_owned(), text.to_owned())
         }
     };
-    let mut settings = EstimatorSettings::parse(Source::new(&file, &text), &base)?;
-    settings.resolve_rest(&scenario)?;
+    let settings = settings_of(&scenario, &file, &text)?;
     Ok(Setup {
         scenario,
         settings,
         config_file: file,
     })
+}
+
+/// The setup of a loaded scenario file (`aidnav simulate`, `aidnav live`): its own models,
+/// with the sensor specifications found beside it, and its `[estimator]` settings.
+pub fn setup_loaded(loaded: &Loaded) -> Result<Setup> {
+    let settings = settings_of(&loaded.scenario, &loaded.file, &loaded.text)?;
+    Ok(Setup {
+        scenario: loaded.scenario.clone(),
+        settings,
+        config_file: loaded.file.clone(),
+    })
+}
+
+/// The estimator settings in `text` (from `file`) for `scenario`'s models, `[estimator.rest]`
+/// resolved against its sensors.
+fn settings_of(scenario: &Scenario, file: &str, text: &str) -> Result<EstimatorSettings> {
+    let base = FilterConfig::matching(scenario, crate::filter::settings::DEFAULT_INITIAL);
+    let mut settings = EstimatorSettings::parse(Source::new(file, text), &base)?;
+    settings.resolve_rest(scenario)?;
+    Ok(settings)
 }
 
 /// The initial estimate: the scenario's initial state, perturbed by an error drawn from the

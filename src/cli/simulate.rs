@@ -69,7 +69,7 @@ pub fn run(args: &Args) -> Result<ExitCode> {
     let mut loaded = load(arg)?;
     // Its `[estimator]` settings are what `aidnav estimate` takes from the dataset: refused
     // here, not after the dataset is written.
-    aidnav_core::offline::setup(Some((&loaded.file, &loaded.text)), None)?;
+    aidnav_core::offline::setup_loaded(&loaded)?;
     if let Some(d) = args.duration_s {
         // The same check as the live simulator's --duration-s.
         aidnav_service_simulator::set_duration(&mut loaded, d)?;

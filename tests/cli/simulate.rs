@@ -104,3 +104,55 @@ fn a_failed_rerun_keeps_the_earlier_result() {
     );
     assert_eq!(std::fs::read(out_dir.join("dataset.mcap")).unwrap(), before);
 }
+
+/// A scenario whose IMU specification is a file of the user's, beside it (`../sensors/`):
+/// `aidnav simulate` finds it, for the trajectory and for the check of the scenario's
+/// `[estimator]` settings alike (that check had looked among the ready-made specifications
+/// only, and refused the scenario); a bad setting there is still refused, naming it.
+#[test]
+fn a_scenario_with_its_own_sensor_file_simulates() {
+    let dir = tempfile::tempdir().unwrap();
+    let d = dir.path();
+    std::fs::create_dir_all(d.join("scenarios")).unwrap();
+    std::fs::create_dir_all(d.join("sensors")).unwrap();
+    let imu = std::fs::read_to_string(
+        std::path::Path::new(env!("CARGO_MANIFEST_DIR"))
+            .join("config/sensors/tactical-mems-imu.toml"),
+    )
+    .unwrap();
+    std::fs::write(d.join("sensors/my-imu.toml"), imu).unwrap();
+    let scenario = d.join("scenarios/mine.toml");
+    std::fs::write(
+        &scenario,
+        "name = \"mine\"\nseed = 1\nduration_s = 5.0\n[initial]\nlat_deg = 10.0\nlon_deg = 179.99\nh_m = 0.0\nroll_deg = 0.0\npitch_deg = 0.0\nheading_deg = 0.0\nv_n_mps = [0.0, 0.0, 0.0]\n[[segment]]\nduration_s = 5.0\n[imu]\nspec = \"my-imu\"\nrate_hz = 100.0\n[estimator]\ninitial_heading_sigma_deg = 5.0\n",
+    )
+    .unwrap();
+    let out = d.join("run");
+    aidnav_ok(&[
+        "simulate",
+        scenario.to_str().unwrap(),
+        "-o",
+        out.to_str().unwrap(),
+    ]);
+    assert!(out.join("dataset.mcap").exists());
+    let bad = d.join("scenarios/bad.toml");
+    std::fs::write(
+        &bad,
+        std::fs::read_to_string(&scenario).unwrap().replace(
+            "initial_heading_sigma_deg = 5.0",
+            "initial_heading_sigma_deg = -5.0",
+        ),
+    )
+    .unwrap();
+    let err = aidnav_err(&[
+        "simulate",
+        bad.to_str().unwrap(),
+        "-o",
+        d.join("bad").to_str().unwrap(),
+    ]);
+    assert!(
+        err.contains("bad.toml") && err.contains("initial_heading_sigma_deg"),
+        "{err}"
+    );
+    assert!(!d.join("bad").join("dataset.mcap").exists());
+}

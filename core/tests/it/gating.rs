@@ -562,3 +562,81 @@ fn without_replay_a_recovery_reports_an_out_of_order_epoch_once() {
     assert!(twice.is_empty(), "reported twice: {twice:?}");
     assert_eq!(seen.len() as u64, total, "every measurement reported once");
 }
+
+/// The outages with the overconfident IMU model, every fix delivered 1.5 s late and a loose
+/// GNSS velocity on time: each fix is replayed with the velocities after it, and a fix that
+/// asks for a gate recovery asks inside its own replay, whose recovery then re-reports from it
+/// on, the velocities after it included. A replay marker's `verdicts` counts the measurement
+/// events of its re-run and of those recoveries (counted once the record's feed is over), so
+/// [`aidnav_core::filter::estimator::reapplied`], what the live aiding process marks and
+/// leaves uncounted, leaves each measurement's first verdict exactly once, as many as the
+/// final stream has. Fails if the count is taken before the recoveries (each recovery inside
+/// a replay then passes one re-applied verdict off as new: a review found it).
+#[test]
+fn a_recovery_inside_a_replay_is_counted_in_it() {
+    use aidnav_core::filter::estimator::reapplied;
+    // A loose velocity (5 m/s, never rejected) on time beside the late fixes: the replay of a
+    // fix 1.5 s late re-applies the velocities after it, and when the fix asks for a recovery
+    // its re-report has them after the asker.
+    let loose = GNSS_VELOCITY
+        .replace("gnss-velocity", "loose-velocity")
+        .replace("sigma_mps = 0.05", "sigma_mps = 5.0")
+        .replace("vertical_sigma_mps = 0.1", "vertical_sigma_mps = 5.0");
+    let s = parse(&format!("{OUTAGES}{loose}"));
+    let cfg = overconfident(&s);
+    let mut keyed: Vec<(f64, Record)> = simulate(&s)
+        .into_iter()
+        .map(|r| match r {
+            Record::Measurement(m) if m.sensor == 0 => (m.t + 1.5, r),
+            _ => (r.t(), r),
+        })
+        .collect();
+    keyed.sort_by(|a, b| {
+        a.0.total_cmp(&b.0)
+            .then(matches!(b.1, Record::Imu(_)).cmp(&matches!(a.1, Record::Imu(_))))
+    });
+    let mut f = filter_from_truth(&s, &cfg, s.seed);
+    f.enable_log();
+    let mut est = Estimator::with_options(
+        f,
+        EstimatorOptions {
+            gate: true,
+            ..EstimatorOptions::smoothing(1.0)
+        },
+    );
+    let (mut replays, mut inside) = (0, 0);
+    let mut first = std::collections::BTreeMap::new();
+    let mut feeds = Vec::new();
+    for (_, r) in &keyed {
+        feeds.push(est.feed(r).unwrap());
+    }
+    feeds.push(est.finish().unwrap());
+    for events in &feeds {
+        let mut in_replay = false;
+        for (e, again) in events.iter().zip(reapplied(events)) {
+            match e {
+                Event::Replayed { .. } => {
+                    replays += 1;
+                    in_replay = true;
+                }
+                Event::Recovered { .. } if in_replay => inside += 1,
+                Event::Measurement(v) if !again => {
+                    *first.entry((v.sensor, v.t.to_bits())).or_insert(0) += 1;
+                }
+                _ => {}
+            }
+        }
+    }
+    let total: u64 = est.stats.iter().map(|x| x.used + x.refused_total()).sum();
+    let twice = first.values().filter(|&&n| n > 1).count();
+    println!(
+        "fixes 1.5 s late, a loose velocity on time, overconfident IMU model: {replays} replays, {inside} recoveries inside one, {} first verdicts ({twice} twice), {total} in the final stream",
+        first.len()
+    );
+    assert!(
+        inside > 0,
+        "no recovery inside a replay: the case tests nothing"
+    );
+    assert_eq!(twice, 0);
+    assert_eq!(first.len() as u64, total);
+}

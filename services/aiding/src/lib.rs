@@ -318,28 +318,9 @@ impl Live {
     /// Count what happened; `true` when the state was corrected.
     fn events(&mut self, events: &[Event]) -> Result<bool> {
         let mut corrected = false;
-        // After a replay's marker, its re-run's verdicts: the measurements applied again (all
-        // but the late one), which are not counted a second time.
-        let mut late = None;
-        let mut rerun = 0;
-        for e in events {
-            if let Event::Replayed {
-                late_t,
-                late_sensor,
-                verdicts,
-                ..
-            } = e
-            {
-                late = Some((*late_t, *late_sensor));
-                rerun = *verdicts;
-            }
-            let again = if let Event::Measurement(v) = e {
-                let in_rerun = rerun > 0;
-                rerun = rerun.saturating_sub(1);
-                in_rerun && late.is_some_and(|l| l != (v.t, v.sensor))
-            } else {
-                false
-            };
+        // The measurements applied again in a replay are not counted a second time.
+        let again = aidnav_core::filter::estimator::reapplied(events);
+        for (e, &again) in events.iter().zip(&again) {
             self.innovation(e, again)?;
             match e {
                 Event::Measurement(_) if again => {}

@@ -244,7 +244,7 @@ impl MissionArgs {
     pub fn check(&self) -> Result<(aidnav_core::offline::Loaded, aidnav_core::offline::Setup)> {
         self.common.check()?;
         let loaded = aidnav_core::offline::load(&self.scenario)?;
-        let setup = aidnav_core::offline::setup(Some((&loaded.file, &loaded.text)), None)?;
+        let setup = aidnav_core::offline::setup_loaded(&loaded)?;
         Ok((loaded, setup))
     }
 

@@ -209,3 +209,33 @@ impl EstimatorOptions {
         }
     }
 }
+
+/// For each of `events` (one feed's, or several feeds' in order), whether it is a measurement
+/// applied again in a replay for another, late measurement: the `verdicts` measurement events
+/// after a [`Event::Replayed`] marker, but the late measurement's own (its first verdict).
+/// The others are first verdicts (a measurement's first report, or after a gate recovery
+/// outside a replay, the asking measurement's and those after it).
+pub fn reapplied(events: &[Event]) -> Vec<bool> {
+    let mut late = None;
+    let mut rest = 0;
+    events
+        .iter()
+        .map(|e| match e {
+            Event::Replayed {
+                late_t,
+                late_sensor,
+                verdicts,
+                ..
+            } => {
+                late = Some((*late_t, *late_sensor));
+                rest = *verdicts;
+                false
+            }
+            Event::Measurement(v) if rest > 0 => {
+                rest -= 1;
+                late != Some((v.t, v.sensor))
+            }
+            _ => false,
+        })
+        .collect()
+}

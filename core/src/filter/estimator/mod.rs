@@ -249,12 +249,14 @@ impl Estimator {
     }
 
     fn feed_one(&mut self, rec: &Record, events: &mut Vec<Event>) -> Result<(), FilterError> {
+        let start = events.len();
         match rec {
             Record::Imu(s) => self.feed_imu(s, events)?,
             Record::Measurement(m) => self.feed_measurement(m, events)?,
             Record::Truth(_) => {}
         }
         self.run_recoveries(events)?;
+        replay::count_replays(events, start);
         self.trim();
         Ok(())
     }

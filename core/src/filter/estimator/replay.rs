@@ -24,22 +24,15 @@ impl Estimator {
             return Ok(());
         };
         let from_t = self.checkpoints[c].core.filter.nav().t;
-        let marker = events.len();
+        // `verdicts` is counted once the record's feed is over (`count_replays`): a gate
+        // recovery asked for in the re-run runs then, and re-reports from its asker on.
         events.push(Event::Replayed {
             from_t,
             late_t: m.t,
             late_sensor: m.sensor,
             verdicts: 0,
         });
-        self.rerun_from(c, flags::LATE_MEASUREMENT, events)?;
-        let n = events[marker + 1..]
-            .iter()
-            .filter(|e| matches!(e, Event::Measurement(_)))
-            .count();
-        if let Event::Replayed { verdicts, .. } = &mut events[marker] {
-            *verdicts = n;
-        }
-        Ok(())
+        self.rerun_from(c, flags::LATE_MEASUREMENT, events)
     }
 
     /// Restore checkpoint `c`, add `flags` to the next row's, and run again, in time order,
@@ -182,5 +175,22 @@ impl Estimator {
         }
         self.imu = self.core.imu;
         self.finals.push_back(item);
+    }
+}
+
+/// Set each replay marker's `verdicts` in `events[start..]`, the events of one record's feed
+/// (its replay and the recoveries run after it): the measurement events after the marker, up
+/// to the next marker.
+pub(super) fn count_replays(events: &mut [Event], start: usize) {
+    let mut n = 0;
+    for e in events[start..].iter_mut().rev() {
+        match e {
+            Event::Measurement(_) => n += 1,
+            Event::Replayed { verdicts, .. } => {
+                *verdicts = n;
+                n = 0;
+            }
+            _ => {}
+        }
     }
 }
