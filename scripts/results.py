@@ -84,7 +84,7 @@ SECTIONS = [
     ("Estimator", [it("estimator::")], "test"),
     ("Smoother", [it("smoother::"), it("estimator::")], "test"),
     ("Export and report", [it("export::"), cli("export:: report::")], "test"),
-    ("Alignment and preprocessing", [it("align:: preproc:: rest::"), cli("preproc:: kf_gins:: csv_mapping::"),
+    ("Alignment and preprocessing", [it("align:: preproc:: rest:: gating::a_recovery_inside_a_replay_is_counted_in_it"), cli("preproc:: kf_gins:: csv_mapping::"),
                                      live("a_car_without_a_rest_stream_detects_its_stands_live")], "test"),
     ("Real timing, late data", [it("timing:: error_state:: gating:: align::"), cli("rover::the_rover_from_kf_gins_text")], "test"),
     ("Land vehicles in simulation", [it("land:: estimator::velocity_sensors_at_declared_rest"), NOT_MET + it("--ignored land::car_monte_carlo_30_runs"),
