@@ -31,6 +31,16 @@ fn preproc(input: &Path, cfg: &Path, out: &Path) -> std::process::Output {
 }
 
 /// [`preproc`] that must succeed: its standard output.
+/// `aidnav preproc` of `sim`'s dataset with `[rest]` and the odometer (`d/rest.toml`) into
+/// `d/pre`, which must succeed: the output directory and the log.
+fn preproc_rest(d: &Path, sim: &Path) -> (std::path::PathBuf, String) {
+    let cfg = d.join("rest.toml");
+    std::fs::write(&cfg, "[rest]\nodometer = \"odometer\"\n").unwrap();
+    let pre = d.join("pre");
+    let log = preproc_ok(&sim.join("dataset.mcap"), &cfg, &pre);
+    (pre, log)
+}
+
 fn preproc_ok(input: &Path, cfg: &Path, out: &Path) -> String {
     let o = preproc(input, cfg, out);
     assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
@@ -192,10 +202,7 @@ fn standstill_detection_adds_a_rest_sensor_the_estimator_takes() {
     let scenario = d.join("stop-and-go.toml");
     std::fs::write(&scenario, STOP_AND_GO).unwrap();
     let sim = simulated(d, scenario.to_str().unwrap());
-    let cfg = d.join("rest.toml");
-    std::fs::write(&cfg, "[rest]\nodometer = \"odometer\"\n").unwrap();
-    let pre = d.join("pre");
-    let log = preproc_ok(&sim.join("dataset.mcap"), &cfg, &pre);
+    let (pre, log) = preproc_rest(d, &sim);
     println!("{log}");
     assert!(log.contains("2 rest intervals"), "{log}");
     let (h, recs) = records(&pre.join("dataset.mcap"));
@@ -238,6 +245,7 @@ fn standstill_detection_adds_a_rest_sensor_the_estimator_takes() {
         &innov[..innov.len().min(2000)]
     );
     // A sensor name the dataset has already: refused, nothing written.
+    let cfg = d.join("rest.toml");
     std::fs::write(&cfg, "[rest]\nname = \"odometer\"\n").unwrap();
     let out = preproc(&sim.join("dataset.mcap"), &cfg, &d.join("bad"));
     let err = String::from_utf8_lossy(&out.stderr);
@@ -269,10 +277,7 @@ fn rest_both_ways(d: &Path, scenario_text: &str, prompt: bool) -> String {
     let scenario = d.join("stop-and-go.toml");
     std::fs::write(&scenario, scenario_text).unwrap();
     let sim = simulated(d, scenario.to_str().unwrap());
-    let cfg = d.join("rest.toml");
-    std::fs::write(&cfg, "[rest]\nodometer = \"odometer\"\n").unwrap();
-    let pre = d.join("pre");
-    preproc_ok(&sim.join("dataset.mcap"), &cfg, &pre);
+    let (pre, _) = preproc_rest(d, &sim);
     let (by_step, in_estimator) = (d.join("by-step"), d.join("in-estimator"));
     aidnav_ok(&[
         "estimate",
@@ -457,10 +462,7 @@ fn the_detector_table_is_checked_where_the_scenario_is_read() {
     );
     assert!(!mc.join("montecarlo.csv").exists());
     let sim = simulated(d, good_file.to_str().unwrap());
-    let cfg = d.join("rest.toml");
-    std::fs::write(&cfg, "[rest]\nodometer = \"odometer\"\n").unwrap();
-    let pre = d.join("pre");
-    let log = preproc_ok(&sim.join("dataset.mcap"), &cfg, &pre);
+    let (pre, log) = preproc_rest(d, &sim);
     assert!(log.contains("[estimator.rest] removed"), "{log}");
     let summary = aidnav_ok(&[
         "estimate",

@@ -419,16 +419,21 @@ fn the_stops_are_found_at_any_imu_rate() {
     }
 }
 
+/// The car with its odometer's readings delivered `delay_s` late.
+fn late_odometer(delay_s: f64) -> String {
+    let text = CAR.replace(
+        "scale_factor_ppm = 3000.0\n",
+        &format!("scale_factor_ppm = 3000.0\ndelivery_delay_s = {delay_s}\n"),
+    );
+    assert_ne!(text, CAR);
+    text
+}
+
 /// An odometer delivered 1.5 s late (longer than the window) is taken by its stamps: the
 /// stops are found as with a prompt one.
 #[test]
 fn a_late_odometer_is_taken_by_its_stamps() {
-    let text = CAR.replace(
-        "scale_factor_ppm = 3000.0\n",
-        "scale_factor_ppm = 3000.0\ndelivery_delay_s = 1.5\n",
-    );
-    assert_ne!(text, CAR);
-    stops_found(&text, "odometer 1.5 s late");
+    stops_found(&late_odometer(1.5), "odometer 1.5 s late");
 }
 
 /// A navigation-grade IMU (its gravity limit 2.0e-3 m/s^2) that climbs about 1 km between two
@@ -489,12 +494,7 @@ fn the_streaming_detector_adds_what_the_step_adds() {
         (1.5, Some(ODOMETER)),
         (4.0, Some(ODOMETER)),
     ] {
-        let text = CAR.replace(
-            "scale_factor_ppm = 3000.0\n",
-            &format!("scale_factor_ppm = 3000.0\ndelivery_delay_s = {delay}\n"),
-        );
-        assert_ne!(text, CAR);
-        let s = parse(&text);
+        let s = parse(&late_odometer(delay));
         let recs = without_own_zaru(&s);
         let truth = truths(&recs);
         let limits = RestLimits::new(&RestSteps::default(), &s, odometer).unwrap();
@@ -519,8 +519,8 @@ fn the_streaming_detector_adds_what_the_step_adds() {
 
 /// Without replay (`replay_window_s = 0`) the estimator's detector waits for nothing: each IMU
 /// sample is judged as it comes, with the odometer readings that have come, so its ZARU is
-/// due before the next record and none is refused as too late (with a strict wait they all
-/// were, 289 of 289 on a 60 s car with a 0.3 s late odometer: a review's probe). The
+/// due before the next record and none is refused as too late (with a strict wait all but
+/// 2 of the 709 were). The
 /// readings that have not come count as none, so the odometer's lateness could cost
 /// detections (never a ZARU while moving); on the car 0.3 s late it costs none: the ZARU
 /// applied are the step's, time for time.
@@ -529,12 +529,7 @@ fn without_replay_the_detector_does_not_wait() {
     use crate::common::{filter_from_truth, sigmas};
     use aidnav_core::filter::FilterConfig;
     use aidnav_core::filter::estimator::{Estimator, Event, Verdict};
-    let text = CAR.replace(
-        "scale_factor_ppm = 3000.0\n",
-        "scale_factor_ppm = 3000.0\ndelivery_delay_s = 0.3\n",
-    );
-    assert_ne!(text, CAR);
-    let s = parse(&text);
+    let s = parse(&late_odometer(0.3));
     let recs = without_own_zaru(&s);
     let truth = truths(&recs);
     let limits = RestLimits::new(&RestSteps::default(), &s, Some(ODOMETER)).unwrap();

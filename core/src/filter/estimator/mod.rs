@@ -266,8 +266,6 @@ impl Estimator {
         let mut events = Vec::new();
         if !self.finished {
             self.finish_rest(&mut events)?;
-        }
-        if !self.finished {
             self.finished = true;
             self.core.filter.flush_covariance()?;
             self.outputs_due(&mut events)?;
