@@ -528,7 +528,7 @@ fn the_streaming_detector_adds_what_the_step_adds() {
 fn without_replay_the_detector_does_not_wait() {
     use crate::common::{filter_from_truth, sigmas};
     use aidnav_core::filter::FilterConfig;
-    use aidnav_core::filter::estimator::{Estimator, Event, Verdict};
+    use aidnav_core::filter::estimator::Estimator;
     let s = parse(&late_odometer(0.3));
     let recs = without_own_zaru(&s);
     let truth = truths(&recs);
@@ -539,21 +539,7 @@ fn without_replay_the_detector_does_not_wait() {
     cfg.timing.replay_window_s = 0.0;
     let mut est =
         Estimator::new(filter_from_truth(&s, &cfg, 1), true).with_rest(Some((ZARU, limits)));
-    let mut applied = Vec::new();
-    let mut take = |events: Vec<Event>| {
-        for e in events {
-            if let Event::Measurement(v) = e
-                && v.sensor == ZARU
-                && matches!(v.verdict, Verdict::Update(_))
-            {
-                applied.push(v.t);
-            }
-        }
-    };
-    for r in &recs {
-        take(est.feed(r).unwrap());
-    }
-    take(est.finish().unwrap());
+    let applied = zaru_applied(&mut est, &recs);
     let zaru = &est.stats[ZARU as usize];
     let moving = applied
         .iter()
@@ -600,4 +586,73 @@ fn a_stopped_imu_does_not_fill_the_detectors_memory() {
     println!("held at most {most} records, {} at the end", r.waiting());
     assert!(most <= MAX_WAITING + 1, "{most}");
     assert_eq!(r.waiting(), 0);
+}
+
+/// One odometer reading stamped far in the future (a crafted or corrupt record) among the
+/// car's, its odometer 1.5 s late: the estimator refuses it as from the future, and the
+/// detector leaves it out as the step does (which takes readings by their stamps, never that
+/// far): had it taken it, its stamp would count as the odometer having come, and the samples
+/// after it would no longer wait for the late readings (found reading the code).
+#[test]
+fn a_future_odometer_stamp_does_not_end_the_wait() {
+    use crate::common::{filter_from_truth, sigmas};
+    use aidnav_core::filter::FilterConfig;
+    use aidnav_core::filter::estimator::Estimator;
+    use aidnav_core::filter::models::Refusal;
+    let s = parse(&late_odometer(1.5));
+    let mut recs = without_own_zaru(&s);
+    let k = recs
+        .iter()
+        .position(|r| matches!(r, Record::Measurement(m) if m.sensor == ODOMETER && m.t > 5.0))
+        .unwrap();
+    let mut crafted = match recs[k] {
+        Record::Measurement(m) => m,
+        _ => unreachable!(),
+    };
+    crafted.t = 1e6;
+    recs.insert(k, Record::Measurement(crafted));
+    let limits = RestLimits::new(&RestSteps::default(), &s, Some(ODOMETER)).unwrap();
+    let (out, _) = detect(recs.clone(), ZARU, limits);
+    let by_step = zaru_times(&out, ZARU);
+    let cfg = FilterConfig::matching(&s, sigmas());
+    let mut est =
+        Estimator::new(filter_from_truth(&s, &cfg, 1), true).with_rest(Some((ZARU, limits)));
+    let mut applied = zaru_applied(&mut est, &recs);
+    let future = est.stats[ODOMETER as usize]
+        .refused
+        .get(&Refusal::Future)
+        .copied();
+    // The replays put the late ZARU in time order in the final stream; compare as sets.
+    applied.sort_by(f64::total_cmp);
+    applied.dedup();
+    println!(
+        "a reading stamped 1e6 s among the late odometer's: {} ZARU applied, the step {}; refused as future {future:?}",
+        applied.len(),
+        by_step.len()
+    );
+    assert_eq!(future, Some(1));
+    assert!(by_step.len() > 700, "{}", by_step.len());
+    assert_eq!(applied, by_step);
+}
+
+/// `recs` fed to `est` and the stream ended: the times of the ZARU updates it reports, in the
+/// order reported (a replay's again).
+fn zaru_applied(est: &mut aidnav_core::filter::estimator::Estimator, recs: &[Record]) -> Vec<f64> {
+    use aidnav_core::filter::estimator::{Event, Verdict};
+    let mut applied = Vec::new();
+    let mut take = |events: Vec<Event>| {
+        for e in events {
+            if let Event::Measurement(v) = e
+                && v.sensor == ZARU
+                && matches!(v.verdict, Verdict::Update(_))
+            {
+                applied.push(v.t);
+            }
+        }
+    };
+    for r in recs {
+        take(est.feed(r).unwrap());
+    }
+    take(est.finish().unwrap());
+    applied
 }

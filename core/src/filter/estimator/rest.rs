@@ -23,7 +23,7 @@
 
 use std::collections::VecDeque;
 
-use super::{Estimator, Event, FilterError, Refusal, refused};
+use super::{Estimator, Event, FilterError, Refusal, Verdict, refused};
 use crate::dataset::records::{Measurement, Record, SensorInfo};
 use crate::filter::config::SensorModel;
 use crate::filter::settings::EstimatorSettings;
@@ -120,6 +120,7 @@ impl Estimator {
         for z in rest.before(rec) {
             self.feed_one(&Record::Measurement(z), events)?;
         }
+        let from = events.len();
         match rec {
             Record::Measurement(m) if m.sensor == index => {
                 let reason = Refusal::UnknownSensor;
@@ -128,7 +129,17 @@ impl Estimator {
             }
             _ => self.feed_one(rec, events)?,
         }
-        if let Some(r) = self.rest.as_mut() {
+        // A measurement stamped beyond the IMU's reach, which the estimator refuses, is not the
+        // detector's either: the step takes readings by their stamps and never reaches it, and
+        // an odometer's stamp taken here would end the samples' wait for the late readings.
+        let future = matches!(rec, Record::Measurement(m) if events[from..].iter().any(|e| {
+            matches!(e, Event::Measurement(v) if v.sensor == m.sensor
+                && v.t.to_bits() == m.t.to_bits()
+                && v.verdict == Verdict::Refused(Refusal::Future))
+        }));
+        if let Some(r) = self.rest.as_mut()
+            && !future
+        {
             r.after(rec);
         }
         Ok(())
