@@ -183,11 +183,20 @@ impl EstimatorSettings {
     /// Settings for `base` (the filter model matching the data's scenario) from the
     /// `[estimator]` table of `src`, if it has one.
     pub fn parse(src: Source<'_>, base: &FilterConfig) -> Result<Self, ScenarioError> {
-        let file: RawFile = toml::from_str(src.text).map_err(|e| ScenarioError {
-            file: src.file.to_owned(),
-            line: e.span().map(|s| src.line(s)),
-            key: "estimator".into(),
-            message: e.message().to_owned(),
+        let file: RawFile = toml::from_str(src.text).map_err(|e| {
+            let line = e.span().map(|s| src.line(s));
+            // The key on the offending line, with its table (`estimator.rest.window_s`);
+            // the table when the line has none (a missing key's span is its table).
+            let key = line
+                .and_then(|l| src.key_at(l))
+                .filter(|k| k.starts_with("estimator"))
+                .unwrap_or_else(|| "estimator".into());
+            ScenarioError {
+                file: src.file.to_owned(),
+                line,
+                key: crate::policy::clip(&key).into_owned(),
+                message: e.message().trim().to_owned(),
+            }
         })?;
         let mut filter = base.clone();
         let mut ignored = vec![false; filter.sensors.len()];
@@ -574,6 +583,7 @@ impl EstimatorSettings {
             start_s,
             rest: raw.rest.map(|r| super::estimator::RestRequest {
                 line: src.line(r.span()),
+                key_lines: src.key_lines(r.span()),
                 file: src.file.to_owned(),
                 steps: r.into_inner(),
                 resolved: None,

@@ -656,3 +656,62 @@ fn zaru_applied(est: &mut aidnav_core::filter::estimator::Estimator, recs: &[Rec
     take(est.finish().unwrap());
     applied
 }
+
+/// A bad value in `[estimator.rest]` is named at its own line with its dotted key, both when
+/// the detector's checks refuse it and when it does not parse; a default's error (none set)
+/// has the table's line. Before, every error had the table's line, and a parse error named
+/// only `estimator`.
+#[test]
+fn an_estimator_rest_error_names_its_key_and_line() {
+    use aidnav_core::filter::FilterConfig;
+    use aidnav_core::filter::settings::EstimatorSettings;
+    use aidnav_core::sim::scenario::Source;
+    let text = CAR.replace(
+        "[[sensor]]\nname = \"zaru\"\nkind = \"zaru\"\nsigma_deg_per_s = 0.01\ntiming = { rate_hz = 10.0 }",
+        "",
+    );
+    let s = parse(&text);
+    let cfg = FilterConfig::matching(&s, crate::common::sigmas());
+    let settle = |table: &str| {
+        let t = format!("[estimator]\noutput_rate_hz = 10.0\n\n[estimator.rest]\n{table}");
+        let e = EstimatorSettings::parse(Source::new("e.toml", &t), &cfg)
+            .and_then(|mut st| st.resolve_rest(&s))
+            .unwrap_err();
+        (e.line, e.key.clone(), e.to_string())
+    };
+    // Line 4 is the header; the keys follow it.
+    let (line, key, m) = settle("odometer = \"odometer\"\n# a comment\nwindow_s = 0.0\n");
+    assert_eq!(
+        (line, key.as_str()),
+        (Some(7), "estimator.rest.window_s"),
+        "{m}"
+    );
+    let (line, key, m) = settle("odometer = \"nope\"\n");
+    assert_eq!(
+        (line, key.as_str()),
+        (Some(5), "estimator.rest.odometer"),
+        "{m}"
+    );
+    let (line, key, m) = settle("window_s = 1.0\nnoise_factor = \"x\"\n");
+    assert_eq!(
+        (line, key.as_str()),
+        (Some(6), "estimator.rest.noise_factor"),
+        "{m}"
+    );
+    let (line, key, m) = settle("window_s = 1.0\nbogus = 1\n");
+    assert_eq!(
+        (line, key.as_str()),
+        (Some(6), "estimator.rest.bogus"),
+        "{m}"
+    );
+    // An inline table: its line, whatever key is wrong.
+    let t = "[estimator]\noutput_rate_hz = 10.0\nrest = { window_s = -1.0 }\n";
+    let e = EstimatorSettings::parse(Source::new("e.toml", t), &cfg)
+        .and_then(|mut st| st.resolve_rest(&s))
+        .unwrap_err();
+    assert_eq!(
+        (e.line, e.key.as_str()),
+        (Some(3), "estimator.rest.window_s"),
+        "{e}"
+    );
+}

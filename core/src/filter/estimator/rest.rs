@@ -42,6 +42,8 @@ pub struct RestRequest {
     pub file: String,
     /// 1-based line of the table.
     pub line: usize,
+    /// 1-based line of each key set in the table, for errors (empty for an inline table).
+    pub key_lines: Vec<(String, usize)>,
     /// The sensor index and limits ([`EstimatorSettings::resolve_rest`]).
     pub resolved: Option<(u16, RestLimits)>,
 }
@@ -59,11 +61,20 @@ impl EstimatorSettings {
             return Ok(());
         }
         let infos: Vec<SensorInfo> = self.filter.sensors.iter().map(|s| s.info.clone()).collect();
-        let fail = |e: crate::preproc::PreprocError| ScenarioError {
-            file: req.file.clone(),
-            line: Some(req.line),
-            key: format!("estimator.{}", e.field),
-            message: e.what,
+        let fail = |e: crate::preproc::PreprocError| {
+            // The key's own line where the table sets it (a default's error has the table's).
+            let key = e.field.strip_prefix("rest.");
+            let line = req
+                .key_lines
+                .iter()
+                .find(|(k, _)| Some(k.as_str()) == key)
+                .map_or(req.line, |(_, l)| *l);
+            ScenarioError {
+                file: req.file.clone(),
+                line: Some(line),
+                key: format!("estimator.{}", e.field),
+                message: e.what,
+            }
         };
         let odometer = check_sensors(&req.steps, &infos).map_err(fail)?;
         let limits = RestLimits::new(&req.steps, scenario, odometer).map_err(fail)?;

@@ -123,6 +123,60 @@ impl<'a> Source<'a> {
             .count()
             + 1
     }
+    /// The dotted key set on 1-based `line` (`key = value`), with the table whose header
+    /// stands last before it (`[a.b]` then `c = 1` gives `a.b.c`); a header line gives its
+    /// table. None past the end or on a line that is neither.
+    pub(crate) fn key_at(&self, line: usize) -> Option<String> {
+        let lines: Vec<&str> = self.text.lines().collect();
+        let here = lines.get(line.checked_sub(1)?)?.trim();
+        let header = |l: &str| {
+            let l = l.trim();
+            l.starts_with('[').then(|| {
+                let name = l.split(']').next().unwrap_or("").trim_matches(['[', ' ']);
+                name.to_owned()
+            })
+        };
+        if let Some(h) = header(here) {
+            return Some(h);
+        }
+        let (key, _) = here.split_once('=')?;
+        let key = key.trim().trim_matches(['"', '\'']);
+        if key.is_empty() || key.starts_with('#') {
+            return None;
+        }
+        let table = lines[..line - 1].iter().rev().find_map(|l| header(l));
+        Some(match table {
+            Some(t) if !t.is_empty() => format!("{t}.{key}"),
+            _ => key.to_owned(),
+        })
+    }
+
+    /// 1-based lines of the `key = value` lines of the table whose value starts at `span`
+    /// (up to the next table header), by key; empty for an inline table, whose keys share
+    /// its line.
+    pub(crate) fn key_lines(&self, span: core::ops::Range<usize>) -> Vec<(String, usize)> {
+        let start = span.start.min(self.text.len());
+        let rest = &self.text[start..];
+        if rest.trim_start().starts_with('{') {
+            return Vec::new();
+        }
+        let first = self.line(span);
+        let mut out = Vec::new();
+        for (i, l) in rest.lines().enumerate() {
+            let l = l.trim();
+            if i > 0 && l.starts_with('[') {
+                break;
+            }
+            if let Some((k, _)) = l.split_once('=') {
+                let k = k.trim().trim_matches(['"', '\'']);
+                if !k.is_empty() && !k.starts_with('#') {
+                    out.push((k.to_owned(), first + i));
+                }
+            }
+        }
+        out
+    }
+
     fn loc(&self, span: core::ops::Range<usize>) -> Loc {
         Loc {
             file: self.file.to_owned(),
