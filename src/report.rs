@@ -711,8 +711,25 @@ pub fn write_report(dir: &Path, o: &Options) -> Result<Verdict> {
         }
     }
 
+    // IMU samples the estimator refused (its summary's count; a live run names its own
+    // refusals in live-failures.txt below): the solution bridged their time as a gap.
+    let live_failures = dir.join("live-failures.txt");
+    if let Some(p) = &inp.summary
+        && !live_failures.exists()
+    {
+        let summary = fs::read_to_string(p).with_context(|| format!("reading {}", p.display()))?;
+        if let Some((bad, order)) = imu_refusals(&summary)
+            && bad + order > 0
+        {
+            reasons.push(format!(
+                "the estimator refused {} IMU samples ({bad} bad values, {order} out of order): their time was bridged as a gap",
+                bad + order
+            ));
+        }
+    }
+
     // What a live run (`aidnav live`) lost or refused, one reason per line.
-    if let Ok(text) = fs::read_to_string(dir.join("live-failures.txt")) {
+    if let Ok(text) = fs::read_to_string(&live_failures) {
         reasons.extend(
             text.lines()
                 .filter(|l| !l.trim().is_empty())
@@ -795,6 +812,19 @@ tr.bad{{background:#fdd}} figure{{margin:16px 0}} figcaption{{font-weight:bold}}
 
 /// Position fixes from the dataset, as (east, north) from the origin; a dataset that does not
 /// read to its end adds a note (the fixes read up to there are shown).
+/// The IMU samples refused as bad values and as out of order, from a summary's
+/// `imu samples  N (B refused as bad values, O out of order, S before the start)` line.
+fn imu_refusals(summary: &str) -> Option<(u64, u64)> {
+    let line = summary.lines().find(|l| l.starts_with("imu samples"))?;
+    let (_, inner) = line.split_once('(')?;
+    let mut counts = inner.split(", ").map(|part| {
+        part.split_whitespace()
+            .next()
+            .and_then(|n| n.parse::<u64>().ok())
+    });
+    Some((counts.next()??, counts.next()??))
+}
+
 fn read_fixes(path: &Path, origin: &Position, notes: &mut Vec<String>) -> Vec<(f64, f64)> {
     use aidnav_core::dataset::DatasetReader;
     use aidnav_core::dataset::records::{MeasValue, Record};

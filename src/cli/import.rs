@@ -37,9 +37,10 @@ pub struct KfGinsArgs {
     /// The GNSS position file.
     #[arg(long)]
     gnss: PathBuf,
-    /// A `.nav` reference trajectory to write as truth.csv.
-    #[arg(long)]
-    truth: Option<PathBuf>,
+    /// A `.nav` reference trajectory to write as truth.csv (`--reference`, as for NaveGo; the
+    /// old spelling `--truth` is still taken).
+    #[arg(long, alias = "truth")]
+    reference: Option<PathBuf>,
     /// Output directory.
     #[arg(short, long)]
     output: PathBuf,
@@ -1195,7 +1196,7 @@ fn kfgins(a: &KfGinsArgs) -> Result<ExitCode> {
     rotate_rows(&mut imu, &rot);
     let mut gnss = kfgins::read_gnss(&read(&a.gnss)?, &a.gnss.display().to_string())?;
     shift_rows(&mut gnss, time_offset(&a.common)?);
-    let truth = match &a.truth {
+    let truth = match &a.reference {
         Some(p) => Some(kfgins::read_nav(&read(p)?, &p.display().to_string())?),
         None => None,
     };
@@ -1204,7 +1205,7 @@ fn kfgins(a: &KfGinsArgs) -> Result<ExitCode> {
     let mut run = Run::new("import", &a.output);
     run.input("imu", &a.imu)?;
     run.input("gnss", &a.gnss)?;
-    if let Some(t) = &a.truth {
+    if let Some(t) = &a.reference {
         run.input("truth", t)?;
     }
     run.setting("format", "kf-gins");

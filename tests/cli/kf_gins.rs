@@ -370,3 +370,44 @@ fn bad_lines_name_the_file_and_line() {
     let err = String::from_utf8(import(dir.path(), "gnss.txt").stderr).unwrap();
     assert!(err.contains("angle increment above pi"), "{err}");
 }
+
+/// The reference trajectory is `--reference` for KF-GINS as for NaveGo (one spelling across
+/// the importers; it was `--truth` here), and the old spelling still works: both write the
+/// `.nav` rows inside the IMU span as truth.csv.
+#[test]
+fn the_reference_flag_is_spelled_as_for_navego() {
+    let dir = tempfile::tempdir().unwrap();
+    write_fixture(dir.path());
+    let (_, g) = super::rover();
+    let mut nav = String::new();
+    let mut n = 0;
+    for (i, &t) in g.t.iter().enumerate().step_by(100) {
+        let [lat, lon, h] = g.llh[i];
+        let v = g.vel[i];
+        writeln!(
+            nav,
+            "2000 {t:.6} {:.10} {:.10} {h:.4} {} {} {} 0 0 0",
+            lat.to_degrees(),
+            lon.to_degrees(),
+            v[0],
+            v[1],
+            v[2]
+        )
+        .unwrap();
+        n += 1;
+    }
+    std::fs::write(dir.path().join("ref.nav"), nav).unwrap();
+    let r = dir.path().join("ref.nav");
+    for flag in ["--reference", "--truth"] {
+        let out = import_with(dir.path(), "gnss.txt", &[flag, r.to_str().unwrap()]);
+        assert!(
+            out.status.success(),
+            "{flag}: {}",
+            String::from_utf8_lossy(&out.stderr)
+        );
+        let truth = std::fs::read_to_string(dir.path().join("truth.csv")).unwrap();
+        let rows = truth.lines().filter(|l| !l.starts_with('#')).count() - 1;
+        println!("{flag}: {rows} truth rows of {n} in ref.nav");
+        assert!(rows + 2 >= n && rows <= n, "{flag}: {rows} of {n}");
+    }
+}

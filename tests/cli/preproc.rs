@@ -436,8 +436,14 @@ fn the_detector_table_is_checked_where_the_scenario_is_read() {
     ]);
     let err = String::from_utf8_lossy(&out.stderr);
     assert!(!out.status.success());
+    // The key's own line.
+    let key_line = 1 + bad
+        .lines()
+        .position(|l| l == "odometer = \"wheel\"")
+        .unwrap();
+    assert!(key_line > line);
     assert!(
-        err.contains(&format!("bad.toml:{line}:")) && err.contains("`estimator.rest.odometer`"),
+        err.contains(&format!("bad.toml:{key_line}:")) && err.contains("`estimator.rest.odometer`"),
         "{err}"
     );
     assert!(!d.join("bad").join("dataset.mcap").exists());

@@ -101,3 +101,61 @@ fn a_consistent_run_is_green_and_renders_in_headless_chromium() {
     assert_eq!(&png[..8], b"\x89PNG\r\n\x1a\n");
     assert!(png.len() > 50_000, "screenshot of {} bytes", png.len());
 }
+
+/// A dataset with one IMU sample stamped 5 s ahead of its neighbours (written by another
+/// tool, or corrupt): the estimate bridges to it and refuses the 500 samples it hides, and the
+/// report is RED naming them. Before, only the summary's line counted them (and 1 of the 500,
+/// see `timing::a_sample_stamped_ahead_counts_every_sample_it_hides`); the report was RED here
+/// for the constraint's NIS alone, without a word on the IMU.
+#[test]
+fn refused_imu_samples_make_the_report_red() {
+    use aidnav_core::dataset::records::Record;
+    use aidnav_core::dataset::{DatasetReader, DatasetWriter};
+    let dir = tempfile::tempdir().unwrap();
+    let d = dir.path().to_str().unwrap();
+    aidnav_ok(&["simulate", "car-gnss", "-o", d, "--duration-s", "60"]);
+    let src = dir.path().join("dataset.mcap");
+    let mut r = DatasetReader::new(std::fs::File::open(&src).unwrap()).unwrap();
+    let header = r.header().clone();
+    let mut recs = Vec::new();
+    while let Some(rec) = r.next_record() {
+        recs.push(rec.unwrap());
+    }
+    drop(r);
+    let k = recs
+        .iter()
+        .position(|r| matches!(r, Record::Imu(i) if i.t > 30.0))
+        .unwrap();
+    let Record::Imu(i) = &mut recs[k] else {
+        unreachable!()
+    };
+    i.t += 5.0;
+    let data = dir.path().join("jumped.mcap");
+    let mut w = DatasetWriter::new(
+        std::io::BufWriter::new(std::fs::File::create(&data).unwrap()),
+        &header,
+    )
+    .unwrap();
+    for rec in &recs {
+        w.write(rec).unwrap();
+    }
+    w.finish().unwrap();
+    let out = dir.path().join("est");
+    let o = out.to_str().unwrap();
+    aidnav_ok(&["estimate", data.to_str().unwrap(), "-o", o]);
+    let summary = std::fs::read_to_string(out.join("summary.txt")).unwrap();
+    assert!(summary.contains("500 out of order"), "{summary}");
+    let text = String::from_utf8(aidnav(&["report", o]).stdout).unwrap();
+    println!("{text}");
+    assert!(
+        text.contains("verdict: RED")
+            && text.contains("refused 500 IMU samples (0 bad values, 500 out of order)"),
+        "{text}"
+    );
+    // The same data with its stamps as simulated: GREEN (the reason is the sample's).
+    let clean = dir.path().join("clean");
+    let c = clean.to_str().unwrap();
+    aidnav_ok(&["estimate", src.to_str().unwrap(), "-o", c]);
+    let text = String::from_utf8(aidnav(&["report", c]).stdout).unwrap();
+    assert!(text.contains("verdict: GREEN"), "{text}");
+}

@@ -326,3 +326,35 @@ fn a_fix_older_than_the_window_is_refused_and_counted() {
     let (_, _, est) = estimate(&s, &cfg, &recs);
     assert_eq!((est.stats[0].used, est.stats[0].late), (301, 301));
 }
+
+/// One IMU sample stamped 5 s ahead of its neighbours (a crafted or corrupt stamp): the
+/// estimator bridges the 5 s to it and refuses the 500 samples after it as out of order, and
+/// says so. The refusals were counted in the state a replay restores, and the car's late
+/// fixes replay it: the count said 1 of the 500 (0.5 s ahead: 1 of 50).
+#[test]
+fn a_sample_stamped_ahead_counts_every_sample_it_hides() {
+    let s = parse(include_str!("../../../config/scenarios/car-gnss.toml"));
+    let cfg = FilterConfig::matching(&s, sigmas());
+    let mut recs = simulate(&s);
+    let n = recs.iter().filter(|r| matches!(r, Record::Imu(_))).count() as u64;
+    let k = recs
+        .iter()
+        .position(|r| matches!(r, Record::Imu(i) if i.t > 100.0))
+        .unwrap();
+    let Record::Imu(i) = &mut recs[k] else {
+        unreachable!()
+    };
+    i.t += 5.0;
+    let (_, _, est) = estimate(&s, &cfg, &recs);
+    let imu = est.imu;
+    println!("a sample 5 s ahead: {imu:?}");
+    assert_eq!(imu.refused_order, 500);
+    assert_eq!(imu.samples + imu.refused(), n);
+    assert_eq!(
+        (imu.gaps, imu.degraded_gaps, imu.bridged_steps),
+        (1, 1, 500)
+    );
+    // The replays that restored the count did happen.
+    let replays: u64 = est.stats.iter().map(|st| st.late).sum();
+    assert!(replays > 0, "no replay");
+}

@@ -142,6 +142,10 @@ pub struct Estimator {
     pub stats: Vec<SensorStats>,
     /// IMU statistics (the final stream's, once [`Estimator::finish`] has run).
     pub imu: ImuStats,
+    /// The IMU refusals on arrival (out of order, bad values, before the start): kept out of
+    /// the checkpointed state, which a replay restores and re-runs without the refused
+    /// samples (their counts were lost: 1 of 500 samples refused after a stamp 5 s ahead).
+    arrivals: ImuStats,
     finished: bool,
     /// Standstill detection on the fed records ([`Estimator::with_rest`]).
     rest: Option<RestStream>,
@@ -209,6 +213,7 @@ impl Estimator {
             rows_emitted: 0,
             stats: vec![SensorStats::default(); n],
             imu: ImuStats::default(),
+            arrivals: ImuStats::default(),
             finished: false,
             rest: None,
         };
@@ -233,7 +238,12 @@ impl Estimator {
     }
     /// IMU statistics so far (the current, possibly still replayable, stream).
     pub fn imu_stats(&self) -> ImuStats {
-        self.core.imu
+        ImuStats {
+            refused_order: self.arrivals.refused_order,
+            refused_bad: self.arrivals.refused_bad,
+            before_start: self.arrivals.before_start,
+            ..self.core.imu
+        }
     }
 
     /// Take the final items (in order) produced so far.
@@ -272,7 +282,7 @@ impl Estimator {
             self.drain_log();
             self.checkpoints.clear();
             self.commit_all();
-            self.imu = self.core.imu;
+            self.imu = self.imu_stats();
         }
         Ok(events)
     }
@@ -285,15 +295,15 @@ impl Estimator {
         let now = self.now();
         if !s.t.is_finite() || s.t <= now {
             if s.t.is_finite() && s.t <= self.start_t && self.core.imu.samples == 0 {
-                self.core.imu.before_start += 1;
+                self.arrivals.before_start += 1;
             } else {
-                self.core.imu.refused_order += 1;
+                self.arrivals.refused_order += 1;
             }
             return Ok(());
         }
         if validate(&s.inc).is_err() {
             // A bad sample is refused and bridged like a lost one by the next good sample.
-            self.core.imu.refused_bad += 1;
+            self.arrivals.refused_bad += 1;
             self.core.flags |= flags::IMU_REFUSED;
             return Ok(());
         }

@@ -173,7 +173,7 @@ impl Estimator {
                 Verdict::Refused(reason) => st.refuse(*reason),
             }
         }
-        self.imu = self.core.imu;
+        self.imu = self.imu_stats();
         self.finals.push_back(item);
     }
 }
