@@ -267,6 +267,16 @@ pub fn add_delta_e(
     ecef_to_n_and_h(&(n_and_h_to_ecef(n_ea_e, h_a, ell) + *p_ab_e), ell)
 }
 
+/// Distance from `n` to the nearer pole on a sphere of the Earth's mean radius [m]: the
+/// angle between `n` and the pole's axis (exact to the last bit near the pole, where the
+/// north direction is undefined), times 6371 km. For limits such as "within 10 m of a pole"
+/// (`1 - |n_z|` falls as the square of the distance: a limit of 10 m written on it held
+/// within 11.3 km).
+pub fn pole_distance_m(n: &Vec3<E>) -> f64 {
+    let v = n.into_vector();
+    v.x.hypot(v.y).atan2(v.z.abs()) * 6.371e6
+}
+
 /// Great-circle (surface) angle between two n-vectors [rad], well conditioned for all angles
 /// (Gade (2010) eq. 16): `atan2(|n_a x n_b|, n_a . n_b)`.
 pub fn great_circle_angle(n_a: &Vec3<E>, n_b: &Vec3<E>) -> f64 {

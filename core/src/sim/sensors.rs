@@ -528,8 +528,7 @@ impl AidingSimulator {
                 vertical_sigma_mps,
             } => {
                 let nav = truth.nav_state();
-                let nz = nav.position().n_eb_e.get(2);
-                if (1.0 - nz.abs()) * 6.4e6 < 10.0 {
+                if crate::nvector::pole_distance_m(&nav.position().n_eb_e) < 10.0 {
                     return None;
                 }
                 let v_b = truth.v_eb_b + truth.omega_eb_b().cross(&lever);

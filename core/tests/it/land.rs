@@ -1167,3 +1167,66 @@ fn a_standing_filter_learns_the_heading_a_plain_linear_filter_learns() {
         sd(pf, pairs[0].1).to_degrees()
     );
 }
+
+/// The car with GNSS velocity alone, 11 km from the North Pole across the date line (89.9 N,
+/// 179.99 E): every velocity is simulated and used, as at 59.91 N, and the estimate is as
+/// consistent. The pole cut-off ("within 10 m", where north is undefined) was written on
+/// `1 - |n_z|`, which falls as the square of the distance: it held within 11.3 km, and at
+/// 89.9 N the simulator made none of the 350 velocities (and the filter would have refused
+/// them, as it refused a compass's headings).
+#[test]
+fn gnss_velocity_is_used_eleven_km_from_the_pole() {
+    use aidnav_core::filter::models::Refusal;
+    use aidnav_core::nvector::{n_from_lat_lon, pole_distance_m};
+    let d = pole_distance_m(&n_from_lat_lon(89.9f64.to_radians(), 3.0));
+    assert!((d - 11_119.5).abs() < 1.0, "{d}");
+    let ten = pole_distance_m(&n_from_lat_lon(
+        (90.0 - (10.0f64 / 6.371e6).to_degrees()).to_radians(),
+        1.0,
+    ));
+    assert!((ten - 10.0).abs() < 1e-6, "{ten}");
+    let plain = car_with(&["gnss-velocity"]);
+    let text = CAR
+        .replace("lat_deg = 59.91\n", "lat_deg = 89.9\n")
+        .replace("lon_deg = 10.75\n", "lon_deg = 179.99\n");
+    assert_ne!(text, CAR);
+    let polar = with_sensors(&text, &["gnss-velocity"]);
+    let count = |s: &Scenario| {
+        let mut n = 0;
+        simulate::<std::convert::Infallible>(
+            s,
+            |r| {
+                n += usize::from(matches!(r, Record::Measurement(_)));
+                Ok(())
+            },
+            |_| {},
+        )
+        .unwrap();
+        n
+    };
+    let (n_plain, n_polar) = (count(&plain), count(&polar));
+    let cfg = FilterConfig::matching(&polar, sigmas());
+    let (_, est) = estimate(&polar, &cfg, 11);
+    let st = &est.stats[0];
+    let r = scored(&polar, &cfg, 11, false);
+    let mut inside = (0, 0);
+    for e in &r.epochs {
+        for g in 1..3 {
+            for k in 0..3 {
+                inside.1 += 1;
+                inside.0 += usize::from(e.error[g][k].abs() <= 3.0 * e.sigma[g][k]);
+            }
+        }
+    }
+    let frac = inside.0 as f64 / inside.1 as f64;
+    println!(
+        "car at 89.9 N 179.99 E, GNSS velocity alone: {n_polar} velocities simulated ({n_plain} at 59.91 N), {} used, {:?} refused; velocity and attitude within 3 sigma {:.1} %",
+        st.used,
+        st.refused,
+        100.0 * frac
+    );
+    assert_eq!(n_polar, n_plain);
+    assert_eq!(st.refused.get(&Refusal::NorthAtPole), None);
+    assert!(st.used as usize + 5 >= n_polar, "{} of {n_polar}", st.used);
+    assert!(frac > 0.97, "{frac}");
+}

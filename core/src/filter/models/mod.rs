@@ -302,8 +302,8 @@ pub fn prepare(
             }
             let s = sigma(sigma_rad)?;
             // Heading is undefined at the poles: refuse within 10 m of one.
-            let nz = crate::nvector::n_from_c_el(&filter.nav().c_el).get(2);
-            if (1.0 - nz.abs()) * 6.4e6 < 10.0 {
+            let n = crate::nvector::n_from_c_el(&filter.nav().c_el);
+            if crate::nvector::pole_distance_m(&n) < 10.0 {
                 return Err(Refusal::HeadingAtPole);
             }
             Box::new(Heading {
@@ -327,8 +327,8 @@ pub fn prepare(
                 return Err(Refusal::Absurd);
             }
             let (sh, sv) = (sigma(sigma_horizontal_mps)?, sigma(sigma_vertical_mps)?);
-            let nz = crate::nvector::n_from_c_el(&filter.nav().c_el).get(2);
-            if (1.0 - nz.abs()) * 6.4e6 < 10.0 {
+            let n = crate::nvector::n_from_c_el(&filter.nav().c_el);
+            if crate::nvector::pole_distance_m(&n) < 10.0 {
                 return Err(Refusal::NorthAtPole);
             }
             Box::new(VelocityNed {
