@@ -3,6 +3,7 @@
 //!
 //! Colours follow the NavLab paper: truth black, measurements blue, filter green, smoother red.
 
+use std::collections::BTreeMap;
 use std::fmt::Write as _;
 use std::fs;
 use std::path::{Path, PathBuf};
@@ -41,7 +42,8 @@ pub struct Verdict {
 pub struct Options {
     /// Red when the smoothed (or filtered) horizontal sigma exceeds this anywhere [m].
     pub max_horizontal_sigma_m: Option<f64>,
-    /// Red when a sensor's gate rejects more than this fraction of its measurements.
+    /// Red when a sensor's gate rejects more than this fraction of its measurements, or the
+    /// estimator refuses more (other than before the start); a sensor with none used is red.
     pub max_rejection_rate: f64,
 }
 
@@ -589,6 +591,39 @@ pub fn write_report(dir: &Path, o: &Options) -> Result<Verdict> {
                 flags.push(format!(
                     "the gate rejected {:.1} % of its measurements (limit {:.1} %)",
                     rate * 100.0,
+                    o.max_rejection_rate * 100.0
+                ));
+            }
+            // Measurements the estimator refused (late, future, unusable where they are):
+            // a sensor that gave nothing, or lost more than the limit for other reasons than
+            // coming before the estimate's start, is named.
+            let mut why: BTreeMap<&str, usize> = BTreeMap::new();
+            for i in &mine {
+                if let Some(r) = &i.refused {
+                    *why.entry(r.as_str()).or_default() += 1;
+                }
+            }
+            let listed = || {
+                let mut v: Vec<(&&str, &usize)> = why.iter().collect();
+                v.sort_by(|a, b| b.1.cmp(a.1));
+                v.iter()
+                    .map(|(r, n)| format!("{n} {r}"))
+                    .collect::<Vec<_>>()
+                    .join(", ")
+            };
+            let unusable = refused - why.get("before the start").copied().unwrap_or(0);
+            if used.is_empty() && rejected.is_empty() {
+                flags.push(format!(
+                    "none of its {} measurements used ({} refused: {})",
+                    mine.len(),
+                    refused,
+                    listed()
+                ));
+            } else if unusable as f64 > o.max_rejection_rate * mine.len() as f64 {
+                flags.push(format!(
+                    "the estimator refused {:.1} % of its measurements ({}; limit {:.1} %)",
+                    100.0 * unusable as f64 / mine.len() as f64,
+                    listed(),
                     o.max_rejection_rate * 100.0
                 ));
             }

@@ -15,7 +15,9 @@ pub struct Args {
     /// Red when the horizontal sigma (smoothed, else filtered) exceeds this anywhere [m].
     #[arg(long)]
     max_horizontal_sigma_m: Option<f64>,
-    /// Red when the gate rejects more than this percentage of a sensor's measurements.
+    /// Red when the gate rejects more than this percentage of a sensor's measurements, or the
+    /// estimator refuses more (late, future-stamped, unusable where they are; not those
+    /// before the estimate's start). A sensor with none used is red whatever the limit.
     #[arg(long, default_value_t = 5.0)]
     max_rejection_percent: f64,
 }

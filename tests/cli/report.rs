@@ -159,3 +159,68 @@ fn refused_imu_samples_make_the_report_red() {
     let text = String::from_utf8(aidnav(&["report", c]).stdout).unwrap();
     assert!(text.contains("verdict: GREEN"), "{text}");
 }
+
+/// A sensor the estimator could not use is named in the verdict: the car's odometer delivered
+/// 5.5 s late (older than the 5 s replay window: all but the last readings refused), and the
+/// same odometer shifted 1000 s back by a preprocessing step (every reading before the
+/// estimate's start: none used). Both reports were GREEN, the refusals only in the table.
+#[test]
+fn a_sensor_the_estimator_refused_makes_the_report_red() {
+    let car = include_str!("../../config/scenarios/car-gnss.toml");
+    let dir = tempfile::tempdir().unwrap();
+    let text = car.replace(
+        "scale_factor_ppm = 3000.0\n",
+        "scale_factor_ppm = 3000.0\ndelivery_delay_s = 5.5\n",
+    );
+    assert_ne!(text, car);
+    let s = dir.path().join("late.toml");
+    std::fs::write(&s, text).unwrap();
+    let d = dir.path().to_str().unwrap();
+    aidnav_ok(&[
+        "simulate",
+        s.to_str().unwrap(),
+        "-o",
+        d,
+        "--duration-s",
+        "60",
+    ]);
+    aidnav_ok(&["estimate", &format!("{d}/dataset.mcap"), "-o", d]);
+    let text = String::from_utf8(aidnav(&["report", d]).stdout).unwrap();
+    println!("odometer 5.5 s late: {text}");
+    assert!(
+        text.contains("verdict: RED")
+            && text.contains("odometer: the estimator refused")
+            && text.contains("older than the replay window; limit 5.0 %)"),
+        "{text}"
+    );
+    // Shifted before the start.
+    let sim = dir.path().join("sim");
+    let p = sim.to_str().unwrap();
+    aidnav_ok(&["simulate", "car-gnss", "-o", p, "--duration-s", "60"]);
+    let cfg = dir.path().join("shift.toml");
+    std::fs::write(
+        &cfg,
+        "[[sensor]]\nname = \"odometer\"\ntime_offset_s = -1000.0\n",
+    )
+    .unwrap();
+    let pre = dir.path().join("pre");
+    let q = pre.to_str().unwrap();
+    aidnav_ok(&[
+        "preproc",
+        &format!("{p}/dataset.mcap"),
+        "-c",
+        cfg.to_str().unwrap(),
+        "-o",
+        q,
+    ]);
+    aidnav_ok(&["estimate", &format!("{q}/dataset.mcap"), "-o", q]);
+    let text = String::from_utf8(aidnav(&["report", q]).stdout).unwrap();
+    println!("odometer 1000 s early: {text}");
+    assert!(
+        text.contains("verdict: RED")
+            && text.contains(
+                "odometer: none of its 601 measurements used (601 refused: 601 before the start)"
+            ),
+        "{text}"
+    );
+}
