@@ -810,7 +810,7 @@ tr.bad{{background:#fdd}} figure{{margin:16px 0}} figcaption{{font-weight:bold}}
         );
     }
     html.push_str("</body></html>\n");
-    let mut run = manifest::Run::new("report", dir);
+    let mut run = manifest::Run::new("report", dir)?;
     for p in [
         Some(&inp.filter),
         inp.smoothed.as_ref(),

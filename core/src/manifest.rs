@@ -12,6 +12,12 @@
 //!   read those, in turn (`simulate` into an estimate directory moves the estimate and its
 //!   report aside).
 //!
+//! One run at a time writes a directory: [`Run::new`] creates it and takes an exclusive lock
+//! on `DIR/.aidnav.lock` (`flock`, released by the system whatever ends the process, `kill
+//! -9` included), held until the run is dropped; a second run into the same directory is
+//! refused at once, naming it. Two runs at once had written the same `*.partial` files: one
+//! failed, the other ended with exit 0 and a garbled file that its manifest vouched for.
+//!
 //! Readers of a directory (`report`, `export`) take only files a manifest lists, and check
 //! each against its size and hash ([`Manifest::verified`]); `report` also checks that
 //! `truth.csv` comes from the run that wrote the dataset the estimate read.
@@ -52,6 +58,48 @@ pub enum ManifestError {
         /// What differs.
         what: String,
     },
+    /// Another run is writing the directory.
+    #[error(
+        "{dir}: another aidnav run is writing this directory (it holds {dir}/.aidnav.lock); wait for it to end or choose another output directory"
+    )]
+    Busy {
+        /// The directory.
+        dir: String,
+    },
+}
+
+/// An exclusive hold on an output directory (see the module documentation).
+#[derive(Debug)]
+pub struct DirLock {
+    _file: fs::File,
+}
+
+/// Create `dir` if needed and take its lock, or fail at once if another run holds it.
+pub fn lock_dir(dir: &Path) -> Result<DirLock, ManifestError> {
+    if dir.exists() && !dir.is_dir() {
+        return Err(ManifestError::Io {
+            path: dir.display().to_string(),
+            cause: std::io::Error::other("a file, not a directory: choose an output directory"),
+        });
+    }
+    fs::create_dir_all(dir).map_err(io(dir))?;
+    let path = dir.join(".aidnav.lock");
+    let file = fs::OpenOptions::new()
+        .create(true)
+        .truncate(false)
+        .write(true)
+        .open(&path)
+        .map_err(io(&path))?;
+    match file.try_lock() {
+        Ok(()) => Ok(DirLock { _file: file }),
+        Err(fs::TryLockError::WouldBlock) => Err(ManifestError::Busy {
+            dir: dir.display().to_string(),
+        }),
+        Err(fs::TryLockError::Error(cause)) => Err(ManifestError::Io {
+            path: path.display().to_string(),
+            cause,
+        }),
+    }
 }
 
 fn io(path: &Path) -> impl FnOnce(std::io::Error) -> ManifestError + '_ {
@@ -254,17 +302,26 @@ pub struct Run {
     started: SystemTime,
     settings: BTreeMap<String, String>,
     inputs: Vec<FileEntry>,
+    _lock: DirLock,
 }
 
 impl Run {
-    /// A run of `command` writing into `dir`.
-    pub fn new(command: &str, dir: &Path) -> Self {
+    /// A run of `command` writing into `dir`: the directory is created and locked for it
+    /// ([`lock_dir`]; [`ManifestError::Busy`] if another run holds it).
+    pub fn new(command: &str, dir: &Path) -> Result<Self, ManifestError> {
+        Ok(Self::with_lock(command, dir, lock_dir(dir)?))
+    }
+
+    /// A run of `command` writing into `dir`, whose lock the command took when it began
+    /// writing ([`lock_dir`]).
+    pub fn with_lock(command: &str, dir: &Path, lock: DirLock) -> Self {
         Self {
             command: command.to_owned(),
             dir: dir.to_path_buf(),
             started: SystemTime::now(),
             settings: BTreeMap::new(),
             inputs: Vec::new(),
+            _lock: lock,
         }
     }
 
@@ -434,6 +491,25 @@ mod tests {
         assert_eq!(t(1_798_761_599_000), "20261231T235959.000Z");
     }
 
+    /// A second run into a locked directory is refused at once, naming it; the lock goes
+    /// with the run that held it.
+    #[test]
+    fn one_run_at_a_time_writes_a_directory() {
+        let d = tempfile::tempdir().unwrap();
+        let first = Run::new("estimate", d.path()).unwrap();
+        let e = Run::new("estimate", d.path()).unwrap_err();
+        assert!(matches!(e, ManifestError::Busy { .. }), "{e}");
+        assert!(
+            e.to_string().contains("another aidnav run is writing"),
+            "{e}"
+        );
+        assert!(lock_dir(d.path()).is_err());
+        drop(first);
+        let again = Run::new("simulate", d.path()).unwrap();
+        again.finish(&[], &[]).unwrap();
+        lock_dir(d.path()).unwrap();
+    }
+
     #[test]
     fn sha256_of_a_known_text() {
         assert_eq!(
@@ -450,21 +526,22 @@ mod tests {
         // simulate -> dataset; estimate reads it -> filter + smoothed; report reads those.
         w("dataset.mcap", "data 1");
         Run::new("simulate", dir)
+            .unwrap()
             .finish(&["dataset.mcap"], &[])
             .unwrap();
         w("filter.csv", "f1");
         w("smoothed.csv", "s1");
-        let mut e = Run::new("estimate", dir);
+        let mut e = Run::new("estimate", dir).unwrap();
         e.input("dataset", &dir.join("dataset.mcap")).unwrap();
         e.finish(&["filter.csv", "smoothed.csv"], &[]).unwrap();
         w("report.html", "r1");
-        let mut r = Run::new("report", dir);
+        let mut r = Run::new("report", dir).unwrap();
         r.input("filter", &dir.join("filter.csv")).unwrap();
         r.finish(&["report.html"], &[]).unwrap();
         // estimate --no-smooth: smoothed.csv is moved aside, and the report that read the old
         // filter.csv with it.
         w("filter.csv", "f2");
-        let mut e = Run::new("estimate", dir);
+        let mut e = Run::new("estimate", dir).unwrap();
         e.input("dataset", &dir.join("dataset.mcap")).unwrap();
         let moved = e.finish(&["filter.csv"], &[]).unwrap();
         let names: Vec<String> = moved
@@ -481,6 +558,7 @@ mod tests {
         // A new simulation moves the estimate aside (its dataset was replaced).
         w("dataset.mcap", "data 2");
         let moved = Run::new("simulate", dir)
+            .unwrap()
             .finish(&["dataset.mcap"], &[])
             .unwrap();
         assert!(!dir.join("filter.csv").exists(), "{moved:?}");

@@ -40,7 +40,7 @@ const WRITES: [&str; 4] = [
 
 /// Estimate `dataset` into `output` (see [`Args`]).
 pub fn estimate(dataset: &Path, config: Option<&Path>, output: &Path, smooth: bool) -> Result<()> {
-    let mut run = Run::new("estimate", output);
+    let mut run = Run::new("estimate", output)?;
     run.input("dataset", dataset)?;
     if let Some(c) = config {
         run.input("config", c)?;

@@ -137,7 +137,7 @@ pub fn run(args: &Args) -> Result<ExitCode> {
         .and_then(|s| s.to_str())
         .unwrap_or("trajectory")
         .to_owned();
-    let mut run = manifest::Run::new("export", &dir);
+    let mut run = manifest::Run::new("export", &dir)?;
     run.input("trajectory", &input)?;
     run.setting("format", format!("{:?}", args.format).to_lowercase());
     run.setting("gps_time_offset_s", args.gps_time_offset_s);

@@ -497,6 +497,8 @@ fn navego(a: &NavegoArgs) -> Result<ExitCode> {
         },
         &a.common,
     )?;
+    // One run at a time writes the directory (the lock goes to the run's manifest below).
+    let lock = aidnav_core::manifest::lock_dir(&a.output)?;
     write_import(&a.output, &built)?;
     // The reference track as truth.csv (attitude unknown: NaN).
     let mut t = BufWriter::new(File::create(a.output.join("truth.csv.partial"))?);
@@ -513,7 +515,7 @@ fn navego(a: &NavegoArgs) -> Result<ExitCode> {
     }
     t.flush()?;
     drop(t);
-    let mut run = Run::new("import", &a.output);
+    let mut run = Run::with_lock("import", &a.output, lock);
     run.input("imu", &a.imu)?;
     run.input("gnss", &a.gnss)?;
     if let Some(r) = &a.reference {
@@ -1202,7 +1204,7 @@ fn kfgins(a: &KfGinsArgs) -> Result<ExitCode> {
     };
     let lever = lever(&a.lever_arm_b_m, "--lever-arm-b-m")?;
     let source = format!("{} and {}", a.imu.display(), a.gnss.display());
-    let mut run = Run::new("import", &a.output);
+    let mut run = Run::new("import", &a.output)?;
     run.input("imu", &a.imu)?;
     run.input("gnss", &a.gnss)?;
     if let Some(t) = &a.reference {
@@ -1254,7 +1256,7 @@ fn csv(a: &CsvArgs) -> Result<ExitCode> {
         Some(v) => lever(v, "--lever-arm-b-m")?,
         None => m.lever_arm_b,
     };
-    let mut run = Run::new("import", &a.output);
+    let mut run = Run::new("import", &a.output)?;
     run.input("mapping", &a.mapping)?;
     for (role, p) in &m.files {
         run.input(role, p)?;

@@ -228,8 +228,8 @@ pub fn run(args: &Args, log: Option<&str>) -> Result<ExitCode> {
         .clone()
         .unwrap_or_else(|| format!("live-{}", std::process::id()));
     let plan = plan(args, &run)?;
-    std::fs::create_dir_all(&args.output)
-        .with_context(|| format!("creating {}", args.output.display()))?;
+    // Created and locked for the whole run (its children write into it too).
+    let lock = aidnav_core::manifest::lock_dir(&args.output)?;
     // A new run starts a new archive; an earlier one is kept beside it, renamed.
     let archive = args.output.join("archive");
     if archive.exists() {
@@ -475,7 +475,7 @@ pub fn run(args: &Args, log: Option<&str>) -> Result<ExitCode> {
     std::fs::write(&failures_path, losses.join("\n"))
         .with_context(|| format!("writing {}", failures_path.display()))?;
     // The run's manifest (issue 14), so that report and export read only this run's files.
-    let mut run = aidnav_core::manifest::Run::new("live", &args.output);
+    let mut run = aidnav_core::manifest::Run::with_lock("live", &args.output, lock);
     run.setting("scenario", &args.scenario);
     let written: Vec<&str> = [
         "live-filter.csv",

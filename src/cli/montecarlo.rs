@@ -155,7 +155,7 @@ pub fn run(args: &Args) -> Result<ExitCode> {
         }
     );
     if let Some(dir) = &args.output {
-        fs::create_dir_all(dir)?;
+        let lock = aidnav_core::manifest::lock_dir(dir)?;
         let mut w = std::io::BufWriter::new(fs::File::create(dir.join("montecarlo.csv"))?);
         write!(w, "t")?;
         for g in &mc.groups {
@@ -174,7 +174,7 @@ pub fn run(args: &Args) -> Result<ExitCode> {
         }
         w.flush()?;
         drop(w);
-        let mut run = aidnav_core::manifest::Run::new("montecarlo", dir);
+        let mut run = aidnav_core::manifest::Run::with_lock("montecarlo", dir, lock);
         run.setting("scenario", &args.scenario);
         run.setting("runs", args.runs);
         let moved = run.finish(&["montecarlo.csv"], &["montecarlo.csv"])?;

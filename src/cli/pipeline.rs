@@ -1,4 +1,4 @@
-//! `aidnav pipeline`: simulate, then estimate.
+//! `aidnav pipeline`: simulate, estimate, report.
 
 use std::path::PathBuf;
 use std::process::ExitCode;
@@ -35,5 +35,14 @@ pub fn run(args: &Args) -> Result<ExitCode> {
         &args.output,
         true,
     )?;
+    // The report, with the `report` command's default limits (it had been left out).
+    let v = crate::report::write_report(
+        &args.output,
+        &crate::report::Options {
+            max_horizontal_sigma_m: None,
+            max_rejection_rate: 0.05,
+        },
+    )?;
+    super::report::show(&args.output, &v)?;
     Ok(ExitCode::SUCCESS)
 }

@@ -53,7 +53,8 @@ pub fn run(a: &Args) -> Result<ExitCode> {
         report.steps.clone()
     };
     header.preprocessing.extend(steps.iter().cloned());
-    fs::create_dir_all(&a.output).with_context(|| format!("creating {}", a.output.display()))?;
+    // Created and locked: one run at a time writes the directory.
+    let lock = aidnav_core::manifest::lock_dir(&a.output)?;
     // Written as .partial and renamed, so an earlier result is not lost on failure.
     let partial = a.output.join("dataset.mcap.partial");
     let mut w = DatasetWriter::new(
@@ -107,7 +108,7 @@ pub fn run(a: &Args) -> Result<ExitCode> {
     }
     c.flush()?;
     drop(c);
-    let mut run = aidnav_core::manifest::Run::new("preproc", &a.output);
+    let mut run = aidnav_core::manifest::Run::with_lock("preproc", &a.output, lock);
     run.input("dataset", &a.dataset)?;
     if let Some(p) = &a.config {
         run.input("steps", p)?;

@@ -37,13 +37,19 @@ pub fn run(args: &Args) -> Result<ExitCode> {
         max_rejection_rate: args.max_rejection_percent / 100.0,
     };
     let v = write_report(&args.dir, &o)?;
+    show(&args.dir, &v)?;
+    Ok(ExitCode::SUCCESS)
+}
+
+/// Print what the report of `dir` found: its notes, what it moved aside, its verdict.
+pub fn show(dir: &std::path::Path, v: &crate::report::Verdict) -> Result<()> {
     for n in &v.notes {
         tracing::warn!("{n}");
     }
     super::moved_aside(&v.moved)?;
     outln!(
         "wrote {} ({} plots)",
-        args.dir.join("report.html").display(),
+        dir.join("report.html").display(),
         v.plots
     );
     if v.ok {
@@ -54,5 +60,5 @@ pub fn run(args: &Args) -> Result<ExitCode> {
             outln!("  {r}");
         }
     }
-    Ok(ExitCode::SUCCESS)
+    Ok(())
 }

@@ -121,7 +121,7 @@ pub fn write_dataset(
     dir: &Path,
     progress_bar: bool,
 ) -> Result<aidnav_core::sim::run::SimSummary> {
-    let mut run = Run::new("simulate", dir);
+    let mut run = Run::new("simulate", dir)?;
     if Path::new(source).is_file() {
         run.input("scenario", Path::new(source))?;
     } else {

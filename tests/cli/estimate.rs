@@ -194,4 +194,81 @@ fn bad_estimator_settings_name_file_line_and_key() {
     );
     let err = refused("[estimator.sensors.sonar]\nsigma = 1.0\n");
     assert!(err.contains("no sensor named `sonar`"), "{err}");
+    // An output rate far above any IMU's (it hung the estimate: a step per 1 ns slot).
+    let err = refused("[estimator]\noutput_rate_hz = 1e9\n");
+    assert!(
+        err.contains("est.toml:2: `estimator.output_rate_hz`: must be at most 10000 Hz"),
+        "{err}"
+    );
+}
+
+/// Two runs into one directory at once: the second is refused at once, naming the
+/// directory and its lock, and the first ends as if alone (its report reads every file its
+/// manifest lists). Both had written the same `*.partial` files: one failed, the other ended
+/// with exit 0 and a garbled filter.csv that its manifest vouched for.
+#[test]
+fn a_second_run_into_a_directory_being_written_is_refused() {
+    let dir = tempfile::tempdir().unwrap();
+    let data = simulated(&dir.path().join("sim"), "auv-survey", "1200");
+    let out = dir.path().join("out");
+    let mut first = std::process::Command::new(env!("CARGO_BIN_EXE_aidnav"))
+        .args([
+            "estimate",
+            data.to_str().unwrap(),
+            "-o",
+            out.to_str().unwrap(),
+        ])
+        .stdout(std::process::Stdio::null())
+        .stderr(std::process::Stdio::piped())
+        .spawn()
+        .unwrap();
+    // Wait until the first run writes (it took the lock before; polling the lock itself
+    // could take it from under the first run's start).
+    let t0 = std::time::Instant::now();
+    while !out.join("filter.csv.partial").exists() {
+        assert!(
+            t0.elapsed().as_secs() < 60,
+            "the first run never took the lock"
+        );
+        std::thread::sleep(std::time::Duration::from_millis(5));
+    }
+    for cmd in [
+        vec![
+            "estimate",
+            data.to_str().unwrap(),
+            "-o",
+            out.to_str().unwrap(),
+        ],
+        vec![
+            "simulate",
+            "car-gnss",
+            "-o",
+            out.to_str().unwrap(),
+            "--duration-s",
+            "5",
+        ],
+    ] {
+        let o = aidnav(&cmd);
+        let err = String::from_utf8_lossy(&o.stderr);
+        println!("{}: {err}", cmd[0]);
+        assert!(!o.status.success());
+        assert!(
+            err.contains("another aidnav run is writing this directory")
+                && err.contains(".aidnav.lock"),
+            "{err}"
+        );
+    }
+    assert!(aidnav_core::manifest::lock_dir(&out).is_err());
+    let status = first.wait().unwrap();
+    assert!(status.success());
+    let text = aidnav_ok(&["report", out.to_str().unwrap()]);
+    assert!(text.contains("verdict:"), "{text}");
+    // The lock went with the run: a new one into the directory goes ahead.
+    aidnav_ok(&[
+        "estimate",
+        data.to_str().unwrap(),
+        "-o",
+        out.to_str().unwrap(),
+        "--no-smooth",
+    ]);
 }

@@ -224,3 +224,15 @@ fn a_sensor_the_estimator_refused_makes_the_report_red() {
         "{text}"
     );
 }
+
+/// `pipeline` ends with the report its help promises (it stopped after the estimate).
+#[test]
+fn the_pipeline_writes_its_report() {
+    let dir = tempfile::tempdir().unwrap();
+    let d = dir.path().to_str().unwrap();
+    let text = aidnav_ok(&["pipeline", "stationary-alignment", "-o", d]);
+    assert!(text.contains("verdict: "), "{text}");
+    let html = std::fs::read_to_string(dir.path().join("report.html")).unwrap();
+    assert!(html.contains("class=\"verdict "), "{html}");
+    assert!(plots(&html) >= 5);
+}

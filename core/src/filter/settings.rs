@@ -316,6 +316,17 @@ impl EstimatorSettings {
         }
         let output_rate_hz =
             value(&raw.output_rate_hz, &src, &k("output_rate_hz"), false, 1.0)?.unwrap_or(10.0);
+        if output_rate_hz > crate::policy::MAX_RATE_HZ {
+            return Err(err(
+                &src,
+                raw.output_rate_hz.as_ref().unwrap().span(),
+                &k("output_rate_hz"),
+                format!(
+                    "must be at most {} Hz (the highest IMU rate), got {output_rate_hz}",
+                    crate::policy::MAX_RATE_HZ
+                ),
+            ));
+        }
         let start_s = match &raw.start_s {
             Some(v) => {
                 let x = *v.get_ref();

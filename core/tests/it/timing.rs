@@ -358,3 +358,72 @@ fn a_sample_stamped_ahead_counts_every_sample_it_hides() {
     let replays: u64 = est.stats.iter().map(|st| st.late).sum();
     assert!(replays > 0, "no replay");
 }
+
+/// Output rows at any rate: the state at the first IMU epoch at or after each output time,
+/// one row per epoch however many output times it reaches (at 250 Hz and 10 kHz on a 100 Hz
+/// IMU, the rows of 100 Hz). The slots were stepped through one by one: at 1e9 Hz, 1e7 steps
+/// per epoch (an estimate that never ended).
+#[test]
+fn outputs_at_any_rate_are_one_row_per_epoch_reached() {
+    let s = parse(include_str!("../../../config/scenarios/car-gnss.toml"));
+    let cfg = FilterConfig::matching(&s, sigmas());
+    let recs = simulate(&s);
+    let rows = |rate: f64| {
+        let mut est = Estimator::with_options(
+            filter_from_truth(&s, &cfg, 1),
+            EstimatorOptions {
+                gate: true,
+                output_rate_hz: rate,
+                smoother_outputs: false,
+                start_exclusive: false,
+            },
+        );
+        let mut t = Vec::new();
+        for r in &recs {
+            for e in est.feed(r).unwrap() {
+                if let Event::Row(x) = e {
+                    t.push(x.nav.t);
+                }
+            }
+        }
+        for e in est.finish().unwrap() {
+            if let Event::Row(x) = e {
+                t.push(x.nav.t);
+            }
+        }
+        t
+    };
+    let epochs: Vec<f64> = recs
+        .iter()
+        .filter_map(|r| match r {
+            Record::Imu(i) => Some(i.t),
+            _ => None,
+        })
+        .collect();
+    let at_imu = rows(100.0);
+    assert_eq!(rows(250.0), at_imu);
+    assert_eq!(rows(1e4), at_imu);
+    // 3 Hz: for each output time k/3 up to the last epoch, the first epoch (or the start)
+    // at or after it, once (a plain search).
+    let start = filter_from_truth(&s, &cfg, 1).nav().t;
+    let mut times = vec![start];
+    times.extend(&epochs);
+    let mut want: Vec<f64> = Vec::new();
+    let mut k = (start * 3.0 - 1e-9).ceil() as u64;
+    while k as f64 / 3.0 <= times[times.len() - 1] + 1e-9 {
+        let out = k as f64 / 3.0;
+        let e = *times.iter().find(|&&e| e + 1e-9 >= out).unwrap();
+        if want.last() != Some(&e) {
+            want.push(e);
+        }
+        k += 1;
+    }
+    let got = rows(3.0);
+    println!(
+        "rows at 100 Hz {}, at 3 Hz {} ({} by the plain search)",
+        at_imu.len(),
+        got.len(),
+        want.len()
+    );
+    assert_eq!(got, want);
+}

@@ -552,8 +552,16 @@ impl Estimator {
         };
         self.core.flags = 0;
         // Every output time this epoch reaches (several only when the rate exceeds the IMU's).
-        let mut k = self.core.out_k;
-        while k as f64 / rate <= t + 1e-9 {
+        // The first k with k / rate > t (+1e-9), from its estimate: a step per slot took
+        // 1e7 steps per IMU epoch at 1e9 Hz (a crafted setting hung the estimate).
+        let after = |k: u64| k as f64 / rate > t + 1e-9;
+        let mut k = (((t + 1e-9) * rate).floor() as u64)
+            .saturating_add(1)
+            .max(self.core.out_k);
+        while k > self.core.out_k && after(k - 1) {
+            k -= 1;
+        }
+        while !after(k) {
             k += 1;
         }
         let first = self.core.out_k;
