@@ -183,3 +183,104 @@ fn mapping_mistakes_are_named() {
         "{err}"
     );
 }
+
+/// The GNSS columns are held to what the other importers check, each error at its own file
+/// line (blank lines counted): a sigma column negative from one row on, a sigma of 1e-300 m,
+/// a longitude of 500 deg, a height of 1e9 m. All four imported with exit 0 (the negative
+/// sigmas were refused one by one by the estimator, 178 m RMS; 1e-300 ended the estimate with
+/// a covariance not positive definite). A repeated IMU stamp after a blank line is named at
+/// its line, and a byte-order mark before the header is not part of a column's name.
+#[test]
+fn gnss_values_out_of_range_are_refused_at_their_line() {
+    let dir = tempfile::tempdir().unwrap();
+    fixture(dir.path());
+    let d = dir.path();
+    let gnss = std::fs::read_to_string(d.join("gnss.csv")).unwrap();
+    // A sigma column.
+    let with_sigma: String = gnss
+        .lines()
+        .enumerate()
+        .map(|(i, l)| {
+            if i == 0 {
+                format!("{l},sn\n")
+            } else {
+                format!("{l},{}\n", if i >= 100 { "-1.0" } else { "1.0" })
+            }
+        })
+        .collect();
+    let mapping = MAPPING.replace(
+        "sigma_horizontal_m = 1.0",
+        "sigma_horizontal_column = \"sn\"",
+    );
+    std::fs::write(d.join("ms.toml"), &mapping).unwrap();
+    let edit_row = |row: usize, col: usize, value: &str| -> String {
+        with_sigma
+            .lines()
+            .enumerate()
+            .map(|(i, l)| {
+                if i == row {
+                    let mut f: Vec<&str> = l.split(',').collect();
+                    f[col] = value;
+                    f.join(",") + "\n"
+                } else {
+                    format!("{l}\n")
+                }
+            })
+            .collect()
+    };
+    let clean_sigma = edit_row(usize::MAX, 0, "");
+    let clean_sigma = clean_sigma.replace(",-1.0\n", ",1.0\n");
+    let cases = [
+        (with_sigma.clone(), 101, "column `sn`: a fix sigma of -1 m"),
+        (edit_row(50, 5, "1e-300"), 51, "a fix sigma of 1e-300 m"),
+        (edit_row(30, 3, "8.726646259971648"), 31, "longitude 500"),
+        (
+            edit_row(40, 4, "1e9"),
+            41,
+            "column `h`: height 1000000000 m outside",
+        ),
+    ];
+    for (i, (text, line, what)) in cases.iter().enumerate() {
+        let text = if i >= 2 {
+            text.replace(",-1.0\n", ",1.0\n")
+        } else {
+            text.clone()
+        };
+        std::fs::write(d.join("gnss.csv"), &text).unwrap();
+        let out = import(d, "ms.toml");
+        let err = String::from_utf8_lossy(&out.stderr);
+        println!("case {i}: {err}");
+        assert_eq!(out.status.code(), Some(2), "case {i}: {err}");
+        assert!(
+            err.contains(&format!("gnss.csv:{line}: ")) && err.contains(what),
+            "case {i}: {err}"
+        );
+    }
+    // The clean file with its sigma column imports.
+    std::fs::write(d.join("gnss.csv"), &clean_sigma).unwrap();
+    let out = import(d, "ms.toml");
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    // A byte-order mark before the IMU header, and a repeated stamp after a blank line.
+    let imu = std::fs::read_to_string(d.join("imu.csv")).unwrap();
+    std::fs::write(d.join("imu.csv"), format!("\u{feff}{imu}")).unwrap();
+    let out = import(d, "ms.toml");
+    assert!(
+        out.status.success(),
+        "BOM: {}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let mut lines: Vec<String> = imu.lines().map(str::to_owned).collect();
+    let dup = lines[100].clone();
+    lines.insert(101, String::new());
+    lines.insert(102, dup);
+    std::fs::write(d.join("imu.csv"), lines.join("\n") + "\n").unwrap();
+    let err = String::from_utf8_lossy(&import(d, "ms.toml").stderr).into_owned();
+    assert!(
+        err.contains("imu.csv:103: ") && err.contains("does not increase"),
+        "{err}"
+    );
+}

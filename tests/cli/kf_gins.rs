@@ -411,3 +411,59 @@ fn the_reference_flag_is_spelled_as_for_navego() {
         assert!(rows + 2 >= n && rows <= n, "{flag}: {rows} of {n}");
     }
 }
+
+/// Accelerometer unit and layout mistakes are refused at import, naming the file, what was
+/// found and the likely mistake: the rover's velocity increments written in g, and written as
+/// accelerations (m/s^2) where increments belong. Both imported with exit 0, and the estimate
+/// left the Earth (a height of -2e5 m at 125 s).
+#[test]
+fn accelerometer_unit_mistakes_are_refused_at_import() {
+    let dir = tempfile::tempdir().unwrap();
+    write_fixture(dir.path());
+    let good = std::fs::read_to_string(dir.path().join("imu.txt")).unwrap();
+    let rewrite = |f: &dyn Fn(f64, f64) -> f64| {
+        let mut out = String::new();
+        let mut last: Option<f64> = None;
+        for l in good.lines() {
+            if l.starts_with('#') {
+                out.push_str(l);
+                out.push('\n');
+                continue;
+            }
+            let v: Vec<f64> = l.split_whitespace().map(|x| x.parse().unwrap()).collect();
+            let dt = last.map_or(0.005, |p| v[0] - p);
+            last = Some(v[0]);
+            let dv: Vec<f64> = v[4..7].iter().map(|&x| f(x, dt)).collect();
+            writeln!(
+                out,
+                "{:.9} {:.12e} {:.12e} {:.12e} {:.12e} {:.12e} {:.12e}",
+                v[0], v[1], v[2], v[3], dv[0], dv[1], dv[2]
+            )
+            .unwrap();
+        }
+        std::fs::write(dir.path().join("imu.txt"), out).unwrap();
+    };
+    for (what, f, expect) in [
+        (
+            "in g",
+            &(|x: f64, _dt: f64| x / 9.80665) as &dyn Fn(f64, f64) -> f64,
+            "the accelerometers are likely in g, not m/s^2",
+        ),
+        (
+            "accelerations",
+            &(|x: f64, dt: f64| x / dt) as &dyn Fn(f64, f64) -> f64,
+            "likely accelerations where velocity increments belong",
+        ),
+    ] {
+        rewrite(f);
+        let out = import(dir.path(), "gnss.txt");
+        let err = String::from_utf8_lossy(&out.stderr);
+        println!("increments {what}: {err}");
+        assert_eq!(out.status.code(), Some(2), "{what}: {err}");
+        assert!(
+            err.contains("imu.txt") && err.contains("outside 0.2 g .. 5 g") && err.contains(expect),
+            "{what}: {err}"
+        );
+        assert!(!dir.path().join("dataset.mcap").exists());
+    }
+}

@@ -411,10 +411,16 @@ pub fn align(
                         in_window.len(),
                         fit.heading_sigma.to_degrees(),
                         s.max_heading_sigma_rad.to_degrees(),
-                        gyro_sigma.map_or(String::new(), |g| format!(
-                            "; gyrocompassing over the rest would give {:.1} deg",
-                            g.to_degrees()
-                        ))
+                        gyro_sigma.map_or(String::new(), |g| if g.to_degrees() <= 180.0 {
+                            format!(
+                                "; gyrocompassing over the rest would give {:.1} deg",
+                                g.to_degrees()
+                            )
+                        } else {
+                            // Near a pole the Earth's rate has no horizontal part to point
+                            // north with (its sigma was printed as 2.6e8 deg).
+                            "; gyrocompassing over the rest cannot give it (no horizontal Earth rate: near a pole, or too short or noisy a rest); give the start instead (--initial-t-s, --initial-llh-deg-m, --initial-v-n-mps, --initial-rph-deg)".to_owned()
+                        })
                     )));
                 }
                 return Ok(Alignment::from_nav(

@@ -82,11 +82,19 @@ pub struct LevelCheck {
 /// axis option (an upside-down or sideways IMU), not a vehicle.
 pub const MAX_START_TILT_DEG: f64 = 60.0;
 
+/// Range of the mean specific force over the first second accepted at import [g]: outside it
+/// the accelerometer unit or the file's layout is wrong (see [`check_level`]).
+pub const MIN_START_G: f64 = 0.2;
+/// See [`MIN_START_G`].
+pub const MAX_START_G: f64 = 5.0;
+
 /// Check at import that the accelerometers over the first second (in body axes, after the axis
 /// option) agree with a vehicle near level: the specific force points up, about 1 g. An error
 /// (naming `what`, the file, what was found and the likely option) when the implied tilt is
-/// [`MAX_START_TILT_DEG`] or more, for instance a z-up IMU imported as forward-right-down; a
-/// warning when the magnitude is far from 1 g or the tilt is above 30 deg. `option` names
+/// [`MAX_START_TILT_DEG`] or more, for instance a z-up IMU imported as forward-right-down, or
+/// when the magnitude is outside [`MIN_START_G`] .. [`MAX_START_G`] (a unit or layout
+/// mistake, with the likely one named); a warning when it is beyond 0.5 g .. 1.5 g or the
+/// tilt is above 30 deg. `option` names
 /// the axis option and its value (`--axes frd`), for the hint.
 pub fn check_level(
     recs: &[Record],
@@ -94,7 +102,7 @@ pub fn check_level(
     option: (&str, &str),
 ) -> Result<LevelCheck, super::navego::ImportError> {
     let mut dv = Vector3::zeros();
-    let (mut dt, mut t0) = (0.0, None);
+    let (mut dt, mut t0, mut samples) = (0.0, None, 0usize);
     for r in recs {
         if let Record::Imu(s) = r {
             let t0 = *t0.get_or_insert(s.t - s.inc.dt);
@@ -103,6 +111,7 @@ pub fn check_level(
             }
             dv += s.inc.dv_ib_b.vector();
             dt += s.inc.dt;
+            samples += 1;
         }
     }
     let err = |w: String| super::navego::ImportError {
@@ -145,6 +154,29 @@ pub fn check_level(
             "{found}, a tilt of {tilt:.0} deg (roll {:.0} deg, pitch {:.0} deg) for the stated axes; {hint}",
             roll.to_degrees(),
             pitch.to_degrees()
+        )));
+    }
+    // A mean specific force outside 0.2 g .. 5 g over the first second is no vehicle's: a unit
+    // or a layout is wrong (g for m/s^2; rates where increments belong), and the estimator
+    // would leave the Earth within seconds (a height of -2e5 m at 125 s).
+    if !(MIN_START_G * g..=MAX_START_G * g).contains(&f.norm()) {
+        let n = f.norm();
+        let mean_dt = dt / samples.max(1) as f64;
+        let hint = if (0.5..=2.0).contains(&n) {
+            "about 1 in these units: the accelerometers are likely in g, not m/s^2".to_owned()
+        } else if (0.5 * g..=1.5 * g).contains(&(n * mean_dt)) {
+            format!(
+                "1 g divided by the sample interval ({mean_dt:.4} s): the values are likely accelerations where velocity increments belong"
+            )
+        } else if (0.5 * g..=1.5 * g).contains(&(n / mean_dt)) {
+            format!(
+                "1 g times the sample interval ({mean_dt:.4} s): the values are likely velocity increments where accelerations belong"
+            )
+        } else {
+            "the accelerometer unit or layout is wrong".to_owned()
+        };
+        return Err(err(format!(
+            "{found}, |f| = {n:.3} m/s^2, outside {MIN_START_G} g .. {MAX_START_G} g for any vehicle at its start; {hint}"
         )));
     }
     let warning = if !(0.5 * g..=1.5 * g).contains(&f.norm()) {

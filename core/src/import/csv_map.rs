@@ -111,6 +111,8 @@ struct Csv {
     file: String,
     header: Vec<String>,
     rows: Vec<Vec<f64>>,
+    /// The file line (1-based) of each row (blank lines are skipped).
+    lines: Vec<usize>,
 }
 
 fn read_csv(path: &std::path::Path) -> Result<Csv, ImportError> {
@@ -127,8 +129,11 @@ fn read_csv(path: &std::path::Path) -> Result<Csv, ImportError> {
         file: file.clone(),
         what: "empty file".into(),
     })?;
+    // A byte-order mark (spreadsheets write one) is not part of the first column's name.
+    let h = h.strip_prefix('\u{feff}').unwrap_or(h);
     let header: Vec<String> = h.split(',').map(|c| c.trim().to_owned()).collect();
     let mut rows = Vec::new();
+    let mut at = Vec::new();
     for (i, l) in lines {
         let f: Vec<&str> = l.split(',').collect();
         if f.len() != header.len() {
@@ -160,8 +165,14 @@ fn read_csv(path: &std::path::Path) -> Result<Csv, ImportError> {
             })
             .collect::<Result<_, _>>()?;
         rows.push(v);
+        at.push(i + 1);
     }
-    Ok(Csv { file, header, rows })
+    Ok(Csv {
+        file,
+        header,
+        rows,
+        lines: at,
+    })
 }
 
 impl Csv {
@@ -231,9 +242,8 @@ impl Csv {
             .map(|r| (week_of(r) - w0) * 604_800.0 + (r[tc] - s0))
             .collect();
         if let Some(k) = out.windows(2).position(|w| w[1] <= w[0]) {
-            // Data line k + 1 (0-based) is file line k + 3 (header, 1-based) when there are no blanks.
             return Err(ImportError {
-                file: format!("{}:{}", self.file, k + 3),
+                file: format!("{}:{}", self.file, self.lines[k + 1]),
                 what: format!(
                     "time {} does not increase (previous {})",
                     out[k + 1],
@@ -352,8 +362,16 @@ pub fn import(mapping_text: &str, mapping_file: &std::path::Path) -> Result<Mapp
                  key: &str|
      -> Result<Result<f64, usize>, ImportError> {
         match (fixed, column) {
-            (Some(v), None) if *v.get_ref() > 0.0 => Ok(Ok(*v.get_ref())),
-            (Some(v), None) => Err(ctx.err(v, &format!("gnss.{key}_m"), "must be > 0")),
+            (Some(v), None) if super::kfgins::fix_sigma_ok(*v.get_ref()) => Ok(Ok(*v.get_ref())),
+            (Some(v), None) => Err(ctx.err(
+                v,
+                &format!("gnss.{key}_m"),
+                format!(
+                    "must be {} .. {} m",
+                    super::kfgins::MIN_FIX_SIGMA_M,
+                    super::kfgins::MAX_FIX_SIGMA_M
+                ),
+            )),
             (None, Some(c)) => Ok(Err(csv.col(&ctx, c, &format!("gnss.{key}_column"))?)),
             _ => Err(ImportError {
                 file: mfile.clone(),
@@ -375,11 +393,47 @@ pub fn import(mapping_text: &str, mapping_file: &std::path::Path) -> Result<Mapp
     for (k, r) in csv.rows.iter().enumerate() {
         let s = |x: Result<f64, usize>| x.unwrap_or_else(|c| r[c]);
         let (lat, lon) = (r[la] * ascale, r[lo] * ascale);
+        let bad = |what: String| ImportError {
+            file: format!("{}:{}", csv.file, csv.lines[k]),
+            what,
+        };
         if lat.abs() > 90.0 {
-            return Err(ImportError {
-                file: format!("{}:{}", csv.file, k + 2),
-                what: format!("latitude {lat} deg beyond +-90 (angle_unit?)"),
-            });
+            return Err(bad(format!("latitude {lat} deg beyond +-90 (angle_unit?)")));
+        }
+        if lon.abs() > 360.0 {
+            return Err(bad(format!(
+                "longitude {lon} deg beyond +-360 (angle_unit?)"
+            )));
+        }
+        if !(crate::earth::MIN_HEIGHT..=crate::earth::MAX_HEIGHT).contains(&r[hc]) {
+            return Err(bad(format!(
+                "column `{}`: height {} m outside [{}, {}] m",
+                clip(&csv.header[hc]),
+                r[hc],
+                crate::earth::MIN_HEIGHT,
+                crate::earth::MAX_HEIGHT
+            )));
+        }
+        for (x, c) in [
+            (sh, &g.sigma_horizontal_column),
+            (sv, &g.sigma_vertical_column),
+        ] {
+            if let (Err(col), Some(_)) = (x, c)
+                && !super::kfgins::fix_sigma_ok(r[col])
+            {
+                let x = r[col];
+                let shown = if x != 0.0 && !(1e-3..1e7).contains(&x.abs()) {
+                    format!("{x:e}")
+                } else {
+                    format!("{x}")
+                };
+                return Err(bad(format!(
+                    "column `{}`: a fix sigma of {shown} m (must be {} .. {} m)",
+                    clip(&csv.header[col]),
+                    super::kfgins::MIN_FIX_SIGMA_M,
+                    super::kfgins::MAX_FIX_SIGMA_M
+                )));
+            }
         }
         gnss.push(vec![t[k], lat, lon, r[hc], s(sh), s(sh), s(sv)]);
     }

@@ -112,17 +112,28 @@ pub fn read_imu(text: &str, file: &str) -> Result<Vec<Vec<f64>>, ImportError> {
     Ok(rows)
 }
 
+/// Smallest sigma of a position fix accepted at import [m]: below it the filter's update is
+/// no longer well conditioned (a sigma of 1e-300 m ended the estimate with a covariance not
+/// positive definite), and no receiver claims it.
+pub const MIN_FIX_SIGMA_M: f64 = 1e-3;
+/// Largest sigma of a position fix accepted at import [m] (a fix that says nothing).
+pub const MAX_FIX_SIGMA_M: f64 = 1e6;
+
+/// A position fix's sigma within [`MIN_FIX_SIGMA_M`] .. [`MAX_FIX_SIGMA_M`].
+pub fn fix_sigma_ok(s: f64) -> bool {
+    (MIN_FIX_SIGMA_M..=MAX_FIX_SIGMA_M).contains(&s)
+}
+
 /// GNSS rows: time, lat [deg], lon [deg], h, sigma n, e, vertical.
 pub fn read_gnss(text: &str, file: &str) -> Result<Vec<Vec<f64>>, ImportError> {
     let rows = parse_table(text, file, 7, 0)?;
-    if let Some(r) = rows
-        .iter()
-        .find(|r| r[1].abs() > 90.0 || r[2].abs() > 360.0 || r[4..7].iter().any(|&s| s <= 0.0))
-    {
+    if let Some(r) = rows.iter().find(|r| {
+        r[1].abs() > 90.0 || r[2].abs() > 360.0 || r[4..7].iter().any(|&s| !fix_sigma_ok(s))
+    }) {
         return Err(ImportError {
             file: file.into(),
             what: format!(
-                "at t = {}: latitude beyond +-90 deg, longitude beyond 360 deg, or a sigma <= 0",
+                "at t = {}: latitude beyond +-90 deg, longitude beyond 360 deg, or a sigma outside {MIN_FIX_SIGMA_M} .. {MAX_FIX_SIGMA_M} m",
                 r[0]
             ),
         });
