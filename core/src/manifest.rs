@@ -16,7 +16,8 @@
 //! on `DIR/.aidnav.lock` (`flock`, released by the system whatever ends the process, `kill
 //! -9` included), held until the run is dropped; a second run into the same directory is
 //! refused at once, naming it. Two runs at once had written the same `*.partial` files: one
-//! failed, the other ended with exit 0 and a garbled file that its manifest vouched for.
+//! failed, the other ended with exit 0 and a garbled file that its manifest vouched for. The
+//! run that takes the lock removes what a killed run left (`*.partial`, `aidnav-*` stores).
 //!
 //! Readers of a directory (`report`, `export`) take only files a manifest lists, and check
 //! each against its size and hash ([`Manifest::verified`]); `report` also checks that
@@ -68,6 +69,23 @@ pub enum ManifestError {
     },
 }
 
+/// Remove what runs killed in `dir` left (their `*.partial` outputs and `aidnav-*` temporary
+/// stores, a smoother's store of a long mission being hundreds of MB): with the lock held no
+/// other run can be writing them. Files only; one that cannot be removed is left.
+fn remove_leftovers(dir: &Path) {
+    let Ok(entries) = fs::read_dir(dir) else {
+        return;
+    };
+    for e in entries.flatten() {
+        let name = e.file_name();
+        let name = name.to_string_lossy();
+        let temporary = name.starts_with("aidnav-") || name.ends_with(".partial");
+        if temporary && e.file_type().is_ok_and(|t| t.is_file()) {
+            let _ = fs::remove_file(e.path());
+        }
+    }
+}
+
 /// An exclusive hold on an output directory (see the module documentation).
 #[derive(Debug)]
 pub struct DirLock {
@@ -91,7 +109,10 @@ pub fn lock_dir(dir: &Path) -> Result<DirLock, ManifestError> {
         .open(&path)
         .map_err(io(&path))?;
     match file.try_lock() {
-        Ok(()) => Ok(DirLock { _file: file }),
+        Ok(()) => {
+            remove_leftovers(dir);
+            Ok(DirLock { _file: file })
+        }
         Err(fs::TryLockError::WouldBlock) => Err(ManifestError::Busy {
             dir: dir.display().to_string(),
         }),
@@ -508,6 +529,33 @@ mod tests {
         let again = Run::new("simulate", d.path()).unwrap();
         again.finish(&[], &[]).unwrap();
         lock_dir(d.path()).unwrap();
+    }
+
+    /// What a killed run left (its partial outputs and temporary stores) is removed when the
+    /// next run takes the directory; its outputs and other files stay.
+    #[test]
+    fn a_killed_runs_leftovers_go_when_the_next_run_takes_the_directory() {
+        let d = tempfile::tempdir().unwrap();
+        let dir = d.path();
+        for n in [
+            "aidnav-smoother-3rHlOA",
+            "filter.csv.partial",
+            "filter.csv",
+            "notes.txt",
+        ] {
+            fs::write(dir.join(n), "x").unwrap();
+        }
+        fs::create_dir(dir.join("aidnav-archive")).unwrap();
+        let _run = Run::new("estimate", dir).unwrap();
+        let mut left: Vec<String> = fs::read_dir(dir)
+            .unwrap()
+            .map(|e| e.unwrap().file_name().to_string_lossy().into_owned())
+            .collect();
+        left.sort();
+        assert_eq!(
+            left,
+            [".aidnav.lock", "aidnav-archive", "filter.csv", "notes.txt"]
+        );
     }
 
     #[test]
