@@ -177,6 +177,9 @@ fn clip(s: &str) -> std::borrow::Cow<'_, str> {
 /// and the truth and dataset of the run that wrote the dataset the estimate read.
 struct Inputs {
     filter: PathBuf,
+    /// A live run's list of what it lost or refused (only when the live run's manifest is the
+    /// one read: an estimate into the directory afterwards has its own summary).
+    live_failures: Option<PathBuf>,
     smoothed: Option<PathBuf>,
     innovations: Option<PathBuf>,
     summary: Option<PathBuf>,
@@ -234,8 +237,14 @@ fn inputs(dir: &Path) -> Result<Inputs> {
             here.display()
         ));
     }
+    let live_failures = if est.command == "live" {
+        est.verified(dir, "live-failures.txt")?
+    } else {
+        None
+    };
     Ok(Inputs {
         filter,
+        live_failures,
         smoothed: est.verified(dir, "smoothed.csv")?,
         innovations: est.verified(dir, "innovations.csv")?,
         summary: est.verified(dir, "summary.txt")?,
@@ -417,6 +426,13 @@ fn chart(
 
 /// Write `dir/report.html` from the files an estimate left there.
 pub fn write_report(dir: &Path, o: &Options) -> Result<Verdict> {
+    // Held while the inputs are read, so that no run rewrites them under the report (taken
+    // only on a directory: `inputs` names what else was given).
+    let lock = if dir.is_dir() {
+        Some(manifest::lock_dir(dir)?)
+    } else {
+        None
+    };
     let inp = inputs(dir)?;
     let load = |p: &Option<PathBuf>| -> Result<Option<Vec<TrajectoryRow>>> {
         let Some(p) = p else { return Ok(None) };
@@ -747,24 +763,26 @@ pub fn write_report(dir: &Path, o: &Options) -> Result<Verdict> {
     }
 
     // IMU samples the estimator refused (its summary's count; a live run names its own
-    // refusals in live-failures.txt below): the solution bridged their time as a gap.
-    let live_failures = dir.join("live-failures.txt");
+    // refusals in live-failures.txt below): dropped (out of order) or bridged as a gap (bad
+    // values).
     if let Some(p) = &inp.summary
-        && !live_failures.exists()
+        && inp.live_failures.is_none()
     {
         let summary = fs::read_to_string(p).with_context(|| format!("reading {}", p.display()))?;
         if let Some((bad, order)) = imu_refusals(&summary)
             && bad + order > 0
         {
             reasons.push(format!(
-                "the estimator refused {} IMU samples ({bad} bad values, {order} out of order): their time was bridged as a gap",
+                "the estimator refused {} IMU samples ({bad} bad values, bridged as gaps; {order} out of order, dropped)",
                 bad + order
             ));
         }
     }
 
     // What a live run (`aidnav live`) lost or refused, one reason per line.
-    if let Ok(text) = fs::read_to_string(&live_failures) {
+    if let Some(p) = &inp.live_failures
+        && let Ok(text) = fs::read_to_string(p)
+    {
         reasons.extend(
             text.lines()
                 .filter(|l| !l.trim().is_empty())
@@ -810,7 +828,11 @@ tr.bad{{background:#fdd}} figure{{margin:16px 0}} figcaption{{font-weight:bold}}
         );
     }
     html.push_str("</body></html>\n");
-    let mut run = manifest::Run::new("report", dir)?;
+    let lock = match lock {
+        Some(l) => l,
+        None => manifest::lock_dir(dir)?,
+    };
+    let mut run = manifest::Run::with_lock("report", dir, lock);
     for p in [
         Some(&inp.filter),
         inp.smoothed.as_ref(),
@@ -845,8 +867,6 @@ tr.bad{{background:#fdd}} figure{{margin:16px 0}} figcaption{{font-weight:bold}}
     })
 }
 
-/// Position fixes from the dataset, as (east, north) from the origin; a dataset that does not
-/// read to its end adds a note (the fixes read up to there are shown).
 /// The IMU samples refused as bad values and as out of order, from a summary's
 /// `imu samples  N (B refused as bad values, O out of order, S before the start)` line.
 fn imu_refusals(summary: &str) -> Option<(u64, u64)> {
@@ -860,6 +880,8 @@ fn imu_refusals(summary: &str) -> Option<(u64, u64)> {
     Some((counts.next()??, counts.next()??))
 }
 
+/// Position fixes from the dataset, as (east, north) from the origin; a dataset that does not
+/// read to its end adds a note (the fixes read up to there are shown).
 fn read_fixes(path: &Path, origin: &Position, notes: &mut Vec<String>) -> Vec<(f64, f64)> {
     use aidnav_core::dataset::DatasetReader;
     use aidnav_core::dataset::records::{MeasValue, Record};

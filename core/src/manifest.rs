@@ -116,6 +116,14 @@ pub fn lock_dir(dir: &Path) -> Result<DirLock, ManifestError> {
         Err(fs::TryLockError::WouldBlock) => Err(ManifestError::Busy {
             dir: dir.display().to_string(),
         }),
+        // A filesystem without locks (some network mounts): the run goes ahead unlocked, as
+        // every run did before the lock.
+        Err(fs::TryLockError::Error(cause))
+            if matches!(cause.kind(), std::io::ErrorKind::Unsupported)
+                || cause.raw_os_error() == Some(37) =>
+        {
+            Ok(DirLock { _file: file })
+        }
         Err(fs::TryLockError::Error(cause)) => Err(ManifestError::Io {
             path: path.display().to_string(),
             cause,

@@ -69,6 +69,13 @@ pub fn run(args: &Args) -> Result<ExitCode> {
         }
         .into());
     }
+    // The output directory is taken before the runs, not after them (a busy directory then
+    // wasted the whole computation).
+    let lock = args
+        .output
+        .as_ref()
+        .map(|d| aidnav_core::manifest::lock_dir(d))
+        .transpose()?;
     let threads = args
         .threads
         .unwrap_or_else(|| std::thread::available_parallelism().map_or(1, |n| n.get()));
@@ -155,7 +162,10 @@ pub fn run(args: &Args) -> Result<ExitCode> {
         }
     );
     if let Some(dir) = &args.output {
-        let lock = aidnav_core::manifest::lock_dir(dir)?;
+        let lock = match lock {
+            Some(l) => l,
+            None => aidnav_core::manifest::lock_dir(dir)?,
+        };
         let mut w = std::io::BufWriter::new(fs::File::create(dir.join("montecarlo.csv"))?);
         write!(w, "t")?;
         for g in &mc.groups {

@@ -211,64 +211,49 @@ fn a_second_run_into_a_directory_being_written_is_refused() {
     let dir = tempfile::tempdir().unwrap();
     let data = simulated(&dir.path().join("sim"), "auv-survey", "1200");
     let out = dir.path().join("out");
-    let mut first = std::process::Command::new(env!("CARGO_BIN_EXE_aidnav"))
-        .args([
-            "estimate",
-            data.to_str().unwrap(),
-            "-o",
-            out.to_str().unwrap(),
-        ])
-        .stdout(std::process::Stdio::null())
-        .stderr(std::process::Stdio::piped())
-        .spawn()
-        .unwrap();
-    // Wait until the first run writes (it took the lock before; polling the lock itself
-    // could take it from under the first run's start).
-    let t0 = std::time::Instant::now();
-    while !out.join("filter.csv.partial").exists() {
-        assert!(
-            t0.elapsed().as_secs() < 60,
-            "the first run never took the lock"
-        );
-        std::thread::sleep(std::time::Duration::from_millis(5));
-    }
+    let (d, o) = (data.to_str().unwrap(), out.to_str().unwrap());
+    // The directory held (as by another run): estimate and simulate are refused at once.
+    let held = aidnav_core::manifest::lock_dir(&out).unwrap();
     for cmd in [
-        vec![
-            "estimate",
-            data.to_str().unwrap(),
-            "-o",
-            out.to_str().unwrap(),
-        ],
-        vec![
-            "simulate",
-            "car-gnss",
-            "-o",
-            out.to_str().unwrap(),
-            "--duration-s",
-            "5",
-        ],
+        vec!["estimate", d, "-o", o],
+        vec!["simulate", "car-gnss", "-o", o, "--duration-s", "5"],
     ] {
-        let o = aidnav(&cmd);
-        let err = String::from_utf8_lossy(&o.stderr);
+        let r = aidnav(&cmd);
+        let err = String::from_utf8_lossy(&r.stderr);
         println!("{}: {err}", cmd[0]);
-        assert!(!o.status.success());
+        assert!(!r.status.success());
         assert!(
             err.contains("another aidnav run is writing this directory")
                 && err.contains(".aidnav.lock"),
             "{err}"
         );
     }
-    assert!(aidnav_core::manifest::lock_dir(&out).is_err());
-    let status = first.wait().unwrap();
-    assert!(status.success());
-    let text = aidnav_ok(&["report", out.to_str().unwrap()]);
+    assert!(!out.join("dataset.mcap").exists() && !out.join("filter.csv").exists());
+    drop(held);
+    // A running estimate holds it from its start to its end.
+    let mut first = std::process::Command::new(env!("CARGO_BIN_EXE_aidnav"))
+        .args(["estimate", d, "-o", o])
+        .stdout(std::process::Stdio::null())
+        .stderr(std::process::Stdio::null())
+        .spawn()
+        .unwrap();
+    let t0 = std::time::Instant::now();
+    while !out.join("filter.csv.partial").exists() {
+        assert!(
+            first.try_wait().unwrap().is_none(),
+            "the estimate ended early"
+        );
+        assert!(
+            t0.elapsed().as_secs() < 120,
+            "the estimate never began writing"
+        );
+        std::thread::sleep(std::time::Duration::from_millis(5));
+    }
+    let busy = aidnav_core::manifest::lock_dir(&out).is_err();
+    assert!(first.wait().unwrap().success());
+    assert!(busy, "the running estimate did not hold its directory");
+    let text = aidnav_ok(&["report", o]);
     assert!(text.contains("verdict:"), "{text}");
     // The lock went with the run: a new one into the directory goes ahead.
-    aidnav_ok(&[
-        "estimate",
-        data.to_str().unwrap(),
-        "-o",
-        out.to_str().unwrap(),
-        "--no-smooth",
-    ]);
+    aidnav_ok(&["estimate", d, "-o", o, "--no-smooth"]);
 }

@@ -149,7 +149,9 @@ fn refused_imu_samples_make_the_report_red() {
     println!("{text}");
     assert!(
         text.contains("verdict: RED")
-            && text.contains("refused 500 IMU samples (0 bad values, 500 out of order)"),
+            && text.contains(
+                "refused 500 IMU samples (0 bad values, bridged as gaps; 500 out of order, dropped)"
+            ),
         "{text}"
     );
     // The same data with its stamps as simulated: GREEN (the reason is the sample's).

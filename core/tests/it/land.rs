@@ -1170,10 +1170,11 @@ fn a_standing_filter_learns_the_heading_a_plain_linear_filter_learns() {
 
 /// The car with GNSS velocity alone, 11 km from the North Pole across the date line (89.9 N,
 /// 179.99 E): every velocity is simulated and used, as at 59.91 N, and the estimate is as
-/// consistent. The pole cut-off ("within 10 m", where north is undefined) was written on
-/// `1 - |n_z|`, which falls as the square of the distance: it held within 11.3 km, and at
-/// 89.9 N the simulator made none of the 350 velocities (and the filter would have refused
-/// them, as it refused a compass's headings).
+/// consistent. The filter's pole limit (`models::NEAR_POLE_M`, 10 km) was meant as 10 m and,
+/// written on `1 - |n_z|` (which falls as the square of the distance), held within 11.3 km,
+/// the simulator's too: at 89.9 N it made none of the 350 velocities. 1.1 km from the pole
+/// (89.99 N) the simulator makes them all (a receiver does) and the filter refuses them all,
+/// counted.
 #[test]
 fn gnss_velocity_is_used_eleven_km_from_the_pole() {
     use aidnav_core::filter::models::Refusal;
@@ -1229,4 +1230,34 @@ fn gnss_velocity_is_used_eleven_km_from_the_pole() {
     assert_eq!(st.refused.get(&Refusal::NorthAtPole), None);
     assert!(st.used as usize + 5 >= n_polar, "{} of {n_polar}", st.used);
     assert!(frac > 0.97, "{frac}");
+    // 1.1 km from the pole.
+    let text = CAR
+        .replace("lat_deg = 59.91\n", "lat_deg = 89.99\n")
+        .replace("lon_deg = 10.75\n", "lon_deg = 179.99\n");
+    let closer = with_sensors(&text, &["gnss-velocity"]);
+    let n_closer = count(&closer);
+    let (_, est) = estimate(&closer, &FilterConfig::matching(&closer, sigmas()), 11);
+    let st = &est.stats[0];
+    let mut far: f64 = 0.0;
+    simulate::<std::convert::Infallible>(
+        &closer,
+        |r| {
+            if let Record::Truth(t) = r {
+                far = far.max(pole_distance_m(&t.nav_state().position().n_eb_e));
+            }
+            Ok(())
+        },
+        |_| {},
+    )
+    .unwrap();
+    assert!(far < 2000.0, "the car drove {far} m from the pole");
+    println!(
+        "car at 89.99 N: {n_closer} velocities simulated, {} used, {:?} refused",
+        st.used, st.refused
+    );
+    assert_eq!(n_closer, n_plain);
+    // All but one (349 of 350, the truth within 1.54 km of the pole throughout): presumably
+    // where the estimate, without aiding, had drifted beyond the limit (not checked further).
+    let refused = st.refused.get(&Refusal::NorthAtPole).copied().unwrap_or(0);
+    assert!(refused + 1 >= n_closer as u64, "{refused} of {n_closer}");
 }

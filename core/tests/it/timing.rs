@@ -403,6 +403,9 @@ fn outputs_at_any_rate_are_one_row_per_epoch_reached() {
     let at_imu = rows(100.0);
     assert_eq!(rows(250.0), at_imu);
     assert_eq!(rows(1e4), at_imu);
+    // Beyond what the settings accept (10 kHz), through the options: one slot at a time this
+    // was 1e7 steps per epoch, 4.7e11 in all.
+    assert_eq!(rows(1e9), at_imu);
     // 3 Hz: for each output time k/3 up to the last epoch, the first epoch (or the start)
     // at or after it, once (a plain search).
     let start = filter_from_truth(&s, &cfg, 1).nav().t;

@@ -59,9 +59,9 @@ pub enum Refusal {
     UnknownTransponder,
     /// The sensor index is not in the dataset's sensor list.
     UnknownSensor,
-    /// A heading where heading is undefined (within 10 m of a pole).
+    /// A heading near a pole (within [`NEAR_POLE_M`]), where the heading model fails.
     HeadingAtPole,
-    /// A north-east-down velocity where north is undefined (within 10 m of a pole).
+    /// A north-east-down velocity near a pole (within [`NEAR_POLE_M`]).
     NorthAtPole,
     /// A zero-angular-rate update before the first IMU step (no rate to compare with).
     NoRateYet,
@@ -208,6 +208,15 @@ fn point_velocity(
     (m * v_body, m * v_body_c, h)
 }
 
+/// Distance from a pole within which the filter refuses a heading and a north-east-down
+/// velocity [m] (counted as "heading at a pole", "north velocity at a pole"). North is
+/// undefined only at the pole itself, but these models are not consistent close to it: the car
+/// with GNSS velocity alone had 99.9 % of its errors within 3 sigma 11 km from the North Pole,
+/// 95.8 % at 1.1 km and 68 % at 110 m (measured with the limit at 10 m, 2026-12-24; adding the
+/// position's turn of north to their noise did not mend it: 69 %; the cause is not found).
+/// The limit was meant as 10 m and, written on `1 - |n_z|`, was 11.3 km by accident.
+pub const NEAR_POLE_M: f64 = 10_000.0;
+
 /// The sensor's ECEF position for a lever arm [m].
 pub fn sensor_ecef(nav: &NavState, lever_b: &Vector3<f64>) -> Vec3<E> {
     nav.position().ecef() + nav.c_eb() * Vec3::<B>::from_vector(*lever_b)
@@ -301,9 +310,9 @@ pub fn prepare(
                 return Err(Refusal::NotFinite);
             }
             let s = sigma(sigma_rad)?;
-            // Heading is undefined at the poles: refuse within 10 m of one.
+            // Heading is undefined at the poles: refuse near one (see `NEAR_POLE_M`).
             let n = crate::nvector::n_from_c_el(&filter.nav().c_el);
-            if crate::nvector::pole_distance_m(&n) < 10.0 {
+            if crate::nvector::pole_distance_m(&n) < NEAR_POLE_M {
                 return Err(Refusal::HeadingAtPole);
             }
             Box::new(Heading {
@@ -328,7 +337,7 @@ pub fn prepare(
             }
             let (sh, sv) = (sigma(sigma_horizontal_mps)?, sigma(sigma_vertical_mps)?);
             let n = crate::nvector::n_from_c_el(&filter.nav().c_el);
-            if crate::nvector::pole_distance_m(&n) < 10.0 {
+            if crate::nvector::pole_distance_m(&n) < NEAR_POLE_M {
                 return Err(Refusal::NorthAtPole);
             }
             Box::new(VelocityNed {
