@@ -570,6 +570,15 @@ pub fn write_report(dir: &Path, o: &Options) -> Result<Verdict> {
         )?,
     ));
 
+    // The estimate's summary: its IMU refusals, and whether it began after the data did (IMU
+    // samples before its start), in which case measurements before the start are expected.
+    let summary_text = match &inp.summary {
+        Some(p) => Some(fs::read_to_string(p).with_context(|| format!("reading {}", p.display()))?),
+        None => None,
+    };
+    let imu = summary_text.as_deref().and_then(imu_refusals);
+    let late_start = imu.is_some_and(|(_, _, before)| before > 0);
+
     // 4. Innovations with gates and rejections; per-sensor statistics.
     let mut table = String::new();
     if let Some(innov_path) = &inp.innovations {
@@ -627,18 +636,32 @@ pub fn write_report(dir: &Path, o: &Options) -> Result<Verdict> {
                     .collect::<Vec<_>>()
                     .join(", ")
             };
-            let unusable = refused - why.get("before the start").copied().unwrap_or(0);
-            if used.is_empty() && rejected.is_empty() {
+            // Before a start chosen after the data began (an alignment's epoch, `start_s`)
+            // measurements are expected and not counted; before a start at the first IMU
+            // sample they precede the IMU data (a clock offset, a shifted stream) and count.
+            let expected = if late_start {
+                why.get("before the start").copied().unwrap_or(0)
+            } else {
+                0
+            };
+            let counted = mine.len() - expected;
+            let unusable = refused - expected;
+            if counted == 0 {
+                notes.push(format!(
+                    "{name}: all {} measurements came before the estimate's start: none used",
+                    mine.len()
+                ));
+            } else if used.is_empty() && rejected.is_empty() {
                 flags.push(format!(
                     "none of its {} measurements used ({} refused: {})",
-                    mine.len(),
-                    refused,
+                    counted,
+                    unusable,
                     listed()
                 ));
-            } else if unusable as f64 > o.max_rejection_rate * mine.len() as f64 {
+            } else if unusable as f64 > o.max_rejection_rate * counted as f64 {
                 flags.push(format!(
                     "the estimator refused {:.1} % of its measurements ({}; limit {:.1} %)",
-                    100.0 * unusable as f64 / mine.len() as f64,
+                    100.0 * unusable as f64 / counted as f64,
                     listed(),
                     o.max_rejection_rate * 100.0
                 ));
@@ -765,18 +788,14 @@ pub fn write_report(dir: &Path, o: &Options) -> Result<Verdict> {
     // IMU samples the estimator refused (its summary's count; a live run names its own
     // refusals in live-failures.txt below): dropped (out of order) or bridged as a gap (bad
     // values).
-    if let Some(p) = &inp.summary
-        && inp.live_failures.is_none()
+    if inp.live_failures.is_none()
+        && let Some((bad, order, _)) = imu
+        && bad + order > 0
     {
-        let summary = fs::read_to_string(p).with_context(|| format!("reading {}", p.display()))?;
-        if let Some((bad, order)) = imu_refusals(&summary)
-            && bad + order > 0
-        {
-            reasons.push(format!(
-                "the estimator refused {} IMU samples ({bad} bad values, bridged as gaps; {order} out of order, dropped)",
-                bad + order
-            ));
-        }
+        reasons.push(format!(
+            "the estimator refused {} IMU samples ({bad} bad values, bridged as gaps; {order} out of order, dropped)",
+            bad + order
+        ));
     }
 
     // What a live run (`aidnav live`) lost or refused, one reason per line.
@@ -867,9 +886,10 @@ tr.bad{{background:#fdd}} figure{{margin:16px 0}} figcaption{{font-weight:bold}}
     })
 }
 
-/// The IMU samples refused as bad values and as out of order, from a summary's
-/// `imu samples  N (B refused as bad values, O out of order, S before the start)` line.
-fn imu_refusals(summary: &str) -> Option<(u64, u64)> {
+/// The IMU samples refused as bad values, as out of order, and before the start, from a
+/// summary's `imu samples  N (B refused as bad values, O out of order, S before the start)`
+/// line.
+fn imu_refusals(summary: &str) -> Option<(u64, u64, u64)> {
     let line = summary.lines().find(|l| l.starts_with("imu samples"))?;
     let (_, inner) = line.split_once('(')?;
     let mut counts = inner.split(", ").map(|part| {
@@ -877,7 +897,7 @@ fn imu_refusals(summary: &str) -> Option<(u64, u64)> {
             .next()
             .and_then(|n| n.parse::<u64>().ok())
     });
-    Some((counts.next()??, counts.next()??))
+    Some((counts.next()??, counts.next()??, counts.next()??))
 }
 
 /// Position fixes from the dataset, as (east, north) from the origin; a dataset that does not

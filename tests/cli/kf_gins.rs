@@ -466,4 +466,22 @@ fn accelerometer_unit_mistakes_are_refused_at_import() {
         );
         assert!(!dir.path().join("dataset.mcap").exists());
     }
+    // One 900 g sample in the first second (a knock): imported, not a unit mistake (the
+    // check is on the per-axis median; with the mean, 5.5 g at 200 Hz: refused).
+    // (the closure sees each line's three components in turn: the 10th line's z is call 30)
+    let n = std::cell::Cell::new(0);
+    rewrite(&|x: f64, dt: f64| {
+        n.set(n.get() + 1);
+        if n.get() == 30 {
+            -900.0 * 9.80665 * dt
+        } else {
+            x
+        }
+    });
+    let out = import(dir.path(), "gnss.txt");
+    assert!(
+        out.status.success(),
+        "a knock: {}",
+        String::from_utf8_lossy(&out.stderr)
+    );
 }

@@ -238,3 +238,37 @@ fn the_pipeline_writes_its_report() {
     assert!(html.contains("class=\"verdict "), "{html}");
     assert!(plots(&html) >= 5);
 }
+
+/// A sensor whose measurements all come before a start chosen after the data began (here
+/// `start_s = 35`, the car's ZARU only at its first stand) gets a note, not a reason: its
+/// measurements before that start are expected. (The first form of the sensor reasons made it
+/// RED, as it would a recorded log's initial stand before an alignment's epoch.)
+#[test]
+fn measurements_before_a_chosen_start_are_a_note() {
+    let dir = tempfile::tempdir().unwrap();
+    let d = dir.path().to_str().unwrap();
+    aidnav_ok(&["simulate", "car-gnss", "-o", d, "--duration-s", "60"]);
+    let cfg = dir.path().join("start.toml");
+    std::fs::write(&cfg, "[estimator]\nstart_s = 35.0\n").unwrap();
+    aidnav_ok(&[
+        "estimate",
+        &format!("{d}/dataset.mcap"),
+        "-c",
+        cfg.to_str().unwrap(),
+        "-o",
+        d,
+    ]);
+    let summary = std::fs::read_to_string(dir.path().join("summary.txt")).unwrap();
+    assert!(summary.contains("before the start: 301"), "{summary}");
+    let out = aidnav(&["report", d]);
+    let (text, err) = (
+        String::from_utf8_lossy(&out.stdout),
+        String::from_utf8_lossy(&out.stderr),
+    );
+    println!("{text}{err}");
+    assert!(!text.contains("zaru:"), "{text}");
+    assert!(
+        err.contains("zaru: all 301 measurements came before the estimate's start"),
+        "{err}"
+    );
+}

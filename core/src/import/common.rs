@@ -67,7 +67,8 @@ pub fn parse_axes(s: &str) -> Result<Matrix3<f64>, String> {
 /// What the accelerometers say of the stated axes at the start of the data.
 #[derive(Clone, Debug, PartialEq)]
 pub struct LevelCheck {
-    /// Mean specific force over the first second, body forward-right-down [m/s^2].
+    /// Median specific force over the first second (per axis, of the valid samples), body
+    /// forward-right-down [m/s^2].
     pub f_b: Vector3<f64>,
     /// Roll and pitch that specific force implies [rad].
     pub roll: f64,
@@ -82,7 +83,7 @@ pub struct LevelCheck {
 /// axis option (an upside-down or sideways IMU), not a vehicle.
 pub const MAX_START_TILT_DEG: f64 = 60.0;
 
-/// Range of the mean specific force over the first second accepted at import [g]: outside it
+/// Range of the median specific force over the first second accepted at import [g]: outside it
 /// the accelerometer unit or the file's layout is wrong (see [`check_level`]).
 pub const MIN_START_G: f64 = 0.2;
 /// See [`MIN_START_G`].
@@ -101,7 +102,9 @@ pub fn check_level(
     what: &str,
     option: (&str, &str),
 ) -> Result<LevelCheck, super::navego::ImportError> {
-    let mut dv = Vector3::zeros();
+    // Per-sample specific force over the first second, without the samples the estimator
+    // refuses (NaN, above 1000 g, ...: it bridges them).
+    let mut per: [Vec<f64>; 3] = Default::default();
     let (mut dt, mut t0, mut samples) = (0.0, None, 0usize);
     for r in recs {
         if let Record::Imu(s) = r {
@@ -109,11 +112,31 @@ pub fn check_level(
             if s.t - t0 > 1.0 && dt > 0.0 {
                 break;
             }
-            dv += s.inc.dv_ib_b.vector();
+            if crate::strapdown::validate(&s.inc).is_err() {
+                continue;
+            }
+            let f = s.inc.dv_ib_b.vector() / s.inc.dt;
+            for k in 0..3 {
+                per[k].push(f[k]);
+            }
             dt += s.inc.dt;
             samples += 1;
         }
     }
+    // Each axis's median: a few spikes in the first second do not decide the file (one 500 g
+    // sample moved the mean past 5 g); at rest it is the mean to the noise.
+    let median = |v: &mut Vec<f64>| {
+        v.sort_by(f64::total_cmp);
+        let n = v.len();
+        if n == 0 {
+            0.0
+        } else if n % 2 == 1 {
+            v[n / 2]
+        } else {
+            0.5 * (v[n / 2 - 1] + v[n / 2])
+        }
+    };
+    let [mut fx, mut fy, mut fz] = per;
     let err = |w: String| super::navego::ImportError {
         file: what.into(),
         what: w,
@@ -121,12 +144,12 @@ pub fn check_level(
     if dt <= 0.0 {
         return Err(err("no IMU samples".into()));
     }
-    let f = dv / dt;
+    let f = Vector3::new(median(&mut fx), median(&mut fy), median(&mut fz));
     let g = 9.81;
     let tilt = (-f.z / f.norm()).clamp(-1.0, 1.0).acos().to_degrees();
     let (roll, pitch) = crate::align::level_from_specific_force(&f);
     let found = format!(
-        "over the first second the accelerometers read ({:.2}, {:.2}, {:.2}) m/s^2 in body forward-right-down axes",
+        "over the first second the accelerometers read a median of ({:.2}, {:.2}, {:.2}) m/s^2 in body forward-right-down axes",
         f.x, f.y, f.z
     );
     if !f.norm().is_finite() || f.norm() < 1e-6 {
@@ -156,7 +179,7 @@ pub fn check_level(
             pitch.to_degrees()
         )));
     }
-    // A mean specific force outside 0.2 g .. 5 g over the first second is no vehicle's: a unit
+    // A median specific force outside 0.2 g .. 5 g over the first second is no vehicle's: a unit
     // or a layout is wrong (g for m/s^2; rates where increments belong), and the estimator
     // would leave the Earth within seconds (a height of -2e5 m at 125 s).
     if !(MIN_START_G * g..=MAX_START_G * g).contains(&f.norm()) {

@@ -112,10 +112,10 @@ pub fn read_imu(text: &str, file: &str) -> Result<Vec<Vec<f64>>, ImportError> {
     Ok(rows)
 }
 
-/// Smallest sigma of a position fix accepted at import [m]: below it the filter's update is
-/// no longer well conditioned (a sigma of 1e-300 m ended the estimate with a covariance not
-/// positive definite), and no receiver claims it.
-pub const MIN_FIX_SIGMA_M: f64 = 1e-3;
+/// Smallest sigma of a position fix accepted at import [m]: far below it the filter's update
+/// is no longer well conditioned (a sigma of 1e-300 m ended the estimate with a covariance not
+/// positive definite); static RTK tools print formal sigmas down to a few 0.1 mm.
+pub const MIN_FIX_SIGMA_M: f64 = 1e-4;
 /// Largest sigma of a position fix accepted at import [m] (a fix that says nothing).
 pub const MAX_FIX_SIGMA_M: f64 = 1e6;
 
