@@ -194,6 +194,17 @@ fn bad_estimator_settings_name_file_line_and_key() {
     );
     let err = refused("[estimator.sensors.sonar]\nsigma = 1.0\n");
     assert!(err.contains("no sensor named `sonar`"), "{err}");
+    // Absurd magnitudes (both ended the estimate at its first update, naming nothing).
+    let err = refused("[estimator.sensors.usbl]\nsigma = 1e300\n");
+    assert!(
+        err.contains("est.toml:2: `estimator.sensors.usbl.sigma`: 1e300 is outside 1e-9 .. 1e9"),
+        "{err}"
+    );
+    let err = refused("[estimator.imu]\naccel_bias_sigma_mg = 1e-300\n");
+    assert!(
+        err.contains("est.toml:2: `estimator.imu.accel_bias_sigma_mg`"),
+        "{err}"
+    );
     // An output rate far above any IMU's (it hung the estimate: a step per 1 ns slot).
     let err = refused("[estimator]\noutput_rate_hz = 1e9\n");
     assert!(

@@ -176,6 +176,16 @@ fn value(
             format!("must be {} 0, got {x}", if allow_zero { ">=" } else { ">" }),
         ));
     }
+    // No setting of these units is meaningful beyond (a sigma of 1e300 or 1e-300 ended the
+    // estimate with a covariance not positive definite at its first update).
+    if x != 0.0 && !(1e-9..=1e9).contains(&x) {
+        return Err(err(
+            src,
+            v.span(),
+            key,
+            format!("{x:e} is outside 1e-9 .. 1e9 (a unit mistake?)"),
+        ));
+    }
     Ok(Some(x * scale))
 }
 

@@ -430,3 +430,51 @@ fn outputs_at_any_rate_are_one_row_per_epoch_reached() {
     );
     assert_eq!(got, want);
 }
+
+/// A measurement update that fails names its sensor and time: the car's GNSS fixes from 10 s
+/// on claiming a sigma of 1e-300 m (past the readers' checks, through the library) end the run
+/// at the second of them (11 s) with the `gnss` measurement named; the error had said only
+/// "at t = 11 s the covariance is not positive definite (measurement update)".
+#[test]
+fn a_failed_update_names_its_sensor() {
+    use aidnav_core::dataset::records::MeasValue;
+    use aidnav_core::filter::engine::FilterError;
+    let s = parse(include_str!("../../../config/scenarios/car-gnss.toml"));
+    let cfg = FilterConfig::matching(&s, sigmas());
+    let mut recs = simulate(&s);
+    // Every fix from 10 s on (one alone passes: the covariance collapses without breaking).
+    for r in &mut recs {
+        if let Record::Measurement(m) = r
+            && m.sensor == 0
+            && m.t > 10.0
+        {
+            let MeasValue::Position {
+                sigma_horizontal_m,
+                sigma_height_m,
+                ..
+            } = &mut m.value
+            else {
+                panic!("sensor 0 is not the GNSS position")
+            };
+            *sigma_horizontal_m = 1e-300;
+            *sigma_height_m = Some(1e-300);
+        }
+    }
+    let mut est = Estimator::new(filter_from_truth(&s, &cfg, 1), true);
+    let e = recs
+        .iter()
+        .find_map(|r| est.feed(r).err())
+        .expect("the update fails");
+    println!("{e}");
+    match &e {
+        FilterError::Update { sensor, t_s, .. } => {
+            assert_eq!(sensor, "gnss");
+            assert!(*t_s > 10.0);
+        }
+        other => panic!("{other}"),
+    }
+    assert!(
+        e.to_string().contains("the `gnss` measurement at t = "),
+        "{e}"
+    );
+}

@@ -66,6 +66,19 @@ pub enum FilterError {
         #[source]
         source: StrapdownError,
     },
+    /// A measurement update failed: the sensor and its time, and why.
+    #[error(
+        "the `{sensor}` measurement at t = {t_s} s: {source}; check that sensor's sigmas and error model (its [[sensor]] table, [estimator.sensors.{sensor}]) and the IMU model"
+    )]
+    Update {
+        /// The sensor's name.
+        sensor: String,
+        /// The measurement's time [s].
+        t_s: f64,
+        /// Cause.
+        #[source]
+        source: Box<FilterError>,
+    },
     /// An IMU gap longer than the configured maximum.
     #[error(
         "at t = {t_s} s the IMU stream has a gap of {gap_s} s, longer than the {max_s} s the estimator bridges (estimator.max_imu_gap_s)"

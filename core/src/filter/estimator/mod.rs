@@ -500,7 +500,15 @@ impl Estimator {
         let Some(gate) = self.gate_for(m, model.as_ref(), limit, events.len())? else {
             return Ok(());
         };
-        let mut outcome = self.core.filter.update(model.as_ref(), gate)?;
+        let mut outcome =
+            self.core
+                .filter
+                .update(model.as_ref(), gate)
+                .map_err(|e| FilterError::Update {
+                    sensor: self.core.filter.config().sensors[i].info.name.clone(),
+                    t_s: m.t,
+                    source: Box::new(e),
+                })?;
         outcome.fading = fading;
         self.after_update(m, gate, limit, &mut outcome);
         if outcome.inflation.is_some() {
