@@ -194,6 +194,13 @@ fn bad_estimator_settings_name_file_line_and_key() {
     );
     let err = refused("[estimator.sensors.sonar]\nsigma = 1.0\n");
     assert!(err.contains("no sensor named `sonar`"), "{err}");
+    // A misspelt table: refused (it ran on the defaults, with a warning that there was no
+    // [estimator] table).
+    let err = refused("[estimater]\ngating = false\n");
+    assert!(
+        err.contains("est.toml:1: `estimater`: not a key of a settings file"),
+        "{err}"
+    );
     // Absurd magnitudes (both ended the estimate at its first update, naming nothing).
     let err = refused("[estimator.sensors.usbl]\nsigma = 1e300\n");
     assert!(

@@ -208,6 +208,37 @@ impl EstimatorSettings {
                 message: e.message().trim().to_owned(),
             }
         })?;
+        // A settings file is an [estimator] table, or a scenario with one; any other top-level
+        // key is a mistake that would drop the user's settings silently (`[estimater]` ran on
+        // the defaults with only a warning that there was no [estimator] table).
+        if let Ok(top) = src.text.parse::<toml::Table>() {
+            const KNOWN: [&str; 11] = [
+                "estimator",
+                "name",
+                "description",
+                "seed",
+                "duration_s",
+                "truth_csv_rate_hz",
+                "max_substep_s",
+                "initial",
+                "segment",
+                "imu",
+                "sensor",
+            ];
+            if let Some(k) = top.keys().find(|k| !KNOWN.contains(&k.as_str())) {
+                let line = src.text.lines().position(|l| {
+                    let l = l.trim_start().trim_start_matches('[').trim_start();
+                    l.starts_with(k.as_str())
+                        && l[k.len()..].trim_start().starts_with([']', '=', '.'])
+                });
+                return Err(ScenarioError {
+                    file: src.file.to_owned(),
+                    line: line.map(|l| l + 1),
+                    key: crate::policy::clip(k).into_owned(),
+                    message: "not a key of a settings file ([estimator]) or of a scenario".into(),
+                });
+            }
+        }
         let mut filter = base.clone();
         let mut ignored = vec![false; filter.sensors.len()];
         let Some(raw) = file.estimator else {
