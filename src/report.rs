@@ -578,6 +578,14 @@ pub fn write_report(dir: &Path, o: &Options) -> Result<Verdict> {
     };
     let imu = summary_text.as_deref().and_then(imu_refusals);
     let late_start = imu.is_some_and(|(_, _, before)| before > 0);
+    // Where the IMU data begin (summaries since 2026-12-24): measurements before the start but
+    // before the IMU data too count (a stream shifted before the data, with a start chosen a
+    // little after the first sample, had been taken as expected).
+    let first_imu = summary_text.as_deref().and_then(|t| {
+        t.lines()
+            .find_map(|l| l.strip_prefix("imu data from"))
+            .and_then(|r| r.trim().trim_end_matches('s').trim().parse::<f64>().ok())
+    });
 
     // 4. Innovations with gates and rejections; per-sensor statistics.
     let mut table = String::new();
@@ -628,6 +636,25 @@ pub fn write_report(dir: &Path, o: &Options) -> Result<Verdict> {
                     *why.entry(r.as_str()).or_default() += 1;
                 }
             }
+            // Between the first IMU sample and a start chosen after it (an alignment's epoch,
+            // `start_s`) measurements are expected and not counted; before the first IMU
+            // sample they precede the IMU data (a clock offset, a shifted stream) and count.
+            let expected = match first_imu {
+                Some(t0) if late_start => mine
+                    .iter()
+                    .filter(|i| i.refused.as_deref() == Some("before the start") && i.t >= t0)
+                    .count(),
+                None if late_start => why.get("before the start").copied().unwrap_or(0),
+                _ => 0,
+            };
+            let counted = mine.len() - expected;
+            let unusable = refused - expected;
+            if let Some(n) = why.get_mut("before the start") {
+                *n -= expected;
+                if *n == 0 {
+                    why.remove("before the start");
+                }
+            }
             let listed = || {
                 let mut v: Vec<(&&str, &usize)> = why.iter().collect();
                 v.sort_by(|a, b| b.1.cmp(a.1));
@@ -636,16 +663,6 @@ pub fn write_report(dir: &Path, o: &Options) -> Result<Verdict> {
                     .collect::<Vec<_>>()
                     .join(", ")
             };
-            // Before a start chosen after the data began (an alignment's epoch, `start_s`)
-            // measurements are expected and not counted; before a start at the first IMU
-            // sample they precede the IMU data (a clock offset, a shifted stream) and count.
-            let expected = if late_start {
-                why.get("before the start").copied().unwrap_or(0)
-            } else {
-                0
-            };
-            let counted = mine.len() - expected;
-            let unusable = refused - expected;
             if counted == 0 {
                 notes.push(format!(
                     "{name}: all {} measurements came before the estimate's start: none used",

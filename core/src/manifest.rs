@@ -17,7 +17,8 @@
 //! -9` included), held until the run is dropped; a second run into the same directory is
 //! refused at once, naming it. Two runs at once had written the same `*.partial` files: one
 //! failed, the other ended with exit 0 and a garbled file that its manifest vouched for. The
-//! run that takes the lock removes what a killed run left (`*.partial`, `aidnav-*` stores).
+//! run that takes the lock removes what a killed run left (its partial outputs and
+//! temporary stores, by their exact names).
 //!
 //! Readers of a directory (`report`, `export`) take only files a manifest lists, and check
 //! each against its size and hash ([`Manifest::verified`]); `report` also checks that
@@ -69,18 +70,44 @@ pub enum ManifestError {
     },
 }
 
-/// Remove what runs killed in `dir` left (their `*.partial` outputs and `aidnav-*` temporary
-/// stores, a smoother's store of a long mission being hundreds of MB): with the lock held no
-/// other run can be writing them. Files only; one that cannot be removed is left.
+/// The partial outputs the commands write (`NAME.partial`, renamed to NAME when complete).
+const PARTIAL_OUTPUTS: [&str; 9] = [
+    "filter.csv",
+    "innovations.csv",
+    "smoothed.csv",
+    "dataset.mcap",
+    "estimator.toml",
+    "truth.csv",
+    "report.html",
+    "live-filter.csv",
+    "summary.txt",
+];
+
+/// Whether `name` is one of the temporary files a run writes: a partial output of
+/// [`PARTIAL_OUTPUTS`], a run manifest's `manifest-*.toml.partial`, or a smoother's store
+/// `aidnav-smoother-XXXXXX` / `aidnav-rows-XXXXXX` (six random characters).
+fn is_leftover(name: &str) -> bool {
+    if let Some(base) = name.strip_suffix(".partial") {
+        return PARTIAL_OUTPUTS.contains(&base)
+            || (base.starts_with("manifest-") && base.ends_with(".toml"));
+    }
+    ["aidnav-smoother-", "aidnav-rows-"].iter().any(|p| {
+        name.strip_prefix(p)
+            .is_some_and(|r| r.len() == 6 && r.chars().all(|c| c.is_ascii_alphanumeric()))
+    })
+}
+
+/// Remove what runs killed in `dir` left (their partial outputs and temporary stores, a
+/// smoother's store of a long mission being hundreds of MB): with the lock held no other run
+/// can be writing them. Only those names ([`is_leftover`]; a user's `notes.partial` or
+/// `aidnav-car.mcap` stays), files only; one that cannot be removed is left.
 fn remove_leftovers(dir: &Path) {
     let Ok(entries) = fs::read_dir(dir) else {
         return;
     };
     for e in entries.flatten() {
         let name = e.file_name();
-        let name = name.to_string_lossy();
-        let temporary = name.starts_with("aidnav-") || name.ends_with(".partial");
-        if temporary && e.file_type().is_ok_and(|t| t.is_file()) {
+        if is_leftover(&name.to_string_lossy()) && e.file_type().is_ok_and(|t| t.is_file()) {
             let _ = fs::remove_file(e.path());
         }
     }
@@ -547,9 +574,16 @@ mod tests {
         let dir = d.path();
         for n in [
             "aidnav-smoother-3rHlOA",
+            "aidnav-rows-THR3P5",
             "filter.csv.partial",
+            "manifest-estimate.toml.partial",
             "filter.csv",
             "notes.txt",
+            // A user's files that look alike stay (a probe's `aidnav-car.mcap`, the run's
+            // own input, had been deleted).
+            "aidnav-car.mcap",
+            "aidnav-smoother-notes.txt",
+            "notes.partial",
         ] {
             fs::write(dir.join(n), "x").unwrap();
         }
@@ -562,7 +596,15 @@ mod tests {
         left.sort();
         assert_eq!(
             left,
-            [".aidnav.lock", "aidnav-archive", "filter.csv", "notes.txt"]
+            [
+                ".aidnav.lock",
+                "aidnav-archive",
+                "aidnav-car.mcap",
+                "aidnav-smoother-notes.txt",
+                "filter.csv",
+                "notes.partial",
+                "notes.txt"
+            ]
         );
     }
 

@@ -465,6 +465,9 @@ pub fn summary_text(
         "imu samples        {} ({} refused as bad values, {} out of order, {} before the start)\n",
         imu.samples, imu.refused_bad, imu.refused_order, imu.before_start
     ));
+    if let Some(t) = est.first_imu_t() {
+        o.push_str(&format!("imu data from      {t:.6} s\n"));
+    }
     o.push_str(&format!(
         "imu gaps           {} bridged ({} sample intervals, {:.3} s; {} longer than 1 s, degraded)\n",
         imu.gaps, imu.bridged_steps, imu.bridged_s, imu.degraded_gaps

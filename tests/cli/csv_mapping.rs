@@ -273,6 +273,14 @@ fn gnss_values_out_of_range_are_refused_at_their_line() {
         "BOM: {}",
         String::from_utf8_lossy(&out.stderr)
     );
+    // ... alone on a line before a blank one and the header.
+    std::fs::write(d.join("imu.csv"), format!("\u{feff}\n\n{imu}")).unwrap();
+    let out = import(d, "ms.toml");
+    assert!(
+        out.status.success(),
+        "BOM line: {}",
+        String::from_utf8_lossy(&out.stderr)
+    );
     let mut lines: Vec<String> = imu.lines().map(str::to_owned).collect();
     let dup = lines[100].clone();
     lines.insert(101, String::new());

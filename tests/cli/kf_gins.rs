@@ -484,4 +484,25 @@ fn accelerometer_unit_mistakes_are_refused_at_import() {
         "a knock: {}",
         String::from_utf8_lossy(&out.stderr)
     );
+    // A sensor warming up: its first 0.6 s written as zeros (gyro and accelerometer). The
+    // check reads the first second of live samples (the zeros' median was "no gravity").
+    let warm: Vec<String> = good
+        .lines()
+        .enumerate()
+        .map(|(i, l)| {
+            let v: Vec<&str> = l.split_whitespace().collect();
+            if (1..=120).contains(&i) && v.len() == 7 {
+                format!("{} 0 0 0 0 0 0", v[0])
+            } else {
+                l.to_owned()
+            }
+        })
+        .collect();
+    std::fs::write(dir.path().join("imu.txt"), warm.join("\n") + "\n").unwrap();
+    let out = import(dir.path(), "gnss.txt");
+    assert!(
+        out.status.success(),
+        "a warm-up: {}",
+        String::from_utf8_lossy(&out.stderr)
+    );
 }

@@ -225,6 +225,25 @@ fn a_sensor_the_estimator_refused_makes_the_report_red() {
             ),
         "{text}"
     );
+    // ... and with a start chosen just after the first IMU sample: the readings still precede
+    // the IMU data, and still count (a probe found this GREEN with a note).
+    let cfg = dir.path().join("late.toml");
+    std::fs::write(&cfg, "[estimator]\nstart_s = 0.5\n").unwrap();
+    aidnav_ok(&[
+        "estimate",
+        &format!("{q}/dataset.mcap"),
+        "-c",
+        cfg.to_str().unwrap(),
+        "-o",
+        q,
+    ]);
+    let text = String::from_utf8(aidnav(&["report", q]).stdout).unwrap();
+    println!("odometer 1000 s early, start 0.5 s: {text}");
+    assert!(
+        text.contains("verdict: RED")
+            && text.contains("odometer: none of its 601 measurements used"),
+        "{text}"
+    );
 }
 
 /// `pipeline` ends with the report its help promises (it stopped after the estimate).

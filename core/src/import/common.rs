@@ -108,12 +108,17 @@ pub fn check_level(
     let (mut dt, mut t0, mut samples) = (0.0, None, 0usize);
     for r in recs {
         if let Record::Imu(s) = r {
+            // Samples the estimator refuses, and dead ones (every increment exactly zero, as
+            // a sensor warming up writes them: 0.6 s of them decided the median), are not
+            // the accelerometers' reading; the second starts at the first live sample.
+            let dead = *s.inc.dv_ib_b.vector() == Vector3::zeros()
+                && *s.inc.dtheta_ib_b.vector() == Vector3::zeros();
+            if dead || crate::strapdown::validate(&s.inc).is_err() {
+                continue;
+            }
             let t0 = *t0.get_or_insert(s.t - s.inc.dt);
             if s.t - t0 > 1.0 && dt > 0.0 {
                 break;
-            }
-            if crate::strapdown::validate(&s.inc).is_err() {
-                continue;
             }
             let f = s.inc.dv_ib_b.vector() / s.inc.dt;
             for k in 0..3 {
@@ -142,7 +147,9 @@ pub fn check_level(
         what: w,
     };
     if dt <= 0.0 {
-        return Err(err("no IMU samples".into()));
+        return Err(err(
+            "no IMU samples with data (none, or every increment exactly zero or refused)".into(),
+        ));
     }
     let f = Vector3::new(median(&mut fx), median(&mut fy), median(&mut fz));
     let g = 9.81;

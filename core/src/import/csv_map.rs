@@ -121,10 +121,11 @@ fn read_csv(path: &std::path::Path) -> Result<Csv, ImportError> {
         file: file.clone(),
         what: e.to_string(),
     })?;
+    // Blank lines skipped (a byte-order mark alone on a line is blank too).
     let mut lines = text
         .lines()
         .enumerate()
-        .filter(|(_, l)| !l.trim().is_empty());
+        .filter(|(_, l)| !l.trim_start_matches('\u{feff}').trim().is_empty());
     let (_, h) = lines.next().ok_or_else(|| ImportError {
         file: file.clone(),
         what: "empty file".into(),

@@ -146,6 +146,8 @@ pub struct Estimator {
     /// the checkpointed state, which a replay restores and re-runs without the refused
     /// samples (their counts were lost: 1 of 500 samples refused after a stamp 5 s ahead).
     arrivals: ImuStats,
+    /// Where the first IMU sample fed (before the start or not) begins [s].
+    first_imu_t: Option<f64>,
     finished: bool,
     /// Standstill detection on the fed records ([`Estimator::with_rest`]).
     rest: Option<RestStream>,
@@ -214,6 +216,7 @@ impl Estimator {
             stats: vec![SensorStats::default(); n],
             imu: ImuStats::default(),
             arrivals: ImuStats::default(),
+            first_imu_t: None,
             finished: false,
             rest: None,
         };
@@ -235,6 +238,12 @@ impl Estimator {
     /// The start time of the estimation [s].
     pub fn start_t(&self) -> f64 {
         self.start_t
+    }
+    /// Where the first IMU sample fed begins (its stamp less its interval) [s]: a measurement
+    /// before it came before the IMU data; one between it and the start, before the chosen
+    /// start.
+    pub fn first_imu_t(&self) -> Option<f64> {
+        self.first_imu_t
     }
     /// IMU statistics so far (the current, possibly still replayable, stream).
     pub fn imu_stats(&self) -> ImuStats {
@@ -292,6 +301,9 @@ impl Estimator {
     }
 
     fn feed_imu(&mut self, s: &ImuSample, events: &mut Vec<Event>) -> Result<(), FilterError> {
+        if self.first_imu_t.is_none() && (s.t - s.inc.dt).is_finite() {
+            self.first_imu_t = Some(s.t - s.inc.dt);
+        }
         let now = self.now();
         if !s.t.is_finite() || s.t <= now {
             if s.t.is_finite() && s.t <= self.start_t && self.core.imu.samples == 0 {
