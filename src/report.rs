@@ -47,6 +47,20 @@ pub struct Options {
     pub max_rejection_rate: f64,
 }
 
+/// The default of [`Options::max_rejection_rate`] (`report --max-rejection-percent`).
+pub const DEFAULT_MAX_REJECTION_RATE: f64 = 0.05;
+
+impl Default for Options {
+    /// No horizontal-sigma requirement, the default rejection limit: the verdict of
+    /// `pipeline` and `live`.
+    fn default() -> Self {
+        Self {
+            max_horizontal_sigma_m: None,
+            max_rejection_rate: DEFAULT_MAX_REJECTION_RATE,
+        }
+    }
+}
+
 struct Table {
     names: Vec<String>,
     cols: Vec<Vec<f64>>,
@@ -176,6 +190,8 @@ fn clip(s: &str) -> std::borrow::Cow<'_, str> {
 /// The files of an estimate directory that its run manifest lists and that are unchanged,
 /// and the truth and dataset of the run that wrote the dataset the estimate read.
 struct Inputs {
+    /// The directory's lock ([`manifest::lock_dir`]), for the report's run.
+    lock: manifest::DirLock,
     filter: PathBuf,
     /// A live run's list of what it lost or refused (only when the live run's manifest is the
     /// one read: an estimate into the directory afterwards has its own summary).
@@ -199,6 +215,9 @@ fn inputs(dir: &Path) -> Result<Inputs> {
     if !dir.is_dir() {
         bail!("{}: no such directory", dir.display());
     }
+    // Held while the inputs are read and until the report's manifest is written, so that no
+    // run rewrites them under the report.
+    let lock = manifest::lock_dir(dir)?;
     let est = match manifest::read(dir, "estimate")? {
         Some(m) => m,
         None => manifest::read(dir, "live")?.with_context(|| {
@@ -243,6 +262,7 @@ fn inputs(dir: &Path) -> Result<Inputs> {
         None
     };
     Ok(Inputs {
+        lock,
         filter,
         live_failures,
         smoothed: est.verified(dir, "smoothed.csv")?,
@@ -426,13 +446,6 @@ fn chart(
 
 /// Write `dir/report.html` from the files an estimate left there.
 pub fn write_report(dir: &Path, o: &Options) -> Result<Verdict> {
-    // Held while the inputs are read, so that no run rewrites them under the report (taken
-    // only on a directory: `inputs` names what else was given).
-    let lock = if dir.is_dir() {
-        Some(manifest::lock_dir(dir)?)
-    } else {
-        None
-    };
     let inp = inputs(dir)?;
     let load = |p: &Option<PathBuf>| -> Result<Option<Vec<TrajectoryRow>>> {
         let Some(p) = p else { return Ok(None) };
@@ -846,9 +859,8 @@ tr.bad{{background:#fdd}} figure{{margin:16px 0}} figcaption{{font-weight:bold}}
     for n in &notes {
         let _ = write!(html, "<p class=\"note\">{}</p>", esc(n));
     }
-    if let Some(p) = &inp.summary {
-        let summary = fs::read_to_string(p).with_context(|| format!("reading {}", p.display()))?;
-        let _ = write!(html, "<h2>Summary</h2><pre>{}</pre>", esc(&summary));
+    if let Some(summary) = &summary_text {
+        let _ = write!(html, "<h2>Summary</h2><pre>{}</pre>", esc(summary));
     }
     if !table.is_empty() {
         let _ = write!(
@@ -864,11 +876,7 @@ tr.bad{{background:#fdd}} figure{{margin:16px 0}} figcaption{{font-weight:bold}}
         );
     }
     html.push_str("</body></html>\n");
-    let lock = match lock {
-        Some(l) => l,
-        None => manifest::lock_dir(dir)?,
-    };
-    let mut run = manifest::Run::with_lock("report", dir, lock);
+    let mut run = manifest::Run::with_lock("report", dir, inp.lock);
     for p in [
         Some(&inp.filter),
         inp.smoothed.as_ref(),

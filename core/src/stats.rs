@@ -17,6 +17,17 @@ pub fn averaged_chi2_bounds(dof: usize, runs: usize, alpha: f64) -> (f64, f64) {
     )
 }
 
+/// The median of `v` (sorted in place; NaN last, by `total_cmp`); `v` must not be empty.
+pub fn median(v: &mut [f64]) -> f64 {
+    v.sort_by(f64::total_cmp);
+    let n = v.len();
+    if !n.is_multiple_of(2) {
+        v[n / 2]
+    } else {
+        0.5 * (v[n / 2 - 1] + v[n / 2])
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;

@@ -490,13 +490,7 @@ pub fn run(args: &Args, log: Option<&str>) -> Result<ExitCode> {
     .filter(|n| args.output.join(n).is_file())
     .collect();
     run.finish(&written, &[])?;
-    let v = crate::report::write_report(
-        &args.output,
-        &crate::report::Options {
-            max_horizontal_sigma_m: None,
-            max_rejection_rate: 0.05,
-        },
-    )?;
+    let v = crate::report::write_report(&args.output, &crate::report::Options::default())?;
     println!(
         "wrote {}, {}, {} and {} ({} plots, verdict {})",
         args.output.join("live-filter.csv").display(),

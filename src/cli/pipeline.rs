@@ -36,13 +36,7 @@ pub fn run(args: &Args) -> Result<ExitCode> {
         true,
     )?;
     // The report, with the `report` command's default limits (it had been left out).
-    let v = crate::report::write_report(
-        &args.output,
-        &crate::report::Options {
-            max_horizontal_sigma_m: None,
-            max_rejection_rate: 0.05,
-        },
-    )?;
+    let v = crate::report::write_report(&args.output, &crate::report::Options::default())?;
     super::report::show(&args.output, &v)?;
     Ok(ExitCode::SUCCESS)
 }

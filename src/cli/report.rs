@@ -18,7 +18,7 @@ pub struct Args {
     /// Red when the gate rejects more than this percentage of a sensor's measurements, or the
     /// estimator refuses more (late, future-stamped, unusable where they are; not those
     /// before the estimate's start). A sensor with none used is red whatever the limit.
-    #[arg(long, default_value_t = 5.0)]
+    #[arg(long, default_value_t = 100.0 * crate::report::DEFAULT_MAX_REJECTION_RATE)]
     max_rejection_percent: f64,
 }
 

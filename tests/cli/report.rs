@@ -142,10 +142,9 @@ fn refused_imu_samples_make_the_report_red() {
     w.finish().unwrap();
     let out = dir.path().join("est");
     let o = out.to_str().unwrap();
-    aidnav_ok(&["estimate", data.to_str().unwrap(), "-o", o]);
+    let text = estimated_report(data.to_str().unwrap(), None, o);
     let summary = std::fs::read_to_string(out.join("summary.txt")).unwrap();
     assert!(summary.contains("500 out of order"), "{summary}");
-    let text = String::from_utf8(aidnav(&["report", o]).stdout).unwrap();
     println!("{text}");
     assert!(
         text.contains("verdict: RED")
@@ -157,8 +156,7 @@ fn refused_imu_samples_make_the_report_red() {
     // The same data with its stamps as simulated: GREEN (the reason is the sample's).
     let clean = dir.path().join("clean");
     let c = clean.to_str().unwrap();
-    aidnav_ok(&["estimate", src.to_str().unwrap(), "-o", c]);
-    let text = String::from_utf8(aidnav(&["report", c]).stdout).unwrap();
+    let text = estimated_report(src.to_str().unwrap(), None, c);
     assert!(text.contains("verdict: GREEN"), "{text}");
 }
 
@@ -186,8 +184,7 @@ fn a_sensor_the_estimator_refused_makes_the_report_red() {
         "--duration-s",
         "60",
     ]);
-    aidnav_ok(&["estimate", &format!("{d}/dataset.mcap"), "-o", d]);
-    let text = String::from_utf8(aidnav(&["report", d]).stdout).unwrap();
+    let text = estimated_report(&format!("{d}/dataset.mcap"), None, d);
     println!("odometer 5.5 s late: {text}");
     assert!(
         text.contains("verdict: RED")
@@ -215,8 +212,7 @@ fn a_sensor_the_estimator_refused_makes_the_report_red() {
         "-o",
         q,
     ]);
-    aidnav_ok(&["estimate", &format!("{q}/dataset.mcap"), "-o", q]);
-    let text = String::from_utf8(aidnav(&["report", q]).stdout).unwrap();
+    let text = estimated_report(&format!("{q}/dataset.mcap"), None, q);
     println!("odometer 1000 s early: {text}");
     assert!(
         text.contains("verdict: RED")
@@ -229,15 +225,7 @@ fn a_sensor_the_estimator_refused_makes_the_report_red() {
     // the IMU data, and still count (a probe found this GREEN with a note).
     let cfg = dir.path().join("late.toml");
     std::fs::write(&cfg, "[estimator]\nstart_s = 0.5\n").unwrap();
-    aidnav_ok(&[
-        "estimate",
-        &format!("{q}/dataset.mcap"),
-        "-c",
-        cfg.to_str().unwrap(),
-        "-o",
-        q,
-    ]);
-    let text = String::from_utf8(aidnav(&["report", q]).stdout).unwrap();
+    let text = estimated_report(&format!("{q}/dataset.mcap"), cfg.to_str(), q);
     println!("odometer 1000 s early, start 0.5 s: {text}");
     assert!(
         text.contains("verdict: RED")
@@ -290,4 +278,15 @@ fn measurements_before_a_chosen_start_are_a_note() {
         err.contains("zaru: all 301 measurements came before the estimate's start"),
         "{err}"
     );
+}
+
+/// `aidnav estimate DATA [-c CFG] -o OUT` (which must succeed), then `aidnav report OUT`: the
+/// report's stdout.
+fn estimated_report(data: &str, cfg: Option<&str>, out: &str) -> String {
+    let mut args = vec!["estimate", data, "-o", out];
+    if let Some(c) = cfg {
+        args.extend(["-c", c]);
+    }
+    aidnav_ok(&args);
+    String::from_utf8(aidnav(&["report", out]).stdout).unwrap()
 }

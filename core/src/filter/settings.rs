@@ -88,6 +88,18 @@ struct RawFile {
     estimator: Option<Spanned<RawEstimator>>,
 }
 
+/// The keys of `[estimator.rest]` with their places in the file (for errors at a key's own
+/// line, an inline table's too), read beside [`RawFile`].
+#[derive(Debug, Deserialize)]
+struct RestKeySpans {
+    estimator: Option<EstimatorRestKeys>,
+}
+
+#[derive(Debug, Deserialize)]
+struct EstimatorRestKeys {
+    rest: Option<BTreeMap<Spanned<String>, serde::de::IgnoredAny>>,
+}
+
 #[derive(Debug, Deserialize)]
 #[serde(deny_unknown_fields)]
 struct RawEstimator {
@@ -211,33 +223,18 @@ impl EstimatorSettings {
         // A settings file is an [estimator] table, or a scenario with one; any other top-level
         // key is a mistake that would drop the user's settings silently (`[estimater]` ran on
         // the defaults with only a warning that there was no [estimator] table).
-        if let Ok(top) = src.text.parse::<toml::Table>() {
-            const KNOWN: [&str; 11] = [
-                "estimator",
-                "name",
-                "description",
-                "seed",
-                "duration_s",
-                "truth_csv_rate_hz",
-                "max_substep_s",
-                "initial",
-                "segment",
-                "imu",
-                "sensor",
-            ];
-            if let Some(k) = top.keys().find(|k| !KNOWN.contains(&k.as_str())) {
-                let line = src.text.lines().position(|l| {
-                    let l = l.trim_start().trim_start_matches('[').trim_start();
-                    l.starts_with(k.as_str())
-                        && l[k.len()..].trim_start().starts_with([']', '=', '.'])
-                });
-                return Err(ScenarioError {
-                    file: src.file.to_owned(),
-                    line: line.map(|l| l + 1),
-                    key: crate::policy::clip(k).into_owned(),
-                    message: "not a key of a settings file ([estimator]) or of a scenario".into(),
-                });
-            }
+        type Keys = BTreeMap<Spanned<String>, serde::de::IgnoredAny>;
+        if let Ok(top) = toml::from_str::<Keys>(src.text)
+            && let Some(k) = top
+                .keys()
+                .find(|k| !crate::sim::scenario::SCENARIO_KEYS.contains(&k.get_ref().as_str()))
+        {
+            return Err(ScenarioError {
+                file: src.file.to_owned(),
+                line: Some(src.line(k.span())),
+                key: crate::policy::clip(k.get_ref()).into_owned(),
+                message: "not a key of a settings file ([estimator]) or of a scenario".into(),
+            });
         }
         let mut filter = base.clone();
         let mut ignored = vec![false; filter.sensors.len()];
@@ -635,7 +632,15 @@ impl EstimatorSettings {
             start_s,
             rest: raw.rest.map(|r| super::estimator::RestRequest {
                 line: src.line(r.span()),
-                key_lines: src.key_lines(r.span()),
+                key_lines: toml::from_str::<RestKeySpans>(src.text)
+                    .ok()
+                    .and_then(|f| f.estimator?.rest)
+                    .map(|keys| {
+                        keys.keys()
+                            .map(|k| (k.get_ref().clone(), src.line(k.span())))
+                            .collect()
+                    })
+                    .unwrap_or_default(),
                 file: src.file.to_owned(),
                 steps: r.into_inner(),
                 resolved: None,

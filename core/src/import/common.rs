@@ -128,19 +128,6 @@ pub fn check_level(
             samples += 1;
         }
     }
-    // Each axis's median: a few spikes in the first second do not decide the file (one 500 g
-    // sample moved the mean past 5 g); at rest it is the mean to the noise.
-    let median = |v: &mut Vec<f64>| {
-        v.sort_by(f64::total_cmp);
-        let n = v.len();
-        if n == 0 {
-            0.0
-        } else if n % 2 == 1 {
-            v[n / 2]
-        } else {
-            0.5 * (v[n / 2 - 1] + v[n / 2])
-        }
-    };
     let [mut fx, mut fy, mut fz] = per;
     let err = |w: String| super::navego::ImportError {
         file: what.into(),
@@ -151,6 +138,10 @@ pub fn check_level(
             "no IMU samples with data (none, or every increment exactly zero or refused)".into(),
         ));
     }
+    // Each axis's median (dt > 0: a sample in each): a few spikes in the first second do not
+    // decide the file (a 900 g knock moved the rover's 200 Hz mean to 5.5 g); at rest it is
+    // the mean to the noise.
+    use crate::stats::median;
     let f = Vector3::new(median(&mut fx), median(&mut fy), median(&mut fz));
     let g = 9.81;
     let tilt = (-f.z / f.norm()).clamp(-1.0, 1.0).acos().to_degrees();

@@ -2,6 +2,7 @@
 //! neighbours, IMU spikes replaced by the local median rate.
 
 use super::*;
+use crate::stats::median;
 
 pub(super) fn check_wild(w: &WildPoints, field: &str) -> Result<(), PreprocError> {
     if w.window < 5 || w.window.is_multiple_of(2) || w.window > 1001 {
@@ -17,16 +18,6 @@ pub(super) fn check_wild(w: &WildPoints, field: &str) -> Result<(), PreprocError
         ));
     }
     Ok(())
-}
-
-pub(super) fn median(v: &mut [f64]) -> f64 {
-    v.sort_by(f64::total_cmp);
-    let n = v.len();
-    if !n.is_multiple_of(2) {
-        v[n / 2]
-    } else {
-        0.5 * (v[n / 2 - 1] + v[n / 2])
-    }
 }
 
 /// The neighbours of `k` in a series of `n` (`window - 1` of them, `k` left out).

@@ -64,9 +64,14 @@ pub fn simulate(s: &Scenario) -> Vec<Record> {
 
 /// Fraction of component errors (position, velocity, attitude) within 3 sigma.
 pub fn within_3_sigma(epochs: &[Epoch]) -> f64 {
+    within_3_sigma_of(epochs, 0..3)
+}
+
+/// The same over the state groups `groups` (0 position, 1 velocity, 2 attitude).
+pub fn within_3_sigma_of(epochs: &[Epoch], groups: std::ops::Range<usize>) -> f64 {
     let (mut n, mut inside) = (0, 0);
     for e in epochs {
-        for g in 0..3 {
+        for g in groups.clone() {
             for k in 0..3 {
                 n += 1;
                 inside += usize::from(e.error[g][k].abs() <= 3.0 * e.sigma[g][k]);

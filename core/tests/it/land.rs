@@ -3,7 +3,7 @@
 //! Carlo consistency of filter and smoother, and a car that skids in its turns scored against
 //! its true heading.
 
-use super::common::within_3_sigma;
+use super::common::{within_3_sigma, within_3_sigma_of};
 use aidnav_core::dataset::records::Record;
 use aidnav_core::filter::estimator::{Estimator, EstimatorOptions, Event, Snapshot};
 use aidnav_core::filter::{FilterConfig, InitialSigmas};
@@ -233,16 +233,7 @@ fn the_odometer_scale_factor_is_estimated_to_a_tenth_of_a_percent() {
 fn gnss_velocity_alone_is_consistent() {
     let s = car_with(&["gnss-velocity"]);
     let r = scored(&s, &FilterConfig::matching(&s, sigmas()), 11, false);
-    let mut inside = (0, 0);
-    for e in &r.epochs {
-        for g in 1..3 {
-            for k in 0..3 {
-                inside.1 += 1;
-                inside.0 += usize::from(e.error[g][k].abs() <= 3.0 * e.sigma[g][k]);
-            }
-        }
-    }
-    let frac = inside.0 as f64 / inside.1 as f64;
+    let frac = within_3_sigma_of(&r.epochs, 1..3);
     let last = r.epochs.last().unwrap();
     println!(
         "car, GNSS velocity alone: velocity and attitude within 3 sigma {:.1} %, final heading sigma {:.3} deg, horizontal position error {:.2} m",
@@ -1210,16 +1201,7 @@ fn gnss_velocity_is_used_eleven_km_from_the_pole() {
     let (_, est) = estimate(&polar, &cfg, 11);
     let st = &est.stats[0];
     let r = scored(&polar, &cfg, 11, false);
-    let mut inside = (0, 0);
-    for e in &r.epochs {
-        for g in 1..3 {
-            for k in 0..3 {
-                inside.1 += 1;
-                inside.0 += usize::from(e.error[g][k].abs() <= 3.0 * e.sigma[g][k]);
-            }
-        }
-    }
-    let frac = inside.0 as f64 / inside.1 as f64;
+    let frac = within_3_sigma_of(&r.epochs, 1..3);
     println!(
         "car at 89.9 N 179.99 E, GNSS velocity alone: {n_polar} velocities simulated ({n_plain} at 59.91 N), {} used, {:?} refused; velocity and attitude within 3 sigma {:.1} %",
         st.used,

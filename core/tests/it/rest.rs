@@ -680,30 +680,23 @@ fn an_estimator_rest_error_names_its_key_and_line() {
         (e.line, e.key.clone(), e.to_string())
     };
     // Line 4 is the header; the keys follow it.
-    let (line, key, m) = settle("odometer = \"odometer\"\n# a comment\nwindow_s = 0.0\n");
-    assert_eq!(
-        (line, key.as_str()),
-        (Some(7), "estimator.rest.window_s"),
-        "{m}"
-    );
-    let (line, key, m) = settle("odometer = \"nope\"\n");
-    assert_eq!(
-        (line, key.as_str()),
-        (Some(5), "estimator.rest.odometer"),
-        "{m}"
-    );
-    let (line, key, m) = settle("window_s = 1.0\nnoise_factor = \"x\"\n");
-    assert_eq!(
-        (line, key.as_str()),
-        (Some(6), "estimator.rest.noise_factor"),
-        "{m}"
-    );
-    let (line, key, m) = settle("window_s = 1.0\nbogus = 1\n");
-    assert_eq!(
-        (line, key.as_str()),
-        (Some(6), "estimator.rest.bogus"),
-        "{m}"
-    );
+    for (table, want_line, want_key) in [
+        (
+            "odometer = \"odometer\"\n# a comment\nwindow_s = 0.0\n",
+            7,
+            "estimator.rest.window_s",
+        ),
+        ("odometer = \"nope\"\n", 5, "estimator.rest.odometer"),
+        (
+            "window_s = 1.0\nnoise_factor = \"x\"\n",
+            6,
+            "estimator.rest.noise_factor",
+        ),
+        ("window_s = 1.0\nbogus = 1\n", 6, "estimator.rest.bogus"),
+    ] {
+        let (line, key, m) = settle(table);
+        assert_eq!((line, key.as_str()), (Some(want_line), want_key), "{m}");
+    }
     // An inline table: its line, whatever key is wrong.
     let t = "[estimator]\noutput_rate_hz = 10.0\nrest = { window_s = -1.0 }\n";
     let e = EstimatorSettings::parse(Source::new("e.toml", t), &cfg)

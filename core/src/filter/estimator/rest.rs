@@ -42,7 +42,7 @@ pub struct RestRequest {
     pub file: String,
     /// 1-based line of the table.
     pub line: usize,
-    /// 1-based line of each key set in the table, for errors (empty for an inline table).
+    /// 1-based line of each key set in the table, for errors.
     pub key_lines: Vec<(String, usize)>,
     /// The sensor index and limits ([`EstimatorSettings::resolve_rest`]).
     pub resolved: Option<(u16, RestLimits)>,

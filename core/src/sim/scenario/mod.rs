@@ -28,6 +28,7 @@ mod raw;
 mod sensors;
 
 use checks::*;
+pub(crate) use raw::SCENARIO_KEYS;
 use raw::*;
 use sensors::*;
 
@@ -149,32 +150,6 @@ impl<'a> Source<'a> {
             Some(t) if !t.is_empty() => format!("{t}.{key}"),
             _ => key.to_owned(),
         })
-    }
-
-    /// 1-based lines of the `key = value` lines of the table whose value starts at `span`
-    /// (up to the next table header), by key; empty for an inline table, whose keys share
-    /// its line.
-    pub(crate) fn key_lines(&self, span: core::ops::Range<usize>) -> Vec<(String, usize)> {
-        let start = span.start.min(self.text.len());
-        let rest = &self.text[start..];
-        if rest.trim_start().starts_with('{') {
-            return Vec::new();
-        }
-        let first = self.line(span);
-        let mut out = Vec::new();
-        for (i, l) in rest.lines().enumerate() {
-            let l = l.trim();
-            if i > 0 && l.starts_with('[') {
-                break;
-            }
-            if let Some((k, _)) = l.split_once('=') {
-                let k = k.trim().trim_matches(['"', '\'']);
-                if !k.is_empty() && !k.starts_with('#') {
-                    out.push((k.to_owned(), first + i));
-                }
-            }
-        }
-        out
     }
 
     fn loc(&self, span: core::ops::Range<usize>) -> Loc {

@@ -71,6 +71,22 @@ pub(super) fn parse_toml<T: for<'de> Deserialize<'de>>(
 // ---------------------------------------------------------------------------------------------
 // Raw file structures.
 
+/// The top-level keys of a scenario file: [`RawScenario`]'s fields (a test holds them
+/// together). A settings file (`estimate -c`) may hold these and nothing else.
+pub(crate) const SCENARIO_KEYS: [&str; 11] = [
+    "name",
+    "description",
+    "seed",
+    "duration_s",
+    "truth_csv_rate_hz",
+    "max_substep_s",
+    "initial",
+    "segment",
+    "imu",
+    "sensor",
+    "estimator",
+];
+
 #[derive(Debug, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub(super) struct RawScenario {
@@ -278,3 +294,18 @@ mergeable!(RawSensor, Sensor {
     transponder: RawTransponder,
     delivery_delay_s: f64,
 });
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// [`SCENARIO_KEYS`] are [`RawScenario`]'s fields, in order: serde's refusal of an
+    /// unknown key lists the fields it expects.
+    #[test]
+    fn the_scenario_keys_are_the_raw_scenarios_fields() {
+        let e = toml::from_str::<RawScenario>("not_a_key = 1\n").unwrap_err();
+        let listed: Vec<String> = SCENARIO_KEYS.iter().map(|k| format!("`{k}`")).collect();
+        let want = format!("expected one of {}", listed.join(", "));
+        assert!(e.message().contains(&want), "{}\nwant {want}", e.message());
+    }
+}
