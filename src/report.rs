@@ -205,7 +205,7 @@ struct Inputs {
     notes: Vec<String>,
 }
 
-fn inputs(dir: &Path) -> Result<Inputs> {
+fn inputs(dir: &Path, held: Option<manifest::DirLock>) -> Result<Inputs> {
     if dir.is_file() {
         bail!(
             "{} is a file: report takes an estimate directory (the -o of aidnav estimate)",
@@ -216,8 +216,12 @@ fn inputs(dir: &Path) -> Result<Inputs> {
         bail!("{}: no such directory", dir.display());
     }
     // Held while the inputs are read and until the report's manifest is written, so that no
-    // run rewrites them under the report.
-    let lock = manifest::lock_dir(dir)?;
+    // run rewrites them under the report (`held`: the caller's, which it took before the runs
+    // that wrote them).
+    let lock = match held {
+        Some(l) => l,
+        None => manifest::lock_dir(dir)?,
+    };
     let est = match manifest::read(dir, "estimate")? {
         Some(m) => m,
         None => manifest::read(dir, "live")?.with_context(|| {
@@ -444,9 +448,10 @@ fn chart(
     Ok(svg)
 }
 
-/// Write `dir/report.html` from the files an estimate left there.
-pub fn write_report(dir: &Path, o: &Options) -> Result<Verdict> {
-    let inp = inputs(dir)?;
+/// Write `dir/report.html` from the files an estimate left there, holding `held` (the
+/// directory's lock, for a command that wrote those files first) or else taking the lock.
+pub fn write_report(dir: &Path, o: &Options, held: Option<manifest::DirLock>) -> Result<Verdict> {
+    let inp = inputs(dir, held)?;
     let load = |p: &Option<PathBuf>| -> Result<Option<Vec<TrajectoryRow>>> {
         let Some(p) = p else { return Ok(None) };
         let f = fs::File::open(p).with_context(|| format!("opening {}", p.display()))?;

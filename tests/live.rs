@@ -801,19 +801,33 @@ fn a_one_hour_archive_smoothed_after_the_mission_equals_aidnav_estimate() {
         64,
     )
     .unwrap();
+    let post_only = || {
+        aidnav()
+            .args([
+                "service",
+                "smoother",
+                "--scenario",
+                "auv-survey",
+                "--post-only",
+                "-o",
+            ])
+            .arg(&post)
+            .output()
+            .unwrap()
+    };
+    // Alone it takes the directory's lock: into a directory another run holds, refused, and
+    // nothing written (it had written its files under the other run's).
+    let held = aidnav_core::manifest::lock_dir(&post).unwrap();
+    let refused = post_only();
+    let err = String::from_utf8_lossy(&refused.stderr);
+    assert!(
+        !refused.status.success() && err.contains("another aidnav run is writing"),
+        "{err}"
+    );
+    assert!(!post.join("filter.csv").exists() && !post.join("truth.csv").exists());
+    drop(held);
     let t0 = Instant::now();
-    let out = aidnav()
-        .args([
-            "service",
-            "smoother",
-            "--scenario",
-            "auv-survey",
-            "--post-only",
-            "-o",
-        ])
-        .arg(&post)
-        .output()
-        .unwrap();
+    let out = post_only();
     let err = String::from_utf8_lossy(&out.stderr);
     assert!(out.status.success(), "{err}");
     println!(

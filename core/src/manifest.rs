@@ -113,11 +113,42 @@ fn remove_leftovers(dir: &Path) {
     }
 }
 
-/// An exclusive hold on an output directory (see the module documentation).
-#[derive(Debug)]
+/// An exclusive hold on an output directory (see the module documentation). A clone is the
+/// same hold, for a command whose steps are runs of their own (`aidnav pipeline`: simulate,
+/// estimate, report); the directory is released when the last clone is dropped.
+/// A directory this lock created is removed again when the lock ends with nothing in it
+/// but the lock file (a refused run leaves no empty directory behind).
+#[derive(Clone, Debug)]
 pub struct DirLock {
-    _file: fs::File,
+    _held: std::sync::Arc<Held>,
 }
+
+#[derive(Debug)]
+struct Held {
+    _file: fs::File,
+    /// The directory, when this lock created it.
+    created: Option<PathBuf>,
+}
+
+impl Drop for Held {
+    fn drop(&mut self) {
+        let Some(dir) = &self.created else { return };
+        let only_lock = fs::read_dir(dir).is_ok_and(|entries| {
+            entries
+                .flatten()
+                .all(|e| e.file_name() == std::ffi::OsStr::new(LOCK_FILE))
+        });
+        if only_lock {
+            // Still held while removed: a run that opens it meanwhile fails as busy, or
+            // finds the directory gone and says so.
+            let _ = fs::remove_file(dir.join(LOCK_FILE));
+            let _ = fs::remove_dir(dir);
+        }
+    }
+}
+
+/// The lock file's name in a locked directory.
+const LOCK_FILE: &str = ".aidnav.lock";
 
 /// Create `dir` if needed and take its lock, or fail at once if another run holds it.
 pub fn lock_dir(dir: &Path) -> Result<DirLock, ManifestError> {
@@ -127,8 +158,9 @@ pub fn lock_dir(dir: &Path) -> Result<DirLock, ManifestError> {
             cause: std::io::Error::other("a file, not a directory: choose an output directory"),
         });
     }
+    let created = (!dir.exists()).then(|| dir.to_path_buf());
     fs::create_dir_all(dir).map_err(io(dir))?;
-    let path = dir.join(".aidnav.lock");
+    let path = dir.join(LOCK_FILE);
     let file = fs::OpenOptions::new()
         .create(true)
         .truncate(false)
@@ -138,7 +170,12 @@ pub fn lock_dir(dir: &Path) -> Result<DirLock, ManifestError> {
     match file.try_lock() {
         Ok(()) => {
             remove_leftovers(dir);
-            Ok(DirLock { _file: file })
+            Ok(DirLock {
+                _held: std::sync::Arc::new(Held {
+                    _file: file,
+                    created,
+                }),
+            })
         }
         Err(fs::TryLockError::WouldBlock) => Err(ManifestError::Busy {
             dir: dir.display().to_string(),
@@ -149,7 +186,12 @@ pub fn lock_dir(dir: &Path) -> Result<DirLock, ManifestError> {
             if matches!(cause.kind(), std::io::ErrorKind::Unsupported)
                 || cause.raw_os_error() == Some(37) =>
         {
-            Ok(DirLock { _file: file })
+            Ok(DirLock {
+                _held: std::sync::Arc::new(Held {
+                    _file: file,
+                    created,
+                }),
+            })
         }
         Err(fs::TryLockError::Error(cause)) => Err(ManifestError::Io {
             path: path.display().to_string(),
@@ -564,6 +606,30 @@ mod tests {
         let again = Run::new("simulate", d.path()).unwrap();
         again.finish(&[], &[]).unwrap();
         lock_dir(d.path()).unwrap();
+    }
+
+    /// A directory the lock created goes with the lock when nothing was written into it (a
+    /// refused import had left an empty directory holding only the lock file); one that held
+    /// anything, or that was there before, stays. A clone is the same hold.
+    #[test]
+    fn a_directory_the_lock_made_and_nothing_filled_goes_with_it() {
+        let d = tempfile::tempdir().unwrap();
+        let fresh = d.path().join("a/b");
+        let lock = lock_dir(&fresh).unwrap();
+        let clone = lock.clone();
+        drop(lock);
+        assert!(lock_dir(&fresh).is_err(), "the clone no longer holds it");
+        drop(clone);
+        assert!(!fresh.exists() && d.path().join("a").is_dir());
+        let filled = d.path().join("filled");
+        let lock = lock_dir(&filled).unwrap();
+        fs::write(filled.join("filter.csv"), "x").unwrap();
+        drop(lock);
+        assert!(filled.join("filter.csv").is_file());
+        let before = d.path().join("before");
+        fs::create_dir(&before).unwrap();
+        drop(lock_dir(&before).unwrap());
+        assert!(before.is_dir());
     }
 
     /// What a killed run left (its partial outputs and temporary stores) is removed when the

@@ -110,10 +110,11 @@ pub struct Loaded {
 
 /// Load a scenario: a path to a TOML file, or a ready-made name. Sensor specifications are
 /// looked up beside the file (`../sensors/NAME.toml`, then `NAME.toml` in the same folder),
-/// then among the ready-made ones.
+/// then among the ready-made ones. A directory named like a ready-made scenario (the output
+/// directory of `aidnav simulate car-gnss -o car-gnss`, run again) is not taken for a file.
 pub fn load(arg: &str) -> Result<Loaded> {
     let path = Path::new(arg);
-    if path.exists() {
+    if path.exists() && !(path.is_dir() && builtin::scenario(arg).is_some()) {
         let text = read(path)?;
         let dir = path.parent().map(Path::to_path_buf).unwrap_or_default();
         let resolve = |name: &str| -> Option<(String, String)> {

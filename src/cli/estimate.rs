@@ -6,7 +6,7 @@ use std::process::ExitCode;
 use anyhow::Result;
 use indicatif::{ProgressBar, ProgressStyle};
 
-use aidnav_core::manifest::Run;
+use aidnav_core::manifest::{DirLock, Run, lock_dir};
 
 #[derive(Debug, clap::Args)]
 pub struct Args {
@@ -24,6 +24,7 @@ pub fn run(args: &Args) -> Result<ExitCode> {
         &args.job.dataset,
         args.job.config.as_deref(),
         &args.job.output,
+        lock_dir(&args.job.output)?,
         !args.no_smooth,
     )?;
     Ok(ExitCode::SUCCESS)
@@ -38,9 +39,15 @@ const WRITES: [&str; 4] = [
     "summary.txt",
 ];
 
-/// Estimate `dataset` into `output` (see [`Args`]).
-pub fn estimate(dataset: &Path, config: Option<&Path>, output: &Path, smooth: bool) -> Result<()> {
-    let mut run = Run::new("estimate", output)?;
+/// Estimate `dataset` into `output` (see [`Args`]), holding `lock` (the directory's).
+pub fn estimate(
+    dataset: &Path,
+    config: Option<&Path>,
+    output: &Path,
+    lock: DirLock,
+    smooth: bool,
+) -> Result<()> {
+    let mut run = Run::with_lock("estimate", output, lock);
     run.input("dataset", dataset)?;
     if let Some(c) = config {
         run.input("config", c)?;

@@ -475,7 +475,7 @@ pub fn run(args: &Args, log: Option<&str>) -> Result<ExitCode> {
     std::fs::write(&failures_path, losses.join("\n"))
         .with_context(|| format!("writing {}", failures_path.display()))?;
     // The run's manifest (issue 14), so that report and export read only this run's files.
-    let mut run = aidnav_core::manifest::Run::with_lock("live", &args.output, lock);
+    let mut run = aidnav_core::manifest::Run::with_lock("live", &args.output, lock.clone());
     run.setting("scenario", &args.scenario);
     let written: Vec<&str> = [
         "live-filter.csv",
@@ -490,7 +490,9 @@ pub fn run(args: &Args, log: Option<&str>) -> Result<ExitCode> {
     .filter(|n| args.output.join(n).is_file())
     .collect();
     run.finish(&written, &[])?;
-    let v = crate::report::write_report(&args.output, &crate::report::Options::default())?;
+    // The report under the same lock: no run gets in between the live run and its report.
+    let v =
+        crate::report::write_report(&args.output, &crate::report::Options::default(), Some(lock))?;
     println!(
         "wrote {}, {}, {} and {} ({} plots, verdict {})",
         args.output.join("live-filter.csv").display(),

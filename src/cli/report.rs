@@ -36,7 +36,7 @@ pub fn run(args: &Args) -> Result<ExitCode> {
         max_horizontal_sigma_m: args.max_horizontal_sigma_m,
         max_rejection_rate: args.max_rejection_percent / 100.0,
     };
-    let v = write_report(&args.dir, &o)?;
+    let v = write_report(&args.dir, &o, None)?;
     show(&args.dir, &v)?;
     Ok(ExitCode::SUCCESS)
 }

@@ -12,7 +12,7 @@ use aidnav_core::dataset::csv::{TRUTH_HEADER, write_truth_row};
 use aidnav_core::dataset::records::Record;
 use aidnav_core::dataset::{DatasetError, DatasetWriter};
 use aidnav_core::frames::Rot;
-use aidnav_core::manifest::Run;
+use aidnav_core::manifest::{DirLock, Run, lock_dir};
 use aidnav_core::sim::builtin;
 use aidnav_core::sim::run::simulate;
 use aidnav_core::strapdown::NavState;
@@ -84,7 +84,7 @@ pub fn run(args: &Args) -> Result<ExitCode> {
     if let Some(seed) = args.seed {
         settings.push(("seed", seed.to_string()));
     }
-    let summary = write_dataset(&loaded, arg, &settings, out, true)?;
+    let summary = write_dataset(&loaded, arg, &settings, out, lock_dir(out)?, true)?;
     outln!(
         "{}: {:.1} s simulated: {} IMU samples, {} truth records",
         loaded.scenario.name,
@@ -112,16 +112,18 @@ pub fn run(args: &Args) -> Result<ExitCode> {
 }
 
 /// Simulate `loaded` (from `source`, a path or a ready-made name) into `dir/dataset.mcap` and
-/// `dir/truth.csv`, with the run's manifest. The files are written as `*.partial` and renamed
+/// `dir/truth.csv`, with the run's manifest, holding `lock` (the directory's,
+/// [`aidnav_core::manifest::lock_dir`]). The files are written as `*.partial` and renamed
 /// at the end, so an earlier result is not lost if this run fails.
 pub fn write_dataset(
     loaded: &Loaded,
     source: &str,
     settings: &[(&str, String)],
     dir: &Path,
+    lock: DirLock,
     progress_bar: bool,
 ) -> Result<aidnav_core::sim::run::SimSummary> {
-    let mut run = Run::new("simulate", dir)?;
+    let mut run = Run::with_lock("simulate", dir, lock);
     if Path::new(source).is_file() {
         run.input("scenario", Path::new(source))?;
     } else {

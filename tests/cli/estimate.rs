@@ -275,3 +275,55 @@ fn a_second_run_into_a_directory_being_written_is_refused() {
     // The lock went with the run: a new one into the directory goes ahead.
     aidnav_ok(&["estimate", d, "-o", o, "--no-smooth"]);
 }
+
+#[test]
+fn the_pipeline_holds_its_directory_from_simulate_to_report() {
+    let dir = tempfile::tempdir().unwrap();
+    // Run from a working directory holding a directory named like the ready-made scenario
+    // (the output of an earlier `pipeline auv-survey -o auv-survey`): the name is still the
+    // ready-made scenario's. It had been "reading auv-survey: Is a directory".
+    let name = "auv-survey";
+    let out = dir.path().join(name);
+    std::fs::create_dir(&out).unwrap();
+    let mut pipeline = std::process::Command::new(env!("CARGO_BIN_EXE_aidnav"))
+        .args(["pipeline", name, "-o", name])
+        .current_dir(dir.path())
+        .stdout(std::process::Stdio::null())
+        .stderr(std::process::Stdio::piped())
+        .spawn()
+        .unwrap();
+    let t0 = std::time::Instant::now();
+    while !out.join("dataset.mcap.partial").exists() {
+        assert!(
+            pipeline.try_wait().unwrap().is_none(),
+            "the pipeline ended before it simulated"
+        );
+        assert!(t0.elapsed().as_secs() < 120, "the pipeline never simulated");
+        std::thread::sleep(std::time::Duration::from_millis(1));
+    }
+    // Wait for the directory's lock as another run would: the kernel grants it the moment the
+    // pipeline lets go. Between its steps (simulate, estimate, report) the pipeline had let go,
+    // and a waiting run got in (which then made the pipeline's next step fail).
+    let file = std::fs::File::open(out.join(".aidnav.lock")).unwrap();
+    file.lock().unwrap();
+    // Granted: the pipeline must have written everything by now (its report's manifest is
+    // its last file). Held a moment, so that a pipeline still going would meet it.
+    let report_done = aidnav_core::manifest::read(&out, "report")
+        .unwrap()
+        .is_some();
+    std::thread::sleep(std::time::Duration::from_millis(200));
+    file.unlock().unwrap();
+    let end = pipeline.wait_with_output().unwrap();
+    assert!(
+        end.status.success(),
+        "{}",
+        String::from_utf8_lossy(&end.stderr)
+    );
+    assert!(
+        report_done,
+        "another run got the directory before the pipeline's report"
+    );
+    for f in ["dataset.mcap", "filter.csv", "smoothed.csv", "report.html"] {
+        assert!(out.join(f).is_file(), "{f} missing");
+    }
+}

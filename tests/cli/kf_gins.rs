@@ -465,6 +465,19 @@ fn accelerometer_unit_mistakes_are_refused_at_import() {
             "{what}: {err}"
         );
         assert!(!dir.path().join("dataset.mcap").exists());
+        // Into a directory of its own: refused, and no empty directory left holding only the
+        // lock file (as there had been).
+        let fresh = dir.path().join("fresh");
+        let d = dir.path().to_str().unwrap();
+        let args = import_args(
+            d,
+            "gnss.txt",
+            fresh.to_str().unwrap(),
+            ["-0.156", "0.511", "0.004"],
+            &[],
+        );
+        assert_eq!(aidnav(&args).status.code(), Some(2), "{what}");
+        assert!(!fresh.exists(), "{what}: the refused import left {fresh:?}");
     }
     // One 900 g sample in the first second (a knock): imported, not a unit mistake (the
     // check is on the per-axis median; with the mean, 5.5 g at 200 Hz: refused).

@@ -231,6 +231,9 @@ fn pass<T: m::Stream>(
 pub fn run(args: &Args, stop: Arc<AtomicBool>) -> Result<Summary> {
     let (loaded, setup) = args.check()?;
     if args.post_only {
+        // Alone, not a child of `aidnav live` (whose parent holds the directory): it takes the
+        // directory's lock, so that no other run writes the same files meanwhile.
+        let _lock = aidnav_core::manifest::lock_dir(&args.mission.output)?;
         let mut summary = Summary::default();
         post_mission(&args.mission.output, &loaded, &setup, &mut summary)?;
         return Ok(summary);
