@@ -11,6 +11,7 @@ use std::path::{Path, PathBuf};
 use anyhow::{Context, Result, bail};
 use plotters::prelude::*;
 
+use aidnav_core::dataset::records::SensorKind;
 use aidnav_core::export::{TrajectoryRow, read_trajectory_csv};
 use aidnav_core::manifest;
 use aidnav_core::nvector::Position;
@@ -185,6 +186,16 @@ pub fn esc(s: &str) -> String {
 
 fn clip(s: &str) -> std::borrow::Cow<'_, str> {
     aidnav_core::policy::clip(s)
+}
+
+/// The kind of sensor `name` in the estimate summary's sensor table (`name  kind  used ...`).
+fn sensor_kind(summary: &str, name: &str) -> Option<SensorKind> {
+    summary.lines().find_map(|l| {
+        l.strip_prefix(name)
+            .filter(|rest| rest.starts_with(' '))
+            .and_then(|rest| rest.split_whitespace().next())
+            .and_then(SensorKind::from_name)
+    })
 }
 
 /// The files of an estimate directory that its run manifest lists and that are unchanged,
@@ -633,7 +644,20 @@ pub fn write_report(dir: &Path, o: &Options, held: Option<manifest::DirLock>) ->
             };
             let rate = rejected.len() as f64 / (used.len() + rejected.len()).max(1) as f64;
             let mut flags = Vec::new();
-            if dim_sum > 0.0 && !(lo..=hi).contains(&norm) {
+            // A constraint's sigma is a bound the motion keeps to (SensorKind::is_constraint):
+            // a NIS below its bounds says the vehicle kept well within it (a ZUPT's declared
+            // zero is exact at rest, so its NIS is the filter's own velocity variance over the
+            // sigma's); only one above them says the constraint failed (a skid, motion during
+            // a ZUPT).
+            let constraint = summary_text
+                .as_deref()
+                .and_then(|t| sensor_kind(t, name))
+                .is_some_and(|k| k.is_constraint());
+            if dim_sum > 0.0 && constraint && norm < lo {
+                notes.push(format!(
+                    "{name}: NIS/dim {norm:.3} below its 99 % bounds [{lo:.3}, {hi:.3}]: a constraint's sigma bounds the vehicle's motion (a ZUPT declares zero, with no noise drawn), so the motion stayed within it; not a failure"
+                ));
+            } else if dim_sum > 0.0 && !(lo..=hi).contains(&norm) {
                 flags.push(format!(
                     "NIS/dim {norm:.3} outside its 99 % bounds [{lo:.3}, {hi:.3}]"
                 ));
@@ -967,4 +991,27 @@ fn read_fixes(path: &Path, origin: &Position, notes: &mut Vec<String>) -> Vec<(f
         notes.push(format!("{}: {w}", path.display()));
     }
     out
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// The kind is read from the sensor's own row: a name that begins another's
+    /// (`gnss`, `gnss-velocity`) takes its own row, not the other's.
+    #[test]
+    fn a_sensors_kind_comes_from_its_own_row_of_the_summary() {
+        let summary = "sensor             kind      used  refused  NIS/dim  refusals\n\
+                       gnss-velocity      velocity   350        0    0.947  \n\
+                       gnss               position   350        0    1.014  \n\
+                       my zupt            zupt       739        1    0.060  \n";
+        assert_eq!(sensor_kind(summary, "gnss"), Some(SensorKind::Position));
+        assert_eq!(
+            sensor_kind(summary, "gnss-velocity"),
+            Some(SensorKind::Velocity)
+        );
+        assert_eq!(sensor_kind(summary, "my zupt"), Some(SensorKind::Zupt));
+        assert_eq!(sensor_kind(summary, "dvl"), None);
+        assert!(SensorKind::Zupt.is_constraint() && !SensorKind::Odometer.is_constraint());
+    }
 }

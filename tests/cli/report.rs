@@ -235,15 +235,49 @@ fn a_sensor_the_estimator_refused_makes_the_report_red() {
 }
 
 /// `pipeline` ends with the report its help promises (it stopped after the estimate).
+/// The pipeline writes its report. On the ready-made stationary alignment it is GREEN: the
+/// ZUPT's NIS/dim far below its bounds (0.069) is a note, since a constraint's sigma bounds
+/// the motion and a ZUPT's declared zero is exact at rest (it had made the scenario RED). A
+/// constraint broken (the filter made overconfident: an accelerometer random walk 100 times
+/// below the truth's, the ZUPT's sigma 10 um/s) is still RED on its NIS.
 #[test]
 fn the_pipeline_writes_its_report() {
     let dir = tempfile::tempdir().unwrap();
     let d = dir.path().to_str().unwrap();
-    let text = aidnav_ok(&["pipeline", "stationary-alignment", "-o", d]);
-    assert!(text.contains("verdict: "), "{text}");
+    let out = aidnav(&["pipeline", "stationary-alignment", "-o", d]);
+    let (text, err) = (
+        String::from_utf8_lossy(&out.stdout),
+        String::from_utf8_lossy(&out.stderr),
+    );
+    println!("{text}{err}");
+    assert!(out.status.success(), "{err}");
+    assert!(text.contains("verdict: GREEN"), "{text}");
+    assert!(
+        err.contains("zupt: NIS/dim") && err.contains("below its 99 % bounds"),
+        "{err}"
+    );
     let html = std::fs::read_to_string(dir.path().join("report.html")).unwrap();
-    assert!(html.contains("class=\"verdict "), "{html}");
+    assert!(html.contains("class=\"verdict green\""), "{html}");
     assert!(plots(&html) >= 5);
+    let cfg = dir.path().join("broken.toml");
+    std::fs::write(
+        &cfg,
+        "[estimator.imu]\naccel_vrw_mps_per_sqrt_h = 0.00002\n[estimator.sensors.zupt]\nsigma = 0.00001\n",
+    )
+    .unwrap();
+    let broken = dir.path().join("broken");
+    let text = estimated_report(
+        &format!("{d}/dataset.mcap"),
+        cfg.to_str(),
+        broken.to_str().unwrap(),
+    );
+    println!("{text}");
+    assert!(
+        text.contains("verdict: RED")
+            && text.contains("zupt: NIS/dim")
+            && text.contains("outside its 99 % bounds"),
+        "{text}"
+    );
 }
 
 /// A sensor whose measurements all come before a start chosen after the data began (here

@@ -51,6 +51,12 @@ impl SensorKind {
             SensorKind::Zaru => "zaru",
         }
     }
+    /// A constraint, not a sensor: a declared property of the motion (at rest; no sideways
+    /// or vertical speed) whose sigma bounds how far the vehicle departs from it, rather than
+    /// a measurement with a noise. A ZUPT's declared zero carries no noise at all.
+    pub fn is_constraint(&self) -> bool {
+        matches!(self, SensorKind::Zupt | SensorKind::Zaru | SensorKind::Nhc)
+    }
     /// Parse a name written by [`SensorKind::name`].
     pub fn from_name(s: &str) -> Option<Self> {
         Some(match s {
