@@ -1310,10 +1310,22 @@ fn finish_rows(
     let t0 = imu[0][0];
     let (sensors, recs) = kfgins::records(imu, gnss, lever);
     let sigma = gnss.iter().map(|r| r[4].max(r[5])).fold(0.0, f64::max);
-    let sensor_toml = format!(
+    let mut sensor_toml = format!(
         "[[sensor]]\nname = \"gnss\"\nkind = \"position\"\nsigma_m = {sigma}\nheight_sigma_m = {sigma}\nlever_arm_b_m = [{}, {}, {}]\ntiming = {{ rate_hz = 1.0 }}\n\n",
         lever.x, lever.y, lever.z
     );
+    // The nominal sigma of the velocity sensor (each measurement carries its own).
+    let velocity_sigma = gnss
+        .iter()
+        .filter(|r| r.len() >= kfgins::VELOCITY_ROW)
+        .map(|r| r[10])
+        .fold(None, |m: Option<f64>, s| Some(m.map_or(s, |m| m.max(s))));
+    if let Some(v) = velocity_sigma {
+        sensor_toml.push_str(&format!(
+            "[[sensor]]\nname = \"gnss-velocity\"\nkind = \"velocity\"\nsigma_mps = {v}\nvertical_sigma_mps = {v}\nlever_arm_b_m = [{}, {}, {}]\ntiming = {{ rate_hz = 1.0 }}\n\n",
+            lever.x, lever.y, lever.z
+        ));
+    }
     let built = build(
         Imported {
             source,

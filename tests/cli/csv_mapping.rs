@@ -292,3 +292,136 @@ fn gnss_values_out_of_range_are_refused_at_their_line() {
         "{err}"
     );
 }
+
+/// The dataset's GNSS velocity measurements: (t, v north, east, down, sigma).
+fn velocities(path: &std::path::Path) -> Vec<[f64; 5]> {
+    use aidnav_core::dataset::records::{MeasValue, Record};
+    let reader =
+        aidnav_core::dataset::DatasetReader::new(std::fs::File::open(path).unwrap()).unwrap();
+    reader
+        .filter_map(|r| match r.unwrap() {
+            Record::Measurement(m) => match m.value {
+                MeasValue::Velocity {
+                    v_n,
+                    sigma_horizontal_mps,
+                    ..
+                } => Some([m.t, v_n.x, v_n.y, v_n.z, sigma_horizontal_mps]),
+                _ => None,
+            },
+            _ => None,
+        })
+        .collect()
+}
+
+/// GNSS velocity columns (the "GNSS velocity imported where present"; the CSV mapping
+/// had none): the rover's RTK velocity written north-east-down and, in other columns,
+/// east-north-up. Either mapping gives a `gnss-velocity` sensor whose measurements are the
+/// file's NED velocity at every fix, with the stated sigma, and the estimate uses them. A
+/// missing frame, a frame not known and a sigma out of range are refused at their line.
+#[test]
+fn gnss_velocity_columns_in_either_frame_are_the_same_measurements() {
+    let dir = tempfile::tempdir().unwrap();
+    let d = dir.path();
+    fixture(d);
+    let (_, g) = super::rover();
+    let mut s = String::from("week,sow,lat,lon,h,vn,ve,vd,e_rate,n_rate,u_rate,sv\n");
+    let mut want = Vec::new();
+    for (i, &t) in g.t.iter().enumerate().step_by(20) {
+        let [lat, lon, h] = g.llh[i];
+        let [vn, ve, vd] = g.vel[i];
+        // A sigma column that varies from fix to fix.
+        let sv = 0.02 + 0.01 * (i % 3) as f64;
+        writeln!(
+            s,
+            "{WEEK},{:.6},{lat:.14},{lon:.14},{h:.4},{vn:.6},{ve:.6},{vd:.6},{ve:.6},{vn:.6},{:.6},{sv}",
+            T0 + t,
+            -vd
+        )
+        .unwrap();
+        want.push([vn, ve, vd, sv]);
+    }
+    std::fs::write(d.join("gnss.csv"), s).unwrap();
+    let ned = MAPPING.to_owned()
+        + "velocity_columns = [\"vn\", \"ve\", \"vd\"]\nvelocity_frame = \"ned\"\nvelocity_sigma_column = \"sv\"\n";
+    let enu = MAPPING.to_owned()
+        + "velocity_columns = [\"e_rate\", \"n_rate\", \"u_rate\"]\nvelocity_frame = \"enu\"\nvelocity_sigma_column = \"sv\"\n";
+    let mut got = Vec::new();
+    for (name, text) in [("ned.toml", &ned), ("enu.toml", &enu)] {
+        std::fs::write(d.join(name), text).unwrap();
+        let out = import(d, name);
+        assert!(
+            out.status.success(),
+            "{name}: {}",
+            String::from_utf8_lossy(&out.stderr)
+        );
+        let v = velocities(&d.join("dataset.mcap"));
+        let toml = std::fs::read_to_string(d.join("estimator.toml")).unwrap();
+        assert!(toml.contains("name = \"gnss-velocity\""), "{toml}");
+        got.push(v);
+    }
+    assert_eq!(got[0], got[1], "the two frames differ");
+    // The fixes from the first IMU sample on, each the file's own velocity and sigma.
+    let v = &got[0];
+    assert!(v.len() > 200, "{} velocities", v.len());
+    let first = want.len() - v.len();
+    for (m, w) in v.iter().zip(&want[first..]) {
+        for k in 0..4 {
+            assert!((m[k + 1] - w[k]).abs() < 1e-6, "{m:?} vs {w:?}");
+        }
+    }
+    let out = aidnav(&[
+        "estimate",
+        d.join("dataset.mcap").to_str().unwrap(),
+        "-o",
+        d.to_str().unwrap(),
+        "--no-smooth",
+    ]);
+    let text = String::from_utf8_lossy(&out.stdout);
+    assert!(out.status.success(), "{text}");
+    let line = text
+        .lines()
+        .find(|l| l.starts_with("gnss-velocity "))
+        .unwrap_or_else(|| panic!("no gnss-velocity line in {text}"));
+    println!("{line}");
+    let used: usize = line.split_whitespace().nth(2).unwrap().parse().unwrap();
+    assert!(used > 200, "{line}");
+    // Mistakes, at their lines (the mapping's velocity keys are its last three, lines 23-25).
+    for (text, at, what) in [
+        (
+            ned.replace("velocity_frame = \"ned\"\n", ""),
+            "m.toml:23: `gnss.velocity_columns`",
+            "give `gnss.velocity_frame` (ned or enu)",
+        ),
+        (
+            ned.replace("\"ned\"", "\"nwu\""),
+            "m.toml:24: `gnss.velocity_frame`",
+            "`nwu`: ned or enu",
+        ),
+        (
+            ned.replace(
+                "velocity_sigma_column = \"sv\"",
+                "velocity_sigma_mps = 1e-300",
+            ),
+            "m.toml:25: `gnss.velocity_sigma_mps`",
+            "must be 0.0001 .. 100 m/s",
+        ),
+    ] {
+        std::fs::write(d.join("m.toml"), &text).unwrap();
+        let out = import(d, "m.toml");
+        let err = String::from_utf8_lossy(&out.stderr);
+        assert_eq!(out.status.code(), Some(2), "{err}");
+        assert!(err.contains(at) && err.contains(what), "{err}");
+    }
+    // A sigma column holding a zero, at its file line.
+    let gnss = std::fs::read_to_string(d.join("gnss.csv")).unwrap();
+    let mut lines: Vec<String> = gnss.lines().map(str::to_owned).collect();
+    let row = lines[40].rsplit_once(',').unwrap().0.to_owned();
+    lines[40] = format!("{row},0");
+    std::fs::write(d.join("gnss.csv"), lines.join("\n") + "\n").unwrap();
+    let out = import(d, "ned.toml");
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert!(
+        err.contains("gnss.csv:41:") && err.contains("column `sv`: a velocity sigma of 0e0 m/s"),
+        "{err}"
+    );
+}

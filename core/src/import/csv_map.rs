@@ -22,11 +22,16 @@
 //! sigma_horizontal_m = 1.0             # or sigma_horizontal_column = "sn"
 //! sigma_vertical_m = 2.0               # or sigma_vertical_column = "su"
 //! lever_arm_b_m = [0.0, 0.0, 0.0]      # antenna, forward right down
+//! # optional: the receiver's velocity, as a GNSS velocity sensor (`gnss-velocity`)
+//! velocity_columns = ["vn", "ve", "vd"]  # in the order of velocity_frame
+//! velocity_frame = "ned"               # ned (north, east, down) or enu (east, north, up)
+//! velocity_sigma_mps = 0.05            # or velocity_sigma_column = "sv"
 //! ```
 //!
 //! Times are counted from the first IMU row (the GNSS file uses the same origin).
 //! The rows come out in the KF-GINS layout of [`super::kfgins`] (time, dtheta, dv in
-//! forward-right-down; time, lat, lon [deg], h, sigmas), so alignment and records are shared.
+//! forward-right-down; time, lat, lon [deg], h, sigmas, and with velocity columns the NED
+//! velocity and its sigma), so alignment and records are shared.
 
 use nalgebra::{Matrix3, Vector3};
 use serde::Deserialize;
@@ -71,6 +76,10 @@ struct RawGnss {
     sigma_vertical_m: Option<Spanned<f64>>,
     sigma_vertical_column: Option<Spanned<String>>,
     lever_arm_b_m: [f64; 3],
+    velocity_columns: Option<Spanned<[String; 3]>>,
+    velocity_frame: Option<Spanned<String>>,
+    velocity_sigma_mps: Option<Spanned<f64>>,
+    velocity_sigma_column: Option<Spanned<String>>,
 }
 
 /// What an import by mapping produced.
@@ -78,7 +87,9 @@ struct RawGnss {
 pub struct Mapped {
     /// IMU rows: time, dtheta (3) [rad], dv (3) [m/s], forward-right-down.
     pub imu: Vec<Vec<f64>>,
-    /// GNSS rows: time, lat [deg], lon [deg], h [m], sigma n, e, vertical [m].
+    /// GNSS rows: time, lat [deg], lon [deg], h [m], sigma n, e, vertical [m]; with velocity
+    /// columns also v north, east, down [m/s] and its sigma [m/s]
+    /// ([`super::kfgins::VELOCITY_ROW`] values).
     pub gnss: Vec<Vec<f64>>,
     /// Antenna lever arm [m].
     pub lever_arm_b: Vector3<f64>,
@@ -262,6 +273,111 @@ fn axes(ctx: &Ctx<'_>, a: &Spanned<String>) -> Result<Matrix3<f64>, ImportError>
     super::common::parse_axes(a.get_ref()).map_err(|e| ctx.err(a, "imu.axes", e))
 }
 
+/// The GNSS velocity columns of a mapping: their indices, the frame's turn to NED and the
+/// sigma (fixed or a column).
+struct VelocitySpec {
+    columns: [usize; 3],
+    enu: bool,
+    sigma: Result<f64, usize>,
+}
+
+impl VelocitySpec {
+    /// The row's v north, east, down and sigma, or what is wrong with them.
+    fn row(&self, r: &[f64], header: &[String]) -> Result<[f64; 4], String> {
+        let [a, b, c] = self.columns.map(|k| r[k]);
+        let v = if self.enu { [b, a, -c] } else { [a, b, c] };
+        let speed = v.iter().map(|x| x * x).sum::<f64>().sqrt();
+        if speed > crate::policy::MAX_SPEED_MPS {
+            return Err(format!(
+                "velocity columns: a speed of {speed:e} m/s beyond {} m/s",
+                crate::policy::MAX_SPEED_MPS
+            ));
+        }
+        let s = self.sigma.unwrap_or_else(|k| r[k]);
+        if !velocity_sigma_ok(s) {
+            let name = self.sigma.err().map_or("velocity_sigma_mps".into(), |k| {
+                format!("column `{}`", clip(&header[k]))
+            });
+            return Err(format!(
+                "{name}: a velocity sigma of {s:e} m/s (must be {MIN_VELOCITY_SIGMA_MPS} .. {MAX_VELOCITY_SIGMA_MPS} m/s)"
+            ));
+        }
+        Ok([v[0], v[1], v[2], s])
+    }
+}
+
+/// The range of a GNSS velocity sigma [m/s] (the NaveGo importer's `--velocity-sigma-mps`).
+const MIN_VELOCITY_SIGMA_MPS: f64 = 1e-4;
+const MAX_VELOCITY_SIGMA_MPS: f64 = 100.0;
+
+fn velocity_sigma_ok(s: f64) -> bool {
+    (MIN_VELOCITY_SIGMA_MPS..=MAX_VELOCITY_SIGMA_MPS).contains(&s)
+}
+
+/// The mapping's velocity keys: all absent, or the columns with their frame and one sigma.
+fn velocity_spec(
+    ctx: &Ctx<'_>,
+    csv: &Csv,
+    g: &RawGnss,
+    mfile: &str,
+) -> Result<Option<VelocitySpec>, ImportError> {
+    let Some(cols) = &g.velocity_columns else {
+        if g.velocity_frame.is_some()
+            || g.velocity_sigma_mps.is_some()
+            || g.velocity_sigma_column.is_some()
+        {
+            return Err(ImportError {
+                file: mfile.into(),
+                what: "`gnss.velocity_frame` and the velocity sigma go with `gnss.velocity_columns`, which is missing".into(),
+            });
+        }
+        return Ok(None);
+    };
+    let idx = csv.cols(ctx, cols, "gnss.velocity_columns")?;
+    let enu = match &g.velocity_frame {
+        Some(f) if f.get_ref() == "ned" => false,
+        Some(f) if f.get_ref() == "enu" => true,
+        Some(f) => {
+            return Err(ctx.err(
+                f,
+                "gnss.velocity_frame",
+                format!("`{}`: ned or enu", clip(f.get_ref())),
+            ));
+        }
+        None => {
+            return Err(ctx.err(
+                cols,
+                "gnss.velocity_columns",
+                "give `gnss.velocity_frame` (ned or enu): the columns' order and the vertical's sign depend on it",
+            ));
+        }
+    };
+    let sigma = match (&g.velocity_sigma_mps, &g.velocity_sigma_column) {
+        (Some(v), None) if velocity_sigma_ok(*v.get_ref()) => Ok(*v.get_ref()),
+        (Some(v), None) => {
+            return Err(ctx.err(
+                v,
+                "gnss.velocity_sigma_mps",
+                format!("must be {MIN_VELOCITY_SIGMA_MPS} .. {MAX_VELOCITY_SIGMA_MPS} m/s"),
+            ));
+        }
+        (None, Some(c)) => Err(csv.col(ctx, c, "gnss.velocity_sigma_column")?),
+        _ => {
+            return Err(ImportError {
+                file: mfile.into(),
+                what:
+                    "give exactly one of `gnss.velocity_sigma_mps` and `gnss.velocity_sigma_column`"
+                        .into(),
+            });
+        }
+    };
+    Ok(Some(VelocitySpec {
+        columns: [idx[0], idx[1], idx[2]],
+        enu,
+        sigma,
+    }))
+}
+
 /// Import by mapping: `mapping_file` names the mapping (for errors and relative paths).
 pub fn import(mapping_text: &str, mapping_file: &std::path::Path) -> Result<Mapped, ImportError> {
     let mfile = mapping_file.display().to_string();
@@ -390,6 +506,7 @@ pub fn import(mapping_text: &str, mapping_file: &std::path::Path) -> Result<Mapp
         &g.sigma_vertical_column,
         "sigma_vertical",
     )?;
+    let velocity = velocity_spec(&ctx, &csv, g, &mfile)?;
     let mut gnss = Vec::with_capacity(csv.rows.len());
     for (k, r) in csv.rows.iter().enumerate() {
         let s = |x: Result<f64, usize>| x.unwrap_or_else(|c| r[c]);
@@ -436,7 +553,11 @@ pub fn import(mapping_text: &str, mapping_file: &std::path::Path) -> Result<Mapp
                 )));
             }
         }
-        gnss.push(vec![t[k], lat, lon, r[hc], s(sh), s(sh), s(sv)]);
+        let mut row = vec![t[k], lat, lon, r[hc], s(sh), s(sh), s(sv)];
+        if let Some(v) = &velocity {
+            row.extend(v.row(r, &csv.header).map_err(bad)?);
+        }
+        gnss.push(row);
     }
     if !crate::policy::lever_arm_ok(&g.lever_arm_b_m) {
         return Err(ImportError {

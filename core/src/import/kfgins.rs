@@ -124,6 +124,10 @@ pub fn fix_sigma_ok(s: f64) -> bool {
     (MIN_FIX_SIGMA_M..=MAX_FIX_SIGMA_M).contains(&s)
 }
 
+/// The length of a GNSS row with velocity: time, lat, lon, h, three position sigmas, then
+/// v north, east, down [m/s] and its sigma [m/s] (the CSV mapping's velocity columns).
+pub const VELOCITY_ROW: usize = 11;
+
 /// GNSS rows: time, lat [deg], lon [deg], h, sigma n, e, vertical.
 pub fn read_gnss(text: &str, file: &str) -> Result<Vec<Vec<f64>>, ImportError> {
     let rows = parse_table(text, file, 7, 0)?;
@@ -180,28 +184,50 @@ fn check_heights(rows: &[Vec<f64>], col: usize, file: &str) -> Result<(), Import
 }
 
 /// The dataset records: increments as given, fixes with their own sigmas (horizontal: the
-/// larger of north and east), the antenna lever arm given.
+/// larger of north and east), the antenna lever arm given; rows with velocity
+/// ([`VELOCITY_ROW`]) add a `gnss-velocity` sensor at the same antenna.
 pub fn records(
     imu: &[Vec<f64>],
     gnss: &[Vec<f64>],
     lever_arm_b: Vector3<f64>,
 ) -> (Vec<SensorInfo>, Vec<Record>) {
-    let sensors = vec![SensorInfo {
+    let mut sensors = vec![SensorInfo {
         name: "gnss".into(),
         kind: SensorKind::Position,
         lever_arm_b,
         transponder_e: None,
     }];
+    let velocity = gnss.iter().any(|r| r.len() >= VELOCITY_ROW);
+    if velocity {
+        sensors.push(SensorInfo {
+            name: "gnss-velocity".into(),
+            kind: SensorKind::Velocity,
+            lever_arm_b,
+            transponder_e: None,
+        });
+    }
     let t0 = imu[0][0];
-    let mut fixes = gnss.iter().filter(|r| r[0] >= t0).map(|r| Measurement {
-        sensor: 0,
-        t: r[0] - t0,
-        value: MeasValue::Position {
-            n_e: n_from_lat_lon(r[1].to_radians(), r[2].to_radians()).into_vector(),
-            h: r[3],
-            sigma_horizontal_m: r[4].max(r[5]),
-            sigma_height_m: Some(r[6]),
-        },
+    let mut fixes = gnss.iter().filter(|r| r[0] >= t0).flat_map(|r| {
+        let position = Measurement {
+            sensor: 0,
+            t: r[0] - t0,
+            value: MeasValue::Position {
+                n_e: n_from_lat_lon(r[1].to_radians(), r[2].to_radians()).into_vector(),
+                h: r[3],
+                sigma_horizontal_m: r[4].max(r[5]),
+                sigma_height_m: Some(r[6]),
+            },
+        };
+        let velocity = (r.len() >= VELOCITY_ROW).then(|| Measurement {
+            sensor: 1,
+            t: r[0] - t0,
+            value: MeasValue::Velocity {
+                v_n: Vector3::new(r[7], r[8], r[9]),
+                sigma_horizontal_mps: r[10],
+                sigma_vertical_mps: r[10],
+            },
+        });
+        std::iter::once(position).chain(velocity)
     });
     let mut pending = fixes.next();
     let mut out = Vec::new();
