@@ -90,7 +90,10 @@ pub struct CommonFlags {
 #[derive(Debug, clap::Args)]
 pub struct ModelFlags {
     /// A TOML file with an `[imu]` table of the keys below, spelt as the flags with `_`
-    /// (gyro_arw_deg_per_sqrt_h = 0.2, accel_gm_tau_s = 1000, ...): a scenario's `[imu]` keys.
+    /// (gyro_arw_deg_per_sqrt_h = 0.2, accel_gm_tau_s = 1000, ...): a scenario's `[imu]` keys;
+    /// or an IMU sensor specification (`kind = "imu"` and those keys at the top, as in
+    /// config/sensors/), by its file or a ready-made one's name (`tactical-mems-imu`,
+    /// `nav-grade-imu`: `aidnav simulate --list`).
     #[arg(long)]
     imu_model: Option<PathBuf>,
     /// Gyro angle random walk [deg/sqrt(h)].
@@ -569,6 +572,23 @@ const MODEL_KEYS: [(&str, f64); 10] = [
     ("accel_scale_factor_sigma_ppm", 1.0e6),
 ];
 
+/// The keys of an IMU sensor specification that are not the estimator's model: what only
+/// the simulator uses (the truth's own biases, scale factors and misalignments, dropouts,
+/// losses, the rate) and the labels. `--imu-model` with a specification passes them over.
+const SPEC_ONLY_KEYS: [&str; 11] = [
+    "kind",
+    "description",
+    "rate_hz",
+    "gyro_bias_deg_per_h",
+    "gyro_scale_factor_ppm",
+    "gyro_misalignment_mrad",
+    "accel_bias_mg",
+    "accel_scale_factor_ppm",
+    "accel_misalignment_mrad",
+    "dropouts",
+    "loss_rate",
+];
+
 /// The IMU model the estimator is told, in the scenario file's units.
 #[derive(Clone, Copy, Debug)]
 struct ImuModelFigures {
@@ -604,37 +624,72 @@ impl ModelFlags {
         let Some(p) = &self.imu_model else {
             return Ok(out);
         };
-        let text = fs::read_to_string(p).with_context(|| format!("reading {}", p.display()))?;
+        // A file, else a ready-made specification's name.
+        let builtin = (!p.exists())
+            .then(|| p.to_str().and_then(aidnav_core::sim::builtin::sensor_spec))
+            .flatten();
+        let (shown, text) = match builtin {
+            Some((file, text)) => (format!("{} (ready-made {file})", p.display()), text),
+            None => (
+                p.display().to_string(),
+                fs::read_to_string(p).with_context(|| {
+                    format!(
+                        "reading {} (neither a file nor a ready-made IMU specification)",
+                        p.display()
+                    )
+                })?,
+            ),
+        };
         let doc: toml::Table = text.parse().map_err(|e: toml::de::Error| {
             let line = e.span().map_or(0, |r| {
                 text[..r.start.min(text.len())].matches('\n').count() + 1
             });
-            anyhow::anyhow!("{}:{line}: {}", p.display(), e.message())
+            anyhow::anyhow!("{shown}:{line}: {}", e.message())
         })?;
-        for k in doc.keys() {
-            if k != "imu" {
-                bail!(
-                    "{}: unknown table or key `{k}` (expected [imu])",
-                    p.display()
-                );
+        let spec = doc.get("kind").is_some();
+        let imu = if spec {
+            // A sensor specification: the model's keys at the top, beside what only the
+            // simulator uses (the truth's own biases and scale factors, dropouts, the rate).
+            match doc.get("kind").and_then(toml::Value::as_str) {
+                Some("imu") => {}
+                other => bail!(
+                    "{shown}: a sensor specification of kind {}, not an IMU",
+                    other.map_or("(not a string)".into(), |k| format!("`{k}`"))
+                ),
             }
-        }
-        let imu = doc
-            .get("imu")
-            .and_then(toml::Value::as_table)
-            .ok_or_else(|| anyhow::anyhow!("{}: no [imu] table", p.display()))?;
+            &doc
+        } else {
+            for k in doc.keys() {
+                if k != "imu" {
+                    bail!(
+                        "{shown}: unknown table or key `{k}` (expected [imu], or kind = \"imu\" for a sensor specification)"
+                    );
+                }
+            }
+            doc.get("imu")
+                .and_then(toml::Value::as_table)
+                .ok_or_else(|| anyhow::anyhow!("{shown}: no [imu] table"))?
+        };
         for (k, v) in imu {
+            if spec && SPEC_ONLY_KEYS.contains(&k.as_str()) {
+                continue;
+            }
             let i = MODEL_KEYS.iter().position(|(n, _)| n == k).ok_or_else(|| {
                 anyhow::anyhow!(
-                    "{}: imu.{k} is not an IMU model key (known: {})",
-                    p.display(),
+                    "{shown}: {}{k} is not an IMU model key (known: {})",
+                    if spec { "" } else { "imu." },
                     MODEL_KEYS.map(|(n, _)| n).join(", ")
                 )
             })?;
             out[i] = Some(
                 v.as_float()
                     .or_else(|| v.as_integer().map(|x| x as f64))
-                    .ok_or_else(|| anyhow::anyhow!("{}: imu.{k} is not a number", p.display()))?,
+                    .ok_or_else(|| {
+                        anyhow::anyhow!(
+                            "{shown}: {}{k} is not a number",
+                            if spec { "" } else { "imu." }
+                        )
+                    })?,
             );
         }
         Ok(out)

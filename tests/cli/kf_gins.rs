@@ -519,3 +519,147 @@ fn accelerometer_unit_mistakes_are_refused_at_import() {
         String::from_utf8_lossy(&out.stderr)
     );
 }
+
+/// `--imu-model` takes an `[imu]` table, an IMU sensor specification file (the project's own
+/// config/sensors/ layout, which it had refused: "unknown table or key `kind`") or a
+/// ready-made specification's name; all three give the estimator the same model as the flags
+/// with the specification's figures, a flag still overrides the file, and the simulator-only
+/// keys of a specification (the truth's biases, the rate) are passed over. A specification of
+/// another kind, a misspelt key and an unknown name are refused, naming the file.
+#[test]
+fn the_imu_model_comes_from_a_table_a_specification_file_or_its_name() {
+    let dir = tempfile::tempdir().unwrap();
+    write_fixture(dir.path());
+    let d = dir.path().to_str().unwrap();
+    let spec_file = concat!(
+        env!("CARGO_MANIFEST_DIR"),
+        "/config/sensors/tactical-mems-imu.toml"
+    );
+    let spec = std::fs::read_to_string(spec_file).unwrap();
+    // The same figures as an [imu] table (the spec's lines that are model keys).
+    let table: String = std::iter::once("[imu]\n".to_owned())
+        .chain(
+            spec.lines()
+                .filter(|l| {
+                    l.contains("_sigma_")
+                        || l.contains("_tau_s")
+                        || l.contains("_arw_")
+                        || l.contains("_vrw_")
+                })
+                .map(|l| format!("{l}\n")),
+        )
+        .collect();
+    std::fs::write(dir.path().join("table.toml"), &table).unwrap();
+    // A specification with the truth-only keys a simulation would take.
+    let with_truth = format!("{spec}gyro_bias_deg_per_h = [1.0, -2.0, 0.5]\nloss_rate = 0.01\n");
+    std::fs::write(dir.path().join("spec.toml"), &with_truth).unwrap();
+    let flags: Vec<String> = spec
+        .lines()
+        .filter_map(|l| l.split_once(" = "))
+        .filter(|(k, _)| !["kind", "description", "rate_hz"].contains(k))
+        .flat_map(|(k, v)| [format!("--{}", k.replace('_', "-")), v.to_owned()])
+        .collect();
+    let imu_of = |out: &str, model: &[&str]| -> String {
+        let (imu, gnss) = (format!("{d}/imu.txt"), format!("{d}/gnss.txt"));
+        let mut args = vec![
+            "import",
+            "kf-gins",
+            "--imu",
+            &imu,
+            "--gnss",
+            &gnss,
+            "-o",
+            out,
+            "--lever-arm-b-m",
+            "-0.156",
+            "0.511",
+            "0.004",
+        ];
+        args.extend(model);
+        let r = aidnav(&args);
+        assert!(
+            r.status.success(),
+            "{model:?}: {}",
+            String::from_utf8_lossy(&r.stderr)
+        );
+        let toml = std::fs::read_to_string(format!("{out}/estimator.toml")).unwrap();
+        let start = toml.find("[imu]").expect("an [imu] table");
+        let end = toml[start + 5..]
+            .find("\n[")
+            .map_or(toml.len(), |e| start + 5 + e);
+        toml[start..end].to_owned()
+    };
+    let flag_refs: Vec<&str> = flags.iter().map(String::as_str).collect();
+    let by_flags = imu_of(&format!("{d}/flags"), &flag_refs);
+    println!("{by_flags}");
+    assert!(by_flags.contains("gyro_gm_tau_s = 300"), "{by_flags}");
+    let table_path = format!("{d}/table.toml");
+    let spec_path = format!("{d}/spec.toml");
+    for (name, model) in [
+        ("table", vec!["--imu-model", &table_path]),
+        ("specification file", vec!["--imu-model", spec_file]),
+        (
+            "specification with truth keys",
+            vec!["--imu-model", &spec_path],
+        ),
+        ("ready-made name", vec!["--imu-model", "tactical-mems-imu"]),
+    ] {
+        let got = imu_of(&format!("{d}/{}", name.replace(' ', "-")), &model);
+        assert_eq!(got, by_flags, "{name}");
+    }
+    // A flag over the specification.
+    let over = imu_of(
+        &format!("{d}/over"),
+        &[
+            "--imu-model",
+            "tactical-mems-imu",
+            "--gyro-gm-tau-s",
+            "1000",
+        ],
+    );
+    assert_eq!(
+        over,
+        by_flags.replace("gyro_gm_tau_s = 300", "gyro_gm_tau_s = 1000")
+    );
+    std::fs::write(
+        dir.path().join("typo.toml"),
+        spec.replace("gyro_gm_tau_s", "gyro_gm_tau"),
+    )
+    .unwrap();
+    let typo_path = format!("{d}/typo.toml");
+    for (model, want) in [
+        (
+            "dvl-600khz",
+            "a sensor specification of kind `dvl`, not an IMU",
+        ),
+        (
+            typo_path.as_str(),
+            "typo.toml: gyro_gm_tau is not an IMU model key",
+        ),
+        (
+            "tactical-imu",
+            "reading tactical-imu (neither a file nor a ready-made IMU specification)",
+        ),
+    ] {
+        let (imu, gnss) = (format!("{d}/imu.txt"), format!("{d}/gnss.txt"));
+        let out = format!("{d}/refused");
+        let err = super::aidnav_err(&[
+            "import",
+            "kf-gins",
+            "--imu",
+            &imu,
+            "--gnss",
+            &gnss,
+            "-o",
+            &out,
+            "--lever-arm-b-m",
+            "-0.156",
+            "0.511",
+            "0.004",
+            "--imu-model",
+            model,
+        ]);
+        assert!(err.contains(want), "{model}: {err}");
+        assert!(!std::path::Path::new(&out).exists());
+    }
+}
