@@ -188,14 +188,35 @@ fn clip(s: &str) -> std::borrow::Cow<'_, str> {
     aidnav_core::policy::clip(s)
 }
 
-/// The kind of sensor `name` in the estimate summary's sensor table (`name  kind  used ...`).
-fn sensor_kind(summary: &str, name: &str) -> Option<SensorKind> {
-    summary.lines().find_map(|l| {
-        l.strip_prefix(name)
-            .filter(|rest| rest.starts_with(' '))
-            .and_then(|rest| rest.split_whitespace().next())
-            .and_then(SensorKind::from_name)
-    })
+/// The sensors' names and kinds, from the dataset the estimate read (verified against the
+/// manifest of the run that wrote it) or, for a live run, from its scenario. Empty when
+/// neither can be read: no sensor is then taken for a constraint. (The kinds had been read
+/// from the summary's text table, where a sensor named `gnss nhc` listed first made `gnss`
+/// read as a constraint.)
+fn sensor_kinds(dataset: Option<&Path>, live_scenario: Option<&str>) -> Vec<(String, SensorKind)> {
+    if let Some(p) = dataset {
+        return fs::File::open(p)
+            .ok()
+            .and_then(|f| aidnav_core::dataset::DatasetReader::new(std::io::BufReader::new(f)).ok())
+            .map(|r| {
+                r.header()
+                    .sensors
+                    .iter()
+                    .map(|s| (s.name.clone(), s.kind))
+                    .collect()
+            })
+            .unwrap_or_default();
+    }
+    live_scenario
+        .and_then(|s| aidnav_core::offline::load(s).ok())
+        .map(|l| {
+            l.scenario
+                .sensors
+                .iter()
+                .map(|s| (s.info.name.clone(), s.info.kind))
+                .collect()
+        })
+        .unwrap_or_default()
 }
 
 /// The files of an estimate directory that its run manifest lists and that are unchanged,
@@ -214,6 +235,8 @@ struct Inputs {
     dataset: Option<PathBuf>,
     /// Why a file present was not used.
     notes: Vec<String>,
+    /// The sensors' names and kinds ([`sensor_kinds`]).
+    kinds: Vec<(String, SensorKind)>,
 }
 
 fn inputs(dir: &Path, held: Option<manifest::DirLock>) -> Result<Inputs> {
@@ -283,6 +306,12 @@ fn inputs(dir: &Path, held: Option<manifest::DirLock>) -> Result<Inputs> {
         smoothed: est.verified(dir, "smoothed.csv")?,
         innovations: est.verified(dir, "innovations.csv")?,
         summary: est.verified(dir, "summary.txt")?,
+        kinds: sensor_kinds(
+            dataset.as_deref(),
+            (est.command == "live")
+                .then(|| est.settings.get("scenario").map(String::as_str))
+                .flatten(),
+        ),
         truth,
         dataset,
         notes,
@@ -649,10 +678,10 @@ pub fn write_report(dir: &Path, o: &Options, held: Option<manifest::DirLock>) ->
             // zero is exact at rest, so its NIS is the filter's own velocity variance over the
             // sigma's); only one above them says the constraint failed (a skid, motion during
             // a ZUPT).
-            let constraint = summary_text
-                .as_deref()
-                .and_then(|t| sensor_kind(t, name))
-                .is_some_and(|k| k.is_constraint());
+            let constraint = inp
+                .kinds
+                .iter()
+                .any(|(n, k)| n == name && k.is_constraint());
             if dim_sum > 0.0 && constraint && norm < lo {
                 notes.push(format!(
                     "{name}: NIS/dim {norm:.3} below its 99 % bounds [{lo:.3}, {hi:.3}]: a constraint's sigma bounds the vehicle's motion (a ZUPT declares zero, with no noise drawn), so the motion stayed within it; not a failure"
@@ -991,27 +1020,4 @@ fn read_fixes(path: &Path, origin: &Position, notes: &mut Vec<String>) -> Vec<(f
         notes.push(format!("{}: {w}", path.display()));
     }
     out
-}
-
-#[cfg(test)]
-mod tests {
-    use super::*;
-
-    /// The kind is read from the sensor's own row: a name that begins another's
-    /// (`gnss`, `gnss-velocity`) takes its own row, not the other's.
-    #[test]
-    fn a_sensors_kind_comes_from_its_own_row_of_the_summary() {
-        let summary = "sensor             kind      used  refused  NIS/dim  refusals\n\
-                       gnss-velocity      velocity   350        0    0.947  \n\
-                       gnss               position   350        0    1.014  \n\
-                       my zupt            zupt       739        1    0.060  \n";
-        assert_eq!(sensor_kind(summary, "gnss"), Some(SensorKind::Position));
-        assert_eq!(
-            sensor_kind(summary, "gnss-velocity"),
-            Some(SensorKind::Velocity)
-        );
-        assert_eq!(sensor_kind(summary, "my zupt"), Some(SensorKind::Zupt));
-        assert_eq!(sensor_kind(summary, "dvl"), None);
-        assert!(SensorKind::Zupt.is_constraint() && !SensorKind::Odometer.is_constraint());
-    }
 }

@@ -431,6 +431,12 @@ fn navego(a: &NavegoArgs) -> Result<ExitCode> {
         bail!("--fix-sigma-m (or the file's stdm) must be in (0, 1e7] m (got {sigma:e})");
     }
     let velocity_sigma_mps = if a.gnss_velocity {
+        if gnss.vel.is_none() {
+            bail!(
+                "{}: no field `vel` (the NED velocity): --gnss-velocity needs it",
+                a.gnss.display()
+            );
+        }
         let v = a.velocity_sigma_mps.or(gnss.stdv).ok_or_else(|| {
             anyhow::anyhow!(
                 "{}: no field `stdv`; give --velocity-sigma-mps",
@@ -512,7 +518,8 @@ fn navego(a: &NavegoArgs) -> Result<ExitCode> {
             &mut t,
             ti,
             [lat.to_degrees(), lon.to_degrees(), h],
-            reference.vel[i],
+            // A track without `vel`: its velocity unknown (NaN), as its attitude is.
+            reference.vel.as_ref().map_or([f64::NAN; 3], |v| v[i]),
             [f64::NAN; 3],
         )?;
     }

@@ -328,7 +328,7 @@ fn gnss_velocity_columns_in_either_frame_are_the_same_measurements() {
     let mut want = Vec::new();
     for (i, &t) in g.t.iter().enumerate().step_by(20) {
         let [lat, lon, h] = g.llh[i];
-        let [vn, ve, vd] = g.vel[i];
+        let [vn, ve, vd] = g.vel.as_ref().unwrap()[i];
         // A sigma column that varies from fix to fix.
         let sv = 0.02 + 0.01 * (i % 3) as f64;
         writeln!(

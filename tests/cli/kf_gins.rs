@@ -383,7 +383,7 @@ fn the_reference_flag_is_spelled_as_for_navego() {
     let mut n = 0;
     for (i, &t) in g.t.iter().enumerate().step_by(100) {
         let [lat, lon, h] = g.llh[i];
-        let v = g.vel[i];
+        let v = g.vel.as_ref().unwrap()[i];
         writeln!(
             nav,
             "2000 {t:.6} {:.10} {:.10} {h:.4} {} {} {} 0 0 0",

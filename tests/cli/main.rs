@@ -140,3 +140,55 @@ fn first_imu(path: &std::path::Path) -> aidnav_core::dataset::records::ImuSample
         .next()
         .unwrap()
 }
+
+/// Write a MAT v5 file (uncompressed) holding one 1x1 struct `var` whose fields are real
+/// double arrays `(name, [rows, cols], column-major values)`: NaveGo's layout, for files a
+/// test derives from the rover's (a field left out, say).
+fn write_mat_struct(path: &std::path::Path, var: &str, fields: &[(&str, [i32; 2], Vec<f64>)]) {
+    fn elem(ty: u32, data: &[u8]) -> Vec<u8> {
+        let mut v = ty.to_le_bytes().to_vec();
+        v.extend((data.len() as u32).to_le_bytes());
+        v.extend(data);
+        v.resize(v.len().div_ceil(8) * 8, 0);
+        v
+    }
+    fn matrix(name: &str, class: u32, dims: [i32; 2], body: &[u8]) -> Vec<u8> {
+        let mut inner = elem(6, &[class.to_le_bytes(), 0u32.to_le_bytes()].concat());
+        inner.extend(elem(
+            5,
+            &dims
+                .iter()
+                .flat_map(|d| d.to_le_bytes())
+                .collect::<Vec<_>>(),
+        ));
+        inner.extend(elem(1, name.as_bytes()));
+        inner.extend(body);
+        elem(14, &inner)
+    }
+    const NAME_LEN: usize = 32;
+    let mut body = Vec::new();
+    body.extend(5u16.to_le_bytes());
+    body.extend(4u16.to_le_bytes());
+    body.extend((NAME_LEN as u32).to_le_bytes());
+    let names: Vec<u8> = fields
+        .iter()
+        .flat_map(|(n, _, _)| {
+            let mut b = n.as_bytes().to_vec();
+            b.resize(NAME_LEN, 0);
+            b
+        })
+        .collect();
+    body.extend(elem(1, &names));
+    for (_, dims, values) in fields {
+        assert_eq!(values.len(), (dims[0] * dims[1]) as usize);
+        let data: Vec<u8> = values.iter().flat_map(|x| x.to_le_bytes()).collect();
+        body.extend(matrix("", 6, *dims, &elem(9, &data)));
+    }
+    let mut file = format!("MATLAB 5.0 MAT-file, written by an aidnav test").into_bytes();
+    file.resize(116, b' ');
+    file.extend([0u8; 8]);
+    file.extend(0x0100u16.to_le_bytes());
+    file.extend(b"IM");
+    file.extend(matrix(var, 2, [1, 1], &body));
+    std::fs::write(path, file).unwrap();
+}

@@ -314,6 +314,64 @@ fn measurements_before_a_chosen_start_are_a_note() {
     );
 }
 
+/// The constraint rule goes by each sensor's kind as the dataset states it, by its exact
+/// name: with the car's constraint renamed `gnss nhc` and listed first, a GNSS whose sigma is
+/// overstated tenfold (NIS far below its bounds) is still RED. With the kinds read from the
+/// summary's text table, `gnss` had been read off the `gnss nhc` row as a constraint: a note,
+/// and GREEN (a hostile probe's case).
+#[test]
+fn a_sensor_named_like_a_constraint_is_judged_by_its_own_kind() {
+    let dir = tempfile::tempdir().unwrap();
+    let d = dir.path();
+    let car = std::fs::read_to_string(concat!(
+        env!("CARGO_MANIFEST_DIR"),
+        "/config/scenarios/car-gnss.toml"
+    ))
+    .unwrap();
+    let nhc_at = car.find("[[sensor]]\nname = \"nhc\"").unwrap();
+    let nhc_end = nhc_at + 10 + car[nhc_at + 10..].find("[[sensor]]").unwrap();
+    let nhc = car[nhc_at..nhc_end].replace("name = \"nhc\"", "name = \"gnss nhc\"");
+    let rest = format!("{}{}", &car[..nhc_at], &car[nhc_end..]);
+    let first = rest.find("[[sensor]]").unwrap();
+    let scenario = format!(
+        "{}{nhc}{}\n[estimator.sensors.gnss]\nsigma = 15.0\n",
+        &rest[..first],
+        &rest[first..]
+    );
+    std::fs::write(d.join("car.toml"), scenario).unwrap();
+    let out = d.join("out");
+    let o = out.to_str().unwrap();
+    aidnav_ok(&[
+        "simulate",
+        d.join("car.toml").to_str().unwrap(),
+        "-o",
+        o,
+        "--duration-s",
+        "120",
+    ]);
+    let r = aidnav(&["estimate", &format!("{o}/dataset.mcap"), "-o", o]);
+    let text = String::from_utf8_lossy(&r.stdout);
+    // The constraint's row first in the summary's table, as in the probe's case.
+    let row = |name: &str| text.find(&format!("\n{name}   ")).unwrap();
+    assert!(
+        r.status.success() && row("gnss nhc") < row("gnss"),
+        "{text}"
+    );
+    let r = aidnav(&["report", o]);
+    let (text, err) = (
+        String::from_utf8_lossy(&r.stdout),
+        String::from_utf8_lossy(&r.stderr),
+    );
+    println!("{text}{err}");
+    assert!(
+        text.contains("verdict: RED")
+            && text.contains("  gnss: NIS/dim")
+            && text.contains("outside its 99 % bounds"),
+        "{text}"
+    );
+    assert!(!err.contains("gnss: NIS/dim"), "{err}");
+}
+
 /// `aidnav estimate DATA [-c CFG] -o OUT` (which must succeed), then `aidnav report OUT`: the
 /// report's stdout.
 fn estimated_report(data: &str, cfg: Option<&str>, out: &str) -> String {

@@ -1,6 +1,6 @@
 //! The NaveGo Canadian planetary rover set (tests/data/navego-canada): import, alignment
 //! from the data, filter and smoother with the RTK track as position aiding.
-use super::{aidnav_err, aidnav_ok};
+use super::{aidnav, aidnav_err, aidnav_ok};
 use aidnav_core::export::read_trajectory_csv;
 
 use super::ROVER as DATA;
@@ -238,11 +238,13 @@ fn the_gnss_clock_is_4_s_early() {
         let (mut c, mut s, mut n) = (0.0, 0.0, 0.0);
         for i in 0..g.t.len() {
             let t = g.t[i] + offset;
-            if g.vel[i][0].hypot(g.vel[i][1]) < 0.2 || !(0.0..=360.0).contains(&t) {
+            if g.vel.as_ref().unwrap()[i][0].hypot(g.vel.as_ref().unwrap()[i][1]) < 0.2
+                || !(0.0..=360.0).contains(&t)
+            {
                 continue;
             }
             let k = imu.t.partition_point(|x| *x < t);
-            let d = g.vel[i][1].atan2(g.vel[i][0]) - psi[k];
+            let d = g.vel.as_ref().unwrap()[i][1].atan2(g.vel.as_ref().unwrap()[i][0]) - psi[k];
             c += d.cos();
             s += d.sin();
             n += 1.0;
@@ -525,4 +527,75 @@ fn continuous_rtk_with_the_constraint() {
     report("RTK 1 Hz continuous, constraint", wall, &f, &s);
     assert!(s.h_rms < f.h_rms, "{} vs {}", s.h_rms, f.h_rms);
     assert!(f.heading_course < 10.0 && s.heading_course < 10.0);
+}
+
+/// A NaveGo track without `vel` (only GNSS velocity aiding and a reference's truth velocity
+/// need it): the rover's RTK track written again without it imports, as the GNSS file and as
+/// the reference (whose truth velocity is then unknown, NaN), and `--gnss-velocity` with it is
+/// refused naming the file and the field. The importer had refused every such file ("field
+/// `vel` is missing or not numeric"). The same file with `vel` reads back as the original.
+#[test]
+fn a_track_without_velocity_imports_and_velocity_aiding_names_the_missing_field() {
+    let dir = tempfile::tempdir().unwrap();
+    let g = super::rover_gnss("gnss_planetary_r.mat");
+    let n = g.t.len() as i32;
+    let col = |k: usize| g.llh.iter().map(|r| r[k]).collect::<Vec<f64>>();
+    let mut fields = vec![
+        ("t", [n, 1], g.t.clone()),
+        ("lat", [n, 1], col(0)),
+        ("lon", [n, 1], col(1)),
+        ("h", [n, 1], col(2)),
+        ("larm", [3, 1], g.larm.as_slice().to_vec()),
+        ("stdm", [1, 3], vec![g.stdm; 3]),
+    ];
+    let no_vel = dir.path().join("no-vel.mat");
+    super::write_mat_struct(&no_vel, "gnss", &fields);
+    let vel = g.vel.as_ref().unwrap();
+    fields.push((
+        "vel",
+        [n, 3],
+        (0..3).flat_map(|k| vel.iter().map(move |r| r[k])).collect(),
+    ));
+    let with_vel = dir.path().join("with-vel.mat");
+    super::write_mat_struct(&with_vel, "gnss", &fields);
+    let back = aidnav_core::import::navego::read_gnss(
+        &aidnav_core::import::mat::read_mat(std::fs::File::open(&with_vel).unwrap()).unwrap(),
+        "with-vel.mat",
+    )
+    .unwrap();
+    assert_eq!((&back.t, &back.llh, &back.vel), (&g.t, &g.llh, &g.vel));
+    let import = |gnss: &std::path::Path, reference: Option<&std::path::Path>, extra: &[&str]| {
+        let out = dir.path().join("out");
+        let mut args: Vec<String> = [
+            "import",
+            "navego",
+            "--imu",
+            &format!("{DATA}/imu_planetary.mat"),
+            "--gnss",
+            gnss.to_str().unwrap(),
+            "-o",
+            out.to_str().unwrap(),
+        ]
+        .iter()
+        .map(|s| s.to_string())
+        .collect();
+        if let Some(r) = reference {
+            args.extend(["--reference".into(), r.to_str().unwrap().into()]);
+        }
+        args.extend(SETTINGS.iter().chain(extra).map(|s| s.to_string()));
+        (aidnav(&args), out)
+    };
+    let (r, out) = import(&no_vel, Some(&no_vel), &[]);
+    assert!(r.status.success(), "{}", String::from_utf8_lossy(&r.stderr));
+    let truth = std::fs::read_to_string(out.join("truth.csv")).unwrap();
+    let row: Vec<&str> = truth.lines().nth(1).unwrap().split(',').collect();
+    // t, lat, lon, h, then v n, e, d: unknown.
+    assert!(row[4..7].iter().all(|v| *v == "NaN"), "{row:?}");
+    let (r, _) = import(&no_vel, None, &["--gnss-velocity"]);
+    let err = String::from_utf8_lossy(&r.stderr);
+    assert_eq!(r.status.code(), Some(2), "{err}");
+    assert!(
+        err.contains("no-vel.mat: no field `vel` (the NED velocity): --gnss-velocity needs it"),
+        "{err}"
+    );
 }

@@ -53,8 +53,9 @@ pub struct NavegoGnss {
     pub t: Vec<f64>,
     /// Latitude, longitude [rad], height [m].
     pub llh: Vec<[f64; 3]>,
-    /// NED velocity [m/s].
-    pub vel: Vec<[f64; 3]>,
+    /// NED velocity [m/s] (`vel`, when the file has it: only GNSS velocity aiding and a
+    /// reference track's truth velocity need it).
+    pub vel: Option<Vec<[f64; 3]>>,
     /// Antenna lever arm in B [m].
     pub larm: Vector3<f64>,
     /// Nominal position sigma [m].
@@ -219,7 +220,10 @@ pub fn read_gnss(vars: &[(String, MatValue)], file: &str) -> Result<NavegoGnss, 
     let lat = column(field(s, "lat", file, Some(n), 1)?);
     let lon = column(field(s, "lon", file, Some(n), 1)?);
     let h = column(field(s, "h", file, Some(n), 1)?);
-    let vel = field(s, "vel", file, Some(n), 3)?;
+    let vel = match s.field("vel") {
+        None => None,
+        Some(_) => Some(field(s, "vel", file, Some(n), 3)?),
+    };
     let bad = |what: String| ImportError {
         file: file.into(),
         what,
@@ -281,6 +285,7 @@ pub fn read_gnss(vars: &[(String, MatValue)], file: &str) -> Result<NavegoGnss, 
     };
     if let Some(k) = vel
         .iter()
+        .flatten()
         .position(|r| r.iter().map(|x| x * x).sum::<f64>().sqrt() > crate::policy::MAX_SPEED_MPS)
     {
         return Err(bad(format!(
@@ -291,7 +296,7 @@ pub fn read_gnss(vars: &[(String, MatValue)], file: &str) -> Result<NavegoGnss, 
     Ok(NavegoGnss {
         t,
         llh: (0..n).map(|i| [lat[i], lon[i], h[i]]).collect(),
-        vel: vel.iter().map(|r| [r[0], r[1], r[2]]).collect(),
+        vel: vel.map(|v| v.iter().map(|r| [r[0], r[1], r[2]]).collect()),
         larm: Vector3::new(larm[0], larm[1], larm[2]),
         stdm,
         stdv,
@@ -337,7 +342,10 @@ pub fn records(
         lever_arm_b: gnss.larm,
         transponder_e: None,
     }];
-    if plan.velocity_sigma_mps.is_some() {
+    // GNSS velocity when asked for and the file has it (the importer refuses the one without
+    // the other).
+    let velocity = plan.velocity_sigma_mps.zip(gnss.vel.as_ref());
+    if velocity.is_some() {
         sensors.push(SensorInfo {
             name: "gnss-velocity".into(),
             kind: SensorKind::Velocity,
@@ -374,12 +382,12 @@ pub fn records(
                 sigma_height_m: Some(plan.sigma_m),
             },
         });
-        if let Some(sv) = plan.velocity_sigma_mps {
+        if let Some((sv, vel)) = velocity {
             fixes.push(Measurement {
                 sensor: 1,
                 t,
                 value: MeasValue::Velocity {
-                    v_n: Vector3::new(gnss.vel[i][0], gnss.vel[i][1], gnss.vel[i][2]),
+                    v_n: Vector3::new(vel[i][0], vel[i][1], vel[i][2]),
                     sigma_horizontal_mps: sv,
                     sigma_vertical_mps: sv,
                 },
@@ -426,7 +434,7 @@ mod tests {
         NavegoGnss {
             t,
             llh: vec![[0.8, -1.3, 20.0]; n],
-            vel: vec![[0.0; 3]; n],
+            vel: Some(vec![[0.0; 3]; n]),
             larm: Vector3::zeros(),
             stdm: 1.0,
             stdv: None,
