@@ -184,7 +184,7 @@ fn write_mat_struct(path: &std::path::Path, var: &str, fields: &[(&str, [i32; 2]
         let data: Vec<u8> = values.iter().flat_map(|x| x.to_le_bytes()).collect();
         body.extend(matrix("", 6, *dims, &elem(9, &data)));
     }
-    let mut file = format!("MATLAB 5.0 MAT-file, written by an aidnav test").into_bytes();
+    let mut file = b"MATLAB 5.0 MAT-file, written by an aidnav test".to_vec();
     file.resize(116, b' ');
     file.extend([0u8; 8]);
     file.extend(0x0100u16.to_le_bytes());
