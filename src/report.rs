@@ -256,17 +256,25 @@ fn inputs(dir: &Path, held: Option<manifest::DirLock>) -> Result<Inputs> {
         Some(l) => l,
         None => manifest::lock_dir(dir)?,
     };
-    let est = match manifest::read(dir, "estimate")? {
-        Some(m) => m,
-        None => manifest::read(dir, "live")?.with_context(|| {
+    // The later of an estimate's and a live run's manifests: a live run into a directory that
+    // an estimate (or a pipeline) wrote before rewrites its files, and the estimate's manifest
+    // then vouches for files that are gone (the report had read it first and failed: "changed
+    // since the estimate run wrote it").
+    let newest = match (
+        manifest::read(dir, "estimate")?,
+        manifest::read(dir, "live")?,
+    ) {
+        (Some(e), Some(l)) => Some(if l.run_id > e.run_id { l } else { e }),
+        (e, l) => e.or(l),
+    };
+    let est = newest.with_context(|| {
             format!(
                 "{} has no {} (report reads only files a run manifest lists): run aidnav estimate DATASET -o {} first",
                 dir.display(),
                 manifest::file_name("estimate"),
                 dir.display()
             )
-        })?,
-    };
+    })?;
     let filter = est.verified(dir, "filter.csv")?.with_context(|| {
         format!(
             "{}: the {} run lists no filter.csv",

@@ -275,6 +275,31 @@ fn lock_step_live_run_equals_the_offline_estimator() {
     assert!(leftovers(&p).is_empty(), "{:?}", leftovers(&p));
 }
 
+/// A live run into a directory an estimate wrote before: its report reads the live run's
+/// manifest, the later one. It had read the estimate's first and failed (exit 2, "filter.csv:
+/// changed since the estimate run wrote it"), and so did `aidnav report` after it.
+#[test]
+fn a_live_run_over_an_earlier_estimate_is_reported() {
+    let dir = tempfile::tempdir().unwrap();
+    let p = prefix("over");
+    let d = dir.path().join("d");
+    offline(&d, "20");
+    let (out, err) = live(&d, &p, &["--mode", "lock-step", "--duration-s", "20"]);
+    assert!(out.status.success(), "{err}");
+    let report = aidnav().arg("report").arg(&d).output().unwrap();
+    let text = String::from_utf8_lossy(&report.stdout);
+    assert!(
+        report.status.success() && text.contains("verdict: GREEN"),
+        "{text}{}",
+        String::from_utf8_lossy(&report.stderr)
+    );
+    // It read the live run's filter.csv.
+    let m = aidnav_core::manifest::read(&d, "report").unwrap().unwrap();
+    let live = aidnav_core::manifest::read(&d, "live").unwrap().unwrap();
+    let read = m.input.iter().find(|f| f.role == "filter.csv").unwrap();
+    assert_eq!(read.sha256, live.output("filter.csv").unwrap().sha256);
+}
+
 /// The land vehicle's aids (GNSS position and velocity, the constraint, the odometer, ZARU)
 /// through the service: the simulator streams them as `VectorMeasurement` and
 /// `ScalarMeasurement` messages, the aiding process and the after-mission smoother use them,

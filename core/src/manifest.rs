@@ -126,13 +126,16 @@ pub struct DirLock {
 #[derive(Debug)]
 struct Held {
     _file: fs::File,
-    /// The directory, when this lock created it.
-    created: Option<PathBuf>,
+    /// The directories this lock created, the directory first and then each parent it
+    /// created too (`-o a/b/c` where only `a`'s parent existed).
+    created: Vec<PathBuf>,
 }
 
 impl Drop for Held {
     fn drop(&mut self) {
-        let Some(dir) = &self.created else { return };
+        let Some(dir) = self.created.first() else {
+            return;
+        };
         let only_lock = fs::read_dir(dir).is_ok_and(|entries| {
             entries
                 .flatten()
@@ -142,7 +145,12 @@ impl Drop for Held {
             // Still held while removed: a run that opens it meanwhile fails as busy, or
             // finds the directory gone and says so.
             let _ = fs::remove_file(dir.join(LOCK_FILE));
-            let _ = fs::remove_dir(dir);
+            // Each created parent too, while it is empty.
+            for d in &self.created {
+                if fs::remove_dir(d).is_err() {
+                    break;
+                }
+            }
         }
     }
 }
@@ -158,15 +166,28 @@ pub fn lock_dir(dir: &Path) -> Result<DirLock, ManifestError> {
             cause: std::io::Error::other("a file, not a directory: choose an output directory"),
         });
     }
-    let created = (!dir.exists()).then(|| dir.to_path_buf());
-    fs::create_dir_all(dir).map_err(io(dir))?;
+    let created: Vec<PathBuf> = dir
+        .ancestors()
+        .take_while(|d| !d.as_os_str().is_empty() && !d.exists())
+        .map(Path::to_path_buf)
+        .collect();
     let path = dir.join(LOCK_FILE);
-    let file = fs::OpenOptions::new()
-        .create(true)
-        .truncate(false)
-        .write(true)
-        .open(&path)
-        .map_err(io(&path))?;
+    // Another run refused at the same moment may remove the directory it created between
+    // this run's creating and opening (its lock's end): then again, a few times.
+    let mut attempt = 0;
+    let file = loop {
+        fs::create_dir_all(dir).map_err(io(dir))?;
+        match fs::OpenOptions::new()
+            .create(true)
+            .truncate(false)
+            .write(true)
+            .open(&path)
+        {
+            Ok(f) => break f,
+            Err(e) if e.kind() == std::io::ErrorKind::NotFound && attempt < 5 => attempt += 1,
+            Err(e) => return Err(io(&path)(e)),
+        }
+    };
     match file.try_lock() {
         Ok(()) => {
             remove_leftovers(dir);
@@ -620,7 +641,12 @@ mod tests {
         drop(lock);
         assert!(lock_dir(&fresh).is_err(), "the clone no longer holds it");
         drop(clone);
-        assert!(!fresh.exists() && d.path().join("a").is_dir());
+        // With the parent it created too (it had left `a`).
+        assert!(!d.path().join("a").exists());
+        // A parent that was there stays.
+        fs::create_dir(d.path().join("p")).unwrap();
+        drop(lock_dir(&d.path().join("p/q/r")).unwrap());
+        assert!(d.path().join("p").is_dir() && !d.path().join("p/q").exists());
         let filled = d.path().join("filled");
         let lock = lock_dir(&filled).unwrap();
         fs::write(filled.join("filter.csv"), "x").unwrap();

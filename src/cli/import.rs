@@ -632,7 +632,7 @@ impl ModelFlags {
             return Ok(out);
         };
         // A file, else a ready-made specification's name.
-        let builtin = (!p.exists())
+        let builtin = (!p.is_file())
             .then(|| p.to_str().and_then(aidnav_core::sim::builtin::sensor_spec))
             .flatten();
         let (shown, text) = match builtin {
