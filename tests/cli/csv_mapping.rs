@@ -324,16 +324,28 @@ fn gnss_velocity_columns_in_either_frame_are_the_same_measurements() {
     let d = dir.path();
     fixture(d);
     let (_, g) = super::rover();
-    let mut s = String::from("week,sow,lat,lon,h,vn,ve,vd,e_rate,n_rate,u_rate,sv\n");
+    // A status column of text and gaps, which the mapping does not read (a column not read
+    // had to hold numbers too); every tenth fix without velocity (empty cells).
+    let mut s = String::from("week,sow,lat,lon,h,vn,ve,vd,e_rate,n_rate,u_rate,sv,status\n");
     let mut want = Vec::new();
-    for (i, &t) in g.t.iter().enumerate().step_by(20) {
+    for (j, (i, &t)) in g.t.iter().enumerate().step_by(20).enumerate() {
         let [lat, lon, h] = g.llh[i];
         let [vn, ve, vd] = g.vel.as_ref().unwrap()[i];
         // A sigma column that varies from fix to fix.
         let sv = 0.02 + 0.01 * (i % 3) as f64;
+        let status = if j % 2 == 0 { "RTK fixed" } else { "" };
+        if j % 10 == 5 {
+            writeln!(
+                s,
+                "{WEEK},{:.6},{lat:.14},{lon:.14},{h:.4},,,,,,,,{status}",
+                T0 + t
+            )
+            .unwrap();
+            continue;
+        }
         writeln!(
             s,
-            "{WEEK},{:.6},{lat:.14},{lon:.14},{h:.4},{vn:.6},{ve:.6},{vd:.6},{ve:.6},{vn:.6},{:.6},{sv}",
+            "{WEEK},{:.6},{lat:.14},{lon:.14},{h:.4},{vn:.6},{ve:.6},{vd:.6},{ve:.6},{vn:.6},{:.6},{sv},{status}",
             T0 + t,
             -vd
         )
@@ -412,11 +424,45 @@ fn gnss_velocity_columns_in_either_frame_are_the_same_measurements() {
         assert_eq!(out.status.code(), Some(2), "{err}");
         assert!(err.contains(at) && err.contains(what), "{err}");
     }
+    // A velocity partly given, the same column twice, a column name the header has twice.
+    let gnss = std::fs::read_to_string(d.join("gnss.csv")).unwrap();
+    let mut lines: Vec<String> = gnss.lines().map(str::to_owned).collect();
+    let f: Vec<&str> = lines[30].split(',').collect();
+    let partial = [&f[..5], &["1.0", "", "0.5"], &f[8..]].concat().join(",");
+    lines[30] = partial;
+    std::fs::write(d.join("gnss.csv"), lines.join("\n") + "\n").unwrap();
+    let out = import(d, "ned.toml");
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert!(
+        err.contains(
+            "gnss.csv:31: column `ve`: `` is not a finite number (a velocity is three numbers"
+        ),
+        "{err}"
+    );
+    std::fs::write(d.join("gnss.csv"), &gnss).unwrap();
+    std::fs::write(
+        d.join("m.toml"),
+        ned.replace("[\"vn\", \"ve\", \"vd\"]", "[\"vn\", \"vn\", \"vd\"]"),
+    )
+    .unwrap();
+    let err = String::from_utf8_lossy(&import(d, "m.toml").stderr).into_owned();
+    assert!(
+        err.contains("m.toml:23: `gnss.velocity_columns`: three different columns"),
+        "{err}"
+    );
+    std::fs::write(d.join("gnss.csv"), gnss.replacen(",status", ",lat", 1)).unwrap();
+    let err = String::from_utf8_lossy(&import(d, "ned.toml").stderr).into_owned();
+    assert!(
+        err.contains("`gnss.lat_column`") && err.contains("has two columns named `lat`"),
+        "{err}"
+    );
+    std::fs::write(d.join("gnss.csv"), &gnss).unwrap();
     // A sigma column holding a zero, at its file line.
     let gnss = std::fs::read_to_string(d.join("gnss.csv")).unwrap();
     let mut lines: Vec<String> = gnss.lines().map(str::to_owned).collect();
-    let row = lines[40].rsplit_once(',').unwrap().0.to_owned();
-    lines[40] = format!("{row},0");
+    let mut f: Vec<&str> = lines[40].split(',').collect();
+    f[11] = "0";
+    lines[40] = f.join(",");
     std::fs::write(d.join("gnss.csv"), lines.join("\n") + "\n").unwrap();
     let out = import(d, "ned.toml");
     let err = String::from_utf8_lossy(&out.stderr);

@@ -117,13 +117,18 @@ impl Ctx<'_> {
     }
 }
 
-/// A CSV file's header and numeric rows; errors name the file and line.
+/// A CSV file's header and rows; errors name the file and line. A cell that is not a finite
+/// number is NaN here: only the columns the mapping uses are held to numbers
+/// ([`Csv::numbers`]), so a column it does not read may hold text or gaps.
 struct Csv {
     file: String,
     header: Vec<String>,
     rows: Vec<Vec<f64>>,
     /// The file line (1-based) of each row (blank lines are skipped).
     lines: Vec<usize>,
+    /// The file's text, and each row's byte range in it (for a cell's text in an error).
+    text: String,
+    spans: Vec<std::ops::Range<usize>>,
 }
 
 fn read_csv(path: &std::path::Path) -> Result<Csv, ImportError> {
@@ -146,6 +151,7 @@ fn read_csv(path: &std::path::Path) -> Result<Csv, ImportError> {
     let header: Vec<String> = h.split(',').map(|c| c.trim().to_owned()).collect();
     let mut rows = Vec::new();
     let mut at = Vec::new();
+    let mut spans = Vec::new();
     for (i, l) in lines {
         let f: Vec<&str> = l.split(',').collect();
         if f.len() != header.len() {
@@ -160,35 +166,60 @@ fn read_csv(path: &std::path::Path) -> Result<Csv, ImportError> {
         }
         let v: Vec<f64> = f
             .iter()
-            .enumerate()
-            .map(|(k, s)| {
+            .map(|s| {
                 s.trim()
                     .parse::<f64>()
                     .ok()
                     .filter(|x| x.is_finite())
-                    .ok_or_else(|| ImportError {
-                        file: format!("{file}:{}", i + 1),
-                        what: format!(
-                            "column `{}`: `{}` is not a finite number",
-                            clip(&header[k]),
-                            clip(s.trim())
-                        ),
-                    })
+                    .unwrap_or(f64::NAN)
             })
-            .collect::<Result<_, _>>()?;
+            .collect();
         rows.push(v);
         at.push(i + 1);
+        let start = l.as_ptr() as usize - text.as_ptr() as usize;
+        spans.push(start..start + l.len());
     }
     Ok(Csv {
         file,
         header,
         rows,
         lines: at,
+        text,
+        spans,
     })
 }
 
 impl Csv {
-    /// The index of column `name`; an error located at `at` under `key` when there is none.
+    /// The text of row `k`'s cell in column `c`.
+    fn cell(&self, k: usize, c: usize) -> &str {
+        self.text[self.spans[k].clone()]
+            .split(',')
+            .nth(c)
+            .unwrap_or("")
+            .trim()
+    }
+
+    /// Every row's cells in `columns` are finite numbers; else the first that is not, at its
+    /// line.
+    fn numbers(&self, columns: &[usize]) -> Result<(), ImportError> {
+        for (k, r) in self.rows.iter().enumerate() {
+            if let Some(&c) = columns.iter().find(|&&c| r[c].is_nan()) {
+                return Err(ImportError {
+                    file: format!("{}:{}", self.file, self.lines[k]),
+                    what: format!(
+                        "column `{}`: `{}` is not a finite number",
+                        clip(&self.header[c]),
+                        clip(self.cell(k, c))
+                    ),
+                });
+            }
+        }
+        Ok(())
+    }
+
+    /// The index of column `name`, every row holding a number there; an error located at
+    /// `at` under `key` when there is none, or when the header has it twice (which of the two
+    /// was meant is not known).
     fn column<T>(
         &self,
         ctx: &Ctx<'_>,
@@ -196,7 +227,20 @@ impl Csv {
         key: &str,
         name: &str,
     ) -> Result<usize, ImportError> {
-        self.header.iter().position(|h| h == name).ok_or_else(|| {
+        let i = self.column_with_gaps(ctx, at, key, name)?;
+        self.numbers(&[i])?;
+        Ok(i)
+    }
+
+    /// [`Csv::column`] for a column whose cells may be gaps (NaN here).
+    fn column_with_gaps<T>(
+        &self,
+        ctx: &Ctx<'_>,
+        at: &Spanned<T>,
+        key: &str,
+        name: &str,
+    ) -> Result<usize, ImportError> {
+        let i = self.header.iter().position(|h| h == name).ok_or_else(|| {
             ctx.err(
                 at,
                 key,
@@ -207,7 +251,15 @@ impl Csv {
                     clip(&self.header.join(", "))
                 ),
             )
-        })
+        })?;
+        if self.header.iter().filter(|h| *h == name).count() > 1 {
+            return Err(ctx.err(
+                at,
+                key,
+                format!("{} has two columns named `{}`", self.file, clip(name)),
+            ));
+        }
+        Ok(i)
     }
     fn col(&self, ctx: &Ctx<'_>, name: &Spanned<String>, key: &str) -> Result<usize, ImportError> {
         self.column(ctx, name, key, name.get_ref())
@@ -282,8 +334,30 @@ struct VelocitySpec {
 }
 
 impl VelocitySpec {
-    /// The row's v north, east, down and sigma, or what is wrong with them.
-    fn row(&self, r: &[f64], header: &[String]) -> Result<[f64; 4], String> {
+    /// Row `k`'s v north, east, down and sigma; `None` where the receiver gave no velocity
+    /// (all three cells empty or `NaN`); what is wrong with them otherwise.
+    fn row(&self, csv: &Csv, k: usize) -> Result<Option<[f64; 4]>, String> {
+        let (r, header) = (&csv.rows[k], &csv.header);
+        let gap = |c: usize| {
+            let t = csv.cell(k, c);
+            t.is_empty() || t.eq_ignore_ascii_case("nan")
+        };
+        if self.columns.iter().all(|&c| gap(c)) {
+            return Ok(None);
+        }
+        let sigma_column = self.sigma.err();
+        if let Some(&c) = self
+            .columns
+            .iter()
+            .chain(sigma_column.as_ref())
+            .find(|&&c| r[c].is_nan())
+        {
+            return Err(format!(
+                "column `{}`: `{}` is not a finite number (a velocity is three numbers and its sigma, or three empty cells)",
+                clip(&header[c]),
+                clip(csv.cell(k, c))
+            ));
+        }
         let [a, b, c] = self.columns.map(|k| r[k]);
         let v = if self.enu { [b, a, -c] } else { [a, b, c] };
         let speed = v.iter().map(|x| x * x).sum::<f64>().sqrt();
@@ -302,7 +376,7 @@ impl VelocitySpec {
                 "{name}: a velocity sigma of {s:e} m/s (must be {MIN_VELOCITY_SIGMA_MPS} .. {MAX_VELOCITY_SIGMA_MPS} m/s)"
             ));
         }
-        Ok([v[0], v[1], v[2], s])
+        Ok(Some([v[0], v[1], v[2], s]))
     }
 }
 
@@ -333,7 +407,18 @@ fn velocity_spec(
         }
         return Ok(None);
     };
-    let idx = csv.cols(ctx, cols, "gnss.velocity_columns")?;
+    let idx = cols
+        .get_ref()
+        .iter()
+        .map(|c| csv.column_with_gaps(ctx, cols, "gnss.velocity_columns", c))
+        .collect::<Result<Vec<_>, _>>()?;
+    if idx[0] == idx[1] || idx[1] == idx[2] || idx[0] == idx[2] {
+        return Err(ctx.err(
+            cols,
+            "gnss.velocity_columns",
+            "three different columns, one per axis",
+        ));
+    }
     let enu = match &g.velocity_frame {
         Some(f) if f.get_ref() == "ned" => false,
         Some(f) if f.get_ref() == "enu" => true,
@@ -361,7 +446,9 @@ fn velocity_spec(
                 format!("must be {MIN_VELOCITY_SIGMA_MPS} .. {MAX_VELOCITY_SIGMA_MPS} m/s"),
             ));
         }
-        (None, Some(c)) => Err(csv.col(ctx, c, "gnss.velocity_sigma_column")?),
+        (None, Some(c)) => {
+            Err(csv.column_with_gaps(ctx, c, "gnss.velocity_sigma_column", c.get_ref())?)
+        }
         _ => {
             return Err(ImportError {
                 file: mfile.into(),
@@ -554,8 +641,10 @@ pub fn import(mapping_text: &str, mapping_file: &std::path::Path) -> Result<Mapp
             }
         }
         let mut row = vec![t[k], lat, lon, r[hc], s(sh), s(sh), s(sv)];
-        if let Some(v) = &velocity {
-            row.extend(v.row(r, &csv.header).map_err(bad)?);
+        if let Some(v) = &velocity
+            && let Some(x) = v.row(&csv, k).map_err(bad)?
+        {
+            row.extend(x);
         }
         gnss.push(row);
     }
