@@ -188,32 +188,33 @@ fn clip(s: &str) -> std::borrow::Cow<'_, str> {
     aidnav_core::policy::clip(s)
 }
 
-/// The sensors' names and kinds, from the dataset the estimate read (verified against the
-/// manifest of the run that wrote it) or, for a live run, from its scenario. Empty when
-/// neither can be read: no sensor is then taken for a constraint. (The kinds had been read
-/// from the summary's text table, where a sensor named `gnss nhc` listed first made `gnss`
-/// read as a constraint.)
-fn sensor_kinds(dataset: Option<&Path>, live_scenario: Option<&str>) -> Vec<(String, SensorKind)> {
-    if let Some(p) = dataset {
-        return fs::File::open(p)
-            .ok()
-            .and_then(|f| aidnav_core::dataset::DatasetReader::new(std::io::BufReader::new(f)).ok())
-            .map(|r| {
-                r.header()
-                    .sensors
-                    .iter()
-                    .map(|s| (s.name.clone(), s.kind))
-                    .collect()
-            })
-            .unwrap_or_default();
+/// The sensors' names and kinds, from the manifest of the run reported (`sensor.NAME`
+/// settings, [`aidnav_core::offline::record_sensor_kinds`]: the filter's own list, with any
+/// sensor the settings added), or for an estimate's manifest from before them, the dataset it
+/// read (verified against the manifest of the run that wrote it). Empty when neither has
+/// them: no sensor is then taken for a constraint. (The kinds had been read from the
+/// summary's text table, where a sensor named `gnss nhc` listed first made `gnss` read as a
+/// constraint.)
+fn sensor_kinds(run: &manifest::Manifest, dataset: Option<&Path>) -> Vec<(String, SensorKind)> {
+    let recorded: Vec<(String, SensorKind)> = run
+        .settings
+        .iter()
+        .filter_map(|(k, v)| {
+            let name = k.strip_prefix(aidnav_core::offline::SENSOR_KIND_PREFIX)?;
+            Some((name.to_owned(), SensorKind::from_name(v)?))
+        })
+        .collect();
+    if !recorded.is_empty() {
+        return recorded;
     }
-    live_scenario
-        .and_then(|s| aidnav_core::offline::load(s).ok())
-        .map(|l| {
-            l.scenario
+    dataset
+        .and_then(|p| fs::File::open(p).ok())
+        .and_then(|f| aidnav_core::dataset::DatasetReader::new(std::io::BufReader::new(f)).ok())
+        .map(|r| {
+            r.header()
                 .sensors
                 .iter()
-                .map(|s| (s.info.name.clone(), s.info.kind))
+                .map(|s| (s.name.clone(), s.kind))
                 .collect()
         })
         .unwrap_or_default()
@@ -314,12 +315,7 @@ fn inputs(dir: &Path, held: Option<manifest::DirLock>) -> Result<Inputs> {
         smoothed: est.verified(dir, "smoothed.csv")?,
         innovations: est.verified(dir, "innovations.csv")?,
         summary: est.verified(dir, "summary.txt")?,
-        kinds: sensor_kinds(
-            dataset.as_deref(),
-            (est.command == "live")
-                .then(|| est.settings.get("scenario").map(String::as_str))
-                .flatten(),
-        ),
+        kinds: sensor_kinds(&est, dataset.as_deref()),
         truth,
         dataset,
         notes,

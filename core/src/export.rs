@@ -165,12 +165,14 @@ pub fn read_trajectory_csv<R: BufRead>(r: R, file: &str) -> Result<Vec<Trajector
             .iter()
             .map(|k| k.map_or(Ok(f64::NAN), num))
             .collect::<Result<_, _>>()?;
-        // Every value finite, except an attitude that is unknown as a whole (NaN roll, pitch
-        // and heading: a reference track without attitude); each in its unit's range.
+        // Every value finite, except an attitude or a velocity that is unknown as a whole
+        // (NaN roll, pitch and heading, or NaN north, east and down velocity: a reference track
+        // without them); each in its unit's range.
         let attitude_unknown = v[7..10].iter().all(|x| x.is_nan());
+        let velocity_unknown = v[4..7].iter().all(|x| x.is_nan());
         for (j, &k) in nav.iter().enumerate() {
             let x = v[j];
-            if j >= 7 && attitude_unknown {
+            if (j >= 7 && attitude_unknown) || ((4..7).contains(&j) && velocity_unknown) {
                 continue;
             }
             if !x.is_finite() {

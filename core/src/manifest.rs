@@ -14,7 +14,8 @@
 //!
 //! One run at a time writes a directory: [`Run::new`] creates it and takes an exclusive lock
 //! on `DIR/.aidnav.lock` (`flock`, released by the system whatever ends the process, `kill
-//! -9` included), held until the run is dropped; a second run into the same directory is
+//! -9` included), held until the run and every clone of its lock ([`DirLock`]) are dropped; a
+//! second run into the same directory is
 //! refused at once, naming it. Two runs at once had written the same `*.partial` files: one
 //! failed, the other ended with exit 0 and a garbled file that its manifest vouched for. The
 //! run that takes the lock removes what a killed run left (its partial outputs and
@@ -115,9 +116,9 @@ fn remove_leftovers(dir: &Path) {
 
 /// An exclusive hold on an output directory (see the module documentation). A clone is the
 /// same hold, for a command whose steps are runs of their own (`aidnav pipeline`: simulate,
-/// estimate, report); the directory is released when the last clone is dropped.
-/// A directory this lock created is removed again when the lock ends with nothing in it
-/// but the lock file (a refused run leaves no empty directory behind).
+/// estimate, report); the directory is released when the last clone is dropped. A directory
+/// this lock created is removed again when the lock ends with nothing in it but the lock file
+/// (a refused run leaves no empty directory behind), with the parents it created.
 #[derive(Clone, Debug)]
 pub struct DirLock {
     _held: std::sync::Arc<Held>,
@@ -126,14 +127,16 @@ pub struct DirLock {
 #[derive(Debug)]
 struct Held {
     _file: fs::File,
-    /// The directories this lock created, the directory first and then each parent it
-    /// created too (`-o a/b/c` where only `a`'s parent existed).
+    /// The directory (absolute), when this lock created it.
+    dir: Option<PathBuf>,
+    /// The directories this lock created (absolute), the deepest first: the directory and
+    /// each parent it had to create (`-o a/b/c` where only `a`'s parent existed).
     created: Vec<PathBuf>,
 }
 
 impl Drop for Held {
     fn drop(&mut self) {
-        let Some(dir) = self.created.first() else {
+        let Some(dir) = &self.dir else {
             return;
         };
         let only_lock = fs::read_dir(dir).is_ok_and(|entries| {
@@ -142,10 +145,10 @@ impl Drop for Held {
                 .all(|e| e.file_name() == std::ffi::OsStr::new(LOCK_FILE))
         });
         if only_lock {
-            // Still held while removed: a run that opens it meanwhile fails as busy, or
-            // finds the directory gone and says so.
+            // Still held while removed: a run that opened the file meanwhile finds, once it
+            // holds it, that it is no longer the directory's lock file and starts again
+            // ([`lock_dir`]).
             let _ = fs::remove_file(dir.join(LOCK_FILE));
-            // Each created parent too, while it is empty.
             for d in &self.created {
                 if fs::remove_dir(d).is_err() {
                     break;
@@ -158,6 +161,34 @@ impl Drop for Held {
 /// The lock file's name in a locked directory.
 const LOCK_FILE: &str = ".aidnav.lock";
 
+/// Create `dir` and any parents it lacks, one at a time; the absolute paths of those this
+/// call created, the deepest first (what existed, or what another run created meanwhile, is
+/// not listed: `a/../b` creates `a` and lists it, not the `b` that was there).
+fn create_dirs(dir: &Path) -> std::io::Result<Vec<PathBuf>> {
+    let mut created = Vec::new();
+    // Component by component (`ancestors` would take `fresh/.`'s parent for `fresh`'s).
+    let mut p = PathBuf::new();
+    for c in dir.components() {
+        p.push(c);
+        match fs::create_dir(&p) {
+            Ok(()) => created.push(fs::canonicalize(&p)?),
+            Err(e) if e.kind() == std::io::ErrorKind::AlreadyExists && p.is_dir() => {}
+            Err(e) => return Err(e),
+        }
+    }
+    created.reverse();
+    Ok(created)
+}
+
+/// Whether the open `file` is the one at `path` now (not one unlinked since it was opened).
+fn same_file(file: &fs::File, path: &Path) -> bool {
+    use std::os::unix::fs::MetadataExt;
+    match (file.metadata(), fs::metadata(path)) {
+        (Ok(a), Ok(b)) => a.dev() == b.dev() && a.ino() == b.ino(),
+        _ => false,
+    }
+}
+
 /// Create `dir` if needed and take its lock, or fail at once if another run holds it.
 pub fn lock_dir(dir: &Path) -> Result<DirLock, ManifestError> {
     if dir.exists() && !dir.is_dir() {
@@ -166,59 +197,61 @@ pub fn lock_dir(dir: &Path) -> Result<DirLock, ManifestError> {
             cause: std::io::Error::other("a file, not a directory: choose an output directory"),
         });
     }
-    let created: Vec<PathBuf> = dir
-        .ancestors()
-        .take_while(|d| !d.as_os_str().is_empty() && !d.exists())
-        .map(Path::to_path_buf)
-        .collect();
     let path = dir.join(LOCK_FILE);
-    // Another run refused at the same moment may remove the directory it created between
-    // this run's creating and opening (its lock's end): then again, a few times.
-    let mut attempt = 0;
-    let file = loop {
-        fs::create_dir_all(dir).map_err(io(dir))?;
-        match fs::OpenOptions::new()
+    // Another run's lock may end, removing the directory it created and its lock file,
+    // between this run's creating the directory and opening the file, or opening and locking
+    // it: then again, a few times.
+    let mut created = Vec::new();
+    for attempt in 1.. {
+        created.extend(create_dirs(dir).map_err(io(dir))?);
+        let file = match fs::OpenOptions::new()
             .create(true)
             .truncate(false)
             .write(true)
             .open(&path)
         {
-            Ok(f) => break f,
-            Err(e) if e.kind() == std::io::ErrorKind::NotFound && attempt < 5 => attempt += 1,
+            Ok(f) => f,
+            Err(e) if e.kind() == std::io::ErrorKind::NotFound && attempt < 5 => continue,
             Err(e) => return Err(io(&path)(e)),
-        }
-    };
-    match file.try_lock() {
-        Ok(()) => {
-            remove_leftovers(dir);
-            Ok(DirLock {
+        };
+        let held = |file: fs::File, created: Vec<PathBuf>| {
+            let dir = fs::canonicalize(dir).ok().filter(|d| created.contains(d));
+            DirLock {
                 _held: std::sync::Arc::new(Held {
                     _file: file,
+                    dir,
                     created,
                 }),
-            })
-        }
-        Err(fs::TryLockError::WouldBlock) => Err(ManifestError::Busy {
-            dir: dir.display().to_string(),
-        }),
-        // A filesystem without locks (some network mounts): the run goes ahead unlocked, as
-        // every run did before the lock.
-        Err(fs::TryLockError::Error(cause))
-            if matches!(cause.kind(), std::io::ErrorKind::Unsupported)
-                || cause.raw_os_error() == Some(37) =>
-        {
-            Ok(DirLock {
-                _held: std::sync::Arc::new(Held {
-                    _file: file,
-                    created,
-                }),
-            })
-        }
-        Err(fs::TryLockError::Error(cause)) => Err(ManifestError::Io {
-            path: path.display().to_string(),
-            cause,
-        }),
+            }
+        };
+        return match file.try_lock() {
+            // Locked after another run's end unlinked it: no lock; again.
+            Ok(()) if !same_file(&file, &path) && attempt < 5 => continue,
+            Ok(()) if !same_file(&file, &path) => Err(ManifestError::Busy {
+                dir: dir.display().to_string(),
+            }),
+            Ok(()) => {
+                remove_leftovers(dir);
+                Ok(held(file, created))
+            }
+            Err(fs::TryLockError::WouldBlock) => Err(ManifestError::Busy {
+                dir: dir.display().to_string(),
+            }),
+            // A filesystem without locks (some network mounts): the run goes ahead unlocked,
+            // as every run did before the lock.
+            Err(fs::TryLockError::Error(cause))
+                if matches!(cause.kind(), std::io::ErrorKind::Unsupported)
+                    || cause.raw_os_error() == Some(37) =>
+            {
+                Ok(held(file, created))
+            }
+            Err(fs::TryLockError::Error(cause)) => Err(ManifestError::Io {
+                path: path.display().to_string(),
+                cause,
+            }),
+        };
     }
+    unreachable!("the loop returns")
 }
 
 fn io(path: &Path) -> impl FnOnce(std::io::Error) -> ManifestError + '_ {
@@ -639,7 +672,7 @@ mod tests {
         let lock = lock_dir(&fresh).unwrap();
         let clone = lock.clone();
         drop(lock);
-        assert!(lock_dir(&fresh).is_err(), "the clone no longer holds it");
+        assert!(lock_dir(&fresh).is_err(), "the clone still holds it");
         drop(clone);
         // With the parent it created too (it had left `a`).
         assert!(!d.path().join("a").exists());
@@ -656,6 +689,13 @@ mod tests {
         fs::create_dir(&before).unwrap();
         drop(lock_dir(&before).unwrap());
         assert!(before.is_dir());
+        // Through `..` and `.`: what was there stays, what the lock made goes (a review's
+        // cases: `new/../before/sub` had removed `before` and left `new`; `fresh/.` stayed).
+        drop(lock_dir(&d.path().join("new/../before/sub")).unwrap());
+        assert!(before.is_dir() && !before.join("sub").exists());
+        assert!(!d.path().join("new").exists());
+        drop(lock_dir(&d.path().join("fresh/.")).unwrap());
+        assert!(!d.path().join("fresh").exists());
     }
 
     /// What a killed run left (its partial outputs and temporary stores) is removed when the

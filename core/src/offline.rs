@@ -254,6 +254,35 @@ pub struct Outcome {
     pub rows: u64,
     /// Rows of `smoothed.csv` (0 without smoothing).
     pub smoothed_rows: u64,
+    /// The filter's sensors, names and kinds (the data's and any the settings added, as the
+    /// `[estimator.rest]` detector's ZARU), for the run manifest ([`record_sensor_kinds`]).
+    pub sensors: Vec<(String, crate::dataset::records::SensorKind)>,
+}
+
+/// Record each sensor's kind in a run's settings as `sensor.NAME = KIND`: the report reads
+/// what each sensor is from the manifest of the run it reports.
+pub fn record_sensor_kinds(
+    run: &mut crate::manifest::Run,
+    sensors: &[(String, crate::dataset::records::SensorKind)],
+) {
+    for (name, kind) in sensors {
+        run.setting(&format!("{SENSOR_KIND_PREFIX}{name}"), kind.name());
+    }
+}
+
+/// The settings key prefix of [`record_sensor_kinds`].
+pub const SENSOR_KIND_PREFIX: &str = "sensor.";
+
+impl Setup {
+    /// The filter's sensors by these settings, names and kinds (with any the settings add).
+    pub fn sensor_kinds(&self) -> Vec<(String, crate::dataset::records::SensorKind)> {
+        self.settings
+            .filter
+            .sensors
+            .iter()
+            .map(|m| (m.info.name.clone(), m.info.kind))
+            .collect()
+    }
 }
 
 /// The forward filter (and, with `smooth`, the RTS smoother) over a record stream, into
@@ -445,6 +474,13 @@ pub fn estimate(input: Input<'_>, s: &Setup, output: &Path, smooth: bool) -> Res
         summary,
         rows,
         smoothed_rows,
+        sensors: est
+            .filter()
+            .config()
+            .sensors
+            .iter()
+            .map(|m| (m.info.name.clone(), m.info.kind))
+            .collect(),
     })
 }
 

@@ -104,6 +104,7 @@ pub fn estimate(
         b.finish_and_clear();
     }
     super::warn_dataset(dataset, &reader);
+    aidnav_core::offline::record_sensor_kinds(&mut run, &out.sensors);
     let mut written = vec!["filter.csv", "innovations.csv", "summary.txt"];
     if out.smoothed_rows > 0 {
         written.push("smoothed.csv");

@@ -485,10 +485,7 @@ fn navego(a: &NavegoArgs) -> Result<ExitCode> {
         gnss.larm.x, gnss.larm.y, gnss.larm.z, a.fix_rate_hz
     );
     if let Some(v) = velocity_sigma_mps {
-        sensor_toml.push_str(&format!(
-            "[[sensor]]\nname = \"gnss-velocity\"\nkind = \"velocity\"\nsigma_mps = {v}\nvertical_sigma_mps = {v}\nlever_arm_b_m = [{}, {}, {}]\ntiming = {{ rate_hz = {} }}\n\n",
-            gnss.larm.x, gnss.larm.y, gnss.larm.z, a.fix_rate_hz
-        ));
+        sensor_toml.push_str(&velocity_sensor_toml(v, &gnss.larm, a.fix_rate_hz));
     }
     let source = format!("{} and {}", a.imu.display(), a.gnss.display());
     let built = build(
@@ -1352,6 +1349,15 @@ fn csv(a: &CsvArgs) -> Result<ExitCode> {
     )
 }
 
+/// The `[[sensor]]` table of the GNSS velocity an importer adds: NED at the antenna, sigma
+/// `v` [m/s] on each axis.
+fn velocity_sensor_toml(v: f64, lever: &nalgebra::Vector3<f64>, rate_hz: f64) -> String {
+    format!(
+        "[[sensor]]\nname = \"gnss-velocity\"\nkind = \"velocity\"\nsigma_mps = {v}\nvertical_sigma_mps = {v}\nlever_arm_b_m = [{}, {}, {}]\ntiming = {{ rate_hz = {rate_hz:?} }}\n\n",
+        lever.x, lever.y, lever.z
+    )
+}
+
 /// IMU and GNSS rows in the KF-GINS layout to a dataset, estimator.toml and truth.csv.
 #[allow(clippy::too_many_arguments)]
 fn finish_rows(
@@ -1383,10 +1389,7 @@ fn finish_rows(
         .map(|r| r[10])
         .fold(None, |m: Option<f64>, s| Some(m.map_or(s, |m| m.max(s))));
     if let Some(v) = velocity_sigma {
-        sensor_toml.push_str(&format!(
-            "[[sensor]]\nname = \"gnss-velocity\"\nkind = \"velocity\"\nsigma_mps = {v}\nvertical_sigma_mps = {v}\nlever_arm_b_m = [{}, {}, {}]\ntiming = {{ rate_hz = 1.0 }}\n\n",
-            lever.x, lever.y, lever.z
-        ));
+        sensor_toml.push_str(&velocity_sensor_toml(v, &lever, 1.0));
     }
     let built = build(
         Imported {
@@ -1399,7 +1402,12 @@ fn finish_rows(
             lever,
             sensor_toml,
             data_model: [None; 10],
-            dropped: gnss.iter().filter(|r| r[0] < t0).count(),
+            // Measurements, not rows: a row with velocity is two.
+            dropped: gnss
+                .iter()
+                .filter(|r| r[0] < t0)
+                .map(|r| 1 + usize::from(r.len() >= kfgins::VELOCITY_ROW))
+                .sum(),
         },
         common,
     )?;

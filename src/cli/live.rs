@@ -477,6 +477,8 @@ pub fn run(args: &Args, log: Option<&str>) -> Result<ExitCode> {
     // The run's manifest (issue 14), so that report and export read only this run's files.
     let mut run = aidnav_core::manifest::Run::with_lock("live", &args.output, lock.clone());
     run.setting("scenario", &args.scenario);
+    let (_, setup) = plan.smoother.check()?;
+    aidnav_core::offline::record_sensor_kinds(&mut run, &setup.sensor_kinds());
     let written: Vec<&str> = [
         "live-filter.csv",
         "filter.csv",

@@ -450,6 +450,38 @@ fn gnss_velocity_columns_in_either_frame_are_the_same_measurements() {
         err.contains("m.toml:23: `gnss.velocity_columns`: three different columns"),
         "{err}"
     );
+    std::fs::write(
+        d.join("m.toml"),
+        ned.replace(
+            "velocity_sigma_column = \"sv\"",
+            "velocity_sigma_column = \"vd\"",
+        ),
+    )
+    .unwrap();
+    let err = String::from_utf8_lossy(&import(d, "m.toml").stderr).into_owned();
+    assert!(
+        err.contains("m.toml:25: `gnss.velocity_sigma_column`: one of the velocity columns"),
+        "{err}"
+    );
+    // Velocity columns mapped, every cell empty.
+    let empty: String = gnss
+        .lines()
+        .enumerate()
+        .map(|(i, l)| {
+            let mut f: Vec<&str> = l.split(',').collect();
+            if i > 0 {
+                f[5..12].fill("");
+            }
+            f.join(",") + "\n"
+        })
+        .collect();
+    std::fs::write(d.join("gnss.csv"), empty).unwrap();
+    let err = String::from_utf8_lossy(&import(d, "ned.toml").stderr).into_owned();
+    assert!(
+        err.contains("ned.toml:23: `gnss.velocity_columns`: every fix's velocity in")
+            && err.contains("is empty"),
+        "{err}"
+    );
     std::fs::write(d.join("gnss.csv"), gnss.replacen(",status", ",lat", 1)).unwrap();
     let err = String::from_utf8_lossy(&import(d, "ned.toml").stderr).into_owned();
     assert!(

@@ -591,6 +591,25 @@ fn a_track_without_velocity_imports_and_velocity_aiding_names_the_missing_field(
     let row: Vec<&str> = truth.lines().nth(1).unwrap().split(',').collect();
     // t, lat, lon, h, then v n, e, d: unknown.
     assert!(row[4..7].iter().all(|v| *v == "NaN"), "{row:?}");
+    // Estimated, reported and exported against it (the truth reader had refused the NaN
+    // velocity: report and export exit 2, a review's find).
+    let o = out.to_str().unwrap();
+    aidnav_ok(&[
+        "estimate",
+        &format!("{o}/dataset.mcap"),
+        "-o",
+        o,
+        "--no-smooth",
+    ]);
+    let r = aidnav(&["report", o]);
+    let text = String::from_utf8_lossy(&r.stdout);
+    assert!(
+        text.contains("verdict: "),
+        "{text}{}",
+        String::from_utf8_lossy(&r.stderr)
+    );
+    aidnav_ok(&["export", o]);
+    aidnav_ok(&["export", &format!("{o}/truth.csv"), "--format", "geojson"]);
     let (r, _) = import(&no_vel, None, &["--gnss-velocity"]);
     let err = String::from_utf8_lossy(&r.stderr);
     assert_eq!(r.status.code(), Some(2), "{err}");

@@ -380,7 +380,8 @@ impl VelocitySpec {
     }
 }
 
-/// The range of a GNSS velocity sigma [m/s] (the NaveGo importer's `--velocity-sigma-mps`).
+/// The range of a GNSS velocity sigma [m/s]: down to 0.1 mm/s (a receiver's best is about
+/// 1 cm/s), up to the NaveGo importer's 100 m/s.
 const MIN_VELOCITY_SIGMA_MPS: f64 = 1e-4;
 const MAX_VELOCITY_SIGMA_MPS: f64 = 100.0;
 
@@ -447,7 +448,15 @@ fn velocity_spec(
             ));
         }
         (None, Some(c)) => {
-            Err(csv.column_with_gaps(ctx, c, "gnss.velocity_sigma_column", c.get_ref())?)
+            let k = csv.column_with_gaps(ctx, c, "gnss.velocity_sigma_column", c.get_ref())?;
+            if idx.contains(&k) {
+                return Err(ctx.err(
+                    c,
+                    "gnss.velocity_sigma_column",
+                    "one of the velocity columns: the sigma needs its own",
+                ));
+            }
+            Err(k)
         }
         _ => {
             return Err(ImportError {
@@ -647,6 +656,15 @@ pub fn import(mapping_text: &str, mapping_file: &std::path::Path) -> Result<Mapp
             row.extend(x);
         }
         gnss.push(row);
+    }
+    if let Some(cols) = &g.velocity_columns
+        && !gnss.iter().any(|r| r.len() >= super::kfgins::VELOCITY_ROW)
+    {
+        return Err(ctx.err(
+            cols,
+            "gnss.velocity_columns",
+            format!("every fix's velocity in {} is empty", csv.file),
+        ));
     }
     if !crate::policy::lever_arm_ok(&g.lever_arm_b_m) {
         return Err(ImportError {
