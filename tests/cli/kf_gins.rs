@@ -559,24 +559,21 @@ fn the_imu_model_comes_from_a_table_a_specification_file_or_its_name() {
         .filter(|(k, _)| !["kind", "description", "rate_hz"].contains(k))
         .flat_map(|(k, v)| [format!("--{}", k.replace('_', "-")), v.to_owned()])
         .collect();
-    let imu_of = |out: &str, model: &[&str]| -> String {
+    // The import's command line into `out` with the model flags `model`.
+    let args_of = |out: &str, model: &[&str]| -> Vec<String> {
         let (imu, gnss) = (format!("{d}/imu.txt"), format!("{d}/gnss.txt"));
-        let mut args = vec![
-            "import",
-            "kf-gins",
-            "--imu",
-            &imu,
-            "--gnss",
-            &gnss,
-            "-o",
-            out,
-            "--lever-arm-b-m",
-            "-0.156",
-            "0.511",
-            "0.004",
-        ];
-        args.extend(model);
-        let r = aidnav(&args);
+        let lever = ["--lever-arm-b-m", "-0.156", "0.511", "0.004"];
+        [
+            "import", "kf-gins", "--imu", &imu, "--gnss", &gnss, "-o", out,
+        ]
+        .iter()
+        .chain(&lever)
+        .chain(model)
+        .map(|s| s.to_string())
+        .collect()
+    };
+    let imu_of = |out: &str, model: &[&str]| -> String {
+        let r = aidnav(&args_of(out, model));
         assert!(
             r.status.success(),
             "{model:?}: {}",
@@ -641,24 +638,8 @@ fn the_imu_model_comes_from_a_table_a_specification_file_or_its_name() {
             "reading tactical-imu (neither a file nor a ready-made IMU specification)",
         ),
     ] {
-        let (imu, gnss) = (format!("{d}/imu.txt"), format!("{d}/gnss.txt"));
         let out = format!("{d}/refused");
-        let err = super::aidnav_err(&[
-            "import",
-            "kf-gins",
-            "--imu",
-            &imu,
-            "--gnss",
-            &gnss,
-            "-o",
-            &out,
-            "--lever-arm-b-m",
-            "-0.156",
-            "0.511",
-            "0.004",
-            "--imu-model",
-            model,
-        ]);
+        let err = super::aidnav_err(&args_of(&out, &["--imu-model", model]));
         assert!(err.contains(want), "{model}: {err}");
         assert!(!std::path::Path::new(&out).exists());
     }
