@@ -86,6 +86,16 @@ pub fn check_name(name: &str) -> Result<(), String> {
 /// unit mistake such as mm/s is likely).
 pub const MAX_SPEED_MPS: f64 = 12_000.0;
 
+/// A number as an error message shows it: in full in the usual range, in exponent form
+/// outside 1e-3 .. 1e7 (a value of 1e300 had been printed as its 301 digits).
+pub fn show_number(x: f64) -> String {
+    if x != 0.0 && x.is_finite() && !(1e-3..1e7).contains(&x.abs()) {
+        format!("{x:e}")
+    } else {
+        format!("{x}")
+    }
+}
+
 /// Whether a lever arm is finite and within [`MAX_LEVER_ARM_M`].
 pub fn lever_arm_ok(l: &[f64; 3]) -> bool {
     l.iter().all(|x| x.is_finite())

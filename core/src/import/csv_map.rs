@@ -636,11 +636,7 @@ pub fn import(mapping_text: &str, mapping_file: &std::path::Path) -> Result<Mapp
                 && !super::kfgins::fix_sigma_ok(r[col])
             {
                 let x = r[col];
-                let shown = if x != 0.0 && !(1e-3..1e7).contains(&x.abs()) {
-                    format!("{x:e}")
-                } else {
-                    format!("{x}")
-                };
+                let shown = crate::policy::show_number(x);
                 return Err(bad(format!(
                     "column `{}`: a fix sigma of {shown} m (must be {} .. {} m)",
                     clip(&csv.header[col]),

@@ -697,6 +697,9 @@ fn an_estimator_rest_error_names_its_key_and_line() {
         let (line, key, m) = settle(table);
         assert_eq!((line, key.as_str()), (Some(want_line), want_key), "{m}");
     }
+    // A huge value is shown in exponent form (it had been printed as its 301 digits).
+    let (_, _, m) = settle("window_s = 1e300\n");
+    assert!(m.contains("1e300 is not a positive value up to 60"), "{m}");
     // An inline table: its line, whatever key is wrong.
     let t = "[estimator]\noutput_rate_hz = 10.0\nrest = { window_s = -1.0 }\n";
     let e = EstimatorSettings::parse(Source::new("e.toml", t), &cfg)

@@ -163,7 +163,10 @@ impl RestLimits {
             } else {
                 Err(bad(
                     format!("rest.{field}"),
-                    format!("{x} is not a positive value up to {max}"),
+                    format!(
+                        "{} is not a positive value up to {max}",
+                        crate::policy::show_number(x)
+                    ),
                 ))
             }
         };
