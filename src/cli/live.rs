@@ -228,6 +228,9 @@ pub fn run(args: &Args, log: Option<&str>) -> Result<ExitCode> {
         .clone()
         .unwrap_or_else(|| format!("live-{}", std::process::id()));
     let plan = plan(args, &run)?;
+    // The sensors' kinds for the run's manifest, from the scenario as the mission starts with
+    // it (the file may change or go before the mission ends).
+    let kinds = plan.smoother.check()?.1.sensor_kinds();
     // Created and locked for the whole run (its children write into it too).
     let lock = aidnav_core::manifest::lock_dir(&args.output)?;
     // A new run starts a new archive; an earlier one is kept beside it, renamed.
@@ -477,8 +480,7 @@ pub fn run(args: &Args, log: Option<&str>) -> Result<ExitCode> {
     // The run's manifest (issue 14), so that report and export read only this run's files.
     let mut run = aidnav_core::manifest::Run::with_lock("live", &args.output, lock.clone());
     run.setting("scenario", &args.scenario);
-    let (_, setup) = plan.smoother.check()?;
-    aidnav_core::offline::record_sensor_kinds(&mut run, &setup.sensor_kinds());
+    aidnav_core::offline::record_sensor_kinds(&mut run, &kinds);
     let written: Vec<&str> = [
         "live-filter.csv",
         "filter.csv",
