@@ -281,14 +281,34 @@ fn gnss_values_out_of_range_are_refused_at_their_line() {
         "BOM line: {}",
         String::from_utf8_lossy(&out.stderr)
     );
+    // Comment lines (`#`, `%`: a receiver's or RTKLIB's notes) before the header and between
+    // rows; they had been refused as a field-count error.
+    let mut lines: Vec<String> = imu.lines().map(str::to_owned).collect();
+    lines.insert(50, "# engine started".into());
+    std::fs::write(
+        d.join("imu.csv"),
+        format!(
+            "# exported by a logger\n% t in GPS week seconds\n{}\n",
+            lines.join("\n")
+        ),
+    )
+    .unwrap();
+    let out = import(d, "ms.toml");
+    assert!(
+        out.status.success(),
+        "comments: {}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    // A repeated stamp after a blank line and a comment, at its file line.
     let mut lines: Vec<String> = imu.lines().map(str::to_owned).collect();
     let dup = lines[100].clone();
     lines.insert(101, String::new());
-    lines.insert(102, dup);
+    lines.insert(102, "# a note".into());
+    lines.insert(103, dup);
     std::fs::write(d.join("imu.csv"), lines.join("\n") + "\n").unwrap();
     let err = String::from_utf8_lossy(&import(d, "ms.toml").stderr).into_owned();
     assert!(
-        err.contains("imu.csv:103: ") && err.contains("does not increase"),
+        err.contains("imu.csv:104: ") && err.contains("does not increase"),
         "{err}"
     );
 }

@@ -28,7 +28,8 @@
 //! velocity_sigma_mps = 0.05            # or velocity_sigma_column = "sv"
 //! ```
 //!
-//! Times are counted from the first IMU row (the GNSS file uses the same origin).
+//! Times are counted from the first IMU row (the GNSS file uses the same origin). Lines that
+//! begin with `#` or `%` are comments, before the header or between rows.
 //! The rows come out in the KF-GINS layout of [`super::kfgins`] (time, dtheta, dv in
 //! forward-right-down; time, lat, lon [deg], h, sigmas, and with velocity columns the NED
 //! velocity and its sigma), so alignment and records are shared.
@@ -137,11 +138,13 @@ fn read_csv(path: &std::path::Path) -> Result<Csv, ImportError> {
         file: file.clone(),
         what: e.to_string(),
     })?;
-    // Blank lines skipped (a byte-order mark alone on a line is blank too).
-    let mut lines = text
-        .lines()
-        .enumerate()
-        .filter(|(_, l)| !l.trim_start_matches('\u{feff}').trim().is_empty());
+    // Blank lines skipped (a byte-order mark alone on a line is blank too), and comment lines,
+    // beginning with `#` or `%` (a receiver's or RTKLIB's header notes), which no row of
+    // numbers does.
+    let mut lines = text.lines().enumerate().filter(|(_, l)| {
+        let l = l.trim_start_matches('\u{feff}').trim();
+        !(l.is_empty() || l.starts_with('#') || l.starts_with('%'))
+    });
     let (_, h) = lines.next().ok_or_else(|| ImportError {
         file: file.clone(),
         what: "empty file".into(),
