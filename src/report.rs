@@ -210,13 +210,7 @@ fn sensor_kinds(run: &manifest::Manifest, dataset: Option<&Path>) -> Vec<(String
     dataset
         .and_then(|p| fs::File::open(p).ok())
         .and_then(|f| aidnav_core::dataset::DatasetReader::new(std::io::BufReader::new(f)).ok())
-        .map(|r| {
-            r.header()
-                .sensors
-                .iter()
-                .map(|s| (s.name.clone(), s.kind))
-                .collect()
-        })
+        .map(|r| aidnav_core::offline::sensor_kinds_of(&r.header().sensors))
         .unwrap_or_default()
 }
 
@@ -269,12 +263,12 @@ fn inputs(dir: &Path, held: Option<manifest::DirLock>) -> Result<Inputs> {
         (e, l) => e.or(l),
     };
     let est = newest.with_context(|| {
-            format!(
-                "{} has no {} (report reads only files a run manifest lists): run aidnav estimate DATASET -o {} first",
-                dir.display(),
-                manifest::file_name("estimate"),
-                dir.display()
-            )
+        format!(
+            "{} has no {} (report reads only files a run manifest lists): run aidnav estimate DATASET -o {} first",
+            dir.display(),
+            manifest::file_name("estimate"),
+            dir.display()
+        )
     })?;
     let filter = est.verified(dir, "filter.csv")?.with_context(|| {
         format!(

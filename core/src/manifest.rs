@@ -226,10 +226,14 @@ pub fn lock_dir(dir: &Path) -> Result<DirLock, ManifestError> {
         };
         return match file.try_lock() {
             // Locked after another run's end unlinked it: no lock; again.
-            Ok(()) if !same_file(&file, &path) && attempt < 5 => continue,
-            Ok(()) if !same_file(&file, &path) => Err(ManifestError::Busy {
-                dir: dir.display().to_string(),
-            }),
+            Ok(()) if !same_file(&file, &path) => {
+                if attempt < 5 {
+                    continue;
+                }
+                Err(ManifestError::Busy {
+                    dir: dir.display().to_string(),
+                })
+            }
             Ok(()) => {
                 remove_leftovers(dir);
                 Ok(held(file, created))

@@ -273,15 +273,20 @@ pub fn record_sensor_kinds(
 /// The settings key prefix of [`record_sensor_kinds`].
 pub const SENSOR_KIND_PREFIX: &str = "sensor.";
 
+/// The names and kinds of `sensors`.
+pub fn sensor_kinds_of<'a>(
+    sensors: impl IntoIterator<Item = &'a crate::dataset::records::SensorInfo>,
+) -> Vec<(String, crate::dataset::records::SensorKind)> {
+    sensors
+        .into_iter()
+        .map(|s| (s.name.clone(), s.kind))
+        .collect()
+}
+
 impl Setup {
     /// The filter's sensors by these settings, names and kinds (with any the settings add).
     pub fn sensor_kinds(&self) -> Vec<(String, crate::dataset::records::SensorKind)> {
-        self.settings
-            .filter
-            .sensors
-            .iter()
-            .map(|m| (m.info.name.clone(), m.info.kind))
-            .collect()
+        sensor_kinds_of(self.settings.filter.sensors.iter().map(|m| &m.info))
     }
 }
 
@@ -474,13 +479,7 @@ pub fn estimate(input: Input<'_>, s: &Setup, output: &Path, smooth: bool) -> Res
         summary,
         rows,
         smoothed_rows,
-        sensors: est
-            .filter()
-            .config()
-            .sensors
-            .iter()
-            .map(|m| (m.info.name.clone(), m.info.kind))
-            .collect(),
+        sensors: sensor_kinds_of(est.filter().config().sensors.iter().map(|m| &m.info)),
     })
 }
 

@@ -674,26 +674,21 @@ impl ModelFlags {
                 .and_then(toml::Value::as_table)
                 .ok_or_else(|| anyhow::anyhow!("{shown}: no [imu] table"))?
         };
+        let prefix = if spec { "" } else { "imu." };
         for (k, v) in imu {
             if spec && SPEC_ONLY_KEYS.contains(&k.as_str()) {
                 continue;
             }
             let i = MODEL_KEYS.iter().position(|(n, _)| n == k).ok_or_else(|| {
                 anyhow::anyhow!(
-                    "{shown}: {}{k} is not an IMU model key (known: {})",
-                    if spec { "" } else { "imu." },
+                    "{shown}: {prefix}{k} is not an IMU model key (known: {})",
                     MODEL_KEYS.map(|(n, _)| n).join(", ")
                 )
             })?;
             out[i] = Some(
                 v.as_float()
                     .or_else(|| v.as_integer().map(|x| x as f64))
-                    .ok_or_else(|| {
-                        anyhow::anyhow!(
-                            "{shown}: {}{k} is not a number",
-                            if spec { "" } else { "imu." }
-                        )
-                    })?,
+                    .ok_or_else(|| anyhow::anyhow!("{shown}: {prefix}{k} is not a number"))?,
             );
         }
         Ok(out)
@@ -1387,7 +1382,7 @@ fn finish_rows(
         .iter()
         .filter(|r| r.len() >= kfgins::VELOCITY_ROW)
         .map(|r| r[10])
-        .fold(None, |m: Option<f64>, s| Some(m.map_or(s, |m| m.max(s))));
+        .reduce(f64::max);
     if let Some(v) = velocity_sigma {
         sensor_toml.push_str(&velocity_sensor_toml(v, &lever, 1.0));
     }

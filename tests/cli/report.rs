@@ -234,9 +234,8 @@ fn a_sensor_the_estimator_refused_makes_the_report_red() {
     );
 }
 
-/// `pipeline` ends with the report its help promises (it stopped after the estimate).
-/// The pipeline writes its report. On the ready-made stationary alignment it is GREEN: the
-/// ZUPT's NIS/dim far below its bounds (0.069) is a note, since a constraint's sigma bounds
+/// `pipeline` ends with the report its help promises (it had stopped after the estimate).
+/// On the ready-made stationary alignment it is GREEN: the ZUPT's NIS/dim far below its bounds (0.069) is a note, since a constraint's sigma bounds
 /// the motion and a ZUPT's declared zero is exact at rest (it had made the scenario RED). A
 /// constraint broken (the filter made overconfident: an accelerometer random walk 100 times
 /// below the truth's, the ZUPT's sigma 10 um/s) is still RED on its NIS.
@@ -314,8 +313,8 @@ fn measurements_before_a_chosen_start_are_a_note() {
     );
 }
 
-/// The constraint rule goes by each sensor's kind as the dataset states it, by its exact
-/// name: with the car's constraint renamed `gnss nhc` and listed first, a GNSS whose sigma is
+/// The constraint rule goes by each sensor's kind as the estimate's manifest records it, by
+/// its exact name: with the car's constraint renamed `gnss nhc` and listed first, a GNSS whose sigma is
 /// overstated tenfold (NIS far below its bounds) is still RED. With the kinds read from the
 /// summary's text table, `gnss` had been read off the `gnss nhc` row as a constraint: a note,
 /// and GREEN (a hostile probe's case).

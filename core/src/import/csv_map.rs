@@ -342,8 +342,10 @@ impl VelocitySpec {
     fn row(&self, csv: &Csv, k: usize) -> Result<Option<[f64; 4]>, String> {
         let (r, header) = (&csv.rows[k], &csv.header);
         let gap = |c: usize| {
-            let t = csv.cell(k, c);
-            t.is_empty() || t.eq_ignore_ascii_case("nan")
+            r[c].is_nan() && {
+                let t = csv.cell(k, c);
+                t.is_empty() || t.eq_ignore_ascii_case("nan")
+            }
         };
         if self.columns.iter().all(|&c| gap(c)) {
             return Ok(None);
