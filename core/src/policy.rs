@@ -96,6 +96,18 @@ pub fn show_number(x: f64) -> String {
     }
 }
 
+/// The range of a GNSS velocity sigma, in every importer and on the command line [m/s]: down
+/// to 0.1 mm/s (a receiver's best is about 1 cm/s), up to 100 m/s.
+pub const MIN_VELOCITY_SIGMA_MPS: f64 = 1e-4;
+/// See [`MIN_VELOCITY_SIGMA_MPS`].
+pub const MAX_VELOCITY_SIGMA_MPS: f64 = 100.0;
+
+/// Whether a GNSS velocity sigma is within [`MIN_VELOCITY_SIGMA_MPS`] ..
+/// [`MAX_VELOCITY_SIGMA_MPS`] (NaN is not).
+pub fn velocity_sigma_ok(s: f64) -> bool {
+    (MIN_VELOCITY_SIGMA_MPS..=MAX_VELOCITY_SIGMA_MPS).contains(&s)
+}
+
 /// Whether a lever arm is finite and within [`MAX_LEVER_ARM_M`].
 pub fn lever_arm_ok(l: &[f64; 3]) -> bool {
     l.iter().all(|x| x.is_finite())

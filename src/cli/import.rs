@@ -443,8 +443,13 @@ fn navego(a: &NavegoArgs) -> Result<ExitCode> {
                 a.gnss.display()
             )
         })?;
-        if !(v > 0.0 && v.is_finite() && v <= 100.0) {
-            bail!("--velocity-sigma-mps (or the file's stdv) must be in (0, 100] m/s (got {v:e})");
+        if !aidnav_core::policy::velocity_sigma_ok(v) {
+            bail!(
+                "--velocity-sigma-mps must be {} .. {} m/s (got {})",
+                aidnav_core::policy::MIN_VELOCITY_SIGMA_MPS,
+                aidnav_core::policy::MAX_VELOCITY_SIGMA_MPS,
+                aidnav_core::policy::show_number(v)
+            );
         }
         Some(v)
     } else {
@@ -500,6 +505,13 @@ fn navego(a: &NavegoArgs) -> Result<ExitCode> {
             sensor_toml,
             data_model,
             dropped: 0,
+            velocity: velocity_sigma_mps.map(|_| {
+                (
+                    format!("field `vel` of {}, north-east-down", a.gnss.display()),
+                    "NaveGo's `vel` is north, east, down; was this file's written east, north, up?"
+                        .to_owned(),
+                )
+            }),
         },
         &a.common,
     )?;
@@ -947,6 +959,71 @@ struct Imported<'a> {
     data_model: [Option<f64>; 10],
     /// Fixes the reader left out (before the IMU's first sample).
     dropped: usize,
+    /// With a GNSS velocity: how it was read, and what would read it in the other frame (for
+    /// the check against the track).
+    velocity: Option<(String, String)>,
+}
+
+/// The GNSS velocity against the track of its own fixes
+/// ([`aidnav_core::import::common::velocity_against_track`]): refused when it misses the
+/// track's motion by more than half (a wrong frame, unit or column), warned of above a fifth.
+fn check_velocity(imp: &Imported<'_>) -> Result<()> {
+    use aidnav_core::dataset::records::SensorKind;
+    use aidnav_core::import::common::{
+        VELOCITY_MISS_REFUSED, VELOCITY_MISS_WARNED, velocity_against_track,
+    };
+    let index = |kind| {
+        imp.sensors
+            .iter()
+            .position(|s| s.kind == kind)
+            .map(|i| u16::try_from(i).expect("few sensors"))
+    };
+    let (Some((what, other)), Some(p), Some(v)) = (
+        &imp.velocity,
+        index(SensorKind::Position),
+        index(SensorKind::Velocity),
+    ) else {
+        return Ok(());
+    };
+    let Some(c) = velocity_against_track(&imp.recs, p, v) else {
+        tracing::info!(
+            "{}: the GNSS velocity is not checked against the track (fewer than three stretches that move {} m)",
+            imp.gnss_file,
+            aidnav_core::import::common::VELOCITY_CHECK_MIN_M
+        );
+        return Ok(());
+    };
+    tracing::info!(
+        "{}: the GNSS velocity against the track over {} stretches: median miss {:.1} %, length ratio {:.3} (in the other frame {:.1} %)",
+        imp.gnss_file,
+        c.stretches,
+        100.0 * c.median_miss,
+        c.median_ratio,
+        100.0 * c.other_frame_miss
+    );
+    if c.median_miss <= VELOCITY_MISS_WARNED {
+        return Ok(());
+    }
+    let mut found = format!(
+        "{}: the GNSS velocity ({what}) disagrees with the track of its own fixes: over {} stretches of the track its integral misses the position change by a median {:.0} % of it, and its length is {} times the track's",
+        imp.gnss_file,
+        c.stretches,
+        100.0 * c.median_miss,
+        aidnav_core::policy::show_number((c.median_ratio * 1000.0).round() / 1000.0)
+    );
+    if c.other_frame_miss <= VELOCITY_MISS_WARNED {
+        found.push_str(&format!(
+            "; read in the other frame (north and east swapped, the vertical negated) it misses by {:.0} %: {other}",
+            100.0 * c.other_frame_miss
+        ));
+    } else if (c.median_ratio / 3.6 - 1.0).abs() < 0.1 {
+        found.push_str("; km/h where m/s belong?");
+    }
+    if c.median_miss > VELOCITY_MISS_REFUSED {
+        bail!("{found}; refused (a wrong frame, unit or column)");
+    }
+    tracing::warn!("{found}");
+    Ok(())
 }
 
 /// An import ready to write.
@@ -993,6 +1070,7 @@ fn build(mut imp: Imported<'_>, c: &CommonFlags) -> Result<Built> {
             _ => true,
         });
     }
+    check_velocity(&imp)?;
     let l = &c.land;
     let mut extra = String::new();
     let mut nhc_count = 0;
@@ -1281,6 +1359,7 @@ fn kfgins(a: &KfGinsArgs) -> Result<ExitCode> {
             &a.gnss.display().to_string(),
         ),
         ("--axes", &a.axes.axes),
+        None,
     )
 }
 
@@ -1341,6 +1420,7 @@ fn csv(a: &CsvArgs) -> Result<ExitCode> {
         &a.output,
         (&a.mapping.display().to_string(), &imu_file, &gnss_file),
         ("the mapping's imu.axes", &m.axes),
+        m.velocity.as_ref().map(|(w, o)| (w.as_str(), o.as_str())),
     )
 }
 
@@ -1365,6 +1445,7 @@ fn finish_rows(
     output: &Path,
     (source, imu_file, gnss_file): (&str, &str, &str),
     axes: (&str, &str),
+    velocity: Option<(&str, &str)>,
 ) -> Result<ExitCode> {
     use aidnav_core::import::kfgins;
     if imu.len() < 2 {
@@ -1403,6 +1484,7 @@ fn finish_rows(
                 .filter(|r| r[0] < t0)
                 .map(|r| 1 + usize::from(r.len() >= kfgins::VELOCITY_ROW))
                 .sum(),
+            velocity: velocity.map(|(w, o)| (w.to_owned(), o.to_owned())),
         },
         common,
     )?;

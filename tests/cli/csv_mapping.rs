@@ -523,3 +523,91 @@ fn gnss_velocity_columns_in_either_frame_are_the_same_measurements() {
         "{err}"
     );
 }
+
+/// A GNSS velocity is checked against the track of its own fixes at import: the rover's RTK
+/// velocity passes as north-east-down; its east-north-up columns read as north-east-down, the
+/// same in km/h, and a velocity column that is a position column are refused, naming what
+/// would fit. The fixes get the RTK track's own accuracy (2 cm) here, so that the slow rover
+/// (150 m in 6 min) moves the check's 10 m in enough stretches; with 1 m it is not checked.
+#[test]
+fn a_velocity_that_misses_its_track_is_refused() {
+    let dir = tempfile::tempdir().unwrap();
+    let d = dir.path();
+    fixture(d);
+    let (_, g) = super::rover();
+    let mut s = String::from("week,sow,lat,lon,h,vn,ve,vd,e,n,u,vn_kmh,ve_kmh,vd_kmh\n");
+    for &i in
+        g.t.iter()
+            .enumerate()
+            .step_by(20)
+            .map(|(i, _)| i)
+            .collect::<Vec<_>>()
+            .iter()
+    {
+        let [lat, lon, h] = g.llh[i];
+        let [vn, ve, vd] = g.vel.as_ref().unwrap()[i];
+        writeln!(
+            s,
+            "{WEEK},{:.6},{lat:.14},{lon:.14},{h:.4},{vn:.6},{ve:.6},{vd:.6},{ve:.6},{vn:.6},{:.6},{:.6},{:.6},{:.6}",
+            T0 + g.t[i],
+            -vd,
+            3.6 * vn,
+            3.6 * ve,
+            3.6 * vd
+        )
+        .unwrap();
+    }
+    std::fs::write(d.join("gnss.csv"), s).unwrap();
+    let base = MAPPING
+        .replace("sigma_horizontal_m = 1.0", "sigma_horizontal_m = 0.02")
+        .replace("sigma_vertical_m = 1.0", "sigma_vertical_m = 0.02");
+    let mapping = |cols: &str| {
+        base.clone()
+            + &format!(
+                "velocity_columns = {cols}\nvelocity_frame = \"ned\"\nvelocity_sigma_mps = 0.05\n"
+            )
+    };
+    std::fs::write(d.join("ned.toml"), mapping(r#"["vn", "ve", "vd"]"#)).unwrap();
+    let out = import(d, "ned.toml");
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert!(out.status.success(), "{err}");
+    let line = err
+        .lines()
+        .find(|l| l.contains("the GNSS velocity against the track"))
+        .unwrap_or_else(|| panic!("not checked: {err}"));
+    println!("{line}");
+    let miss: f64 = line
+        .split("median miss ")
+        .nth(1)
+        .and_then(|x| x.split(' ').next())
+        .unwrap()
+        .parse()
+        .unwrap();
+    assert!(miss < 20.0, "{line}");
+    for (cols, what) in [
+        (r#"["e", "n", "u"]"#, "it misses by"),
+        (
+            r#"["vn_kmh", "ve_kmh", "vd_kmh"]"#,
+            "km/h where m/s belong?",
+        ),
+    ] {
+        std::fs::write(d.join("m.toml"), mapping(cols)).unwrap();
+        let out = import(d, "m.toml");
+        let err = String::from_utf8_lossy(&out.stderr);
+        println!("{cols}: {err}");
+        assert_eq!(out.status.code(), Some(2), "{err}");
+        assert!(
+            err.contains("gnss.csv: the GNSS velocity (`gnss.velocity_columns` read with `gnss.velocity_frame = \"ned\"`")
+                && err.contains("disagrees with the track of its own fixes")
+                && err.contains("refused")
+                && err.contains(what),
+            "{err}"
+        );
+    }
+    std::fs::write(d.join("m.toml"), mapping(r#"["vn", "lat", "vd"]"#)).unwrap();
+    let err = String::from_utf8_lossy(&import(d, "m.toml").stderr).into_owned();
+    assert!(
+        err.contains("m.toml:23: `gnss.velocity_columns`: column `lat` is also `gnss.lat_column`"),
+        "{err}"
+    );
+}

@@ -618,3 +618,93 @@ fn a_track_without_velocity_imports_and_velocity_aiding_names_the_missing_field(
         "{err}"
     );
 }
+
+/// The NaveGo importer checks `vel` against the track as the CSV one does its columns: the
+/// rover's RTK track written with its `vel` east-north-up is refused with `--gnss-velocity`,
+/// naming the field and NaveGo's frame; as north-east-down it imports. `stdm` is set to 10 cm
+/// (the RTK track's own error is a few cm), so that the slow rover moves the check's 10 m in
+/// enough stretches (with the file's 1 m it is not checked, and the log says so).
+#[test]
+fn a_navego_velocity_in_the_wrong_frame_is_refused() {
+    let dir = tempfile::tempdir().unwrap();
+    let g = super::rover_gnss("gnss_planetary_r.mat");
+    let n = g.t.len() as i32;
+    let col = |k: usize| g.llh.iter().map(|r| r[k]).collect::<Vec<f64>>();
+    let vel = g.vel.as_ref().unwrap();
+    let write = |name: &str, order: [usize; 3], sign: [f64; 3], stdm: f64| {
+        let path = dir.path().join(name);
+        super::write_mat_struct(
+            &path,
+            "gnss",
+            &[
+                ("t", [n, 1], g.t.clone()),
+                ("lat", [n, 1], col(0)),
+                ("lon", [n, 1], col(1)),
+                ("h", [n, 1], col(2)),
+                ("larm", [3, 1], g.larm.as_slice().to_vec()),
+                ("stdm", [1, 3], vec![stdm; 3]),
+                ("stdv", [1, 3], vec![0.05; 3]),
+                (
+                    "vel",
+                    [n, 3],
+                    (0..3)
+                        .flat_map(|k| vel.iter().map(move |r| sign[k] * r[order[k]]))
+                        .collect(),
+                ),
+            ],
+        );
+        path
+    };
+    let import = |gnss: &std::path::Path| {
+        let out = dir.path().join("out");
+        let mut args: Vec<String> = [
+            "import",
+            "navego",
+            "--imu",
+            &format!("{DATA}/imu_planetary.mat"),
+            "--gnss",
+            gnss.to_str().unwrap(),
+            "-o",
+            out.to_str().unwrap(),
+            "--gnss-velocity",
+        ]
+        .iter()
+        .map(|s| s.to_string())
+        .collect();
+        args.extend(SETTINGS.iter().map(|s| s.to_string()));
+        aidnav(&args)
+    };
+    let ned = write("ned.mat", [0, 1, 2], [1.0, 1.0, 1.0], 0.1);
+    let r = import(&ned);
+    let err = String::from_utf8_lossy(&r.stderr);
+    assert!(r.status.success(), "{err}");
+    let line = err
+        .lines()
+        .find(|l| l.contains("the GNSS velocity against the track"))
+        .unwrap_or_else(|| panic!("not checked: {err}"));
+    println!("{line}");
+    let enu = write("enu.mat", [1, 0, 2], [1.0, 1.0, -1.0], 0.1);
+    let r = import(&enu);
+    let err = String::from_utf8_lossy(&r.stderr);
+    println!("{err}");
+    assert_eq!(r.status.code(), Some(2), "{err}");
+    assert!(
+        err.contains("enu.mat: the GNSS velocity (field `vel` of ")
+            && err.contains("disagrees with the track of its own fixes")
+            && err.contains("NaveGo's `vel` is north, east, down; was this file's written east, north, up?; refused"),
+        "{err}"
+    );
+    // With the fixes' sigma at 2 cm the alignment's fit over the window, which leaves the
+    // IMU's noise out, cannot follow them, and its converged fits all run backward: the
+    // error says so (it had said "no starting heading converged").
+    let tight = write("tight.mat", [0, 1, 2], [1.0, 1.0, 1.0], 0.02);
+    let r = import(&tight);
+    let err = String::from_utf8_lossy(&r.stderr);
+    println!("{err}");
+    assert_eq!(r.status.code(), Some(2), "{err}");
+    assert!(
+        err.contains("every fit that converged moves the vehicle backward")
+            && err.contains("the fixes disagree with the IMU far more than their sigmas allow"),
+        "{err}"
+    );
+}

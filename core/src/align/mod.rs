@@ -286,8 +286,8 @@ pub enum AlignError {
         "mean specific force {0:.3} m/s^2 over the levelling interval is not near 9.8 m/s^2 (wrong units or axes?)"
     )]
     NotGravity(f64),
-    /// The fit did not converge.
-    #[error("the in-motion fit did not converge ({0})")]
+    /// The fit failed: it did not converge, or its solutions are not a vehicle's.
+    #[error("the in-motion fit failed: {0}")]
     NoFit(String),
 }
 

@@ -208,6 +208,8 @@ pub(super) fn fit_window(
     let (roll, pitch) = level_from_specific_force(&f);
     let course = v0.y.atan2(v0.x);
     let mut best: Option<GnFit> = None;
+    // The best fit that moves the vehicle backward (cost, forward speed), for the error.
+    let mut backward: Option<(f64, f64)> = None;
     for k in 0..6 {
         let heading = course + k as f64 * std::f64::consts::FRAC_PI_3;
         let c0 = crate::rotation::Euler {
@@ -226,16 +228,33 @@ pub(super) fn fit_window(
         // cannot tell forward from backward.
         let v_b = c.transpose() * Vector3::new(x[3], x[4], x[5]);
         if pb.nhc.is_some() && v_b.x < 0.0 {
+            if backward.is_none_or(|b: (f64, f64)| cost < b.0) {
+                backward = Some((cost, v_b.x));
+            }
             continue;
         }
         if best.as_ref().is_none_or(|b| cost < b.0) {
             best = Some((cost, x, c, jtj));
         }
     }
-    let (cost, x, c, jtj) =
-        best.ok_or_else(|| AlignError::NoFit("no starting heading converged".into()))?;
-    let rows = pb.residuals(&x, &c).len();
+    let rows = pb.residuals(&[0.0; NX], &Matrix3::identity()).len();
     let dof = rows.saturating_sub(NX).max(1) as f64;
+    let (cost, x, c, jtj) = best.ok_or_else(|| {
+        AlignError::NoFit(match backward {
+            // Converged, but only backward: with the constraint a poor fit can turn the
+            // vehicle round (the rover's fixes at 2 cm gave chi^2/dof 67.5).
+            Some((cost, v)) => format!(
+                "every fit that converged moves the vehicle backward (forward speed {v:.2} m/s) at chi^2/dof {:.1}{}",
+                cost / dof,
+                if cost / dof > 10.0 {
+                    "; the fixes disagree with the IMU far more than their sigmas allow (a fix sigma too small for what this IMU's model can follow over the window?)"
+                } else {
+                    ""
+                }
+            ),
+            None => "no starting heading converged".into(),
+        })
+    })?;
     let chi2 = cost / dof;
     let cov = jtj
         .clone()

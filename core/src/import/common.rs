@@ -242,6 +242,158 @@ pub fn outside_imu_span(recs: &[Record]) -> ((f64, f64), usize, usize) {
     (span, inside, outside)
 }
 
+/// How a GNSS velocity agrees with the track of its own fixes: over stretches of the track,
+/// the velocity's integral against the position change. A velocity read in the wrong frame
+/// (ENU taken as NED swaps north and east and turns the vertical), in the wrong unit (km/h,
+/// cm/s) or from the wrong columns misses it by a large part of it; a right one only by the
+/// fixes' noise.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct VelocityTrack {
+    /// Stretches compared: each runs from a fix until the track or the velocity's integral
+    /// has moved [`VELOCITY_CHECK_MIN_M`] and 10 sigmas of the position change (from the
+    /// two fixes' stated sigmas, horizontal and height), over fixes
+    /// that all have a velocity, no two more than [`VELOCITY_CHECK_MAX_GAP_S`] apart, for at
+    /// most [`VELOCITY_CHECK_MAX_S`].
+    pub stretches: usize,
+    /// Median over the stretches of `|dr - int v| / max(|dr|, |int v|)`.
+    pub median_miss: f64,
+    /// Median over the stretches of `|int v| / |dr|` (a unit mistake shows as its factor).
+    pub median_ratio: f64,
+    /// The median miss of the same velocities read in the other frame (NED as ENU: north and
+    /// east swapped, the vertical negated), over the same stretches.
+    pub other_frame_miss: f64,
+}
+
+/// The least displacement of a compared stretch [m].
+pub const VELOCITY_CHECK_MIN_M: f64 = 10.0;
+/// The longest stretch compared [s].
+pub const VELOCITY_CHECK_MAX_S: f64 = 600.0;
+/// The longest interval between two fixes inside a stretch [s].
+pub const VELOCITY_CHECK_MAX_GAP_S: f64 = 2.5;
+/// A median miss above this refuses the velocity: it misses half the track's motion.
+pub const VELOCITY_MISS_REFUSED: f64 = 0.5;
+/// A median miss above this is warned of.
+pub const VELOCITY_MISS_WARNED: f64 = 0.2;
+
+/// Compare sensor `velocity`'s measurements with the fixes of sensor `position` at the same
+/// epochs (the importers put a fix's velocity at its time), integrated by the trapezoid rule
+/// in Earth-fixed axes. `None` when fewer than three stretches move far enough to tell (a
+/// track standing still, or too short). A fix within 10 km of a pole, where north is not
+/// defined well enough, ends a stretch.
+pub fn velocity_against_track(
+    recs: &[Record],
+    position: u16,
+    velocity: u16,
+) -> Option<VelocityTrack> {
+    use crate::earth::Ellipsoid;
+    use crate::frames::Vec3;
+    use crate::nvector::{c_en_from_n, n_and_h_to_ecef, pole_distance_m};
+    struct Fix {
+        t: f64,
+        r_e: Vector3<f64>,
+        sigma: f64,
+        c_en: Matrix3<f64>,
+        usable: bool,
+    }
+    let mut fixes: Vec<Fix> = Vec::new();
+    let mut vels: Vec<(f64, Vector3<f64>)> = Vec::new();
+    for r in recs {
+        let Record::Measurement(m) = r else { continue };
+        match &m.value {
+            MeasValue::Position {
+                n_e,
+                h,
+                sigma_horizontal_m,
+                sigma_height_m,
+            } if m.sensor == position => {
+                let n = Vec3::from_vector(*n_e);
+                fixes.push(Fix {
+                    t: m.t,
+                    r_e: n_and_h_to_ecef(&n, *h, &Ellipsoid::WGS84).into_vector(),
+                    // The sigma of the fix's 3-D error's norm.
+                    sigma: (2.0 * sigma_horizontal_m.powi(2)
+                        + sigma_height_m.unwrap_or(*sigma_horizontal_m).powi(2))
+                    .sqrt(),
+                    c_en: *c_en_from_n(&n).matrix(),
+                    usable: pole_distance_m(&n) >= crate::filter::models::NEAR_POLE_M,
+                });
+            }
+            MeasValue::Velocity { v_n, .. } if m.sensor == velocity => vels.push((m.t, *v_n)),
+            _ => {}
+        }
+    }
+    fixes.sort_by(|a, b| a.t.total_cmp(&b.t));
+    vels.sort_by(|a, b| a.0.total_cmp(&b.0));
+    // Each fix's velocity in E, as given and in the other frame.
+    let swap = Matrix3::new(0.0, 1.0, 0.0, 1.0, 0.0, 0.0, 0.0, 0.0, -1.0);
+    let mut v = vels.iter().peekable();
+    let with_v: Vec<Option<(Vector3<f64>, Vector3<f64>)>> = fixes
+        .iter()
+        .map(|f| {
+            while v.peek().is_some_and(|(t, _)| *t < f.t) {
+                v.next();
+            }
+            match v.peek() {
+                Some((t, x)) if *t == f.t && f.usable && x.iter().all(|c| c.is_finite()) => {
+                    Some((f.c_en * x, f.c_en * swap * x))
+                }
+                _ => None,
+            }
+        })
+        .collect();
+    let (mut miss, mut ratio, mut other) = (Vec::new(), Vec::new(), Vec::new());
+    let mut i = 0;
+    while i + 1 < fixes.len() {
+        let Some(_) = with_v[i] else {
+            i += 1;
+            continue;
+        };
+        // Ten sigmas of the position change's error (two fixes' errors).
+        let need_at = |k: usize| 10.0 * std::f64::consts::SQRT_2 * fixes[k].sigma;
+        let need = VELOCITY_CHECK_MIN_M.max(need_at(i));
+        let (mut int, mut int_other) = (Vector3::zeros(), Vector3::zeros());
+        let mut j = i;
+        let mut done = false;
+        while j + 1 < fixes.len() {
+            let (a, b) = (&fixes[j], &fixes[j + 1]);
+            let (Some((va, oa)), Some((vb, ob))) = (with_v[j], with_v[j + 1]) else {
+                break;
+            };
+            let dt = b.t - a.t;
+            if !(dt > 0.0 && dt <= VELOCITY_CHECK_MAX_GAP_S)
+                || b.t - fixes[i].t > VELOCITY_CHECK_MAX_S
+            {
+                break;
+            }
+            int += 0.5 * dt * (va + vb);
+            int_other += 0.5 * dt * (oa + ob);
+            j += 1;
+            let need = need.max(need_at(j));
+            let dr = fixes[j].r_e - fixes[i].r_e;
+            if dr.norm().max(int.norm()) >= need {
+                let d = dr.norm();
+                miss.push((dr - int).norm() / d.max(int.norm()));
+                other.push((dr - int_other).norm() / d.max(int_other.norm()));
+                ratio.push(int.norm() / d);
+                done = true;
+                break;
+            }
+        }
+        // The next stretch starts where this one ended (or at the fix that broke it).
+        i = if done { j } else { j.max(i + 1) };
+    }
+    if miss.len() < 3 {
+        return None;
+    }
+    use crate::stats::median;
+    Some(VelocityTrack {
+        stretches: miss.len(),
+        median_miss: median(&mut miss),
+        median_ratio: median(&mut ratio),
+        other_frame_miss: median(&mut other),
+    })
+}
+
 /// Insert the non-holonomic constraint's pseudo-measurements (zero lateral and vertical
 /// velocity of the sensor's body point, 1 sigma `sigma_mps`) for sensor `sensor` at `rate_hz`,
 /// on the IMU epochs, in time order. Returns the count.
@@ -303,5 +455,105 @@ mod tests {
         assert!(parse_axes("x,x,z").unwrap_err().contains("twice"));
         assert!(parse_axes("fru").unwrap_err().contains("expected"));
         assert!(parse_axes("x,w,z").unwrap_err().contains("`w`"));
+    }
+
+    /// A car driving a 200 m circle at 10 m/s while climbing 0.5 m/s, 1 Hz fixes with 2 m
+    /// horizontal and 3 m height noise around `(lat, lon)` [deg], and its NED velocity with
+    /// 0.05 m/s noise, turned by `as_given` before it is written (the file's mistake).
+    fn circle(lat: f64, lon: f64, as_given: impl Fn(Vector3<f64>) -> Vector3<f64>) -> Vec<Record> {
+        use crate::earth::Ellipsoid;
+        use crate::frames::Vec3;
+        use crate::nvector::{c_en_from_n, ecef_to_n_and_h, n_and_h_to_ecef};
+        use rand::SeedableRng;
+        use rand_distr::{Distribution, StandardNormal};
+        let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(7);
+        let mut g = move || -> f64 { StandardNormal.sample(&mut rng) };
+        let n0 = crate::nvector::n_from_lat_lon(lat.to_radians(), lon.to_radians());
+        let c0 = *c_en_from_n(&n0).matrix();
+        let r0 = n_and_h_to_ecef(&n0, 100.0, &Ellipsoid::WGS84).into_vector();
+        let (radius, speed) = (200.0, 10.0);
+        let mut out = Vec::new();
+        for k in 0..300 {
+            let t = f64::from(k);
+            let a = speed * t / radius;
+            let p_n = Vector3::new(radius * a.sin(), radius * (1.0 - a.cos()), -0.5 * t);
+            let v_n0 = Vector3::new(speed * a.cos(), speed * a.sin(), -0.5);
+            let r_e = r0 + c0 * p_n;
+            let pos = ecef_to_n_and_h(&Vec3::from_vector(r_e), &Ellipsoid::WGS84).unwrap();
+            let c = *c_en_from_n(&pos.n_eb_e).matrix();
+            // The velocity in the fix's own north-east-down axes.
+            let v_n = c.transpose() * c0 * v_n0 + Vector3::new(g(), g(), g()) * 0.05;
+            let noisy = r_e + c * Vector3::new(2.0 * g(), 2.0 * g(), 3.0 * g());
+            let fix = ecef_to_n_and_h(&Vec3::from_vector(noisy), &Ellipsoid::WGS84).unwrap();
+            out.push(Record::Measurement(Measurement {
+                sensor: 0,
+                t,
+                value: MeasValue::Position {
+                    n_e: fix.n_eb_e.into_vector(),
+                    h: fix.h,
+                    sigma_horizontal_m: 2.0,
+                    sigma_height_m: Some(3.0),
+                },
+            }));
+            out.push(Record::Measurement(Measurement {
+                sensor: 1,
+                t,
+                value: MeasValue::Velocity {
+                    v_n: as_given(v_n),
+                    sigma_horizontal_mps: 0.05,
+                    sigma_vertical_mps: 0.05,
+                },
+            }));
+        }
+        out
+    }
+
+    #[test]
+    fn a_velocity_in_the_wrong_frame_or_unit_misses_its_track() {
+        let enu = |v: Vector3<f64>| Vector3::new(v.y, v.x, -v.z);
+        // Anywhere: mid-latitude, across the date line, and 20 km from the North Pole.
+        for (lat, lon) in [(59.91, 10.75), (-33.0, 179.999), (89.82, -179.999)] {
+            let right = velocity_against_track(&circle(lat, lon, |v| v), 0, 1).unwrap();
+            assert!(right.stretches >= 10, "{right:?}");
+            assert!(right.median_miss < 0.1, "{lat} {lon}: {right:?}");
+            assert!((right.median_ratio - 1.0).abs() < 0.1, "{right:?}");
+            assert!(right.other_frame_miss > VELOCITY_MISS_REFUSED, "{right:?}");
+            // East-north-up written where north-east-down is read.
+            let swapped = velocity_against_track(&circle(lat, lon, enu), 0, 1).unwrap();
+            assert!(swapped.median_miss > VELOCITY_MISS_REFUSED, "{swapped:?}");
+            assert!(swapped.other_frame_miss < 0.1, "{swapped:?}");
+            // km/h.
+            let kmh = velocity_against_track(&circle(lat, lon, |v| v * 3.6), 0, 1).unwrap();
+            assert!(kmh.median_miss > VELOCITY_MISS_REFUSED, "{kmh:?}");
+            assert!((kmh.median_ratio - 3.6).abs() < 0.2, "{kmh:?}");
+            // Only the vertical's sign wrong (a climb read as a descent): 0.5 of 10 m/s is too
+            // little to be seen against the fixes' noise, and passes.
+            let up =
+                velocity_against_track(&circle(lat, lon, |v| Vector3::new(v.x, v.y, -v.z)), 0, 1)
+                    .unwrap();
+            assert!(up.median_miss < VELOCITY_MISS_WARNED, "{up:?}");
+            println!(
+                "{lat} {lon}: right {right:?}\n  enu {swapped:?}\n  km/h {kmh:?}\n  up {up:?}"
+            );
+        }
+        // Within 10 km of the pole nothing is compared.
+        assert_eq!(
+            velocity_against_track(&circle(89.95, 0.0, |v| v), 0, 1),
+            None
+        );
+        // A velocity at no fix's epoch, or another sensor's, is not compared.
+        let mut shifted = circle(59.91, 10.75, |v| v);
+        for r in &mut shifted {
+            if let Record::Measurement(m) = r
+                && m.sensor == 1
+            {
+                m.t += 0.5;
+            }
+        }
+        assert_eq!(velocity_against_track(&shifted, 0, 1), None);
+        assert_eq!(
+            velocity_against_track(&circle(59.91, 10.75, |v| v), 0, 2),
+            None
+        );
     }
 }

@@ -98,6 +98,9 @@ pub struct Mapped {
     pub files: Vec<(String, std::path::PathBuf)>,
     /// The mapping's `imu.axes` as written.
     pub axes: String,
+    /// With velocity columns: how the velocity was read, and the key that would read it in
+    /// the other frame (for the importer's check of the velocity against the track).
+    pub velocity: Option<(String, String)>,
 }
 
 struct Ctx<'a> {
@@ -385,14 +388,7 @@ impl VelocitySpec {
     }
 }
 
-/// The range of a GNSS velocity sigma [m/s]: down to 0.1 mm/s (a receiver's best is about
-/// 1 cm/s), up to the NaveGo importer's 100 m/s.
-const MIN_VELOCITY_SIGMA_MPS: f64 = 1e-4;
-const MAX_VELOCITY_SIGMA_MPS: f64 = 100.0;
-
-fn velocity_sigma_ok(s: f64) -> bool {
-    (MIN_VELOCITY_SIGMA_MPS..=MAX_VELOCITY_SIGMA_MPS).contains(&s)
-}
+use crate::policy::{MAX_VELOCITY_SIGMA_MPS, MIN_VELOCITY_SIGMA_MPS, velocity_sigma_ok};
 
 /// The mapping's velocity keys: all absent, or the columns with their frame and one sigma.
 fn velocity_spec(
@@ -608,6 +604,24 @@ pub fn import(mapping_text: &str, mapping_file: &std::path::Path) -> Result<Mapp
         "sigma_vertical",
     )?;
     let velocity = velocity_spec(&ctx, &csv, g, &mfile)?;
+    if let (Some(v), Some(cols)) = (&velocity, &g.velocity_columns) {
+        for (c, which) in [
+            (la, "gnss.lat_column"),
+            (lo, "gnss.lon_column"),
+            (hc, "gnss.height_column"),
+        ] {
+            if v.columns.contains(&c) {
+                return Err(ctx.err(
+                    cols,
+                    "gnss.velocity_columns",
+                    format!(
+                        "column `{}` is also `{which}`: a velocity needs its own columns",
+                        clip(&csv.header[c])
+                    ),
+                ));
+            }
+        }
+    }
     let mut gnss = Vec::with_capacity(csv.rows.len());
     for (k, r) in csv.rows.iter().enumerate() {
         let s = |x: Result<f64, usize>| x.unwrap_or_else(|c| r[c]);
@@ -686,5 +700,12 @@ pub fn import(mapping_text: &str, mapping_file: &std::path::Path) -> Result<Mapp
             ("gnss".into(), dir.join(&g.file)),
         ],
         axes: i.axes.get_ref().clone(),
+        velocity: velocity.map(|v| {
+            let (given, other) = if v.enu { ("enu", "ned") } else { ("ned", "enu") };
+            (
+                format!("`gnss.velocity_columns` read with `gnss.velocity_frame = \"{given}\"` in {mfile}"),
+                format!("`gnss.velocity_frame = \"{other}\"`"),
+            )
+        }),
     })
 }

@@ -275,9 +275,12 @@ pub fn read_gnss(vars: &[(String, MatValue)], file: &str) -> Result<NavegoGnss, 
         None => None,
         Some(_) => {
             let v = field(s, "stdv", file, None, 3)?[0][0];
-            if !(v > 0.0 && v <= crate::policy::MAX_SPEED_MPS) {
+            if !crate::policy::velocity_sigma_ok(v) {
                 return Err(bad(format!(
-                    "field `stdv` {v} is not a positive sigma [m/s]"
+                    "field `stdv` {} m/s is not a velocity sigma ({} .. {} m/s)",
+                    crate::policy::show_number(v),
+                    crate::policy::MIN_VELOCITY_SIGMA_MPS,
+                    crate::policy::MAX_VELOCITY_SIGMA_MPS
                 )));
             }
             Some(v)
