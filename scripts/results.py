@@ -97,7 +97,7 @@ SECTIONS = [
     ("Recorded data, step by step", [cli("kf_gins::accelerometer_unit_mistakes kf_gins::the_reference_flag csv_mapping::gnss_values_out_of_range "
                                          "report::a_sensor_the_estimator_refused report::refused_imu_samples estimate::a_second_run_into "
                                          "report::measurements_before_a_chosen_start estimate::bad_estimator_settings estimate::the_pipeline_holds report::the_pipeline_writes csv_mapping::gnss_velocity_columns kf_gins::the_imu_model "
-                                         "rover::a_track_without report::a_sensor_named_like"),
+                                         "rover::a_track_without report::a_sensor_named_like csv_mapping::a_velocity_that rover::a_navego_velocity"),
                                      it("timing::a_failed_update_names_its_sensor")], "test"),
     ("Real-time service", [live(""), live("--ignored lock_step_twenty_runs"),
                            BENCH + "cargo bench -q --bench latency", BENCH + "cargo bench -q --bench archive"], "test"),

@@ -118,7 +118,8 @@ fn remove_leftovers(dir: &Path) {
 /// same hold, for a command whose steps are runs of their own (`aidnav pipeline`: simulate,
 /// estimate, report); the directory is released when the last clone is dropped. A directory
 /// this lock created is removed again when the lock ends with nothing in it but the lock file
-/// (a refused run leaves no empty directory behind), with the parents it created.
+/// (a refused run leaves no empty directory behind), with the parents it created; in a
+/// directory that was there, a lock file this lock created goes if nothing else is in it.
 #[derive(Clone, Debug)]
 pub struct DirLock {
     _held: std::sync::Arc<Held>,
@@ -127,34 +128,42 @@ pub struct DirLock {
 #[derive(Debug)]
 struct Held {
     _file: fs::File,
-    /// The directory (absolute), when this lock created it.
-    dir: Option<PathBuf>,
+    /// The lock file (absolute), when this lock created it: removed at the end if the
+    /// directory then holds nothing else (a refused run into an empty directory leaves it
+    /// empty).
+    made_file: Option<PathBuf>,
     /// The directories this lock created (absolute), the deepest first: the directory and
-    /// each parent it had to create (`-o a/b/c` where only `a`'s parent existed).
+    /// each parent it had to create (`-o a/b/c` where only `a`'s parent existed), and any
+    /// `..` passed through (`new/..` creates `new`). Each is removed at the end if empty.
     created: Vec<PathBuf>,
 }
 
 impl Drop for Held {
     fn drop(&mut self) {
-        let Some(dir) = &self.dir else {
-            return;
-        };
-        let only_lock = fs::read_dir(dir).is_ok_and(|entries| {
-            entries
-                .flatten()
-                .all(|e| e.file_name() == std::ffi::OsStr::new(LOCK_FILE))
-        });
-        if only_lock {
-            // Still held while removed: a run that opened the file meanwhile finds, once it
-            // holds it, that it is no longer the directory's lock file and starts again
-            // ([`lock_dir`]).
-            let _ = fs::remove_file(dir.join(LOCK_FILE));
+        // What is not empty stays (`remove_dir` refuses it): first those beside the lock
+        // file (`new` of `new/..`), then, the lock file gone, the directory and its parents.
+        let remove_dirs = || {
             for d in &self.created {
-                if fs::remove_dir(d).is_err() {
-                    break;
-                }
+                let _ = fs::remove_dir(d);
+            }
+        };
+        remove_dirs();
+        if let Some(file) = &self.made_file
+            && let Some(dir) = file.parent()
+        {
+            let only_lock = fs::read_dir(dir).is_ok_and(|entries| {
+                entries
+                    .flatten()
+                    .all(|e| e.file_name() == std::ffi::OsStr::new(LOCK_FILE))
+            });
+            if only_lock {
+                // Still held while removed: a run that opened the file meanwhile finds, once
+                // it holds it, that it is no longer the directory's lock file and starts again
+                // ([`lock_dir`]).
+                let _ = fs::remove_file(file);
             }
         }
+        remove_dirs();
     }
 }
 
@@ -173,6 +182,16 @@ fn create_dirs(dir: &Path) -> std::io::Result<Vec<PathBuf>> {
         match fs::create_dir(&p) {
             Ok(()) => created.push(fs::canonicalize(&p)?),
             Err(e) if e.kind() == std::io::ErrorKind::AlreadyExists && p.is_dir() => {}
+            Err(e) if e.kind() == std::io::ErrorKind::AlreadyExists => {
+                return Err(std::io::Error::other(match fs::read_link(&p) {
+                    Ok(target) => format!(
+                        "{} is a symbolic link to {}, which does not exist: create it or choose another output directory",
+                        p.display(),
+                        target.display()
+                    ),
+                    Err(_) => format!("{} is a file, not a directory", p.display()),
+                }));
+            }
             Err(e) => return Err(e),
         }
     }
@@ -203,26 +222,38 @@ pub fn lock_dir(dir: &Path) -> Result<DirLock, ManifestError> {
     // it: then again, a few times.
     let mut created = Vec::new();
     for attempt in 1.. {
-        created.extend(create_dirs(dir).map_err(io(dir))?);
-        let file = match fs::OpenOptions::new()
-            .create(true)
-            .truncate(false)
-            .write(true)
-            .open(&path)
-        {
+        match create_dirs(dir) {
+            Ok(c) => created.extend(c),
+            // A directory on the way removed by another run's end meanwhile.
+            Err(e) if e.kind() == std::io::ErrorKind::NotFound && attempt < 5 => continue,
+            Err(e) => return Err(io(dir)(e)),
+        }
+        let open = |new: bool| {
+            fs::OpenOptions::new()
+                .create_new(new)
+                .create(!new)
+                .truncate(false)
+                .write(true)
+                .open(&path)
+        };
+        let (file, made) = match open(true) {
+            Ok(f) => (Ok(f), true),
+            Err(e) if e.kind() == std::io::ErrorKind::AlreadyExists => (open(false), false),
+            Err(e) => (Err(e), false),
+        };
+        let file = match file {
             Ok(f) => f,
             Err(e) if e.kind() == std::io::ErrorKind::NotFound && attempt < 5 => continue,
             Err(e) => return Err(io(&path)(e)),
         };
-        let held = |file: fs::File, created: Vec<PathBuf>| {
-            let dir = fs::canonicalize(dir).ok().filter(|d| created.contains(d));
-            DirLock {
-                _held: std::sync::Arc::new(Held {
-                    _file: file,
-                    dir,
-                    created,
-                }),
-            }
+        let held = |file: fs::File, created: Vec<PathBuf>| DirLock {
+            _held: std::sync::Arc::new(Held {
+                _file: file,
+                made_file: made
+                    .then(|| fs::canonicalize(dir).ok().map(|d| d.join(LOCK_FILE)))
+                    .flatten(),
+                created,
+            }),
         };
         return match file.try_lock() {
             // Locked after another run's end unlinked it: no lock; again.
@@ -700,6 +731,27 @@ mod tests {
         assert!(!d.path().join("new").exists());
         drop(lock_dir(&d.path().join("fresh/.")).unwrap());
         assert!(!d.path().join("fresh").exists());
+        // A directory that was there and empty is left empty by a run that wrote nothing (it
+        // had kept the lock file); one whose lock file was there keeps it.
+        let empty = d.path().join("empty");
+        fs::create_dir(&empty).unwrap();
+        drop(lock_dir(&empty).unwrap());
+        assert_eq!(fs::read_dir(&empty).unwrap().count(), 0);
+        fs::write(empty.join(LOCK_FILE), "").unwrap();
+        drop(lock_dir(&empty).unwrap());
+        assert!(empty.join(LOCK_FILE).is_file());
+        // `new/..` is the directory that was there: `new` goes (it had stayed, and the lock
+        // file with it).
+        drop(lock_dir(&d.path().join("before/new/..")).unwrap());
+        assert!(!before.join("new").exists() && !before.join(LOCK_FILE).exists());
+        // A broken symbolic link is named as one (it had said "File exists").
+        let link = d.path().join("link");
+        std::os::unix::fs::symlink(d.path().join("nowhere"), &link).unwrap();
+        let err = lock_dir(&link).unwrap_err().to_string();
+        assert!(
+            err.contains("is a symbolic link to") && err.contains("nowhere, which does not exist"),
+            "{err}"
+        );
     }
 
     /// What a killed run left (its partial outputs and temporary stores) is removed when the
