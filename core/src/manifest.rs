@@ -183,14 +183,21 @@ fn create_dirs(dir: &Path) -> std::io::Result<Vec<PathBuf>> {
             Ok(()) => created.push(fs::canonicalize(&p)?),
             Err(e) if e.kind() == std::io::ErrorKind::AlreadyExists && p.is_dir() => {}
             Err(e) if e.kind() == std::io::ErrorKind::AlreadyExists => {
-                return Err(std::io::Error::other(match fs::read_link(&p) {
-                    Ok(target) => format!(
-                        "{} is a symbolic link to {}, which does not exist: create it or choose another output directory",
-                        p.display(),
-                        target.display()
-                    ),
-                    Err(_) => format!("{} is a file, not a directory", p.display()),
-                }));
+                return Err(std::io::Error::other(
+                    match (fs::read_link(&p), fs::metadata(&p)) {
+                        (Ok(target), Err(_)) => format!(
+                            "{} is a symbolic link to {}, which does not exist: create it or choose another output directory",
+                            p.display(),
+                            target.display()
+                        ),
+                        (Ok(target), Ok(_)) => format!(
+                            "{} is a symbolic link to {}, which is not a directory",
+                            p.display(),
+                            target.display()
+                        ),
+                        (Err(_), _) => format!("{} is a file, not a directory", p.display()),
+                    },
+                ));
             }
             Err(e) => return Err(e),
         }

@@ -78,6 +78,10 @@ pub struct CommonFlags {
     /// clock [s].
     #[arg(long, default_value_t = 0.0, allow_hyphen_values = true)]
     gnss_time_offset_s: f64,
+    /// Import a GNSS velocity that disagrees with the track of its own fixes (the check
+    /// then warns instead of refusing; for fixes much noisier than their stated sigma).
+    #[arg(long)]
+    no_velocity_check: bool,
     #[command(flatten)]
     align: AlignFlags,
 }
@@ -350,6 +354,9 @@ impl CommonFlags {
     /// Every import setting given, for the run manifest.
     fn record(&self, run: &mut Run) {
         run.setting("gnss_time_offset_s", self.gnss_time_offset_s);
+        if self.no_velocity_check {
+            run.setting("no_velocity_check", true);
+        }
         let m = &self.model;
         if let Some(p) = &m.imu_model {
             run.setting("imu_model", p.display());
@@ -445,7 +452,7 @@ fn navego(a: &NavegoArgs) -> Result<ExitCode> {
         })?;
         if !aidnav_core::policy::velocity_sigma_ok(v) {
             bail!(
-                "--velocity-sigma-mps must be {} .. {} m/s (got {})",
+                "--velocity-sigma-mps (or the file's stdv) must be {} .. {} m/s (got {})",
                 aidnav_core::policy::MIN_VELOCITY_SIGMA_MPS,
                 aidnav_core::policy::MAX_VELOCITY_SIGMA_MPS,
                 aidnav_core::policy::show_number(v)
@@ -965,9 +972,13 @@ struct Imported<'a> {
 }
 
 /// The GNSS velocity against the track of its own fixes
-/// ([`aidnav_core::import::common::velocity_against_track`]): refused when it misses the
-/// track's motion by more than half (a wrong frame, unit or column), warned of above a fifth.
-fn check_velocity(imp: &Imported<'_>) -> Result<()> {
+/// ([`aidnav_core::import::common::velocity_against_track`]): refused when, over at least
+/// [`REFUSE_STRETCHES`] stretches, it misses the track's motion by more than half or its
+/// length is outside 1/1.5 .. 1.5 times the track's (a wrong frame, unit or column; knots
+/// miss by 0.49), warned of above a fifth or with fewer stretches; `force` (`--no-velocity-check`)
+/// warns instead of refusing. A track along the north-east diagonal, where the velocity fits
+/// as NED and as ENU alike, is warned of.
+fn check_velocity(imp: &Imported<'_>, force: bool) -> Result<()> {
     use aidnav_core::dataset::records::SensorKind;
     use aidnav_core::import::common::{
         VELOCITY_MISS_REFUSED, VELOCITY_MISS_WARNED, velocity_against_track,
@@ -987,8 +998,9 @@ fn check_velocity(imp: &Imported<'_>) -> Result<()> {
     };
     let Some(c) = velocity_against_track(&imp.recs, p, v) else {
         tracing::info!(
-            "{}: the GNSS velocity is not checked against the track (fewer than three stretches that move {} m)",
+            "{}: the GNSS velocity is not checked against the track (fewer than three stretches of fixes with velocity, no more than {} s apart, that move {} m and 10 sigmas of the position change)",
             imp.gnss_file,
+            aidnav_core::import::common::VELOCITY_CHECK_MAX_GAP_S,
             aidnav_core::import::common::VELOCITY_CHECK_MIN_M
         );
         return Ok(());
@@ -1001,7 +1013,16 @@ fn check_velocity(imp: &Imported<'_>) -> Result<()> {
         c.median_ratio,
         100.0 * c.other_frame_miss
     );
-    if c.median_miss <= VELOCITY_MISS_WARNED {
+    let ratio_off = !(1.0 / 1.5..=1.5).contains(&c.median_ratio);
+    if c.median_miss <= VELOCITY_MISS_WARNED && !ratio_off {
+        if c.other_frame_miss <= VELOCITY_MISS_WARNED {
+            tracing::warn!(
+                "{}: the track cannot tell its GNSS velocity's frame: read either way ({what}, or {other}) it fits (misses {:.0} % and {:.0} %); the track runs along the north-east diagonal",
+                imp.gnss_file,
+                100.0 * c.median_miss,
+                100.0 * c.other_frame_miss
+            );
+        }
         return Ok(());
     }
     let mut found = format!(
@@ -1018,13 +1039,24 @@ fn check_velocity(imp: &Imported<'_>) -> Result<()> {
         ));
     } else if (c.median_ratio / 3.6 - 1.0).abs() < 0.1 {
         found.push_str("; km/h where m/s belong?");
+    } else if (c.median_ratio / 1.944 - 1.0).abs() < 0.1 {
+        found.push_str("; knots where m/s belong?");
     }
-    if c.median_miss > VELOCITY_MISS_REFUSED {
-        bail!("{found}; refused (a wrong frame, unit or column)");
+    if (c.median_miss > VELOCITY_MISS_REFUSED || ratio_off) && c.stretches >= REFUSE_STRETCHES {
+        if force {
+            tracing::warn!("{found}; imported as --no-velocity-check asks");
+            return Ok(());
+        }
+        bail!(
+            "{found}; refused (a wrong frame, unit or column; --no-velocity-check imports it, for fixes much noisier than their stated sigma)"
+        );
     }
     tracing::warn!("{found}");
     Ok(())
 }
+
+/// The fewest stretches on which the velocity check refuses an import (fewer only warn).
+const REFUSE_STRETCHES: usize = 5;
 
 /// An import ready to write.
 struct Built {
@@ -1070,7 +1102,7 @@ fn build(mut imp: Imported<'_>, c: &CommonFlags) -> Result<Built> {
             _ => true,
         });
     }
-    check_velocity(&imp)?;
+    check_velocity(&imp, c.no_velocity_check)?;
     let l = &c.land;
     let mut extra = String::new();
     let mut nhc_count = 0;

@@ -535,7 +535,8 @@ fn a_velocity_that_misses_its_track_is_refused() {
     let d = dir.path();
     fixture(d);
     let (_, g) = super::rover();
-    let mut s = String::from("week,sow,lat,lon,h,vn,ve,vd,e,n,u,vn_kmh,ve_kmh,vd_kmh\n");
+    let mut s =
+        String::from("week,sow,lat,lon,h,vn,ve,vd,e,n,u,vn_kmh,ve_kmh,vd_kmh,vn_kn,ve_kn,vd_kn\n");
     for &i in
         g.t.iter()
             .enumerate()
@@ -548,12 +549,15 @@ fn a_velocity_that_misses_its_track_is_refused() {
         let [vn, ve, vd] = g.vel.as_ref().unwrap()[i];
         writeln!(
             s,
-            "{WEEK},{:.6},{lat:.14},{lon:.14},{h:.4},{vn:.6},{ve:.6},{vd:.6},{ve:.6},{vn:.6},{:.6},{:.6},{:.6},{:.6}",
+            "{WEEK},{:.6},{lat:.14},{lon:.14},{h:.4},{vn:.6},{ve:.6},{vd:.6},{ve:.6},{vn:.6},{:.6},{:.6},{:.6},{:.6},{:.6},{:.6},{:.6}",
             T0 + g.t[i],
             -vd,
             3.6 * vn,
             3.6 * ve,
-            3.6 * vd
+            3.6 * vd,
+            vn / 0.514_444,
+            ve / 0.514_444,
+            vd / 0.514_444
         )
         .unwrap();
     }
@@ -590,6 +594,8 @@ fn a_velocity_that_misses_its_track_is_refused() {
             r#"["vn_kmh", "ve_kmh", "vd_kmh"]"#,
             "km/h where m/s belong?",
         ),
+        // Knots miss by 0.49 only, below the half: refused by the length ratio (1.94).
+        (r#"["vn_kn", "ve_kn", "vd_kn"]"#, "knots where m/s belong?"),
     ] {
         std::fs::write(d.join("m.toml"), mapping(cols)).unwrap();
         let out = import(d, "m.toml");
@@ -604,6 +610,28 @@ fn a_velocity_that_misses_its_track_is_refused() {
             "{err}"
         );
     }
+    // Imported all the same when asked (for fixes much noisier than their sigma), warned of.
+    std::fs::write(d.join("m.toml"), mapping(r#"["e", "n", "u"]"#)).unwrap();
+    let dd = d.to_str().unwrap();
+    let out = aidnav(&super::with_model(
+        &[
+            "import",
+            "csv",
+            "--mapping",
+            &format!("{dd}/m.toml"),
+            "-o",
+            dd,
+            "--no-velocity-check",
+        ],
+        &[],
+    ));
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert!(out.status.success(), "{err}");
+    assert!(
+        err.contains("disagrees with the track")
+            && err.contains("imported as --no-velocity-check asks"),
+        "{err}"
+    );
     std::fs::write(d.join("m.toml"), mapping(r#"["vn", "lat", "vd"]"#)).unwrap();
     let err = String::from_utf8_lossy(&import(d, "m.toml").stderr).into_owned();
     assert!(

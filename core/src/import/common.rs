@@ -461,6 +461,17 @@ mod tests {
     /// horizontal and 3 m height noise around `(lat, lon)` [deg], and its NED velocity with
     /// 0.05 m/s noise, turned by `as_given` before it is written (the file's mistake).
     fn circle(lat: f64, lon: f64, as_given: impl Fn(Vector3<f64>) -> Vector3<f64>) -> Vec<Record> {
+        track(lat, lon, 200.0, 0.0, as_given)
+    }
+
+    /// The same on a circle of `radius` [m], starting at course `course` [rad].
+    fn track(
+        lat: f64,
+        lon: f64,
+        radius: f64,
+        course: f64,
+        as_given: impl Fn(Vector3<f64>) -> Vector3<f64>,
+    ) -> Vec<Record> {
         use crate::earth::Ellipsoid;
         use crate::frames::Vec3;
         use crate::nvector::{c_en_from_n, ecef_to_n_and_h, n_and_h_to_ecef};
@@ -471,13 +482,14 @@ mod tests {
         let n0 = crate::nvector::n_from_lat_lon(lat.to_radians(), lon.to_radians());
         let c0 = *c_en_from_n(&n0).matrix();
         let r0 = n_and_h_to_ecef(&n0, 100.0, &Ellipsoid::WGS84).into_vector();
-        let (radius, speed) = (200.0, 10.0);
+        let speed = 10.0;
+        let turn = nalgebra::Rotation3::from_axis_angle(&Vector3::z_axis(), course);
         let mut out = Vec::new();
         for k in 0..300 {
             let t = f64::from(k);
             let a = speed * t / radius;
-            let p_n = Vector3::new(radius * a.sin(), radius * (1.0 - a.cos()), -0.5 * t);
-            let v_n0 = Vector3::new(speed * a.cos(), speed * a.sin(), -0.5);
+            let p_n = turn * Vector3::new(radius * a.sin(), radius * (1.0 - a.cos()), -0.5 * t);
+            let v_n0 = turn * Vector3::new(speed * a.cos(), speed * a.sin(), -0.5);
             let r_e = r0 + c0 * p_n;
             let pos = ecef_to_n_and_h(&Vec3::from_vector(r_e), &Ellipsoid::WGS84).unwrap();
             let c = *c_en_from_n(&pos.n_eb_e).matrix();
@@ -536,6 +548,13 @@ mod tests {
                 "{lat} {lon}: right {right:?}\n  enu {swapped:?}\n  km/h {kmh:?}\n  up {up:?}"
             );
         }
+        // A straight drive along the north-east diagonal cannot tell the frames apart: both
+        // fit, and the importer warns of it (3 km of a 1000 km circle at a course of 45 deg).
+        let ne = track(59.91, 10.75, 1e6, std::f64::consts::FRAC_PI_4, |v| v);
+        let both = velocity_against_track(&ne, 0, 1).unwrap();
+        println!("north-east diagonal: {both:?}");
+        assert!(both.median_miss < 0.1, "{both:?}");
+        assert!(both.other_frame_miss < VELOCITY_MISS_WARNED, "{both:?}");
         // Within 10 km of the pole nothing is compared.
         assert_eq!(
             velocity_against_track(&circle(89.95, 0.0, |v| v), 0, 1),

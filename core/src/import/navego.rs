@@ -275,12 +275,12 @@ pub fn read_gnss(vars: &[(String, MatValue)], file: &str) -> Result<NavegoGnss, 
         None => None,
         Some(_) => {
             let v = field(s, "stdv", file, None, 3)?[0][0];
-            if !crate::policy::velocity_sigma_ok(v) {
+            // Only a sign or a NaN here: its range is checked where it is used
+            // (`--gnss-velocity`), so a file whose velocity is not used imports.
+            if !(v > 0.0 && v.is_finite()) {
                 return Err(bad(format!(
-                    "field `stdv` {} m/s is not a velocity sigma ({} .. {} m/s)",
-                    crate::policy::show_number(v),
-                    crate::policy::MIN_VELOCITY_SIGMA_MPS,
-                    crate::policy::MAX_VELOCITY_SIGMA_MPS
+                    "field `stdv` {} is not a positive sigma [m/s]",
+                    crate::policy::show_number(v)
                 )));
             }
             Some(v)
