@@ -972,16 +972,13 @@ struct Imported<'a> {
 }
 
 /// The GNSS velocity against the track of its own fixes
-/// ([`aidnav_core::import::common::velocity_against_track`]): refused when, over at least
-/// [`REFUSE_STRETCHES`] stretches, it misses the track's motion by more than half or its
-/// length is outside 1/1.5 .. 1.5 times the track's (a wrong frame, unit or column; knots
-/// miss by 0.49), warned of above a fifth or with fewer stretches; `force` (`--no-velocity-check`)
-/// warns instead of refusing. A track along the north-east diagonal, where the velocity fits
-/// as NED and as ENU alike, is warned of.
+/// ([`aidnav_core::import::common::velocity_against_track`] and its
+/// [`verdict`](aidnav_core::import::common::VelocityTrack::verdict)): refused, warned of, or
+/// passed; `force` (`--no-velocity-check`) warns instead of refusing.
 fn check_velocity(imp: &Imported<'_>, force: bool) -> Result<()> {
     use aidnav_core::dataset::records::SensorKind;
     use aidnav_core::import::common::{
-        VELOCITY_MISS_REFUSED, VELOCITY_MISS_WARNED, velocity_against_track,
+        VELOCITY_MISS_WARNED, VelocityVerdict, velocity_against_track,
     };
     let index = |kind| {
         imp.sensors
@@ -1013,18 +1010,19 @@ fn check_velocity(imp: &Imported<'_>, force: bool) -> Result<()> {
         c.median_ratio,
         100.0 * c.other_frame_miss
     );
-    let ratio_off = !(1.0 / 1.5..=1.5).contains(&c.median_ratio);
-    if c.median_miss <= VELOCITY_MISS_WARNED && !ratio_off {
-        if c.other_frame_miss <= VELOCITY_MISS_WARNED {
+    let refuse = match c.verdict() {
+        VelocityVerdict::Agrees => return Ok(()),
+        VelocityVerdict::EitherFrame => {
             tracing::warn!(
                 "{}: the track cannot tell its GNSS velocity's frame: read either way ({what}, or {other}) it fits (misses {:.0} % and {:.0} %); the track runs along the north-east diagonal",
                 imp.gnss_file,
                 100.0 * c.median_miss,
                 100.0 * c.other_frame_miss
             );
+            return Ok(());
         }
-        return Ok(());
-    }
+        VelocityVerdict::Disagrees { refuse } => refuse,
+    };
     let mut found = format!(
         "{}: the GNSS velocity ({what}) disagrees with the track of its own fixes: over {} stretches of the track its integral misses the position change by a median {:.0} % of it, and its length is {} times the track's",
         imp.gnss_file,
@@ -1037,26 +1035,20 @@ fn check_velocity(imp: &Imported<'_>, force: bool) -> Result<()> {
             "; read in the other frame (north and east swapped, the vertical negated) it misses by {:.0} %: {other}",
             100.0 * c.other_frame_miss
         ));
-    } else if (c.median_ratio / 3.6 - 1.0).abs() < 0.1 {
-        found.push_str("; km/h where m/s belong?");
-    } else if (c.median_ratio / 1.944 - 1.0).abs() < 0.1 {
-        found.push_str("; knots where m/s belong?");
+    } else if let Some(unit) = c.unit_hint() {
+        found.push_str(&format!("; {unit} where m/s belong?"));
     }
-    if (c.median_miss > VELOCITY_MISS_REFUSED || ratio_off) && c.stretches >= REFUSE_STRETCHES {
-        if force {
-            tracing::warn!("{found}; imported as --no-velocity-check asks");
-            return Ok(());
-        }
+    if !refuse {
+        tracing::warn!("{found}");
+    } else if force {
+        tracing::warn!("{found}; imported as --no-velocity-check asks");
+    } else {
         bail!(
             "{found}; refused (a wrong frame, unit or column; --no-velocity-check imports it, for fixes much noisier than their stated sigma)"
         );
     }
-    tracing::warn!("{found}");
     Ok(())
 }
-
-/// The fewest stretches on which the velocity check refuses an import (fewer only warn).
-const REFUSE_STRETCHES: usize = 5;
 
 /// An import ready to write.
 struct Built {
@@ -1452,7 +1444,7 @@ fn csv(a: &CsvArgs) -> Result<ExitCode> {
         &a.output,
         (&a.mapping.display().to_string(), &imu_file, &gnss_file),
         ("the mapping's imu.axes", &m.axes),
-        m.velocity.as_ref().map(|(w, o)| (w.as_str(), o.as_str())),
+        m.velocity,
     )
 }
 
@@ -1477,7 +1469,7 @@ fn finish_rows(
     output: &Path,
     (source, imu_file, gnss_file): (&str, &str, &str),
     axes: (&str, &str),
-    velocity: Option<(&str, &str)>,
+    velocity: Option<(String, String)>,
 ) -> Result<ExitCode> {
     use aidnav_core::import::kfgins;
     if imu.len() < 2 {
@@ -1516,7 +1508,7 @@ fn finish_rows(
                 .filter(|r| r[0] < t0)
                 .map(|r| 1 + usize::from(r.len() >= kfgins::VELOCITY_ROW))
                 .sum(),
-            velocity: velocity.map(|(w, o)| (w.to_owned(), o.to_owned())),
+            velocity,
         },
         common,
     )?;

@@ -566,24 +566,12 @@ fn a_track_without_velocity_imports_and_velocity_aiding_names_the_missing_field(
     assert_eq!((&back.t, &back.llh, &back.vel), (&g.t, &g.llh, &g.vel));
     let import = |gnss: &std::path::Path, reference: Option<&std::path::Path>, extra: &[&str]| {
         let out = dir.path().join("out");
-        let mut args: Vec<String> = [
-            "import",
-            "navego",
-            "--imu",
-            &format!("{DATA}/imu_planetary.mat"),
-            "--gnss",
-            gnss.to_str().unwrap(),
-            "-o",
-            out.to_str().unwrap(),
-        ]
-        .iter()
-        .map(|s| s.to_string())
-        .collect();
+        let mut args: Vec<&str> = Vec::new();
         if let Some(r) = reference {
-            args.extend(["--reference".into(), r.to_str().unwrap().into()]);
+            args.extend(["--reference", r.to_str().unwrap()]);
         }
-        args.extend(SETTINGS.iter().chain(extra).map(|s| s.to_string()));
-        (aidnav(&args), out)
+        args.extend(extra);
+        (import_rover_imu_with(gnss, &out, &args), out)
     };
     let (r, out) = import(&no_vel, Some(&no_vel), &[]);
     assert!(r.status.success(), "{}", String::from_utf8_lossy(&r.stderr));
@@ -656,23 +644,7 @@ fn a_navego_velocity_in_the_wrong_frame_is_refused() {
         path
     };
     let import = |gnss: &std::path::Path| {
-        let out = dir.path().join("out");
-        let mut args: Vec<String> = [
-            "import",
-            "navego",
-            "--imu",
-            &format!("{DATA}/imu_planetary.mat"),
-            "--gnss",
-            gnss.to_str().unwrap(),
-            "-o",
-            out.to_str().unwrap(),
-            "--gnss-velocity",
-        ]
-        .iter()
-        .map(|s| s.to_string())
-        .collect();
-        args.extend(SETTINGS.iter().map(|s| s.to_string()));
-        aidnav(&args)
+        import_rover_imu_with(gnss, &dir.path().join("out"), &["--gnss-velocity"])
     };
     let ned = write("ned.mat", [0, 1, 2], [1.0, 1.0, 1.0], 0.1);
     let r = import(&ned);
@@ -707,4 +679,27 @@ fn a_navego_velocity_in_the_wrong_frame_is_refused() {
             && err.contains("the fixes disagree with the IMU far more than their sigmas allow"),
         "{err}"
     );
+}
+
+/// `import navego` of the rover's IMU with the GNSS file `gnss` into `out`, with the rover
+/// cases' [`SETTINGS`] and then `extra`.
+fn import_rover_imu_with(
+    gnss: &std::path::Path,
+    out: &std::path::Path,
+    extra: &[&str],
+) -> std::process::Output {
+    let imu = format!("{DATA}/imu_planetary.mat");
+    let mut args = vec![
+        "import",
+        "navego",
+        "--imu",
+        &imu,
+        "--gnss",
+        gnss.to_str().unwrap(),
+        "-o",
+        out.to_str().unwrap(),
+    ];
+    args.extend(SETTINGS);
+    args.extend(extra);
+    aidnav(&args)
 }

@@ -274,6 +274,56 @@ pub const VELOCITY_CHECK_MAX_GAP_S: f64 = 2.5;
 pub const VELOCITY_MISS_REFUSED: f64 = 0.5;
 /// A median miss above this is warned of.
 pub const VELOCITY_MISS_WARNED: f64 = 0.2;
+/// A median length ratio outside `1 / this .. this` refuses the velocity (a unit factor `k`
+/// misses by only `(k - 1) / k`: knots by 0.49).
+pub const VELOCITY_RATIO_REFUSED: f64 = 1.5;
+/// The fewest stretches on which the check refuses (fewer only warn).
+pub const VELOCITY_REFUSE_STRETCHES: usize = 5;
+
+/// What the check against the track concludes.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum VelocityVerdict {
+    /// The velocity fits the track, and in the other frame it does not.
+    Agrees,
+    /// It fits, and fits read in the other frame too (a track along the north-east diagonal
+    /// cannot tell them): warned of.
+    EitherFrame,
+    /// It misses the track by more than [`VELOCITY_MISS_WARNED`] or its length is off:
+    /// refused when `refuse` (past [`VELOCITY_MISS_REFUSED`] or [`VELOCITY_RATIO_REFUSED`] on
+    /// at least [`VELOCITY_REFUSE_STRETCHES`] stretches), else warned of.
+    Disagrees {
+        /// Whether the import is refused.
+        refuse: bool,
+    },
+}
+
+impl VelocityTrack {
+    /// The verdict on the velocity (see [`VelocityVerdict`]).
+    pub fn verdict(&self) -> VelocityVerdict {
+        let r = VELOCITY_RATIO_REFUSED;
+        let ratio_off = !(1.0 / r..=r).contains(&self.median_ratio);
+        if self.median_miss <= VELOCITY_MISS_WARNED && !ratio_off {
+            if self.other_frame_miss <= VELOCITY_MISS_WARNED {
+                VelocityVerdict::EitherFrame
+            } else {
+                VelocityVerdict::Agrees
+            }
+        } else {
+            VelocityVerdict::Disagrees {
+                refuse: (self.median_miss > VELOCITY_MISS_REFUSED || ratio_off)
+                    && self.stretches >= VELOCITY_REFUSE_STRETCHES,
+            }
+        }
+    }
+
+    /// The unit mistake the length ratio suggests, if it is within 10 % of a usual one.
+    pub fn unit_hint(&self) -> Option<&'static str> {
+        [(3.6, "km/h"), (1.944, "knots")]
+            .into_iter()
+            .find(|(k, _)| (self.median_ratio / k - 1.0).abs() < 0.1)
+            .map(|(_, unit)| unit)
+    }
+}
 
 /// Compare sensor `velocity`'s measurements with the fixes of sensor `position` at the same
 /// epochs (the importers put a fix's velocity at its time), integrated by the trapezoid rule
@@ -574,5 +624,27 @@ mod tests {
             velocity_against_track(&circle(59.91, 10.75, |v| v), 0, 2),
             None
         );
+    }
+
+    #[test]
+    fn the_verdict_refuses_a_wrong_frame_or_unit_only_on_enough_stretches() {
+        use VelocityVerdict::*;
+        let track = |median_miss, median_ratio, other_frame_miss, stretches| VelocityTrack {
+            stretches,
+            median_miss,
+            median_ratio,
+            other_frame_miss,
+        };
+        let v = |miss, ratio, other, stretches| track(miss, ratio, other, stretches).verdict();
+        assert_eq!(v(0.05, 1.0, 1.3, 9), Agrees);
+        assert_eq!(v(0.05, 1.0, 0.1, 9), EitherFrame);
+        assert_eq!(v(1.3, 1.0, 0.05, 9), Disagrees { refuse: true });
+        assert_eq!(v(1.3, 1.0, 0.05, 4), Disagrees { refuse: false });
+        // Knots: under the miss line, refused by the ratio.
+        assert_eq!(v(0.49, 1.944, 0.9, 23), Disagrees { refuse: true });
+        assert_eq!(v(0.3, 1.0, 0.9, 23), Disagrees { refuse: false });
+        assert_eq!(track(0.49, 1.944, 0.9, 23).unit_hint(), Some("knots"));
+        assert_eq!(track(0.72, 3.582, 0.9, 44).unit_hint(), Some("km/h"));
+        assert_eq!(track(0.3, 1.0, 0.9, 9).unit_hint(), None);
     }
 }
